@@ -1,0 +1,62 @@
+"""The ``mecanum-mpc`` command line.
+
+Each subcommand lives in ``mecanum_mpc/commands/<name>.py`` and provides ``HELP`` (one line),
+``add_arguments(parser)`` and ``run(args) -> int``. Commands are imported only when chosen, so
+``mecanum-mpc --help`` stays fast and one command's heavy imports do not slow another.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+# name -> module under mecanum_mpc.commands; a command whose module is absent is not offered.
+COMMANDS = ("step", "scenarios", "envelope", "run", "bench", "sweep")
+
+
+class UserError(Exception):
+    """A problem with what the user asked for: reported as one line, exit status 2."""
+
+
+def _available_commands() -> dict[str, object]:
+    found = {}
+    for name in COMMANDS:
+        try:
+            found[name] = importlib.import_module(f"mecanum_mpc.commands.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"mecanum_mpc.commands.{name}":
+                raise
+    return found
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mecanum-mpc",
+        description="MPC toolkit for the three-wheel Mecanum platform (Kubela et al. 2008).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, module in _available_commands().items():
+        cmd = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(cmd)
+        cmd.set_defaults(handler=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.handler(args) or 0)
+    except (UserError, ValueError, FileNotFoundError, KeyError) as exc:
+        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        print(f"mecanum-mpc {args.command}: error: {message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"mecanum-mpc {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Subcommands of the mecanum-mpc command line, one module each."""

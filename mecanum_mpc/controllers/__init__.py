@@ -1,0 +1,10 @@
+"""Controllers: the PI baseline, the linearised MPC (OSQP) and the nonlinear MPC (CasADi)."""
+
+from mecanum_mpc.controllers.base import (
+    ControlResult,
+    Controller,
+    FallbackKind,
+    SolverStatus,
+)
+
+__all__ = ["ControlResult", "Controller", "FallbackKind", "SolverStatus"]

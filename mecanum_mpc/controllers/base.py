@@ -1,0 +1,92 @@
+"""The controller interface every controller of the toolkit implements.
+
+A controller is built once from an immutable configuration and then stepped:
+
+    result = controller.step(t, measurement, preview)
+
+It returns a :class:`ControlResult`. The closed loop never knows which controller it runs.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mecanum_mpc.signals import Measurement, ReferencePreview
+
+
+class SolverStatus(enum.Enum):
+    """Outcome of one controller step."""
+
+    SOLVED = "solved"  # optimal (or, for non-optimising controllers, computed normally)
+    SOLVED_INACCURATE = "solved_inaccurate"  # solver accepted a low-accuracy solution
+    MAX_ITER = "max_iter"  # iteration cap hit; fallback used
+    INFEASIBLE = "infeasible"  # primal/dual infeasible; fallback used
+    NUMERICAL_ERROR = "numerical_error"  # non-finite data or solver error; fallback used
+    TIME_LIMIT = "time_limit"  # solver time budget exceeded; fallback used
+
+
+class FallbackKind(enum.Enum):
+    """What produced the voltages when the solver did not."""
+
+    NONE = "none"  # the solver's own first input
+    SHIFTED_PLAN = "shifted_plan"  # next input of the previous accepted plan
+    SAFE_BRAKE = "safe_brake"  # documented braking law within the friction limit
+
+
+@dataclass(frozen=True)
+class ControlResult:
+    """What a controller returns each step.
+
+    Attributes
+    ----------
+    voltages : ndarray, shape (3,)  [V]  commanded motor voltages, always within ±U_max
+    status : solver outcome of this step
+    solve_time_s : time inside the solver (the solver's own figure where it reports one) [s]
+    step_time_s : wall time of the whole ``step`` call [s]
+    iterations : solver iterations (0 for non-iterative controllers)
+    fallback : what produced ``voltages``
+    fallback_count : fallbacks since ``reset`` (cumulative)
+    predicted_states : shape (N+1, 6) or None  [rad/s, A]
+    predicted_inputs : shape (N, 3) or None  [V]
+    predicted_friction_effort : shape (N, 3) or None  [-]  the constrained (peak) values
+    """
+
+    voltages: NDArray[np.float64]
+    status: SolverStatus = SolverStatus.SOLVED
+    solve_time_s: float = 0.0
+    step_time_s: float = 0.0
+    iterations: int = 0
+    fallback: FallbackKind = FallbackKind.NONE
+    fallback_count: int = 0
+    predicted_states: NDArray[np.float64] | None = None
+    predicted_inputs: NDArray[np.float64] | None = None
+    predicted_friction_effort: NDArray[np.float64] | None = field(default=None)
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """Interface of every controller.
+
+    Attributes
+    ----------
+    sample_time_s : control period dt [s]
+    horizon : N, the number of preview steps the controller wants (the preview has N+1 rows)
+    """
+
+    sample_time_s: float
+    horizon: int
+
+    def reset(self) -> None:
+        """Forget all internal state (integrators, warm starts, counters)."""
+        ...
+
+    def step(
+        self, time_s: float, measurement: Measurement, preview: ReferencePreview
+    ) -> ControlResult:
+        """Compute the voltages to hold over the next control period."""
+        ...

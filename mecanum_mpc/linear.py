@@ -1,0 +1,158 @@
+"""Linear models: the paper's state space (eqs. 20–32), Jacobians of the CasADi model, and exact
+zero-order-hold discretisation.
+
+The paper's input vector is u = (M_w1, M_w2, M_w3, u_n1, u_n2, u_n3), eq. (21); the rest of the
+toolkit orders voltages first (u_n) and keeps the load torques as a separate disturbance input.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import control
+import numpy as np
+import scipy.linalg
+from numpy.typing import NDArray
+
+from mecanum_mpc.model import PlatformModel
+from mecanum_mpc.params import PlatformParams
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PaperStateSpace:
+    """H·ẋ = A·x + B·u, y = C·x + D·u of eq. (20), with u = (M_w, u_n) as in eq. (21)."""
+
+    H: FloatArray
+    A: FloatArray
+    B: FloatArray
+    C: FloatArray
+    D: FloatArray
+
+
+def paper_state_space(model: PlatformModel) -> PaperStateSpace:
+    """Matrices of eqs. (23)–(32); J is the derived inertia matrix of the model (eq. 14).
+
+    Eq. (24) is a sign-sensitive reading: A = [[b, k_m], [k_n, R_A]] with the negative diagonal
+    blocks b = −b·I, k_n = −(1/k_n)·I and R_A = −R_A·I of eqs. (25)–(28).
+    """
+    prm = model.params
+    eye = np.eye(3)
+    zero = np.zeros((3, 3))
+    H = np.block([[model.inertia_matrix, zero], [zero, prm.inductance_h * eye]])
+    A = np.block(
+        [
+            [-prm.damping_nms * eye, prm.torque_constant_nm_per_a * eye],
+            [-eye / prm.speed_constant_rad_per_vs, -prm.resistance_ohm * eye],
+        ]
+    )
+    B = np.block([[-eye / prm.gear_ratio, zero], [zero, eye]])
+    return PaperStateSpace(H=H, A=A, B=B, C=np.eye(6), D=np.zeros((6, 6)))
+
+
+def paper_statespace_system(model: PlatformModel) -> control.StateSpace:
+    """ẋ = H⁻¹A·x + H⁻¹B·u as a python-control ``StateSpace`` (inputs M_w then u_n)."""
+    ss = paper_state_space(model)
+    h_inv = np.linalg.inv(ss.H)
+    return control.ss(
+        h_inv @ ss.A,
+        h_inv @ ss.B,
+        ss.C,
+        ss.D,
+        inputs=["M_w1", "M_w2", "M_w3", "u_n1", "u_n2", "u_n3"],
+        states=["omega_1", "omega_2", "omega_3", "i_1", "i_2", "i_3"],
+    )
+
+
+def paper_poles(params: PlatformParams) -> NDArray[np.complex128]:
+    """Poles of the paper's linear model [1/s]: three electrical, three mechanical."""
+    return paper_statespace_system(PlatformModel(params, gyroscopic=False)).poles()
+
+
+@dataclass(frozen=True)
+class AffineModel:
+    """ẋ ≈ A·(x − x0) + B·(u − u0) + Bw·(w − w0) + f0, or in affine form ẋ = A·x + B·u + Bw·w + c.
+
+    Shapes: A (6, 6), B (6, 3), Bw (6, 3), c (6,).
+    """
+
+    A: FloatArray
+    B: FloatArray
+    Bw: FloatArray
+    c: FloatArray
+
+
+class Linearizer:
+    """Jacobians of the CasADi model at any operating point, built once and reused.
+
+    ``__call__(x0, u0, w0)`` returns the :class:`AffineModel` of the first-order Taylor
+    expansion. The friction-effort Jacobians are available the same way through
+    :meth:`friction_effort`.
+    """
+
+    def __init__(self, model: PlatformModel) -> None:
+        s = model.symbols
+        xdot = model.ode(s.x, s.u, s.w)
+        self._ode_jac = ca.Function(
+            "ode_jac",
+            [s.x, s.u, s.w],
+            [xdot, ca.jacobian(xdot, s.x), ca.jacobian(xdot, s.u), ca.jacobian(xdot, s.w)],
+        )
+        effort = model.friction_effort_quasi_steady(s.x, s.u, s.w)
+        self._effort_jac = ca.Function(
+            "effort_jac",
+            [s.x, s.u, s.w],
+            [effort, ca.jacobian(effort, s.x), ca.jacobian(effort, s.u)],
+        )
+
+    def __call__(self, x0: NDArray, u0: NDArray, w0: NDArray | None = None) -> AffineModel:
+        w0 = np.zeros(3) if w0 is None else np.asarray(w0, dtype=float)
+        f0, A, B, Bw = (np.array(v) for v in self._ode_jac(x0, u0, w0))
+        c = f0.ravel() - A @ np.asarray(x0) - B @ np.asarray(u0) - Bw @ w0
+        return AffineModel(A=A, B=B, Bw=Bw, c=c)
+
+    def friction_effort(
+        self, x0: NDArray, u0: NDArray, w0: NDArray | None = None
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Quasi-steady friction effort and its Jacobians: (u_m0 (3,), ∂/∂x (3, 6), ∂/∂u (3, 3))."""
+        w0 = np.zeros(3) if w0 is None else np.asarray(w0, dtype=float)
+        value, dx, du = (np.array(v) for v in self._effort_jac(x0, u0, w0))
+        return value.ravel(), dx, du
+
+
+@dataclass(frozen=True)
+class DiscreteAffineModel:
+    """x[k+1] = Ad·x[k] + Bd·u[k] + Bwd·w[k] + cd under zero-order hold of u and w over dt."""
+
+    Ad: FloatArray
+    Bd: FloatArray
+    Bwd: FloatArray
+    cd: FloatArray
+    dt: float
+
+
+def discretize_zoh(model: AffineModel, dt: float) -> DiscreteAffineModel:
+    """Exact zero-order-hold discretisation through one matrix exponential, affine term included.
+
+    exp([[A, B, Bw, c], [0, 0, 0, 0]]·dt) = [[Ad, Bd, Bwd, cd], [0, I, I, 1]]. Exact for any dt,
+    however fast the electrical pole (Euler would need dt < 2·L_A/R_A ≈ 0.37 ms to stay stable).
+    """
+    if not (np.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt must be a positive finite time in s, got {dt!r}")
+    nx, nu, nw = model.A.shape[0], model.B.shape[1], model.Bw.shape[1]
+    n = nx + nu + nw + 1
+    M = np.zeros((n, n))
+    M[:nx, :nx] = model.A
+    M[:nx, nx : nx + nu] = model.B
+    M[:nx, nx + nu : nx + nu + nw] = model.Bw
+    M[:nx, -1] = model.c
+    E = scipy.linalg.expm(M * dt)
+    return DiscreteAffineModel(
+        Ad=E[:nx, :nx],
+        Bd=E[:nx, nx : nx + nu],
+        Bwd=E[:nx, nx + nu : nx + nu + nw],
+        cd=E[:nx, -1],
+        dt=float(dt),
+    )
