@@ -73,9 +73,7 @@ def quasi_steady_current(params: PlatformParams, phi: Symbolic, u: Symbolic) -> 
 
 def motor_torque(params: PlatformParams, phi: Symbolic, i: Symbolic, w: Symbolic) -> Symbolic:
     """Net drive torque at each motor shaft, eq. (19) without inertia: k_m·i − b·φ − M_w/n [N·m]."""
-    return (
-        params.torque_constant_nm_per_a * i - params.damping_nms * phi - w / params.gear_ratio
-    )
+    return params.torque_constant_nm_per_a * i - params.damping_nms * phi - w / params.gear_ratio
 
 
 @dataclass(frozen=True)
@@ -119,9 +117,7 @@ class PlatformModel:
         self.gyroscopic = gyroscopic
         self.speed_matrix = kinematics.speed_matrix(params)
         self.contact_matrix = kinematics.contact_matrix(params)
-        self.nominal_p = np.array(
-            [params.mass_kg, params.friction_coefficient, params.yaw_inertia]
-        )
+        self.nominal_p = np.array([params.mass_kg, params.friction_coefficient, params.yaw_inertia])
         sym = ModelSymbols(
             x=ca.SX.sym("x", N_STATES),
             u=ca.SX.sym("u", N_INPUTS),
@@ -175,7 +171,7 @@ class PlatformModel:
         drive = 0.5 * self.params.drive_inertia_kgm2 * ca.dot(phi, phi)
         return drive + 0.5 * ca.bilin(m_b, body_velocity, body_velocity)
 
-    def _build_nominal(self, s, x_dot, force, effort, effort_qs, body_velocity) -> None:  # noqa: ANN001
+    def _build_nominal(self, s, x_dot, force, effort, effort_qs, body_velocity) -> None:
         p0 = ca.DM(self.nominal_p)
 
         def nominal(expr: ca.SX) -> ca.SX:

@@ -126,9 +126,10 @@ class PlatformParams:
     @property
     def drive_inertia_kgm2(self) -> float:
         """Inertia of one drive referred to the motor shaft, eq. (9): J_M + (J_w + J_g)/n² [kg·m²]."""
-        return self.motor_inertia_kgm2 + (
-            self.wheel_inertia_kgm2 + self.gear_inertia_kgm2
-        ) / self.gear_ratio**2
+        return (
+            self.motor_inertia_kgm2
+            + (self.wheel_inertia_kgm2 + self.gear_inertia_kgm2) / self.gear_ratio**2
+        )
 
     @property
     def normal_load_n(self) -> float:
@@ -155,7 +156,9 @@ class PlatformParams:
         """Copy with some fields changed (validated like a new object)."""
         return dataclasses.replace(self, **changes)
 
-    def with_payload(self, payload_kg: float, payload_yaw_inertia_kgm2: float = 0.0) -> PlatformParams:
+    def with_payload(
+        self, payload_kg: float, payload_yaw_inertia_kgm2: float = 0.0
+    ) -> PlatformParams:
         """Copy carrying an extra payload at the centre of gravity.
 
         Parameters

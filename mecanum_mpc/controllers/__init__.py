@@ -1,8 +1,8 @@
 """Controllers: the PI baseline, the linearised MPC (OSQP) and the nonlinear MPC (CasADi)."""
 
 from mecanum_mpc.controllers.base import (
-    ControlResult,
     Controller,
+    ControlResult,
     FallbackKind,
     SolverStatus,
 )

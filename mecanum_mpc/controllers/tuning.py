@@ -1,0 +1,130 @@
+"""Tuning shared by the linearised and the nonlinear MPC: horizon, sample time, weights and
+constraint handling. Solver-specific settings live with each controller."""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class ConstraintMode(enum.Enum):
+    """How the friction-effort bound |u_m| <= 1 − margin enters the optimisation."""
+
+    SOFT = "soft"  # exact L1 penalty on a slack plus a small quadratic term: always feasible
+    HARD = "hard"  # a hard constraint: infeasible plans are reported and the fallback is used
+
+
+def _check_vector(name: str, value: tuple[float, ...], length: int, *, positive: bool) -> None:
+    if len(value) != length or not all(math.isfinite(v) for v in value):
+        raise ValueError(f"{name} must be {length} finite numbers, got {value!r}")
+    if any(v < 0.0 for v in value) or (positive and any(v == 0.0 for v in value)):
+        kind = "> 0" if positive else ">= 0"
+        raise ValueError(f"{name} must be {kind}, got {value!r}")
+
+
+def _check_scalar(name: str, value: float, *, positive: bool) -> None:
+    if not math.isfinite(value) or value < 0.0 or (positive and value == 0.0):
+        kind = "> 0" if positive else ">= 0"
+        raise ValueError(f"{name} must be finite and {kind}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class TrackingWeights:
+    """Stage-cost weights of body-velocity tracking and input effort.
+
+    Cost per stage: Σ_j velocity[j]·e_j² + voltage·|u|² + voltage_rate·|u_k − u_{k−1}|², with e
+    the body-velocity error (v_x, v_y, ω_R) and u the motor voltages.
+
+    Attributes
+    ----------
+    velocity : weights on (v_x, v_y, ω_R) errors  [1/(m/s)², 1/(m/s)², 1/(rad/s)²]
+    voltage : weight on the voltages  [1/V²]
+    voltage_rate : weight on the voltage change between stages  [1/V²]
+    terminal_riccati : add the discrete-Riccati (LQR) terminal cost on the state deviation
+    """
+
+    velocity: tuple[float, float, float] = (100.0, 100.0, 10.0)
+    voltage: float = 1e-4
+    voltage_rate: float = 1e-3
+    terminal_riccati: bool = True
+
+    def __post_init__(self) -> None:
+        _check_vector("velocity", tuple(self.velocity), 3, positive=True)
+        _check_scalar("voltage", self.voltage, positive=False)
+        _check_scalar("voltage_rate", self.voltage_rate, positive=False)
+
+    @property
+    def velocity_matrix(self) -> np.ndarray:
+        """diag(velocity), shape (3, 3)."""
+        return np.diag(np.asarray(self.velocity, dtype=float))
+
+
+@dataclass(frozen=True)
+class ConstraintSettings:
+    """Constraint handling. The voltage bound |u_n,i| <= U_max is always hard.
+
+    Attributes
+    ----------
+    friction_mode : soft (default) or hard friction-effort constraint
+    friction_margin : the bound is |u_m| <= 1 − margin  [-], in [0, 1)
+    friction_l1_penalty : exact-penalty weight on the slack (large enough to be exact)  [-]
+    friction_l2_penalty : small quadratic weight on the slack  [-]
+    between_samples : bound the friction effort where it peaks within each interval (at the
+        quasi-steady current of the interval's voltage, at both ends of the interval), not only
+        at the sample instants
+    current_limit_a : optional |i| <= limit  [A]
+    voltage_rate_limit_v_per_s : optional |u_k − u_{k−1}| <= limit·dt  [V/s]
+    """
+
+    friction_mode: ConstraintMode = ConstraintMode.SOFT
+    friction_margin: float = 0.0
+    friction_l1_penalty: float = 1e3
+    friction_l2_penalty: float = 1e1
+    between_samples: bool = True
+    current_limit_a: float | None = None
+    voltage_rate_limit_v_per_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.friction_mode, ConstraintMode):
+            raise ValueError(f"friction_mode must be a ConstraintMode, got {self.friction_mode!r}")
+        if not (math.isfinite(self.friction_margin) and 0.0 <= self.friction_margin < 1.0):
+            raise ValueError(f"friction_margin must lie in [0, 1), got {self.friction_margin!r}")
+        _check_scalar("friction_l1_penalty", self.friction_l1_penalty, positive=True)
+        _check_scalar("friction_l2_penalty", self.friction_l2_penalty, positive=False)
+        if self.current_limit_a is not None:
+            _check_scalar("current_limit_a", self.current_limit_a, positive=True)
+        if self.voltage_rate_limit_v_per_s is not None:
+            _check_scalar(
+                "voltage_rate_limit_v_per_s", self.voltage_rate_limit_v_per_s, positive=True
+            )
+
+    @property
+    def friction_bound(self) -> float:
+        """1 − margin [-]."""
+        return 1.0 - self.friction_margin
+
+
+@dataclass(frozen=True)
+class MPCTuning:
+    """What both MPCs share.
+
+    Attributes
+    ----------
+    horizon : N, prediction steps  [-]
+    sample_time_s : control period dt  [s]
+    weights : stage and terminal cost weights
+    constraints : constraint handling
+    """
+
+    horizon: int = 25
+    sample_time_s: float = 0.01
+    weights: TrackingWeights = field(default_factory=TrackingWeights)
+    constraints: ConstraintSettings = field(default_factory=ConstraintSettings)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
+            raise ValueError(f"horizon must be an integer >= 1, got {self.horizon!r}")
+        _check_scalar("sample_time_s", self.sample_time_s, positive=True)
