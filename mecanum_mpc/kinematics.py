@@ -27,7 +27,7 @@ FloatArray = NDArray[np.float64]
 
 
 def wheel_axle_angles(params: PlatformParams) -> FloatArray:
-    """ξ_i = ϑ_i + α: direction of each wheel's axle in the body frame, eq. (6) reconstructed [rad]."""
+    """ξ_i = ϑ_i + α: direction of each wheel axle in the body frame, eq. (6) rebuilt [rad]."""
     return np.asarray(params.wheel_angles_rad) + params.roller_angle_rad
 
 

@@ -125,7 +125,7 @@ class PlatformParams:
 
     @property
     def drive_inertia_kgm2(self) -> float:
-        """Inertia of one drive referred to the motor shaft, eq. (9): J_M + (J_w + J_g)/n² [kg·m²]."""
+        """One drive referred to the motor shaft, eq. (9): J_M + (J_w + J_g)/n² [kg·m²]."""
         return (
             self.motor_inertia_kgm2
             + (self.wheel_inertia_kgm2 + self.gear_inertia_kgm2) / self.gear_ratio**2
