@@ -1,0 +1,512 @@
+"""Nonlinear MPC on the full 6-state CasADi model: IPOPT or a real-time iteration.
+
+The optimal-control problem is the linearised MPC's (same :class:`MPCTuning`, same cost, same
+constraint semantics), but on the nonlinear model with its gyroscopic terms and the nonlinear
+friction-effort expressions, discretised by Radau IIA collocation so that the stiff electrical
+pole is handled (see :mod:`~mecanum_mpc.controllers.transcription`). Cost, with e_k the
+body-velocity error K⁻¹·φ_k − u*_ref,k and u_ff,k the feed-forward voltage of the reference's
+velocity and acceleration::
+
+    Σ_{k=1}^{N−1} e_kᵀ·Q_v·e_k + Σ_{k=0}^{N−1} [r·|u_k − u_ff,k|² + ρ·|u_k − u_{k−1}|²]
+      + (x_N − x_ss,N)ᵀ·P_f·(x_N − x_ss,N) + Σ (l1·s + l2·s²)
+
+P_f the discrete Riccati matrix of the model linearised at rest (``terminal_riccati``; else the
+stage term at N). Constraints: |u| <= U_max as variable bounds (hard), friction efforts at the
+quasi-steady current at both ends of every interval (soft with slacks and the exact L1 penalty,
+or hard), optional current and voltage-rate limits (hard).
+
+Solvers (:class:`NMPCSolver`):
+
+- ``IPOPT``: interior point on the direct-collocation NLP, built once with the measured state,
+  reference preview and previous voltages as parameters; warm-started in primal and dual
+  variables from the shifted previous solution (see :class:`IpoptSettings` for the options).
+- ``RTI``: one Gauss–Newton SQP step per sample on the Radau multiple-shooting NLP, QPs by
+  OSQP (:mod:`~mecanum_mpc.controllers.rti`). Chosen over CasADi's ``sqpmethod``: the cost is
+  a linear least-squares term, so Gauss–Newton is exact for it, the QP matrices come from one
+  function in a fixed pattern, and OSQP's update/warm-start path avoids the per-call overhead
+  of ``nlpsol``.
+
+Failures. Any status other than solved / solved-inaccurate (max-iter, infeasible, numerical
+error, time limit) or a non-finite solution uses the next input of the last accepted plan
+(shifted by the steps since it was computed) provided its quasi-steady friction effort at the
+measured state is within the bound; otherwise, and once the plan is exhausted,
+:class:`~mecanum_mpc.controllers.fallback.SafeBrake`. The voltages are clipped to ±U_max as
+the last guard. Fallbacks and statuses are counted; with ``strict=True`` a failure raises
+:class:`NMPCSolveError` instead.
+"""
+
+from __future__ import annotations
+
+import enum
+import tempfile
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+from numpy.typing import NDArray
+
+from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
+from mecanum_mpc.controllers.fallback import SafeBrake
+from mecanum_mpc.controllers.rti import RealTimeIteration, jit_options
+from mecanum_mpc.controllers.transcription import Discretization, TrackingOCP
+from mecanum_mpc.controllers.tuning import MPCTuning
+from mecanum_mpc.linear import Linearizer, discretize_zoh
+from mecanum_mpc.model import PlatformModel
+from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.signals import Measurement, ReferencePreview
+
+FloatArray = NDArray[np.float64]
+
+_ACCEPTED = (SolverStatus.SOLVED, SolverStatus.SOLVED_INACCURATE)
+# A replayed plan input may exceed the friction bound by this much at the measured state (the
+# soft constraint's own violation at the optimum is ~1e-6; plant/model drift adds the rest).
+_PLAN_REUSE_TOLERANCE = 0.02
+_IPOPT_STATUS = {
+    "Solve_Succeeded": SolverStatus.SOLVED,
+    "Solved_To_Acceptable_Level": SolverStatus.SOLVED_INACCURATE,
+    "Maximum_Iterations_Exceeded": SolverStatus.MAX_ITER,
+    "Infeasible_Problem_Detected": SolverStatus.INFEASIBLE,
+    "Maximum_CpuTime_Exceeded": SolverStatus.TIME_LIMIT,
+    "Maximum_WallTime_Exceeded": SolverStatus.TIME_LIMIT,
+}
+
+
+class NMPCSolver(enum.Enum):
+    """Which optimiser runs each step."""
+
+    IPOPT = "ipopt"  # interior point to convergence, warm-started
+    RTI = "rti"  # one Gauss–Newton SQP step per sample (OSQP)
+
+
+class NMPCSolveError(RuntimeError):
+    """Raised by a ``strict`` controller when the solver returns no acceptable plan."""
+
+
+@dataclass(frozen=True)
+class IpoptSettings:
+    """IPOPT options tuned for MPC (warm-started, small problems, a hard iteration cap).
+
+    Attributes
+    ----------
+    max_iter : iteration cap; a capped solve falls back instead of stalling the loop
+    tol : convergence tolerance (IPOPT's scaled NLP error)  [-]
+    acceptable_tol : tolerance of an "acceptable" early exit (reported SOLVED_INACCURATE)  [-]
+    acceptable_iter : consecutive acceptable iterates needed for that exit
+    mu_init : initial barrier parameter; small because the warm start is near the optimum
+    max_wall_time_s : wall-time cap per solve, ``None`` for none  [s]
+    exact_hessian : exact Lagrangian Hessian (cheap on the SX collocation NLP); ``False`` uses
+        L-BFGS, which measured ~20× slower here (many more iterations)
+    """
+
+    max_iter: int = 100
+    tol: float = 1e-6
+    acceptable_tol: float = 1e-4
+    acceptable_iter: int = 15
+    mu_init: float = 1e-3
+    max_wall_time_s: float | None = None
+    exact_hessian: bool = True
+
+    def __post_init__(self) -> None:
+        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int):
+            raise ValueError(f"max_iter must be an integer >= 0, got {self.max_iter!r}")
+        if self.max_iter < 0:
+            raise ValueError(f"max_iter must be an integer >= 0, got {self.max_iter!r}")
+        for name in ("tol", "acceptable_tol", "mu_init"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        if self.max_wall_time_s is not None and not (
+            np.isfinite(self.max_wall_time_s) and self.max_wall_time_s > 0.0
+        ):
+            raise ValueError(f"max_wall_time_s must be > 0 s or None, got {self.max_wall_time_s!r}")
+
+    def options(self) -> dict[str, object]:
+        """The ``nlpsol`` option dictionary."""
+        opts: dict[str, object] = {
+            "print_time": False,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.linear_solver": "mumps",  # the one shipped in the casadi wheel
+            "ipopt.max_iter": self.max_iter,
+            "ipopt.tol": self.tol,
+            "ipopt.acceptable_tol": self.acceptable_tol,
+            "ipopt.acceptable_iter": self.acceptable_iter,
+            "ipopt.mu_init": self.mu_init,
+            # Start from the shifted primal-dual solution and do not push it into the interior:
+            # with the default push (1e-2) the warm start is thrown away.
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.warm_start_bound_push": 1e-6,
+            "ipopt.warm_start_bound_frac": 1e-6,
+            "ipopt.warm_start_slack_bound_push": 1e-6,
+            "ipopt.warm_start_slack_bound_frac": 1e-6,
+            "ipopt.warm_start_mult_bound_push": 1e-6,
+            "ipopt.mu_strategy": "adaptive",
+            "ipopt.hessian_approximation": "exact" if self.exact_hessian else "limited-memory",
+            "error_on_fail": False,
+        }
+        if self.max_wall_time_s is not None:
+            opts["ipopt.max_wall_time"] = self.max_wall_time_s
+        return opts
+
+
+@dataclass(frozen=True)
+class RTISettings:
+    """Real-time-iteration settings.
+
+    Attributes
+    ----------
+    eps_abs, eps_rel : OSQP tolerances on the scaled QP  [-]
+    qp_max_iter : OSQP iteration cap per QP; a capped QP falls back
+    initial_iterations : SQP iterations on the first step after ``reset`` (no warm start yet)
+    """
+
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
+    qp_max_iter: int = 4000
+    initial_iterations: int = 10
+
+    def __post_init__(self) -> None:
+        for name in ("eps_abs", "eps_rel"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        for name in ("qp_max_iter", "initial_iterations"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+
+
+@dataclass(frozen=True)
+class NMPCConfig:
+    """Everything that defines a :class:`NonlinearMPC`.
+
+    Attributes
+    ----------
+    params : platform parameters of the controller's model
+    tuning : horizon, sample time, weights and constraints (shared with the linearised MPC)
+    solver : IPOPT or RTI
+    discretization : ``None`` picks the measured-fastest per solver (COLLOCATION for IPOPT,
+        RADAU_SHOOTING for RTI)
+    collocation_degree : Radau IIA stages per interval (order 2d − 1)
+    gyroscopic : include the body-frame gyroscopic terms in the model
+    jit : compile the CasADi functions with the system C compiler (``gcc`` via CasADi's
+        ``shell`` compiler); takes seconds to tens of seconds at construction
+    jit_flags : compiler flags for ``jit``
+    ipopt, rti : solver settings
+    brake_time_constant_s, brake_effort_bound : :class:`SafeBrake` settings  [s], [-]
+    strict : raise :class:`NMPCSolveError` instead of falling back
+    """
+
+    params: PlatformParams = field(default_factory=PlatformParams)
+    tuning: MPCTuning = field(default_factory=MPCTuning)
+    solver: NMPCSolver = NMPCSolver.IPOPT
+    discretization: Discretization | None = None
+    collocation_degree: int = 2
+    gyroscopic: bool = True
+    jit: bool = False
+    jit_flags: tuple[str, ...] = ("-O2",)
+    ipopt: IpoptSettings = field(default_factory=IpoptSettings)
+    rti: RTISettings = field(default_factory=RTISettings)
+    brake_time_constant_s: float = 0.3
+    brake_effort_bound: float = 0.8
+    strict: bool = False
+
+    def __post_init__(self) -> None:
+        checks = (
+            ("params", PlatformParams),
+            ("tuning", MPCTuning),
+            ("solver", NMPCSolver),
+            ("ipopt", IpoptSettings),
+            ("rti", RTISettings),
+        )
+        for name, kind in checks:
+            if not isinstance(getattr(self, name), kind):
+                raise ValueError(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r}")
+        if self.discretization is not None and not isinstance(self.discretization, Discretization):
+            raise ValueError(
+                f"discretization must be a Discretization or None, got {self.discretization!r}"
+            )
+        degree = self.collocation_degree
+        if isinstance(degree, bool) or not isinstance(degree, int) or not 1 <= degree <= 9:
+            raise ValueError(f"collocation_degree must be an integer in 1..9, got {degree!r}")
+
+    @property
+    def resolved_discretization(self) -> Discretization:
+        """The discretisation actually used."""
+        if self.discretization is not None:
+            return self.discretization
+        if self.solver is NMPCSolver.RTI:
+            return Discretization.RADAU_SHOOTING
+        return Discretization.COLLOCATION
+
+
+@dataclass(frozen=True)
+class _Solution:
+    w: FloatArray
+    lam_w: FloatArray | None
+    lam_g: FloatArray | None
+    status: SolverStatus
+    iterations: int
+    solve_time_s: float
+
+
+def terminal_riccati_weight(model: PlatformModel, tuning: MPCTuning) -> FloatArray:
+    """P_f: discrete Riccati matrix of the model linearised at rest, shape (6, 6).
+
+    Stage weights Q = Cᵀ·Q_v·C on the body velocity v = C·x = K⁻¹·φ and R = r·I on the voltages
+    (the rate term is left out of the terminal LQR).
+    """
+    rest = discretize_zoh(Linearizer(model)(np.zeros(6), np.zeros(3)), tuning.sample_time_s)
+    cv = np.linalg.inv(model.speed_matrix) @ np.eye(3, 6)
+    q = cv.T @ tuning.weights.velocity_matrix @ cv
+    r = max(tuning.weights.voltage, 1e-9) * np.eye(3)
+    P = scipy.linalg.solve_discrete_are(rest.Ad, rest.Bd, q, r)
+    return 0.5 * (P + P.T)
+
+
+class NonlinearMPC:
+    """Nonlinear MPC implementing the :class:`~mecanum_mpc.controllers.base.Controller` protocol.
+
+    Parameters
+    ----------
+    config : the problem and solver description; everything heavy (NLP, IPOPT instance, RTI
+        function and OSQP workspace) is built here, once.
+
+    Attributes
+    ----------
+    sample_time_s, horizon : dt [s] and N
+    ocp : the transcribed NLP
+    status_counts : statuses since ``reset``
+    """
+
+    def __init__(self, config: NMPCConfig) -> None:
+        if not isinstance(config, NMPCConfig):
+            raise ValueError(f"config must be an NMPCConfig, got {config!r}")
+        self.config = config
+        self.sample_time_s = config.tuning.sample_time_s
+        self.horizon = config.tuning.horizon
+        self.model = PlatformModel(config.params, gyroscopic=config.gyroscopic)
+        terminal = (
+            terminal_riccati_weight(self.model, config.tuning)
+            if config.tuning.weights.terminal_riccati
+            else None
+        )
+        self.ocp = TrackingOCP(
+            self.model,
+            config.tuning,
+            config.resolved_discretization,
+            config.collocation_degree,
+            terminal,
+        )
+        self._jit_dir = tempfile.mkdtemp(prefix="mecanum_nmpc_jit_") if config.jit else None
+        self._ipopt: ca.Function | None = None
+        self._rti: RealTimeIteration | None = None
+        if config.solver is NMPCSolver.IPOPT:
+            self._ipopt = self._build_ipopt()
+        else:
+            self._rti = RealTimeIteration(
+                self.ocp,
+                eps_abs=config.rti.eps_abs,
+                eps_rel=config.rti.eps_rel,
+                max_iter=config.rti.qp_max_iter,
+                jit=config.jit,
+                jit_flags=config.jit_flags,
+                jit_directory=self._jit_dir,
+            )
+        self._brake = SafeBrake(
+            self.model,
+            time_constant_s=config.brake_time_constant_s,
+            effort_bound=config.brake_effort_bound,
+        )
+        self._u_max = config.params.supply_voltage_v
+        self.reset()
+
+    def _build_ipopt(self) -> ca.Function:
+        ocp, cfg = self.ocp, self.config
+        opts = cfg.ipopt.options()
+        if ocp.symbolic is ca.SX:
+            opts["expand"] = True
+        if cfg.jit:
+            opts.update(jit_options(cfg.jit_flags, self._jit_dir))
+        nlp = {"x": ocp.w, "p": ocp.p, "f": ocp.f, "g": ocp.g}
+        return ca.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
+
+    # Controller protocol ------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget warm starts, the stored plan, the previous voltages and all counters."""
+        self._w_guess: FloatArray | None = None
+        self._lam_w: FloatArray | None = None
+        self._lam_g: FloatArray | None = None
+        self._plan: FloatArray | None = None
+        self._plan_age = 0
+        self._u_prev = np.zeros(3)
+        self.fallback_count = 0
+        self.status_counts: dict[SolverStatus, int] = dict.fromkeys(SolverStatus, 0)
+
+    def step(
+        self, time_s: float, measurement: Measurement, preview: ReferencePreview
+    ) -> ControlResult:
+        """Solve the OCP from the measured state and return the first voltages.
+
+        Parameters
+        ----------
+        time_s : current time [s] (the preview carries the timing; unused otherwise)
+        measurement : measured motor speeds and currents
+        preview : reference with at least N + 1 rows at the controller's sample time
+        """
+        start = time.perf_counter()
+        x0 = self._measured_state(measurement)
+        v_ref, a_ref = self._reference(preview)
+        p = self.ocp.parameters(x0, v_ref, a_ref, self._u_prev)
+        guess = (
+            self._w_guess if self._w_guess is not None else self.ocp.initial_guess(x0, self._u_prev)
+        )
+        sol = self._solve(guess, p)
+        self.status_counts[sol.status] += 1
+        if sol.status in _ACCEPTED and np.all(np.isfinite(sol.w)):
+            return self._accept(sol, p, start)
+        if self.config.strict:
+            raise NMPCSolveError(f"NMPC solve failed at t = {time_s:.4f} s: {sol.status.value}")
+        return self._fall_back(sol, x0, start)
+
+    # Solving -----------------------------------------------------------------------------
+    def _solve(self, guess: FloatArray, p: FloatArray) -> _Solution:
+        if self._ipopt is not None:
+            return self._solve_ipopt(guess, p)
+        return self._solve_rti(guess, p)
+
+    def _solve_ipopt(self, guess: FloatArray, p: FloatArray) -> _Solution:
+        ocp = self.ocp
+        lam_w = np.zeros(ocp.layout.n_w) if self._lam_w is None else self._lam_w
+        lam_g = np.zeros(ocp.layout.n_g) if self._lam_g is None else self._lam_g
+        start = time.perf_counter()
+        sol = self._ipopt(
+            x0=guess,
+            p=p,
+            lbx=ocp.lbw,
+            ubx=ocp.ubw,
+            lbg=ocp.lbg,
+            ubg=ocp.ubg,
+            lam_x0=lam_w,
+            lam_g0=lam_g,
+        )
+        elapsed = time.perf_counter() - start
+        stats = self._ipopt.stats()
+        status = _IPOPT_STATUS.get(stats.get("return_status", ""), SolverStatus.NUMERICAL_ERROR)
+        return _Solution(
+            w=np.asarray(sol["x"]).ravel(),
+            lam_w=np.asarray(sol["lam_x"]).ravel(),
+            lam_g=np.asarray(sol["lam_g"]).ravel(),
+            status=status,
+            iterations=int(stats.get("iter_count", 0)),
+            solve_time_s=elapsed,
+        )
+
+    def _solve_rti(self, guess: FloatArray, p: FloatArray) -> _Solution:
+        rti = self._rti
+        cold = self._w_guess is None
+        sweeps = self.config.rti.initial_iterations if cold else 1
+        w, y = guess, self._lam_g
+        iterations, solve_time = 0, 0.0
+        for _ in range(sweeps):
+            res = rti.iterate(w, p, y)
+            iterations += res.iterations
+            solve_time += res.solve_time_s
+            if res.status not in _ACCEPTED:
+                return _Solution(res.w, None, None, res.status, iterations, solve_time)
+            w, y = res.w, res.lam_g
+        return _Solution(w, None, y, res.status, iterations, solve_time)
+
+    # Results -----------------------------------------------------------------------------
+    def _accept(self, sol: _Solution, p: FloatArray, start: float) -> ControlResult:
+        ocp = self.ocp
+        plan = ocp.inputs(sol.w)
+        voltages = self._guard(plan[0])
+        self._plan, self._plan_age = plan, 0
+        self._w_guess = ocp.shift_primal(sol.w)
+        if self._rti is not None:
+            self._lam_g = None if sol.lam_g is None else self._rti.shift_duals(sol.lam_g)
+        elif sol.lam_w is None or sol.lam_g is None:
+            self._lam_w = self._lam_g = None
+        else:
+            self._lam_w = ocp.shift_variables_dual(sol.lam_w)
+            self._lam_g = ocp.shift_constraints_dual(sol.lam_g)
+        self._u_prev = voltages
+        return ControlResult(
+            voltages=voltages,
+            status=sol.status,
+            solve_time_s=sol.solve_time_s,
+            step_time_s=time.perf_counter() - start,
+            iterations=sol.iterations,
+            fallback=FallbackKind.NONE,
+            fallback_count=self.fallback_count,
+            predicted_states=ocp.states(sol.w),
+            predicted_inputs=plan,
+            predicted_friction_effort=ocp.peak_efforts(sol.w, p),
+        )
+
+    def _fall_back(self, sol: _Solution, x0: FloatArray, start: float) -> ControlResult:
+        self.fallback_count += 1
+        kind, voltages = FallbackKind.SAFE_BRAKE, None
+        if self._plan is not None and self._plan_age + 1 < self.horizon:
+            candidate = self._plan[self._plan_age + 1]
+            effort = np.asarray(
+                self.model.friction_effort_quasi_steady(x0, candidate, np.zeros(3))
+            ).ravel()
+            # A stale plan is only reused while it keeps the traction limit at this state.
+            limit = self.config.tuning.constraints.friction_bound + _PLAN_REUSE_TOLERANCE
+            if np.max(np.abs(effort)) <= limit:
+                kind, voltages = FallbackKind.SHIFTED_PLAN, candidate
+                self._plan_age += 1
+        if voltages is None:
+            self._plan = None
+            voltages = self._brake.voltages(x0)
+        voltages = self._guard(voltages)
+        if self._w_guess is not None:
+            self._w_guess = self.ocp.shift_primal(self._w_guess)
+        self._u_prev = voltages
+        return ControlResult(
+            voltages=voltages,
+            status=sol.status,
+            solve_time_s=sol.solve_time_s,
+            step_time_s=time.perf_counter() - start,
+            iterations=sol.iterations,
+            fallback=kind,
+            fallback_count=self.fallback_count,
+        )
+
+    def _guard(self, voltages: FloatArray) -> FloatArray:
+        """Last line of defence: finite and within ±U_max, whatever produced it."""
+        u = np.asarray(voltages, dtype=float).ravel()
+        if u.shape != (3,) or not np.all(np.isfinite(u)):
+            u = np.zeros(3)
+        return np.clip(u, -self._u_max, self._u_max)
+
+    # Inputs ------------------------------------------------------------------------------
+    @staticmethod
+    def _measured_state(measurement: Measurement) -> FloatArray:
+        if isinstance(measurement, Measurement):
+            return measurement.state
+        x = np.asarray(measurement, dtype=float)
+        if x.shape != (6,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"measurement must be a Measurement or 6 finite numbers, got {x!r}")
+        return x
+
+    def _reference(self, preview: ReferencePreview) -> tuple[FloatArray, FloatArray]:
+        if not isinstance(preview, ReferencePreview):
+            raise ValueError(f"preview must be a ReferencePreview, got {type(preview).__name__}")
+        n = self.horizon
+        if preview.horizon < n:
+            raise ValueError(
+                f"preview must have at least N + 1 = {n + 1} rows, got {preview.horizon + 1}"
+            )
+        if preview.horizon >= 1:
+            dt = float(preview.time_s[1] - preview.time_s[0])
+            if not np.isclose(dt, self.sample_time_s, rtol=1e-6, atol=1e-12):
+                raise ValueError(
+                    f"preview sample time {dt!r} s differs from the controller's "
+                    f"{self.sample_time_s!r} s"
+                )
+        return preview.body_velocity[: n + 1], preview.body_acceleration[:n]

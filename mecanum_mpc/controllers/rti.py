@@ -1,0 +1,237 @@
+"""Real-time iteration (RTI): one Gauss–Newton SQP step per sample, QPs solved by OSQP.
+
+At every sample the previous solution, shifted by one stage, is the linearisation point w̄.
+One CasADi function, built once, returns everything the QP needs at w̄ in a fixed sparsity
+pattern:
+
+    min_Δ  ½·Δᵀ·H·Δ + ∇f(w̄)ᵀ·Δ
+    s.t.   lbg − g(w̄) <= ∂g/∂w(w̄)·Δ <= ubg − g(w̄),    lbw − w̄ <= Δ <= ubw − w̄.
+
+The tracking residual of :class:`~mecanum_mpc.controllers.transcription.TrackingOCP` is
+linear in w, so the Gauss–Newton Hessian H is constant (set once); only the gradient, the
+constraint Jacobian values and the bounds are updated per step (OSQP ``update``), and the
+solver is warm-started with Δ = 0 and the shifted duals. The new iterate w̄ + Δ is accepted
+without a line search: that is the RTI scheme of Diehl et al. (2002), which relies on the
+shifted solution being close to the optimum, as it is when the sample time is short compared
+with the dynamics being controlled.
+
+The function is evaluated through :meth:`casadi.Function.buffer` (no conversion of inputs and
+outputs to DM per step), optionally just-in-time compiled.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import osqp
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from mecanum_mpc.controllers.base import SolverStatus
+from mecanum_mpc.controllers.transcription import TrackingOCP
+
+FloatArray = NDArray[np.float64]
+
+_OSQP_STATUS = {
+    "solved": SolverStatus.SOLVED,
+    "solved inaccurate": SolverStatus.SOLVED_INACCURATE,
+    "maximum iterations reached": SolverStatus.MAX_ITER,
+    "primal infeasible": SolverStatus.INFEASIBLE,
+    "dual infeasible": SolverStatus.INFEASIBLE,
+    "primal infeasible inaccurate": SolverStatus.INFEASIBLE,
+    "dual infeasible inaccurate": SolverStatus.INFEASIBLE,
+    "run time limit reached": SolverStatus.TIME_LIMIT,
+}
+
+
+@dataclass(frozen=True)
+class RTIResult:
+    """One RTI step: new iterate, its duals, status and effort."""
+
+    w: FloatArray
+    lam_g: FloatArray
+    status: SolverStatus
+    iterations: int
+    solve_time_s: float
+    qp_time_s: float = 0.0
+
+
+class RealTimeIteration:
+    """Gauss–Newton RTI on a :class:`TrackingOCP`, OSQP workspace built once.
+
+    Parameters
+    ----------
+    ocp : the transcribed problem
+    eps_abs, eps_rel : OSQP tolerances (scaled variables, so efforts and voltages/U_max are
+        O(1))  [-]
+    max_iter : OSQP iteration cap per QP
+    jit : compile the QP-data function with the system C compiler
+    jit_flags : compiler flags for ``jit``
+    jit_directory : where the compiler's temporary files go (default: the system temp dir)
+    """
+
+    def __init__(
+        self,
+        ocp: TrackingOCP,
+        *,
+        eps_abs: float = 1e-5,
+        eps_rel: float = 1e-5,
+        max_iter: int = 4000,
+        jit: bool = False,
+        jit_flags: tuple[str, ...] = ("-O2",),
+        jit_directory: str | None = None,
+    ) -> None:
+        self.ocp = ocp
+        w, p = ocp.w, ocp.p
+        n_w = ocp.layout.n_w
+        jac = ca.jacobian(ocp.g, w)
+        # Only variables with a finite bound get a QP row (voltages, slacks).
+        self._bounded = np.flatnonzero(np.isfinite(ocp.lbw) | np.isfinite(ocp.ubw))
+        select = ca.DM.eye(n_w)[self._bounded.tolist(), :]
+        a_full = ca.vertcat(jac, select)
+        grad = ca.gradient(ocp.f, w)
+        hess = ca.triu(ca.hessian(ocp.f, w)[0])
+        opts = jit_options(jit_flags, jit_directory) if jit else {}
+        # Nonzeros as dense outputs: fixed length, written straight into numpy buffers.
+        self._data = ca.Function(
+            "rti_qp_data",
+            [w, p],
+            [grad, _nonzeros(a_full, ocp.symbolic), ocp.g],
+            ["w", "p"],
+            ["grad", "a_nz", "g"],
+            opts,
+        )
+        self._a_sparsity = a_full.sparsity()
+        hess_fn = ca.Function("rti_hessian", [w, p], [hess])
+        h_dm = hess_fn(np.zeros(n_w), np.zeros(p.shape[0]))
+        self._P = _to_csc(h_dm)
+        self._n_g = ocp.layout.n_g
+        self._buffers(n_w, p.shape[0])
+        self._l = np.concatenate([ocp.lbg, ocp.lbw[self._bounded]])
+        self._u = np.concatenate([ocp.ubg, ocp.ubw[self._bounded]])
+        a_data = np.ones(self._a_sparsity.nnz())
+        self._A_template = sp.csc_matrix(
+            (a_data, self._a_sparsity.row(), self._a_sparsity.colind()),
+            shape=(self._a_sparsity.size1(), self._a_sparsity.size2()),
+        )
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            self._P,
+            np.zeros(n_w),
+            self._A_template,
+            -np.ones(self._l.shape[0]),
+            np.ones(self._l.shape[0]),
+            eps_abs=eps_abs,
+            eps_rel=eps_rel,
+            max_iter=max_iter,
+            polishing=False,
+            warm_starting=True,
+            verbose=False,
+            check_termination=10,
+            adaptive_rho=True,
+        )
+
+    @property
+    def nnz_constraint_jacobian(self) -> int:
+        """Nonzeros of the QP constraint matrix (fixed at construction)."""
+        return int(self._a_sparsity.nnz())
+
+    @property
+    def qp_size(self) -> tuple[int, int]:
+        """(variables, constraint rows incl. variable bounds) of each QP."""
+        return self._A_template.shape[1], self._A_template.shape[0]
+
+    def _buffers(self, n_w: int, n_p: int) -> None:
+        self._w_in = np.zeros(n_w)
+        self._p_in = np.zeros(n_p)
+        self._grad = np.zeros(n_w)
+        self._a_nz = np.zeros(self._a_sparsity.nnz())
+        self._g = np.zeros(self._n_g)
+        buf, self._eval = self._data.buffer()
+        buf.set_arg(0, memoryview(self._w_in))
+        buf.set_arg(1, memoryview(self._p_in))
+        buf.set_res(0, memoryview(self._grad))
+        buf.set_res(1, memoryview(self._a_nz))
+        buf.set_res(2, memoryview(self._g))
+        self._buffer = buf  # keeps the memoryviews alive
+
+    def iterate(self, w_lin: FloatArray, p: FloatArray, lam_g_warm: FloatArray | None) -> RTIResult:
+        """One SQP step from ``w_lin``; returns the new iterate (not yet accepted).
+
+        Parameters
+        ----------
+        w_lin : shape (n_w,)  linearisation point (scaled variables)
+        p : shape (n_p,)  parameters
+        lam_g_warm : shape (n_g + n_w,) or None  dual warm start of the QP rows
+        """
+        start = time.perf_counter()
+        self._w_in[:] = w_lin
+        self._p_in[:] = p
+        self._eval()
+        if not (np.all(np.isfinite(self._a_nz)) and np.all(np.isfinite(self._g))):
+            return RTIResult(
+                w_lin, np.zeros(self._l.shape[0]), SolverStatus.NUMERICAL_ERROR, 0, 0.0
+            )
+        residual = np.concatenate([self._g, w_lin[self._bounded]])
+        self._solver.update(q=self._grad, l=self._l - residual, u=self._u - residual, Ax=self._a_nz)
+        y0 = np.zeros(self._l.shape[0]) if lam_g_warm is None else lam_g_warm
+        self._solver.warm_start(x=np.zeros(w_lin.shape[0]), y=y0)
+        res = self._solver.solve(raise_error=False)
+        status = _OSQP_STATUS.get(res.info.status, SolverStatus.NUMERICAL_ERROR)
+        dw = np.asarray(res.x, dtype=float)
+        if status in (SolverStatus.SOLVED, SolverStatus.SOLVED_INACCURATE) and not np.all(
+            np.isfinite(dw)
+        ):
+            status = SolverStatus.NUMERICAL_ERROR
+        return RTIResult(
+            w=w_lin + dw if np.all(np.isfinite(dw)) else w_lin,
+            lam_g=np.asarray(res.y, dtype=float),
+            status=status,
+            iterations=int(res.info.iter),
+            solve_time_s=time.perf_counter() - start,
+            qp_time_s=float(res.info.run_time),
+        )
+
+    def shift_duals(self, y: FloatArray) -> FloatArray:
+        """Shift the QP duals (constraint rows then variable-bound rows) by one stage."""
+        n_g = self._n_g
+        y_w = np.zeros(self.ocp.layout.n_w)
+        y_w[self._bounded] = y[n_g:]
+        return np.concatenate(
+            [
+                self.ocp.shift_constraints_dual(y[:n_g]),
+                self.ocp.shift_variables_dual(y_w)[self._bounded],
+            ]
+        )
+
+
+def _nonzeros(matrix: ca.SX | ca.MX, sym: type) -> ca.SX | ca.MX:
+    """The structural nonzeros of a sparse expression as a dense column (CCS order)."""
+    if sym is ca.SX:
+        return ca.vertcat(*matrix.nonzeros())
+    return matrix.nz[:]
+
+
+def _to_csc(matrix: ca.DM) -> sp.csc_matrix:
+    spy = matrix.sparsity()
+    return sp.csc_matrix(
+        (np.asarray(matrix.nonzeros(), dtype=float), spy.row(), spy.colind()),
+        shape=(spy.size1(), spy.size2()),
+    )
+
+
+def jit_options(flags: tuple[str, ...], directory: str | None) -> dict[str, object]:
+    """CasADi JIT through the system C compiler, temporary files kept out of the cwd."""
+    folder = (directory or tempfile.gettempdir()) + os.sep
+    return {
+        "jit": True,
+        "compiler": "shell",
+        "jit_temp_suffix": True,
+        "jit_name": "mecanum_jit",
+        "jit_options": {"flags": list(flags), "verbose": False, "directory": folder},
+    }

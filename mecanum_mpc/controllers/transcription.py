@@ -1,0 +1,438 @@
+"""Transcription of the tracking OCP into a parametric NLP, for the stiff 6-state model.
+
+The electrical pole (≈ −5450 1/s) makes every explicit Runge–Kutta scheme unstable at a control
+period of 1–20 ms (RK4 needs |λ·dt| < 2.79, i.e. dt < 0.5 ms). The model is therefore
+discretised with one Radau IIA step per control interval: an implicit, L-stable collocation
+scheme (stage order d, order 2d − 1) whose stability function tends to 0 as λ·dt → −∞, so the
+fast current is damped exactly as it is physically, while the mechanical modes are integrated
+to order 2d − 1. Two equivalent transcriptions (:class:`Discretization`):
+
+- ``COLLOCATION``: the d collocation states of every interval are NLP variables and the
+  collocation equations NLP constraints (direct collocation). Sparse, SX, cheap to
+  differentiate to second order; the IPOPT default.
+- ``RADAU_SHOOTING``: multiple shooting on an implicit Radau step x_{k+1} = F(x_k, u_k) whose
+  collocation equations are solved inside the function by Newton's method
+  (:func:`casadi.rootfinder`, derivatives by the implicit-function theorem). Fewer NLP
+  variables; the real-time iteration's default.
+
+Friction effort between samples. After a voltage change the current settles to its
+quasi-steady value i_qs = (u − φ/k_n)/R_A within a few L_A/R_A ≈ 0.18 ms, so over almost the
+whole interval the effort is u_m,qs(φ(t), u_k) (``model.friction_effort_quasi_steady``). That
+expression is affine in u and, but for the small gyroscopic term, affine in φ; φ(t) itself
+moves almost on a straight line within one interval (mechanical time constants 36–120 ms ≫ dt).
+An affine function on a segment takes its extreme values at the end points, so bounding
+u_m,qs(φ_k, u_k) and u_m,qs(φ_{k+1}, u_k) bounds the whole interval. During the first
+≈ 1 ms the current moves monotonically (first-order lag) from i_k to i_qs, so the effort moves
+between u_m(x_k) — itself bounded by the previous interval's end constraint — and
+u_m,qs(φ_k, u_k). The collocation points alone would miss this peak, since the current at the
+collocation points is already the smooth, settled one. The residual error (curvature of φ(t),
+gyroscopic term) is what the closed-loop tests measure against the simulator.
+
+Decision variables are scaled (speeds by the no-load speed U_max·k_n, currents by the stall
+current U_max/R_A, voltages by U_max) so that IPOPT and OSQP see O(1) numbers.
+
+The variable vector is stage-major: stage k = (x_k, u_k, s_k[, collocation states]), then x_N;
+the constraint vector is the initial condition followed by uniform stage blocks. That layout
+makes the shift of a previous solution (warm start) a slice.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from mecanum_mpc.controllers.tuning import ConstraintMode, MPCTuning
+from mecanum_mpc.model import N_INPUTS, N_STATES, PlatformModel
+
+FloatArray = NDArray[np.float64]
+
+
+class Discretization(enum.Enum):
+    """How each control interval of the stiff model is discretised (see module docstring)."""
+
+    COLLOCATION = "collocation"  # Radau IIA collocation states are NLP variables
+    RADAU_SHOOTING = "radau_shooting"  # implicit Radau IIA step solved inside the function
+
+
+def radau_collocation(degree: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Radau IIA collocation on [0, 1]: points τ, derivative matrix C and end weights D.
+
+    Returns
+    -------
+    tau : shape (d + 1,)  τ_0 = 0 then the d Radau points (τ_d = 1)
+    C : shape (d + 1, d + 1)  dℓ_j/dτ at τ_r: ẋ(τ_r)·h ≈ Σ_j C[j, r]·X_j
+    D : shape (d + 1,)  ℓ_j(1): x(1) = Σ_j D[j]·X_j (for Radau D = e_d)
+    """
+    if degree < 1 or degree > 9:
+        raise ValueError(f"collocation degree must be in 1..9, got {degree!r}")
+    tau = np.append(0.0, ca.collocation_points(degree, "radau"))
+    C = np.zeros((degree + 1, degree + 1))
+    D = np.zeros(degree + 1)
+    for j in range(degree + 1):
+        basis = np.poly1d([1.0])
+        for r in range(degree + 1):
+            if r != j:
+                basis *= np.poly1d([1.0, -tau[r]]) / (tau[j] - tau[r])
+        D[j] = basis(1.0)
+        deriv = np.polyder(basis)
+        for r in range(degree + 1):
+            C[j, r] = deriv(tau[r])
+    return tau, C, D
+
+
+def radau_step(model: PlatformModel, dt: float, degree: int = 3) -> ca.Function:
+    """One implicit Radau IIA step of ``model.ode``: F(x, u, w) -> x(t + dt).
+
+    The d collocation states solve Σ_j C[j, r]·X_j = dt·f(X_r, u, w), r = 1..d, by Newton's
+    method started from X_r = x. Derivatives follow from the implicit-function theorem.
+    """
+    if not (np.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt must be a positive finite time in s, got {dt!r}")
+    _, C, D = radau_collocation(degree)
+    x = ca.SX.sym("x", N_STATES)
+    u = ca.SX.sym("u", N_INPUTS)
+    w = ca.SX.sym("w", N_STATES // 2)
+    v = ca.SX.sym("v", N_STATES * degree)
+    pts = [x] + [v[N_STATES * r : N_STATES * (r + 1)] for r in range(degree)]
+    res = []
+    for r in range(1, degree + 1):
+        slope = sum(C[j, r] * pts[j] for j in range(degree + 1))
+        res.append(slope - dt * model.ode(pts[r], u, w))
+    residual = ca.Function("radau_residual", [v, ca.vertcat(x, u, w)], [ca.vertcat(*res)])
+    solver = ca.rootfinder(
+        "radau_newton",
+        "fast_newton",
+        residual,
+        {"abstol": 1e-10, "abstolStep": 1e-12, "max_iter": 8, "error_on_fail": False},
+    )
+    xm, um, wm = ca.MX.sym("x", N_STATES), ca.MX.sym("u", N_INPUTS), ca.MX.sym("w", 3)
+    vsol = solver(ca.repmat(xm, degree, 1), ca.vertcat(xm, um, wm))
+    ends = [xm] + [vsol[N_STATES * r : N_STATES * (r + 1)] for r in range(degree)]
+    x_next = sum(D[j] * ends[j] for j in range(degree + 1))
+    return ca.Function("radau_step", [xm, um, wm], [x_next], ["x", "u", "w"], ["x_next"])
+
+
+@dataclass(frozen=True)
+class OCPLayout:
+    """Where the blocks sit in the NLP vectors (all index arrays into w or g).
+
+    Attributes
+    ----------
+    horizon : N
+    stage_size : number of variables per stage (x_k, u_k, s_k, collocation states)
+    stage_constraints : number of constraint rows per stage
+    x_index : shape (N + 1, 6)  indices of the scaled states in w
+    u_index : shape (N, 3)  indices of the scaled voltages in w
+    s_index : shape (N, 3)  indices of the friction slacks in w (empty in hard mode)
+    """
+
+    horizon: int
+    stage_size: int
+    stage_constraints: int
+    x_index: NDArray[np.int64]
+    u_index: NDArray[np.int64]
+    s_index: NDArray[np.int64]
+
+    @property
+    def n_w(self) -> int:
+        """Number of NLP variables."""
+        return self.horizon * self.stage_size + N_STATES
+
+    @property
+    def n_g(self) -> int:
+        """Number of constraint rows (initial condition + stages)."""
+        return N_STATES + self.horizon * self.stage_constraints
+
+
+class TrackingOCP:
+    """The parametric tracking NLP, built once (symbolic), shared by IPOPT and the RTI.
+
+    min_w  |r(w, p)|² + ρ₁·Σ s + ρ₂·Σ s²   s.t.  lbg <= g(w, p) <= ubg,  lbw <= w <= ubw
+
+    with the residual r linear in w: √Q_v·(v_k − v_ref,k) for k = 1..N−1 (v = K⁻¹·φ, eq. 13),
+    √r·(u_k − u_ff,k) and √ρ·(u_k − u_{k−1}) for k = 0..N−1 (u_{−1} the previously applied
+    voltages, u_ff,k the feed-forward voltage of the reference's velocity and acceleration),
+    and the terminal term R_P·(x_N − x_ss,N) with R_PᵀR_P = P the terminal weight and x_ss,N
+    the steady state of v_ref,N (or √Q_v·(v_N − v_ref,N) without P). The cost is the
+    linearised MPC's term by term. Because r is linear, its Gauss–Newton Hessian is the exact
+    Hessian of the cost.
+
+    Parameters p = (x_0 [6], v_ref,0..N [3(N+1)], a_ref,0..N−1 [3N], u_{−1} [3]), SI units,
+    packed by :meth:`parameters`.
+
+    Parameters
+    ----------
+    model : the controller's model
+    tuning : horizon, sample time, weights, constraints
+    discretization : see :class:`Discretization`
+    degree : Radau IIA stages per interval
+    terminal_weight : shape (6, 6), P on the SI state deviation; ``None`` uses √W on v_N
+    """
+
+    def __init__(
+        self,
+        model: PlatformModel,
+        tuning: MPCTuning,
+        discretization: Discretization,
+        degree: int,
+        terminal_weight: FloatArray | None,
+    ) -> None:
+        if not isinstance(discretization, Discretization):
+            raise ValueError(f"discretization must be a Discretization, got {discretization!r}")
+        self.model = model
+        self.tuning = tuning
+        self.discretization = discretization
+        self.degree = degree
+        prm = model.params
+        self.x_scale = np.r_[
+            np.full(3, prm.supply_voltage_v * prm.speed_constant_rad_per_vs),
+            np.full(3, prm.supply_voltage_v / prm.resistance_ohm),
+        ]
+        self.u_scale = np.full(3, prm.supply_voltage_v)
+        self._build(terminal_weight)
+
+    # Construction ------------------------------------------------------------------------
+    def _build(self, terminal_weight: FloatArray | None) -> None:
+        tun, con = self.tuning, self.tuning.constraints
+        n, dt, d = tun.horizon, tun.sample_time_s, self.degree
+        collocation = self.discretization is Discretization.COLLOCATION
+        sym = ca.SX if collocation else ca.MX
+        soft = con.friction_mode is ConstraintMode.SOFT
+        n_s = 3 if soft else 0
+        n_k = N_STATES * d if collocation else 0
+        stage_size = N_STATES + N_INPUTS + n_s + n_k
+        w = sym.sym("w", n * stage_size + N_STATES)
+        p = sym.sym("p", N_STATES + 3 * (n + 1) + 3 * n + N_INPUTS)
+        x0 = p[:N_STATES]
+        vref = ca.reshape(p[N_STATES : N_STATES + 3 * (n + 1)], 3, n + 1)
+        aref = ca.reshape(p[N_STATES + 3 * (n + 1) : N_STATES + 3 * (2 * n + 1)], 3, n)
+        u_prev = p[N_STATES + 3 * (2 * n + 1) :]
+        xs, us = ca.DM(self.x_scale), ca.DM(self.u_scale)
+        u_ff = [self._inverse_dynamics(vref[:, k], aref[:, k])[1] for k in range(n)]
+        x_ss_n = self._inverse_dynamics(vref[:, n], ca.DM.zeros(3))[0]
+        zero_w = ca.DM.zeros(3)
+
+        def block(k: int, start: int, size: int) -> ca.SX | ca.MX:
+            return w[k * stage_size + start : k * stage_size + start + size]
+
+        X = [xs * block(k, 0, N_STATES) for k in range(n + 1)]
+        U = [us * block(k, N_STATES, N_INPUTS) for k in range(n)]
+        S = [block(k, N_STATES + N_INPUTS, n_s) for k in range(n)] if soft else []
+        step = None if collocation else radau_step(self.model, dt, d)
+        _, C, D = radau_collocation(d)
+
+        k_inv = ca.DM(np.linalg.inv(self.model.speed_matrix))
+        sqrt_w = ca.DM(np.sqrt(np.asarray(tun.weights.velocity, dtype=float)))
+        residuals, g, lbg, ubg = [], [(X[0] - x0) / xs], [np.zeros(6)], [np.zeros(6)]
+        efforts = []
+        bound = con.friction_bound
+        for k in range(n):
+            if k > 0:
+                residuals.append(sqrt_w * (k_inv @ X[k][:3] - vref[:, k]))
+            residuals.append(np.sqrt(tun.weights.voltage) * (U[k] - u_ff[k]))
+            previous = u_prev if k == 0 else U[k - 1]
+            residuals.append(np.sqrt(tun.weights.voltage_rate) * (U[k] - previous))
+            rows, lo, hi = [], [], []
+            if collocation:
+                pts = [X[k]] + [
+                    xs * block(k, N_STATES + N_INPUTS + n_s + N_STATES * r, N_STATES)
+                    for r in range(d)
+                ]
+                for r in range(1, d + 1):
+                    slope = sum(C[j, r] * pts[j] for j in range(d + 1))
+                    rows.append((slope - dt * self.model.ode(pts[r], U[k], zero_w)) / xs)
+                x_end = sum(D[j] * pts[j] for j in range(d + 1))
+            else:
+                x_end = step(X[k], U[k], zero_w)
+            rows.append((x_end - X[k + 1]) / xs)
+            lo += [np.zeros(N_STATES * (len(rows)))]
+            hi += [np.zeros(N_STATES * (len(rows)))]
+            e_pair = self._stage_efforts(X[k], X[k + 1], U[k])
+            efforts.append(e_pair)
+            for e in e_pair:
+                if soft:
+                    # |e| <= b + s as two one-sided rows: e − s <= b and e + s >= −b.
+                    rows += [e - S[k], e + S[k]]
+                    lo += [np.full(3, -np.inf), np.full(3, -bound)]
+                    hi += [np.full(3, bound), np.full(3, np.inf)]
+                else:
+                    rows.append(e)
+                    lo.append(np.full(3, -bound))
+                    hi.append(np.full(3, bound))
+            if con.current_limit_a is not None:
+                prm = self.model.params
+                i_qs = [
+                    (U[k] - X[j][:3] / prm.speed_constant_rad_per_vs) / prm.resistance_ohm
+                    for j in (k, k + 1)
+                ]
+                lim = con.current_limit_a
+                for i_val in (X[k + 1][3:], *i_qs):
+                    rows.append(i_val / lim)
+                    lo.append(np.full(3, -1.0))
+                    hi.append(np.full(3, 1.0))
+            if con.voltage_rate_limit_v_per_s is not None:
+                rate = con.voltage_rate_limit_v_per_s * dt
+                rows.append((U[k] - previous) / rate)
+                lo.append(np.full(3, -1.0))
+                hi.append(np.full(3, 1.0))
+            g.append(ca.vertcat(*rows))
+            lbg += lo
+            ubg += hi
+        if terminal_weight is None:
+            residuals.append(sqrt_w * (k_inv @ X[n][:3] - vref[:, n]))
+        else:
+            residuals.append(ca.DM(_square_root(terminal_weight)) @ (X[n] - x_ss_n))
+        r = ca.vertcat(*residuals)
+        f = ca.sumsqr(r)
+        if soft:
+            s_all = ca.vertcat(*S)
+            f += con.friction_l1_penalty * ca.sum1(s_all) + con.friction_l2_penalty * ca.sumsqr(
+                s_all
+            )
+        self.w, self.p, self.f, self.g, self.residual = w, p, f, ca.vertcat(*g), r
+        self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
+        n_g_stage = (self.g.shape[0] - N_STATES) // n
+        self.layout = self._layout(n, stage_size, n_g_stage, n_s)
+        self.lbw, self.ubw = self._variable_bounds(n_s, n_k)
+        e_all = ca.horzcat(*[ca.vertcat(*pair) for pair in efforts]).T  # (N, 6)
+        self.effort_function = ca.Function("predicted_efforts", [w, p], [e_all])
+        self.symbolic = sym
+
+    def _inverse_dynamics(self, velocity: ca.SX, acceleration: ca.SX) -> tuple:
+        """State and voltage that produce a body velocity and acceleration (eqs. 3, 14, 18, 19).
+
+        φ = K·v, i = (J·K·a + b·φ + K⁻ᵀ·c(v))/k_m (load-free), u = R_A·i + φ/k_n; the
+        quasi-static feed-forward the voltage cost is measured from, and with a = 0 the
+        steady state the terminal cost is measured from.
+        """
+        prm, model = self.model.params, self.model
+        k = ca.DM(model.speed_matrix)
+        phi = k @ velocity
+        gyro = model.gyroscopic_force_param(ca.vertcat(phi, ca.DM.zeros(3)), model.nominal_p)
+        torque = (
+            ca.DM(model.inertia_matrix) @ (k @ acceleration)
+            + prm.damping_nms * phi
+            + ca.DM(np.linalg.inv(model.speed_matrix).T) @ gyro
+        )
+        current = torque / prm.torque_constant_nm_per_a
+        voltage = prm.resistance_ohm * current + phi / prm.speed_constant_rad_per_vs
+        return ca.vertcat(phi, current), voltage
+
+    def _stage_efforts(self, x_start, x_end, u) -> list:
+        """Constrained friction efforts of one interval (see the module docstring)."""
+        zero_w = ca.DM.zeros(3)
+        if self.tuning.constraints.between_samples:
+            qs = self.model.friction_effort_quasi_steady
+            return [qs(x_start, u, zero_w), qs(x_end, u, zero_w)]
+        return [self.model.friction_effort(x_end, zero_w)]
+
+    def _layout(self, n: int, stage_size: int, n_g_stage: int, n_s: int) -> OCPLayout:
+        base = np.arange(n + 1)[:, None] * stage_size
+        x_index = base + np.arange(N_STATES)[None, :]
+        u_index = base[:n] + N_STATES + np.arange(N_INPUTS)[None, :]
+        s_index = base[:n] + N_STATES + N_INPUTS + np.arange(n_s)[None, :]
+        return OCPLayout(n, stage_size, n_g_stage, x_index, u_index, s_index)
+
+    def _variable_bounds(self, n_s: int, n_k: int) -> tuple[FloatArray, FloatArray]:
+        lay = self.layout
+        lbw = np.full(lay.n_w, -np.inf)
+        ubw = np.full(lay.n_w, np.inf)
+        lbw[lay.u_index.ravel()] = -1.0  # the voltage bound is hard: |u| <= U_max
+        ubw[lay.u_index.ravel()] = 1.0
+        if n_s:
+            lbw[lay.s_index.ravel()] = 0.0
+        return lbw, ubw
+
+    # Numeric helpers (per step, no symbolic work) -----------------------------------------
+    def parameters(
+        self, x0: FloatArray, v_ref: FloatArray, a_ref: FloatArray, u_prev: FloatArray
+    ) -> FloatArray:
+        """Pack p.
+
+        Parameters
+        ----------
+        x0 : shape (6,)  measured state  [rad/s, A]
+        v_ref : shape (N + 1, 3)  reference body velocity, rows k = 0..N  [m/s, m/s, rad/s]
+        a_ref : shape (N, 3)  its derivative, rows k = 0..N−1  [m/s², m/s², rad/s²]
+        u_prev : shape (3,)  last applied voltages  [V]
+        """
+        return np.concatenate([np.ravel(x0), np.ravel(v_ref), np.ravel(a_ref), np.ravel(u_prev)])
+
+    def initial_guess(self, x0: FloatArray, u: FloatArray) -> FloatArray:
+        """w with every state (and collocation state) at x0 and every input at u, no slack."""
+        lay = self.layout
+        w = np.zeros(lay.n_w)
+        xs = np.asarray(x0, dtype=float) / self.x_scale
+        stage = np.zeros(lay.stage_size)
+        stage[:N_STATES] = xs
+        stage[N_STATES : N_STATES + N_INPUTS] = np.asarray(u, dtype=float) / self.u_scale
+        if self.discretization is Discretization.COLLOCATION:
+            stage[lay.stage_size - N_STATES * self.degree :] = np.tile(xs, self.degree)
+        w[: lay.horizon * lay.stage_size] = np.tile(stage, lay.horizon)
+        w[-N_STATES:] = xs
+        return w
+
+    def shift_primal(self, w: FloatArray) -> FloatArray:
+        """Move a solution one stage ahead; the last stage repeats (x_N held, u_{N−1} held)."""
+        lay = self.layout
+        m = lay.stage_size
+        out = np.empty_like(w)
+        out[: (lay.horizon - 1) * m] = w[m : lay.horizon * m]
+        last = w[(lay.horizon - 1) * m : lay.horizon * m].copy()
+        last[:N_STATES] = w[-N_STATES:]
+        if self.discretization is Discretization.COLLOCATION:
+            last[m - N_STATES * self.degree :] = np.tile(w[-N_STATES:], self.degree)
+        out[(lay.horizon - 1) * m : lay.horizon * m] = last
+        out[-N_STATES:] = w[-N_STATES:]
+        return out
+
+    def shift_variables_dual(self, lam_w: FloatArray) -> FloatArray:
+        """Shift bound multipliers like the primal, the last stage repeated."""
+        lay = self.layout
+        m = lay.stage_size
+        out = np.empty_like(lam_w)
+        out[: (lay.horizon - 1) * m] = lam_w[m : lay.horizon * m]
+        out[(lay.horizon - 1) * m :] = lam_w[(lay.horizon - 1) * m :]
+        return out
+
+    def shift_constraints_dual(self, lam_g: FloatArray) -> FloatArray:
+        """Shift constraint multipliers by one stage block; the initial-condition rows stay."""
+        lay = self.layout
+        m = lay.stage_constraints
+        out = np.empty_like(lam_g)
+        out[:N_STATES] = lam_g[:N_STATES]
+        body = lam_g[N_STATES:]
+        out[N_STATES : N_STATES + (lay.horizon - 1) * m] = body[m:]
+        out[N_STATES + (lay.horizon - 1) * m :] = body[(lay.horizon - 1) * m :]
+        return out
+
+    def states(self, w: FloatArray) -> FloatArray:
+        """Predicted states x_0..x_N, shape (N + 1, 6)  [rad/s, A]."""
+        return w[self.layout.x_index] * self.x_scale
+
+    def inputs(self, w: FloatArray) -> FloatArray:
+        """Planned voltages u_0..u_{N−1}, shape (N, 3)  [V]."""
+        return w[self.layout.u_index] * self.u_scale
+
+    def peak_efforts(self, w: FloatArray, p: FloatArray) -> FloatArray:
+        """Constrained friction efforts per interval, the larger-magnitude end, shape (N, 3)."""
+        e = np.asarray(self.effort_function(w, p))
+        if e.shape[1] == 3:
+            return e
+        a, b = e[:, :3], e[:, 3:]
+        return np.where(np.abs(a) >= np.abs(b), a, b)
+
+
+def _square_root(matrix: FloatArray) -> FloatArray:
+    """R with RᵀR = M for a symmetric positive semidefinite M (eigen-decomposition)."""
+    m = np.asarray(matrix, dtype=float)
+    if m.shape != (N_STATES, N_STATES) or not np.all(np.isfinite(m)):
+        raise ValueError(f"terminal_weight must be a finite (6, 6) matrix, got shape {m.shape}")
+    vals, vecs = np.linalg.eigh(0.5 * (m + m.T))
+    if vals.min() < -1e-9 * max(1.0, vals.max()):
+        raise ValueError("terminal_weight must be positive semidefinite")
+    return np.sqrt(np.clip(vals, 0.0, None))[:, None] * vecs.T

@@ -1,0 +1,378 @@
+"""Nonlinear MPC: discretisation of the stiff model, solvers, constraints and failure handling."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from mecanum_mpc.controllers.base import FallbackKind, SolverStatus
+from mecanum_mpc.controllers.nmpc import (
+    IpoptSettings,
+    NMPCConfig,
+    NMPCSolveError,
+    NMPCSolver,
+    NonlinearMPC,
+    RTISettings,
+)
+from mecanum_mpc.controllers.transcription import (
+    Discretization,
+    radau_collocation,
+    radau_step,
+)
+from mecanum_mpc.controllers.tuning import (
+    ConstraintMode,
+    ConstraintSettings,
+    MPCTuning,
+    TrackingWeights,
+)
+from mecanum_mpc.model import PlatformModel
+from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.signals import Measurement, ReferencePreview
+
+DT = 0.01
+PARAMS = PlatformParams()
+ZERO_W = np.zeros(3)
+
+
+def _measurement(x: np.ndarray) -> Measurement:
+    return Measurement(motor_speeds=x[:3], currents=x[3:])
+
+
+def _constant_preview(velocity, n: int = 25, t0: float = 0.0) -> ReferencePreview:
+    t = t0 + DT * np.arange(n + 1)
+    v = np.tile(np.asarray(velocity, dtype=float), (n + 1, 1))
+    return ReferencePreview(time_s=t, body_velocity=v, body_acceleration=np.zeros_like(v))
+
+
+def _stiff_solution(model: PlatformModel, x0, u, t_end: float, dense: bool = False):
+    def rhs(_t, x):
+        return np.asarray(model.ode(x, u, ZERO_W)).ravel()
+
+    return solve_ivp(
+        rhs, (0.0, t_end), x0, method="Radau", rtol=1e-10, atol=1e-10, dense_output=dense
+    )
+
+
+@pytest.fixture(scope="module")
+def model() -> PlatformModel:
+    return PlatformModel(PARAMS)
+
+
+@pytest.fixture(scope="module")
+def ipopt_controller() -> NonlinearMPC:
+    return NonlinearMPC(NMPCConfig())
+
+
+@pytest.fixture(scope="module")
+def rti_controller() -> NonlinearMPC:
+    return NonlinearMPC(NMPCConfig(solver=NMPCSolver.RTI))
+
+
+# Discretisation ----------------------------------------------------------------------------
+def test_radau_collocation_differentiates_polynomials_exactly():
+    # Derivative matrix of the Lagrange basis is exact for polynomials of degree <= d.
+    for d in (1, 2, 3):
+        tau, C, D = radau_collocation(d)
+        assert tau[-1] == pytest.approx(1.0)  # Radau: the last point is the interval end
+        np.testing.assert_allclose(D, np.eye(d + 1)[-1], atol=1e-12)
+        for q in range(d + 1):
+            values = tau**q
+            derivative = q * tau ** max(q - 1, 0) if q else np.zeros_like(tau)
+            np.testing.assert_allclose(values @ C, derivative, atol=1e-10)
+
+
+def _radau_iia_stability(z: float) -> float:
+    """R(z) = 1 + z·bᵀ(I − zA)⁻¹·1 for the 2-stage Radau IIA tableau (Hairer–Wanner IV.5)."""
+    A = np.array([[5.0 / 12.0, -1.0 / 12.0], [3.0 / 4.0, 1.0 / 4.0]])
+    b = np.array([3.0 / 4.0, 1.0 / 4.0])
+    return float(1.0 + z * b @ np.linalg.solve(np.eye(2) - z * A, np.ones(2)))
+
+
+def test_radau_step_is_accurate_against_a_stiff_reference(model):
+    """Speeds to 0.2 % of their change; currents to the Radau damping of the fast mode."""
+    rng = np.random.default_rng(7)
+    lam_e = -PARAMS.resistance_ohm / PARAMS.inductance_h  # electrical pole, ≈ −5460 1/s
+    damping = abs(_radau_iia_stability(lam_e * DT))
+    assert damping < 0.05  # L-stable: |R| → 0, here ≈ 2/|z|
+    step = radau_step(model, DT, degree=2)
+    for _ in range(3):
+        x0, _ = model.steady_state(rng.uniform(-1.0, 1.0, 3) * np.array([1.0, 1.0, 2.0]))
+        u = rng.uniform(-24.0, 24.0, 3)
+        exact = _stiff_solution(model, x0, u, DT).y[:, -1]
+        approx = np.asarray(step(x0, u, ZERO_W)).ravel()
+        change = np.abs(exact[:3] - x0[:3])
+        assert np.all(np.abs(approx[:3] - exact[:3]) <= 2e-3 * change + 1e-6)
+        # The fast current mode decays by exp(λ·dt) ≈ 1e-24 exactly, by R(λ·dt) numerically;
+        # its initial size is the jump to the quasi-steady current.
+        i_qs = (u - x0[:3] / PARAMS.speed_constant_rad_per_vs) / PARAMS.resistance_ohm
+        bound = 1.5 * damping * np.abs(x0[3:] - i_qs) + 0.02
+        assert np.all(np.abs(approx[3:] - exact[3:]) <= bound)
+
+
+def test_explicit_rk4_at_the_control_period_diverges(model):
+    """Limit case: RK4's stability polynomial at λ·dt ≈ −54.6 is ≈ 3.4e5, Radau stays bounded."""
+    x0, _ = model.steady_state(np.array([0.5, 0.0, 0.0]))
+    u = np.array([5.0, -3.0, 2.0])
+
+    def f(x):
+        return np.asarray(model.ode(x, u, ZERO_W)).ravel()
+
+    x_rk, x_radau = x0.copy(), x0.copy()
+    step = radau_step(model, DT, degree=2)
+    with np.errstate(all="ignore"):
+        for _ in range(4):
+            k1 = f(x_rk)
+            k2 = f(x_rk + 0.5 * DT * k1)
+            k3 = f(x_rk + 0.5 * DT * k2)
+            k4 = f(x_rk + DT * k3)
+            x_rk = x_rk + DT / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+            x_radau = np.asarray(step(x_radau, u, ZERO_W)).ravel()
+    z = -PARAMS.resistance_ohm / PARAMS.inductance_h * DT
+    assert abs(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24) > 1e5
+    assert not np.all(np.isfinite(x_rk)) or np.max(np.abs(x_rk[3:])) > 1e10
+    exact = _stiff_solution(model, x0, u, 4 * DT).y[:, -1]
+    np.testing.assert_allclose(x_radau, exact, atol=0.05, rtol=2e-3)
+
+
+def test_predicted_trajectory_follows_the_stiff_model(ipopt_controller, model):
+    """The NLP's collocation equations reproduce the stiff solution of its own plan."""
+    ctl = ipopt_controller
+    ctl.reset()
+    x0, _ = model.steady_state(np.array([0.3, 0.1, 0.2]))
+    res = ctl.step(0.0, _measurement(x0), _constant_preview([0.6, -0.2, 0.5]))
+    assert res.status is SolverStatus.SOLVED
+    x = res.predicted_states[0].copy()
+    np.testing.assert_allclose(x, x0, atol=1e-8)
+    for k in range(5):
+        sol = _stiff_solution(model, x, res.predicted_inputs[k], DT)
+        x = sol.y[:, -1]
+        change = np.abs(res.predicted_states[k + 1][:3] - res.predicted_states[k][:3])
+        err = np.abs(res.predicted_states[k + 1][:3] - x[:3])
+        assert np.all(err <= 3e-3 * change + 1e-3)
+        x = res.predicted_states[k + 1]  # next interval from the predicted node
+
+
+# Solvers -----------------------------------------------------------------------------------
+@pytest.mark.parametrize("which", ["ipopt_controller", "rti_controller"])
+def test_holds_the_steady_state_of_a_constant_reference(which, request, model):
+    """At the steady state of a feasible constant reference the plan is to stay there."""
+    ctl = request.getfixturevalue(which)
+    ctl.reset()
+    v = np.array([0.4, -0.2, 0.3])
+    x_ss, u_ss = model.steady_state(v)
+    res = None
+    # Repeated steps at the same state: the rate cost's pull towards the previous voltages
+    # (zero after reset) fades and the plan settles at the steady state.
+    for k in range(40):
+        res = ctl.step(k * DT, _measurement(x_ss), _constant_preview(v, t0=k * DT))
+    assert res.status in (SolverStatus.SOLVED, SolverStatus.SOLVED_INACCURATE)
+    assert res.fallback is FallbackKind.NONE
+    np.testing.assert_allclose(res.voltages, u_ss, atol=5e-3)
+    np.testing.assert_allclose(res.predicted_states[-1], x_ss, atol=1e-2)
+
+
+def test_warm_start_cuts_ipopt_iterations(ipopt_controller, model):
+    ctl = ipopt_controller
+    ctl.reset()
+    x_ss, _ = model.steady_state(np.array([0.2, 0.0, 0.0]))
+    target = [0.5, 0.2, 0.4]
+    cold = ctl.step(0.0, _measurement(x_ss), _constant_preview(target))
+    # Next sample: the plant did what was predicted, so the shifted plan is nearly optimal.
+    warm = ctl.step(DT, _measurement(cold.predicted_states[1]), _constant_preview(target, t0=DT))
+    assert cold.status is SolverStatus.SOLVED
+    assert warm.status is SolverStatus.SOLVED
+    assert 2 * warm.iterations <= cold.iterations
+
+
+def test_rti_agrees_with_ipopt_after_converging(ipopt_controller, rti_controller, model):
+    """Cross-method: the RTI fixed point is the NLP optimum (same NLP, Gauss–Newton)."""
+    x_ss, _ = model.steady_state(np.array([0.3, 0.0, -0.2]))
+    target = [0.5, 0.3, 0.2]
+    out = {}
+    for name, ctl in (("ipopt", ipopt_controller), ("rti", rti_controller)):
+        ctl.reset()
+        res = None
+        for _ in range(4):  # same measurement each time: RTI iterates towards the optimum
+            res = ctl.step(0.0, _measurement(x_ss), _constant_preview(target))
+        out[name] = res
+    np.testing.assert_allclose(out["rti"].voltages, out["ipopt"].voltages, atol=0.05)
+
+
+# Constraints -------------------------------------------------------------------------------
+def _effort_over_interval(model, x0, u) -> float:
+    """Peak |u_m| on the continuous stiff trajectory over one interval (dense in time)."""
+    sol = _stiff_solution(model, x0, u, DT, dense=True)
+    times = np.linspace(0.0, DT, 401)
+    states = sol.sol(times).T
+    effort = np.asarray(model.friction_effort.map(len(times))(states.T, np.zeros((3, len(times)))))
+    return float(np.max(np.abs(effort)))
+
+
+@pytest.mark.parametrize("which", ["ipopt_controller", "rti_controller"])
+def test_paper_step_respects_traction_between_samples(which, request, model):
+    """From rest towards (1, 0.2, 0) m/s the unconstrained voltages would ask for u_m ≈ 2."""
+    ctl = request.getfixturevalue(which)
+    ctl.reset()
+    x = np.zeros(6)
+    peaks = []
+    for k in range(3):
+        res = ctl.step(k * DT, _measurement(x), _constant_preview([1.0, 0.2, 0.0], t0=k * DT))
+        assert res.fallback is FallbackKind.NONE
+        assert np.all(np.abs(res.voltages) <= PARAMS.supply_voltage_v)
+        peaks.append(_effort_over_interval(model, x, res.voltages))
+        x = _stiff_solution(model, x, res.voltages, DT).y[:, -1]
+        assert np.max(np.abs(res.predicted_friction_effort)) <= 1.0 + 1e-3
+    assert max(peaks) <= 1.0 + 0.01
+    assert max(peaks) >= 0.9  # the bound is active: the controller uses the traction it has
+
+
+def test_node_only_constraint_misses_the_peak(model):
+    """Without ``between_samples`` the effort at the nodes holds but the peak exceeds 1."""
+    tuning = MPCTuning(constraints=ConstraintSettings(between_samples=False))
+    ctl = NonlinearMPC(NMPCConfig(tuning=tuning))
+    res = ctl.step(0.0, _measurement(np.zeros(6)), _constant_preview([1.0, 0.2, 0.0]))
+    assert res.status is SolverStatus.SOLVED
+    assert _effort_over_interval(model, np.zeros(6), res.voltages) > 1.05
+
+
+def test_hard_friction_constraint_and_limits(model):
+    tuning = MPCTuning(
+        constraints=ConstraintSettings(
+            friction_mode=ConstraintMode.HARD,
+            friction_margin=0.1,
+            current_limit_a=6.0,
+            voltage_rate_limit_v_per_s=800.0,
+        )
+    )
+    ctl = NonlinearMPC(NMPCConfig(tuning=tuning))
+    x = np.zeros(6)
+    u_prev = np.zeros(3)
+    for k in range(4):
+        res = ctl.step(k * DT, _measurement(x), _constant_preview([1.0, 0.2, 0.5], t0=k * DT))
+        assert res.status is SolverStatus.SOLVED
+        u = res.voltages
+        assert np.all(np.abs(u - u_prev) <= 800.0 * DT + 1e-6)
+        assert _effort_over_interval(model, x, u) <= 0.9 + 0.01
+        i_qs = (u - x[:3] / PARAMS.speed_constant_rad_per_vs) / PARAMS.resistance_ohm
+        assert np.all(np.abs(i_qs) <= 6.0 + 1e-4)
+        x = _stiff_solution(model, x, u, DT).y[:, -1]
+        u_prev = u
+
+
+# Failure handling --------------------------------------------------------------------------
+def test_forced_max_iter_uses_safe_brake_within_limits(model):
+    ctl = NonlinearMPC(NMPCConfig(ipopt=IpoptSettings(max_iter=0)))
+    x, _ = model.steady_state(np.array([1.0, 0.5, 0.0]))
+    res = ctl.step(0.0, _measurement(x), _constant_preview([1.5, 0.5, 0.5]))
+    assert res.status is SolverStatus.MAX_ITER
+    assert res.fallback is FallbackKind.SAFE_BRAKE
+    assert res.fallback_count == 1 == ctl.fallback_count
+    assert ctl.status_counts[SolverStatus.MAX_ITER] == 1
+    assert np.all(np.abs(res.voltages) <= PARAMS.supply_voltage_v)
+    # The brake decelerates: the body speed falls over the interval.
+    x1 = _stiff_solution(model, x, res.voltages, DT).y[:, -1]
+    v0, v1 = (np.asarray(model.body_velocity(z)).ravel() for z in (x, x1))
+    assert np.linalg.norm(v1) < np.linalg.norm(v0)
+    with pytest.raises(NMPCSolveError):
+        NonlinearMPC(NMPCConfig(ipopt=IpoptSettings(max_iter=0), strict=True)).step(
+            0.0, _measurement(x), _constant_preview([1.5, 0.5, 0.5])
+        )
+
+
+def test_rti_qp_iteration_cap_falls_back(model):
+    ctl = NonlinearMPC(
+        NMPCConfig(solver=NMPCSolver.RTI, rti=RTISettings(qp_max_iter=1, initial_iterations=1))
+    )
+    res = ctl.step(0.0, _measurement(np.zeros(6)), _constant_preview([1.0, 0.2, 0.0]))
+    assert res.status is SolverStatus.MAX_ITER
+    assert res.fallback is FallbackKind.SAFE_BRAKE
+    np.testing.assert_allclose(res.voltages, 0.0, atol=1e-9)  # at rest the brake holds still
+
+
+def test_failure_replays_the_shifted_plan_then_brakes(model, monkeypatch):
+    ctl = NonlinearMPC(NMPCConfig(tuning=MPCTuning(horizon=5)))
+    x, _ = model.steady_state(np.array([0.3, 0.0, 0.0]))
+    first = ctl.step(0.0, _measurement(x), _constant_preview([0.35, 0.0, 0.0], n=5))
+    assert first.status is SolverStatus.SOLVED
+    plan, states = first.predicted_inputs, first.predicted_states
+
+    def fail(guess, p):
+        return dataclasses.replace(_failed_solution(guess), status=SolverStatus.INFEASIBLE)
+
+    monkeypatch.setattr(ctl, "_solve", fail)
+    kinds = []
+    for k in range(1, 6):
+        # The plant does what the plan predicted, so replaying the plan stays within traction.
+        res = ctl.step(k * DT, _measurement(states[k]), _constant_preview([0.35, 0, 0], n=5))
+        kinds.append(res.fallback)
+        if res.fallback is FallbackKind.SHIFTED_PLAN:
+            np.testing.assert_allclose(res.voltages, plan[k])
+    assert kinds == [FallbackKind.SHIFTED_PLAN] * 4 + [FallbackKind.SAFE_BRAKE]
+    assert ctl.fallback_count == 5
+
+
+def _failed_solution(guess):
+    from mecanum_mpc.controllers.nmpc import _Solution
+
+    return _Solution(guess, None, None, SolverStatus.NUMERICAL_ERROR, 0, 0.0)
+
+
+@pytest.mark.parametrize("bad", [3.0, np.nan])
+def test_final_guard_never_emits_out_of_limit_voltages(model, monkeypatch, bad):
+    ctl = NonlinearMPC(NMPCConfig(tuning=MPCTuning(horizon=5)))
+    ocp = ctl.ocp
+
+    def corrupt(guess, p):
+        w = guess.copy()
+        w[ocp.layout.u_index[0]] = bad  # 3·U_max in scaled units, or NaN
+        return dataclasses.replace(_failed_solution(w), status=SolverStatus.SOLVED)
+
+    monkeypatch.setattr(ctl, "_solve", corrupt)
+    res = ctl.step(0.0, _measurement(np.zeros(6)), _constant_preview([0.5, 0.0, 0.0], n=5))
+    assert np.all(np.isfinite(res.voltages))
+    assert np.all(np.abs(res.voltages) <= PARAMS.supply_voltage_v)
+    if np.isnan(bad):
+        assert res.fallback is FallbackKind.SAFE_BRAKE
+
+
+# Validation --------------------------------------------------------------------------------
+def test_bad_input_raises_value_error(ipopt_controller):
+    with pytest.raises(ValueError, match="solver"):
+        NMPCConfig(solver="ipopt")
+    with pytest.raises(ValueError, match="collocation_degree"):
+        NMPCConfig(collocation_degree=0)
+    with pytest.raises(ValueError, match="max_iter"):
+        IpoptSettings(max_iter=-1)
+    with pytest.raises(ValueError, match="qp_max_iter"):
+        RTISettings(qp_max_iter=0)
+    with pytest.raises(ValueError, match="config"):
+        NonlinearMPC({"solver": "ipopt"})
+    x = _measurement(np.zeros(6))
+    with pytest.raises(ValueError, match="rows"):
+        ipopt_controller.step(0.0, x, _constant_preview([0.1, 0, 0], n=10))
+    short_dt = ReferencePreview(
+        time_s=0.005 * np.arange(26),
+        body_velocity=np.zeros((26, 3)),
+        body_acceleration=np.zeros((26, 3)),
+    )
+    with pytest.raises(ValueError, match="sample time"):
+        ipopt_controller.step(0.0, x, short_dt)
+
+
+def test_sx_collocation_and_mx_shooting_give_the_same_plan(model):
+    """Two transcriptions of the same Radau IIA scheme converge to the same optimum."""
+    tuning = MPCTuning(horizon=10, weights=TrackingWeights(terminal_riccati=False))
+    x0, _ = model.steady_state(np.array([0.2, 0.1, 0.0]))
+    preview = _constant_preview([0.6, 0.0, 0.4], n=10)
+    plans = []
+    for disc in Discretization:
+        ctl = NonlinearMPC(NMPCConfig(tuning=tuning, discretization=disc))
+        res = ctl.step(0.0, _measurement(x0), preview)
+        assert res.status is SolverStatus.SOLVED
+        plans.append(res.predicted_inputs)
+    # IPOPT stops at a scaled KKT error of 1e-6; with the voltage weight 1e-4 1/V² the cost is
+    # flat to ~1e-2 V, so that is the agreement to expect, not the scheme's.
+    np.testing.assert_allclose(plans[0], plans[1], atol=1e-2)
