@@ -1,0 +1,403 @@
+"""The platform's capability envelope: what the friction and voltage limits let a reference ask.
+
+Friction (eqs. 33–35 with the roller-axis contact force, see :mod:`mecanum_mpc.model`). While
+the wheels roll, the contact forces follow from the body's equation of motion
+M_b·(v̇_b + ω_R × v_b) = Eᵀ·F, so the friction effort is linear in the *inertial* acceleration:
+
+    u_m = A·(v̇_b + ω_R × v_b),     A = E⁻ᵀ·M_b / (μ·N),     ω_R × v_b = ω_R·(−v_y, v_x, 0).
+
+The centripetal part ω_R × v_b is why turning eats traction (DESIGN.md): at speed, less of the
+friction budget is left for accelerating.
+
+Voltage (eqs. 18–19 at the quasi-steady current, i.e. with i̇ = 0 since L_A/R_A ≈ 0.18 ms):
+
+    u = (R_A/k_m)·(J·K·v̇_b + b·K·v_b + K⁻ᵀ·c(v_b)) + K·v_b/k_n,    c = m·ω_R·(−v_y, v_x, 0),
+
+with J the inertia matrix the model derives from the kinetic energy (eq. 14) and K = (n/R)·G.
+The acceleration term is the margin for acceleration current on top of the steady state.
+
+A scenario is checked in the worst case its limits allow: every velocity between rest and its
+targets (Ruckig's velocity interface moves each axis monotonically between targets) combined
+with every acceleration within its per-axis limits (zero on an axis whose target never leaves
+zero, which Ruckig never accelerates). Both u_m and u are multilinear in those
+quantities, so the worst case lies on the vertices of the boxes; world-frame scenarios are also
+checked at every heading (a 1° grid) unless they never turn. A reference that fits keeps
+|u_m| <= ``friction_usage`` and |u| <= ``voltage_usage``·U_max, leaving the rest to feedback.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import itertools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import scipy.optimize
+from numpy.typing import NDArray
+
+from mecanum_mpc import kinematics
+from mecanum_mpc.model import PlatformModel
+from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.scenario import AxisLimits, Scenario, Segment, TargetFrame
+
+if TYPE_CHECKING:
+    from mecanum_mpc.reference import Reference
+
+FloatArray = NDArray[np.float64]
+
+HEADING_GRID = np.linspace(0.0, 2.0 * np.pi, 360, endpoint=False)
+"""Headings [rad] at which a turning world-frame scenario is checked (1° apart)."""
+
+_SIGNS = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))  # (8, 3) box vertices
+
+
+@dataclass(frozen=True)
+class Demand:
+    """Peak constraint use of a scenario or a reference.
+
+    Attributes
+    ----------
+    friction_effort : max |u_m,i| [-] (the constraint is <= 1)
+    voltage_v : max |u_i| [V] (the constraint is <= U_max)
+    """
+
+    friction_effort: float
+    voltage_v: float
+
+
+@dataclass(frozen=True, eq=False)
+class CapabilityEnvelope:
+    """Accelerations and speeds the platform can always deliver; build with :meth:`from_params`.
+
+    Attributes
+    ----------
+    params : the platform
+    friction_usage : share of the friction limit a reference may use, in (0, 1]
+    voltage_usage : share of U_max a reference may use, in (0, 1]
+    effort_matrix : A, shape (3, 3)  [1/(m/s²), 1/(m/s²), 1/(rad/s²)]: u_m = A·(v̇_b + ω_R × v_b)
+    acceleration_voltage : shape (3, 3)  [V per (m/s², m/s², rad/s²)]: (R_A/k_m)·J·K
+    velocity_voltage : shape (3, 3)  [V per (m/s, m/s, rad/s)]: (R_A·b/k_m + 1/k_n)·K
+    gyroscopic_voltage : shape (3, 2)  [V per m/s²]: (R_A/k_m)·m·K⁻ᵀ[:, :2], times ω_R·(−v_y, v_x)
+    planar_acceleration_m_s2 : largest |a| reachable in every planar direction, from rest with
+        α = 0, within ``friction_usage`` [m/s²]
+    angular_acceleration_rad_s2 : largest |α| from rest with a = 0, within ``friction_usage``
+        [rad/s²]
+    acceleration_box : shape (3,)  [m/s², m/s², rad/s²]: the largest-volume per-axis box
+        (|a_x|, |a_y|, |α|) every combination of which keeps |u_m| <= ``friction_usage`` at rest
+        (usable directly as Ruckig's ``max_acceleration`` for a scenario that does not turn at
+        speed; the centripetal term needs its own share, see :meth:`check`)
+    speed_limit : shape (3,)  [m/s, m/s, rad/s]: speed of each axis alone at which the
+        steady-state voltage reaches U_max (where the voltage limit bites)
+    planar_speed_m_s : steady speed reachable in every planar direction (ω_R = 0) at U_max [m/s]
+    usable_speed : shape (3,)  [m/s, m/s, rad/s]: speed of each axis alone that still leaves
+        room for any acceleration in ``acceleration_box`` within ``voltage_usage``·U_max
+    """
+
+    params: PlatformParams
+    friction_usage: float
+    voltage_usage: float
+    effort_matrix: FloatArray
+    acceleration_voltage: FloatArray
+    velocity_voltage: FloatArray
+    gyroscopic_voltage: FloatArray
+    planar_acceleration_m_s2: float
+    angular_acceleration_rad_s2: float
+    acceleration_box: FloatArray
+    speed_limit: FloatArray
+    planar_speed_m_s: float
+    usable_speed: FloatArray
+
+    # Construction ---------------------------------------------------------------------------
+    @classmethod
+    def from_params(
+        cls,
+        params: PlatformParams | None = None,
+        *,
+        friction_usage: float = 0.8,
+        voltage_usage: float = 0.85,
+    ) -> CapabilityEnvelope:
+        """Derive the envelope from the model's matrices.
+
+        Parameters
+        ----------
+        params : platform (default :class:`PlatformParams()`)
+        friction_usage : share of μ·N a reference may use, in (0, 1]
+        voltage_usage : share of U_max a reference may use, in (0, 1]
+        """
+        params = params or PlatformParams()
+        for name, value in (("friction_usage", friction_usage), ("voltage_usage", voltage_usage)):
+            if isinstance(value, bool) or not isinstance(value, float | int):
+                raise ValueError(f"{name} must be a number in (0, 1], got {value!r}")
+            if not (math.isfinite(value) and 0.0 < value <= 1.0):
+                raise ValueError(f"{name} must lie in (0, 1], got {value!r}")
+        p = params
+        E = kinematics.contact_matrix(p)
+        K = kinematics.speed_matrix(p)
+        m_b = np.diag([p.mass_kg, p.mass_kg, p.yaw_inertia])
+        A = np.linalg.solve(E.T, m_b) / p.max_friction_force_n
+        J = PlatformModel(p).inertia_matrix
+        r_over_k = p.resistance_ohm / p.torque_constant_nm_per_a
+        V_a = r_over_k * J @ K
+        V_v = (r_over_k * p.damping_nms + 1.0 / p.speed_constant_rad_per_vs) * K
+        V_g = r_over_k * p.mass_kg * np.linalg.inv(K).T[:, :2]
+
+        W = np.abs(A)
+        f = float(friction_usage)
+        planar_acc = f / float(np.max(np.linalg.norm(A[:, :2], axis=1)))
+        angular_acc = f / float(np.max(W[:, 2]))
+        box = _max_volume_box(W, f)
+        u_max = p.supply_voltage_v
+        speed_limit = u_max / np.max(np.abs(V_v), axis=0)
+        planar_speed = u_max / float(np.max(np.linalg.norm(V_v[:, :2], axis=1)))
+        headroom = voltage_usage * u_max - np.abs(V_a) @ box
+        with np.errstate(divide="ignore"):
+            usable = np.min(np.where(V_v != 0, headroom[:, None] / np.abs(V_v), np.inf), axis=0)
+        return cls(
+            params=p,
+            friction_usage=f,
+            voltage_usage=float(voltage_usage),
+            effort_matrix=A,
+            acceleration_voltage=V_a,
+            velocity_voltage=V_v,
+            gyroscopic_voltage=V_g,
+            planar_acceleration_m_s2=planar_acc,
+            angular_acceleration_rad_s2=angular_acc,
+            acceleration_box=box,
+            speed_limit=speed_limit,
+            planar_speed_m_s=planar_speed,
+            usable_speed=np.maximum(usable, 0.0),
+        )
+
+    # Point evaluations ----------------------------------------------------------------------
+    def friction_effort(self, body_velocity: NDArray, body_acceleration: NDArray) -> FloatArray:
+        """u_m while rolling, shape (..., 3) [-] from v_b, v̇_b of shape (..., 3)."""
+        v = np.asarray(body_velocity, dtype=float)
+        a = np.asarray(body_acceleration, dtype=float)
+        inertial = a.copy()
+        inertial[..., 0] -= v[..., 2] * v[..., 1]
+        inertial[..., 1] += v[..., 2] * v[..., 0]
+        return inertial @ self.effort_matrix.T
+
+    def voltage(self, body_velocity: NDArray, body_acceleration: NDArray) -> FloatArray:
+        """Motor voltages at the quasi-steady current, shape (..., 3) [V], no load torque."""
+        v = np.asarray(body_velocity, dtype=float)
+        a = np.asarray(body_acceleration, dtype=float)
+        turn = np.stack([-v[..., 2] * v[..., 1], v[..., 2] * v[..., 0]], axis=-1)
+        return (
+            a @ self.acceleration_voltage.T
+            + v @ self.velocity_voltage.T
+            + turn @ self.gyroscopic_voltage.T
+        )
+
+    def planar_acceleration_limit(
+        self, direction_rad: NDArray | float, body_velocity: NDArray | None = None
+    ) -> FloatArray:
+        """Largest |v̇_b| along each planar direction (α = 0) within ``friction_usage`` [m/s²].
+
+        Parameters
+        ----------
+        direction_rad : direction(s) of the body-frame acceleration [rad]
+        body_velocity : shape (3,)  [m/s, m/s, rad/s], default rest. While turning, the
+            centripetal term ω_R × v_b uses part of the friction budget; the result is 0 in
+            directions where nothing is left.
+        """
+        d = np.atleast_1d(np.asarray(direction_rad, dtype=float))
+        unit = np.stack([np.cos(d), np.sin(d)], axis=-1)
+        v = np.zeros(3) if body_velocity is None else np.asarray(body_velocity, dtype=float)
+        offset = self.friction_effort(v, np.zeros(3))  # (3,): what turning already uses
+        gain = unit @ self.effort_matrix[:, :2].T  # (n, 3): effort per m/s² along d
+        f = self.friction_usage
+        with np.errstate(divide="ignore", invalid="ignore"):
+            room = np.where(gain > 0, (f - offset) / gain, (-f - offset) / gain)
+        room = np.where(gain == 0, np.where(np.abs(offset) <= f, np.inf, -np.inf), room)
+        return np.maximum(np.min(room, axis=-1), 0.0)
+
+    def planar_speed_limit(self, direction_rad: NDArray | float) -> FloatArray:
+        """Steady speed along each planar direction (ω_R = 0) at which |u| reaches U_max [m/s]."""
+        d = np.atleast_1d(np.asarray(direction_rad, dtype=float))
+        unit = np.stack([np.cos(d), np.sin(d)], axis=-1)
+        per_volt = np.max(np.abs(unit @ self.velocity_voltage[:, :2].T), axis=-1)
+        return self.params.supply_voltage_v / per_volt
+
+    def usable_planar_speed(self, direction_rad: NDArray | float) -> FloatArray:
+        """Speed along each planar direction (ω_R = 0) that leaves room for every acceleration
+        in ``acceleration_box`` within ``voltage_usage``·U_max [m/s] (0 if none is left)."""
+        d = np.atleast_1d(np.asarray(direction_rad, dtype=float))
+        unit = np.stack([np.cos(d), np.sin(d)], axis=-1)
+        headroom = self._voltage_headroom()
+        per_volt = np.abs(unit @ self.velocity_voltage[:, :2].T)  # (n, 3)
+        with np.errstate(divide="ignore"):
+            speed = np.where(per_volt > 0, headroom / per_volt, np.inf)
+        return np.maximum(np.min(speed, axis=-1), 0.0)
+
+    def _voltage_headroom(self) -> FloatArray:
+        """Per motor: voltage budget left after the worst acceleration current of the box [V]."""
+        budget = self.voltage_usage * self.params.supply_voltage_v
+        return budget - np.abs(self.acceleration_voltage) @ self.acceleration_box
+
+    # Scenarios ------------------------------------------------------------------------------
+    def demand(self, scenario: Scenario) -> Demand:
+        """Worst case over the velocities and accelerations the scenario's limits allow."""
+        return self._worst_case(
+            scenario.frame, scenario.targets, scenario.max_acceleration, _headings(scenario)
+        )
+
+    def profile_demand(self, reference: Reference) -> Demand:
+        """Peak constraint use along a sampled reference (what that profile itself needs)."""
+        v, a = reference.body_velocity, reference.body_acceleration
+        return Demand(
+            friction_effort=float(np.max(np.abs(self.friction_effort(v, a)))),
+            voltage_v=float(np.max(np.abs(self.voltage(v, a)))),
+        )
+
+    def check(self, scenario: Scenario) -> list[str]:
+        """Violations of the envelope, one sentence each; empty when the scenario fits."""
+        d = self.demand(scenario)
+        violations = []
+        if d.friction_effort > self.friction_usage:
+            violations.append(
+                f"friction: its limits allow |u_m| up to {d.friction_effort:.3g} "
+                f"> {self.friction_usage:.3g} (accelerations {_fmt(scenario.max_acceleration)}, "
+                f"including the centripetal term at its target velocities)"
+            )
+        u_lim = self.voltage_usage * self.params.supply_voltage_v
+        if d.voltage_v > u_lim:
+            violations.append(
+                f"voltage: its velocities and accelerations need up to {d.voltage_v:.3g} V "
+                f"> {u_lim:.3g} V ({self.voltage_usage:.0%} of U_max)"
+            )
+        return violations
+
+    def fits(self, scenario: Scenario) -> bool:
+        """True when :meth:`check` finds nothing."""
+        return not self.check(scenario)
+
+    def clip(self, scenario: Scenario, *, velocity_share: float = 0.75) -> Scenario:
+        """The scenario scaled into the envelope; returned unchanged when it already fits.
+
+        1. If its targets alone (zero acceleration) use more than ``velocity_share`` of the
+           friction or voltage budget, all targets and velocity limits are scaled by one common
+           factor until they use exactly that share.
+        2. The acceleration limits are scaled by the largest common factor <= 1 that fits.
+
+        Jerk limits are kept. Uniform factors keep the scenario's shape (directions, ratios).
+        """
+        if not 0.0 < velocity_share < 1.0:
+            raise ValueError(f"velocity_share must lie in (0, 1), got {velocity_share!r}")
+        if self.fits(scenario):
+            return scenario
+        headings = _headings(scenario)
+        targets, a_max = scenario.targets, scenario.max_acceleration
+        budget = np.array([self.friction_usage, self.voltage_usage * self.params.supply_voltage_v])
+
+        def within(scale_v: float, scale_a: float, share: float) -> bool:
+            d = self._worst_case(scenario.frame, scale_v * targets, scale_a * a_max, headings)
+            return bool(np.all(np.array([d.friction_effort, d.voltage_v]) <= share * budget))
+
+        s_v = 1.0
+        if not within(1.0, 0.0, velocity_share):
+            s_v = _largest_scale(lambda s: within(s, 0.0, velocity_share))
+        s_a = _largest_scale(lambda s: within(s_v, s, 1.0))
+        if s_a <= 0.0:
+            raise ValueError(f"scenario {scenario.label}: cannot be clipped into the envelope")
+        limits = tuple(
+            AxisLimits(
+                max_velocity=lim.max_velocity * s_v,
+                max_acceleration=lim.max_acceleration * s_a,
+                max_jerk=lim.max_jerk,
+            )
+            for lim in scenario.limits
+        )
+        segments = tuple(
+            Segment(tuple(s_v * np.asarray(seg.target_velocity)), seg.hold_s)
+            for seg in scenario.segments
+        )
+        note = f" [clipped: velocities x{s_v:.3f}, accelerations x{s_a:.3f}]"
+        return dataclasses.replace(
+            scenario, limits=limits, segments=segments, description=scenario.description + note
+        )
+
+    # Internals ------------------------------------------------------------------------------
+    def _worst_case(
+        self, frame: TargetFrame, targets: FloatArray, a_max: FloatArray, headings: FloatArray
+    ) -> Demand:
+        lo = np.minimum(targets.min(axis=0), 0.0)
+        hi = np.maximum(targets.max(axis=0), 0.0)
+        v_vertices = np.where(_SIGNS > 0, hi, lo)  # (8, 3) corners of the velocity box
+        # An axis whose target never changes from rest is never accelerated by Ruckig.
+        moves = np.any(np.diff(np.vstack([np.zeros(3), targets]), axis=0) != 0.0, axis=0)
+        a_vertices = _SIGNS * np.where(moves, a_max, 0.0)  # (8, 3)
+        v = np.repeat(v_vertices, len(a_vertices), axis=0)
+        a = np.tile(a_vertices, (len(v_vertices), 1))
+        if frame is TargetFrame.WORLD:
+            # Rotate every (v, a) corner into the body frame at every heading; the body frame
+            # turns, so v̇_b gains ω_R·(v_by, −v_bx).
+            theta = np.repeat(headings, len(v))
+            v = kinematics.body_to_world(-theta, np.tile(v, (len(headings), 1)))
+            a = kinematics.body_to_world(-theta, np.tile(a, (len(headings), 1)))
+            a[:, 0] += v[:, 2] * v[:, 1]
+            a[:, 1] -= v[:, 2] * v[:, 0]
+        return Demand(
+            friction_effort=float(np.max(np.abs(self.friction_effort(v, a)))),
+            voltage_v=float(np.max(np.abs(self.voltage(v, a)))),
+        )
+
+
+@functools.lru_cache(maxsize=16)
+def capability_envelope(params: PlatformParams | None = None) -> CapabilityEnvelope:
+    """The default-margin envelope of ``params``, built once per parameter set."""
+    return CapabilityEnvelope.from_params(params)
+
+
+def _headings(scenario: Scenario) -> FloatArray:
+    # A world-frame scenario that never turns keeps its initial heading θ = 0.
+    if scenario.frame is TargetFrame.WORLD and np.any(scenario.targets[:, 2] != 0.0):
+        return HEADING_GRID
+    return np.zeros(1)
+
+
+def _largest_scale(ok: Callable[[float], bool]) -> float:
+    """Largest s in [0, 1] with ok(s), by bisection (ok is monotone, ok(0) holds)."""
+    if ok(1.0):
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
+
+
+def _max_volume_box(W: FloatArray, limit: float) -> FloatArray:
+    """argmax Π a_j subject to W·a <= limit, a > 0 (W >= 0): the largest box in |A·a| <= limit.
+
+    Solved in y = log a, where the objective Σ y_j is linear and the constraints convex.
+    """
+    n = W.shape[1]
+    y0 = np.log(limit / (n * W.sum(axis=1).max()) * np.ones(n))
+    result = scipy.optimize.minimize(
+        lambda y: -np.sum(y),
+        y0,
+        jac=lambda y: -np.ones(n),
+        constraints=[
+            {
+                "type": "ineq",
+                "fun": lambda y: limit - W @ np.exp(y),
+                "jac": lambda y: -W * np.exp(y),
+            }
+        ],
+        method="SLSQP",
+        options={"ftol": 1e-12, "maxiter": 200},
+    )
+    if not result.success:
+        raise RuntimeError(f"largest acceleration box: SLSQP failed: {result.message}")
+    box = np.exp(result.x)
+    # Shave any solver overshoot so every corner is strictly inside.
+    return box * min(1.0, limit / float(np.max(W @ box)))
+
+
+def _fmt(values: NDArray) -> str:
+    return "(" + ", ".join(f"{v:.3g}" for v in values) + ")"

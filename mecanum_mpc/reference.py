@@ -1,0 +1,295 @@
+"""Jerk-limited velocity references from scenarios, with Ruckig's velocity interface.
+
+Each segment of a :class:`~mecanum_mpc.scenario.Scenario` is one Ruckig problem in the
+*velocity* control interface: from the previous target velocity at zero acceleration to the
+segment's target at zero acceleration, under the scenario's per-axis acceleration and jerk limits.
+The three axes are phase-synchronised (``Synchronization.Phase``, which Ruckig turns into time
+synchronisation when phase synchronisation is impossible): every axis starts and finishes its
+transition together, and for a transition from rest the velocity moves along a straight line.
+Ruckig's analytic trajectory is evaluated at the sample instants (no step-by-step drift) and
+also integrates the positions, so the planned heading θ is exact.
+
+World-frame scenarios give (Ẋ, Ẏ, θ̇). The body-frame reference along the planned heading is
+
+    v_b = R(θ)ᵀ·v_w,      v̇_b = R(θ)ᵀ·a_w + ω_R·(v_by, −v_bx),
+
+the second term because the body frame turns (its sum with the gyroscopic term ω_R × v_b is the
+world acceleration, so the wheels still push m·a_w). For body-frame scenarios the Ruckig
+acceleration is already the body-frame derivative.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+import ruckig
+from numpy.typing import NDArray
+
+from mecanum_mpc.kinematics import body_to_world
+from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.scenario import Scenario, TargetFrame
+from mecanum_mpc.signals import ReferencePreview
+
+FloatArray = NDArray[np.float64]
+
+
+class EnvelopePolicy(enum.Enum):
+    """What :func:`generate_reference` does with a scenario outside the capability envelope.
+
+    ERROR: raise ``ValueError`` listing the violations (default). CLIP: scale the scenario into
+    the envelope (:meth:`~mecanum_mpc.envelope.CapabilityEnvelope.clip`) and ``warnings.warn``.
+    PASS: use it unchanged, for testing how controllers handle constraints at the limit.
+    """
+
+    ERROR = "error"
+    CLIP = "clip"
+    PASS = "pass"
+
+
+@dataclass(frozen=True, eq=False)
+class Reference:
+    """A sampled reference profile; sample k is at ``time_s[k] = k·dt``.
+
+    After ``duration_s`` the final sample is held (zero acceleration).
+
+    Attributes
+    ----------
+    scenario : the scenario actually planned (clipped if the policy clipped it)
+    dt : sample time [s]
+    duration_s : length of the continuous profile [s]
+    time_s : ndarray, shape (K,)  [s], K = ceil(duration_s/dt) + 1
+    body_velocity : ndarray, shape (K, 3)  [m/s, m/s, rad/s]  (v_x, v_y, ω_R)
+    body_acceleration : ndarray, shape (K, 3)  [m/s², m/s², rad/s²]  d/dt of body_velocity
+        (the derivative of the body-frame components, not the inertial acceleration)
+    pose : ndarray, shape (K, 3)  [m, m, rad]  world (X, Y, θ) from integrating the profile,
+        starting at the origin with θ = 0
+    profile_velocity : ndarray, shape (K, 3)  the velocity in the scenario's own frame, the
+        quantity Ruckig's limits apply to (equal to body_velocity for body-frame scenarios)
+    profile_acceleration : ndarray, shape (K, 3)  its time derivative
+    target_reached_s : ndarray, shape (n_segments,)  [s]  when each segment's target is reached
+    """
+
+    scenario: Scenario
+    dt: float
+    duration_s: float
+    time_s: FloatArray
+    body_velocity: FloatArray
+    body_acceleration: FloatArray
+    pose: FloatArray
+    profile_velocity: FloatArray
+    profile_acceleration: FloatArray
+    target_reached_s: FloatArray
+    _last: int = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        for name in (
+            "time_s",
+            "body_velocity",
+            "body_acceleration",
+            "pose",
+            "profile_velocity",
+            "profile_acceleration",
+            "target_reached_s",
+        ):
+            getattr(self, name).flags.writeable = False
+        object.__setattr__(self, "_last", self.time_s.shape[0] - 1)
+
+    @property
+    def n_samples(self) -> int:
+        """K, the number of samples."""
+        return self.time_s.shape[0]
+
+    def preview(self, k: int, horizon: int) -> ReferencePreview:
+        """Rows k..k+horizon of the reference (what an MPC with horizon N = ``horizon`` needs).
+
+        Rows past the last sample repeat it, with zero acceleration; times keep stepping by dt.
+
+        Parameters
+        ----------
+        k : sample index of "now", >= 0 (may lie past the end)
+        horizon : N >= 0; the preview has N + 1 rows
+        """
+        if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 0:
+            raise ValueError(f"k must be an integer >= 0, got {k!r}")
+        if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 0:
+            raise ValueError(f"horizon must be an integer >= 0, got {horizon!r}")
+        rows = np.arange(k, k + horizon + 1)
+        idx = np.minimum(rows, self._last)
+        acceleration = self.body_acceleration[idx]
+        acceleration[rows > self._last] = 0.0
+        return ReferencePreview(
+            time_s=rows * self.dt,
+            body_velocity=self.body_velocity[idx],
+            body_acceleration=acceleration,
+        )
+
+
+@dataclass(frozen=True)
+class _Leg:
+    """One planned segment: Ruckig transition of length ``ramp_s``, then a hold."""
+
+    start_s: float
+    ramp_s: float
+    hold_s: float
+    trajectory: ruckig.Trajectory
+    start_position: FloatArray
+    end_position: FloatArray  # at the end of the ramp
+    target: FloatArray
+
+
+def generate_reference(
+    scenario: Scenario,
+    dt: float,
+    params: PlatformParams | None = None,
+    policy: EnvelopePolicy = EnvelopePolicy.ERROR,
+    *,
+    envelope: object | None = None,
+) -> Reference:
+    """Plan a scenario with Ruckig and sample it every ``dt`` seconds.
+
+    Parameters
+    ----------
+    scenario : what to follow
+    dt : sample (control) period [s], > 0
+    params : platform whose capability envelope the scenario is checked against
+        (default :class:`PlatformParams()`)
+    policy : what to do if the scenario does not fit the envelope, see :class:`EnvelopePolicy`
+    envelope : a :class:`~mecanum_mpc.envelope.CapabilityEnvelope` to check against instead of
+        the default one of ``params``
+
+    Raises
+    ------
+    ValueError
+        Bad ``dt``; the scenario exceeds the envelope under ``EnvelopePolicy.ERROR``; Ruckig
+        rejects a segment (the message names the scenario, its file and the segment).
+    """
+    from mecanum_mpc.envelope import CapabilityEnvelope, capability_envelope
+
+    if isinstance(dt, bool) or not isinstance(dt, float | int) or not math.isfinite(dt) or dt <= 0:
+        raise ValueError(f"dt must be a finite number > 0 s, got {dt!r}")
+    if not isinstance(policy, EnvelopePolicy):
+        raise ValueError(f"policy must be an EnvelopePolicy, got {policy!r}")
+    if policy is not EnvelopePolicy.PASS:
+        env = envelope if envelope is not None else capability_envelope(params or PlatformParams())
+        if not isinstance(env, CapabilityEnvelope):
+            raise ValueError(f"envelope must be a CapabilityEnvelope, got {env!r}")
+        violations = env.check(scenario)
+        if violations and policy is EnvelopePolicy.ERROR:
+            raise ValueError(
+                f"scenario {scenario.label} exceeds the capability envelope: "
+                + "; ".join(violations)
+                + " (use EnvelopePolicy.CLIP or PASS to go on)"
+            )
+        if violations:
+            clipped = env.clip(scenario)
+            warnings.warn(
+                f"scenario {scenario.label} clipped to the capability envelope: "
+                + "; ".join(violations),
+                stacklevel=2,
+            )
+            scenario = clipped
+    return _sample(scenario, float(dt), _plan(scenario))
+
+
+def _plan(scenario: Scenario) -> list[_Leg]:
+    """One Ruckig velocity-interface problem per segment, chained from rest."""
+    otg = ruckig.Ruckig(3)
+    velocity = np.zeros(3)
+    position = np.zeros(3)
+    start = 0.0
+    legs = []
+    for j, seg in enumerate(scenario.segments):
+        inp = ruckig.InputParameter(3)
+        inp.control_interface = ruckig.ControlInterface.Velocity
+        inp.synchronization = ruckig.Synchronization.Phase
+        inp.current_position = position.tolist()
+        inp.current_velocity = velocity.tolist()
+        inp.current_acceleration = [0.0, 0.0, 0.0]
+        inp.target_velocity = list(seg.target_velocity)
+        inp.target_acceleration = [0.0, 0.0, 0.0]
+        inp.max_velocity = scenario.max_velocity.tolist()
+        inp.max_acceleration = scenario.max_acceleration.tolist()
+        inp.max_jerk = scenario.max_jerk.tolist()
+        trajectory = ruckig.Trajectory(3)
+        try:
+            result = otg.calculate(inp, trajectory)
+        except ruckig.RuckigError as exc:
+            raise ValueError(
+                f"scenario {scenario.label}: segment {j}: Ruckig failed: {exc}"
+            ) from exc
+        if result not in (ruckig.Result.Working, ruckig.Result.Finished):
+            raise ValueError(f"scenario {scenario.label}: segment {j}: Ruckig returned {result}")
+        ramp = float(trajectory.duration)
+        end_pos, _, _ = trajectory.at_time(ramp)
+        target = np.asarray(seg.target_velocity, dtype=float)
+        end_position = np.asarray(end_pos, dtype=float)
+        legs.append(_Leg(start, ramp, seg.hold_s, trajectory, position, end_position, target))
+        position = end_position + target * seg.hold_s
+        velocity = target
+        start += ramp + seg.hold_s
+    return legs
+
+
+def _evaluate(legs: list[_Leg], times: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Position, velocity and acceleration of the planned profile, each (len(times), 3)."""
+    starts = np.array([leg.start_s for leg in legs])
+    pos = np.empty((times.size, 3))
+    vel = np.empty((times.size, 3))
+    acc = np.zeros((times.size, 3))
+    which = np.clip(np.searchsorted(starts, times, side="right") - 1, 0, len(legs) - 1)
+    for n, (t, j) in enumerate(zip(times, which, strict=True)):
+        leg = legs[j]
+        tau = t - leg.start_s
+        if tau < leg.ramp_s:
+            p, v, a = leg.trajectory.at_time(max(tau, 0.0))
+            pos[n], vel[n], acc[n] = p, v, a
+        else:
+            # Holding (also past the end of the last segment: the final target is kept).
+            vel[n] = leg.target
+            pos[n] = leg.end_position + leg.target * (tau - leg.ramp_s)
+    return pos, vel, acc
+
+
+def _sample(scenario: Scenario, dt: float, legs: list[_Leg]) -> Reference:
+    duration = legs[-1].start_s + legs[-1].ramp_s + legs[-1].hold_s
+    n_steps = max(math.ceil(duration / dt - 1e-9), 0)
+    # Half-steps as well, for Simpson's rule on the body-frame pose.
+    fine_t = 0.5 * dt * np.arange(2 * n_steps + 1)
+    fine_pos, fine_vel, fine_acc = _evaluate(legs, fine_t)
+    time_s = fine_t[::2]
+    pos, vel, acc = fine_pos[::2], fine_vel[::2], fine_acc[::2]
+
+    if scenario.frame is TargetFrame.WORLD:
+        heading = pos[:, 2]
+        body_velocity = body_to_world(-heading, vel)
+        body_acceleration = body_to_world(-heading, acc)
+        omega = vel[:, 2]
+        body_acceleration[:, 0] += omega * body_velocity[:, 1]
+        body_acceleration[:, 1] -= omega * body_velocity[:, 0]
+        pose = pos.copy()
+    else:
+        body_velocity, body_acceleration = vel, acc
+        world_rate = body_to_world(fine_pos[:, 2], fine_vel)[:, :2]
+        increments = dt / 6.0 * (world_rate[:-2:2] + 4.0 * world_rate[1::2] + world_rate[2::2])
+        pose = np.empty((n_steps + 1, 3))
+        pose[0, :2] = 0.0
+        pose[1:, :2] = np.cumsum(increments, axis=0)
+        pose[:, 2] = pos[:, 2]
+
+    reached = np.array([leg.start_s + leg.ramp_s for leg in legs])
+    return Reference(
+        scenario=scenario,
+        dt=dt,
+        duration_s=duration,
+        time_s=time_s,
+        body_velocity=body_velocity,
+        body_acceleration=body_acceleration,
+        pose=pose,
+        profile_velocity=vel,
+        profile_acceleration=acc,
+        target_reached_s=reached,
+    )
