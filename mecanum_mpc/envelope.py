@@ -111,6 +111,12 @@ class CapabilityEnvelope:
     planar_speed_m_s: float
     usable_speed: FloatArray
 
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, np.ndarray):
+                value.flags.writeable = False
+
     # Construction ---------------------------------------------------------------------------
     @classmethod
     def from_params(

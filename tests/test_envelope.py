@@ -281,6 +281,21 @@ def test_demand_matches_a_numerical_maximisation(full, name):
     assert best["volts"] == pytest.approx(worst.voltage_v, rel=1e-4)
 
 
+def test_acceleration_box_is_usable_as_ruckig_limits():
+    """A slow scenario moving every axis fits with the box as its acceleration limits, and not
+    with the box 1 % larger."""
+    env = capability_envelope()
+    targets = [(0.01, 0.0, 0.0), (0.0, 0.01, 0.0), (0.0, 0.0, 0.01), (0.0, 0.0, 0.0)]
+
+    def with_limits(a_max):
+        limits = tuple(AxisLimits(1.0, a, 10.0) for a in a_max)
+        segs = tuple(Segment(t, 0.1) for t in targets)
+        return Scenario("box", "", limits, TargetFrame.BODY, segs)
+
+    assert env.fits(with_limits(env.acceleration_box * 0.999))
+    assert not env.fits(with_limits(env.acceleration_box * 1.01))
+
+
 def test_world_frame_without_turning_equals_body_frame(full):
     targets = [(0.5, -0.3, 0.0), (0.0, 0.4, 0.0)]
     world = full.demand(_scenario(TargetFrame.WORLD, (1.0, 0.7, 2.0), targets))
