@@ -376,3 +376,87 @@ def test_sx_collocation_and_mx_shooting_give_the_same_plan(model):
     # IPOPT stops at a scaled KKT error of 1e-6; with the voltage weight 1e-4 1/V² the cost is
     # flat to ~1e-2 V, so that is the agreement to expect, not the scheme's.
     np.testing.assert_allclose(plans[0], plans[1], atol=1e-2)
+
+
+# Cross-method checks -----------------------------------------------------------------------
+def _closed_form_first_plan(model, tuning, x0, v_ref, u_ff, x_ss, u_prev):
+    """Unconstrained tracking OCP on the exact-ZOH linear model, by linear least squares.
+
+    Independent of the NMPC's transcription: the prediction is built from powers of the
+    matrix exponential and the cost is written out term by term (module docstring of nmpc).
+    """
+    from mecanum_mpc.controllers.nmpc import terminal_riccati_weight
+    from mecanum_mpc.linear import Linearizer, discretize_zoh
+
+    n, w = tuning.horizon, tuning.weights
+    disc = discretize_zoh(Linearizer(model)(np.zeros(6), np.zeros(3)), tuning.sample_time_s)
+    powers = [np.linalg.matrix_power(disc.Ad, k) for k in range(n + 1)]
+
+    def gamma(k):
+        g = np.zeros((6, 3 * n))
+        for j in range(k):
+            g[:, 3 * j : 3 * j + 3] = powers[k - 1 - j] @ disc.Bd
+        return g
+
+    cv = np.linalg.inv(model.speed_matrix) @ np.eye(3, 6)
+    sq = np.sqrt(np.asarray(w.velocity))[:, None]
+    rows, rhs = [], []
+    for k in range(1, n):
+        rows.append(sq * (cv @ gamma(k)))
+        rhs.append(sq[:, 0] * (v_ref - cv @ powers[k] @ x0))
+    for k in range(n):
+        sel = np.zeros((3, 3 * n))
+        sel[:, 3 * k : 3 * k + 3] = np.eye(3)
+        rows.append(np.sqrt(w.voltage) * sel)
+        rhs.append(np.sqrt(w.voltage) * u_ff)
+        diff = sel.copy()
+        if k > 0:
+            diff[:, 3 * k - 3 : 3 * k] -= np.eye(3)
+        rows.append(np.sqrt(w.voltage_rate) * diff)
+        rhs.append(np.sqrt(w.voltage_rate) * (u_prev if k == 0 else np.zeros(3)))
+    root = np.linalg.cholesky(terminal_riccati_weight(model, tuning)).T
+    rows.append(root @ gamma(n))
+    rhs.append(root @ (x_ss - powers[n] @ x0))
+    return np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0].reshape(n, 3)
+
+
+def test_linear_model_limit_matches_closed_form_least_squares():
+    """Without gyroscopic terms and with inactive constraints the OCP is a least-squares QP."""
+    ctl = NonlinearMPC(NMPCConfig(gyroscopic=False))
+    model = ctl.model
+    v0, v1 = np.array([0.5, 0.2, 0.4]), np.array([0.55, 0.17, 0.45])
+    x0, u0 = model.steady_state(v0)
+    x1, u1 = model.steady_state(v1)
+    res = ctl.step(0.0, _measurement(x0), _constant_preview(v1))
+    assert np.max(np.abs(res.predicted_friction_effort)) < 0.95  # constraints inactive
+    plan = _closed_form_first_plan(model, ctl.config.tuning, x0, v1, u1, x1, np.zeros(3))
+    # Radau IIA vs the exact exponential: ~0.1 % of each step's change (see the step test).
+    scale = np.max(np.abs(plan[0] - u0))
+    np.testing.assert_allclose(res.predicted_inputs[:5], plan[:5], atol=2e-3 * scale + 1e-3)
+
+
+def test_first_input_agrees_with_the_linearised_mpc_near_an_operating_point():
+    """NMPC ≈ LMPC for a small step around (0.5, 0.2, 0.4) with inactive constraints.
+
+    Tolerance: the LMPC linearises the gyroscopic force m·(−ω_R·v_y, ω_R·v_x) at the operating
+    point; the neglected second-order term m·δω_R·δv is ≈ 20·0.05·0.03 ≈ 0.03 N, about 2 % of
+    the first-order change m·(ω_R·δv + v·δω_R) ≈ 1.5 N, and the gyroscopic part is itself only
+    a fraction of the input change. Discretisation (Radau IIA vs exact ZOH) adds ~0.1 %. So
+    1 % of the first input's change from the operating-point voltage, plus 0.01 V for the
+    solver tolerances. Both solvers are run tight, so the comparison is of the formulations.
+    """
+    from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig, OSQPSettings
+
+    nmpc = NonlinearMPC(NMPCConfig())
+    lmpc = LinearMPC(LMPCConfig(solver=OSQPSettings(eps_abs=1e-7, eps_rel=1e-7, max_iter=100_000)))
+    v0 = np.array([0.5, 0.2, 0.4])
+    x0, u0 = nmpc.model.steady_state(v0)
+    preview = _constant_preview(v0 + np.array([0.05, -0.03, 0.05]))
+    rn = nmpc.step(0.0, _measurement(x0), preview)
+    rl = lmpc.step(0.0, _measurement(x0), preview)
+    assert rn.status is SolverStatus.SOLVED
+    assert rl.status is SolverStatus.SOLVED
+    assert np.max(np.abs(rn.predicted_friction_effort)) < 0.95
+    change = np.max(np.abs(rn.voltages - u0))
+    assert change > 0.5  # a real step, not a trivially equal pair of zeros
+    np.testing.assert_allclose(rn.voltages, rl.voltages, atol=0.01 * change + 0.01)

@@ -116,6 +116,30 @@ def radau_step(model: PlatformModel, dt: float, degree: int = 3) -> ca.Function:
     return ca.Function("radau_step", [xm, um, wm], [x_next], ["x", "u", "w"], ["x_next"])
 
 
+class BufferedFunction:
+    """Evaluate a dense-output :class:`casadi.Function` through fixed numpy buffers.
+
+    Avoids the DM conversions of a normal call (≈ 50–100 µs for NLP-sized vectors); outputs
+    are the nonzeros in CasADi's column-major order, copied on return.
+    """
+
+    def __init__(self, function: ca.Function) -> None:
+        self.function = function
+        self._args = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
+        self._res = [np.zeros(function.nnz_out(i)) for i in range(function.n_out())]
+        self._buffer, self._eval = function.buffer()
+        for i, arr in enumerate(self._args):
+            self._buffer.set_arg(i, memoryview(arr))
+        for i, arr in enumerate(self._res):
+            self._buffer.set_res(i, memoryview(arr))
+
+    def __call__(self, *args: FloatArray) -> list[FloatArray]:
+        for dst, src in zip(self._args, args, strict=True):
+            dst[:] = np.ravel(src)
+        self._eval()
+        return [r.copy() for r in self._res]
+
+
 @dataclass(frozen=True)
 class OCPLayout:
     """Where the blocks sit in the NLP vectors (all index arrays into w or g).
@@ -299,7 +323,9 @@ class TrackingOCP:
         self.layout = self._layout(n, stage_size, n_g_stage, n_s)
         self.lbw, self.ubw = self._variable_bounds(n_s, n_k)
         e_all = ca.horzcat(*[ca.vertcat(*pair) for pair in efforts]).T  # (N, 6)
-        self.effort_function = ca.Function("predicted_efforts", [w, p], [e_all])
+        effort_fn = ca.Function("predicted_efforts", [w, p], [e_all])
+        self.effort_function = effort_fn if collocation else effort_fn.expand()
+        self._effort_eval = BufferedFunction(self.effort_function)
         self.symbolic = sym
 
     def _inverse_dynamics(self, velocity: ca.SX, acceleration: ca.SX) -> tuple:
@@ -420,7 +446,8 @@ class TrackingOCP:
 
     def peak_efforts(self, w: FloatArray, p: FloatArray) -> FloatArray:
         """Constrained friction efforts per interval, the larger-magnitude end, shape (N, 3)."""
-        e = np.asarray(self.effort_function(w, p))
+        flat = self._effort_eval(w, p)[0]
+        e = flat.reshape(-1, self.layout.horizon).T  # CasADi stores column-major
         if e.shape[1] == 3:
             return e
         a, b = e[:, :3], e[:, 3:]
