@@ -1,0 +1,552 @@
+"""Linearised MPC on OSQP: sparse QP built once, updated every step.
+
+Prediction. The CasADi model is linearised (gyroscopic terms included) either at the measured
+operating point (:attr:`LinearizationMode.OPERATING_POINT`, re-linearised only when the body
+velocity has moved more than ``relinearize_threshold`` since the last linearisation, with the
+exact zero-order hold) or stage by stage along the previous predicted trajectory
+(:attr:`LinearizationMode.LTV`, every step, with the first-order ZOH of
+:mod:`~mecanum_mpc.controllers.lmpc_prediction`). The model is LTI apart from the gyroscopic
+term, which is bilinear in the body velocity; see that module for why both are cheap and how
+accurate they are.
+
+QP (layout in :mod:`~mecanum_mpc.controllers.qp_layout`). Cost, with e_k the body-velocity
+error K⁻¹·φ_k − u*_ref,k and u_ff,k the reference's feed-forward voltage (inverse dynamics of
+the preview's velocity and acceleration)::
+
+    Σ_{k=1}^{N−1} e_kᵀ·Q_v·e_k + Σ_{k=0}^{N−1} [r·|u_k − u_ff,k|² + ρ·|u_k − u_{k−1}|²]
+      + (x_N − x_ss,N)ᵀ·P_f·(x_N − x_ss,N) + Σ (l1·s + l2·s²),
+
+u_{−1} the last applied voltage, P_f the discrete Riccati solution (python-control ``dare``) of
+the model discretised at rest, x_ss,N the steady state of the last preview velocity. Without
+``terminal_riccati`` the terminal term is the stage term. Constraints: |u_k| <= U_max (hard),
+friction effort (below), optional rate and current limits.
+
+Friction effort between samples. After a voltage step the current reaches its quasi-steady
+value (u_k − φ/k_n)/R_A within ~1 ms (L_A/R_A ≈ 0.18 ms), and for the rest of the interval it
+tracks that value as φ moves. With the gyroscopic force frozen over 10 ms, u_m is affine in
+(φ, i), so along the interval it is affine in φ(t); φ moves monotonically over 10 ms (the
+mechanical poles are ≥ 36 ms), so the quasi-steady effort at (φ_k, u_k) and at (φ_{k+1}, u_k)
+bounds it over the whole interval. Both are constrained for every stage k. Residuals not
+covered: the ~0.2 ms current transient between the previous and the new quasi-steady value
+(its effort lies between the two bounded values), the lag of the current behind its
+quasi-steady value (L_A/R_A·φ̇/(k_n·R_A), ~1e-3 A), the curvature of the gyroscopic term
+within an interval (m·Δω_R·Δv, < 0.1 % of μN) and plant/model mismatch. With
+``between_samples=False`` only the effort at the sample instants (the actual current) is
+constrained, the formulation that exceeds the limit between samples.
+
+Soft constraint: one slack per stage and wheel covers both ends, with an exact L1 penalty and a
+small quadratic term, so the QP stays feasible; ``ConstraintMode.HARD`` drops the slacks.
+
+Failures. A status other than solved / solved-inaccurate, or non-finite data, uses the next
+input of the last accepted plan (shifted by the steps since), and once that plan is exhausted
+:class:`~mecanum_mpc.controllers.fallback.SafeBrake`. Voltages are clipped to ±U_max as the
+last guard. Every fallback is counted.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass, field
+
+import control
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
+from mecanum_mpc.controllers.fallback import SafeBrake
+from mecanum_mpc.controllers.lmpc_prediction import PredictionModel
+from mecanum_mpc.controllers.osqp_workspace import (
+    STATUS_MAP,
+    OSQPSettings,
+    OSQPWorkspace,
+    SolveOutcome,
+)
+from mecanum_mpc.controllers.qp_layout import NU, NX, QPLayout, VariableScaling
+from mecanum_mpc.controllers.tuning import ConstraintMode, MPCTuning
+from mecanum_mpc.model import PlatformModel, quasi_steady_current
+from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.signals import Measurement, ReferencePreview
+
+FloatArray = NDArray[np.float64]
+
+
+class LinearizationMode(enum.Enum):
+    """Where the prediction model is linearised."""
+
+    OPERATING_POINT = "operating_point"  # at the measured state, re-used while it stays close
+    LTV = "ltv"  # per stage, along the previous predicted trajectory (shifted)
+
+
+class LMPCSolveError(RuntimeError):
+    """Raised by a ``strict`` controller when OSQP returns no acceptable plan."""
+
+
+@dataclass(frozen=True)
+class LMPCConfig:
+    """Everything that describes a linearised MPC.
+
+    Attributes
+    ----------
+    params : the controller's model parameters
+    tuning : horizon, sample time, weights, constraints (shared with the NMPC)
+    solver : OSQP settings
+    linearization : where the model is linearised
+    gyroscopic : include the body-frame gyroscopic terms in the prediction model
+    relinearize_threshold : OPERATING_POINT only: re-linearise when any body-velocity component
+        moved more than this since the last linearisation  [m/s, m/s, rad/s]
+    scaling : fixed variable scaling of the QP
+    strict : raise :class:`LMPCSolveError` instead of falling back
+    """
+
+    params: PlatformParams = field(default_factory=PlatformParams)
+    tuning: MPCTuning = field(default_factory=MPCTuning)
+    solver: OSQPSettings = field(default_factory=OSQPSettings)
+    linearization: LinearizationMode = LinearizationMode.OPERATING_POINT
+    gyroscopic: bool = True
+    relinearize_threshold: float = 0.05
+    scaling: VariableScaling = field(default_factory=VariableScaling)
+    strict: bool = False
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.linearization, LinearizationMode):
+            raise ValueError(
+                f"linearization must be a LinearizationMode, got {self.linearization!r}"
+            )
+        if not (np.isfinite(self.relinearize_threshold) and self.relinearize_threshold >= 0.0):
+            raise ValueError(
+                f"relinearize_threshold must be finite and >= 0, got {self.relinearize_threshold!r}"
+            )
+
+
+_ACCEPTED = (SolverStatus.SOLVED, SolverStatus.SOLVED_INACCURATE)
+
+
+class LinearMPC:
+    """Linearised MPC on OSQP (see module docstring); implements the ``Controller`` protocol.
+
+    Parameters
+    ----------
+    config : the controller's description
+
+    Attributes
+    ----------
+    sample_time_s, horizon : from the tuning
+    model, prediction : the CasADi model and its identified structure
+    layout : the fixed QP layout
+    setup_count : OSQP ``setup`` calls (1: the workspace is built once)
+    linearization_count : linearisations since ``reset``
+    """
+
+    def __init__(self, config: LMPCConfig) -> None:
+        if not isinstance(config, LMPCConfig):
+            raise ValueError(f"config must be an LMPCConfig, got {type(config).__name__}")
+        self.config = config
+        tuning = config.tuning
+        cons = tuning.constraints
+        self.sample_time_s = tuning.sample_time_s
+        self.horizon = tuning.horizon
+        prm = config.params
+        self.model = PlatformModel(prm, gyroscopic=config.gyroscopic)
+        self.prediction = PredictionModel(self.model, self.sample_time_s)
+        self.brake = SafeBrake(self.model)
+        self._k = self.model.speed_matrix
+        self._k_inv = np.linalg.inv(self._k)
+        self._u_max = prm.supply_voltage_v
+        self._soft = cons.friction_mode is ConstraintMode.SOFT
+        self._between = cons.between_samples
+        self._effort = self.prediction.effort_qs if self._between else self.prediction.effort_sample
+        self._varying = bool(np.any(self.prediction.Aphi) or np.any(self._effort.Dphi))
+
+        current = None
+        if cons.current_limit_a is not None:
+            d_phi = np.diag(quasi_steady_current(prm, np.eye(3), np.zeros((3, 3)))).copy()
+            d_u = np.diag(quasi_steady_current(prm, np.zeros((3, 3)), np.eye(3))).copy()
+            current = (d_phi, d_u)
+        self.layout = QPLayout(
+            self.horizon,
+            soft=self._soft,
+            rate_limit=cons.voltage_rate_limit_v_per_s is not None and self.horizon > 1,
+            current_limit=current is not None,
+            friction_ends=(0, 1) if self._between else (1,),
+            effort_columns=self._effort.state_columns,
+            effort_input=self._effort.Eu,
+            current_coefficients=current,
+            scaling=config.scaling,
+        )
+        self._terminal = self._terminal_weight()
+        self._build_bounds()
+        self._build_index_maps()
+        self.linearization_count = 0
+        self._linearize_all(np.zeros((self.horizon + 1, NX)), exact=True)
+        P = self.layout.scale_p(self._cost_matrix())
+        self._solver = OSQPWorkspace(
+            P,
+            np.zeros(self.layout.n),
+            self.layout.a_matrix(),
+            self._l_static * self.layout.row_scale,
+            self._u_static * self.layout.row_scale,
+            config.solver.osqp_kwargs(),
+        )
+        self.setup_count = 1
+        self.reset()
+
+    # Construction ---------------------------------------------------------------------------
+    def _terminal_weight(self) -> FloatArray:
+        w = self.config.tuning.weights
+        cv = self._k_inv @ np.eye(3, NX)
+        q_state = cv.T @ w.velocity_matrix @ cv
+        if not w.terminal_riccati:
+            return q_state
+        rest = self.prediction.discretize_exact(np.zeros(NX))
+        r = max(w.voltage, 1e-9) * np.eye(NU)  # dare needs R > 0
+        P, _, _ = control.dare(rest.Ad, rest.Bd, q_state, r)
+        return 0.5 * (P + P.T)
+
+    def _cost_matrix(self) -> sp.csc_matrix:
+        """Hessian of the cost in OSQP's ½·zᵀPz convention (physical units)."""
+        lay, w, N = self.layout, self.config.tuning.weights, self.horizon
+        cons = self.config.tuning.constraints
+        cv = self._k_inv @ np.eye(3, NX)
+        q_state = cv.T @ w.velocity_matrix @ cv
+        rows, cols, vals = [], [], []
+
+        def block(r_idx: np.ndarray, c_idx: np.ndarray, mat: np.ndarray) -> None:
+            rr, cc = np.meshgrid(r_idx, c_idx, indexing="ij")
+            rows.append(rr.ravel())
+            cols.append(cc.ravel())
+            vals.append(2.0 * np.asarray(mat, dtype=float).ravel())
+
+        for k in range(1, N):
+            block(lay.x_cols[k], lay.x_cols[k], q_state)
+        block(lay.x_cols[N], lay.x_cols[N], self._terminal)
+        rho = w.voltage_rate
+        for k in range(N):
+            diag = w.voltage + rho * (2.0 if k < N - 1 else 1.0)
+            block(lay.u_cols[k], lay.u_cols[k], diag * np.eye(NU))
+            if k < N - 1:
+                block(lay.u_cols[k], lay.u_cols[k + 1], -rho * np.eye(NU))
+                block(lay.u_cols[k + 1], lay.u_cols[k], -rho * np.eye(NU))
+        if lay.s_cols is not None:
+            # A tiny floor keeps P's pattern and positive curvature even with l2 = 0.
+            l2 = max(cons.friction_l2_penalty, 1e-9)
+            block(lay.s_cols.ravel(), lay.s_cols.ravel(), l2 * np.eye(lay.s_cols.size))
+        return sp.csc_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(lay.n, lay.n),
+        )
+
+    def _build_bounds(self) -> None:
+        lay, cons = self.layout, self.config.tuning.constraints
+        inf = 1e30  # OSQP_INFTY: larger bounds are treated as absent
+        lo, hi = np.full(lay.m, -inf), np.full(lay.m, inf)
+        lo[lay.rows_voltage], hi[lay.rows_voltage] = -self._u_max, self._u_max
+        if lay.rows_slack is not None:
+            lo[lay.rows_slack] = 0.0
+        if lay.rows_rate is not None:
+            step = cons.voltage_rate_limit_v_per_s * self.sample_time_s
+            lo[lay.rows_rate], hi[lay.rows_rate] = -step, step
+        if lay.rows_current is not None:
+            lo[lay.rows_current] = -cons.current_limit_a
+            hi[lay.rows_current] = cons.current_limit_a
+        self._l_static, self._u_static = lo, hi
+        self._q_static = np.zeros(lay.n)
+        if lay.s_cols is not None:
+            self._q_static[lay.s_cols] = cons.friction_l1_penalty
+        self._rate_step = (
+            None
+            if cons.voltage_rate_limit_v_per_s is None
+            else cons.voltage_rate_limit_v_per_s * self.sample_time_s
+        )
+
+    def _build_index_maps(self) -> None:
+        """Flat index arrays, so that the per-step path is plain numpy slicing."""
+        lay, N, w = self.layout, self.horizon, self.config.tuning.weights
+        self._ix_x_mid = lay.x_cols[1:N].ravel()
+        self._ix_x_last = lay.x_cols[N]
+        self._ix_u = lay.u_cols.ravel()
+        self._ir_init = lay.rows_init
+        self._ir_dyn = lay.rows_dyn.ravel()
+        self._ir_u0 = lay.rows_voltage[0]
+        fr = lay.rows_friction  # (N, n_end, sign, wheel)
+        self._ir_fric_upper = fr[:, :, 0].ravel()
+        self._ir_fric_lower = fr[:, :, -1].ravel()
+        self._ix_ends = np.arange(N)[:, None] + np.asarray(lay.friction_ends)[None, :]
+        self._ir_eq = np.concatenate([lay.rows_init, lay.rows_dyn.ravel()])
+        cv = self._k_inv @ np.eye(3, NX)
+        self._q_velocity = -2.0 * w.velocity_matrix @ cv  # v_ref (3,) -> q_x (6,)
+        self._q_terminal = -2.0 * self._terminal
+
+    # Public API -----------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget warm starts, the stored plan, counters and the last applied voltage."""
+        self.fallback_count = 0
+        self.linearization_count = 0
+        self._u_prev = np.zeros(NU)
+        self._plan: FloatArray | None = None
+        self._plan_age = 0
+        self._x_pred: FloatArray | None = None
+        self._z_ws: FloatArray | None = None
+        self._y_ws: FloatArray | None = None
+        self._phi_lin: FloatArray | None = None
+
+    def step(
+        self, time_s: float, measurement: Measurement | NDArray, preview: ReferencePreview
+    ) -> ControlResult:
+        """One control step: linearise, update the QP, solve, apply or fall back.
+
+        Parameters
+        ----------
+        time_s : current time  [s] (the preview carries the timing; unused otherwise)
+        measurement : a :class:`Measurement` or the state x = (φ, i), shape (6,)  [rad/s, A]
+        preview : reference rows 0..N (at least N+1 rows)
+
+        Returns
+        -------
+        ControlResult with voltages (3,) within ±U_max and the diagnostics
+        """
+        start = time.perf_counter()
+        x0 = self._measured_state(measurement)
+        v_ref, a_ref = self._reference(preview)
+        lay = self.layout
+        with np.errstate(all="ignore"):
+            a_changed = self._linearize(x0)
+            q = self._cost_vector(v_ref, a_ref) * lay.col_scale
+            lo, hi = self._bounds(x0)
+            a_data = lay.a_data() if a_changed else None
+        finite = (
+            np.isfinite(q).all()
+            and not (np.isnan(lo).any() or np.isnan(hi).any())
+            and np.isfinite(lo[self._ir_eq]).all()
+            and (a_data is None or np.all(np.isfinite(a_data)))
+        )
+        if finite:
+            self._solver.update(q, lo, hi, a_data)
+            self._warm_start(x0)
+            res = self._solver.solve()
+            status = STATUS_MAP.get(res.status, SolverStatus.NUMERICAL_ERROR)
+            if status in _ACCEPTED and not np.isfinite(res.x).all():
+                status = SolverStatus.NUMERICAL_ERROR
+            solve_time, iterations = res.solve_time_s, res.iterations
+        else:
+            # Data the solver must not see; force a fresh linearisation next step.
+            self._phi_lin = None
+            status, solve_time, iterations = SolverStatus.NUMERICAL_ERROR, 0.0, 0
+        if status in _ACCEPTED:
+            return self._accept(res, status, solve_time, iterations, start)
+        if self.config.strict:
+            raise LMPCSolveError(f"OSQP returned {status.value} at t = {time_s} s")
+        return self._fall_back(x0, status, solve_time, iterations, start)
+
+    def update_solver_budget(
+        self,
+        *,
+        max_iter: int | None = None,
+        eps_abs: float | None = None,
+        eps_rel: float | None = None,
+        time_limit_s: float | None = None,
+    ) -> None:
+        """Change the solver's budget between steps without rebuilding the workspace.
+
+        Raises ``ValueError`` for a non-positive value.
+        """
+        changes: dict[str, float | int] = {}
+        for name, value in (
+            ("max_iter", max_iter),
+            ("eps_abs", eps_abs),
+            ("eps_rel", eps_rel),
+            ("time_limit", time_limit_s),
+        ):
+            if value is None:
+                continue
+            if isinstance(value, bool) or not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be > 0, got {value!r}")
+            changes[name] = int(value) if name == "max_iter" else float(value)
+        self._solver.update_settings(**changes)
+
+    # Per-step pieces ----------------------------------------------------------------------------
+    @staticmethod
+    def _measured_state(measurement: Measurement | NDArray) -> FloatArray:
+        if isinstance(measurement, Measurement):
+            x = measurement.state
+        else:
+            x = np.asarray(measurement, dtype=float)
+            if x.shape != (NX,):
+                raise ValueError(f"measurement state must have shape (6,), got {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"measurement must be finite, got {x.tolist()}")
+        return x
+
+    def _reference(self, preview: ReferencePreview) -> tuple[FloatArray, FloatArray]:
+        if not isinstance(preview, ReferencePreview):
+            raise ValueError(f"preview must be a ReferencePreview, got {type(preview).__name__}")
+        if preview.horizon < self.horizon:
+            raise ValueError(
+                f"preview has {preview.horizon} steps ahead, the controller needs {self.horizon}"
+            )
+        n = self.horizon + 1
+        return preview.body_velocity[:n], preview.body_acceleration[:n]
+
+    def _linearize(self, x0: FloatArray) -> bool:
+        """Refresh the prediction matrices in A; True when A's values changed."""
+        if not self._varying:
+            if self._phi_lin is None:
+                self._phi_lin = x0[:3].copy()
+            return False
+        N = self.horizon
+        if self.config.linearization is LinearizationMode.LTV and self._x_pred is not None:
+            points = np.empty((N + 1, NX))
+            points[:N] = self._x_pred[1:]
+            points[N] = self._x_pred[N]
+            points[0] = x0
+            self._linearize_all(points, exact=False)
+            return True
+        if self._phi_lin is not None:
+            moved = self._k_inv @ (x0[:3] - self._phi_lin)
+            if np.max(np.abs(moved)) <= self.config.relinearize_threshold:
+                return False
+        self._phi_lin = x0[:3].copy()
+        self._linearize_all(np.tile(np.r_[x0[:3], np.zeros(3)], (N + 1, 1)), exact=True)
+        return True
+
+    def _linearize_all(self, points: FloatArray, *, exact: bool) -> None:
+        """Write A_d, B_d, c_d and the friction rows linearised at ``points`` (N+1, 6)."""
+        lay, N = self.layout, self.horizon
+        if exact:
+            disc = self.prediction.discretize_exact(points[0])
+            Ad = np.broadcast_to(disc.Ad, (N, NX, NX))
+            Bd = np.broadcast_to(disc.Bd, (N, NX, NU))
+            cd = np.broadcast_to(disc.cd, (N, NX))
+        else:
+            Ad, Bd, cd = self.prediction.discretize_first_order(points[:N])
+        ends = np.asarray(lay.friction_ends)
+        at_end = points[np.arange(N)[:, None] + ends[None, :]]  # (N, n_end, 6)
+        D, const = self._effort.linearize(at_end.reshape(-1, NX))
+        self._fric_D = D.reshape(N, ends.size, NU, NX)
+        self._fric_const = const.reshape(N, ends.size, NU)
+        vals = lay.coo_values
+        vals[lay.slot_ad] = Ad.ravel()
+        vals[lay.slot_bd] = Bd.ravel()
+        cols = list(lay.effort_columns)
+        shape = (N, ends.size, lay.n_sign, NU, len(cols))
+        d_used = self._fric_D[..., cols]
+        vals[lay.slot_friction] = np.broadcast_to(d_used[:, :, None], shape).ravel()
+        self._cd = np.array(cd)
+        self.linearization_count += 1
+
+    def _cost_vector(self, v_ref: FloatArray, a_ref: FloatArray) -> FloatArray:
+        """Linear cost term q (physical units, ½·zᵀPz + qᵀz convention)."""
+        w, N = self.config.tuning.weights, self.horizon
+        q = self._q_static.copy()
+        q[self._ix_x_mid] = (v_ref[1:N] @ self._q_velocity).ravel()
+        # Rows 0..N−1: feed-forward of the preview; row N: its steady state (terminal).
+        phi_ref = v_ref @ self._k.T
+        phi_dot = a_ref @ self._k.T
+        phi_dot[N] = 0.0
+        i_ref, u_ref = self.prediction.inverse_dynamics(phi_ref, phi_dot)
+        x_ss = np.concatenate([phi_ref[N], i_ref[N]])
+        q[self._ix_x_last] = self._q_terminal @ x_ss
+        q_u = -2.0 * w.voltage * u_ref[:N]
+        q_u[0] -= 2.0 * w.voltage_rate * self._u_prev
+        q[self._ix_u] = q_u.ravel()
+        return q
+
+    def _bounds(self, x0: FloatArray) -> tuple[FloatArray, FloatArray]:
+        lay = self.layout
+        lo, hi = self._l_static.copy(), self._u_static.copy()
+        lo[self._ir_init] = hi[self._ir_init] = x0
+        lo[self._ir_dyn] = hi[self._ir_dyn] = -self._cd.ravel()
+        if self._rate_step is not None:
+            lo[self._ir_u0] = np.maximum(-self._u_max, self._u_prev - self._rate_step)
+            hi[self._ir_u0] = np.minimum(self._u_max, self._u_prev + self._rate_step)
+        bound = self.config.tuning.constraints.friction_bound
+        const = self._fric_const.ravel()  # (N, n_end, 3) flattened
+        hi[self._ir_fric_upper] = bound - const
+        lo[self._ir_fric_lower] = -bound - const
+        lo *= lay.row_scale
+        hi *= lay.row_scale
+        return lo, hi
+
+    def _warm_start(self, x0: FloatArray) -> None:
+        if not self.config.solver.warm_start:
+            return
+        lay = self.layout
+        if self._z_ws is None:
+            z = np.zeros(lay.n)
+            z[lay.x_cols] = x0
+            z[lay.u_cols] = self._u_prev
+            self._solver.warm_start(z / lay.col_scale, np.zeros(lay.m))
+            return
+        self._solver.warm_start(self._z_ws[lay.z_shift], self._y_ws[lay.y_shift])
+
+    def _accept(
+        self,
+        res: SolveOutcome,
+        status: SolverStatus,
+        solve_time: float,
+        iterations: int,
+        start: float,
+    ) -> ControlResult:
+        lay = self.layout
+        z = res.x * lay.col_scale
+        x_pred = z[lay.x_cols]
+        u_pred = z[lay.u_cols]
+        self._z_ws, self._y_ws = res.x, res.y
+        self._x_pred = x_pred
+        self._plan, self._plan_age = u_pred, 0
+        voltages = np.clip(u_pred[0], -self._u_max, self._u_max)
+        self._u_prev = voltages
+        return ControlResult(
+            voltages=voltages,
+            status=status,
+            solve_time_s=solve_time,
+            step_time_s=time.perf_counter() - start,
+            iterations=iterations,
+            fallback=FallbackKind.NONE,
+            fallback_count=self.fallback_count,
+            predicted_states=x_pred,
+            predicted_inputs=u_pred,
+            predicted_friction_effort=self._predicted_effort(x_pred, u_pred),
+        )
+
+    def _predicted_effort(self, x_pred: FloatArray, u_pred: FloatArray) -> FloatArray:
+        """The constrained effort of each stage: the end with the larger magnitude, (N, 3)."""
+        x_end = x_pred[self._ix_ends]  # (N, n_end, 6)
+        e = np.einsum("kewj,kej->kew", self._fric_D, x_end)
+        e += (u_pred @ self._effort.Eu.T)[:, None, :] + self._fric_const
+        if e.shape[1] == 1:
+            return e[:, 0]
+        return np.where(np.abs(e[:, 1]) > np.abs(e[:, 0]), e[:, 1], e[:, 0])
+
+    def _fall_back(
+        self,
+        x0: FloatArray,
+        status: SolverStatus,
+        solve_time: float,
+        iterations: int,
+        start: float,
+    ) -> ControlResult:
+        self.fallback_count += 1
+        self._plan_age += 1
+        lay = self.layout
+        if self._plan is not None and self._plan_age < self.horizon:
+            voltages, kind = self._plan[self._plan_age], FallbackKind.SHIFTED_PLAN
+        else:
+            voltages, kind = self.brake.voltages(x0), FallbackKind.SAFE_BRAKE
+        if self._z_ws is not None:
+            # Keep the warm start moving with time so a later solve starts from the plan.
+            self._z_ws, self._y_ws = self._z_ws[lay.z_shift], self._y_ws[lay.y_shift]
+        if self._x_pred is not None:
+            self._x_pred = np.vstack([self._x_pred[1:], self._x_pred[-1:]])
+        voltages = np.clip(np.nan_to_num(voltages), -self._u_max, self._u_max)
+        self._u_prev = voltages
+        return ControlResult(
+            voltages=voltages,
+            status=status,
+            solve_time_s=solve_time,
+            step_time_s=time.perf_counter() - start,
+            iterations=iterations,
+            fallback=kind,
+            fallback_count=self.fallback_count,
+        )

@@ -1,0 +1,252 @@
+"""Prediction model of the linearised MPC: the CasADi model's exact polynomial structure.
+
+The platform model (:mod:`mecanum_mpc.model`) is affine in the currents, voltages and load
+torques and at most quadratic in the motor speeds φ: the only nonlinearity is the gyroscopic
+force c(u*) = m_R·(−ω_R·v_y, ω_R·v_x, 0), bilinear in the body velocity u* = K⁻¹·φ. The same
+holds for the quasi-steady friction effort (eq. 35 with the current of eq. 18 at rest,
+i = (u_n − φ/k_n)/R_A) and for the friction effort at the sample instants. Therefore
+
+    ∂f/∂x (φ) = A_0 + Σ_j φ_j·A_j,      f(x0, u0) − A(φ0)·x0 − B·u0 = c_0 − ½·(A(φ0) − A_0)·x0,
+
+exactly, with A_0, A_j and c_0 identified once from the :class:`~mecanum_mpc.linear.Linearizer`
+(and checked at a random point, so that a future non-polynomial model fails loudly instead of
+being linearised wrongly). A CasADi call costs ~80 µs here; the identified structure turns every
+per-step linearisation into a few small numpy products.
+
+Discretisation. :meth:`PredictionModel.discretize_exact` is the exact zero-order hold of
+:func:`~mecanum_mpc.linear.discretize_zoh` (one matrix exponential, ~40 µs).
+:meth:`PredictionModel.discretize_first_order` expands the exact ZOH at rest to first order in
+the gyroscopic Jacobian, with the Fréchet derivatives of the matrix exponential computed once:
+
+    A_d(φ) ≈ A_d(0) + Σ_j φ_j·∂A_d/∂φ_j,    Γ(φ) ≈ Γ(0) + Σ_j φ_j·∂Γ/∂φ_j,    Γ = ∫₀^dt e^{A s} ds,
+    B_d = Γ·B,   c_d = Γ·c(φ).
+
+It is exact without the gyroscopic term; with it, the error is second order in dt·|A(φ) − A_0|
+(≈ dt·ω_R, e.g. 0.03 at 3 rad/s and 10 ms), i.e. ~1e-3 relative.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+from numpy.typing import NDArray
+
+from mecanum_mpc.linear import AffineModel, DiscreteAffineModel, Linearizer, discretize_zoh
+from mecanum_mpc.model import PlatformModel
+
+FloatArray = NDArray[np.float64]
+
+_ID_STEP = 100.0  # rad/s; the Jacobians are affine in φ, so any step is exact up to round-off
+_STRUCTURE_RTOL = 1e-7
+
+
+@dataclass(frozen=True)
+class EffortStructure:
+    """A friction effort e(x, u) = D(φ)·x + E_u·u + const(φ), D(φ) = D_0 + Σ_j φ_j·D_j.
+
+    Shapes: D0 (3, 6), Dphi (3, 3, 6) (index j first), Eu (3, 3), e0 (3,) the value at x = u = 0.
+    """
+
+    D0: FloatArray
+    Dphi: FloatArray
+    Eu: FloatArray
+    e0: FloatArray
+
+    @property
+    def state_columns(self) -> tuple[int, ...]:
+        """State components the effort depends on (the others have zero Jacobian everywhere)."""
+        used = np.any(self.D0 != 0.0, axis=0) | np.any(self.Dphi != 0.0, axis=(0, 1))
+        return tuple(int(j) for j in np.flatnonzero(used))
+
+    def jacobian(self, phi: FloatArray) -> FloatArray:
+        """∂e/∂x at the speeds ``phi`` of shape (M, 3): shape (M, 3, 6)."""
+        return self.D0 + np.tensordot(phi, self.Dphi, axes=(1, 0))
+
+    def linearize(self, x_lin: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """First-order Taylor expansion at the states ``x_lin`` (M, 6).
+
+        Returns (D (M, 3, 6), const (M, 3)) with e ≈ D·x + E_u·u + const. The quadratic part
+        Q(φ) satisfies ∂Q/∂φ(φ0)·φ0 = 2·Q(φ0), hence const = e0 − ½·(D(φ0) − D0)·x0.
+        """
+        D = self.jacobian(x_lin[:, :3])
+        const = self.e0 - 0.5 * np.einsum("mij,mj->mi", D - self.D0, x_lin)
+        return D, const
+
+    def value(self, x: FloatArray, u: FloatArray) -> FloatArray:
+        """Exact effort at states (M, 6) and inputs (M, 3): shape (M, 3)."""
+        # e(x, u) = e0 + D0·x + Eu·u + Q(φ), with Q(φ) = ½·(D(φ) − D0)·x.
+        quad = 0.5 * np.einsum("mij,mj->mi", self.jacobian(x[:, :3]) - self.D0, x)
+        return self.e0 + x @ self.D0.T + u @ self.Eu.T + quad
+
+
+class PredictionModel:
+    """The model's exact structure, identified once; see the module docstring.
+
+    Parameters
+    ----------
+    model : the controller's CasADi model
+    dt : control period  [s]
+
+    Attributes
+    ----------
+    A0 : (6, 6), Aphi : (3, 6, 6), B : (6, 3), c0 : (6,)   continuous-time structure
+    effort_qs : quasi-steady friction effort (the between-sample peak), see :class:`EffortStructure`
+    effort_sample : friction effort at the sample instants (actual current)
+    """
+
+    def __init__(self, model: PlatformModel, dt: float) -> None:
+        if not (np.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt must be a positive finite time in s, got {dt!r}")
+        self.model = model
+        self.dt = float(dt)
+        self._lin = Linearizer(model)
+        zero3 = np.zeros(3)
+        base = self._lin(np.zeros(6), zero3)
+        self.A0, self.B, self.c0 = base.A, base.B, base.c
+        self.Aphi = np.stack(
+            [(self._lin(self._phi_point(j), zero3).A - self.A0) / _ID_STEP for j in range(3)]
+        )
+        self.effort_qs = self._identify_effort(self._lin.friction_effort)
+        s = model.symbols
+        sample = model.friction_effort(s.x, s.w)
+        sample_jac = ca.Function(
+            "sample_effort_jac", [s.x, s.u, s.w], [sample, ca.jacobian(sample, s.x), s.u * 0]
+        )
+
+        def sample_fn(x: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+            value, dx, _ = (np.array(v) for v in sample_jac(x, u, zero3))
+            return value.ravel(), dx, np.zeros((3, 3))
+
+        self.effort_sample = self._identify_effort(sample_fn)
+        self._check_structure()
+        self._build_discretisation()
+        self._build_inverse_dynamics()
+
+    @staticmethod
+    def _phi_point(j: int) -> FloatArray:
+        x = np.zeros(6)
+        x[j] = _ID_STEP
+        return x
+
+    def _identify_effort(self, fn) -> EffortStructure:
+        e0, d0, eu = fn(np.zeros(6), np.zeros(3))
+        dphi = np.stack(
+            [(fn(self._phi_point(j), np.zeros(3))[1] - d0) / _ID_STEP for j in range(3)]
+        )
+        return EffortStructure(D0=d0, Dphi=dphi, Eu=eu, e0=e0)
+
+    def _check_structure(self) -> None:
+        """Compare the identified structure with CasADi at a random operating point."""
+        rng = np.random.default_rng(0)
+        x = np.r_[rng.uniform(-400.0, 400.0, 3), rng.uniform(-5.0, 5.0, 3)]
+        u = rng.uniform(-20.0, 20.0, 3)
+        ref = self._lin(x, u)
+        A = self.continuous_jacobian(x[None, :3])[0]
+        c = self.affine_term(x[None])[0]
+        e_ref = self._lin.friction_effort(x, u)[0]
+        e_id = self.effort_qs.value(x[None], u[None])[0]
+        e_sample = np.array(self.model.friction_effort(x, np.zeros(3))).ravel()
+        checks = (
+            ("sample friction effort", self.effort_sample.value(x[None], u[None])[0], e_sample),
+            ("ode Jacobian", A, ref.A),
+            ("ode affine term", c, ref.c),
+            ("input matrix", self._lin(x, u).B, self.B),
+            ("quasi-steady friction effort", e_id, e_ref),
+        )
+        for name, got, want in checks:
+            scale = max(1.0, float(np.max(np.abs(want))))
+            if not np.allclose(got, want, rtol=_STRUCTURE_RTOL, atol=_STRUCTURE_RTOL * scale):
+                raise ValueError(
+                    f"the model's {name} is not affine in (i, u) and quadratic in φ; "
+                    "the linearised MPC's prediction structure does not apply"
+                )
+
+    # Continuous time ---------------------------------------------------------------------
+    def continuous_jacobian(self, phi: FloatArray) -> FloatArray:
+        """∂f/∂x at speeds ``phi`` (M, 3): shape (M, 6, 6)."""
+        return self.A0 + np.tensordot(phi, self.Aphi, axes=(1, 0))
+
+    def affine_term(self, x_lin: FloatArray) -> FloatArray:
+        """c of ẋ ≈ A(φ0)·x + B·u + c at the states ``x_lin`` (M, 6): shape (M, 6)."""
+        A = self.continuous_jacobian(x_lin[:, :3])
+        return self.c0 - 0.5 * np.einsum("mij,mj->mi", A - self.A0, x_lin)
+
+    def affine_model(self, x_lin: FloatArray) -> AffineModel:
+        """The :class:`AffineModel` at one state x_lin (6,) (load torques zero)."""
+        x = np.asarray(x_lin, dtype=float)[None]
+        return AffineModel(
+            A=self.continuous_jacobian(x[:, :3])[0],
+            B=self.B,
+            Bw=np.zeros((6, 3)),
+            c=self.affine_term(x)[0],
+        )
+
+    def inverse_dynamics(
+        self, phi: FloatArray, phi_dot: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Currents and voltages that produce the motor accelerations ``phi_dot`` at ``phi``.
+
+        Solves the mechanical rows of ẋ = A_0·x + Q(φ) + B·u + c_0 for the currents and the
+        electrical rows with i̇ = 0 (the current settles within ~1 ms) for the voltages.
+
+        Parameters
+        ----------
+        phi, phi_dot : shape (M, 3)  [rad/s, rad/s²]
+
+        Returns
+        -------
+        currents (M, 3) [A], voltages (M, 3) [V]
+        """
+        quad = 0.5 * np.einsum("mj,jab,mb->ma", phi, self._aphi_mech, phi)
+        rhs = phi_dot - phi @ self._mech_phi_t - quad - self.c0[:3]
+        currents = rhs @ self._mech_i_inv_t
+        elec_rhs = -(phi @ self._elec_phi_t) - currents @ self._elec_i_t - self.c0[3:]
+        voltages = elec_rhs @ self._elec_u_inv_t
+        return currents, voltages
+
+    def _build_inverse_dynamics(self) -> None:
+        self._aphi_mech = self.Aphi[:, :3, :3].copy()
+        self._mech_phi_t = self.A0[:3, :3].T.copy()
+        self._mech_i_inv_t = np.linalg.inv(self.A0[:3, 3:]).T
+        self._elec_phi_t = self.A0[3:, :3].T.copy()
+        self._elec_i_t = self.A0[3:, 3:].T.copy()
+        self._elec_u_inv_t = np.linalg.inv(self.B[3:]).T
+
+    # Discrete time -----------------------------------------------------------------------
+    def discretize_exact(self, x_lin: FloatArray) -> DiscreteAffineModel:
+        """Exact ZOH of the model linearised at x_lin (6,) (one matrix exponential)."""
+        return discretize_zoh(self.affine_model(x_lin), self.dt)
+
+    def _build_discretisation(self) -> None:
+        n = 6
+        M = np.zeros((2 * n, 2 * n))
+        M[:n, :n] = self.A0 * self.dt
+        M[:n, n:] = np.eye(n) * self.dt
+        self._Ad0 = np.empty((n, n))
+        self._dAd = np.empty((3, n, n))
+        self._dGamma = np.empty((3, n, n))
+        for j in range(3):
+            E = np.zeros_like(M)
+            E[:n, :n] = self.Aphi[j] * self.dt
+            expm, frechet = scipy.linalg.expm_frechet(M, E)
+            self._dAd[j] = frechet[:n, :n]
+            self._dGamma[j] = frechet[:n, n:]
+        self._Ad0 = expm[:n, :n]
+        self._Gamma0 = expm[:n, n:]
+
+    def discretize_first_order(
+        self, x_lin: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """First-order ZOH at the states ``x_lin`` (M, 6) (see module docstring).
+
+        Returns Ad (M, 6, 6), Bd (M, 6, 3), cd (M, 6).
+        """
+        phi = x_lin[:, :3]
+        Ad = self._Ad0 + np.tensordot(phi, self._dAd, axes=(1, 0))
+        Gamma = self._Gamma0 + np.tensordot(phi, self._dGamma, axes=(1, 0))
+        Bd = Gamma @ self.B
+        cd = np.einsum("mij,mj->mi", Gamma, self.affine_term(x_lin))
+        return Ad, Bd, cd

@@ -1,0 +1,179 @@
+"""OSQP settings and the OSQP workspace of the linearised MPC (built once, updated per step)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+from numpy.typing import NDArray
+
+from mecanum_mpc.controllers.base import SolverStatus
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class OSQPSettings:
+    """OSQP settings of the linearised MPC (see the osqp documentation for each).
+
+    Defaults: eps 1e-4 absolute / 1e-3 relative is ~0.1 % of the velocity and effort scales and
+    converges in tens of iterations from a shifted warm start; the iteration cap keeps the p99
+    bounded (a capped solve falls back, it does not stall); polishing is off (it costs a second
+    factorisation and is not needed at this accuracy); adaptive ρ every 25 iterations (a fixed
+    interval, so the run is deterministic); termination checked every 5 iterations. OSQP's Ruiz
+    equilibration (on top of the controller's physical variable scaling) halves the iterations
+    but re-runs on every update of A, which triples the cost of a re-linearisation (~185 µs
+    instead of ~50 µs at N = 25): keep it for OPERATING_POINT (rare updates), consider
+    ``scaling=0`` for LTV (an update every step).
+
+    Attributes
+    ----------
+    eps_abs, eps_rel : termination tolerances  [-]
+    max_iter : iteration cap  [-]
+    polishing : solution polishing
+    adaptive_rho : adapt the ADMM penalty
+    adaptive_rho_interval : iterations between ρ updates  [-]
+    check_termination : iterations between termination checks  [-]
+    rho, sigma, alpha : ADMM parameters  [-]
+    scaling : Ruiz equilibration iterations  [-]
+    time_limit_s : OSQP time limit, None for none  [s]
+    warm_start : warm-start from the shifted previous solution
+    check_dualgap : also require OSQP's duality-gap criterion (off: primal and dual residuals
+        at eps are enough here and the gap test adds iterations)
+    """
+
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-3
+    max_iter: int = 400
+    polishing: bool = False
+    adaptive_rho: bool = True
+    adaptive_rho_interval: int = 25
+    check_termination: int = 5
+    rho: float = 0.1
+    sigma: float = 1e-6
+    alpha: float = 1.6
+    scaling: int = 10
+    time_limit_s: float | None = None
+    warm_start: bool = True
+    check_dualgap: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("eps_abs", "eps_rel", "rho", "sigma"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        if not (np.isfinite(self.alpha) and 0.0 < self.alpha < 2.0):
+            raise ValueError(f"alpha must lie in (0, 2), got {self.alpha!r}")
+        for name in ("max_iter", "adaptive_rho_interval", "check_termination", "scaling"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+        if self.max_iter < 1:
+            raise ValueError(f"max_iter must be >= 1, got {self.max_iter!r}")
+        if self.time_limit_s is not None and not (
+            np.isfinite(self.time_limit_s) and self.time_limit_s > 0.0
+        ):
+            raise ValueError(f"time_limit_s must be None or > 0 s, got {self.time_limit_s!r}")
+
+    def osqp_kwargs(self) -> dict[str, float | int | bool]:
+        """Keyword arguments for ``osqp.OSQP.setup``."""
+        kwargs: dict[str, float | int | bool] = {
+            "eps_abs": self.eps_abs,
+            "eps_rel": self.eps_rel,
+            "max_iter": self.max_iter,
+            "polishing": self.polishing,
+            "adaptive_rho": self.adaptive_rho,
+            "adaptive_rho_interval": self.adaptive_rho_interval,
+            "check_termination": self.check_termination,
+            "rho": self.rho,
+            "sigma": self.sigma,
+            "alpha": self.alpha,
+            "scaling": self.scaling,
+            "warm_starting": self.warm_start,
+            "check_dualgap": self.check_dualgap,
+            "verbose": False,
+        }
+        if self.time_limit_s is not None:
+            kwargs["time_limit"] = self.time_limit_s
+        return kwargs
+
+
+STATUS_MAP: dict[osqp.SolverStatus, SolverStatus] = {
+    # Statuses not listed (non-convex, interrupted, unsolved) map to NUMERICAL_ERROR.
+    osqp.SolverStatus.OSQP_SOLVED: SolverStatus.SOLVED,
+    osqp.SolverStatus.OSQP_SOLVED_INACCURATE: SolverStatus.SOLVED_INACCURATE,
+    osqp.SolverStatus.OSQP_MAX_ITER_REACHED: SolverStatus.MAX_ITER,
+    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE: SolverStatus.INFEASIBLE,
+    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE: SolverStatus.INFEASIBLE,
+    osqp.SolverStatus.OSQP_DUAL_INFEASIBLE: SolverStatus.INFEASIBLE,
+    osqp.SolverStatus.OSQP_DUAL_INFEASIBLE_INACCURATE: SolverStatus.INFEASIBLE,
+    osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED: SolverStatus.TIME_LIMIT,
+}
+
+
+@dataclass(frozen=True)
+class SolveOutcome:
+    """One OSQP solve: raw status, iterations, OSQP's own solve time [s], primal and dual."""
+
+    status: osqp.SolverStatus
+    iterations: int
+    solve_time_s: float
+    x: FloatArray
+    y: FloatArray
+
+
+class OSQPWorkspace:
+    """An OSQP workspace set up once; per step only vectors/values are updated.
+
+    The per-step calls go straight to the compiled solver object of osqp-python 1.x
+    (``OSQP._solver``) when it is there: the Python wrapper re-clips every bound vector, builds
+    derivative caches and result namespaces, ~50 µs per step that this path avoids. Bounds
+    passed here must already lie within ±``infinity``. Without that attribute the public API
+    is used.
+    """
+
+    def __init__(self, P, q, A, l, u, settings: dict) -> None:  # noqa: E741
+        self._osqp = osqp.OSQP()
+        self._osqp.setup(P, q, A, l, u, **settings)
+        raw = getattr(self._osqp, "_solver", None)
+        needed = ("update_data_vec", "update_data_mat", "warm_start", "solve", "info", "solution")
+        self._raw = raw if raw is not None and all(hasattr(raw, a) for a in needed) else None
+        self.infinity = float(self._osqp.constant("OSQP_INFTY"))
+
+    def update(self, q: FloatArray, l: FloatArray, u: FloatArray, ax: FloatArray | None) -> None:  # noqa: E741
+        if self._raw is None:
+            if ax is None:
+                self._osqp.update(q=q, l=l, u=u)
+            else:
+                self._osqp.update(q=q, l=l, u=u, Ax=ax)
+            return
+        self._raw.update_data_vec(q=q, l=l, u=u)
+        if ax is not None:
+            self._raw.update_data_mat(P_x=None, P_i=None, A_x=ax, A_i=None)
+
+    def update_settings(self, **settings: float | int | bool) -> None:
+        """Change the settings OSQP allows to change after setup (e.g. ``max_iter``)."""
+        self._osqp.update_settings(**settings)
+
+    def warm_start(self, x: FloatArray, y: FloatArray) -> None:
+        if self._raw is None:
+            self._osqp.warm_start(x=x, y=y)
+        else:
+            self._raw.warm_start(x, y)
+
+    def solve(self) -> SolveOutcome:
+        if self._raw is None:
+            res = self._osqp.solve(raise_error=False)
+            info, x, y = res.info, res.x, res.y
+        else:
+            self._raw.solve()
+            info, sol = self._raw.info, self._raw.solution
+            x, y = sol.x, sol.y
+        return SolveOutcome(
+            status=info.status_val,
+            iterations=int(info.iter),
+            solve_time_s=float(info.solve_time),
+            x=np.array(x, dtype=float),
+            y=np.array(y, dtype=float),
+        )

@@ -1,0 +1,290 @@
+"""Fixed sparse layout of the linearised MPC's quadratic program.
+
+Decision vector (physical units; OSQP sees it scaled, see below)::
+
+    z = (x_0, …, x_N, u_0, …, u_{N−1}, s_0, …, s_{N−1})      x_k (6,), u_k (3,), s_k scalar (soft)
+
+Constraint rows, in this order (l <= A·z <= u)::
+
+    init      x_0 = x_measured                                                   6
+    dyn       A_d,k·x_k + B_d,k·u_k − x_{k+1} = −c_d,k                            6·N
+    voltage   −U_max <= u_k <= U_max  (row 0 also carries the rate limit to u_{−1})   3·N
+    friction  e_k,end = D_k,end·x_{k+end} + E_u·u_k, end ∈ {0, 1}, for each wheel:
+              soft: e − s_k <= b − const and e + s_k >= −b − const (2 rows), hard: one row
+    slack     s_k >= 0  (soft only)                                               N
+    rate      −r·dt <= u_k − u_{k−1} <= r·dt,  k = 1..N−1  (optional)              3·(N−1)
+    current   quasi-steady current at both ends within ±I_max (optional)           6·N
+
+Every entry that a linearisation can make non-zero has a slot, so the CSC pattern of A (and
+of P, which is constant) is fixed at construction; a step writes new values into
+``coo_values`` and hands OSQP the CSC data in pattern order through :meth:`QPLayout.a_data`.
+
+Scaling. The motor speeds (~10² rad/s), currents (~1 A) and voltages (~10 V) differ by orders
+of magnitude, and the electrical rows of A_d carry entries ~10² A/(rad/s). A fixed diagonal
+scaling z = D_c·z̃ of the columns and a row scaling D_r (dynamics rows by the state scale, voltage
+rows by the voltage scale) brings every block to O(1) before OSQP's own Ruiz equilibration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+IntArray = NDArray[np.int64]
+FloatArray = NDArray[np.float64]
+
+NX = 6
+NU = 3
+
+
+@dataclass(frozen=True)
+class VariableScaling:
+    """Typical magnitudes used as the fixed diagonal scaling of the QP.
+
+    Attributes
+    ----------
+    speed_rad_per_s : motor speeds  [rad/s]
+    current_a : currents  [A]
+    voltage_v : voltages  [V]
+    """
+
+    speed_rad_per_s: float = 100.0
+    current_a: float = 2.0
+    voltage_v: float = 10.0
+
+    def __post_init__(self) -> None:
+        for name in ("speed_rad_per_s", "current_a", "voltage_v"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+
+    @property
+    def state(self) -> FloatArray:
+        """Scale of x = (φ, i), shape (6,)."""
+        return np.r_[np.full(3, self.speed_rad_per_s), np.full(3, self.current_a)]
+
+
+class _Triplets:
+    """COO entries with named slots (index ranges into the COO value vector)."""
+
+    def __init__(self) -> None:
+        self.rows: list[IntArray] = []
+        self.cols: list[IntArray] = []
+        self.vals: list[FloatArray] = []
+        self.count = 0
+
+    def add(self, rows: IntArray, cols: IntArray, vals: FloatArray | float) -> slice:
+        rows, cols = np.broadcast_arrays(np.asarray(rows), np.asarray(cols))
+        values = np.broadcast_to(np.asarray(vals, dtype=float), rows.shape)
+        rows, cols = rows.ravel(), cols.ravel()
+        self.rows.append(rows)
+        self.cols.append(cols)
+        self.vals.append(values.ravel())
+        start = self.count
+        self.count += rows.size
+        return slice(start, self.count)
+
+    def arrays(self) -> tuple[IntArray, IntArray, FloatArray]:
+        return np.concatenate(self.rows), np.concatenate(self.cols), np.concatenate(self.vals)
+
+
+class QPLayout:
+    """Index maps and the fixed sparsity pattern of the MPC's QP (see module docstring).
+
+    Parameters
+    ----------
+    horizon : N
+    soft : friction-effort rows with slacks (True) or hard (False)
+    rate_limit : add rate rows for k = 1..N−1
+    current_limit : add quasi-steady current rows
+    friction_ends : which ends of each interval carry friction rows: (0, 1) bounds the
+        between-sample peak at both ends, (1,) only the effort at the sample instants
+    effort_columns : state components the friction effort depends on (slots only for those)
+    effort_input : E_u, shape (3, 3), ∂(friction effort)/∂u (constant for this model)
+    current_coefficients : (∂i_qs/∂φ, ∂i_qs/∂u), diagonal 3-vectors, when ``current_limit``
+    scaling : fixed variable scaling
+    """
+
+    def __init__(
+        self,
+        horizon: int,
+        *,
+        soft: bool,
+        rate_limit: bool,
+        current_limit: bool,
+        friction_ends: tuple[int, ...],
+        effort_columns: tuple[int, ...],
+        effort_input: FloatArray,
+        current_coefficients: tuple[FloatArray, FloatArray] | None,
+        scaling: VariableScaling,
+    ) -> None:
+        N = horizon
+        self.horizon = N
+        self.soft = soft
+        n_sign = 2 if soft else 1
+        self.n_sign = n_sign
+
+        # Variables ----------------------------------------------------------------------
+        self.x_cols = np.arange(NX * (N + 1)).reshape(N + 1, NX)
+        off = NX * (N + 1)
+        self.u_cols = off + np.arange(NU * N).reshape(N, NU)
+        off += NU * N
+        # One slack per stage: the exact L1 penalty then prices the stage's worst violation
+        # (any wheel, either end) and the QP stays small.
+        self.s_cols = off + np.arange(N) if soft else None
+        off += N if soft else 0
+        self.n = off
+
+        col_scale = np.ones(self.n)
+        col_scale[self.x_cols] = scaling.state
+        col_scale[self.u_cols] = scaling.voltage_v
+        self.col_scale = col_scale
+
+        # Rows ------------------------------------------------------------------------------
+        row = 0
+
+        def take(shape: tuple[int, ...]) -> IntArray:
+            nonlocal row
+            size = int(np.prod(shape))
+            idx = row + np.arange(size).reshape(shape)
+            row += size
+            return idx
+
+        self.rows_init = take((NX,))
+        self.rows_dyn = take((N, NX))
+        self.rows_voltage = take((N, NU))
+        ends = np.asarray(friction_ends, dtype=int)
+        if ends.size == 0 or not set(ends.tolist()) <= {0, 1}:
+            raise ValueError(
+                f"friction_ends must be a non-empty subset of (0, 1), got {friction_ends!r}"
+            )
+        self.friction_ends = tuple(int(e) for e in ends)
+        n_end = ends.size
+        self.rows_friction = take((N, n_end, n_sign, NU))  # stage, end, sign, wheel
+        self.rows_slack = take((N,)) if soft else None
+        self.rows_rate = take((N - 1, NU)) if rate_limit else None
+        self.rows_current = take((N, 2, NU)) if current_limit else None
+        self.m = row
+
+        row_scale = np.ones(self.m)
+        row_scale[self.rows_init] = 1.0 / scaling.state
+        row_scale[self.rows_dyn] = 1.0 / scaling.state
+        row_scale[self.rows_voltage] = 1.0 / scaling.voltage_v
+        if self.rows_rate is not None:
+            row_scale[self.rows_rate] = 1.0 / scaling.voltage_v
+        if self.rows_current is not None:
+            row_scale[self.rows_current] = 1.0 / scaling.current_a
+        self.row_scale = row_scale
+
+        # Entries of A ---------------------------------------------------------------------
+        t = _Triplets()
+        eye_x = np.arange(NX)
+        t.add(self.rows_init, self.x_cols[0], 1.0)
+        k = np.arange(N)
+        # dyn: Ad (k, r, c), Bd (k, r, c), then −I on x_{k+1}
+        self.slot_ad = t.add(
+            self.rows_dyn[:, :, None], self.x_cols[k][:, None, :], np.zeros((N, NX, NX))
+        )
+        self.slot_bd = t.add(
+            self.rows_dyn[:, :, None], self.u_cols[k][:, None, :], np.zeros((N, NX, NU))
+        )
+        t.add(self.rows_dyn, self.x_cols[k + 1][:, eye_x], -1.0)
+        t.add(self.rows_voltage, self.u_cols, 1.0)
+        # friction: D on the state at the interval's start (end 0) or end (end 1)
+        fr = self.rows_friction
+        self.effort_columns = tuple(int(c) for c in effort_columns)
+        n_col = len(self.effort_columns)
+        x_at_end = np.stack([self.x_cols[k + e] for e in self.friction_ends], axis=1)
+        x_at_end = x_at_end[:, :, list(self.effort_columns)]
+        self.slot_friction = t.add(
+            fr[..., None], x_at_end[:, :, None, None, :], np.zeros((N, n_end, n_sign, NU, n_col))
+        )
+        t.add(
+            fr[..., None],
+            self.u_cols[:, None, None, None, :],
+            np.broadcast_to(effort_input, (N, n_end, n_sign, NU, NU)),
+        )
+        if soft:
+            sign = np.array([-1.0, 1.0])[None, None, :, None]
+            t.add(fr, np.broadcast_to(self.s_cols[:, None, None, None], fr.shape), sign)
+            t.add(self.rows_slack, self.s_cols, 1.0)
+        if self.rows_rate is not None:
+            t.add(self.rows_rate, self.u_cols[1:], 1.0)
+            t.add(self.rows_rate, self.u_cols[:-1], -1.0)
+        if self.rows_current is not None:
+            assert current_coefficients is not None
+            d_phi, d_u = current_coefficients
+            rc = self.rows_current
+            x_both = np.stack([self.x_cols[k], self.x_cols[k + 1]], axis=1)
+            t.add(rc, x_both[:, :, :3], np.broadcast_to(d_phi, rc.shape))
+            t.add(
+                rc,
+                np.broadcast_to(self.u_cols[:, None, :], rc.shape),
+                np.broadcast_to(d_u, rc.shape),
+            )
+
+        rows, cols, vals = t.arrays()
+        # Column-major order with sorted rows is CSC's data order; no duplicates by construction.
+        self.perm = np.lexsort((rows, cols))
+        self._factor = (row_scale[rows] * col_scale[cols])[self.perm]
+        self.coo_values = vals.copy()
+        csc_rows = rows[self.perm]
+        csc_cols = cols[self.perm]
+        indptr = np.searchsorted(csc_cols, np.arange(self.n + 1))
+        self.a_indices = csc_rows.astype(np.int64)
+        self.a_indptr = indptr.astype(np.int64)
+        if np.any((np.diff(csc_cols) == 0) & (np.diff(csc_rows) == 0)):
+            raise RuntimeError("duplicate entries in the QP pattern")
+
+        self.z_shift = self._primal_shift()
+        self.y_shift = self._dual_shift()
+
+    # Matrices -----------------------------------------------------------------------------
+    def a_data(self) -> FloatArray:
+        """Scaled CSC data of A for the current ``coo_values``, in the fixed pattern order."""
+        return self.coo_values[self.perm] * self._factor
+
+    def a_matrix(self) -> sp.csc_matrix:
+        """Scaled A as a CSC matrix with the fixed pattern."""
+        return sp.csc_matrix((self.a_data(), self.a_indices, self.a_indptr), shape=(self.m, self.n))
+
+    def scale_p(self, P: sp.spmatrix) -> sp.csc_matrix:
+        """Upper triangle of D_c·P·D_c in CSC (OSQP's form); every structural entry is kept."""
+        d = sp.diags(self.col_scale)
+        return sp.triu(d @ sp.csc_matrix(P) @ d, format="csc")
+
+    # Shift maps for warm starts ---------------------------------------------------------------
+    def _primal_shift(self) -> IntArray:
+        """z_next = z[z_shift]: x_k ← x_{k+1}, u_k ← u_{k+1}, s_k ← s_{k+1}, last repeated."""
+        N = self.horizon
+        idx = np.arange(self.n)
+        src = np.minimum(np.arange(N + 1) + 1, N)
+        idx[self.x_cols] = self.x_cols[src]
+        src_u = np.minimum(np.arange(N) + 1, N - 1)
+        idx[self.u_cols] = self.u_cols[src_u]
+        if self.s_cols is not None:
+            idx[self.s_cols] = self.s_cols[src_u]
+        return idx
+
+    def _dual_shift(self) -> IntArray:
+        """y_next = y[y_shift], the same stage shift for every per-stage row block."""
+        idx = np.arange(self.m)
+        N = self.horizon
+        for block in (
+            self.rows_dyn,
+            self.rows_voltage,
+            self.rows_friction,
+            self.rows_slack,
+            self.rows_rate,
+            self.rows_current,
+        ):
+            if block is None or block.shape[0] == 0:
+                continue
+            stages = block.shape[0]
+            src = np.minimum(np.arange(stages) + 1, stages - 1)
+            idx[block] = block[src]
+        del N
+        return idx
