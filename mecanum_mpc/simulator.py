@@ -386,7 +386,7 @@ class Simulator:
         command = np.array(voltages, dtype=float)
         if command.shape != (3,):
             raise ValueError(f"voltages must have shape (3,), got {command.shape}")
-        if not np.all(np.isfinite(command)):
+        if not np.isfinite(command).all():
             raise ValueError(f"voltages must be finite, got {command.tolist()}")
         if isinstance(dt, bool) or not isinstance(dt, int | float | np.floating):
             raise ValueError(f"dt must be a number of seconds, got {dt!r}")
@@ -401,7 +401,7 @@ class Simulator:
         applied = np.minimum(np.maximum(target, -self._u_max), self._u_max)
         out = self._runner(dt)(self._y, applied, self._load)
         y_new = out[integ.OUT_STATE]
-        if not np.all(np.isfinite(y_new)):
+        if not np.isfinite(y_new).all():
             # Cannot happen for finite inputs with the L-stable scheme; never hide it.
             raise FloatingPointError(f"plant integration produced {y_new.tolist()}")
         energy = out[integ.OUT_ENERGY]

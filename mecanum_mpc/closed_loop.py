@@ -1,0 +1,307 @@
+"""The closed loop: plant × controller × reference → a log of every step.
+
+The loop reads like the sentence it is::
+
+    result = controller.step(t, y, reference.preview(k, controller.horizon))
+    y = plant.step(result.voltages, reference.dt)
+
+Row k of the log belongs to the control interval [t_k, t_k + dt], t_k = k·dt: the reference,
+measurement and true state at t_k, the voltages held over the interval, and the plant's report
+of the interval (end values at t_k + dt, peaks over the interval). The state after the last
+step is ``final_state``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mecanum_mpc.controllers.base import Controller, ControlResult
+from mecanum_mpc.signals import ReferencePreview
+from mecanum_mpc.simulator import PlantState, Simulator
+
+FloatArray = NDArray[np.float64]
+LOG_FORMAT_VERSION = 1
+
+
+class ReferenceLike(Protocol):
+    """What the loop needs of a reference (mecanum_mpc.reference.Reference provides it)."""
+
+    dt: float
+    duration_s: float
+    time_s: FloatArray
+    body_velocity: FloatArray
+
+    def preview(self, k: int, horizon: int) -> ReferencePreview: ...
+
+
+# (field name, trailing shape, dtype) of the per-step arrays, in file order.
+_ARRAYS: tuple[tuple[str, tuple[int, ...], str], ...] = (
+    ("time_s", (), "f8"),
+    ("reference_body_velocity", (3,), "f8"),
+    ("reference_pose", (3,), "f8"),
+    ("measured_motor_speeds", (3,), "f8"),
+    ("measured_currents", (3,), "f8"),
+    ("true_state", (12,), "f8"),
+    ("commanded_voltages", (3,), "f8"),
+    ("applied_voltages", (3,), "f8"),
+    ("clipped", (3,), "?"),
+    ("current_limited", (3,), "?"),
+    ("friction_effort_end", (3,), "f8"),
+    ("friction_effort_peak", (3,), "f8"),
+    ("demanded_friction_effort_end", (3,), "f8"),
+    ("demanded_friction_effort_peak", (3,), "f8"),
+    ("predicted_friction_effort", (3,), "f8"),
+    ("slip_velocity_end", (3,), "f8"),
+    ("slip_velocity_peak", (3,), "f8"),
+    ("electrical_energy_j", (), "f8"),
+    ("friction_dissipation_j", (), "f8"),
+    ("solve_time_s", (), "f8"),
+    ("step_time_s", (), "f8"),
+    ("plant_time_s", (), "f8"),
+    ("iterations", (), "i8"),
+    ("status", (), "U32"),
+    ("fallback", (), "U32"),
+)
+_META = ("controller_name", "dt_s", "scenario", "seed", "loop_wall_time_s")
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedLoopLog:
+    """Every step of a closed-loop run, one row per control interval (K rows).
+
+    Attributes
+    ----------
+    time_s : (K,) [s]  start of each interval
+    reference_body_velocity : (K, 3) [m/s, m/s, rad/s]  preview row 0
+    reference_pose : (K, 3) [m, m, rad]  the reference's own pose, NaN if it has none
+    measured_motor_speeds, measured_currents : (K, 3) [rad/s], [A]  what the controller saw
+    true_state : (K, 12)  true plant state at time_s (PlantState.as_vector layout)
+    commanded_voltages : (K, 3) [V]  the controller's output
+    applied_voltages : (K, 3) [V]  what the driver applied (after delay and ±U_max clip)
+    clipped, current_limited : (K, 3) bool
+    friction_effort_end, friction_effort_peak : (K, 3) [-]  used traction F/(μN), |·| <= 1
+    demanded_friction_effort_end, demanded_friction_effort_peak : (K, 3) [-]  traction the
+        drive torques ask for under the rolling assumption (> 1: more than the floor gives)
+    predicted_friction_effort : (K, 3) [-]  the controller's own prediction for its first
+        input (row 0 of ControlResult.predicted_friction_effort), NaN if it gives none
+    slip_velocity_end, slip_velocity_peak : (K, 3) [m/s]
+    electrical_energy_j, friction_dissipation_j : (K,) [J]  per interval
+    solve_time_s, step_time_s : (K,) [s]  as reported by the controller
+    plant_time_s : (K,) [s]  wall time of plant.step
+    iterations : (K,) int
+    status : (K,) str  SolverStatus values
+    fallback : (K,) str  FallbackKind values
+    final_state : (12,)  true state after the last interval
+    controller_name, scenario : str
+    dt_s : control period [s]
+    seed : the plant's noise seed (None if unseeded)
+    loop_wall_time_s : wall time of the whole loop [s]
+    """
+
+    time_s: FloatArray
+    reference_body_velocity: FloatArray
+    reference_pose: FloatArray
+    measured_motor_speeds: FloatArray
+    measured_currents: FloatArray
+    true_state: FloatArray
+    commanded_voltages: FloatArray
+    applied_voltages: FloatArray
+    clipped: NDArray[np.bool_]
+    current_limited: NDArray[np.bool_]
+    friction_effort_end: FloatArray
+    friction_effort_peak: FloatArray
+    demanded_friction_effort_end: FloatArray
+    demanded_friction_effort_peak: FloatArray
+    predicted_friction_effort: FloatArray
+    slip_velocity_end: FloatArray
+    slip_velocity_peak: FloatArray
+    electrical_energy_j: FloatArray
+    friction_dissipation_j: FloatArray
+    solve_time_s: FloatArray
+    step_time_s: FloatArray
+    plant_time_s: FloatArray
+    iterations: NDArray[np.int64]
+    status: NDArray[np.str_]
+    fallback: NDArray[np.str_]
+    final_state: FloatArray
+    controller_name: str
+    dt_s: float
+    scenario: str
+    seed: int | None
+    loop_wall_time_s: float
+
+    def __post_init__(self) -> None:
+        n = np.shape(self.time_s)[0] if np.ndim(self.time_s) == 1 else -1
+        for name, shape, dtype in _ARRAYS:
+            arr = np.asarray(getattr(self, name), dtype=dtype)
+            if arr.shape != (n, *shape):
+                raise ValueError(f"{name} must have shape {(n, *shape)}, got {arr.shape}")
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        final = np.asarray(self.final_state, dtype=float)
+        if final.shape != (12,):
+            raise ValueError(f"final_state must have shape (12,), got {final.shape}")
+        object.__setattr__(self, "final_state", final)
+
+    @property
+    def n_steps(self) -> int:
+        """K, the number of control intervals."""
+        return self.time_s.shape[0]
+
+    @property
+    def duration_s(self) -> float:
+        """Simulated time K·dt [s]."""
+        return self.n_steps * self.dt_s
+
+    @property
+    def true_body_velocity(self) -> FloatArray:
+        """(K, 3) true (v_x, v_y, ω_R) at time_s."""
+        return self.true_state[:, 6:9]
+
+    @property
+    def true_pose(self) -> FloatArray:
+        """(K, 3) true (X, Y, θ) at time_s."""
+        return self.true_state[:, 9:12]
+
+    def save(self, path: str | Path) -> Path:
+        """Write a ``.npz`` (arrays, plus the metadata as JSON); returns the path written."""
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_suffix(path.suffix + ".npz")
+        meta = {name: getattr(self, name) for name in _META}
+        meta["format_version"] = LOG_FORMAT_VERSION
+        arrays = {name: getattr(self, name) for name, _, _ in _ARRAYS}
+        np.savez(path, final_state=self.final_state, metadata=np.array(json.dumps(meta)), **arrays)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> ClosedLoopLog:
+        """Read a log written by :meth:`save` (no pickles involved)."""
+        with np.load(Path(path), allow_pickle=False) as data:
+            meta = json.loads(str(data["metadata"]))
+            if meta.get("format_version") != LOG_FORMAT_VERSION:
+                raise ValueError(f"{path}: unsupported log format {meta.get('format_version')!r}")
+            arrays = {name: data[name] for name, _, _ in _ARRAYS}
+            final = data["final_state"]
+        return cls(final_state=final, **arrays, **{name: meta[name] for name in _META})
+
+
+def run_closed_loop(
+    plant: Simulator,
+    controller: Controller,
+    reference: ReferenceLike,
+    *,
+    duration_s: float | None = None,
+    initial_state: PlantState | None = None,
+    progress: Callable[[float], None] | None = None,
+    scenario: str | None = None,
+) -> ClosedLoopLog:
+    """Run ``controller`` against ``plant`` along ``reference`` and log every step.
+
+    Parameters
+    ----------
+    plant : the simulator (reset here to ``initial_state``)
+    controller : any Controller (reset here); its sample time must equal ``reference.dt``
+    reference : sampled reference with ``dt``, ``duration_s``, ``body_velocity`` and
+        ``preview(k, horizon)``; its ``pose`` and ``scenario.name`` are logged when present
+    duration_s : simulated time [s], default ``reference.duration_s``; K = ceil(duration/dt)
+        steps (past the reference's end its last sample is held)
+    initial_state : plant state at t = 0, default at rest
+    progress : called with the completed fraction (0..1] about a hundred times per run
+    scenario : name stored in the log, default the reference's scenario name
+
+    Returns
+    -------
+    ClosedLoopLog
+    """
+    dt = float(reference.dt)
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"reference.dt must be a positive time in s, got {reference.dt!r}")
+    if not math.isclose(controller.sample_time_s, dt, rel_tol=1e-9):
+        raise ValueError(
+            f"controller sample time {controller.sample_time_s!r} s differs from the "
+            f"reference's dt {dt!r} s"
+        )
+    duration = reference.duration_s if duration_s is None else duration_s
+    if not (math.isfinite(duration) and duration > 0.0):
+        raise ValueError(f"duration_s must be a positive time in s, got {duration!r}")
+    n = max(1, math.ceil(duration / dt - 1e-9))
+    horizon = int(controller.horizon)
+    ref_pose = getattr(reference, "pose", None)
+    if scenario is None:
+        scenario = str(getattr(getattr(reference, "scenario", None), "name", ""))
+
+    rows: dict[str, Any] = {
+        name: np.zeros((n, *shape), dtype=dtype) for name, shape, dtype in _ARRAYS
+    }
+    measurement = plant.reset(initial_state)
+    controller.reset()
+    report_every = max(1, n // 100)
+    loop_start = time.perf_counter()
+    for k in range(n):
+        t = k * dt
+        preview = reference.preview(k, horizon)
+        rows["time_s"][k] = t
+        rows["reference_body_velocity"][k] = preview.body_velocity[0]
+        rows["reference_pose"][k] = (
+            ref_pose[min(k, len(ref_pose) - 1)] if ref_pose is not None else np.nan
+        )
+        rows["measured_motor_speeds"][k] = measurement.motor_speeds
+        rows["measured_currents"][k] = measurement.currents
+        rows["true_state"][k] = plant.state_vector
+
+        result = controller.step(t, measurement, preview)
+        if not isinstance(result, ControlResult):
+            raise ValueError(
+                f"controller.step must return a ControlResult, got {type(result).__name__}"
+            )
+        plant_start = time.perf_counter()
+        measurement = plant.step(result.voltages, dt)
+        rows["plant_time_s"][k] = time.perf_counter() - plant_start
+        _record(rows, k, result, plant)
+        if progress is not None and ((k + 1) % report_every == 0 or k + 1 == n):
+            progress((k + 1) / n)
+    wall = time.perf_counter() - loop_start
+    return ClosedLoopLog(
+        **rows,
+        final_state=plant.state_vector,
+        controller_name=str(getattr(controller, "name", type(controller).__name__)),
+        dt_s=dt,
+        scenario=scenario,
+        seed=plant.config.seed,
+        loop_wall_time_s=wall,
+    )
+
+
+def _record(rows: dict[str, Any], k: int, result: ControlResult, plant: Simulator) -> None:
+    report = plant.last_step
+    rows["commanded_voltages"][k] = report.commanded_voltages
+    rows["applied_voltages"][k] = report.applied_voltages
+    rows["clipped"][k] = report.clipped
+    rows["current_limited"][k] = report.current_limited
+    rows["friction_effort_end"][k] = report.friction_effort_end
+    rows["friction_effort_peak"][k] = report.friction_effort_peak
+    rows["demanded_friction_effort_end"][k] = report.demanded_friction_effort_end
+    rows["demanded_friction_effort_peak"][k] = report.demanded_friction_effort_peak
+    rows["slip_velocity_end"][k] = report.slip_velocity_end
+    rows["slip_velocity_peak"][k] = report.slip_velocity_peak
+    rows["electrical_energy_j"][k] = report.electrical_energy_j
+    rows["friction_dissipation_j"][k] = report.friction_dissipation_j
+    predicted = result.predicted_friction_effort
+    rows["predicted_friction_effort"][k] = (
+        predicted[0] if predicted is not None and np.shape(predicted)[-1:] == (3,) else np.nan
+    )
+    rows["solve_time_s"][k] = result.solve_time_s
+    rows["step_time_s"][k] = result.step_time_s
+    rows["iterations"][k] = result.iterations
+    rows["status"][k] = result.status.value
+    rows["fallback"][k] = result.fallback.value

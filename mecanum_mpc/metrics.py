@@ -1,0 +1,205 @@
+"""Closed-loop metrics from a :class:`mecanum_mpc.closed_loop.ClosedLoopLog`.
+
+Tracking error is the TRUE body velocity minus the reference at each sample instant t_k.
+Constraint metrics use what the plant reported over each interval: the applied voltages (which
+the driver clips, so |u_n|/U_max > 1 can only appear in the commanded ones) and the
+between-sample peak of the friction effort the drive torques demanded under the rolling
+assumption (> 1 means a wheel was asked for more traction than μN_i). A wheel counts as
+slipping in an interval when its slip-velocity peak exceeds ``slip_threshold_m_s`` (default
+1 cm/s = 10·s0 of the default plant, where the contact force is saturated:
+tanh(10) = 1 − 4·10⁻⁹).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mecanum_mpc.closed_loop import ClosedLoopLog
+from mecanum_mpc.kinematics import body_to_world
+from mecanum_mpc.params import PlatformParams
+
+FloatArray = NDArray[np.float64]
+DEFAULT_SLIP_THRESHOLD_M_S = 0.01
+_AXES = ("vx", "vy", "wz")
+
+
+class PoseReference(enum.Enum):
+    """What the pose drift was measured against."""
+
+    REFERENCE_POSE = "reference_pose"  # the reference's own pose (logged)
+    INTEGRATED_VELOCITY = "integrated_velocity"  # the reference velocity integrated here
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedLoopMetrics:
+    """Summary of one closed-loop run.
+
+    Attributes
+    ----------
+    rms_velocity_error, peak_velocity_error : (3,) [m/s, m/s, rad/s]
+    peak_position_drift_m, final_position_drift_m : |(X, Y) − reference| [m]
+    final_heading_drift_rad : θ − θ_ref at the last sample [rad]
+    pose_reference : what the drift is measured against
+    peak_voltage_ratio : max |applied u_n|/U_max [-]
+    steps_voltage_above_1 : intervals with an applied |u_n| > U_max (0 unless the driver failed)
+    peak_commanded_voltage_ratio : max |commanded u_n|/U_max [-]
+    steps_clipped : intervals in which the driver clipped some wheel
+    peak_friction_effort : max between-sample demanded |u_m| [-]
+    steps_friction_effort_above_1 : intervals with demanded |u_m| > 1 at some wheel
+    peak_traction_used : max |F/(μN)| actually transmitted [-] (<= 1)
+    peak_slip_m_s : max slip-velocity peak [m/s]
+    steps_slipping : intervals with a slip peak above ``slip_threshold_m_s`` at some wheel
+    slip_threshold_m_s : the threshold used [m/s]
+    electrical_energy_j, friction_dissipation_j : totals over the run [J]
+    solve_time_median_s, solve_time_p99_s, solve_time_max_s : controller solve times [s]
+    step_time_median_s, step_time_p99_s : controller step times [s]
+    plant_time_median_s : simulator step time [s]
+    fallback_count : steps whose voltages came from a fallback
+    real_time_factor : simulated time / wall time of the loop [-]
+    n_steps : number of control intervals
+    controller_name, scenario : from the log
+    """
+
+    rms_velocity_error: FloatArray
+    peak_velocity_error: FloatArray
+    peak_position_drift_m: float
+    final_position_drift_m: float
+    final_heading_drift_rad: float
+    pose_reference: PoseReference
+    peak_voltage_ratio: float
+    steps_voltage_above_1: int
+    peak_commanded_voltage_ratio: float
+    steps_clipped: int
+    peak_friction_effort: float
+    steps_friction_effort_above_1: int
+    peak_traction_used: float
+    peak_slip_m_s: float
+    steps_slipping: int
+    slip_threshold_m_s: float
+    electrical_energy_j: float
+    friction_dissipation_j: float
+    solve_time_median_s: float
+    solve_time_p99_s: float
+    solve_time_max_s: float
+    step_time_median_s: float
+    step_time_p99_s: float
+    plant_time_median_s: float
+    fallback_count: int
+    real_time_factor: float
+    n_steps: int
+    controller_name: str
+    scenario: str
+
+    def as_row(self) -> dict[str, float | int | str]:
+        """Flat dict of scalars for tables (vectors split per axis: vx, vy, wz)."""
+        row: dict[str, float | int | str] = {
+            "controller": self.controller_name,
+            "scenario": self.scenario,
+        }
+        for name, value in self.__dict__.items():
+            if name in ("controller_name", "scenario"):
+                continue
+            if isinstance(value, np.ndarray):
+                for axis, item in zip(_AXES, value, strict=True):
+                    row[f"{name}_{axis}"] = float(item)
+            elif isinstance(value, enum.Enum):
+                row[name] = value.value
+            else:
+                row[name] = value
+        return row
+
+
+def compute_metrics(
+    log: ClosedLoopLog,
+    params: PlatformParams,
+    *,
+    slip_threshold_m_s: float = DEFAULT_SLIP_THRESHOLD_M_S,
+) -> ClosedLoopMetrics:
+    """Metrics of a run; ``params`` supplies U_max (use the plant's, the true one).
+
+    Pose drift: against the logged reference pose when the log has one (re-anchored at the
+    true initial pose, so a run that starts elsewhere is not charged for it); otherwise
+    against the reference body velocity integrated here (trapezoidal, from the true initial
+    pose).
+    """
+    if not (np.isfinite(slip_threshold_m_s) and slip_threshold_m_s > 0.0):
+        raise ValueError(f"slip_threshold_m_s must be > 0, got {slip_threshold_m_s!r}")
+    if log.n_steps == 0:
+        raise ValueError("the log has no steps")
+    error = log.true_body_velocity - log.reference_body_velocity
+    ref_pose, pose_reference = _reference_pose(log)
+    drift = log.true_pose - ref_pose
+    position = np.hypot(drift[:, 0], drift[:, 1])
+    heading = np.angle(np.exp(1j * drift[:, 2]))  # wrapped to (−π, π]
+    u_max = params.supply_voltage_v
+    applied = np.abs(log.applied_voltages) / u_max
+    commanded = np.abs(log.commanded_voltages) / u_max
+    demanded = np.abs(log.demanded_friction_effort_peak)
+    slip = np.abs(log.slip_velocity_peak)
+    return ClosedLoopMetrics(
+        rms_velocity_error=np.sqrt(np.mean(error**2, axis=0)),
+        peak_velocity_error=np.max(np.abs(error), axis=0),
+        peak_position_drift_m=float(position.max()),
+        final_position_drift_m=float(position[-1]),
+        final_heading_drift_rad=float(heading[-1]),
+        pose_reference=pose_reference,
+        peak_voltage_ratio=float(applied.max()),
+        steps_voltage_above_1=int(np.any(applied > 1.0, axis=1).sum()),
+        peak_commanded_voltage_ratio=float(commanded.max()),
+        steps_clipped=int(np.any(log.clipped, axis=1).sum()),
+        peak_friction_effort=float(demanded.max()),
+        steps_friction_effort_above_1=int(np.any(demanded > 1.0, axis=1).sum()),
+        peak_traction_used=float(np.abs(log.friction_effort_peak).max()),
+        peak_slip_m_s=float(slip.max()),
+        steps_slipping=int(np.any(slip > slip_threshold_m_s, axis=1).sum()),
+        slip_threshold_m_s=float(slip_threshold_m_s),
+        electrical_energy_j=float(log.electrical_energy_j.sum()),
+        friction_dissipation_j=float(log.friction_dissipation_j.sum()),
+        solve_time_median_s=float(np.median(log.solve_time_s)),
+        solve_time_p99_s=float(np.percentile(log.solve_time_s, 99)),
+        solve_time_max_s=float(log.solve_time_s.max()),
+        step_time_median_s=float(np.median(log.step_time_s)),
+        step_time_p99_s=float(np.percentile(log.step_time_s, 99)),
+        plant_time_median_s=float(np.median(log.plant_time_s)),
+        fallback_count=int(np.sum(log.fallback != "none")),
+        real_time_factor=(
+            log.duration_s / log.loop_wall_time_s if log.loop_wall_time_s > 0 else float("inf")
+        ),
+        n_steps=log.n_steps,
+        controller_name=log.controller_name,
+        scenario=log.scenario,
+    )
+
+
+def _reference_pose(log: ClosedLoopLog) -> tuple[FloatArray, PoseReference]:
+    start = log.true_pose[0]
+    if np.all(np.isfinite(log.reference_pose)):
+        ref = log.reference_pose
+        turn = start[2] - ref[0, 2]
+        shifted = body_to_world(turn, ref - ref[0])
+        shifted[:, 2] = ref[:, 2] - ref[0, 2]
+        return shifted + start, PoseReference.REFERENCE_POSE
+    return integrate_reference_pose(log.reference_body_velocity, log.dt_s, start), (
+        PoseReference.INTEGRATED_VELOCITY
+    )
+
+
+def integrate_reference_pose(
+    body_velocity: NDArray, dt: float, start: NDArray | None = None
+) -> FloatArray:
+    """World pose of a body-velocity sequence sampled every ``dt``, shape (K, 3).
+
+    θ by the trapezoidal rule, then (X, Y) by the trapezoidal rule on Rot(θ)·(v_x, v_y).
+    """
+    v = np.asarray(body_velocity, dtype=float)
+    start = np.zeros(3) if start is None else np.asarray(start, dtype=float)
+    theta = start[2] + np.concatenate([[0.0], np.cumsum(0.5 * dt * (v[1:, 2] + v[:-1, 2]))])
+    world = body_to_world(theta, v)
+    xy = np.concatenate(
+        [np.zeros((1, 2)), np.cumsum(0.5 * dt * (world[1:, :2] + world[:-1, :2]), axis=0)]
+    )
+    return np.column_stack([xy + start[:2], theta])
