@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import shutil
+import tempfile
 from dataclasses import dataclass
 
 import casadi as ca
@@ -312,7 +313,9 @@ class PlantEquations:
         )
         opts: dict = {}
         if compile_requested(settings):
-            opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}}
+            # Build in the temp dir so that nothing appears in the caller's working tree.
+            jit_options = {"flags": ["-O2"], "directory": tempfile.gettempdir()}
+            opts = {"jit": True, "compiler": "shell", "jit_options": jit_options}
         return ca.Function("plant_substep", [y, u, w, h], [ca.vertcat(y2, pose), diag], opts)
 
     def _driver(self, phi: ca.SX, u: ca.SX) -> tuple[ca.SX, ca.SX]:

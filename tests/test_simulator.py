@@ -84,6 +84,31 @@ def test_integrator_matches_tight_radau_reference_through_slip_and_rolling(sim):
     assert max(r.slip_velocity_peak.max() for r in sim.history) > 0.05  # it did slip
 
 
+@pytest.mark.slow
+def test_integrator_accuracy_in_violent_stick_slip():
+    # Random ±24 V every 10 ms: the wheels slip, stick and reverse many times per second.
+    # At each transition the fixed grid is first order, so the error is a few per cent of
+    # the state's range at the default grid and must fall when the grid is refined.
+    voltages = np.random.default_rng(0).uniform(-24.0, 24.0, (15, 3))
+    default = Simulator()
+    reference = _radau(default.ode, np.zeros(12), voltages, 0.01)
+    scale = np.abs(reference).max(axis=0) + 1e-9
+
+    def error(simulator: Simulator) -> float:
+        return float(np.max(np.abs(_run(simulator, voltages, 0.01) - reference) / scale))
+
+    fine = Simulator(
+        PlantConfig(
+            integrator=IntegratorSettings(
+                max_substep_s=2.5e-4, initial_substep_s=6.25e-6, compile_c=False
+            )
+        )
+    )
+    coarse_error, fine_error = error(default), error(fine)
+    assert coarse_error < 0.08
+    assert fine_error < 0.5 * coarse_error
+
+
 def test_integrator_is_second_order_in_rolling_motion():
     # Gentle staircase of voltages (rolling throughout): halving the substeps must cut the
     # error against the reference by about 4 (we require 3).
@@ -131,6 +156,9 @@ def test_gentle_motion_matches_the_six_state_model(sim):
     )
     assert np.abs(plant[:, 6:9] - v_model).max() < bound + 1e-5
     np.testing.assert_allclose(plant[:, 3:6], x6[:, 3:6], atol=0.02 * np.abs(x6[:, 3:6]).max())
+    # Rolling: the traction the plant transmits is what the rolling model says it needs.
+    for r in sim.history:
+        np.testing.assert_allclose(r.friction_effort_end, r.demanded_friction_effort_end, atol=1e-3)
 
 
 def test_step_demanding_friction_effort_above_one_makes_the_wheels_slip(sim):
