@@ -1,0 +1,133 @@
+"""Nonlinear MPC in closed loop against the full simulator (slip, stiff integration)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mecanum_mpc.closed_loop import run_closed_loop
+from mecanum_mpc.controllers.base import FallbackKind
+from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
+from mecanum_mpc.controllers.tuning import ConstraintSettings, MPCTuning
+from mecanum_mpc.envelope import capability_envelope
+from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.reference import EnvelopePolicy, generate_reference
+from mecanum_mpc.scenario import load_scenario
+from mecanum_mpc.signals import ReferencePreview
+from mecanum_mpc.simulator import PlantConfig, Simulator
+
+DT = 0.01
+PARAMS = PlatformParams()
+# The simulator reports the peak over its own fine grid inside each interval of the DEMANDED
+# effort (the traction the drive torques need to roll without slip; the transmitted effort
+# is ≤ 1 by physics, the wheel slips instead). The controller bounds the quasi-steady effort
+# at both ends of each interval. What is left (curvature of φ(t) within 10 ms, the lag of the
+# current behind its quasi-steady value, slip) is well below 1 %.
+EFFORT_TOLERANCE = 0.01
+
+
+class StepReference:
+    """A velocity step from rest at t = 0: the paper's open-loop experiment as a reference.
+
+    Not jerk-limited and not within the capability envelope on purpose: the unconstrained
+    voltages for it ask for a friction effort of about 2 (DESIGN.md), so the bound must bite.
+    """
+
+    def __init__(self, velocity, duration_s: float) -> None:
+        self.dt = DT
+        self.duration_s = duration_s
+        n = round(duration_s / DT) + 1
+        self.time_s = DT * np.arange(n)
+        self.body_velocity = np.tile(np.asarray(velocity, dtype=float), (n, 1))
+
+    def preview(self, k: int, horizon: int) -> ReferencePreview:
+        rows = np.arange(k, k + horizon + 1)
+        idx = np.minimum(rows, len(self.time_s) - 1)
+        return ReferencePreview(
+            time_s=rows * DT,
+            body_velocity=self.body_velocity[idx],
+            body_acceleration=np.zeros((horizon + 1, 3)),
+        )
+
+
+@pytest.fixture(scope="module")
+def rti() -> NonlinearMPC:
+    return NonlinearMPC(NMPCConfig(solver=NMPCSolver.RTI))
+
+
+def _check_log(log, *, fits: bool) -> None:
+    assert np.all(np.abs(log.commanded_voltages) <= PARAMS.supply_voltage_v)
+    assert np.all(np.abs(log.applied_voltages) <= PARAMS.supply_voltage_v)
+    assert not np.any(log.clipped)
+    assert np.all(log.fallback == FallbackKind.NONE.value)
+    if fits:
+        assert np.max(np.abs(log.demanded_friction_effort_peak)) <= 1.0 + EFFORT_TOLERANCE
+
+
+def _scenario_run(controller, name: str):
+    scenario = load_scenario(name)
+    reference = generate_reference(scenario, DT, policy=EnvelopePolicy.PASS)
+    log = run_closed_loop(Simulator(PlantConfig()), controller, reference)
+    return log, capability_envelope(PARAMS).fits(scenario)
+
+
+@pytest.mark.parametrize("name", ["paper_step", "spin_translate", "aggressive"])
+def test_rti_scenarios_keep_voltage_and_traction(rti, name):
+    log, fits = _scenario_run(rti, name)
+    _check_log(log, fits=fits)
+    if fits:
+        # A reference within the envelope is tracked: the body velocity error at the end is
+        # a small fraction of the largest reference speed.
+        v_end = log.true_body_velocity[-1]
+        v_ref = log.reference_body_velocity[-1]
+        scale = np.max(np.abs(log.reference_body_velocity))
+        assert np.max(np.abs(v_end - v_ref)) <= 0.02 * scale
+
+
+def test_ipopt_spin_translate_keeps_voltage_and_traction():
+    log, fits = _scenario_run(NonlinearMPC(NMPCConfig()), "spin_translate")
+    assert fits
+    _check_log(log, fits=True)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["paper_step", "aggressive"])
+def test_ipopt_scenarios_keep_voltage_and_traction(name):
+    log, fits = _scenario_run(NonlinearMPC(NMPCConfig()), name)
+    _check_log(log, fits=fits)
+
+
+def test_raw_paper_step_holds_the_friction_bound_between_samples(rti):
+    """The bound is active for the first ~0.2 s and holds on the simulator's fine grid."""
+    log = run_closed_loop(Simulator(PlantConfig()), rti, StepReference([1.0, 0.2, 0.0], 0.6))
+    _check_log(log, fits=False)
+    peak = np.max(np.abs(log.demanded_friction_effort_peak), axis=1)
+    assert peak.max() <= 1.0 + EFFORT_TOLERANCE
+    assert peak[:5].min() >= 0.95  # it accelerates at the traction limit, not below it
+    np.testing.assert_allclose(log.true_body_velocity[-1], [1.0, 0.2, 0.0], atol=0.01)
+
+
+def test_node_only_friction_constraint_exceeds_the_bound_in_the_simulator():
+    """The counterfactual: constraining u_m at the sample instants only lets the peak through."""
+    tuning = MPCTuning(constraints=ConstraintSettings(between_samples=False))
+    ctl = NonlinearMPC(NMPCConfig(solver=NMPCSolver.RTI, tuning=tuning))
+    log = run_closed_loop(Simulator(PlantConfig()), ctl, StepReference([1.0, 0.2, 0.0], 0.2))
+    assert np.max(np.abs(log.demanded_friction_effort_peak)) > 1.05
+
+
+@pytest.mark.slow
+def test_jit_compiled_rti_computes_the_same_qp_and_loop(rti):
+    """JIT changes how the functions run, not what they compute."""
+    jit = NonlinearMPC(NMPCConfig(solver=NMPCSolver.RTI, jit=True))
+    rng = np.random.default_rng(3)
+    w = rng.uniform(-0.5, 0.5, rti.ocp.layout.n_w)
+    p = rng.uniform(-1.0, 1.0, rti.ocp.p.shape[0])
+    plain = [np.asarray(v) for v in rti._rti._data(w, p)]
+    compiled = [np.asarray(v) for v in jit._rti._data(w, p)]
+    for a, b in zip(plain, compiled, strict=True):
+        np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-9)
+    # In the loop the QP solutions differ only at OSQP's tolerance (1e-4 of U_max scale).
+    ref = StepReference([0.8, -0.3, 0.6], 0.3)
+    a = run_closed_loop(Simulator(PlantConfig()), rti, ref)
+    b = run_closed_loop(Simulator(PlantConfig()), jit, ref)
+    np.testing.assert_allclose(a.applied_voltages, b.applied_voltages, atol=0.1)
