@@ -185,6 +185,38 @@ def test_step_demanding_friction_effort_above_one_makes_the_wheels_slip(sim):
     assert r.slip_velocity_peak.max() < s0 * np.arctanh(0.6)
 
 
+def test_peaks_capture_the_between_sample_maximum(sim):
+    # After a voltage step the current settles within ~1 ms, so the friction effort peaks
+    # long before the sample instant. Reference: the plant ODE by Radau (rtol 1e-10) with
+    # dense output, evaluated every 0.5 µs.
+    u = PAPER_STEP_V / 4  # rolling (quasi-steady effort ≈ 0.5)
+    ys, us, ws = ca.SX.sym("y", 12), ca.SX.sym("u", 3), ca.SX.sym("w", 3)
+    jac = ca.Function("reference_jacobian", [ys, us, ws], [ca.jacobian(sim.ode(ys, us, ws), ys)])
+    sol = solve_ivp(
+        lambda _t, y: np.array(sim.ode(y, u, np.zeros(3))).ravel(),
+        (0.0, 0.01),
+        np.zeros(12),
+        method="Radau",
+        rtol=1e-10,
+        atol=1e-12,
+        jac=lambda _t, y: np.array(jac(y, u, np.zeros(3))),
+        dense_output=True,
+    )
+    dense = sol.sol(np.linspace(0.0, 0.01, 20001)).T
+    model = PlatformModel(PARAMS)
+    demanded = np.abs(np.array(model.friction_effort.map(dense.shape[0])(dense[:, 0:6].T, 0)))
+    slip = np.abs(np.array(sim._eqs.contact.map(dense.shape[0])(dense.T)[0]))
+    sim.reset()
+    sim.step(u, 0.01)
+    r = sim.last_step
+    np.testing.assert_allclose(r.demanded_friction_effort_peak, demanded.max(axis=1), rtol=0.02)
+    np.testing.assert_allclose(r.slip_velocity_peak, slip.max(axis=1), rtol=0.02)
+    # ...which neither sample instant shows: 0 at t_k (no current yet) and, at t_k + dt, the
+    # value after 10 ms of decay on the 8.1 1/s mechanical pole (≈ e^{-0.081} ≈ 0.92 of it).
+    assert np.all(np.abs(r.demanded_friction_effort_end) < 0.95 * demanded.max(axis=1))
+    assert np.all(demanded[:, 0] == 0.0)
+
+
 def test_lower_friction_coefficient_makes_the_same_step_slip():
     slippery = Simulator(PlantConfig().with_friction_coefficient(0.2))
     slippery.step(PAPER_STEP_V / 4, 0.01)
