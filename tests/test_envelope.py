@@ -224,7 +224,9 @@ def test_demand_is_the_worst_case_by_random_search(full, frame, a_max, targets):
     moves = np.any(np.diff(np.vstack([np.zeros(3), t]), axis=0) != 0, axis=0)
     a = rng.uniform(-1, 1, size=(3000, 3)) * np.asarray(a_max) * moves
     if frame is TargetFrame.WORLD:
-        theta = rng.uniform(0, 2 * np.pi, 3000)
+        # A world-frame scenario that never turns keeps θ = 0; otherwise any heading.
+        turns = np.any(t[:, 2] != 0)
+        theta = rng.uniform(0, 2 * np.pi, 3000) if turns else np.zeros(3000)
         v = body_to_world(-theta, v)
         a = body_to_world(-theta, a)
         a[:, 0] += v[:, 2] * v[:, 1]

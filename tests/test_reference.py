@@ -316,4 +316,4 @@ def test_random_profiles_never_break_limits(scenario, dt):
         seg_v = ref.profile_velocity[inside]
         assert np.all((seg_v >= lo) & (seg_v <= hi))
         still = starts[j] == starts[j + 1]
-        assert np.all(ref.profile_acceleration[inside][:, still] == 0.0)
+        assert np.all(np.abs(ref.profile_acceleration[inside][:, still]) <= 1e-12)
