@@ -1,0 +1,170 @@
+"""Compare NMPC (IPOPT), NMPC (real-time iteration) and the linearised MPC in one process.
+
+Problem: horizon N = 25, dt = 10 ms, full nonlinear 6-state model with gyroscopic terms for
+the NMPC (Radau IIA, 2 stages per interval), voltage bounds hard, friction effort soft (exact
+L1 + small L2) at the quasi-steady current at both ends of every interval. Plant: the full
+12-state simulator (wheel slip, stiff integration), nominal parameters. Scenarios: the
+jerk-limited references ``paper_step``, ``spin_translate`` (translating while turning, where
+the gyroscopic nonlinearity matters), ``aggressive`` (outside the capability envelope) and the
+raw, unfiltered paper step (1, 0.2, 0) m/s from rest (friction bound active for ~0.2 s).
+
+Per controller and scenario: step-time distribution after a warm-up of ``--warmup`` steps
+(median / p99 / max, the controller's whole ``step`` call), solver iterations, fallbacks,
+tracking (RMS and peak body-velocity error) and constraint metrics (peak applied |u|/U_max,
+peak demanded friction effort between samples, intervals above 1).
+
+Run: ``python benchmarks/bench_nmpc.py [--no-jit] [--scenarios paper_step spin_translate]``.
+JIT variants compile with the system C compiler at construction (10–60 s each).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from mecanum_mpc.closed_loop import run_closed_loop
+from mecanum_mpc.controllers.base import Controller
+from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
+from mecanum_mpc.envelope import capability_envelope
+from mecanum_mpc.metrics import compute_metrics
+from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.reference import EnvelopePolicy, generate_reference
+from mecanum_mpc.scenario import load_scenario
+from mecanum_mpc.signals import ReferencePreview
+from mecanum_mpc.simulator import PlantConfig, Simulator
+
+DT = 0.01
+RAW_STEP = "raw_paper_step"
+
+
+class StepReference:
+    """Velocity step from rest at t = 0 (the paper's open-loop experiment as a reference)."""
+
+    def __init__(self, velocity: tuple[float, float, float], duration_s: float) -> None:
+        self.dt = DT
+        self.duration_s = duration_s
+        n = round(duration_s / DT) + 1
+        self.time_s = DT * np.arange(n)
+        self.body_velocity = np.tile(np.asarray(velocity, dtype=float), (n, 1))
+
+    def preview(self, k: int, horizon: int) -> ReferencePreview:
+        rows = np.arange(k, k + horizon + 1)
+        idx = np.minimum(rows, len(self.time_s) - 1)
+        return ReferencePreview(rows * DT, self.body_velocity[idx], np.zeros((horizon + 1, 3)))
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One controller of the table: a name and how to build it."""
+
+    name: str
+    build: Callable[[], Controller]
+
+
+def _controllers(jit: bool) -> list[Entry]:
+    entries = []
+    try:
+        from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
+
+        entries.append(Entry("LMPC (OSQP)", lambda: LinearMPC(LMPCConfig())))
+    except ImportError:  # pragma: no cover - the LMPC is part of the package
+        print("LMPC not available; skipped")
+    entries += [
+        Entry("NMPC-IPOPT", lambda: NonlinearMPC(NMPCConfig(solver=NMPCSolver.IPOPT))),
+        Entry("NMPC-RTI", lambda: NonlinearMPC(NMPCConfig(solver=NMPCSolver.RTI))),
+    ]
+    if jit:
+        entries += [
+            Entry("NMPC-IPOPT-JIT", lambda: NonlinearMPC(NMPCConfig(jit=True))),
+            Entry(
+                "NMPC-RTI-JIT",
+                lambda: NonlinearMPC(NMPCConfig(solver=NMPCSolver.RTI, jit=True)),
+            ),
+        ]
+    return entries
+
+
+def _references(names: list[str]) -> dict[str, tuple[object, bool]]:
+    env = capability_envelope(PlatformParams())
+    out: dict[str, tuple[object, bool]] = {}
+    for name in names:
+        if name == RAW_STEP:
+            out[name] = (StepReference((1.0, 0.2, 0.0), 1.5), False)
+            continue
+        scenario = load_scenario(name)
+        out[name] = (
+            generate_reference(scenario, DT, policy=EnvelopePolicy.PASS),
+            env.fits(scenario),
+        )
+    return out
+
+
+def _size(controller: Controller) -> str:
+    if isinstance(controller, NonlinearMPC):
+        lay = controller.ocp.layout
+        text = f"NLP {lay.n_w} variables, {lay.n_g} constraints"
+        if controller._rti is not None:
+            n, m = controller._rti.qp_size
+            text += f"; QP {n} variables, {m} rows, {controller._rti.nnz_constraint_jacobian} nnz"
+        return text
+    layout = getattr(controller, "layout", None)
+    if layout is not None and hasattr(layout, "n"):
+        return f"QP {layout.n} variables"
+    return ""
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--no-jit", action="store_true", help="skip the JIT-compiled variants")
+    parser.add_argument("--warmup", type=int, default=10, help="steps left out of the timing")
+    parser.add_argument(
+        "--scenarios",
+        nargs="+",
+        default=["paper_step", "spin_translate", "aggressive", RAW_STEP],
+    )
+    args = parser.parse_args()
+    params = PlatformParams()
+    references = _references(args.scenarios)
+    print(f"N = 25, dt = {DT * 1e3:g} ms, plant: full simulator, nominal parameters")
+    header = (
+        f"{'controller':16s} {'scenario':16s} {'fits':>4s} {'med ms':>7s} {'p99 ms':>7s} "
+        f"{'max ms':>7s} {'it med':>6s} {'fb':>3s} {'rms vx':>8s} {'rms vy':>8s} {'rms wz':>8s} "
+        f"{'peak |e|':>8s} {'|u|/Umax':>8s} {'peak um':>7s} {'>1':>3s}"
+    )
+    rows = []
+    for entry in _controllers(not args.no_jit):
+        start = time.perf_counter()
+        controller = entry.build()
+        build_s = time.perf_counter() - start
+        print(f"{entry.name}: built in {build_s:.2f} s; {_size(controller)}")
+        for scen, (reference, fits) in references.items():
+            log = run_closed_loop(Simulator(PlantConfig()), controller, reference, scenario=scen)
+            met = compute_metrics(log, params)
+            steps = log.step_time_s[args.warmup :] * 1e3
+            rows.append(
+                f"{entry.name:16s} {scen:16s} {'yes' if fits else 'no':>4s} "
+                f"{np.median(steps):7.3f} {np.percentile(steps, 99):7.3f} {steps.max():7.3f} "
+                f"{int(np.median(log.iterations)):6d} {met.fallback_count:3d} "
+                f"{met.rms_velocity_error[0]:8.2e} {met.rms_velocity_error[1]:8.2e} "
+                f"{met.rms_velocity_error[2]:8.2e} {np.max(met.peak_velocity_error):8.2e} "
+                f"{met.peak_voltage_ratio:8.4f} {met.peak_friction_effort:7.4f} "
+                f"{met.steps_friction_effort_above_1:3d}"
+            )
+    print()
+    print(header)
+    for row in rows:
+        print(row)
+    print(
+        "\nmed/p99/max: controller step wall time after warm-up; it med: median solver "
+        "iterations (IPOPT iterations, or OSQP iterations of the one RTI QP); fb: fallbacks; "
+        "rms: body-velocity error [m/s, m/s, rad/s]; peak um: max demanded friction effort "
+        "between samples; >1: intervals above 1."
+    )
+
+
+if __name__ == "__main__":
+    main()
