@@ -24,6 +24,7 @@ import enum
 import math
 import warnings
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import ruckig
@@ -33,6 +34,9 @@ from mecanum_mpc.kinematics import body_to_world
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.scenario import Scenario, TargetFrame
 from mecanum_mpc.signals import ReferencePreview
+
+if TYPE_CHECKING:
+    from mecanum_mpc.envelope import CapabilityEnvelope
 
 FloatArray = NDArray[np.float64]
 
@@ -147,7 +151,7 @@ def generate_reference(
     params: PlatformParams | None = None,
     policy: EnvelopePolicy = EnvelopePolicy.ERROR,
     *,
-    envelope: object | None = None,
+    envelope: CapabilityEnvelope | None = None,
 ) -> Reference:
     """Plan a scenario with Ruckig and sample it every ``dt`` seconds.
 
@@ -167,6 +171,8 @@ def generate_reference(
         Bad ``dt``; the scenario exceeds the envelope under ``EnvelopePolicy.ERROR``; Ruckig
         rejects a segment (the message names the scenario, its file and the segment).
     """
+    # Imported here: the envelope module imports the scenario types this module also uses,
+    # and generate_reference is the only place that needs it.
     from mecanum_mpc.envelope import CapabilityEnvelope, capability_envelope
 
     if isinstance(dt, bool) or not isinstance(dt, float | int) or not math.isfinite(dt) or dt <= 0:
@@ -187,7 +193,8 @@ def generate_reference(
         if violations:
             clipped = env.clip(scenario)
             warnings.warn(
-                f"scenario {scenario.label} clipped to the capability envelope: "
+                f"scenario {scenario.label} clipped to the capability envelope "
+                f"{clipped.description[len(scenario.description) :].strip()}: "
                 + "; ".join(violations),
                 stacklevel=2,
             )
