@@ -14,10 +14,12 @@ J·φ̇ = (k_m/R_A)·(u − φ/k_n) − b·φ. Its modes have poles p_j = f/λ_j
 g₀ = k_m/(k_m/k_n + b·R_A) ≈ k_n. The same PI on every wheel acts on every mode alike:
 T_i = 1/p_slow puts the PI zero on the slow pole, and K_p makes the crossover of the FASTEST
 mode (the one with the most gain above its pole, L = K_p·g₀·p_fast·(1 + p_slow/s)/(s + p_fast))
-equal to the chosen ω_c. The default ω_c = 50 rad/s keeps the zero-order hold's phase lag
-ω_c·dt/2 at 14° for dt = 10 ms; the translational modes then cross over at K_p·g₀·p_slow
-≈ 16 rad/s (the feed-forward supplies the fast part of the response). The anti-windup
-tracking time is T_t = T_i.
+equal to the chosen ω_c. The default ω_c = 80 rad/s (ω_c·dt = 0.8 at dt = 10 ms) leaves
+that mode a phase margin of about 80° including the hold's half-sample lag ω_c·dt/2 (23°),
+the first-order mode costing only 71° at crossover; the translational modes then cross over at
+K_p·g₀·p_slow ≈ 24 rad/s, and the feed-forward supplies the rest. (Lower ω_c is gentler on
+noise, higher tracks more tightly: on ``figure_eight`` the RMS v_x error is 6.4, 3.8 and
+3.3 mm/s at ω_c = 40, 80 and 95 rad/s.) The anti-windup tracking time is T_t = T_i.
 """
 
 from __future__ import annotations
@@ -101,7 +103,7 @@ class PITuning:
         params: PlatformParams,
         *,
         sample_time_s: float = 0.01,
-        bandwidth_rad_s: float = 50.0,
+        bandwidth_rad_s: float = 80.0,
     ) -> PITuning:
         """Pole-cancelling PI from the drives' slowest mechanical pole (module docstring).
 
