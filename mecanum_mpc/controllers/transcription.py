@@ -246,7 +246,12 @@ class TrackingOCP:
         X = [xs * block(k, 0, N_STATES) for k in range(n + 1)]
         U = [us * block(k, N_STATES, N_INPUTS) for k in range(n)]
         S = [block(k, N_STATES + N_INPUTS, n_s) for k in range(n)] if soft else []
-        step = None if collocation else radau_step(self.model, dt, d)
+        x_ends = None
+        if not collocation:
+            # One mapped call for all intervals: a compact graph (and one derivative of it)
+            # instead of N copies of the implicit step.
+            step = radau_step(self.model, dt, d).map(n)
+            x_ends = step(ca.horzcat(*X[:n]), ca.horzcat(*U), ca.DM.zeros(3, n))
         _, C, D = radau_collocation(d)
 
         k_inv = ca.DM(np.linalg.inv(self.model.speed_matrix))
@@ -271,7 +276,7 @@ class TrackingOCP:
                     rows.append((slope - dt * self.model.ode(pts[r], U[k], zero_w)) / xs)
                 x_end = sum(D[j] * pts[j] for j in range(d + 1))
             else:
-                x_end = step(X[k], U[k], zero_w)
+                x_end = x_ends[:, k]
             rows.append((x_end - X[k + 1]) / xs)
             lo += [np.zeros(N_STATES * (len(rows)))]
             hi += [np.zeros(N_STATES * (len(rows)))]
