@@ -184,6 +184,11 @@ def test_protocol_and_validation():
         )
     with pytest.raises(ValueError, match="bandwidth"):
         PITuning.from_model(PARAMS, bandwidth_rad_s=200.0, sample_time_s=0.01)
+    slow = PITuning.from_model(PARAMS, sample_time_s=0.05)  # default ω_c shrinks with dt
+    assert (
+        slow.proportional_gain_v_per_rad_s[0]
+        < PITuning.from_model(PARAMS).proportional_gain_v_per_rad_s[0]
+    )
     with pytest.raises(ValueError, match="anti_windup"):
         PITuning(
             proportional_gain_v_per_rad_s=1.0,

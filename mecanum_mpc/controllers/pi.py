@@ -38,6 +38,7 @@ from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.signals import Measurement, ReferencePreview
 
 FloatArray = NDArray[np.float64]
+DEFAULT_BANDWIDTH_RAD_S = 80.0
 
 
 def _positive_triple(name: str, value: object) -> tuple[float, float, float]:
@@ -103,7 +104,7 @@ class PITuning:
         params: PlatformParams,
         *,
         sample_time_s: float = 0.01,
-        bandwidth_rad_s: float = 80.0,
+        bandwidth_rad_s: float | None = None,
     ) -> PITuning:
         """Pole-cancelling PI from the drives' slowest mechanical pole (module docstring).
 
@@ -112,8 +113,13 @@ class PITuning:
         params : the controller's (nominal) parameters
         sample_time_s : control period [s]
         bandwidth_rad_s : crossover frequency ω_c of the fastest mode's speed loop [rad/s];
-            ω_c·dt must stay below 1 (beyond it the hold's phase lag eats the margin)
+            ω_c·dt must stay below 1 (beyond it the hold's phase lag eats the margin).
+            Default min(80 rad/s, 0.8/dt).
         """
+        if not (math.isfinite(sample_time_s) and sample_time_s > 0.0):
+            raise ValueError(f"sample_time_s must be > 0 s, got {sample_time_s!r}")
+        if bandwidth_rad_s is None:
+            bandwidth_rad_s = min(DEFAULT_BANDWIDTH_RAD_S, 0.8 / sample_time_s)
         if not (math.isfinite(bandwidth_rad_s) and bandwidth_rad_s > 0.0):
             raise ValueError(f"bandwidth_rad_s must be > 0, got {bandwidth_rad_s!r}")
         if bandwidth_rad_s * sample_time_s >= 1.0:
