@@ -1,0 +1,99 @@
+"""Controllers by name: what the command line, the benchmarks and the sweeps build.
+
+``make_controller(ControllerKind.LMPC, params, ControllerOptions(horizon=25))`` gives a ready
+controller; every kind takes the same :class:`ControllerOptions`, and options a kind has no
+use for (the PI baseline has no horizon) are ignored.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+from mecanum_mpc.controllers.base import Controller
+from mecanum_mpc.controllers.tuning import ConstraintSettings, MPCTuning, TrackingWeights
+from mecanum_mpc.params import PlatformParams
+
+
+class ControllerKind(enum.Enum):
+    """The controllers of the toolkit, by their command-line names."""
+
+    PI = "pi"  # per-wheel PI with feed-forward and anti-windup (the baseline)
+    LMPC = "lmpc"  # linearised MPC on OSQP
+    NMPC = "nmpc"  # nonlinear MPC, IPOPT
+    NMPC_RTI = "nmpc-rti"  # nonlinear MPC, one Gauss–Newton SQP step per sample
+
+    @classmethod
+    def parse(cls, name: str) -> ControllerKind:
+        """The kind called ``name``; ValueError listing the choices otherwise."""
+        try:
+            return cls(name)
+        except ValueError:
+            choices = ", ".join(k.value for k in cls)
+            raise ValueError(f"unknown controller {name!r}; choose one of {choices}") from None
+
+
+@dataclass(frozen=True)
+class ControllerOptions:
+    """Settings every kind understands.
+
+    Attributes
+    ----------
+    sample_time_s : control period dt [s]
+    horizon : MPC prediction steps N [-]
+    weights : MPC cost weights
+    constraints : MPC constraint handling (friction margin, soft/hard, limits)
+    """
+
+    sample_time_s: float = 0.01
+    horizon: int = 25
+    weights: TrackingWeights = field(default_factory=TrackingWeights)
+    constraints: ConstraintSettings = field(default_factory=ConstraintSettings)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.sample_time_s) and self.sample_time_s > 0.0):
+            raise ValueError(f"sample_time_s must be > 0 s, got {self.sample_time_s!r}")
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
+            raise ValueError(f"horizon must be an integer >= 1, got {self.horizon!r}")
+
+    @property
+    def tuning(self) -> MPCTuning:
+        """The shared MPC tuning these options describe."""
+        return MPCTuning(
+            horizon=self.horizon,
+            sample_time_s=self.sample_time_s,
+            weights=self.weights,
+            constraints=self.constraints,
+        )
+
+
+def make_controller(
+    kind: ControllerKind | str,
+    params: PlatformParams,
+    options: ControllerOptions | None = None,
+) -> Controller:
+    """Build the controller ``kind`` on the model ``params`` (what the controller believes).
+
+    The import of each controller is deferred so that building the PI baseline does not pay
+    for CasADi's NLP machinery.
+    """
+    kind = ControllerKind.parse(kind) if isinstance(kind, str) else kind
+    opts = options or ControllerOptions()
+    if kind is ControllerKind.PI:
+        from mecanum_mpc.controllers.pi import PIController, PITuning
+
+        # The loop crossover must stay below 1/dt (PITuning.from_model); 50 rad/s at 10 ms.
+        bandwidth = min(50.0, 0.5 / opts.sample_time_s)
+        tuning = PITuning.from_model(
+            params, sample_time_s=opts.sample_time_s, bandwidth_rad_s=bandwidth
+        )
+        return PIController(params, tuning)
+    if kind is ControllerKind.LMPC:
+        from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
+
+        return LinearMPC(LMPCConfig(params=params, tuning=opts.tuning))
+    from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
+
+    solver = NMPCSolver.IPOPT if kind is ControllerKind.NMPC else NMPCSolver.RTI
+    return NonlinearMPC(NMPCConfig(params=params, tuning=opts.tuning, solver=solver))
