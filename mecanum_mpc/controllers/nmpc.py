@@ -37,10 +37,9 @@ the last guard. Fallbacks and statuses are counted; with ``strict=True`` a failu
 
 from __future__ import annotations
 
-import enum
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -49,15 +48,30 @@ from numpy.typing import NDArray
 
 from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
 from mecanum_mpc.controllers.fallback import SafeBrake
+from mecanum_mpc.controllers.nmpc_config import (
+    IpoptSettings,
+    NMPCConfig,
+    NMPCSolver,
+    RTISettings,
+)
 from mecanum_mpc.controllers.rti import RealTimeIteration, jit_options
-from mecanum_mpc.controllers.transcription import Discretization, TrackingOCP
+from mecanum_mpc.controllers.transcription import TrackingOCP
 from mecanum_mpc.controllers.tuning import MPCTuning
 from mecanum_mpc.linear import Linearizer, discretize_zoh
 from mecanum_mpc.model import PlatformModel
-from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.signals import Measurement, ReferencePreview
 
 FloatArray = NDArray[np.float64]
+
+__all__ = [
+    "IpoptSettings",
+    "NMPCConfig",
+    "NMPCSolveError",
+    "NMPCSolver",
+    "NonlinearMPC",
+    "RTISettings",
+    "terminal_riccati_weight",
+]
 
 _ACCEPTED = (SolverStatus.SOLVED, SolverStatus.SOLVED_INACCURATE)
 # A replayed plan input may exceed the friction bound by this much at the measured state (the
@@ -73,173 +87,8 @@ _IPOPT_STATUS = {
 }
 
 
-class NMPCSolver(enum.Enum):
-    """Which optimiser runs each step."""
-
-    IPOPT = "ipopt"  # interior point to convergence, warm-started
-    RTI = "rti"  # one Gauss–Newton SQP step per sample (OSQP)
-
-
 class NMPCSolveError(RuntimeError):
     """Raised by a ``strict`` controller when the solver returns no acceptable plan."""
-
-
-@dataclass(frozen=True)
-class IpoptSettings:
-    """IPOPT options tuned for MPC (warm-started, small problems, a hard iteration cap).
-
-    Attributes
-    ----------
-    max_iter : iteration cap; a capped solve falls back instead of stalling the loop
-    tol : convergence tolerance (IPOPT's scaled NLP error)  [-]
-    acceptable_tol : tolerance of an "acceptable" early exit (reported SOLVED_INACCURATE)  [-]
-    acceptable_iter : consecutive acceptable iterates needed for that exit
-    mu_init : initial barrier parameter; small because the warm start is near the optimum
-    max_wall_time_s : wall-time cap per solve, ``None`` for none  [s]
-    exact_hessian : exact Lagrangian Hessian (cheap on the SX collocation NLP); ``False`` uses
-        L-BFGS, which measured ~20× slower here (many more iterations)
-    """
-
-    max_iter: int = 100
-    tol: float = 1e-6
-    acceptable_tol: float = 1e-4
-    acceptable_iter: int = 15
-    mu_init: float = 1e-3
-    max_wall_time_s: float | None = None
-    exact_hessian: bool = True
-
-    def __post_init__(self) -> None:
-        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int):
-            raise ValueError(f"max_iter must be an integer >= 0, got {self.max_iter!r}")
-        if self.max_iter < 0:
-            raise ValueError(f"max_iter must be an integer >= 0, got {self.max_iter!r}")
-        for name in ("tol", "acceptable_tol", "mu_init"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-        if self.max_wall_time_s is not None and not (
-            np.isfinite(self.max_wall_time_s) and self.max_wall_time_s > 0.0
-        ):
-            raise ValueError(f"max_wall_time_s must be > 0 s or None, got {self.max_wall_time_s!r}")
-
-    def options(self) -> dict[str, object]:
-        """The ``nlpsol`` option dictionary."""
-        opts: dict[str, object] = {
-            "print_time": False,
-            "ipopt.print_level": 0,
-            "ipopt.sb": "yes",
-            "ipopt.linear_solver": "mumps",  # the one shipped in the casadi wheel
-            "ipopt.max_iter": self.max_iter,
-            "ipopt.tol": self.tol,
-            "ipopt.acceptable_tol": self.acceptable_tol,
-            "ipopt.acceptable_iter": self.acceptable_iter,
-            "ipopt.mu_init": self.mu_init,
-            # Start from the shifted primal-dual solution and do not push it into the interior:
-            # with the default push (1e-2) the warm start is thrown away.
-            "ipopt.warm_start_init_point": "yes",
-            "ipopt.warm_start_bound_push": 1e-6,
-            "ipopt.warm_start_bound_frac": 1e-6,
-            "ipopt.warm_start_slack_bound_push": 1e-6,
-            "ipopt.warm_start_slack_bound_frac": 1e-6,
-            "ipopt.warm_start_mult_bound_push": 1e-6,
-            "ipopt.mu_strategy": "adaptive",
-            "ipopt.hessian_approximation": "exact" if self.exact_hessian else "limited-memory",
-            "error_on_fail": False,
-        }
-        if self.max_wall_time_s is not None:
-            opts["ipopt.max_wall_time"] = self.max_wall_time_s
-        return opts
-
-
-@dataclass(frozen=True)
-class RTISettings:
-    """Real-time-iteration settings.
-
-    Attributes
-    ----------
-    eps_abs, eps_rel : OSQP tolerances on the scaled QP  [-]
-    qp_max_iter : OSQP iteration cap per QP; a capped QP falls back
-    initial_iterations : SQP iterations on the first step after ``reset`` (no warm start yet)
-    """
-
-    eps_abs: float = 1e-4
-    eps_rel: float = 1e-4
-    qp_max_iter: int = 4000
-    initial_iterations: int = 10
-
-    def __post_init__(self) -> None:
-        for name in ("eps_abs", "eps_rel"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-        for name in ("qp_max_iter", "initial_iterations"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-
-
-@dataclass(frozen=True)
-class NMPCConfig:
-    """Everything that defines a :class:`NonlinearMPC`.
-
-    Attributes
-    ----------
-    params : platform parameters of the controller's model
-    tuning : horizon, sample time, weights and constraints (shared with the linearised MPC)
-    solver : IPOPT or RTI
-    discretization : ``None`` picks the measured-fastest per solver (COLLOCATION for IPOPT,
-        RADAU_SHOOTING for RTI)
-    collocation_degree : Radau IIA stages per interval (order 2d − 1)
-    gyroscopic : include the body-frame gyroscopic terms in the model
-    jit : compile the CasADi functions with the system C compiler (``gcc`` via CasADi's
-        ``shell`` compiler); takes seconds to tens of seconds at construction
-    jit_flags : compiler flags for ``jit``
-    ipopt, rti : solver settings
-    brake_time_constant_s, brake_effort_bound : :class:`SafeBrake` settings  [s], [-]
-    strict : raise :class:`NMPCSolveError` instead of falling back
-    """
-
-    params: PlatformParams = field(default_factory=PlatformParams)
-    tuning: MPCTuning = field(default_factory=MPCTuning)
-    solver: NMPCSolver = NMPCSolver.IPOPT
-    discretization: Discretization | None = None
-    collocation_degree: int = 2
-    gyroscopic: bool = True
-    jit: bool = False
-    jit_flags: tuple[str, ...] = ("-O2",)
-    ipopt: IpoptSettings = field(default_factory=IpoptSettings)
-    rti: RTISettings = field(default_factory=RTISettings)
-    brake_time_constant_s: float = 0.3
-    brake_effort_bound: float = 0.8
-    strict: bool = False
-
-    def __post_init__(self) -> None:
-        checks = (
-            ("params", PlatformParams),
-            ("tuning", MPCTuning),
-            ("solver", NMPCSolver),
-            ("ipopt", IpoptSettings),
-            ("rti", RTISettings),
-        )
-        for name, kind in checks:
-            if not isinstance(getattr(self, name), kind):
-                raise ValueError(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r}")
-        if self.discretization is not None and not isinstance(self.discretization, Discretization):
-            raise ValueError(
-                f"discretization must be a Discretization or None, got {self.discretization!r}"
-            )
-        degree = self.collocation_degree
-        if isinstance(degree, bool) or not isinstance(degree, int) or not 1 <= degree <= 9:
-            raise ValueError(f"collocation_degree must be an integer in 1..9, got {degree!r}")
-
-    @property
-    def resolved_discretization(self) -> Discretization:
-        """The discretisation actually used."""
-        if self.discretization is not None:
-            return self.discretization
-        if self.solver is NMPCSolver.RTI:
-            return Discretization.RADAU_SHOOTING
-        return Discretization.COLLOCATION
 
 
 @dataclass(frozen=True)
@@ -300,7 +149,11 @@ class NonlinearMPC:
             config.collocation_degree,
             terminal,
         )
-        self._jit_dir = tempfile.mkdtemp(prefix="mecanum_nmpc_jit_") if config.jit else None
+        # Compiler scratch files live (and die) with the controller, never in the cwd.
+        self._jit_tmp = (
+            tempfile.TemporaryDirectory(prefix="mecanum_nmpc_jit_") if config.jit else None
+        )
+        self._jit_dir = None if self._jit_tmp is None else self._jit_tmp.name
         self._ipopt: ca.Function | None = None
         self._rti: RealTimeIteration | None = None
         if config.solver is NMPCSolver.IPOPT:
@@ -332,6 +185,12 @@ class NonlinearMPC:
             opts.update(jit_options(cfg.jit_flags, self._jit_dir))
         nlp = {"x": ocp.w, "p": ocp.p, "f": ocp.f, "g": ocp.g}
         return ca.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
+
+    @property
+    def name(self) -> str:
+        """Label for logs and tables, e.g. ``NMPC-RTI`` or ``NMPC-IPOPT-JIT``."""
+        suffix = "-JIT" if self.config.jit else ""
+        return f"NMPC-{self.config.solver.name}{suffix}"
 
     # Controller protocol ------------------------------------------------------------------
     def reset(self) -> None:

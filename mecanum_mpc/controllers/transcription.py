@@ -15,6 +15,13 @@ to order 2d − 1. Two equivalent transcriptions (:class:`Discretization`):
   (:func:`casadi.rootfinder`, derivatives by the implicit-function theorem). Fewer NLP
   variables; the real-time iteration's default.
 
+Accuracy at dt = 10 ms (tests/test_nmpc.py, against scipy's Radau at rtol 1e-10): the motor
+speeds to 0.1–0.2 % of their change over the interval; the current just after a voltage jump
+to |R(λ_e·dt)| ≈ 3.7 % of the jump, R(z) ≈ 2/|z| being the 2-stage Radau IIA damping of the
+fast mode where the exact factor is exp(λ_e·dt) ≈ 1e-24, and damped by the same factor again
+every further interval. More stages do not help there (R(z) ≈ c_d/|z| with c_d growing); the
+constrained quasi-steady efforts below do not depend on the predicted current at all.
+
 Friction effort between samples. After a voltage change the current settles to its
 quasi-steady value i_qs = (u − φ/k_n)/R_A within a few L_A/R_A ≈ 0.18 ms, so over almost the
 whole interval the effort is u_m,qs(φ(t), u_k) (``model.friction_effort_quasi_steady``). That
