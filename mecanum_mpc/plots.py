@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import FormatStrFormatter, NullFormatter
 
 from mecanum_mpc.open_loop import StepResponse
 from mecanum_mpc.params import PlatformParams
@@ -140,7 +141,8 @@ def plot_closed_loop(
             color=WHEEL_COLOURS[i],
             label=f"wheel {i + 1}",
         )
-    _limit_lines(ax, 1.0, "limit 1")
+    ax.axhline(1.0, color="tab:red", ls="--", lw=1.0, label="limit 1")
+    ax.set_ylim(bottom=0.0)
     ax.set_ylabel("peak |friction effort|\nwithin each interval [-]")
     ax.set_xlabel("time t [s]")
     ax.legend(loc="best", ncols=4, fontsize="small")
@@ -168,12 +170,17 @@ def plot_closed_loop(
     ax.legend(loc="best", fontsize="small")
 
     ax = axes[2, 1]
-    solve_ms = 1e3 * log.solve_time_s
-    ax.hist(solve_ms, bins=40, color="tab:purple", alpha=0.8)
-    ax.axvline(
-        1e3 * log.dt_s, color="tab:red", ls="--", label=f"control period {1e3 * log.dt_s:g} ms"
-    )
-    ax.set_xlabel("solve time per step [ms]")
+    solve_ms = np.maximum(1e3 * log.solve_time_s, 1e-4)
+    period_ms = 1e3 * log.dt_s
+    bins = np.logspace(np.log10(solve_ms.min()), np.log10(max(solve_ms.max(), period_ms)), 50)
+    ax.hist(solve_ms, bins=bins, color="tab:purple", alpha=0.8, label="solve time")
+    ax.set_xscale("log")
+    ax.xaxis.set_major_formatter(FormatStrFormatter("%g"))
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.axvline(period_ms, color="tab:red", ls="--", label=f"control period {period_ms:g} ms")
+    median = float(np.median(solve_ms))
+    ax.axvline(median, color="k", lw=1.0, label=f"median {median:.3g} ms")
+    ax.set_xlabel("solve time per step [ms] (log scale)")
     ax.set_ylabel("steps")
     ax.legend(loc="best", fontsize="small")
     for a in axes.flat:
@@ -212,7 +219,7 @@ def plot_comparison(
         )
     for j, name in enumerate(AXIS_LABELS):
         axes[j].set_ylabel(f"error of {name}")
-    _limit_lines(axes[3], 1.0, "limit 1")
+    axes[3].axhline(1.0, color="tab:red", ls="--", lw=1.0, label="limit 1")
     axes[3].set_ylabel("max peak |u_m| [-]")
     axes[4].axhline(params.supply_voltage_v, color="tab:red", ls="--", lw=1.0, label=r"$U_{max}$")
     axes[4].set_ylabel("max |u_n| [V]")

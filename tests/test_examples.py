@@ -1,19 +1,11 @@
 """Every example script runs in quick mode and writes non-empty PNG figures."""
 
 import importlib.util
-import struct
 from pathlib import Path
 
 import pytest
 
 EXAMPLES = sorted((Path(__file__).parent.parent / "examples").glob("[0-9][0-9]_*.py"))
-
-
-def png_size(path: Path) -> tuple[int, int]:
-    """(width, height) from the PNG header; fails on anything that is not a PNG."""
-    data = path.read_bytes()
-    assert data[:8] == b"\x89PNG\r\n\x1a\n", f"{path} is not a PNG"
-    return struct.unpack(">II", data[16:24])
 
 
 def _load(path: Path):
@@ -28,7 +20,7 @@ def test_examples_exist():
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=[p.stem for p in EXAMPLES])
-def test_example_runs_in_quick_mode(path, tmp_path):
+def test_example_runs_in_quick_mode(path, tmp_path, png_size):
     _load(path).main(tmp_path, quick=True)
     figures = list(tmp_path.glob("*.png"))
     assert figures, f"{path.name} wrote no figure"

@@ -92,8 +92,10 @@ def make_controller(
     if kind is ControllerKind.LMPC:
         from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
 
-        return LinearMPC(LMPCConfig(params=params, tuning=opts.tuning))
-    from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
+        controller: Controller = LinearMPC(LMPCConfig(params=params, tuning=opts.tuning))
+    else:
+        from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
 
-    solver = NMPCSolver.IPOPT if kind is ControllerKind.NMPC else NMPCSolver.RTI
-    return NonlinearMPC(NMPCConfig(params=params, tuning=opts.tuning, solver=solver))
+        solver = NMPCSolver.IPOPT if kind is ControllerKind.NMPC else NMPCSolver.RTI
+        controller = NonlinearMPC(NMPCConfig(params=params, tuning=opts.tuning, solver=solver))
+    return controller

@@ -1,0 +1,232 @@
+"""Closed-loop runs described by data: scenario × controller × plant, and their summary tables.
+
+One :class:`RunSpec` says everything about a run (it is small, frozen and picklable, so a
+process pool or a Dask cluster can run it); :func:`run_one` runs it; :func:`run_matrix` runs
+scenarios × controllers in one process, so that their timings are comparable. The command
+line (``mecanum-mpc run``, ``bench``, ``sweep``) and the scripts in ``benchmarks/`` use this
+module and nothing else.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+
+from mecanum_mpc.closed_loop import ClosedLoopLog, run_closed_loop
+from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions, make_controller
+from mecanum_mpc.metrics import ClosedLoopMetrics, compute_metrics
+from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.reference import EnvelopePolicy, generate_reference
+from mecanum_mpc.scenario import load_scenario
+from mecanum_mpc.simulator import PlantConfig, Simulator
+
+# Measurement noise when a run asks for it: an encoder of 4096 counts/rev read at 10 ms gives
+# a speed quantum of 2π/4096/0.01 ≈ 0.15 rad/s; 0.3 rad/s and 20 mA of white noise on top.
+NOISE_SPEED_STD_RAD_S = 0.3
+NOISE_SPEED_QUANTUM_RAD_S = 0.15
+NOISE_CURRENT_STD_A = 0.02
+
+
+@dataclass(frozen=True)
+class PlantOptions:
+    """How the simulated robot differs from the controller's model (all off by default).
+
+    Attributes
+    ----------
+    payload_kg : extra mass at the centre [kg]
+    friction_coefficient : the floor's true μ [-], None = the controller's
+    load_torque_nm : constant load torques M_w at the wheels [N·m]
+    noise : encoder-like speed noise and current noise (levels: module constants)
+    delay : one-sample actuation delay
+    seed : noise seed
+    current_limit_a : driver current limit [A], None = none
+    """
+
+    payload_kg: float = 0.0
+    friction_coefficient: float | None = None
+    load_torque_nm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    noise: bool = False
+    delay: bool = False
+    seed: int | None = 0
+    current_limit_a: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.payload_kg) and self.payload_kg >= 0.0):
+            raise ValueError(f"payload_kg must be >= 0 kg, got {self.payload_kg!r}")
+        mu = self.friction_coefficient
+        if mu is not None and not (math.isfinite(mu) and mu > 0.0):
+            raise ValueError(f"friction_coefficient must be > 0, got {mu!r}")
+
+    def plant_config(self, params: PlatformParams) -> PlantConfig:
+        """The simulator's configuration around the nominal ``params``."""
+        true = params.with_payload(self.payload_kg) if self.payload_kg else params
+        if self.friction_coefficient is not None:
+            true = true.replace(friction_coefficient=self.friction_coefficient)
+        return PlantConfig(
+            params=true,
+            load_torque_nm=self.load_torque_nm,
+            speed_noise_std_rad_s=NOISE_SPEED_STD_RAD_S if self.noise else 0.0,
+            speed_quantum_rad_s=NOISE_SPEED_QUANTUM_RAD_S if self.noise else 0.0,
+            current_noise_std_a=NOISE_CURRENT_STD_A if self.noise else 0.0,
+            actuation_delay_steps=1 if self.delay else 0,
+            seed=self.seed,
+            current_limit_a=self.current_limit_a,
+        )
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One closed-loop run.
+
+    Attributes
+    ----------
+    scenario : shipped scenario name or path to a TOML file
+    controller : which controller
+    options : controller settings (dt, horizon, weights, constraints)
+    plant : mismatch and disturbances of the simulated robot
+    duration_s : simulated time [s], None = the scenario's duration
+    policy : what to do when the scenario exceeds the capability envelope
+    params : the controller's (nominal) parameters
+    """
+
+    scenario: str
+    controller: ControllerKind
+    options: ControllerOptions = field(default_factory=ControllerOptions)
+    plant: PlantOptions = field(default_factory=PlantOptions)
+    duration_s: float | None = None
+    policy: EnvelopePolicy = EnvelopePolicy.PASS
+    params: PlatformParams = field(default_factory=PlatformParams)
+
+
+@dataclass(frozen=True, eq=False)
+class RunOutcome:
+    """A finished run: what was asked, the full log, and its metrics."""
+
+    spec: RunSpec
+    log: ClosedLoopLog
+    metrics: ClosedLoopMetrics
+    build_time_s: float
+
+
+def run_one(spec: RunSpec, progress: Callable[[float], None] | None = None) -> RunOutcome:
+    """Build the reference, the plant and the controller of ``spec`` and run the loop.
+
+    Raises ``ValueError`` for a scenario that does not load or does not fit the envelope
+    under ``EnvelopePolicy.ERROR``.
+    """
+    scenario = load_scenario(spec.scenario)
+    reference = generate_reference(
+        scenario, spec.options.sample_time_s, spec.params, policy=spec.policy
+    )
+    plant_config = spec.plant.plant_config(spec.params)
+    start = time.perf_counter()
+    controller = make_controller(spec.controller, spec.params, spec.options)
+    build = time.perf_counter() - start
+    log = run_closed_loop(
+        Simulator(plant_config),
+        controller,
+        reference,
+        duration_s=spec.duration_s,
+        progress=progress,
+        scenario=scenario.name,
+    )
+    return RunOutcome(spec, log, compute_metrics(log, plant_config.params), build)
+
+
+def run_matrix(
+    scenarios: Sequence[str],
+    controllers: Sequence[ControllerKind],
+    *,
+    options: ControllerOptions | None = None,
+    plant: PlantOptions | None = None,
+    duration_s: float | None = None,
+    on_done: Callable[[RunOutcome], None] | None = None,
+) -> list[RunOutcome]:
+    """Every scenario with every controller, in this process (timings comparable)."""
+    outcomes = []
+    for name in scenarios:
+        for kind in controllers:
+            spec = RunSpec(
+                scenario=name,
+                controller=kind,
+                options=options or ControllerOptions(),
+                plant=plant or PlantOptions(),
+                duration_s=duration_s,
+            )
+            outcome = run_one(spec)
+            outcomes.append(outcome)
+            if on_done is not None:
+                on_done(outcome)
+    return outcomes
+
+
+# Tables ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Column:
+    """A column of the summary table: header, how to get the value, how to print it."""
+
+    header: str
+    value: Callable[[RunOutcome], float | int | str]
+    fmt: str = "{:.3g}"
+
+
+SUMMARY_COLUMNS: tuple[Column, ...] = (
+    Column("scenario", lambda o: o.metrics.scenario, "{}"),
+    Column("controller", lambda o: o.spec.controller.value, "{}"),
+    Column("RMS e_vx [mm/s]", lambda o: 1e3 * o.metrics.rms_velocity_error[0], "{:.2f}"),
+    Column("RMS e_vy [mm/s]", lambda o: 1e3 * o.metrics.rms_velocity_error[1], "{:.2f}"),
+    Column("RMS e_ω [mrad/s]", lambda o: 1e3 * o.metrics.rms_velocity_error[2], "{:.2f}"),
+    Column("drift [mm]", lambda o: 1e3 * o.metrics.final_position_drift_m, "{:.1f}"),
+    Column("peak |u_n|/U_max", lambda o: o.metrics.peak_voltage_ratio, "{:.3f}"),
+    Column("peak |u_m|", lambda o: o.metrics.peak_friction_effort, "{:.3f}"),
+    Column("steps |u_m|>1", lambda o: o.metrics.steps_friction_effort_above_1, "{}"),
+    Column("peak slip [mm/s]", lambda o: 1e3 * o.metrics.peak_slip_m_s, "{:.2f}"),
+    Column("steps slipping", lambda o: o.metrics.steps_slipping, "{}"),
+    Column("fallbacks", lambda o: o.metrics.fallback_count, "{}"),
+    Column("solve median [ms]", lambda o: 1e3 * o.metrics.solve_time_median_s, "{:.3f}"),
+    Column("solve p99 [ms]", lambda o: 1e3 * o.metrics.solve_time_p99_s, "{:.3f}"),
+    Column("step median [ms]", lambda o: 1e3 * o.metrics.step_time_median_s, "{:.3f}"),
+    Column("real-time factor", lambda o: o.metrics.real_time_factor, "{:.1f}"),
+)
+
+
+def table_rows(
+    outcomes: Iterable[RunOutcome], columns: Sequence[Column] = SUMMARY_COLUMNS
+) -> list[list[str]]:
+    """Formatted cells, one row per outcome."""
+    return [[c.fmt.format(c.value(o)) for c in columns] for o in outcomes]
+
+
+def markdown_table(
+    outcomes: Iterable[RunOutcome], columns: Sequence[Column] = SUMMARY_COLUMNS
+) -> str:
+    """The summary as a Markdown table."""
+    header = "| " + " | ".join(c.header for c in columns) + " |"
+    rule = "|" + "|".join("---" for _ in columns) + "|"
+    body = ["| " + " | ".join(row) + " |" for row in table_rows(outcomes, columns)]
+    return "\n".join([header, rule, *body]) + "\n"
+
+
+def text_table(outcomes: Iterable[RunOutcome], columns: Sequence[Column] = SUMMARY_COLUMNS) -> str:
+    """The summary as aligned plain text for a terminal."""
+    rows = [[c.header for c in columns], *table_rows(outcomes, columns)]
+    widths = [max(len(r[k]) for r in rows) for k in range(len(columns))]
+    lines = ["  ".join(cell.rjust(w) for cell, w in zip(r, widths, strict=True)) for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines) + "\n"
+
+
+def csv_table(outcomes: Iterable[RunOutcome]) -> str:
+    """Every metric (unformatted, SI units) as CSV, one row per outcome."""
+    rows = [o.metrics.as_row() | {"controller": o.spec.controller.value} for o in outcomes]
+    if not rows:
+        return ""
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    return buffer.getvalue()

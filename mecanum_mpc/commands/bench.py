@@ -1,0 +1,106 @@
+"""``mecanum-mpc bench``: scenarios × controllers in one process; a Markdown table, a CSV of the
+same runs, and the figures."""
+
+from __future__ import annotations
+
+import argparse
+import platform
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from mecanum_mpc.commands.run import (
+    add_controller_arguments,
+    add_plant_arguments,
+    controller_options,
+    plant_options,
+)
+from mecanum_mpc.controllers.registry import ControllerKind
+
+if TYPE_CHECKING:
+    from mecanum_mpc.benchmark import RunOutcome
+
+HELP = "benchmark controllers × scenarios; writes a table (Markdown, CSV) and plots"
+
+
+def _names(text: str | None, allowed: list[str], what: str) -> list[str]:
+    if not text:
+        return allowed
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise ValueError(f"--{what} lists no names")
+    return names
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenarios", default=None, help="comma-separated (default: all shipped)")
+    parser.add_argument(
+        "--controllers",
+        default=None,
+        help="comma-separated from " + ", ".join(k.value for k in ControllerKind) + " (all)",
+    )
+    parser.add_argument("--out", default="bench", help="output folder (bench)")
+    parser.add_argument("--no-plots", action="store_true", help="write the tables only")
+    add_controller_arguments(parser)
+    add_plant_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    from mecanum_mpc.benchmark import csv_table, markdown_table, run_matrix, text_table
+    from mecanum_mpc.scenario import list_scenarios, load_scenario
+
+    scenarios = _names(args.scenarios, list(list_scenarios()), "scenarios")
+    for name in scenarios:
+        load_scenario(name)  # fail on a bad name before any run
+    kinds = [
+        ControllerKind.parse(n)
+        for n in _names(args.controllers, [k.value for k in ControllerKind], "controllers")
+    ]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    def report(outcome: RunOutcome) -> None:
+        m = outcome.metrics
+        print(
+            f"  done: {outcome.spec.controller.value:9s} on {m.scenario:16s} "
+            f"({m.n_steps} steps, real-time factor {m.real_time_factor:.1f})",
+            flush=True,
+        )
+
+    outcomes = run_matrix(
+        scenarios,
+        kinds,
+        options=controller_options(args),
+        plant=plant_options(args),
+        duration_s=args.duration,
+        on_done=report,
+    )
+    machine = (
+        f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}"
+    )
+    header = (
+        f"Closed-loop benchmark: dt = {args.dt * 1e3:g} ms, horizon N = {args.horizon}, "
+        f"machine: {machine}\n\n"
+    )
+    (out / "table.md").write_text(header + markdown_table(outcomes))
+    (out / "table.csv").write_text(csv_table(outcomes))
+    if not args.no_plots:
+        _plots(outcomes, out)
+    print()
+    print(text_table(outcomes), end="")
+    print(
+        f"\nwritten: {out / 'table.md'}, {out / 'table.csv'}" + ("" if args.no_plots else ", plots")
+    )
+    return 0
+
+
+def _plots(outcomes: list[RunOutcome], out: Path) -> None:
+    from mecanum_mpc.plots import plot_closed_loop, plot_comparison
+
+    by_scenario: dict[str, list[RunOutcome]] = {}
+    for o in outcomes:
+        params = o.spec.plant.plant_config(o.spec.params).params
+        plot_closed_loop(o.log, params, out / f"{o.metrics.scenario}_{o.spec.controller.value}.png")
+        by_scenario.setdefault(o.metrics.scenario, []).append(o)
+    for name, group in by_scenario.items():
+        params = group[0].spec.plant.plant_config(group[0].spec.params).params
+        plot_comparison([o.log for o in group], params, out / f"{name}_comparison.png")

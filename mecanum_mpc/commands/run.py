@@ -1,0 +1,177 @@
+"""``mecanum-mpc run``: one controller on one scenario against the full simulator."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from typing import TYPE_CHECKING
+
+from mecanum_mpc.controllers.registry import ControllerKind
+
+if TYPE_CHECKING:
+    from mecanum_mpc.benchmark import PlantOptions, RunOutcome
+    from mecanum_mpc.controllers.registry import ControllerOptions
+
+HELP = "run a controller on a scenario in closed loop against the full simulator"
+
+
+def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options shared by ``run``, ``bench`` and ``sweep``."""
+    parser.add_argument("--dt", type=float, default=0.01, help="control period [s] (0.01)")
+    parser.add_argument("--horizon", type=int, default=25, help="MPC horizon N [steps] (25)")
+    parser.add_argument("--duration", type=float, default=None, help="simulated time [s]")
+    parser.add_argument(
+        "--friction-margin",
+        type=float,
+        default=0.0,
+        help="MPC friction bound is 1 - margin (default 0)",
+    )
+
+
+def add_plant_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--payload", type=float, default=0.0, help="extra payload [kg]")
+    parser.add_argument("--mu", type=float, default=None, help="true floor friction μ [-]")
+    parser.add_argument(
+        "--load-torque",
+        type=float,
+        nargs=3,
+        default=(0.0, 0.0, 0.0),
+        metavar=("M1", "M2", "M3"),
+        help="constant load torques at the wheels [N·m]",
+    )
+    parser.add_argument("--noise", action="store_true", help="encoder and current noise")
+    parser.add_argument("--delay", action="store_true", help="one-sample actuation delay")
+    parser.add_argument("--seed", type=int, default=0, help="noise seed (0)")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--controller",
+        default="lmpc",
+        help="one of: " + ", ".join(k.value for k in ControllerKind) + " (lmpc)",
+    )
+    parser.add_argument(
+        "--scenario", default="paper_step", help="shipped scenario name or TOML path"
+    )
+    add_controller_arguments(parser)
+    add_plant_arguments(parser)
+    parser.add_argument("--plot", default=None, help="write the run's figure to this PNG")
+    parser.add_argument("--save", default=None, help="write the log to this .npz file")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def controller_options(args: argparse.Namespace) -> ControllerOptions:
+    from mecanum_mpc.controllers.registry import ControllerOptions
+    from mecanum_mpc.controllers.tuning import ConstraintSettings
+
+    return ControllerOptions(
+        sample_time_s=args.dt,
+        horizon=args.horizon,
+        constraints=ConstraintSettings(friction_margin=args.friction_margin),
+    )
+
+
+def plant_options(args: argparse.Namespace) -> PlantOptions:
+    from mecanum_mpc.benchmark import PlantOptions
+
+    return PlantOptions(
+        payload_kg=args.payload,
+        friction_coefficient=args.mu,
+        load_torque_nm=tuple(args.load_torque),
+        noise=args.noise,
+        delay=args.delay,
+        seed=args.seed,
+    )
+
+
+class ProgressBar:
+    """A one-line progress bar on stderr, shown only once a run takes longer than a moment."""
+
+    def __init__(self, label: str, *, enabled: bool = True, delay_s: float = 0.5) -> None:
+        self.label = label
+        self.enabled = enabled
+        self.delay_s = delay_s
+        self._start = time.perf_counter()
+        self._shown = False
+
+    def __call__(self, fraction: float) -> None:
+        elapsed = time.perf_counter() - self._start
+        if not self.enabled or elapsed < self.delay_s:
+            return
+        self._shown = True
+        filled = int(30 * fraction)
+        eta = elapsed * (1.0 - fraction) / max(fraction, 1e-9)
+        bar = "#" * filled + "-" * (30 - filled)
+        sys.stderr.write(f"\r{self.label} [{bar}] {100 * fraction:5.1f} %  eta {eta:5.1f} s")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self._shown:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def run(args: argparse.Namespace) -> int:
+    from mecanum_mpc.benchmark import RunSpec, run_one
+    from mecanum_mpc.envelope import capability_envelope
+    from mecanum_mpc.scenario import load_scenario
+
+    kind = ControllerKind.parse(args.controller)
+    scenario = load_scenario(args.scenario)
+    spec = RunSpec(
+        scenario=args.scenario,
+        controller=kind,
+        options=controller_options(args),
+        plant=plant_options(args),
+        duration_s=args.duration,
+    )
+    problems = capability_envelope(spec.params).check(scenario)
+    if problems:
+        print(
+            f"note: {scenario.name} exceeds the capability envelope ({problems[0]}); "
+            "run as given, to test constraint handling"
+        )
+    bar = ProgressBar(
+        f"{kind.value} on {scenario.name}", enabled=not args.quiet and sys.stderr.isatty()
+    )
+    try:
+        outcome = run_one(spec, progress=bar)
+    finally:
+        bar.close()
+    print(summary(outcome))
+    if args.save:
+        print(f"log written to {outcome.log.save(args.save)}")
+    if args.plot:
+        from mecanum_mpc.plots import plot_closed_loop
+
+        plant_params = spec.plant.plant_config(spec.params).params
+        print(f"plot written to {plot_closed_loop(outcome.log, plant_params, args.plot)}")
+    return 0
+
+
+def summary(outcome: RunOutcome) -> str:
+    """A readable summary of one run, every figure beside its limit."""
+    m, spec = outcome.metrics, outcome.spec
+    dt_ms = spec.options.sample_time_s * 1e3
+    rms, peak = 1e3 * m.rms_velocity_error, 1e3 * m.peak_velocity_error
+    lines = [
+        f"{spec.controller.value} on {m.scenario}: {m.n_steps} steps of {dt_ms:g} ms "
+        f"({m.n_steps * dt_ms / 1e3:.2f} s simulated); controller built in "
+        f"{outcome.build_time_s:.2f} s",
+        f"  tracking error RMS / peak   v_x {rms[0]:.2f} / {peak[0]:.2f} mm/s, "
+        f"v_y {rms[1]:.2f} / {peak[1]:.2f} mm/s, ω_R {rms[2]:.2f} / {peak[2]:.2f} mrad/s",
+        f"  final position drift        {1e3 * m.final_position_drift_m:.1f} mm",
+        f"  peak |u_n| / U_max          {m.peak_voltage_ratio:.3f}   (limit 1; steps above: "
+        f"{m.steps_voltage_above_1}; commanded peak {m.peak_commanded_voltage_ratio:.3f}, "
+        f"clipped steps {m.steps_clipped})",
+        f"  peak friction effort |u_m|  {m.peak_friction_effort:.3f}   (limit 1, between "
+        f"samples; steps above: {m.steps_friction_effort_above_1})",
+        f"  peak slip velocity          {1e3 * m.peak_slip_m_s:.2f} mm/s   (steps slipping: "
+        f"{m.steps_slipping})",
+        f"  fallbacks                   {m.fallback_count}",
+        f"  solve time median / p99     {1e3 * m.solve_time_median_s:.3f} / "
+        f"{1e3 * m.solve_time_p99_s:.3f} ms   (control period {dt_ms:g} ms)",
+        f"  real-time factor            {m.real_time_factor:.1f}x",
+    ]
+    return "\n".join(lines)
