@@ -17,6 +17,7 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
     from mecanum_mpc.closed_loop import ClosedLoopLog
+    from mecanum_mpc.sweep import CaseResult
 
 WHEEL_COLOURS = ("tab:blue", "tab:orange", "tab:green")
 AXIS_LABELS = ("$v_x$ [m/s]", "$v_y$ [m/s]", r"$\omega_R$ [rad/s]")
@@ -237,3 +238,31 @@ def _save(fig: Figure, path: str | Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
     return path
+
+
+def plot_sweep(results: Sequence[CaseResult], path: str | Path) -> Path:
+    """Robustness sweep: share of runs with wheel slip and with friction effort above 1
+    against the true friction coefficient, one line per controller and friction margin."""
+    fig = Figure(figsize=(11.0, 4.5), layout="constrained")
+    ax_slip, ax_err = fig.subplots(1, 2)
+    groups: dict[tuple[str, float], dict[float, list[CaseResult]]] = {}
+    for r in results:
+        key = (r.spec.controller.value, r.spec.options.constraints.friction_margin)
+        mu = r.spec.plant.friction_coefficient or r.spec.params.friction_coefficient
+        groups.setdefault(key, {}).setdefault(round(mu, 3), []).append(r)
+    for k, ((name, margin), by_mu) in enumerate(sorted(groups.items())):
+        mus = np.array(sorted(by_mu))
+        slip = [np.mean([r.slipped for r in by_mu[m]]) for m in mus]
+        err = [np.median([1e3 * r.tracking_error for r in by_mu[m]]) for m in mus]
+        label = name if margin == 0 else f"{name}, margin {margin:g}"
+        ax_slip.plot(mus, 100 * np.asarray(slip), "o-", color=f"C{k % 10}", label=label)
+        ax_err.plot(mus, err, "o-", color=f"C{k % 10}", label=label)
+    ax_slip.set_xlabel("true floor friction coefficient μ [-] (controllers assume 0.8)")
+    ax_slip.set_ylabel("runs with wheel slip [%]")
+    ax_err.set_xlabel("true floor friction coefficient μ [-]")
+    ax_err.set_ylabel("median planar tracking error [mm/s]")
+    for a in (ax_slip, ax_err):
+        a.grid(True, alpha=0.3)
+        a.legend(loc="best", fontsize="small")
+    fig.suptitle("Robustness sweep")
+    return _save(fig, path)

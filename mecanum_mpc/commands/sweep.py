@@ -1,0 +1,123 @@
+"""``mecanum-mpc sweep``: Monte-Carlo robustness sweep on a process pool or a Dask cluster."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+from mecanum_mpc.controllers.registry import ControllerKind
+
+HELP = "robustness sweep over mismatch × scenarios × controllers (process pool or Dask)"
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers, got {text!r}"
+        ) from None
+    if not values:
+        raise argparse.ArgumentTypeError("expected at least one number")
+    return values
+
+
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(v.strip() for v in text.split(",") if v.strip())
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenarios", type=_names, default=("paper_step",), help="comma list")
+    parser.add_argument(
+        "--controllers", type=_names, default=("pi", "lmpc"), help="comma list (pi,lmpc)"
+    )
+    parser.add_argument("--payload", type=_floats, default=(0.0,), help="payloads [kg], comma list")
+    parser.add_argument(
+        "--mu", type=_floats, default=(0.8,), help="true floor μ values, comma list"
+    )
+    parser.add_argument(
+        "--load-torque",
+        type=_floats,
+        default=(0.0,),
+        help="load torque magnitudes [N·m] applied to all wheels, comma list",
+    )
+    parser.add_argument(
+        "--friction-margin", type=_floats, default=(0.0,), help="MPC friction margins, comma list"
+    )
+    parser.add_argument("--seeds", type=int, default=1, help="noise seeds per case (1)")
+    parser.add_argument("--noise", action="store_true", help="encoder and current noise")
+    parser.add_argument(
+        "--random",
+        type=int,
+        default=None,
+        metavar="N",
+        help="N random mismatches (payload 0-10 kg, μ 0.4-0.9, load ±0.3 N·m) instead of the grid",
+    )
+    parser.add_argument("--dt", type=float, default=0.01, help="control period [s]")
+    parser.add_argument("--horizon", type=int, default=25, help="MPC horizon N")
+    parser.add_argument("--duration", type=float, default=None, help="simulated time per run [s]")
+    parser.add_argument("--workers", type=int, default=None, help="local processes (all cores)")
+    parser.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="Dask scheduler address (e.g. tcp://127.0.0.1:8786); default: local process pool",
+    )
+    parser.add_argument("--out", default="sweep", help="output folder (sweep)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from mecanum_mpc.plots import plot_sweep
+    from mecanum_mpc.scenario import load_scenario
+    from mecanum_mpc.sweep import (
+        SweepGrid,
+        random_cases,
+        results_csv_rows,
+        run_sweep,
+        summarize,
+        summary_markdown,
+    )
+
+    for name in args.scenarios:
+        load_scenario(name)
+    grid = SweepGrid(
+        scenarios=args.scenarios,
+        controllers=tuple(ControllerKind.parse(n) for n in args.controllers),
+        payloads_kg=args.payload,
+        friction_coefficients=args.mu,
+        load_torques_nm=tuple((t, t, t) for t in args.load_torque),
+        friction_margins=args.friction_margin,
+        seeds=tuple(range(args.seeds)),
+        noise=args.noise,
+        horizon=args.horizon,
+        sample_time_s=args.dt,
+        duration_s=args.duration,
+    )
+    cases = grid.cases() if args.random is None else random_cases(grid, args.random)
+    where = f"Dask scheduler {args.scheduler}" if args.scheduler else "a local process pool"
+    print(f"running {len(cases)} closed loops on {where} ...", flush=True)
+    if args.scheduler:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise ValueError(
+                "--scheduler needs Dask: pip install 'mecanum_mpc[distributed]'"
+            ) from None
+        with Client(args.scheduler) as client:
+            results = run_sweep(cases, client.get_executor())
+    else:
+        results = run_sweep(cases, max_workers=args.workers)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    table = summary_markdown(summarize(results))
+    (out / "summary.md").write_text(table)
+    rows = results_csv_rows(results)
+    with (out / "runs.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    plot_sweep(results, out / "sweep.png")
+    print(table, end="")
+    print(f"written: {out / 'summary.md'}, {out / 'runs.csv'}, {out / 'sweep.png'}")
+    return 0

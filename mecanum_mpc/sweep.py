@@ -1,0 +1,280 @@
+"""Monte-Carlo robustness sweeps: many closed loops over mismatch × scenarios × controllers.
+
+Each run is a :class:`~mecanum_mpc.benchmark.RunSpec` (small, frozen, picklable) and is run by
+:func:`run_case`, a module-level function, through any ``concurrent.futures.Executor``: a local
+``ProcessPoolExecutor`` by default, or a Dask cluster's executor
+(``distributed.Client(address).get_executor()``) for many runs. Results come back as
+:class:`CaseResult` records of scalars, not logs, so that thousands of runs stay cheap to ship.
+
+What a sweep reports per controller (:func:`summarize`): the fraction of runs with an applied
+voltage above U_max (must be 0), the fraction with a between-sample friction effort above 1,
+the fraction with wheel slip, tracking-error percentiles and fallback counts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from collections.abc import Iterable, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mecanum_mpc.benchmark import PlantOptions, RunSpec, run_one
+from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions
+from mecanum_mpc.controllers.tuning import ConstraintSettings
+
+# A run counts as violating the friction limit when its between-sample demanded effort exceeds
+# 1 by more than the simulator's peak-detection accuracy (2 %, see the simulator tests).
+FRICTION_VIOLATION_TOLERANCE = 0.02
+
+
+@dataclass(frozen=True)
+class SweepGrid:
+    """A full-factorial sweep: every combination of the listed values.
+
+    Attributes
+    ----------
+    scenarios, controllers : what to run
+    payloads_kg : extra payload of the true robot [kg]
+    friction_coefficients : the true floor's μ [-] (the controllers believe the nominal 0.8)
+    load_torques_nm : constant load-torque triples at the wheels [N·m]
+    friction_margins : the MPCs' friction bound is 1 − margin [-]
+    seeds : noise seeds (with ``noise``)
+    noise : encoder-like speed and current noise on
+    horizon, sample_time_s : MPC horizon [-] and control period [s]
+    duration_s : simulated time per run [s], None = each scenario's own
+    """
+
+    scenarios: tuple[str, ...] = ("paper_step",)
+    controllers: tuple[ControllerKind, ...] = (ControllerKind.PI, ControllerKind.LMPC)
+    payloads_kg: tuple[float, ...] = (0.0,)
+    friction_coefficients: tuple[float, ...] = (0.8,)
+    load_torques_nm: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0),)
+    friction_margins: tuple[float, ...] = (0.0,)
+    seeds: tuple[int, ...] = (0,)
+    noise: bool = False
+    horizon: int = 25
+    sample_time_s: float = 0.01
+    duration_s: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in (f.name for f in dataclasses.fields(self)):
+            value = getattr(self, name)
+            if isinstance(value, tuple) and not value:
+                raise ValueError(f"SweepGrid.{name} must list at least one value")
+
+    def cases(self) -> list[RunSpec]:
+        """Every combination as a RunSpec (scenario-major order, reproducible); the PI
+        baseline, which has no friction constraint, only at the first friction margin."""
+        combos = itertools.product(
+            self.scenarios,
+            self.controllers,
+            self.payloads_kg,
+            self.friction_coefficients,
+            self.load_torques_nm,
+            self.friction_margins,
+            self.seeds,
+        )
+        return [
+            RunSpec(
+                scenario=scenario,
+                controller=kind,
+                options=ControllerOptions(
+                    sample_time_s=self.sample_time_s,
+                    horizon=self.horizon,
+                    constraints=ConstraintSettings(friction_margin=margin),
+                ),
+                plant=PlantOptions(
+                    payload_kg=payload,
+                    friction_coefficient=mu,
+                    load_torque_nm=tuple(load),
+                    noise=self.noise,
+                    seed=seed,
+                ),
+                duration_s=self.duration_s,
+            )
+            for scenario, kind, payload, mu, load, margin, seed in combos
+            # The PI baseline has no friction constraint: run it once, at margin 0.
+            if not (kind is ControllerKind.PI and margin != self.friction_margins[0])
+        ]
+
+
+def random_cases(
+    base: SweepGrid,
+    n_samples: int,
+    *,
+    payload_range_kg: tuple[float, float] = (0.0, 10.0),
+    friction_range: tuple[float, float] = (0.4, 0.9),
+    load_torque_range_nm: tuple[float, float] = (-0.3, 0.3),
+    seed: int = 0,
+) -> list[RunSpec]:
+    """``n_samples`` random mismatches (uniform in the ranges), each run with every scenario ×
+    controller × friction margin of ``base``; the same ``seed`` gives the same cases."""
+    if n_samples < 1:
+        raise ValueError(f"n_samples must be >= 1, got {n_samples!r}")
+    rng = np.random.default_rng(seed)
+    cases: list[RunSpec] = []
+    for k in range(n_samples):
+        grid = dataclasses.replace(
+            base,
+            payloads_kg=(float(rng.uniform(*payload_range_kg)),),
+            friction_coefficients=(float(rng.uniform(*friction_range)),),
+            load_torques_nm=(tuple(float(v) for v in rng.uniform(*load_torque_range_nm, 3)),),
+            seeds=(seed * 100_003 + k,),
+        )
+        cases.extend(grid.cases())
+    return cases
+
+
+@dataclass(frozen=True)
+class CaseResult:
+    """The scalars a sweep keeps of one run.
+
+    Attributes
+    ----------
+    spec : the run
+    rms_velocity_error : (v_x, v_y, ω_R) RMS errors [m/s, m/s, rad/s]
+    tracking_error : √(mean over time of |e_v|²) of the planar velocity error [m/s]
+    peak_voltage_ratio : max applied |u_n|/U_max [-]
+    peak_friction_effort : max between-sample demanded |u_m| [-]
+    peak_slip_m_s : max slip velocity [m/s]
+    steps_slipping : intervals with slip above the metrics' threshold
+    fallback_count : steps whose voltages came from a fallback
+    """
+
+    spec: RunSpec
+    rms_velocity_error: tuple[float, float, float]
+    tracking_error: float
+    peak_voltage_ratio: float
+    peak_friction_effort: float
+    peak_slip_m_s: float
+    steps_slipping: int
+    fallback_count: int
+
+    @property
+    def voltage_violation(self) -> bool:
+        """Some applied voltage exceeded U_max (the driver must never let this happen)."""
+        return self.peak_voltage_ratio > 1.0 + 1e-12
+
+    @property
+    def friction_violation(self) -> bool:
+        """The between-sample friction effort exceeded 1 (beyond detection accuracy)."""
+        return self.peak_friction_effort > 1.0 + FRICTION_VIOLATION_TOLERANCE
+
+    @property
+    def slipped(self) -> bool:
+        """Some wheel slipped above the metrics' threshold."""
+        return self.steps_slipping > 0
+
+
+def run_case(spec: RunSpec) -> CaseResult:
+    """Run one sweep case (module level, so process pools and Dask workers can call it)."""
+    m = run_one(spec).metrics
+    rms = tuple(float(v) for v in m.rms_velocity_error)
+    return CaseResult(
+        spec=spec,
+        rms_velocity_error=rms,
+        tracking_error=math.hypot(rms[0], rms[1]),
+        peak_voltage_ratio=float(m.peak_voltage_ratio),
+        peak_friction_effort=float(m.peak_friction_effort),
+        peak_slip_m_s=float(m.peak_slip_m_s),
+        steps_slipping=int(m.steps_slipping),
+        fallback_count=int(m.fallback_count),
+    )
+
+
+def run_sweep(
+    cases: Sequence[RunSpec], executor: Executor | None = None, *, max_workers: int | None = None
+) -> list[CaseResult]:
+    """Run ``cases`` through ``executor`` (default: a local process pool), results in order."""
+    if executor is not None:
+        return list(executor.map(run_case, cases))
+    with ProcessPoolExecutor(max_workers=max_workers) as pool:
+        return list(pool.map(run_case, cases))
+
+
+@dataclass(frozen=True)
+class ControllerSummary:
+    """Aggregate of one controller's runs in a sweep (fractions in [0, 1])."""
+
+    controller: str
+    runs: int
+    voltage_violation_rate: float
+    friction_violation_rate: float
+    slip_rate: float
+    tracking_error_p50_m_s: float
+    tracking_error_p90_m_s: float
+    tracking_error_max_m_s: float
+    peak_friction_effort_max: float
+    fallbacks: int
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+def summarize(results: Iterable[CaseResult]) -> list[ControllerSummary]:
+    """Per controller, in the order they first appear."""
+    groups: dict[str, list[CaseResult]] = {}
+    for r in results:
+        groups.setdefault(r.spec.controller.value, []).append(r)
+    out = []
+    for name, rs in groups.items():
+        err = np.array([r.tracking_error for r in rs])
+        out.append(
+            ControllerSummary(
+                controller=name,
+                runs=len(rs),
+                voltage_violation_rate=float(np.mean([r.voltage_violation for r in rs])),
+                friction_violation_rate=float(np.mean([r.friction_violation for r in rs])),
+                slip_rate=float(np.mean([r.slipped for r in rs])),
+                tracking_error_p50_m_s=float(np.percentile(err, 50)),
+                tracking_error_p90_m_s=float(np.percentile(err, 90)),
+                tracking_error_max_m_s=float(err.max()),
+                peak_friction_effort_max=float(max(r.peak_friction_effort for r in rs)),
+                fallbacks=int(sum(r.fallback_count for r in rs)),
+            )
+        )
+    return out
+
+
+def summary_markdown(summaries: Sequence[ControllerSummary]) -> str:
+    """The per-controller summary as a Markdown table."""
+    header = (
+        "| controller | runs | voltage > U_max | friction effort > 1 | wheel slip | "
+        "planar error p50 [mm/s] | p90 [mm/s] | max [mm/s] | max peak \\|u_m\\| | fallbacks |\n"
+        "|---|---|---|---|---|---|---|---|---|---|\n"
+    )
+    rows = [
+        f"| {s.controller} | {s.runs} | {100 * s.voltage_violation_rate:.0f} % | "
+        f"{100 * s.friction_violation_rate:.0f} % | {100 * s.slip_rate:.0f} % | "
+        f"{1e3 * s.tracking_error_p50_m_s:.2f} | {1e3 * s.tracking_error_p90_m_s:.2f} | "
+        f"{1e3 * s.tracking_error_max_m_s:.2f} | {s.peak_friction_effort_max:.3f} | {s.fallbacks} |"
+        for s in summaries
+    ]
+    return header + "\n".join(rows) + "\n"
+
+
+def results_csv_rows(results: Iterable[CaseResult]) -> list[dict[str, object]]:
+    """One flat row per run, for CSV."""
+    rows = []
+    for r in results:
+        p = r.spec.plant
+        rows.append(
+            {
+                "scenario": r.spec.scenario,
+                "controller": r.spec.controller.value,
+                "payload_kg": p.payload_kg,
+                "friction_coefficient": p.friction_coefficient,
+                "load_torque_nm": " ".join(f"{v:g}" for v in p.load_torque_nm),
+                "friction_margin": r.spec.options.constraints.friction_margin,
+                "seed": p.seed,
+                "tracking_error_m_s": r.tracking_error,
+                "peak_voltage_ratio": r.peak_voltage_ratio,
+                "peak_friction_effort": r.peak_friction_effort,
+                "peak_slip_m_s": r.peak_slip_m_s,
+                "steps_slipping": r.steps_slipping,
+                "fallback_count": r.fallback_count,
+            }
+        )
+    return rows

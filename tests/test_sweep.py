@@ -1,0 +1,95 @@
+"""Robustness sweeps: aggregates agree with the individual runs; a Dask cluster started here
+(loopback only) gives the same results as the process pool for the same seeds."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mecanum_mpc.benchmark import run_one
+from mecanum_mpc.controllers.registry import ControllerKind
+from mecanum_mpc.sweep import SweepGrid, random_cases, run_case, run_sweep, summarize
+
+GRID = SweepGrid(
+    scenarios=("paper_step",),
+    controllers=(ControllerKind.PI, ControllerKind.LMPC),
+    friction_coefficients=(0.8, 0.25),
+    friction_margins=(0.0, 0.2),
+    horizon=10,
+    duration_s=0.6,
+)
+
+
+def _deterministic(result):
+    # Everything but timings, which vary run to run.
+    return dataclasses.astuple(result)
+
+
+@pytest.fixture(scope="module")
+def pool_results():
+    return run_sweep(GRID.cases(), max_workers=2)
+
+
+def test_grid_is_the_full_product_with_pi_once_per_margin_set():
+    cases = GRID.cases()
+    # PI: 2 μ values at one margin; LMPC: 2 μ × 2 margins.
+    assert len(cases) == 2 + 4
+    assert len(set(cases)) == len(cases)
+
+
+def test_aggregates_match_the_individual_runs(pool_results):
+    summaries = {s.controller: s for s in summarize(pool_results)}
+    for name, summary in summaries.items():
+        mine = [r for r in pool_results if r.spec.controller.value == name]
+        assert summary.runs == len(mine)
+        # Recompute each aggregate from a fresh run of the same case (a second method).
+        fresh = [run_one(r.spec).metrics for r in mine]
+        slipped = np.mean([m.steps_slipping > 0 for m in fresh])
+        assert summary.slip_rate == pytest.approx(slipped)
+        errors = [np.hypot(*m.rms_velocity_error[:2]) for m in fresh]
+        assert summary.tracking_error_max_m_s == pytest.approx(max(errors), rel=1e-9)
+        assert summary.tracking_error_p50_m_s == pytest.approx(np.median(errors), rel=1e-9)
+        assert summary.voltage_violation_rate == 0.0
+        assert summary.peak_friction_effort_max == pytest.approx(
+            max(m.peak_friction_effort for m in fresh), rel=1e-9
+        )
+
+
+def test_low_friction_floor_makes_the_pi_slip_and_not_on_the_nominal_floor(pool_results):
+    pi = {
+        r.spec.plant.friction_coefficient: r
+        for r in pool_results
+        if r.spec.controller is ControllerKind.PI
+    }
+    assert not pi[0.8].slipped
+    assert pi[0.25].slipped
+
+
+def test_random_cases_are_reproducible():
+    a = random_cases(GRID, 3, seed=7)
+    b = random_cases(GRID, 3, seed=7)
+    assert a == b
+    assert a != random_cases(GRID, 3, seed=8)
+    mus = {c.plant.friction_coefficient for c in a}
+    assert all(0.4 <= mu <= 0.9 for mu in mus)
+
+
+def test_dask_cluster_gives_the_process_pool_results(pool_results):
+    distributed = pytest.importorskip("distributed")
+    with (
+        distributed.LocalCluster(
+            n_workers=2,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        dask_results = run_sweep(GRID.cases(), client.get_executor())
+    assert [_deterministic(r) for r in dask_results] == [_deterministic(r) for r in pool_results]
+
+
+def test_case_runner_is_a_plain_function_of_its_spec():
+    spec = GRID.cases()[0]
+    assert _deterministic(run_case(spec)) == _deterministic(run_case(spec))
