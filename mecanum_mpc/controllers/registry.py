@@ -83,11 +83,7 @@ def make_controller(
     if kind is ControllerKind.PI:
         from mecanum_mpc.controllers.pi import PIController, PITuning
 
-        # The loop crossover must stay below 1/dt (PITuning.from_model); 50 rad/s at 10 ms.
-        bandwidth = min(50.0, 0.5 / opts.sample_time_s)
-        tuning = PITuning.from_model(
-            params, sample_time_s=opts.sample_time_s, bandwidth_rad_s=bandwidth
-        )
+        tuning = PITuning.from_model(params, sample_time_s=opts.sample_time_s)
         return PIController(params, tuning)
     if kind is ControllerKind.LMPC:
         from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
