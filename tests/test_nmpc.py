@@ -284,7 +284,10 @@ def test_forced_max_iter_uses_safe_brake_within_limits(model):
 
 def test_rti_qp_iteration_cap_falls_back(model):
     ctl = NonlinearMPC(
-        NMPCConfig(solver=NMPCSolver.RTI, rti=RTISettings(qp_max_iter=1, initial_iterations=1))
+        NMPCConfig(
+            solver=NMPCSolver.RTI,
+            rti=RTISettings(qp_max_iter=1, initial_iterations=1, accept_capped_qp=False),
+        )
     )
     res = ctl.step(0.0, _measurement(np.zeros(6)), _constant_preview([1.0, 0.2, 0.0]))
     assert res.status is SolverStatus.MAX_ITER
@@ -460,3 +463,29 @@ def test_first_input_agrees_with_the_linearised_mpc_near_an_operating_point():
     change = np.max(np.abs(rn.voltages - u0))
     assert change > 0.5  # a real step, not a trivially equal pair of zeros
     np.testing.assert_allclose(rn.voltages, rl.voltages, atol=0.01 * change + 0.01)
+
+
+@pytest.mark.parametrize("cap", [10, 40])
+def test_capped_rti_qp_is_used_only_when_its_first_step_is_safe(model, cap):
+    """A QP stopped early is accepted only if the step it applies keeps the bounds.
+
+    From rest towards the paper's step the traction bound is active. After 10 ADMM iterations
+    the iterate is not yet safe (rejected, brake); after 40 it is (accepted as inaccurate).
+    Either way every applied step stays within the friction bound on the stiff trajectory.
+    """
+    ctl = NonlinearMPC(
+        NMPCConfig(solver=NMPCSolver.RTI, rti=RTISettings(qp_max_iter=cap, initial_iterations=1))
+    )
+    x = np.zeros(6)
+    statuses = []
+    for k in range(6):
+        res = ctl.step(k * DT, _measurement(x), _constant_preview([1.0, 0.2, 0.0], t0=k * DT))
+        statuses.append(res.status)
+        assert np.all(np.abs(res.voltages) <= PARAMS.supply_voltage_v)
+        assert _effort_over_interval(model, x, res.voltages) <= 1.0 + 0.02 + 0.01
+        x = _stiff_solution(model, x, res.voltages, DT).y[:, -1]
+    if cap == 10:
+        assert SolverStatus.MAX_ITER in statuses
+        assert ctl.fallback_count > 0
+    else:
+        assert statuses == [SolverStatus.SOLVED_INACCURATE] * 6

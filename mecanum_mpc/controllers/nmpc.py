@@ -21,15 +21,21 @@ Solvers (:class:`NMPCSolver`):
   reference preview and previous voltages as parameters; warm-started in primal and dual
   variables from the shifted previous solution (see :class:`IpoptSettings` for the options).
 - ``RTI``: one Gauss–Newton SQP step per sample on the Radau multiple-shooting NLP, QPs by
-  OSQP (:mod:`~mecanum_mpc.controllers.rti`). Chosen over CasADi's ``sqpmethod``: the cost is
-  a linear least-squares term, so Gauss–Newton is exact for it, the QP matrices come from one
-  function in a fixed pattern, and OSQP's update/warm-start path avoids the per-call overhead
-  of ``nlpsol``.
+  OSQP (:mod:`~mecanum_mpc.controllers.rti`). A QP stopped at its iteration cap is used only
+  if the model check below passes for the voltages it applies (see :class:`RTISettings`).
+  Chosen over CasADi's ``sqpmethod`` with ``max_iter=1`` because it measured 3–4× faster on
+  this problem (N = 25: ≈ 1.4 ms vs ≈ 5 ms median per step with ``qrqp`` or ``osqp``; the
+  ``hpipm`` plugin rejects the NLP's structure, as does ``fatrop``'s structure detection):
+  the cost is linear least squares, so Gauss–Newton is exact for it and its Hessian constant,
+  the QP data come from one function in a fixed pattern, and OSQP's update/warm-start path
+  avoids ``nlpsol``'s per-call setup. With ``jit=True`` the QP-data function is compiled
+  (≈ 0.8 ms median per step).
 
 Failures. Any status other than solved / solved-inaccurate (max-iter, infeasible, numerical
 error, time limit) or a non-finite solution uses the next input of the last accepted plan
-(shifted by the steps since it was computed) provided its quasi-steady friction effort at the
-measured state is within the bound; otherwise, and once the plan is exhausted,
+(shifted by the steps since it was computed) provided holding it keeps the voltage and friction
+bounds over the coming interval (checked on the model from the measured state); otherwise, and
+once the plan is exhausted,
 :class:`~mecanum_mpc.controllers.fallback.SafeBrake`. The voltages are clipped to ±U_max as
 the last guard. Fallbacks and statuses are counted; with ``strict=True`` a failure raises
 :class:`NMPCSolveError` instead.
@@ -55,7 +61,7 @@ from mecanum_mpc.controllers.nmpc_config import (
     RTISettings,
 )
 from mecanum_mpc.controllers.rti import RealTimeIteration, jit_options
-from mecanum_mpc.controllers.transcription import TrackingOCP
+from mecanum_mpc.controllers.transcription import BufferedFunction, TrackingOCP, radau_step
 from mecanum_mpc.controllers.tuning import MPCTuning
 from mecanum_mpc.linear import Linearizer, discretize_zoh
 from mecanum_mpc.model import PlatformModel
@@ -174,6 +180,10 @@ class NonlinearMPC:
             effort_bound=config.brake_effort_bound,
         )
         self._u_max = config.params.supply_voltage_v
+        degree = config.collocation_degree
+        self._step_eval = BufferedFunction(radau_step(self.model, self.sample_time_s, degree))
+        self._effort_qs_eval = BufferedFunction(self.model.friction_effort_quasi_steady)
+        self._effort_eval = BufferedFunction(self.model.friction_effort)
         self.reset()
 
     def _build_ipopt(self) -> ca.Function:
@@ -268,15 +278,43 @@ class NonlinearMPC:
         cold = self._w_guess is None
         sweeps = self.config.rti.initial_iterations if cold else 1
         w, y = guess, self._lam_g
-        iterations, solve_time = 0, 0.0
+        iterations, solve_time, capped = 0, 0.0, False
+        status = SolverStatus.SOLVED
         for _ in range(sweeps):
             res = rti.iterate(w, p, y)
             iterations += res.iterations
             solve_time += res.solve_time_s
-            if res.status not in _ACCEPTED:
+            capped_ok = res.status is SolverStatus.MAX_ITER and self.config.rti.accept_capped_qp
+            if res.status not in _ACCEPTED and not capped_ok:
                 return _Solution(res.w, None, None, res.status, iterations, solve_time)
+            capped |= capped_ok
+            if res.status is SolverStatus.SOLVED_INACCURATE:
+                status = res.status
             w, y = res.w, res.lam_g
-        return _Solution(w, None, y, res.status, iterations, solve_time)
+        if capped:
+            # An ADMM iterate stopped early: use it only if the voltages it applies now keep
+            # the bounds on the actual first interval (checked on the model, not the QP).
+            safe = self._first_input_is_safe(p[:6], self.ocp.inputs(w)[0])
+            status = SolverStatus.SOLVED_INACCURATE if safe else SolverStatus.MAX_ITER
+        return _Solution(w, None, y, status, iterations, solve_time)
+
+    def _first_input_is_safe(self, x0: FloatArray, u0: FloatArray) -> bool:
+        """Whether holding u0 from x0 keeps the voltage and the friction bound as configured.
+
+        |u0| <= U_max, and |u_m| <= bound + tolerance where the OCP constrains it: at the
+        quasi-steady current at x0 and at the Radau-predicted end state (``between_samples``),
+        or at the end state with its predicted current (node-only constraint).
+        """
+        if not np.all(np.isfinite(u0)) or np.max(np.abs(u0)) > self._u_max * (1.0 + 1e-9):
+            return False
+        zero = np.zeros(3)
+        x1 = self._step_eval(x0, u0, zero)[0]
+        if self.config.tuning.constraints.between_samples:
+            efforts = [self._effort_qs_eval(x, u0, zero)[0] for x in (x0, x1)]
+        else:
+            efforts = [self._effort_eval(x1, zero)[0]]
+        limit = self.config.tuning.constraints.friction_bound + _PLAN_REUSE_TOLERANCE
+        return all(np.all(np.isfinite(e)) and np.max(np.abs(e)) <= limit for e in efforts)
 
     # Results -----------------------------------------------------------------------------
     def _accept(self, sol: _Solution, p: FloatArray, start: float) -> ControlResult:
@@ -311,20 +349,19 @@ class NonlinearMPC:
         kind, voltages = FallbackKind.SAFE_BRAKE, None
         if self._plan is not None and self._plan_age + 1 < self.horizon:
             candidate = self._plan[self._plan_age + 1]
-            effort = np.asarray(
-                self.model.friction_effort_quasi_steady(x0, candidate, np.zeros(3))
-            ).ravel()
-            # A stale plan is only reused while it keeps the traction limit at this state.
-            limit = self.config.tuning.constraints.friction_bound + _PLAN_REUSE_TOLERANCE
-            if np.max(np.abs(effort)) <= limit:
+            # A stale plan is only replayed while its next input keeps the bounds from here.
+            if self._first_input_is_safe(x0, candidate):
                 kind, voltages = FallbackKind.SHIFTED_PLAN, candidate
                 self._plan_age += 1
         if voltages is None:
+            # Braking leaves the old plan behind: restart the solver cold from the measured
+            # state next time (the RTI then runs its initial iterations again).
             self._plan = None
+            self._w_guess = self._lam_w = self._lam_g = None
             voltages = self._brake.voltages(x0)
+        else:
+            self._shift_warm_start()
         voltages = self._guard(voltages)
-        if self._w_guess is not None:
-            self._w_guess = self.ocp.shift_primal(self._w_guess)
         self._u_prev = voltages
         return ControlResult(
             voltages=voltages,
@@ -335,6 +372,17 @@ class NonlinearMPC:
             fallback=kind,
             fallback_count=self.fallback_count,
         )
+
+    def _shift_warm_start(self) -> None:
+        """Move the stored primal-dual guess one stage on, as after an accepted solve."""
+        ocp = self.ocp
+        if self._w_guess is not None:
+            self._w_guess = ocp.shift_primal(self._w_guess)
+        if self._lam_w is not None:
+            self._lam_w = ocp.shift_variables_dual(self._lam_w)
+        if self._lam_g is not None:
+            shift = self._rti.shift_duals if self._rti is not None else ocp.shift_constraints_dual
+            self._lam_g = shift(self._lam_g)
 
     def _guard(self, voltages: FloatArray) -> FloatArray:
         """Last line of defence: finite and within ±U_max, whatever produced it."""

@@ -97,13 +97,21 @@ class RTISettings:
     Attributes
     ----------
     eps_abs, eps_rel : OSQP tolerances on the scaled QP  [-]
-    qp_max_iter : OSQP iteration cap per QP; a capped QP falls back
+    qp_max_iter : OSQP iteration cap per QP (~14 µs per iteration on this problem). Most QPs
+        converge in 10–30 iterations; when the voltages saturate ADMM can need ~10³, which
+        would blow the sample time.
+    accept_capped_qp : accept a QP stopped at ``qp_max_iter`` (reported SOLVED_INACCURATE) if
+        the voltages it applies now are within ±U_max and their quasi-steady friction effort
+        at the measured state and at the Radau-predicted end of the interval is within the
+        bound (+0.02); otherwise MAX_ITER and the fallback. In the spirit of RTI: an inexact
+        iterate that keeps the constraints of the step actually applied, refined next sample.
     initial_iterations : SQP iterations on the first step after ``reset`` (no warm start yet)
     """
 
     eps_abs: float = 1e-4
     eps_rel: float = 1e-4
-    qp_max_iter: int = 4000
+    qp_max_iter: int = 100
+    accept_capped_qp: bool = True
     initial_iterations: int = 10
 
     def __post_init__(self) -> None:

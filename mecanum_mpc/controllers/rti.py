@@ -233,5 +233,11 @@ def jit_options(flags: tuple[str, ...], directory: str | None) -> dict[str, obje
         "compiler": "shell",
         "jit_temp_suffix": True,
         "jit_name": "mecanum_jit",
-        "jit_options": {"flags": list(flags), "verbose": False, "directory": folder},
+        # The owner of ``directory`` removes it; CasADi must not race it at unload.
+        "jit_options": {
+            "flags": list(flags),
+            "verbose": False,
+            "directory": folder,
+            "cleanup": False,
+        },
     }
