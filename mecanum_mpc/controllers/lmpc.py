@@ -34,8 +34,16 @@ within an interval (m·Δω_R·Δv, < 0.1 % of μN) and plant/model mismatch. Wi
 ``between_samples=False`` only the effort at the sample instants (the actual current) is
 constrained, the formulation that exceeds the limit between samples.
 
-Soft constraint: one slack per stage and wheel covers both ends, with an exact L1 penalty and a
-small quadratic term, so the QP stays feasible; ``ConstraintMode.HARD`` drops the slacks.
+Soft constraint: one slack per stage covers all wheels and both ends, with an exact L1 penalty
+and a small quadratic term, so the QP stays feasible; ``ConstraintMode.HARD`` drops the slacks.
+With OPERATING_POINT the whole horizon uses the model linearised at the current speed, so the
+gyroscopic term of the later stages is extrapolated (m·Δω_R·Δv over the horizon, not over one
+interval); the first interval, the one applied, is bounded as above. LTV removes that error.
+
+Cost per step (N = 25, this machine; ``benchmarks/bench_lmpc.py``): OSQP ~12 µs per ADMM
+iteration, 5–20 iterations from the shifted warm start; ~80 µs of numpy around it; a
+re-linearisation adds one matrix exponential (~40 µs) and the refactorisation in OSQP's
+matrix update (~50 µs, ~185 µs with OSQP's Ruiz scaling on, which re-runs on every update).
 
 Failures. A status other than solved / solved-inaccurate, or non-finite data, uses the next
 input of the last accepted plan (shifted by the steps since), and once that plan is exhausted
@@ -45,9 +53,7 @@ last guard. Every fallback is counted.
 
 from __future__ import annotations
 
-import enum
 import time
-from dataclasses import dataclass, field
 
 import control
 import numpy as np
@@ -56,6 +62,7 @@ from numpy.typing import NDArray
 
 from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
 from mecanum_mpc.controllers.fallback import SafeBrake
+from mecanum_mpc.controllers.lmpc_config import LinearizationMode, LMPCConfig, LMPCSolveError
 from mecanum_mpc.controllers.lmpc_prediction import PredictionModel
 from mecanum_mpc.controllers.osqp_workspace import (
     STATUS_MAP,
@@ -64,60 +71,20 @@ from mecanum_mpc.controllers.osqp_workspace import (
     SolveOutcome,
 )
 from mecanum_mpc.controllers.qp_layout import NU, NX, QPLayout, VariableScaling
-from mecanum_mpc.controllers.tuning import ConstraintMode, MPCTuning
+from mecanum_mpc.controllers.tuning import ConstraintMode
 from mecanum_mpc.model import PlatformModel, quasi_steady_current
-from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.signals import Measurement, ReferencePreview
 
 FloatArray = NDArray[np.float64]
 
-
-class LinearizationMode(enum.Enum):
-    """Where the prediction model is linearised."""
-
-    OPERATING_POINT = "operating_point"  # at the measured state, re-used while it stays close
-    LTV = "ltv"  # per stage, along the previous predicted trajectory (shifted)
-
-
-class LMPCSolveError(RuntimeError):
-    """Raised by a ``strict`` controller when OSQP returns no acceptable plan."""
-
-
-@dataclass(frozen=True)
-class LMPCConfig:
-    """Everything that describes a linearised MPC.
-
-    Attributes
-    ----------
-    params : the controller's model parameters
-    tuning : horizon, sample time, weights, constraints (shared with the NMPC)
-    solver : OSQP settings
-    linearization : where the model is linearised
-    gyroscopic : include the body-frame gyroscopic terms in the prediction model
-    relinearize_threshold : OPERATING_POINT only: re-linearise when any body-velocity component
-        moved more than this since the last linearisation  [m/s, m/s, rad/s]
-    scaling : fixed variable scaling of the QP
-    strict : raise :class:`LMPCSolveError` instead of falling back
-    """
-
-    params: PlatformParams = field(default_factory=PlatformParams)
-    tuning: MPCTuning = field(default_factory=MPCTuning)
-    solver: OSQPSettings = field(default_factory=OSQPSettings)
-    linearization: LinearizationMode = LinearizationMode.OPERATING_POINT
-    gyroscopic: bool = True
-    relinearize_threshold: float = 0.05
-    scaling: VariableScaling = field(default_factory=VariableScaling)
-    strict: bool = False
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.linearization, LinearizationMode):
-            raise ValueError(
-                f"linearization must be a LinearizationMode, got {self.linearization!r}"
-            )
-        if not (np.isfinite(self.relinearize_threshold) and self.relinearize_threshold >= 0.0):
-            raise ValueError(
-                f"relinearize_threshold must be finite and >= 0, got {self.relinearize_threshold!r}"
-            )
+__all__ = [
+    "LMPCConfig",
+    "LMPCSolveError",
+    "LinearMPC",
+    "LinearizationMode",
+    "OSQPSettings",
+    "VariableScaling",
+]
 
 
 _ACCEPTED = (SolverStatus.SOLVED, SolverStatus.SOLVED_INACCURATE)
@@ -205,36 +172,15 @@ class LinearMPC:
         return 0.5 * (P + P.T)
 
     def _cost_matrix(self) -> sp.csc_matrix:
-        """Hessian of the cost in OSQP's ½·zᵀPz convention (physical units)."""
-        lay, w, N = self.layout, self.config.tuning.weights, self.horizon
-        cons = self.config.tuning.constraints
+        w, cons = self.config.tuning.weights, self.config.tuning.constraints
         cv = self._k_inv @ np.eye(3, NX)
-        q_state = cv.T @ w.velocity_matrix @ cv
-        rows, cols, vals = [], [], []
-
-        def block(r_idx: np.ndarray, c_idx: np.ndarray, mat: np.ndarray) -> None:
-            rr, cc = np.meshgrid(r_idx, c_idx, indexing="ij")
-            rows.append(rr.ravel())
-            cols.append(cc.ravel())
-            vals.append(2.0 * np.asarray(mat, dtype=float).ravel())
-
-        for k in range(1, N):
-            block(lay.x_cols[k], lay.x_cols[k], q_state)
-        block(lay.x_cols[N], lay.x_cols[N], self._terminal)
-        rho = w.voltage_rate
-        for k in range(N):
-            diag = w.voltage + rho * (2.0 if k < N - 1 else 1.0)
-            block(lay.u_cols[k], lay.u_cols[k], diag * np.eye(NU))
-            if k < N - 1:
-                block(lay.u_cols[k], lay.u_cols[k + 1], -rho * np.eye(NU))
-                block(lay.u_cols[k + 1], lay.u_cols[k], -rho * np.eye(NU))
-        if lay.s_cols is not None:
-            # A tiny floor keeps P's pattern and positive curvature even with l2 = 0.
-            l2 = max(cons.friction_l2_penalty, 1e-9)
-            block(lay.s_cols.ravel(), lay.s_cols.ravel(), l2 * np.eye(lay.s_cols.size))
-        return sp.csc_matrix(
-            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-            shape=(lay.n, lay.n),
+        return self.layout.cost_matrix(
+            stage_state=cv.T @ w.velocity_matrix @ cv,
+            terminal_state=self._terminal,
+            voltage=w.voltage,
+            voltage_rate=w.voltage_rate,
+            # A tiny floor keeps the slack's curvature positive even with l2 = 0.
+            slack=max(cons.friction_l2_penalty, 1e-9),
         )
 
     def _build_bounds(self) -> None:
@@ -513,7 +459,7 @@ class LinearMPC:
     def _predicted_effort(self, x_pred: FloatArray, u_pred: FloatArray) -> FloatArray:
         """The constrained effort of each stage: the end with the larger magnitude, (N, 3)."""
         x_end = x_pred[self._ix_ends]  # (N, n_end, 6)
-        e = np.einsum("kewj,kej->kew", self._fric_D, x_end)
+        e = (self._fric_D @ x_end[..., None])[..., 0]
         e += (u_pred @ self._effort.Eu.T)[:, None, :] + self._fric_const
         if e.shape[1] == 1:
             return e[:, 0]

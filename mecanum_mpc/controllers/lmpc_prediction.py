@@ -200,7 +200,7 @@ class PredictionModel:
         -------
         currents (M, 3) [A], voltages (M, 3) [V]
         """
-        quad = 0.5 * np.einsum("mj,jab,mb->ma", phi, self._aphi_mech, phi)
+        quad = (phi[:, :, None] * phi[:, None, :]).reshape(-1, 9) @ self._quad_mech
         rhs = phi_dot - phi @ self._mech_phi_t - quad - self.c0[:3]
         currents = rhs @ self._mech_i_inv_t
         elec_rhs = -(phi @ self._elec_phi_t) - currents @ self._elec_i_t - self.c0[3:]
@@ -208,7 +208,8 @@ class PredictionModel:
         return currents, voltages
 
     def _build_inverse_dynamics(self) -> None:
-        self._aphi_mech = self.Aphi[:, :3, :3].copy()
+        # Q(φ)_a = ½·Σ_jb φ_j·A_j[a, b]·φ_b as one product with the outer product φ⊗φ.
+        self._quad_mech = 0.5 * self.Aphi[:, :3, :3].transpose(0, 2, 1).reshape(9, 3)
         self._mech_phi_t = self.A0[:3, :3].T.copy()
         self._mech_i_inv_t = np.linalg.inv(self.A0[:3, 3:]).T
         self._elec_phi_t = self.A0[3:, :3].T.copy()

@@ -251,6 +251,51 @@ class QPLayout:
         """Scaled A as a CSC matrix with the fixed pattern."""
         return sp.csc_matrix((self.a_data(), self.a_indices, self.a_indptr), shape=(self.m, self.n))
 
+    def cost_matrix(
+        self,
+        *,
+        stage_state: FloatArray,
+        terminal_state: FloatArray,
+        voltage: float,
+        voltage_rate: float,
+        slack: float,
+    ) -> sp.csc_matrix:
+        """Hessian P of ½·zᵀPz (physical units) for the cost of the module docstring.
+
+        Σ_{k=1}^{N−1} x_kᵀ·W·x_k + x_Nᵀ·W_N·x_N + Σ_k [r·|u_k|² + ρ·|u_k − u_{k−1}|²] + l2·Σ s_k²;
+        the terms linear in z (references, u_{−1}, the L1 penalty) go into q.
+        """
+        N = self.horizon
+        rows: list[IntArray] = []
+        cols: list[IntArray] = []
+        vals: list[FloatArray] = []
+
+        def block(r_idx: IntArray, c_idx: IntArray, mat: FloatArray) -> None:
+            rr, cc = np.meshgrid(r_idx, c_idx, indexing="ij")
+            rows.append(rr.ravel())
+            cols.append(cc.ravel())
+            vals.append(2.0 * np.asarray(mat, dtype=float).ravel())
+
+        for k in range(1, N):
+            block(self.x_cols[k], self.x_cols[k], stage_state)
+        block(self.x_cols[N], self.x_cols[N], terminal_state)
+        eye = np.eye(NU)
+        for k in range(N):
+            # u_k appears in (u_k − u_{k−1})² and, except for the last, in (u_{k+1} − u_k)².
+            diag = voltage + voltage_rate * (2.0 if k < N - 1 else 1.0)
+            block(self.u_cols[k], self.u_cols[k], diag * eye)
+            if k < N - 1:
+                block(self.u_cols[k], self.u_cols[k + 1], -voltage_rate * eye)
+                block(self.u_cols[k + 1], self.u_cols[k], -voltage_rate * eye)
+        if self.s_cols is not None:
+            rows.append(self.s_cols)
+            cols.append(self.s_cols)
+            vals.append(np.full(self.s_cols.size, 2.0 * slack))
+        return sp.csc_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(self.n, self.n),
+        )
+
     def scale_p(self, P: sp.spmatrix) -> sp.csc_matrix:
         """Upper triangle of D_c·P·D_c in CSC (OSQP's form); every structural entry is kept."""
         d = sp.diags(self.col_scale)

@@ -1,0 +1,163 @@
+"""Per-step time and closed-loop metrics of the linearised MPC (OSQP) against the full simulator.
+
+Problem: the 6-state model, 3 voltages, horizons N = 10, 25, 50 at dt = 10 ms; hard |u| <= 24 V
+on every stage, the soft friction-effort bound |u_m| <= 1 at both ends of every interval
+(between samples), one slack per stage; the QP size (variables, rows, non-zeros) is printed per
+N. Plant: the 12-state simulator with wheel slip. The per-step time is ``ControlResult.
+step_time_s``, the wall time of the whole ``step`` call (linearise + update + solve + result),
+pooled over the scenarios after dropping each run's first ``--warmup`` steps (and after a short
+warm-up run); beside it the thread CPU time of the same calls (robust to preemption on a shared
+machine), OSQP's own solve time and the iteration count.
+
+Controllers, in one process: LMPC linearised at the operating point (re-linearised when the
+body velocity moved > 0.05), LMPC along the previous trajectory (LTV, OSQP scaling off: it
+updates A every step), the same LMPC with the effort bounded only at the sample instants (the
+"straightforward" formulation), and the PI baseline for the closed-loop metrics.
+
+Run: ``python benchmarks/bench_lmpc.py [--horizons 10 25 50]
+[--scenarios figure_eight aggressive]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+from dataclasses import replace
+
+import numpy as np
+
+from mecanum_mpc.closed_loop import ClosedLoopLog, run_closed_loop
+from mecanum_mpc.controllers.base import Controller, ControlResult
+from mecanum_mpc.controllers.lmpc import LinearizationMode, LinearMPC, LMPCConfig, OSQPSettings
+from mecanum_mpc.controllers.pi import PIController
+from mecanum_mpc.controllers.tuning import ConstraintSettings, MPCTuning
+from mecanum_mpc.metrics import compute_metrics
+from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.reference import EnvelopePolicy, generate_reference
+from mecanum_mpc.scenario import load_scenario
+from mecanum_mpc.signals import Measurement, ReferencePreview
+from mecanum_mpc.simulator import PlantConfig, Simulator
+
+DT = 0.01
+PARAMS = PlatformParams()
+
+
+def lmpc_variants(horizon: int) -> dict[str, Callable[[], Controller]]:
+    base = LMPCConfig(params=PARAMS, tuning=MPCTuning(horizon=horizon, sample_time_s=DT))
+    samples = replace(
+        base,
+        tuning=replace(base.tuning, constraints=ConstraintSettings(between_samples=False)),
+    )
+    ltv = replace(
+        base, linearization=LinearizationMode.LTV, solver=OSQPSettings(scaling=0, rho=0.3)
+    )
+    return {
+        "lmpc-op": lambda: LinearMPC(base),
+        "lmpc-ltv": lambda: LinearMPC(ltv),
+        "lmpc-samples-only": lambda: LinearMPC(samples),
+    }
+
+
+def describe(ctrl: LinearMPC) -> str:
+    lay = ctrl.layout
+    return (
+        f"N = {ctrl.horizon}: {lay.n} variables, {lay.m} rows, nnz(A) = {lay.a_indices.size}"
+        f" ({len(lay.friction_ends) * 3 * lay.n_sign * ctrl.horizon} friction rows)"
+    )
+
+
+def distribution(samples: np.ndarray, scale: float = 1e3, unit: str = "ms") -> str:
+    s = np.asarray(samples, dtype=float) * scale
+    return f"median {np.median(s):7.3f}  p99 {np.percentile(s, 99):7.3f}  max {s.max():7.3f} {unit}"
+
+
+class CpuTimed:
+    """Delegating controller that also records the thread CPU time of every ``step``.
+
+    On this shared 2-core machine the wall-clock p99 mostly measures preemption by other
+    processes; the CPU time of the calling thread does not count the time it was descheduled.
+    """
+
+    def __init__(self, inner: Controller) -> None:
+        self.inner = inner
+        self.sample_time_s = inner.sample_time_s
+        self.horizon = inner.horizon
+        self.name = type(inner).__name__
+        self.cpu_s: list[float] = []
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def step(
+        self, time_s: float, measurement: Measurement, preview: ReferencePreview
+    ) -> ControlResult:
+        start = time.thread_time()
+        result = self.inner.step(time_s, measurement, preview)
+        self.cpu_s.append(time.thread_time() - start)
+        return result
+
+
+def run(
+    make: Callable[[], Controller], references: dict, warmup: int
+) -> tuple[list[ClosedLoopLog], np.ndarray]:
+    ctrl = CpuTimed(make())
+    first = next(iter(references.values()))
+    run_closed_loop(Simulator(PlantConfig(params=PARAMS)), ctrl, first, duration_s=0.3)
+    logs, cpu = [], []
+    for name, ref in references.items():
+        ctrl.cpu_s = []
+        log = run_closed_loop(Simulator(PlantConfig(params=PARAMS)), ctrl, ref, scenario=name)
+        logs.append(log)
+        cpu.append(np.asarray(ctrl.cpu_s)[warmup:])
+    return logs, np.concatenate(cpu)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--horizons", type=int, nargs="+", default=[10, 25, 50])
+    parser.add_argument("--scenarios", nargs="+", default=["figure_eight", "aggressive"])
+    parser.add_argument("--warmup", type=int, default=10, help="steps dropped per run")
+    args = parser.parse_args()
+
+    references = {
+        name: generate_reference(load_scenario(name), DT, PARAMS, EnvelopePolicy.PASS)
+        for name in args.scenarios
+    }
+    print(f"dt = {DT * 1e3:g} ms, scenarios {', '.join(args.scenarios)}")
+    rows = []
+    for horizon in args.horizons:
+        print("\n" + describe(LinearMPC(LMPCConfig(tuning=MPCTuning(horizon=horizon)))))
+        for label, make in lmpc_variants(horizon).items():
+            logs, cpu = run(make, references, args.warmup)
+            step = np.concatenate([log.step_time_s[args.warmup :] for log in logs])
+            solve = np.concatenate([log.solve_time_s[args.warmup :] for log in logs])
+            iters = np.concatenate([log.iterations[args.warmup :] for log in logs])
+            print(f"  {label:18s} step  {distribution(step)}   ({step.size} steps)")
+            print(f"  {'':18s} cpu   {distribution(cpu)}")
+            print(f"  {'':18s} OSQP  {distribution(solve)}")
+            print(
+                f"  {'':18s} iter  median {np.median(iters):5.0f}  p99 "
+                f"{np.percentile(iters, 99):5.0f}  max {iters.max():5d}"
+            )
+            rows += [(f"{label} N={horizon}", log) for log in logs]
+    rows += [("pi", log) for log in run(lambda: PIController(PARAMS), references, args.warmup)[0]]
+
+    print("\nclosed-loop metrics (plant = controller parameters, no noise)")
+    header = (
+        f"{'controller':24s} {'scenario':14s} {'rms |e_v| m/s':>13s} {'peak u_m':>9s}"
+        f" {'steps u_m>1':>11s} {'peak slip m/s':>13s} {'peak |u|/Umax':>13s} {'fallbacks':>9s}"
+    )
+    print(header)
+    for label, log in rows:
+        m = compute_metrics(log, PARAMS)
+        rms = float(np.hypot(m.rms_velocity_error[0], m.rms_velocity_error[1]))
+        print(
+            f"{label:24s} {log.scenario:14s} {rms:13.4f} {m.peak_friction_effort:9.3f}"
+            f" {m.steps_friction_effort_above_1:11d} {m.peak_slip_m_s:13.4f}"
+            f" {m.peak_commanded_voltage_ratio:13.3f} {m.fallback_count:9d}"
+        )
+
+
+if __name__ == "__main__":
+    main()

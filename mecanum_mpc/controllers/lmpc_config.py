@@ -1,0 +1,61 @@
+"""Description of a linearised MPC: one frozen configuration (see :mod:`.lmpc`)."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mecanum_mpc.controllers.osqp_workspace import OSQPSettings
+from mecanum_mpc.controllers.qp_layout import VariableScaling
+from mecanum_mpc.controllers.tuning import MPCTuning
+from mecanum_mpc.params import PlatformParams
+
+
+class LinearizationMode(enum.Enum):
+    """Where the prediction model is linearised."""
+
+    OPERATING_POINT = "operating_point"  # at the measured state, re-used while it stays close
+    LTV = "ltv"  # per stage, along the previous predicted trajectory (shifted)
+
+
+class LMPCSolveError(RuntimeError):
+    """Raised by a ``strict`` controller when OSQP returns no acceptable plan."""
+
+
+@dataclass(frozen=True)
+class LMPCConfig:
+    """Everything that describes a linearised MPC.
+
+    Attributes
+    ----------
+    params : the controller's model parameters
+    tuning : horizon, sample time, weights, constraints (shared with the NMPC)
+    solver : OSQP settings
+    linearization : where the model is linearised
+    gyroscopic : include the body-frame gyroscopic terms in the prediction model
+    relinearize_threshold : OPERATING_POINT only: re-linearise when any body-velocity component
+        moved more than this since the last linearisation  [m/s, m/s, rad/s]
+    scaling : fixed variable scaling of the QP
+    strict : raise :class:`LMPCSolveError` instead of falling back
+    """
+
+    params: PlatformParams = field(default_factory=PlatformParams)
+    tuning: MPCTuning = field(default_factory=MPCTuning)
+    solver: OSQPSettings = field(default_factory=OSQPSettings)
+    linearization: LinearizationMode = LinearizationMode.OPERATING_POINT
+    gyroscopic: bool = True
+    relinearize_threshold: float = 0.05
+    scaling: VariableScaling = field(default_factory=VariableScaling)
+    strict: bool = False
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.linearization, LinearizationMode):
+            raise ValueError(
+                f"linearization must be a LinearizationMode, got {self.linearization!r}"
+            )
+        if not (np.isfinite(self.relinearize_threshold) and self.relinearize_threshold >= 0.0):
+            raise ValueError(
+                f"relinearize_threshold must be finite and >= 0, got {self.relinearize_threshold!r}"
+            )
