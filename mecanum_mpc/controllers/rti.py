@@ -232,6 +232,7 @@ def jit_options(flags: tuple[str, ...], directory: str | None) -> dict[str, obje
         "jit": True,
         "compiler": "shell",
         "jit_temp_suffix": True,
+        "jit_cleanup": False,
         "jit_name": "mecanum_jit",
         # The owner of ``directory`` removes it; CasADi must not race it at unload.
         "jit_options": {
