@@ -168,7 +168,7 @@ def test_unconstrained_first_input_equals_lqr(gyroscopic, horizon):
 
 # Fixed sparsity ------------------------------------------------------------------------------
 @pytest.mark.parametrize("mode", list(LinearizationMode))
-def test_pattern_never_changes_and_values_match_the_discretised_model(model, mode):
+def test_pattern_never_changes_and_values_match_the_discretised_model(model, prediction, mode):
     tight = OSQPSettings(eps_abs=1e-8, eps_rel=1e-8, max_iter=20000)
     ctrl = make(horizon=12, linearization=mode, solver=tight)
     indices, indptr = ctrl.layout.a_indices.copy(), ctrl.layout.a_indptr.copy()
@@ -185,6 +185,7 @@ def test_pattern_never_changes_and_values_match_the_discretised_model(model, mod
     workspace.update = spy
     lin = Linearizer(model)
     x = np.zeros(6)
+    previous = None
     for k in range(40):
         s = min(1.0, k / 20)
         r = ctrl.step(
@@ -193,15 +194,25 @@ def test_pattern_never_changes_and_values_match_the_discretised_model(model, mod
         assert r.status is SolverStatus.SOLVED
         disc = discretize_zoh(lin(x, r.voltages), DT)
         x = disc.Ad @ x + disc.Bd @ r.voltages + disc.cd
+        xp, up = r.predicted_states, r.predicted_inputs
+        points = ctrl.linearization_points
         if mode is LinearizationMode.OPERATING_POINT:
-            # Predicted plan obeys the exact ZOH of the model linearised at the last point.
-            x_lin = np.r_[ctrl._phi_lin, 0, 0, 0]
-            ref = discretize_zoh(lin(x_lin, np.zeros(3)), DT)
-            xp, up = r.predicted_states, r.predicted_inputs
+            # The plan obeys the exact ZOH of the CasADi model linearised at the point used.
+            np.testing.assert_array_equal(points, np.broadcast_to(points[0], points.shape))
+            ref = discretize_zoh(lin(points[0], np.zeros(3)), DT)
             resid = xp[1:] - (xp[:-1] @ ref.Ad.T + up @ ref.Bd.T + ref.cd)
-            # Tight solver tolerances: residual ~1e-6 scaled (×100 rad/s, ×2 A).
-            assert np.max(np.abs(resid[:, :3])) < 1e-3
-            assert np.max(np.abs(resid[:, 3:])) < 1e-4
+        else:
+            # Stage k obeys the model linearised at the shifted previous plan's state k (the
+            # first-order ZOH, itself checked against the exact one above).
+            if previous is not None:
+                np.testing.assert_allclose(points[1:-1], previous[2:], atol=1e-9)
+            Ad, Bd, cd = prediction.discretize_first_order(points[:-1])
+            pred = np.einsum("kij,kj->ki", Ad, xp[:-1]) + np.einsum("kij,kj->ki", Bd, up) + cd
+            resid = xp[1:] - pred
+        previous = xp
+        # Tight solver tolerances: residual ~1e-6 scaled (×100 rad/s, ×2 A).
+        assert np.max(np.abs(resid[:, :3])) < 1e-3
+        assert np.max(np.abs(resid[:, 3:])) < 1e-4
     assert ctrl.setup_count == 1
     assert ctrl._solver is workspace
     np.testing.assert_array_equal(ctrl.layout.a_indices, indices)

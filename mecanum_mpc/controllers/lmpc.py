@@ -53,6 +53,7 @@ last guard. Every fallback is counted.
 
 from __future__ import annotations
 
+import math
 import time
 
 import control
@@ -104,6 +105,7 @@ class LinearMPC:
     layout : the fixed QP layout
     setup_count : OSQP ``setup`` calls (1: the workspace is built once)
     linearization_count : linearisations since ``reset``
+    linearization_points : (N+1, 6) states the current QP's stages were linearised at
     """
 
     def __init__(self, config: LMPCConfig) -> None:
@@ -261,18 +263,17 @@ class LinearMPC:
             q = self._cost_vector(v_ref, a_ref) * lay.col_scale
             lo, hi = self._bounds(x0)
             a_data = lay.a_data() if a_changed else None
-        finite = (
-            np.isfinite(q).all()
-            and not (np.isnan(lo).any() or np.isnan(hi).any())
-            and np.isfinite(lo[self._ir_eq]).all()
-            and (a_data is None or np.all(np.isfinite(a_data)))
-        )
+            # One reduction: any NaN/inf (or an overflow, treated the same) makes it non-finite.
+            total = q.sum() + lo[self._ir_eq].sum() + hi[self._ir_fric_upper].sum()
+            if a_data is not None:
+                total += a_data.sum()
+        finite = math.isfinite(total)
         if finite:
             self._solver.update(q, lo, hi, a_data)
             self._warm_start(x0)
             res = self._solver.solve()
             status = STATUS_MAP.get(res.status, SolverStatus.NUMERICAL_ERROR)
-            if status in _ACCEPTED and not np.isfinite(res.x).all():
+            if status in _ACCEPTED and not math.isfinite(res.x.sum()):
                 status = SolverStatus.NUMERICAL_ERROR
             solve_time, iterations = res.solve_time_s, res.iterations
         else:
@@ -359,6 +360,7 @@ class LinearMPC:
     def _linearize_all(self, points: FloatArray, *, exact: bool) -> None:
         """Write A_d, B_d, c_d and the friction rows linearised at ``points`` (N+1, 6)."""
         lay, N = self.layout, self.horizon
+        self.linearization_points = points  # diagnostics: where the current QP was built
         if exact:
             disc = self.prediction.discretize_exact(points[0])
             Ad = np.broadcast_to(disc.Ad, (N, NX, NX))
@@ -459,7 +461,7 @@ class LinearMPC:
     def _predicted_effort(self, x_pred: FloatArray, u_pred: FloatArray) -> FloatArray:
         """The constrained effort of each stage: the end with the larger magnitude, (N, 3)."""
         x_end = x_pred[self._ix_ends]  # (N, n_end, 6)
-        e = (self._fric_D @ x_end[..., None])[..., 0]
+        e = np.einsum("kewj,kej->kew", self._fric_D, x_end)
         e += (u_pred @ self._effort.Eu.T)[:, None, :] + self._fric_const
         if e.shape[1] == 1:
             return e[:, 0]
