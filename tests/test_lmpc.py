@@ -410,3 +410,12 @@ def test_bad_inputs_raise_value_errors():
         ctrl.update_solver_budget(max_iter=0)
     with pytest.raises(ValueError, match="config"):
         LinearMPC(MPCTuning())
+
+
+def test_time_limit_is_reported_and_falls_back():
+    ctrl = make(solver=OSQPSettings(time_limit_s=1e-9, check_termination=1))
+    x = body_state(ctrl.model, (0.5, 0.0, 0.0))
+    r = ctrl.step(0.0, x, constant_preview((1.0, 0.0, 0.0), 15))
+    assert r.status is SolverStatus.TIME_LIMIT
+    assert r.fallback is FallbackKind.SAFE_BRAKE
+    assert r.fallback_count == 1
