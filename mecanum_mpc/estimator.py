@@ -113,7 +113,8 @@ class LoadTorqueEstimator:
         self.reset()
 
     def reset(self, state: NDArray | None = None, load_torque: NDArray | None = None) -> None:
-        """Restart from ``state`` (rest by default) and ``load_torque`` (zero by default)."""
+        """Restart. ``state`` and ``load_torque`` are the prior at the instant of the first
+        measurement (default: the first measurement itself, and zero load torque)."""
         x = np.zeros(6) if state is None else np.asarray(state, dtype=float)
         d = np.zeros(3) if load_torque is None else np.asarray(load_torque, dtype=float)
         if x.shape != (6,) or d.shape != (3,):
@@ -127,7 +128,8 @@ class LoadTorqueEstimator:
             + [t.current_noise_std_a**2] * 3
             + [t.initial_load_torque_std**2] * 3
         )
-        self._started = state is not None
+        self._prior_state = state is not None
+        self._started = False
 
     @property
     def estimate(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -142,16 +144,20 @@ class LoadTorqueEstimator:
         measurement : the new sample (validated finite by :class:`Measurement`)
         held_voltages : shape (3,)  [V], the voltages applied over the period that just ended
 
-        The first call after a ``reset()`` without a state takes the measurement as the state.
+        The first call after ``reset()`` does not predict: it corrects the prior (or, without
+        one, takes the measurement as the state) with the measurement.
         """
         u = np.asarray(held_voltages, dtype=float)
         if u.shape != (3,) or not np.all(np.isfinite(u)):
             raise ValueError(f"held_voltages must be 3 finite numbers, got {held_voltages!r}")
         y = measurement.state
-        if not self._started:
-            self._z[:6] = y
+        if self._started:
+            self._predict(u)
+        else:
+            # The prior describes the instant of the first measurement: nothing to predict.
+            if not self._prior_state:
+                self._z[:6] = y
             self._started = True
-        self._predict(u)
         innovation = y - self._z[:6]
         S = self._P[:6, :6] + self._R
         K = np.linalg.solve(S, self._P[:6, :]).T
