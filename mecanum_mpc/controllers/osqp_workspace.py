@@ -17,15 +17,19 @@ FloatArray = NDArray[np.float64]
 class OSQPSettings:
     """OSQP settings of the linearised MPC (see the osqp documentation for each).
 
-    Defaults: eps 1e-4 absolute / 1e-3 relative is ~0.1 % of the velocity and effort scales and
-    converges in tens of iterations from a shifted warm start; the iteration cap keeps the p99
-    bounded (a capped solve falls back, it does not stall); polishing is off (it costs a second
-    factorisation and is not needed at this accuracy); adaptive ρ every 25 iterations (a fixed
-    interval, so the run is deterministic); termination checked every 5 iterations. OSQP's Ruiz
-    equilibration (on top of the controller's physical variable scaling) halves the iterations
-    but re-runs on every update of A, which triples the cost of a re-linearisation (~185 µs
-    instead of ~50 µs at N = 25): keep it for OPERATING_POINT (rare updates), consider
-    ``scaling=0`` for LTV (an update every step).
+    Defaults, measured on closed loops of the figure-eight and aggressive references at N = 25:
+    eps 1e-4 absolute / 1e-3 relative (~0.1 % of the velocity and friction-effort scales; the
+    loosest setting tried, 2e-3/3e-3, saved < 1 iteration) converges in 5–25 iterations from the
+    shifted warm start (median 10); the iteration cap bounds the worst case (a capped solve falls
+    back, it does not stall); polishing is off (a second factorisation, not needed at this
+    accuracy); adaptive ρ every 25 iterations (a fixed interval, so runs are deterministic; a rho
+    update refactorises); termination checked every 5 iterations (checking every iteration cut
+    the median from 10 to 9 iterations but costs a residual evaluation each time). OSQP's Ruiz
+    equilibration on top of the controller's physical scaling shortens the tail (p99 25 vs 35
+    iterations) but re-runs on every update of A, ~185 µs instead of ~50 µs per
+    re-linearisation at N = 25: keep it for OPERATING_POINT (rare updates), use ``scaling=0``
+    for LTV (an update every step). The duality-gap test (``check_dualgap``) gave a slightly
+    lower mean but a longer tail (p99 31 vs 25 iterations) and is off.
 
     Attributes
     ----------
@@ -39,8 +43,7 @@ class OSQPSettings:
     scaling : Ruiz equilibration iterations  [-]
     time_limit_s : OSQP time limit, None for none  [s]
     warm_start : warm-start from the shifted previous solution
-    check_dualgap : also require OSQP's duality-gap criterion (off: primal and dual residuals
-        at eps are enough here and the gap test adds iterations)
+    check_dualgap : also require OSQP's duality-gap criterion
     """
 
     eps_abs: float = 1e-4
