@@ -196,27 +196,30 @@ def plot_comparison(
     path: str | Path,
     *,
     title: str | None = None,
+    labels: Sequence[str] | None = None,
 ) -> Path:
     """Overlay several controllers on one scenario: each velocity component's tracking error,
-    the peak friction effort and the largest applied |voltage| per step."""
+    the peak friction effort and the largest applied |voltage| per step. ``labels`` default to
+    the logs' controller names."""
     fig = Figure(figsize=(11.0, 10.0), layout="constrained")
     axes = fig.subplots(5, 1, sharex=True)
     colours = [f"C{k}" for k in range(10)]
+    names = list(labels) if labels is not None else [log.controller_name for log in logs]
     for k, log in enumerate(logs):
         err = log.true_body_velocity - log.reference_body_velocity
         for j in range(3):
-            axes[j].plot(log.time_s, err[:, j], color=colours[k % 10], label=log.controller_name)
+            axes[j].plot(log.time_s, err[:, j], color=colours[k % 10], label=names[k])
         axes[3].plot(
             log.time_s,
             np.max(log.demanded_friction_effort_peak, axis=1),
             color=colours[k % 10],
-            label=log.controller_name,
+            label=names[k],
         )
         axes[4].plot(
             log.time_s,
             np.max(np.abs(log.applied_voltages), axis=1),
             color=colours[k % 10],
-            label=log.controller_name,
+            label=names[k],
         )
     for j, name in enumerate(AXIS_LABELS):
         axes[j].set_ylabel(f"error of {name}")

@@ -103,4 +103,9 @@ def _plots(outcomes: list[RunOutcome], out: Path) -> None:
         by_scenario.setdefault(o.metrics.scenario, []).append(o)
     for name, group in by_scenario.items():
         params = group[0].spec.plant.plant_config(group[0].spec.params).params
-        plot_comparison([o.log for o in group], params, out / f"{name}_comparison.png")
+        plot_comparison(
+            [o.log for o in group],
+            params,
+            out / f"{name}_comparison.png",
+            labels=[o.spec.controller.value for o in group],
+        )

@@ -5,15 +5,24 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from mecanum_mpc.controllers.registry import ControllerKind
 
 if TYPE_CHECKING:
-    from mecanum_mpc.benchmark import PlantOptions, RunOutcome
+    from mecanum_mpc.benchmark import PlantOptions, RunOutcome, RunSpec
     from mecanum_mpc.controllers.registry import ControllerOptions
 
 HELP = "run a controller on a scenario in closed loop against the full simulator"
+
+
+def _kinds(text: str) -> tuple[ControllerKind, ...]:
+    try:
+        return tuple(ControllerKind.parse(n.strip()) for n in text.split(",") if n.strip())
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
@@ -56,6 +65,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_controller_arguments(parser)
     add_plant_arguments(parser)
+    parser.add_argument(
+        "--compare",
+        type=_kinds,
+        default=(),
+        metavar="CONTROLLERS",
+        help="also run these (comma-separated) on the same scenario and plot them together",
+    )
+    parser.add_argument(
+        "--offset-free",
+        action="store_true",
+        help="put the controller behind the load-torque Kalman filter",
+    )
     parser.add_argument("--plot", default=None, help="write the run's figure to this PNG")
     parser.add_argument("--save", default=None, help="write the log to this .npz file")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -69,6 +90,7 @@ def controller_options(args: argparse.Namespace) -> ControllerOptions:
         sample_time_s=args.dt,
         horizon=args.horizon,
         constraints=ConstraintSettings(friction_margin=args.friction_margin),
+        offset_free=getattr(args, "offset_free", False),
     )
 
 
@@ -113,7 +135,7 @@ class ProgressBar:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mecanum_mpc.benchmark import RunSpec, run_one
+    from mecanum_mpc.benchmark import RunSpec
     from mecanum_mpc.envelope import capability_envelope
     from mecanum_mpc.scenario import load_scenario
 
@@ -132,22 +154,36 @@ def run(args: argparse.Namespace) -> int:
             f"note: {scenario.name} exceeds the capability envelope ({problems[0]}); "
             "run as given, to test constraint handling"
         )
-    bar = ProgressBar(
-        f"{kind.value} on {scenario.name}", enabled=not args.quiet and sys.stderr.isatty()
-    )
-    try:
-        outcome = run_one(spec, progress=bar)
-    finally:
-        bar.close()
-    print(summary(outcome))
+    outcomes = [_run_with_progress(spec, args.quiet)]
+    for other in args.compare:
+        outcomes.append(_run_with_progress(replace(spec, controller=other), args.quiet))
+    print("\n\n".join(summary(o) for o in outcomes))
     if args.save:
-        print(f"log written to {outcome.log.save(args.save)}")
+        print(f"log written to {outcomes[0].log.save(args.save)}")
     if args.plot:
-        from mecanum_mpc.plots import plot_closed_loop
+        from mecanum_mpc.plots import plot_closed_loop, plot_comparison
 
         plant_params = spec.plant.plant_config(spec.params).params
-        print(f"plot written to {plot_closed_loop(outcome.log, plant_params, args.plot)}")
+        print(f"plot written to {plot_closed_loop(outcomes[0].log, plant_params, args.plot)}")
+        if len(outcomes) > 1:
+            path = Path(args.plot)
+            path = path.with_name(f"{path.stem}_comparison{path.suffix or '.png'}")
+            logs = [o.log for o in outcomes]
+            labels = [o.spec.controller.value for o in outcomes]
+            written = plot_comparison(logs, plant_params, path, labels=labels)
+            print(f"comparison written to {written}")
     return 0
+
+
+def _run_with_progress(spec: RunSpec, quiet: bool) -> RunOutcome:
+    from mecanum_mpc.benchmark import run_one
+
+    label = f"{spec.controller.value} on {Path(spec.scenario).stem}"
+    bar = ProgressBar(label, enabled=not quiet and sys.stderr.isatty())
+    try:
+        return run_one(spec, progress=bar)
+    finally:
+        bar.close()
 
 
 def summary(outcome: RunOutcome) -> str:

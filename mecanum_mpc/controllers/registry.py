@@ -44,12 +44,15 @@ class ControllerOptions:
     horizon : MPC prediction steps N [-]
     weights : MPC cost weights
     constraints : MPC constraint handling (friction margin, soft/hard, limits)
+    offset_free : put the controller behind the load-torque Kalman filter
+        (:class:`~mecanum_mpc.controllers.offset_free.OffsetFreeController`)
     """
 
     sample_time_s: float = 0.01
     horizon: int = 25
     weights: TrackingWeights = field(default_factory=TrackingWeights)
     constraints: ConstraintSettings = field(default_factory=ConstraintSettings)
+    offset_free: bool = False
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.sample_time_s) and self.sample_time_s > 0.0):
@@ -75,11 +78,26 @@ def make_controller(
 ) -> Controller:
     """Build the controller ``kind`` on the model ``params`` (what the controller believes).
 
+    With ``options.offset_free`` the controller comes behind the load-torque Kalman filter.
     The import of each controller is deferred so that building the PI baseline does not pay
     for CasADi's NLP machinery.
     """
     kind = ControllerKind.parse(kind) if isinstance(kind, str) else kind
     opts = options or ControllerOptions()
+    controller = _plain_controller(kind, params, opts)
+    if not opts.offset_free:
+        return controller
+    from mecanum_mpc.controllers.offset_free import OffsetFreeController
+    from mecanum_mpc.estimator import LoadTorqueEstimator
+    from mecanum_mpc.model import PlatformModel
+
+    estimator = LoadTorqueEstimator(PlatformModel(params), opts.sample_time_s)
+    return OffsetFreeController(controller, estimator)
+
+
+def _plain_controller(
+    kind: ControllerKind, params: PlatformParams, opts: ControllerOptions
+) -> Controller:
     if kind is ControllerKind.PI:
         from mecanum_mpc.controllers.pi import PIController, PITuning
 
