@@ -9,6 +9,12 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from mecanum_mpc.controllers.base import FallbackKind, SolverStatus
+from mecanum_mpc.controllers.discretization import (
+    Discretization,
+    radau_collocation,
+    radau_step,
+    reduced_rk4_step,
+)
 from mecanum_mpc.controllers.nmpc import (
     IpoptSettings,
     NMPCConfig,
@@ -16,11 +22,6 @@ from mecanum_mpc.controllers.nmpc import (
     NMPCSolver,
     NonlinearMPC,
     RTISettings,
-)
-from mecanum_mpc.controllers.transcription import (
-    Discretization,
-    radau_collocation,
-    radau_step,
 )
 from mecanum_mpc.controllers.tuning import (
     ConstraintMode,
@@ -371,7 +372,7 @@ def test_sx_collocation_and_mx_shooting_give_the_same_plan(model):
     x0, _ = model.steady_state(np.array([0.2, 0.1, 0.0]))
     preview = _constant_preview([0.6, 0.0, 0.4], n=10)
     plans = []
-    for disc in Discretization:
+    for disc in (Discretization.COLLOCATION, Discretization.RADAU_SHOOTING):
         ctl = NonlinearMPC(NMPCConfig(tuning=tuning, discretization=disc))
         res = ctl.step(0.0, _measurement(x0), preview)
         assert res.status is SolverStatus.SOLVED
@@ -489,3 +490,47 @@ def test_capped_rti_qp_is_used_only_when_its_first_step_is_safe(model, cap):
         assert ctl.fallback_count > 0
     else:
         assert statuses == [SolverStatus.SOLVED_INACCURATE] * 6
+
+
+# Reduced model -----------------------------------------------------------------------------
+def _reduced_errors(params: PlatformParams, seed: int = 7):
+    """Relative speed errors of the reduced RK4 step: jump interval, and the one after it."""
+    model = PlatformModel(params)
+    step = reduced_rk4_step(model, DT)
+    rng = np.random.default_rng(seed)
+    errors = []
+    for _ in range(3):
+        x0, _ = model.steady_state(rng.uniform(-1.0, 1.0, 3) * np.array([1.0, 1.0, 2.0]))
+        u = rng.uniform(-24.0, 24.0, 3)
+        x1, x2 = _stiff_solution(model, x0, u, 2 * DT, dense=True).sol([DT, 2 * DT]).T
+        r1 = np.asarray(step(x0[:3], u, ZERO_W)).ravel()
+        r2 = np.asarray(step(x1[:3], u, ZERO_W)).ravel()
+        e1 = np.max(np.abs(r1 - x1[:3])) / np.max(np.abs(x1[:3] - x0[:3]))
+        e2 = np.max(np.abs(r2 - x2[:3])) / np.max(np.abs(x2[:3] - x1[:3]))
+        errors.append((e1, e2))
+    return np.array(errors)
+
+
+def test_reduced_model_error_is_the_neglected_current_lag():
+    """Singular perturbation: the error after a voltage jump is ≈ (L_A/R_A)/dt, ∝ L_A."""
+    lag = PARAMS.inductance_h / PARAMS.resistance_ohm / DT  # ≈ 0.018
+    nominal = _reduced_errors(PARAMS)
+    assert np.all(nominal[:, 0] <= lag)
+    assert np.all(nominal[:, 0] >= 0.5 * lag)
+    assert np.all(nominal[:, 1] <= 0.25 * lag)  # no jump: the current is already settled
+    small = _reduced_errors(PARAMS.replace(inductance_h=PARAMS.inductance_h / 10.0))
+    ratio = nominal[:, 0] / small[:, 0]
+    assert np.all((ratio > 7.0) & (ratio < 13.0))
+
+
+def test_reduced_model_rti_keeps_traction_and_reports_full_states(model):
+    ctl = NonlinearMPC(NMPCConfig(solver=NMPCSolver.RTI, discretization=Discretization.REDUCED_RK4))
+    assert ctl.ocp.layout.n_states == 3
+    x = np.zeros(6)
+    for k in range(3):
+        res = ctl.step(k * DT, _measurement(x), _constant_preview([1.0, 0.2, 0.0], t0=k * DT))
+        assert res.fallback is FallbackKind.NONE
+        assert res.predicted_states.shape == (ctl.horizon + 1, 6)
+        np.testing.assert_allclose(res.predicted_states[0], x)
+        assert _effort_over_interval(model, x, res.voltages) <= 1.0 + 0.01
+        x = _stiff_solution(model, x, res.voltages, DT).y[:, -1]

@@ -131,3 +131,15 @@ def test_jit_compiled_rti_computes_the_same_qp_and_loop(rti):
     a = run_closed_loop(Simulator(PlantConfig()), rti, ref)
     b = run_closed_loop(Simulator(PlantConfig()), jit, ref)
     np.testing.assert_allclose(a.applied_voltages, b.applied_voltages, atol=0.1)
+
+
+def test_reduced_model_rti_holds_the_bound_on_the_full_simulator():
+    """The quasi-steady effort bound does not use the predicted current, so the reduced
+    model keeps it on the plant as well; only its prediction of φ is ≈ 1.8 % coarser."""
+    from mecanum_mpc.controllers.discretization import Discretization
+
+    ctl = NonlinearMPC(NMPCConfig(solver=NMPCSolver.RTI, discretization=Discretization.REDUCED_RK4))
+    log = run_closed_loop(Simulator(PlantConfig()), ctl, StepReference([1.0, 0.2, 0.0], 0.6))
+    _check_log(log, fits=False)
+    assert np.max(np.abs(log.demanded_friction_effort_peak)) <= 1.0 + EFFORT_TOLERANCE
+    np.testing.assert_allclose(log.true_body_velocity[-1], [1.0, 0.2, 0.0], atol=0.01)

@@ -53,6 +53,7 @@ import scipy.linalg
 from numpy.typing import NDArray
 
 from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
+from mecanum_mpc.controllers.discretization import BufferedFunction, radau_step
 from mecanum_mpc.controllers.fallback import SafeBrake
 from mecanum_mpc.controllers.nmpc_config import (
     IpoptSettings,
@@ -61,7 +62,7 @@ from mecanum_mpc.controllers.nmpc_config import (
     RTISettings,
 )
 from mecanum_mpc.controllers.rti import RealTimeIteration, jit_options
-from mecanum_mpc.controllers.transcription import BufferedFunction, TrackingOCP, radau_step
+from mecanum_mpc.controllers.transcription import TrackingOCP
 from mecanum_mpc.controllers.tuning import MPCTuning
 from mecanum_mpc.linear import Linearizer, discretize_zoh
 from mecanum_mpc.model import PlatformModel
@@ -339,7 +340,7 @@ class NonlinearMPC:
             iterations=sol.iterations,
             fallback=FallbackKind.NONE,
             fallback_count=self.fallback_count,
-            predicted_states=ocp.states(sol.w),
+            predicted_states=ocp.states(sol.w, p[:6]),
             predicted_inputs=plan,
             predicted_friction_effort=ocp.peak_efforts(sol.w, p),
         )

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mecanum_mpc.controllers.transcription import Discretization
+from mecanum_mpc.controllers.discretization import Discretization
 from mecanum_mpc.controllers.tuning import MPCTuning
 from mecanum_mpc.params import PlatformParams
 
@@ -134,9 +134,12 @@ class NMPCConfig:
     params : platform parameters of the controller's model
     tuning : horizon, sample time, weights and constraints (shared with the linearised MPC)
     solver : IPOPT or RTI
-    discretization : ``None`` picks the measured-fastest per solver (COLLOCATION for IPOPT,
-        RADAU_SHOOTING for RTI)
-    collocation_degree : Radau IIA stages per interval (order 2d − 1)
+    discretization : ``None`` picks the measured-fastest full-model scheme per solver
+        (COLLOCATION for IPOPT, RADAU_SHOOTING for RTI). ``REDUCED_RK4`` (currents eliminated,
+        3 states; ≈ 1.8 % coarser speed prediction after each voltage jump, see
+        :mod:`~mecanum_mpc.controllers.discretization`) is only used when asked for.
+    collocation_degree : Radau IIA stages per interval (order 2d − 1); 2 measured best (more
+        stages do not improve the fast current, see the discretization module, and cost time)
     gyroscopic : include the body-frame gyroscopic terms in the model
     jit : compile the CasADi functions with the system C compiler (``gcc`` via CasADi's
         ``shell`` compiler); takes seconds to tens of seconds at construction

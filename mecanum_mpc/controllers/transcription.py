@@ -1,26 +1,8 @@
-"""Transcription of the tracking OCP into a parametric NLP, for the stiff 6-state model.
+"""Transcription of the tracking OCP into a parametric NLP (stiff 6-state model or reduced).
 
-The electrical pole (≈ −5450 1/s) makes every explicit Runge–Kutta scheme unstable at a control
-period of 1–20 ms (RK4 needs |λ·dt| < 2.79, i.e. dt < 0.5 ms). The model is therefore
-discretised with one Radau IIA step per control interval: an implicit, L-stable collocation
-scheme (stage order d, order 2d − 1) whose stability function tends to 0 as λ·dt → −∞, so the
-fast current is damped exactly as it is physically, while the mechanical modes are integrated
-to order 2d − 1. Two equivalent transcriptions (:class:`Discretization`):
-
-- ``COLLOCATION``: the d collocation states of every interval are NLP variables and the
-  collocation equations NLP constraints (direct collocation). Sparse, SX, cheap to
-  differentiate to second order; the IPOPT default.
-- ``RADAU_SHOOTING``: multiple shooting on an implicit Radau step x_{k+1} = F(x_k, u_k) whose
-  collocation equations are solved inside the function by Newton's method
-  (:func:`casadi.rootfinder`, derivatives by the implicit-function theorem). Fewer NLP
-  variables; the real-time iteration's default.
-
-Accuracy at dt = 10 ms (tests/test_nmpc.py, against scipy's Radau at rtol 1e-10): the motor
-speeds to 0.1–0.2 % of their change over the interval; the current just after a voltage jump
-to |R(λ_e·dt)| ≈ 3.7 % of the jump, R(z) ≈ 2/|z| being the 2-stage Radau IIA damping of the
-fast mode where the exact factor is exp(λ_e·dt) ≈ 1e-24, and damped by the same factor again
-every further interval. More stages do not help there (R(z) ≈ c_d/|z| with c_d growing); the
-constrained quasi-steady efforts below do not depend on the predicted current at all.
+The discretisation of each control interval is chosen by
+:class:`~mecanum_mpc.controllers.discretization.Discretization` (see that module for the
+stiffness, the schemes and their measured accuracy).
 
 Friction effort between samples. After a voltage change the current settles to its
 quasi-steady value i_qs = (u − φ/k_n)/R_A within a few L_A/R_A ≈ 0.18 ms, so over almost the
@@ -45,106 +27,23 @@ makes the shift of a previous solution (warm start) a slice.
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from mecanum_mpc.controllers.discretization import (
+    BufferedFunction,
+    Discretization,
+    radau_collocation,
+    radau_step,
+    reduced_rk4_step,
+)
 from mecanum_mpc.controllers.tuning import ConstraintMode, MPCTuning
-from mecanum_mpc.model import N_INPUTS, N_STATES, PlatformModel
+from mecanum_mpc.model import N_INPUTS, N_STATES, PlatformModel, quasi_steady_current
 
 FloatArray = NDArray[np.float64]
-
-
-class Discretization(enum.Enum):
-    """How each control interval of the stiff model is discretised (see module docstring)."""
-
-    COLLOCATION = "collocation"  # Radau IIA collocation states are NLP variables
-    RADAU_SHOOTING = "radau_shooting"  # implicit Radau IIA step solved inside the function
-
-
-def radau_collocation(degree: int) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Radau IIA collocation on [0, 1]: points τ, derivative matrix C and end weights D.
-
-    Returns
-    -------
-    tau : shape (d + 1,)  τ_0 = 0 then the d Radau points (τ_d = 1)
-    C : shape (d + 1, d + 1)  dℓ_j/dτ at τ_r: ẋ(τ_r)·h ≈ Σ_j C[j, r]·X_j
-    D : shape (d + 1,)  ℓ_j(1): x(1) = Σ_j D[j]·X_j (for Radau D = e_d)
-    """
-    if degree < 1 or degree > 9:
-        raise ValueError(f"collocation degree must be in 1..9, got {degree!r}")
-    tau = np.append(0.0, ca.collocation_points(degree, "radau"))
-    C = np.zeros((degree + 1, degree + 1))
-    D = np.zeros(degree + 1)
-    for j in range(degree + 1):
-        basis = np.poly1d([1.0])
-        for r in range(degree + 1):
-            if r != j:
-                basis *= np.poly1d([1.0, -tau[r]]) / (tau[j] - tau[r])
-        D[j] = basis(1.0)
-        deriv = np.polyder(basis)
-        for r in range(degree + 1):
-            C[j, r] = deriv(tau[r])
-    return tau, C, D
-
-
-def radau_step(model: PlatformModel, dt: float, degree: int = 3) -> ca.Function:
-    """One implicit Radau IIA step of ``model.ode``: F(x, u, w) -> x(t + dt).
-
-    The d collocation states solve Σ_j C[j, r]·X_j = dt·f(X_r, u, w), r = 1..d, by Newton's
-    method started from X_r = x. Derivatives follow from the implicit-function theorem.
-    """
-    if not (np.isfinite(dt) and dt > 0.0):
-        raise ValueError(f"dt must be a positive finite time in s, got {dt!r}")
-    _, C, D = radau_collocation(degree)
-    x = ca.SX.sym("x", N_STATES)
-    u = ca.SX.sym("u", N_INPUTS)
-    w = ca.SX.sym("w", N_STATES // 2)
-    v = ca.SX.sym("v", N_STATES * degree)
-    pts = [x] + [v[N_STATES * r : N_STATES * (r + 1)] for r in range(degree)]
-    res = []
-    for r in range(1, degree + 1):
-        slope = sum(C[j, r] * pts[j] for j in range(degree + 1))
-        res.append(slope - dt * model.ode(pts[r], u, w))
-    residual = ca.Function("radau_residual", [v, ca.vertcat(x, u, w)], [ca.vertcat(*res)])
-    solver = ca.rootfinder(
-        "radau_newton",
-        "fast_newton",
-        residual,
-        {"abstol": 1e-10, "abstolStep": 1e-12, "max_iter": 8, "error_on_fail": False},
-    )
-    xm, um, wm = ca.MX.sym("x", N_STATES), ca.MX.sym("u", N_INPUTS), ca.MX.sym("w", 3)
-    vsol = solver(ca.repmat(xm, degree, 1), ca.vertcat(xm, um, wm))
-    ends = [xm] + [vsol[N_STATES * r : N_STATES * (r + 1)] for r in range(degree)]
-    x_next = sum(D[j] * ends[j] for j in range(degree + 1))
-    return ca.Function("radau_step", [xm, um, wm], [x_next], ["x", "u", "w"], ["x_next"])
-
-
-class BufferedFunction:
-    """Evaluate a dense-output :class:`casadi.Function` through fixed numpy buffers.
-
-    Avoids the DM conversions of a normal call (≈ 50–100 µs for NLP-sized vectors); outputs
-    are the nonzeros in CasADi's column-major order, copied on return.
-    """
-
-    def __init__(self, function: ca.Function) -> None:
-        self.function = function
-        self._args = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
-        self._res = [np.zeros(function.nnz_out(i)) for i in range(function.n_out())]
-        self._buffer, self._eval = function.buffer()
-        for i, arr in enumerate(self._args):
-            self._buffer.set_arg(i, memoryview(arr))
-        for i, arr in enumerate(self._res):
-            self._buffer.set_res(i, memoryview(arr))
-
-    def __call__(self, *args: FloatArray) -> list[FloatArray]:
-        for dst, src in zip(self._args, args, strict=True):
-            dst[:] = np.ravel(src)
-        self._eval()
-        return [r.copy() for r in self._res]
 
 
 @dataclass(frozen=True)
@@ -154,14 +53,16 @@ class OCPLayout:
     Attributes
     ----------
     horizon : N
+    n_states : states per node (6, or 3 for the reduced model)
     stage_size : number of variables per stage (x_k, u_k, s_k, collocation states)
     stage_constraints : number of constraint rows per stage
-    x_index : shape (N + 1, 6)  indices of the scaled states in w
+    x_index : shape (N + 1, n_states)  indices of the scaled states in w
     u_index : shape (N, 3)  indices of the scaled voltages in w
     s_index : shape (N, 3)  indices of the friction slacks in w (empty in hard mode)
     """
 
     horizon: int
+    n_states: int
     stage_size: int
     stage_constraints: int
     x_index: NDArray[np.int64]
@@ -171,12 +72,12 @@ class OCPLayout:
     @property
     def n_w(self) -> int:
         """Number of NLP variables."""
-        return self.horizon * self.stage_size + N_STATES
+        return self.horizon * self.stage_size + self.n_states
 
     @property
     def n_g(self) -> int:
         """Number of constraint rows (initial condition + stages)."""
-        return N_STATES + self.horizon * self.stage_constraints
+        return self.n_states + self.horizon * self.stage_constraints
 
 
 class TrackingOCP:
@@ -224,6 +125,7 @@ class TrackingOCP:
             np.full(3, prm.supply_voltage_v / prm.resistance_ohm),
         ]
         self.u_scale = np.full(3, prm.supply_voltage_v)
+        self.nx = discretization.n_states
         self._build(terminal_weight)
 
     # Construction ------------------------------------------------------------------------
@@ -231,18 +133,20 @@ class TrackingOCP:
         tun, con = self.tuning, self.tuning.constraints
         n, dt, d = tun.horizon, tun.sample_time_s, self.degree
         collocation = self.discretization is Discretization.COLLOCATION
-        sym = ca.SX if collocation else ca.MX
+        reduced = self.discretization is Discretization.REDUCED_RK4
+        nx = self.nx
+        sym = ca.MX if self.discretization is Discretization.RADAU_SHOOTING else ca.SX
         soft = con.friction_mode is ConstraintMode.SOFT
         n_s = 3 if soft else 0
         n_k = N_STATES * d if collocation else 0
-        stage_size = N_STATES + N_INPUTS + n_s + n_k
-        w = sym.sym("w", n * stage_size + N_STATES)
+        stage_size = nx + N_INPUTS + n_s + n_k
+        w = sym.sym("w", n * stage_size + nx)
         p = sym.sym("p", N_STATES + 3 * (n + 1) + 3 * n + N_INPUTS)
         x0 = p[:N_STATES]
         vref = ca.reshape(p[N_STATES : N_STATES + 3 * (n + 1)], 3, n + 1)
         aref = ca.reshape(p[N_STATES + 3 * (n + 1) : N_STATES + 3 * (2 * n + 1)], 3, n)
         u_prev = p[N_STATES + 3 * (2 * n + 1) :]
-        xs, us = ca.DM(self.x_scale), ca.DM(self.u_scale)
+        xs, us = ca.DM(self.x_scale[:nx]), ca.DM(self.u_scale)
         u_ff = [self._inverse_dynamics(vref[:, k], aref[:, k])[1] for k in range(n)]
         x_ss_n = self._inverse_dynamics(vref[:, n], ca.DM.zeros(3))[0]
         zero_w = ca.DM.zeros(3)
@@ -250,20 +154,24 @@ class TrackingOCP:
         def block(k: int, start: int, size: int) -> ca.SX | ca.MX:
             return w[k * stage_size + start : k * stage_size + start + size]
 
-        X = [xs * block(k, 0, N_STATES) for k in range(n + 1)]
-        U = [us * block(k, N_STATES, N_INPUTS) for k in range(n)]
-        S = [block(k, N_STATES + N_INPUTS, n_s) for k in range(n)] if soft else []
+        X = [xs * block(k, 0, nx) for k in range(n + 1)]
+        U = [us * block(k, nx, N_INPUTS) for k in range(n)]
+        S = [block(k, nx + N_INPUTS, n_s) for k in range(n)] if soft else []
         x_ends = None
         if not collocation:
             # One mapped call for all intervals: a compact graph (and one derivative of it)
-            # instead of N copies of the implicit step.
-            step = radau_step(self.model, dt, d).map(n)
-            x_ends = step(ca.horzcat(*X[:n]), ca.horzcat(*U), ca.DM.zeros(3, n))
+            # instead of N copies of the step.
+            step_fn = reduced_rk4_step(self.model, dt) if reduced else radau_step(self.model, dt, d)
+            x_ends = step_fn.map(n)(ca.horzcat(*X[:n]), ca.horzcat(*U), ca.DM.zeros(3, n))
+        # Full 6-state nodes for the constraint and cost expressions; the reduced model's
+        # current is the quasi-steady one of the voltage applied from (or up to) that node.
+        F = [self._full_state(X[k], U[min(k, n - 1)]) for k in range(n + 1)]
         _, C, D = radau_collocation(d)
 
         k_inv = ca.DM(np.linalg.inv(self.model.speed_matrix))
         sqrt_w = ca.DM(np.sqrt(np.asarray(tun.weights.velocity, dtype=float)))
-        residuals, g, lbg, ubg = [], [(X[0] - x0) / xs], [np.zeros(6)], [np.zeros(6)]
+        residuals, g = [], [(X[0] - x0[:nx]) / xs]
+        lbg, ubg = [np.zeros(nx)], [np.zeros(nx)]
         efforts = []
         bound = con.friction_bound
         for k in range(n):
@@ -275,8 +183,7 @@ class TrackingOCP:
             rows, lo, hi = [], [], []
             if collocation:
                 pts = [X[k]] + [
-                    xs * block(k, N_STATES + N_INPUTS + n_s + N_STATES * r, N_STATES)
-                    for r in range(d)
+                    xs * block(k, nx + N_INPUTS + n_s + N_STATES * r, N_STATES) for r in range(d)
                 ]
                 for r in range(1, d + 1):
                     slope = sum(C[j, r] * pts[j] for j in range(d + 1))
@@ -285,9 +192,10 @@ class TrackingOCP:
             else:
                 x_end = x_ends[:, k]
             rows.append((x_end - X[k + 1]) / xs)
-            lo += [np.zeros(N_STATES * (len(rows)))]
-            hi += [np.zeros(N_STATES * (len(rows)))]
-            e_pair = self._stage_efforts(X[k], X[k + 1], U[k])
+            n_dyn = sum(row.shape[0] for row in rows)
+            lo += [np.zeros(n_dyn)]
+            hi += [np.zeros(n_dyn)]
+            e_pair = self._stage_efforts(F[k], self._full_state(X[k + 1], U[k]), U[k])
             efforts.append(e_pair)
             for e in e_pair:
                 if soft:
@@ -306,7 +214,8 @@ class TrackingOCP:
                     for j in (k, k + 1)
                 ]
                 lim = con.current_limit_a
-                for i_val in (X[k + 1][3:], *i_qs):
+                node = [] if reduced else [X[k + 1][3:]]  # reduced: i_qs is the node current
+                for i_val in (*node, *i_qs):
                     rows.append(i_val / lim)
                     lo.append(np.full(3, -1.0))
                     hi.append(np.full(3, 1.0))
@@ -321,7 +230,7 @@ class TrackingOCP:
         if terminal_weight is None:
             residuals.append(sqrt_w * (k_inv @ X[n][:3] - vref[:, n]))
         else:
-            residuals.append(ca.DM(_square_root(terminal_weight)) @ (X[n] - x_ss_n))
+            residuals.append(ca.DM(_square_root(terminal_weight)) @ (F[n] - x_ss_n))
         r = ca.vertcat(*residuals)
         f = ca.sumsqr(r)
         if soft:
@@ -331,12 +240,12 @@ class TrackingOCP:
             )
         self.w, self.p, self.f, self.g, self.residual = w, p, f, ca.vertcat(*g), r
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
-        n_g_stage = (self.g.shape[0] - N_STATES) // n
+        n_g_stage = (self.g.shape[0] - nx) // n
         self.layout = self._layout(n, stage_size, n_g_stage, n_s)
         self.lbw, self.ubw = self._variable_bounds(n_s, n_k)
         e_all = ca.horzcat(*[ca.vertcat(*pair) for pair in efforts]).T  # (N, 6)
         effort_fn = ca.Function("predicted_efforts", [w, p], [e_all])
-        self.effort_function = effort_fn if collocation else effort_fn.expand()
+        self.effort_function = effort_fn.expand() if sym is ca.MX else effort_fn
         self._effort_eval = BufferedFunction(self.effort_function)
         self.symbolic = sym
 
@@ -360,6 +269,12 @@ class TrackingOCP:
         voltage = prm.resistance_ohm * current + phi / prm.speed_constant_rad_per_vs
         return ca.vertcat(phi, current), voltage
 
+    def _full_state(self, x: ca.SX | ca.MX, u: ca.SX | ca.MX) -> ca.SX | ca.MX:
+        """(φ, i) from a node: itself, or for the reduced model φ with i = i_qs(φ, u)."""
+        if self.nx == N_STATES:
+            return x
+        return ca.vertcat(x, quasi_steady_current(self.model.params, x, u))
+
     def _stage_efforts(self, x_start, x_end, u) -> list:
         """Constrained friction efforts of one interval (see the module docstring)."""
         zero_w = ca.DM.zeros(3)
@@ -369,11 +284,12 @@ class TrackingOCP:
         return [self.model.friction_effort(x_end, zero_w)]
 
     def _layout(self, n: int, stage_size: int, n_g_stage: int, n_s: int) -> OCPLayout:
+        nx = self.nx
         base = np.arange(n + 1)[:, None] * stage_size
-        x_index = base + np.arange(N_STATES)[None, :]
-        u_index = base[:n] + N_STATES + np.arange(N_INPUTS)[None, :]
-        s_index = base[:n] + N_STATES + N_INPUTS + np.arange(n_s)[None, :]
-        return OCPLayout(n, stage_size, n_g_stage, x_index, u_index, s_index)
+        x_index = base + np.arange(nx)[None, :]
+        u_index = base[:n] + nx + np.arange(N_INPUTS)[None, :]
+        s_index = base[:n] + nx + N_INPUTS + np.arange(n_s)[None, :]
+        return OCPLayout(n, nx, stage_size, n_g_stage, x_index, u_index, s_index)
 
     def _variable_bounds(self, n_s: int, n_k: int) -> tuple[FloatArray, FloatArray]:
         lay = self.layout
@@ -402,30 +318,30 @@ class TrackingOCP:
 
     def initial_guess(self, x0: FloatArray, u: FloatArray) -> FloatArray:
         """w with every state (and collocation state) at x0 and every input at u, no slack."""
-        lay = self.layout
+        lay, nx = self.layout, self.nx
         w = np.zeros(lay.n_w)
         xs = np.asarray(x0, dtype=float) / self.x_scale
         stage = np.zeros(lay.stage_size)
-        stage[:N_STATES] = xs
-        stage[N_STATES : N_STATES + N_INPUTS] = np.asarray(u, dtype=float) / self.u_scale
+        stage[:nx] = xs[:nx]
+        stage[nx : nx + N_INPUTS] = np.asarray(u, dtype=float) / self.u_scale
         if self.discretization is Discretization.COLLOCATION:
             stage[lay.stage_size - N_STATES * self.degree :] = np.tile(xs, self.degree)
         w[: lay.horizon * lay.stage_size] = np.tile(stage, lay.horizon)
-        w[-N_STATES:] = xs
+        w[-nx:] = xs[:nx]
         return w
 
     def shift_primal(self, w: FloatArray) -> FloatArray:
         """Move a solution one stage ahead; the last stage repeats (x_N held, u_{N−1} held)."""
-        lay = self.layout
+        lay, nx = self.layout, self.nx
         m = lay.stage_size
         out = np.empty_like(w)
         out[: (lay.horizon - 1) * m] = w[m : lay.horizon * m]
         last = w[(lay.horizon - 1) * m : lay.horizon * m].copy()
-        last[:N_STATES] = w[-N_STATES:]
+        last[:nx] = w[-nx:]
         if self.discretization is Discretization.COLLOCATION:
-            last[m - N_STATES * self.degree :] = np.tile(w[-N_STATES:], self.degree)
+            last[m - N_STATES * self.degree :] = np.tile(w[-nx:], self.degree)
         out[(lay.horizon - 1) * m : lay.horizon * m] = last
-        out[-N_STATES:] = w[-N_STATES:]
+        out[-nx:] = w[-nx:]
         return out
 
     def shift_variables_dual(self, lam_w: FloatArray) -> FloatArray:
@@ -439,18 +355,31 @@ class TrackingOCP:
 
     def shift_constraints_dual(self, lam_g: FloatArray) -> FloatArray:
         """Shift constraint multipliers by one stage block; the initial-condition rows stay."""
-        lay = self.layout
+        lay, nx = self.layout, self.nx
         m = lay.stage_constraints
         out = np.empty_like(lam_g)
-        out[:N_STATES] = lam_g[:N_STATES]
-        body = lam_g[N_STATES:]
-        out[N_STATES : N_STATES + (lay.horizon - 1) * m] = body[m:]
-        out[N_STATES + (lay.horizon - 1) * m :] = body[(lay.horizon - 1) * m :]
+        out[:nx] = lam_g[:nx]
+        body = lam_g[nx:]
+        out[nx : nx + (lay.horizon - 1) * m] = body[m:]
+        out[nx + (lay.horizon - 1) * m :] = body[(lay.horizon - 1) * m :]
         return out
 
-    def states(self, w: FloatArray) -> FloatArray:
-        """Predicted states x_0..x_N, shape (N + 1, 6)  [rad/s, A]."""
-        return w[self.layout.x_index] * self.x_scale
+    def states(self, w: FloatArray, x0: FloatArray | None = None) -> FloatArray:
+        """Predicted states x_0..x_N, shape (N + 1, 6)  [rad/s, A].
+
+        For the reduced model the currents are the quasi-steady ones of the voltage applied
+        from each node (of u_{N−1} at x_N), and row 0 takes the measured ``x0`` when given.
+        """
+        x = w[self.layout.x_index] * self.x_scale[: self.nx]
+        if self.nx == N_STATES:
+            return x
+        u = self.inputs(w)
+        u_node = np.vstack([u, u[-1:]])
+        current = quasi_steady_current(self.model.params, x, u_node)
+        full = np.hstack([x, current])
+        if x0 is not None:
+            full[0] = x0
+        return full
 
     def inputs(self, w: FloatArray) -> FloatArray:
         """Planned voltages u_0..u_{N−1}, shape (N, 3)  [V]."""

@@ -1,0 +1,172 @@
+"""Discretisation of one control interval of the platform model, for a stiff system.
+
+The electrical pole (≈ −5450 1/s) makes every explicit Runge–Kutta scheme unstable at a control
+period of 1–20 ms (RK4 needs |λ·dt| < 2.79, i.e. dt < 0.5 ms). The model is therefore
+discretised with one Radau IIA step per control interval: an implicit, L-stable collocation
+scheme (stage order d, order 2d − 1) whose stability function tends to 0 as λ·dt → −∞, so the
+fast current is damped exactly as it is physically, while the mechanical modes are integrated
+to order 2d − 1. Two equivalent transcriptions of it, and a reduced model
+(:class:`Discretization`):
+
+- ``COLLOCATION``: the d collocation states of every interval are NLP variables and the
+  collocation equations NLP constraints (direct collocation). Sparse, SX, cheap to
+  differentiate to second order; the IPOPT default.
+- ``RADAU_SHOOTING``: multiple shooting on an implicit Radau step x_{k+1} = F(x_k, u_k) whose
+  collocation equations are solved inside the function by Newton's method
+  (:func:`casadi.rootfinder`, derivatives by the implicit-function theorem). Fewer NLP
+  variables; the real-time iteration's default.
+
+Accuracy at dt = 10 ms (tests/test_nmpc.py, against scipy's Radau at rtol 1e-10): the motor
+speeds to 0.1–0.2 % of their change over the interval; the current just after a voltage jump
+to |R(λ_e·dt)| ≈ 3.7 % of the jump, R(z) ≈ 2/|z| being the 2-stage Radau IIA damping of the
+fast mode where the exact factor is exp(λ_e·dt) ≈ 1e-24, and damped by the same factor again
+every further interval. More stages do not help there (R(z) ≈ c_d/|z| with c_d growing); the
+constrained quasi-steady efforts (see :mod:`~mecanum_mpc.controllers.transcription`) do not
+depend on the predicted current at all.
+
+Reduced model (``REDUCED_RK4``). Singular perturbation: with ε = L_A/R_A → 0 the current is
+its quasi-steady value i = i_qs(φ, u) = (u − φ/k_n)/R_A, leaving the 3-state mechanical model
+J·φ̇ = k_m·i_qs − b·φ − M_w/n − K⁻ᵀ·c(u*). Without the electrical pole it is not stiff (poles
+≈ −8, −8, −28 1/s, |λ·dt| ≤ 0.3 at 10 ms), so explicit RK4 at dt is accurate (local error
+≈ (λ·dt)⁵/120 ≈ 1e-5). Its error is the neglected lag of the current: after a voltage jump the
+real current needs ≈ L_A/R_A to get to i_qs, so the speed change of that interval is
+overestimated by ≈ L_A/(R_A·dt) ≈ 1.8 % at dt = 10 ms (measured 1.3–1.6 %, tests/test_nmpc.py),
+and by a vanishing amount in intervals without a voltage jump. Predicted currents are i_qs.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from mecanum_mpc.model import N_INPUTS, N_STATES, PlatformModel, quasi_steady_current
+
+FloatArray = NDArray[np.float64]
+
+
+class Discretization(enum.Enum):
+    """How each control interval of the stiff model is discretised (see module docstring)."""
+
+    COLLOCATION = "collocation"  # Radau IIA collocation states are NLP variables
+    RADAU_SHOOTING = "radau_shooting"  # implicit Radau IIA step solved inside the function
+    REDUCED_RK4 = "reduced_rk4"  # currents eliminated (i = i_qs), 3 states, explicit RK4
+
+    @property
+    def n_states(self) -> int:
+        """Number of states the transcription carries per node (6, or 3 for the reduced)."""
+        return 3 if self is Discretization.REDUCED_RK4 else N_STATES
+
+
+def radau_collocation(degree: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Radau IIA collocation on [0, 1]: points τ, derivative matrix C and end weights D.
+
+    Returns
+    -------
+    tau : shape (d + 1,)  τ_0 = 0 then the d Radau points (τ_d = 1)
+    C : shape (d + 1, d + 1)  dℓ_j/dτ at τ_r: ẋ(τ_r)·h ≈ Σ_j C[j, r]·X_j
+    D : shape (d + 1,)  ℓ_j(1): x(1) = Σ_j D[j]·X_j (for Radau D = e_d)
+    """
+    if degree < 1 or degree > 9:
+        raise ValueError(f"collocation degree must be in 1..9, got {degree!r}")
+    tau = np.append(0.0, ca.collocation_points(degree, "radau"))
+    C = np.zeros((degree + 1, degree + 1))
+    D = np.zeros(degree + 1)
+    for j in range(degree + 1):
+        basis = np.poly1d([1.0])
+        for r in range(degree + 1):
+            if r != j:
+                basis *= np.poly1d([1.0, -tau[r]]) / (tau[j] - tau[r])
+        D[j] = basis(1.0)
+        deriv = np.polyder(basis)
+        for r in range(degree + 1):
+            C[j, r] = deriv(tau[r])
+    return tau, C, D
+
+
+def radau_step(model: PlatformModel, dt: float, degree: int = 3) -> ca.Function:
+    """One implicit Radau IIA step of ``model.ode``: F(x, u, w) -> x(t + dt).
+
+    The d collocation states solve Σ_j C[j, r]·X_j = dt·f(X_r, u, w), r = 1..d, by Newton's
+    method started from X_r = x. Derivatives follow from the implicit-function theorem.
+    """
+    if not (np.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt must be a positive finite time in s, got {dt!r}")
+    _, C, D = radau_collocation(degree)
+    x = ca.SX.sym("x", N_STATES)
+    u = ca.SX.sym("u", N_INPUTS)
+    w = ca.SX.sym("w", N_STATES // 2)
+    v = ca.SX.sym("v", N_STATES * degree)
+    pts = [x] + [v[N_STATES * r : N_STATES * (r + 1)] for r in range(degree)]
+    res = []
+    for r in range(1, degree + 1):
+        slope = sum(C[j, r] * pts[j] for j in range(degree + 1))
+        res.append(slope - dt * model.ode(pts[r], u, w))
+    residual = ca.Function("radau_residual", [v, ca.vertcat(x, u, w)], [ca.vertcat(*res)])
+    solver = ca.rootfinder(
+        "radau_newton",
+        "fast_newton",
+        residual,
+        {"abstol": 1e-10, "abstolStep": 1e-12, "max_iter": 8, "error_on_fail": False},
+    )
+    xm, um, wm = ca.MX.sym("x", N_STATES), ca.MX.sym("u", N_INPUTS), ca.MX.sym("w", 3)
+    vsol = solver(ca.repmat(xm, degree, 1), ca.vertcat(xm, um, wm))
+    ends = [xm] + [vsol[N_STATES * r : N_STATES * (r + 1)] for r in range(degree)]
+    x_next = sum(D[j] * ends[j] for j in range(degree + 1))
+    return ca.Function("radau_step", [xm, um, wm], [x_next], ["x", "u", "w"], ["x_next"])
+
+
+def reduced_rk4_step(model: PlatformModel, dt: float, substeps: int = 1) -> ca.Function:
+    """One RK4 step of the reduced (quasi-steady-current) model: F(φ, u, w) -> φ(t + dt).
+
+    Parameters
+    ----------
+    model : the platform model (its ``ode`` with the current replaced by i_qs)
+    dt : interval [s]
+    substeps : RK4 steps per interval
+    """
+    if not (np.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt must be a positive finite time in s, got {dt!r}")
+    phi = ca.SX.sym("phi", 3)
+    u = ca.SX.sym("u", N_INPUTS)
+    w = ca.SX.sym("w", 3)
+
+    def rate(speeds: ca.SX) -> ca.SX:
+        current = quasi_steady_current(model.params, speeds, u)
+        return model.ode(ca.vertcat(speeds, current), u, w)[:3]
+
+    h = dt / substeps
+    y = phi
+    for _ in range(substeps):
+        k1 = rate(y)
+        k2 = rate(y + 0.5 * h * k1)
+        k3 = rate(y + 0.5 * h * k2)
+        k4 = rate(y + h * k3)
+        y = y + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("reduced_rk4_step", [phi, u, w], [y], ["phi", "u", "w"], ["phi_next"])
+
+
+class BufferedFunction:
+    """Evaluate a dense-output :class:`casadi.Function` through fixed numpy buffers.
+
+    Avoids the DM conversions of a normal call (≈ 50–100 µs for NLP-sized vectors); outputs
+    are the nonzeros in CasADi's column-major order, copied on return.
+    """
+
+    def __init__(self, function: ca.Function) -> None:
+        self.function = function
+        self._args = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
+        self._res = [np.zeros(function.nnz_out(i)) for i in range(function.n_out())]
+        self._buffer, self._eval = function.buffer()
+        for i, arr in enumerate(self._args):
+            self._buffer.set_arg(i, memoryview(arr))
+        for i, arr in enumerate(self._res):
+            self._buffer.set_res(i, memoryview(arr))
+
+    def __call__(self, *args: FloatArray) -> list[FloatArray]:
+        for dst, src in zip(self._args, args, strict=True):
+            dst[:] = np.ravel(src)
+        self._eval()
+        return [r.copy() for r in self._res]
