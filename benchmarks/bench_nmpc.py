@@ -1,7 +1,8 @@
 """Compare NMPC (IPOPT), NMPC (real-time iteration) and the linearised MPC in one process.
 
 Problem: horizon N = 25, dt = 10 ms, full nonlinear 6-state model with gyroscopic terms for
-the NMPC (Radau IIA, 2 stages per interval), voltage bounds hard, friction effort soft (exact
+the NMPC (Radau IIA, 2 stages per interval; NMPC-RTI-REDUCED: currents eliminated, 3 states,
+RK4), voltage bounds hard, friction effort soft (exact
 L1 + small L2) at the quasi-steady current at both ends of every interval. Plant: the full
 12-state simulator (wheel slip, stiff integration), nominal parameters. Scenarios: the
 jerk-limited references ``paper_step``, ``spin_translate`` (translating while turning, where
@@ -28,6 +29,7 @@ import numpy as np
 
 from mecanum_mpc.closed_loop import run_closed_loop
 from mecanum_mpc.controllers.base import Controller
+from mecanum_mpc.controllers.discretization import Discretization
 from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
 from mecanum_mpc.envelope import capability_envelope
 from mecanum_mpc.metrics import compute_metrics
@@ -76,6 +78,12 @@ def _controllers(jit: bool) -> list[Entry]:
     entries += [
         Entry("NMPC-IPOPT", lambda: NonlinearMPC(NMPCConfig(solver=NMPCSolver.IPOPT))),
         Entry("NMPC-RTI", lambda: NonlinearMPC(NMPCConfig(solver=NMPCSolver.RTI))),
+        Entry(
+            "NMPC-RTI-REDUCED",
+            lambda: NonlinearMPC(
+                NMPCConfig(solver=NMPCSolver.RTI, discretization=Discretization.REDUCED_RK4)
+            ),
+        ),
     ]
     if jit:
         entries += [
@@ -131,7 +139,7 @@ def main() -> None:
     references = _references(args.scenarios)
     print(f"N = 25, dt = {DT * 1e3:g} ms, plant: full simulator, nominal parameters")
     header = (
-        f"{'controller':16s} {'scenario':16s} {'fits':>4s} {'med ms':>7s} {'p99 ms':>7s} "
+        f"{'controller':17s} {'scenario':16s} {'fits':>4s} {'med ms':>7s} {'p99 ms':>7s} "
         f"{'max ms':>7s} {'it med':>6s} {'fb':>3s} {'rms vx':>8s} {'rms vy':>8s} {'rms wz':>8s} "
         f"{'peak |e|':>8s} {'|u|/Umax':>8s} {'peak um':>7s} {'>1':>3s}"
     )
@@ -146,7 +154,7 @@ def main() -> None:
             met = compute_metrics(log, params)
             steps = log.step_time_s[args.warmup :] * 1e3
             rows.append(
-                f"{entry.name:16s} {scen:16s} {'yes' if fits else 'no':>4s} "
+                f"{entry.name:17s} {scen:16s} {'yes' if fits else 'no':>4s} "
                 f"{np.median(steps):7.3f} {np.percentile(steps, 99):7.3f} {steps.max():7.3f} "
                 f"{int(np.median(log.iterations)):6d} {met.fallback_count:3d} "
                 f"{met.rms_velocity_error[0]:8.2e} {met.rms_velocity_error[1]:8.2e} "

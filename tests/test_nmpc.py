@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import casadi as ca
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -534,3 +535,32 @@ def test_reduced_model_rti_keeps_traction_and_reports_full_states(model):
         np.testing.assert_allclose(res.predicted_states[0], x)
         assert _effort_over_interval(model, x, res.voltages) <= 1.0 + 0.01
         x = _stiff_solution(model, x, res.voltages, DT).y[:, -1]
+
+
+@pytest.mark.parametrize(
+    "disc", [Discretization.RADAU_SHOOTING, Discretization.REDUCED_RK4, Discretization.COLLOCATION]
+)
+def test_rti_qp_matrix_matches_finite_differences_in_its_fixed_pattern(disc):
+    """The constraint Jacobian the RTI hands OSQP, in the pattern fixed at construction, equals
+    central finite differences of g at a random point (no entry outside the pattern)."""
+    tuning = MPCTuning(horizon=4)
+    ctl = NonlinearMPC(NMPCConfig(solver=NMPCSolver.RTI, tuning=tuning, discretization=disc))
+    ocp, rti = ctl.ocp, ctl._rti
+    rng = np.random.default_rng(11)
+    x0, _ = ctl.model.steady_state(np.array([0.5, -0.3, 0.8]))
+    w = ocp.initial_guess(x0, np.array([3.0, -2.0, 1.0])) + rng.normal(0.0, 0.02, ocp.layout.n_w)
+    v = np.tile([0.6, -0.2, 0.9], (5, 1))
+    p = ocp.parameters(x0, v, np.zeros((4, 3)), np.zeros(3))
+    g_fn = ca.Function("g", [ocp.w, ocp.p], [ocp.g])
+    h = 1e-6
+    fd = np.empty((ocp.layout.n_g, ocp.layout.n_w))
+    for j in range(ocp.layout.n_w):
+        e = np.zeros(ocp.layout.n_w)
+        e[j] = h
+        fd[:, j] = (np.asarray(g_fn(w + e, p)) - np.asarray(g_fn(w - e, p))).ravel() / (2 * h)
+    _, a_nz, _ = (np.asarray(v).ravel() for v in rti._data(w, p))
+    spy = rti._a_sparsity
+    a = np.zeros((spy.size1(), spy.size2()))
+    cols = np.repeat(np.arange(spy.size2()), np.diff(spy.colind()))
+    a[np.asarray(spy.row()), cols] = a_nz
+    np.testing.assert_allclose(a[: ocp.layout.n_g], fd, atol=1e-6 * max(1.0, np.abs(fd).max()))
