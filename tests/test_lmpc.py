@@ -105,20 +105,18 @@ def test_effort_linearisation_is_a_first_order_taylor_expansion(prediction):
         np.testing.assert_allclose(D[0][:, j], fd, rtol=1e-6, atol=1e-12)
 
 
-def test_first_order_zoh_is_exact_without_gyro_and_close_with_it(model):
-    flat = PredictionModel(PlatformModel(PARAMS, gyroscopic=False), DT)
-    x = body_state(model, (1.5, -0.5, 3.0), (1.0, -2.0, 0.5))
-    exact = flat.discretize_exact(x)
-    Ad, Bd, cd = flat.discretize_first_order(x[None])
-    np.testing.assert_allclose(Ad[0], exact.Ad, atol=1e-12)
-    np.testing.assert_allclose(Bd[0], exact.Bd, atol=1e-12)
-    # With the gyroscopic term the neglected part is ~½·(dt·ω_R)² ≈ 5e-4 relative at 3 rad/s.
-    gyro = PredictionModel(model, DT)
-    exact = gyro.discretize_exact(x)
-    Ad, Bd, cd = gyro.discretize_first_order(x[None])
-    assert np.max(np.abs(Ad[0] - exact.Ad)) <= 2e-3 * np.max(np.abs(exact.Ad))
-    assert np.max(np.abs(Bd[0] - exact.Bd)) <= 2e-3 * np.max(np.abs(exact.Bd))
-    assert np.max(np.abs(cd[0] - exact.cd)) <= 2e-3 * np.max(np.abs(exact.Ad @ x))
+@pytest.mark.parametrize("velocity", [(1.5, -0.5, 3.0), (2.0, 1.0, -4.0), (0.0, 0.0, 0.0)])
+def test_series_zoh_matches_the_matrix_exponential(model, velocity):
+    """The series has no error without the gyroscopic term; with it the error is third order in
+    dt·ω_R (≈ (0.03..0.04)³/6 ≈ 1e-5 relative), far below the solver tolerance."""
+    x = body_state(model, velocity, (1.0, -2.0, 0.5))
+    for gyroscopic, rtol in ((False, 1e-12), (True, 3e-5)):
+        pm = PredictionModel(PlatformModel(PARAMS, gyroscopic=gyroscopic), DT)
+        exact = pm.discretize_exact(x)
+        Ad, Bd, cd = pm.discretize_series(x[None])
+        assert np.max(np.abs(Ad[0] - exact.Ad)) <= rtol * np.max(np.abs(exact.Ad))
+        assert np.max(np.abs(Bd[0] - exact.Bd)) <= rtol * np.max(np.abs(exact.Bd))
+        assert np.max(np.abs(cd[0] - exact.cd)) <= rtol * max(1.0, np.max(np.abs(exact.Ad @ x)))
 
 
 def test_inverse_dynamics_reproduces_the_commanded_acceleration(model, prediction):
@@ -197,16 +195,17 @@ def test_pattern_never_changes_and_values_match_the_discretised_model(model, pre
         xp, up = r.predicted_states, r.predicted_inputs
         points = ctrl.linearization_points
         if mode is LinearizationMode.OPERATING_POINT:
-            # The plan obeys the exact ZOH of the CasADi model linearised at the point used.
+            # The plan obeys the exact ZOH of the CasADi model linearised at the point used
+            # (the series ZOH differs from it by < 3e-5 relative, within the bound below).
             np.testing.assert_array_equal(points, np.broadcast_to(points[0], points.shape))
             ref = discretize_zoh(lin(points[0], np.zeros(3)), DT)
             resid = xp[1:] - (xp[:-1] @ ref.Ad.T + up @ ref.Bd.T + ref.cd)
         else:
             # Stage k obeys the model linearised at the shifted previous plan's state k (the
-            # first-order ZOH, itself checked against the exact one above).
+            # series ZOH, itself checked against the matrix exponential above).
             if previous is not None:
                 np.testing.assert_allclose(points[1:-1], previous[2:], atol=1e-9)
-            Ad, Bd, cd = prediction.discretize_first_order(points[:-1])
+            Ad, Bd, cd = prediction.discretize_series(points[:-1])
             pred = np.einsum("kij,kj->ki", Ad, xp[:-1]) + np.einsum("kij,kj->ki", Bd, up) + cd
             resid = xp[1:] - pred
         previous = xp

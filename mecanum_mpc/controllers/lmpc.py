@@ -4,10 +4,12 @@ Prediction. The CasADi model is linearised (gyroscopic terms included) either at
 operating point (:attr:`LinearizationMode.OPERATING_POINT`, re-linearised only when the body
 velocity has moved more than ``relinearize_threshold`` since the last linearisation, with the
 exact zero-order hold) or stage by stage along the previous predicted trajectory
-(:attr:`LinearizationMode.LTV`, every step, with the first-order ZOH of
-:mod:`~mecanum_mpc.controllers.lmpc_prediction`). The model is LTI apart from the gyroscopic
-term, which is bilinear in the body velocity; see that module for why both are cheap and how
-accurate they are.
+(:attr:`LinearizationMode.LTV`, every step). The model is LTI apart from the gyroscopic term,
+which is bilinear in the body velocity, so the Jacobians are affine in the speeds and the zero-
+order hold is a series in them: by default the per-step discretisation is the second-order
+series of the exact ZOH (error ~5e-6 relative, numpy only); ``exact_discretization=True`` calls
+scipy's matrix exponential instead (see :mod:`~mecanum_mpc.controllers.lmpc_prediction` for
+both and for why the series is the default).
 
 QP (layout in :mod:`~mecanum_mpc.controllers.qp_layout`). Cost, with e_k the body-velocity
 error K⁻¹·φ_k − u*_ref,k and u_ff,k the reference's feed-forward voltage (inverse dynamics of
@@ -347,40 +349,48 @@ class LinearMPC:
             points[:N] = self._x_pred[1:]
             points[N] = self._x_pred[N]
             points[0] = x0
-            self._linearize_all(points, exact=False)
+            self._linearize_all(points, exact=self.config.exact_discretization)
             return True
         if self._phi_lin is not None:
             moved = self._k_inv @ (x0[:3] - self._phi_lin)
             if np.max(np.abs(moved)) <= self.config.relinearize_threshold:
                 return False
         self._phi_lin = x0[:3].copy()
-        self._linearize_all(np.tile(np.r_[x0[:3], np.zeros(3)], (N + 1, 1)), exact=True)
+        point = np.r_[x0[:3], np.zeros(3)]
+        self._linearize_all(np.tile(point, (N + 1, 1)), exact=self.config.exact_discretization)
         return True
 
     def _linearize_all(self, points: FloatArray, *, exact: bool) -> None:
         """Write A_d, B_d, c_d and the friction rows linearised at ``points`` (N+1, 6)."""
         lay, N = self.layout, self.horizon
         self.linearization_points = points  # diagnostics: where the current QP was built
+        uniform = bool(np.all(points == points[0]))
+        # A uniform linearisation is computed once and broadcast over the stages.
+        stage_points = points[:1] if uniform else points[:N]
         if exact:
-            disc = self.prediction.discretize_exact(points[0])
-            Ad = np.broadcast_to(disc.Ad, (N, NX, NX))
-            Bd = np.broadcast_to(disc.Bd, (N, NX, NU))
-            cd = np.broadcast_to(disc.cd, (N, NX))
+            discs = [self.prediction.discretize_exact(p) for p in stage_points]
+            Ad = np.stack([d.Ad for d in discs])
+            Bd = np.stack([d.Bd for d in discs])
+            cd = np.stack([d.cd for d in discs])
         else:
-            Ad, Bd, cd = self.prediction.discretize_first_order(points[:N])
-        ends = np.asarray(lay.friction_ends)
-        at_end = points[np.arange(N)[:, None] + ends[None, :]]  # (N, n_end, 6)
-        D, const = self._effort.linearize(at_end.reshape(-1, NX))
-        self._fric_D = D.reshape(N, ends.size, NU, NX)
-        self._fric_const = const.reshape(N, ends.size, NU)
+            Ad, Bd, cd = self.prediction.discretize_series(stage_points)
+        n_end = len(lay.friction_ends)
+        if uniform:
+            D, const = self._effort.linearize(points[:1])
+            D = np.broadcast_to(D[None], (N, n_end, NU, NX))
+            const = np.broadcast_to(const[None], (N, n_end, NU))
+        else:
+            at_end = points[self._ix_ends]  # (N, n_end, 6)
+            D, const = self._effort.linearize(at_end.reshape(-1, NX))
+            D, const = D.reshape(N, n_end, NU, NX), const.reshape(N, n_end, NU)
+        self._fric_D, self._fric_const = D, const
         vals = lay.coo_values
-        vals[lay.slot_ad] = Ad.ravel()
-        vals[lay.slot_bd] = Bd.ravel()
-        cols = list(lay.effort_columns)
-        shape = (N, ends.size, lay.n_sign, NU, len(cols))
-        d_used = self._fric_D[..., cols]
+        vals[lay.slot_ad] = np.broadcast_to(Ad, (N, NX, NX)).ravel()
+        vals[lay.slot_bd] = np.broadcast_to(Bd, (N, NX, NU)).ravel()
+        shape = (N, n_end, lay.n_sign, NU, len(lay.effort_columns))
+        d_used = D[..., list(lay.effort_columns)]
         vals[lay.slot_friction] = np.broadcast_to(d_used[:, :, None], shape).ravel()
-        self._cd = np.array(cd)
+        self._cd = np.broadcast_to(cd, (N, NX)).copy()
         self.linearization_count += 1
 
     def _cost_vector(self, v_ref: FloatArray, a_ref: FloatArray) -> FloatArray:

@@ -37,6 +37,9 @@ class LMPCConfig:
     gyroscopic : include the body-frame gyroscopic terms in the prediction model
     relinearize_threshold : OPERATING_POINT only: re-linearise when any body-velocity component
         moved more than this since the last linearisation  [m/s, m/s, rad/s]
+    exact_discretization : re-linearise with scipy's matrix exponential instead of the
+        second-order series of the exact ZOH (the series is within ~5e-6 and avoids LAPACK in
+        the per-step path)
     scaling : fixed variable scaling of the QP
     strict : raise :class:`LMPCSolveError` instead of falling back
     """
@@ -47,6 +50,7 @@ class LMPCConfig:
     linearization: LinearizationMode = LinearizationMode.OPERATING_POINT
     gyroscopic: bool = True
     relinearize_threshold: float = 0.05
+    exact_discretization: bool = False
     scaling: VariableScaling = field(default_factory=VariableScaling)
     strict: bool = False
 

@@ -14,19 +14,26 @@ being linearised wrongly). A CasADi call costs ~80 µs here; the identified stru
 per-step linearisation into a few small numpy products.
 
 Discretisation. :meth:`PredictionModel.discretize_exact` is the exact zero-order hold of
-:func:`~mecanum_mpc.linear.discretize_zoh` (one matrix exponential, ~40 µs).
-:meth:`PredictionModel.discretize_first_order` expands the exact ZOH at rest to first order in
-the gyroscopic Jacobian, with the Fréchet derivatives of the matrix exponential computed once:
+:func:`~mecanum_mpc.linear.discretize_zoh` (one scipy matrix exponential, ~50 µs, but LAPACK
+inside it: with a multi-threaded OpenBLAS on a busy machine single calls were measured at
+4–8 ms). The per-step path uses :meth:`PredictionModel.discretize_series` instead, the Taylor
+expansion of the exact ZOH in the gyroscopic part of the Jacobian, to second order, with the
+first and second Fréchet derivatives of the matrix exponential computed once at rest
+(block-triangular exponentials, Van Loan):
 
-    A_d(φ) ≈ A_d(0) + Σ_j φ_j·∂A_d/∂φ_j,    Γ(φ) ≈ Γ(0) + Σ_j φ_j·∂Γ/∂φ_j,    Γ = ∫₀^dt e^{A s} ds,
-    B_d = Γ·B,   c_d = Γ·c(φ).
+    exp(M0 + Δ) = exp(M0) + L1(Δ) + L2(Δ, Δ) + O(|Δ|³),    Δ = Σ_j φ_j·Δ_j,
+    M = [[A·dt, I·dt], [0, 0]]  ->  exp(M) = [[A_d, Γ], [0, I]],    B_d = Γ·B,   c_d = Γ·c(φ),
 
-It is exact without the gyroscopic term; with it, the error is second order in dt·|A(φ) − A_0|
-(≈ dt·ω_R, e.g. 0.03 at 3 rad/s and 10 ms), i.e. ~1e-3 relative.
+L1 the (1,2) block of exp([[M0, Δ], [0, M0]]) and L2 the (1,3) block of
+exp([[M0, Δ, 0], [0, M0, Δ], [0, 0, M0]]) (the Dyson series' second term). Per step this is one
+product of the monomials (φ, φ⊗φ) with stacked 12×12 blocks, numpy only. It is exact without
+the gyroscopic term; with it the error is third order in dt·|A(φ) − A_0| (≈ dt·ω_R, 0.03 at
+3 rad/s and 10 ms): ~5e-6 relative, far below the solver tolerance.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import casadi as ca
@@ -61,9 +68,17 @@ class EffortStructure:
         used = np.any(self.D0 != 0.0, axis=0) | np.any(self.Dphi != 0.0, axis=(0, 1))
         return tuple(int(j) for j in np.flatnonzero(used))
 
+    @functools.cached_property
+    def _dphi_flat(self) -> FloatArray:
+        return self.Dphi.reshape(3, -1)
+
+    @functools.cached_property
+    def _half_bilinear(self) -> FloatArray:
+        return _half_bilinear_map(self.Dphi)
+
     def jacobian(self, phi: FloatArray) -> FloatArray:
         """∂e/∂x at the speeds ``phi`` of shape (M, 3): shape (M, 3, 6)."""
-        return self.D0 + np.tensordot(phi, self.Dphi, axes=(1, 0))
+        return self.D0 + (phi @ self._dphi_flat).reshape(-1, *self.D0.shape)
 
     def linearize(self, x_lin: FloatArray) -> tuple[FloatArray, FloatArray]:
         """First-order Taylor expansion at the states ``x_lin`` (M, 6).
@@ -72,14 +87,22 @@ class EffortStructure:
         Q(φ) satisfies ∂Q/∂φ(φ0)·φ0 = 2·Q(φ0), hence const = e0 − ½·(D(φ0) − D0)·x0.
         """
         D = self.jacobian(x_lin[:, :3])
-        const = self.e0 - 0.5 * np.einsum("mij,mj->mi", D - self.D0, x_lin)
-        return D, const
+        return D, self.e0 - _bilinear(x_lin, self._half_bilinear)
 
     def value(self, x: FloatArray, u: FloatArray) -> FloatArray:
         """Exact effort at states (M, 6) and inputs (M, 3): shape (M, 3)."""
         # e(x, u) = e0 + D0·x + Eu·u + Q(φ), with Q(φ) = ½·(D(φ) − D0)·x.
-        quad = 0.5 * np.einsum("mij,mj->mi", self.jacobian(x[:, :3]) - self.D0, x)
-        return self.e0 + x @ self.D0.T + u @ self.Eu.T + quad
+        return self.e0 + x @ self.D0.T + u @ self.Eu.T + _bilinear(x, self._half_bilinear)
+
+
+def _half_bilinear_map(per_phi: FloatArray) -> FloatArray:
+    """H with ½·Σ_j φ_j·(per_phi[j] @ x) = (φ ⊗ x) @ H, for per_phi of shape (3, r, 6)."""
+    return 0.5 * per_phi.transpose(0, 2, 1).reshape(3 * per_phi.shape[2], per_phi.shape[1])
+
+
+def _bilinear(x: FloatArray, half_map: FloatArray) -> FloatArray:
+    """½·Σ_j φ_j·(per_phi[j] @ x) for states x (M, 6), see :func:`_half_bilinear_map`."""
+    return (x[:, :3, None] * x[:, None, :]).reshape(x.shape[0], -1) @ half_map
 
 
 class PredictionModel:
@@ -109,6 +132,7 @@ class PredictionModel:
         self.Aphi = np.stack(
             [(self._lin(self._phi_point(j), zero3).A - self.A0) / _ID_STEP for j in range(3)]
         )
+        self._half_bilinear = _half_bilinear_map(self.Aphi)
         self.effort_qs = self._identify_effort(self._lin.friction_effort)
         s = model.symbols
         sample = model.friction_effort(s.x, s.w)
@@ -167,12 +191,14 @@ class PredictionModel:
     # Continuous time ---------------------------------------------------------------------
     def continuous_jacobian(self, phi: FloatArray) -> FloatArray:
         """∂f/∂x at speeds ``phi`` (M, 3): shape (M, 6, 6)."""
-        return self.A0 + np.tensordot(phi, self.Aphi, axes=(1, 0))
+        return self.A0 + (phi @ self.Aphi.reshape(3, -1)).reshape(-1, 6, 6)
 
     def affine_term(self, x_lin: FloatArray) -> FloatArray:
-        """c of ẋ ≈ A(φ0)·x + B·u + c at the states ``x_lin`` (M, 6): shape (M, 6)."""
-        A = self.continuous_jacobian(x_lin[:, :3])
-        return self.c0 - 0.5 * np.einsum("mij,mj->mi", A - self.A0, x_lin)
+        """c of ẋ ≈ A(φ0)·x + B·u + c at the states ``x_lin`` (M, 6): shape (M, 6).
+
+        c = c_0 − ½·(A(φ0) − A_0)·x0 (the quadratic part's Euler identity, module docstring).
+        """
+        return self.c0 - _bilinear(x_lin, self._half_bilinear)
 
     def affine_model(self, x_lin: FloatArray) -> AffineModel:
         """The :class:`AffineModel` at one state x_lin (6,) (load torques zero)."""
@@ -222,32 +248,40 @@ class PredictionModel:
         return discretize_zoh(self.affine_model(x_lin), self.dt)
 
     def _build_discretisation(self) -> None:
-        n = 6
-        M = np.zeros((2 * n, 2 * n))
-        M[:n, :n] = self.A0 * self.dt
-        M[:n, n:] = np.eye(n) * self.dt
-        self._Ad0 = np.empty((n, n))
-        self._dAd = np.empty((3, n, n))
-        self._dGamma = np.empty((3, n, n))
+        n = 2 * 6
+        M = np.zeros((n, n))
+        M[:6, :6] = self.A0 * self.dt
+        M[:6, 6:] = np.eye(6) * self.dt
+        deltas = []
         for j in range(3):
             E = np.zeros_like(M)
-            E[:n, :n] = self.Aphi[j] * self.dt
-            expm, frechet = scipy.linalg.expm_frechet(M, E)
-            self._dAd[j] = frechet[:n, :n]
-            self._dGamma[j] = frechet[:n, n:]
-        self._Ad0 = expm[:n, :n]
-        self._Gamma0 = expm[:n, n:]
+            E[:6, :6] = self.Aphi[j] * self.dt
+            deltas.append(E)
+        zero = np.zeros_like(M)
+        first = [scipy.linalg.expm(np.block([[M, E], [zero, M]]))[:n, n:] for E in deltas]
+        second = [
+            scipy.linalg.expm(np.block([[M, Ej, zero], [zero, M, El], [zero, zero, M]]))[
+                :n, 2 * n :
+            ]
+            for Ej in deltas
+            for El in deltas
+        ]
+        base = scipy.linalg.expm(M)
+        # Rows: monomials (φ_1, φ_2, φ_3, φ_1φ_1, φ_1φ_2, …, φ_3φ_3); columns: [A_d | Γ] flattened.
+        self._series0 = base[:6, :].ravel()
+        self._series = np.stack([blk[:6, :].ravel() for blk in first + second])
 
-    def discretize_first_order(
-        self, x_lin: FloatArray
-    ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """First-order ZOH at the states ``x_lin`` (M, 6) (see module docstring).
+    def discretize_series(self, x_lin: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Second-order series ZOH at the states ``x_lin`` (M, 6) (see module docstring).
 
         Returns Ad (M, 6, 6), Bd (M, 6, 3), cd (M, 6).
         """
         phi = x_lin[:, :3]
-        Ad = self._Ad0 + np.tensordot(phi, self._dAd, axes=(1, 0))
-        Gamma = self._Gamma0 + np.tensordot(phi, self._dGamma, axes=(1, 0))
+        monomials = np.concatenate(
+            [phi, (phi[:, :, None] * phi[:, None, :]).reshape(-1, 9)], axis=1
+        )
+        blocks = (self._series0 + monomials @ self._series).reshape(-1, 6, 12)
+        Ad, Gamma = blocks[:, :, :6], blocks[:, :, 6:]
         Bd = Gamma @ self.B
         cd = np.einsum("mij,mj->mi", Gamma, self.affine_term(x_lin))
         return Ad, Bd, cd
