@@ -16,6 +16,8 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
+from threadpoolctl import threadpool_limits
+
 from mecanum_mpc.closed_loop import ClosedLoopLog, run_closed_loop
 from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions, make_controller
 from mecanum_mpc.metrics import ClosedLoopMetrics, compute_metrics
@@ -118,6 +120,11 @@ def run_one(spec: RunSpec, progress: Callable[[float], None] | None = None) -> R
     Raises ``ValueError`` for a scenario that does not load or does not fit the envelope
     under ``EnvelopePolicy.ERROR``.
     """
+    with threadpool_limits(limits=1):  # small matrices: BLAS threads only cost time
+        return _run_one(spec, progress)
+
+
+def _run_one(spec: RunSpec, progress: Callable[[float], None] | None) -> RunOutcome:
     scenario = load_scenario(spec.scenario)
     reference = generate_reference(
         scenario, spec.options.sample_time_s, spec.params, policy=spec.policy

@@ -12,6 +12,8 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from threadpoolctl import threadpool_limits
+
 # name -> module under mecanum_mpc.commands; a command whose module is absent is not offered.
 COMMANDS = ("step", "scenarios", "envelope", "run", "bench", "sweep")
 
@@ -57,7 +59,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.handler(args) or 0)
+        with threadpool_limits(limits=1):  # small matrices: BLAS threads only cost time
+            return int(args.handler(args) or 0)
     except (UserError, ValueError, FileNotFoundError, KeyError) as exc:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"mecanum-mpc {args.command}: error: {message}", file=sys.stderr)

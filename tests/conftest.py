@@ -4,6 +4,14 @@ import struct
 from pathlib import Path
 
 import pytest
+from threadpoolctl import threadpool_limits
+
+
+@pytest.fixture(autouse=True, scope="session")
+def single_threaded_blas():
+    """The toolkit's matrices are small: a threaded BLAS only adds contention (as in the CLI)."""
+    with threadpool_limits(limits=1):
+        yield
 
 
 def read_png_size(path: Path) -> tuple[int, int]:
