@@ -43,14 +43,10 @@ gyroscopic term of the later stages is extrapolated (m·Δω_R·Δv over the hor
 interval); the first interval, the one applied, is bounded as above. LTV removes that error.
 
 Cost per step (N = 25, this machine; ``benchmarks/bench_lmpc.py``): OSQP ~12 µs per ADMM
-iteration, 5–20 iterations from the shifted warm start; ~80 µs of numpy around it; a
-re-linearisation adds one matrix exponential (~40 µs) and the refactorisation in OSQP's
-matrix update (~50 µs, ~185 µs with OSQP's Ruiz scaling on, which re-runs on every update).
-
-Failures. A status other than solved / solved-inaccurate, or non-finite data, uses the next
-input of the last accepted plan (shifted by the steps since), and once that plan is exhausted
-:class:`~mecanum_mpc.controllers.fallback.SafeBrake`. Voltages are clipped to ±U_max as the
-last guard. Every fallback is counted.
+iteration, 5–25 iterations from the shifted warm start (median 10 on a moving reference); ~70 µs
+of numpy around it; a re-linearisation (OPERATING_POINT: ~8 % of the steps on the figure eight)
+adds ~50 µs for the series ZOH and the friction rows and ~200 µs for OSQP's matrix update
+(Ruiz re-scaling and refactorisation; ~65 µs with OSQP ``scaling=0``).
 """
 
 from __future__ import annotations
