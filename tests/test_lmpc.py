@@ -418,3 +418,17 @@ def test_time_limit_is_reported_and_falls_back():
     assert r.status is SolverStatus.TIME_LIMIT
     assert r.fallback is FallbackKind.SAFE_BRAKE
     assert r.fallback_count == 1
+
+
+def test_exact_and_series_discretisation_give_the_same_plan(model):
+    """The series ZOH is within ~1e-5 of the matrix exponential, so the plans agree to the
+    solver's tolerance (tight here)."""
+    tight = OSQPSettings(eps_abs=1e-8, eps_rel=1e-8, max_iter=20000)
+    x = body_state(model, (1.0, 0.3, 2.0), (1.0, 0.5, -1.0))
+    preview = constant_preview((1.2, 0.2, 2.5), 15)
+    plans = [
+        make(solver=tight, exact_discretization=exact).step(0.0, x, preview)
+        for exact in (False, True)
+    ]
+    np.testing.assert_allclose(plans[0].voltages, plans[1].voltages, atol=1e-3)
+    np.testing.assert_allclose(plans[0].predicted_states, plans[1].predicted_states, atol=1e-2)
