@@ -35,13 +35,15 @@ def _check_scalar(name: str, value: float, *, positive: bool) -> None:
 class TrackingWeights:
     """Stage-cost weights of body-velocity tracking and input effort.
 
-    Cost per stage: Σ_j velocity[j]·e_j² + voltage·|u|² + voltage_rate·|u_k − u_{k−1}|², with e
-    the body-velocity error (v_x, v_y, ω_R) and u the motor voltages.
+    Cost per stage: Σ_j velocity[j]·e_j² + voltage·|u − u_ff|² + voltage_rate·|u_k − u_{k−1}|²,
+    with e the body-velocity error (v_x, v_y, ω_R), u the motor voltages and u_ff the
+    feed-forward voltage of the reference (inverse dynamics of its velocity and acceleration),
+    so that the voltage term does not pull the plan off the reference.
 
     Attributes
     ----------
     velocity : weights on (v_x, v_y, ω_R) errors  [1/(m/s)², 1/(m/s)², 1/(rad/s)²]
-    voltage : weight on the voltages  [1/V²]
+    voltage : weight on the voltages' deviation from the feed-forward  [1/V²]
     voltage_rate : weight on the voltage change between stages  [1/V²]
     terminal_riccati : add the discrete-Riccati (LQR) terminal cost on the state deviation
     """
