@@ -212,9 +212,13 @@ def markdown_table(
     outcomes: Iterable[RunOutcome], columns: Sequence[Column] = SUMMARY_COLUMNS
 ) -> str:
     """The summary as a Markdown table."""
-    header = "| " + " | ".join(c.header for c in columns) + " |"
+
+    def cell(text: str) -> str:
+        return text.replace("|", "\\|")  # a bare | would split the cell
+
+    header = "| " + " | ".join(cell(c.header) for c in columns) + " |"
     rule = "|" + "|".join("---" for _ in columns) + "|"
-    body = ["| " + " | ".join(row) + " |" for row in table_rows(outcomes, columns)]
+    body = ["| " + " | ".join(cell(v) for v in row) + " |" for row in table_rows(outcomes, columns)]
     return "\n".join([header, rule, *body]) + "\n"
 
 

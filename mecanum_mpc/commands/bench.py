@@ -4,6 +4,7 @@ same runs, and the figures."""
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -75,7 +76,8 @@ def run(args: argparse.Namespace) -> int:
         on_done=report,
     )
     machine = (
-        f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}"
+        f"{platform.machine()}, {os.cpu_count()} cores, "
+        f"{platform.python_implementation()} {platform.python_version()}"
     )
     header = (
         f"Closed-loop benchmark: dt = {args.dt * 1e3:g} ms, horizon N = {args.horizon}, "
