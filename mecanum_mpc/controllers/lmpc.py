@@ -36,6 +36,12 @@ within an interval (m·Δω_R·Δv, < 0.1 % of μN) and plant/model mismatch. Wi
 ``between_samples=False`` only the effort at the sample instants (the actual current) is
 constrained, the formulation that exceeds the limit between samples.
 
+Disturbance. :meth:`LinearMPC.set_load_torque` sets load torques w at the wheels (eq. 21),
+held over the horizon: the dynamics rows get B_wd·w in their affine term (B_wd = Γ·B_w from the
+same ZOH), the friction rows E_w·w (the load changes the accelerations and hence the contact
+forces), and the feed-forward u_ff,k and the terminal x_ss,N are the inverse dynamics with w.
+The QP's matrices do not depend on w; only vectors change.
+
 Soft constraint: one slack per stage covers all wheels and both ends, with an exact L1 penalty
 and a small quadratic term, so the QP stays feasible; ``ConstraintMode.HARD`` drops the slacks.
 With OPERATING_POINT the whole horizon uses the model linearised at the current speed, so the
@@ -57,9 +63,10 @@ import time
 import control
 import numpy as np
 import scipy.sparse as sp
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
+from mecanum_mpc.controllers.disturbance import validate_load_torque
 from mecanum_mpc.controllers.fallback import SafeBrake
 from mecanum_mpc.controllers.lmpc_config import LinearizationMode, LMPCConfig, LMPCSolveError
 from mecanum_mpc.controllers.lmpc_prediction import PredictionModel
@@ -236,6 +243,32 @@ class LinearMPC:
         self._z_ws: FloatArray | None = None
         self._y_ws: FloatArray | None = None
         self._phi_lin: FloatArray | None = None
+        self._w = np.zeros(3)
+        self._effort_w = np.zeros(3)
+
+    def set_load_torque(self, load_torque_nm: ArrayLike) -> None:
+        """Set the load torques M_w the prediction uses, held constant over the horizon.
+
+        They enter the dynamics (the affine term B_wd·w of the ZOH), the friction efforts
+        (E_w·w), the feed-forward voltages and the terminal steady state of the cost, and the
+        braking fallback. ``reset()`` sets them back to zero.
+
+        Parameters
+        ----------
+        load_torque_nm : shape (3,)  [N·m], at the wheels (eq. 21)
+
+        Raises
+        ------
+        ValueError : not 3 finite numbers
+        """
+        w = validate_load_torque(load_torque_nm)
+        self._w = w
+        self._effort_w = self._effort.Ew @ w
+
+    @property
+    def load_torque(self) -> FloatArray:
+        """The load torques M_w the prediction currently uses, shape (3,)  [N·m]."""
+        return self._w.copy()
 
     def step(
         self, time_s: float, measurement: Measurement | NDArray, preview: ReferencePreview
@@ -367,9 +400,10 @@ class LinearMPC:
             discs = [self.prediction.discretize_exact(p) for p in stage_points]
             Ad = np.stack([d.Ad for d in discs])
             Bd = np.stack([d.Bd for d in discs])
+            Bwd = np.stack([d.Bwd for d in discs])
             cd = np.stack([d.cd for d in discs])
         else:
-            Ad, Bd, cd = self.prediction.discretize_series(stage_points)
+            Ad, Bd, Bwd, cd = self.prediction.discretize_series_with_load(stage_points)
         n_end = len(lay.friction_ends)
         if uniform:
             D, const = self._effort.linearize(points[:1])
@@ -387,6 +421,8 @@ class LinearMPC:
         d_used = D[..., list(lay.effort_columns)]
         vals[lay.slot_friction] = np.broadcast_to(d_used[:, :, None], shape).ravel()
         self._cd = np.broadcast_to(cd, (N, NX)).copy()
+        # (6·N, 3): w -> the load's share of the affine terms, one product per step.
+        self._bwd = np.broadcast_to(Bwd, (N, NX, NU)).reshape(N * NX, NU).copy()
         self.linearization_count += 1
 
     def _cost_vector(self, v_ref: FloatArray, a_ref: FloatArray) -> FloatArray:
@@ -398,7 +434,7 @@ class LinearMPC:
         phi_ref = v_ref @ self._k.T
         phi_dot = a_ref @ self._k.T
         phi_dot[N] = 0.0
-        i_ref, u_ref = self.prediction.inverse_dynamics(phi_ref, phi_dot)
+        i_ref, u_ref = self.prediction.inverse_dynamics(phi_ref, phi_dot, self._w)
         x_ss = np.concatenate([phi_ref[N], i_ref[N]])
         q[self._ix_x_last] = self._q_terminal @ x_ss
         q_u = -2.0 * w.voltage * u_ref[:N]
@@ -410,12 +446,12 @@ class LinearMPC:
         lay = self.layout
         lo, hi = self._l_static.copy(), self._u_static.copy()
         lo[self._ir_init] = hi[self._ir_init] = x0
-        lo[self._ir_dyn] = hi[self._ir_dyn] = -self._cd.ravel()
+        lo[self._ir_dyn] = hi[self._ir_dyn] = -(self._cd.ravel() + self._bwd @ self._w)
         if self._rate_step is not None:
             lo[self._ir_u0] = np.maximum(-self._u_max, self._u_prev - self._rate_step)
             hi[self._ir_u0] = np.minimum(self._u_max, self._u_prev + self._rate_step)
         bound = self.config.tuning.constraints.friction_bound
-        const = self._fric_const.ravel()  # (N, n_end, 3) flattened
+        const = (self._fric_const + self._effort_w).ravel()  # (N, n_end, 3) flattened
         hi[self._ir_fric_upper] = bound - const
         lo[self._ir_fric_lower] = -bound - const
         lo *= lay.row_scale
@@ -468,7 +504,7 @@ class LinearMPC:
         """The constrained effort of each stage: the end with the larger magnitude, (N, 3)."""
         x_end = x_pred[self._ix_ends]  # (N, n_end, 6)
         e = np.einsum("kewj,kej->kew", self._fric_D, x_end)
-        e += (u_pred @ self._effort.Eu.T)[:, None, :] + self._fric_const
+        e += (u_pred @ self._effort.Eu.T)[:, None, :] + self._fric_const + self._effort_w
         if e.shape[1] == 1:
             return e[:, 0]
         return np.where(np.abs(e[:, 1]) > np.abs(e[:, 0]), e[:, 1], e[:, 0])
@@ -487,7 +523,7 @@ class LinearMPC:
         if self._plan is not None and self._plan_age < self.horizon:
             voltages, kind = self._plan[self._plan_age], FallbackKind.SHIFTED_PLAN
         else:
-            voltages, kind = self.brake.voltages(x0), FallbackKind.SAFE_BRAKE
+            voltages, kind = self.brake.voltages(x0, self._w), FallbackKind.SAFE_BRAKE
         if self._z_ws is not None:
             # Keep the warm start moving with time so a later solve starts from the plan.
             self._z_ws, self._y_ws = self._z_ws[lay.z_shift], self._y_ws[lay.y_shift]

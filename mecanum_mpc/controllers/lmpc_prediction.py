@@ -52,15 +52,18 @@ _STRUCTURE_RTOL = 1e-7
 
 @dataclass(frozen=True)
 class EffortStructure:
-    """A friction effort e(x, u) = D(φ)·x + E_u·u + const(φ), D(φ) = D_0 + Σ_j φ_j·D_j.
+    """A friction effort e(x, u, w) = D(φ)·x + E_u·u + E_w·w + const(φ), D(φ) = D_0 + Σ_j φ_j·D_j.
 
-    Shapes: D0 (3, 6), Dphi (3, 3, 6) (index j first), Eu (3, 3), e0 (3,) the value at x = u = 0.
+    Shapes: D0 (3, 6), Dphi (3, 3, 6) (index j first), Eu (3, 3), e0 (3,) the value at
+    x = u = w = 0, Ew (3, 3) the constant load-torque Jacobian (the load torque enters the
+    accelerations, and through them the contact forces, linearly with a constant coefficient).
     """
 
     D0: FloatArray
     Dphi: FloatArray
     Eu: FloatArray
     e0: FloatArray
+    Ew: FloatArray
 
     @property
     def state_columns(self) -> tuple[int, ...]:
@@ -89,10 +92,12 @@ class EffortStructure:
         D = self.jacobian(x_lin[:, :3])
         return D, self.e0 - _bilinear(x_lin, self._half_bilinear)
 
-    def value(self, x: FloatArray, u: FloatArray) -> FloatArray:
-        """Exact effort at states (M, 6) and inputs (M, 3): shape (M, 3)."""
-        # e(x, u) = e0 + D0·x + Eu·u + Q(φ), with Q(φ) = ½·(D(φ) − D0)·x.
-        return self.e0 + x @ self.D0.T + u @ self.Eu.T + _bilinear(x, self._half_bilinear)
+    def value(self, x: FloatArray, u: FloatArray, w: FloatArray | None = None) -> FloatArray:
+        """Exact effort at states (M, 6), inputs (M, 3) and load torques (3,) or (M, 3)
+        (default zero): shape (M, 3)."""
+        # e(x, u, w) = e0 + D0·x + Eu·u + Ew·w + Q(φ), with Q(φ) = ½·(D(φ) − D0)·x.
+        e = self.e0 + x @ self.D0.T + u @ self.Eu.T + _bilinear(x, self._half_bilinear)
+        return e if w is None else e + np.asarray(w, dtype=float) @ self.Ew.T
 
 
 def _half_bilinear_map(per_phi: FloatArray) -> FloatArray:
@@ -115,7 +120,9 @@ class PredictionModel:
 
     Attributes
     ----------
-    A0 : (6, 6), Aphi : (3, 6, 6), B : (6, 3), c0 : (6,)   continuous-time structure
+    A0 : (6, 6), Aphi : (3, 6, 6), B : (6, 3), Bw : (6, 3), c0 : (6,)   continuous-time
+        structure, ẋ = A(φ0)·x + B·u + Bw·w + c (Bw constant: the load torque enters eq. (19)
+        linearly through the constant inertia matrix)
     effort_qs : quasi-steady friction effort (the between-sample peak), see :class:`EffortStructure`
     effort_sample : friction effort at the sample instants (actual current)
     """
@@ -128,13 +135,14 @@ class PredictionModel:
         self._lin = Linearizer(model)
         zero3 = np.zeros(3)
         base = self._lin(np.zeros(6), zero3)
-        self.A0, self.B, self.c0 = base.A, base.B, base.c
+        self.A0, self.B, self.Bw, self.c0 = base.A, base.B, base.Bw, base.c
         self.Aphi = np.stack(
             [(self._lin(self._phi_point(j), zero3).A - self.A0) / _ID_STEP for j in range(3)]
         )
         self._half_bilinear = _half_bilinear_map(self.Aphi)
-        self.effort_qs = self._identify_effort(self._lin.friction_effort)
         s = model.symbols
+        qs = model.friction_effort_quasi_steady(s.x, s.u, s.w)
+        self.effort_qs = self._identify_effort(self._lin.friction_effort, ca.jacobian(qs, s.w))
         sample = model.friction_effort(s.x, s.w)
         sample_jac = ca.Function(
             "sample_effort_jac", [s.x, s.u, s.w], [sample, ca.jacobian(sample, s.x), s.u * 0]
@@ -144,7 +152,7 @@ class PredictionModel:
             value, dx, _ = (np.array(v) for v in sample_jac(x, u, zero3))
             return value.ravel(), dx, np.zeros((3, 3))
 
-        self.effort_sample = self._identify_effort(sample_fn)
+        self.effort_sample = self._identify_effort(sample_fn, ca.jacobian(sample, s.w))
         self._check_structure()
         self._build_discretisation()
         self._build_inverse_dynamics()
@@ -155,36 +163,41 @@ class PredictionModel:
         x[j] = _ID_STEP
         return x
 
-    def _identify_effort(self, fn) -> EffortStructure:
+    def _identify_effort(self, fn, w_jacobian: ca.SX) -> EffortStructure:
         e0, d0, eu = fn(np.zeros(6), np.zeros(3))
         dphi = np.stack(
             [(fn(self._phi_point(j), np.zeros(3))[1] - d0) / _ID_STEP for j in range(3)]
         )
-        return EffortStructure(D0=d0, Dphi=dphi, Eu=eu, e0=e0)
+        s = self.model.symbols
+        ew_fn = ca.Function("effort_w_jac", [s.x, s.u, s.w], [w_jacobian])
+        ew = np.array(ew_fn(np.zeros(6), np.zeros(3), np.zeros(3)))
+        return EffortStructure(D0=d0, Dphi=dphi, Eu=eu, e0=e0, Ew=ew)
 
     def _check_structure(self) -> None:
         """Compare the identified structure with CasADi at a random operating point."""
         rng = np.random.default_rng(0)
         x = np.r_[rng.uniform(-400.0, 400.0, 3), rng.uniform(-5.0, 5.0, 3)]
         u = rng.uniform(-20.0, 20.0, 3)
-        ref = self._lin(x, u)
+        w = rng.uniform(-1.0, 1.0, 3)
+        ref = self._lin(x, u, w)
         A = self.continuous_jacobian(x[None, :3])[0]
         c = self.affine_term(x[None])[0]
-        e_ref = self._lin.friction_effort(x, u)[0]
-        e_id = self.effort_qs.value(x[None], u[None])[0]
-        e_sample = np.array(self.model.friction_effort(x, np.zeros(3))).ravel()
+        e_ref = self._lin.friction_effort(x, u, w)[0]
+        e_id = self.effort_qs.value(x[None], u[None], w)[0]
+        e_sample = np.array(self.model.friction_effort(x, w)).ravel()
         checks = (
-            ("sample friction effort", self.effort_sample.value(x[None], u[None])[0], e_sample),
+            ("sample friction effort", self.effort_sample.value(x[None], u[None], w)[0], e_sample),
             ("ode Jacobian", A, ref.A),
             ("ode affine term", c, ref.c),
-            ("input matrix", self._lin(x, u).B, self.B),
+            ("input matrix", ref.B, self.B),
+            ("load-torque matrix", ref.Bw, self.Bw),
             ("quasi-steady friction effort", e_id, e_ref),
         )
         for name, got, want in checks:
             scale = max(1.0, float(np.max(np.abs(want))))
             if not np.allclose(got, want, rtol=_STRUCTURE_RTOL, atol=_STRUCTURE_RTOL * scale):
                 raise ValueError(
-                    f"the model's {name} is not affine in (i, u) and quadratic in φ; "
+                    f"the model's {name} is not affine in (i, u, w) and quadratic in φ; "
                     "the linearised MPC's prediction structure does not apply"
                 )
 
@@ -201,35 +214,37 @@ class PredictionModel:
         return self.c0 - _bilinear(x_lin, self._half_bilinear)
 
     def affine_model(self, x_lin: FloatArray) -> AffineModel:
-        """The :class:`AffineModel` at one state x_lin (6,) (load torques zero)."""
+        """The :class:`AffineModel` at one state x_lin (6,); ẋ = A·x + B·u + Bw·w + c."""
         x = np.asarray(x_lin, dtype=float)[None]
         return AffineModel(
             A=self.continuous_jacobian(x[:, :3])[0],
             B=self.B,
-            Bw=np.zeros((6, 3)),
+            Bw=self.Bw,
             c=self.affine_term(x)[0],
         )
 
     def inverse_dynamics(
-        self, phi: FloatArray, phi_dot: FloatArray
+        self, phi: FloatArray, phi_dot: FloatArray, load_torque: FloatArray | None = None
     ) -> tuple[FloatArray, FloatArray]:
         """Currents and voltages that produce the motor accelerations ``phi_dot`` at ``phi``.
 
-        Solves the mechanical rows of ẋ = A_0·x + Q(φ) + B·u + c_0 for the currents and the
-        electrical rows with i̇ = 0 (the current settles within ~1 ms) for the voltages.
+        Solves the mechanical rows of ẋ = A_0·x + Q(φ) + B·u + Bw·w + c_0 for the currents
+        and the electrical rows with i̇ = 0 (the current settles within ~1 ms) for the voltages.
 
         Parameters
         ----------
         phi, phi_dot : shape (M, 3)  [rad/s, rad/s²]
+        load_torque : shape (3,)  [N·m], w held over all rows (default zero)
 
         Returns
         -------
         currents (M, 3) [A], voltages (M, 3) [V]
         """
+        c = self.c0 if load_torque is None else self.c0 + self.Bw @ load_torque
         quad = (phi[:, :, None] * phi[:, None, :]).reshape(-1, 9) @ self._quad_mech
-        rhs = phi_dot - phi @ self._mech_phi_t - quad - self.c0[:3]
+        rhs = phi_dot - phi @ self._mech_phi_t - quad - c[:3]
         currents = rhs @ self._mech_i_inv_t
-        elec_rhs = -(phi @ self._elec_phi_t) - currents @ self._elec_i_t - self.c0[3:]
+        elec_rhs = -(phi @ self._elec_phi_t) - currents @ self._elec_i_t - c[3:]
         voltages = elec_rhs @ self._elec_u_inv_t
         return currents, voltages
 
@@ -274,7 +289,18 @@ class PredictionModel:
     def discretize_series(self, x_lin: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Second-order series ZOH at the states ``x_lin`` (M, 6) (see module docstring).
 
-        Returns Ad (M, 6, 6), Bd (M, 6, 3), cd (M, 6).
+        Returns Ad (M, 6, 6), Bd (M, 6, 3), cd (M, 6) (no load torque).
+        """
+        Ad, Bd, _, cd = self.discretize_series_with_load(x_lin)
+        return Ad, Bd, cd
+
+    def discretize_series_with_load(
+        self, x_lin: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """:meth:`discretize_series` plus the load-torque input matrix.
+
+        Returns Ad (M, 6, 6), Bd (M, 6, 3), Bwd (M, 6, 3), cd (M, 6); a load torque w held over
+        the interval adds Bwd·w to the affine term (Bwd = Γ·Bw, as Bd = Γ·B).
         """
         phi = x_lin[:, :3]
         monomials = np.concatenate(
@@ -283,5 +309,6 @@ class PredictionModel:
         blocks = (self._series0 + monomials @ self._series).reshape(-1, 6, 12)
         Ad, Gamma = blocks[:, :, :6], blocks[:, :, 6:]
         Bd = Gamma @ self.B
+        Bwd = Gamma @ self.Bw
         cd = np.einsum("mij,mj->mi", Gamma, self.affine_term(x_lin))
-        return Ad, Bd, cd
+        return Ad, Bd, Bwd, cd

@@ -31,6 +31,11 @@ Solvers (:class:`NMPCSolver`):
   avoids ``nlpsol``'s per-call setup. With ``jit=True`` the QP-data function is compiled
   (≈ 0.8 ms median per step).
 
+Disturbance. :meth:`NonlinearMPC.set_load_torque` sets load torques M_w at the wheels (eq. 21),
+held over the horizon. They are the last three NLP parameters (see
+:class:`~mecanum_mpc.controllers.transcription.TrackingOCP`), so the NLP and the RTI's QP-data
+function are built once and a new M_w only changes the parameter vector.
+
 Failures. Any status other than solved / solved-inaccurate (max-iter, infeasible, numerical
 error, time limit) or a non-finite solution uses the next input of the last accepted plan
 (shifted by the steps since it was computed) provided holding it keeps the voltage and friction
@@ -50,10 +55,11 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 import scipy.linalg
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
 from mecanum_mpc.controllers.discretization import BufferedFunction, radau_step
+from mecanum_mpc.controllers.disturbance import validate_load_torque
 from mecanum_mpc.controllers.fallback import SafeBrake
 from mecanum_mpc.controllers.nmpc_config import (
     IpoptSettings,
@@ -212,8 +218,32 @@ class NonlinearMPC:
         self._plan: FloatArray | None = None
         self._plan_age = 0
         self._u_prev = np.zeros(3)
+        self._w = np.zeros(3)
         self.fallback_count = 0
         self.status_counts: dict[SolverStatus, int] = dict.fromkeys(SolverStatus, 0)
+
+    def set_load_torque(self, load_torque_nm: ArrayLike) -> None:
+        """Set the load torques M_w the prediction uses, held constant over the horizon.
+
+        M_w is a parameter of the NLP (and of the RTI's QP-data function), so nothing is
+        rebuilt: it enters the dynamics, the friction efforts, the feed-forward voltages and
+        the terminal steady state, the plan-reuse check and the braking fallback.
+        ``reset()`` sets it back to zero.
+
+        Parameters
+        ----------
+        load_torque_nm : shape (3,)  [N·m], at the wheels (eq. 21)
+
+        Raises
+        ------
+        ValueError : not 3 finite numbers
+        """
+        self._w = validate_load_torque(load_torque_nm)
+
+    @property
+    def load_torque(self) -> FloatArray:
+        """The load torques M_w the prediction currently uses, shape (3,)  [N·m]."""
+        return self._w.copy()
 
     def step(
         self, time_s: float, measurement: Measurement, preview: ReferencePreview
@@ -229,7 +259,7 @@ class NonlinearMPC:
         start = time.perf_counter()
         x0 = self._measured_state(measurement)
         v_ref, a_ref = self._reference(preview)
-        p = self.ocp.parameters(x0, v_ref, a_ref, self._u_prev)
+        p = self.ocp.parameters(x0, v_ref, a_ref, self._u_prev, self._w)
         guess = (
             self._w_guess if self._w_guess is not None else self.ocp.initial_guess(x0, self._u_prev)
         )
@@ -308,12 +338,12 @@ class NonlinearMPC:
         """
         if not np.all(np.isfinite(u0)) or np.max(np.abs(u0)) > self._u_max * (1.0 + 1e-9):
             return False
-        zero = np.zeros(3)
-        x1 = self._step_eval(x0, u0, zero)[0]
+        w = self._w
+        x1 = self._step_eval(x0, u0, w)[0]
         if self.config.tuning.constraints.between_samples:
-            efforts = [self._effort_qs_eval(x, u0, zero)[0] for x in (x0, x1)]
+            efforts = [self._effort_qs_eval(x, u0, w)[0] for x in (x0, x1)]
         else:
-            efforts = [self._effort_eval(x1, zero)[0]]
+            efforts = [self._effort_eval(x1, w)[0]]
         limit = self.config.tuning.constraints.friction_bound + _PLAN_REUSE_TOLERANCE
         return all(np.all(np.isfinite(e)) and np.max(np.abs(e)) <= limit for e in efforts)
 
@@ -359,7 +389,7 @@ class NonlinearMPC:
             # state next time (the RTI then runs its initial iterations again).
             self._plan = None
             self._w_guess = self._lam_w = self._lam_g = None
-            voltages = self._brake.voltages(x0)
+            voltages = self._brake.voltages(x0, self._w)
         else:
             self._shift_warm_start()
         voltages = self._guard(voltages)

@@ -45,6 +45,8 @@ from mecanum_mpc.model import N_INPUTS, N_STATES, PlatformModel, quasi_steady_cu
 
 FloatArray = NDArray[np.float64]
 
+N_LOAD = 3  # load torques M_w at the wheels, eq. (21)
+
 
 @dataclass(frozen=True)
 class OCPLayout:
@@ -93,8 +95,9 @@ class TrackingOCP:
     linearised MPC's term by term. Because r is linear, its Gauss–Newton Hessian is the exact
     Hessian of the cost.
 
-    Parameters p = (x_0 [6], v_ref,0..N [3(N+1)], a_ref,0..N−1 [3N], u_{−1} [3]), SI units,
-    packed by :meth:`parameters`.
+    Parameters p = (x_0 [6], v_ref,0..N [3(N+1)], a_ref,0..N−1 [3N], u_{−1} [3], M_w [3]), SI
+    units, packed by :meth:`parameters`. The load torque M_w (eq. 21) is held over the horizon
+    and enters the dynamics, the friction efforts, the feed-forward u_ff,k and x_ss,N.
 
     Parameters
     ----------
@@ -141,15 +144,16 @@ class TrackingOCP:
         n_k = N_STATES * d if collocation else 0
         stage_size = nx + N_INPUTS + n_s + n_k
         w = sym.sym("w", n * stage_size + nx)
-        p = sym.sym("p", N_STATES + 3 * (n + 1) + 3 * n + N_INPUTS)
+        p = sym.sym("p", N_STATES + 3 * (n + 1) + 3 * n + N_INPUTS + N_LOAD)
         x0 = p[:N_STATES]
         vref = ca.reshape(p[N_STATES : N_STATES + 3 * (n + 1)], 3, n + 1)
         aref = ca.reshape(p[N_STATES + 3 * (n + 1) : N_STATES + 3 * (2 * n + 1)], 3, n)
-        u_prev = p[N_STATES + 3 * (2 * n + 1) :]
+        off = N_STATES + 3 * (2 * n + 1)
+        u_prev = p[off : off + N_INPUTS]
+        load = p[off + N_INPUTS :]
         xs, us = ca.DM(self.x_scale[:nx]), ca.DM(self.u_scale)
-        u_ff = [self._inverse_dynamics(vref[:, k], aref[:, k])[1] for k in range(n)]
-        x_ss_n = self._inverse_dynamics(vref[:, n], ca.DM.zeros(3))[0]
-        zero_w = ca.DM.zeros(3)
+        u_ff = [self._inverse_dynamics(vref[:, k], aref[:, k], load)[1] for k in range(n)]
+        x_ss_n = self._inverse_dynamics(vref[:, n], ca.DM.zeros(3), load)[0]
 
         def block(k: int, start: int, size: int) -> ca.SX | ca.MX:
             return w[k * stage_size + start : k * stage_size + start + size]
@@ -162,7 +166,7 @@ class TrackingOCP:
             # One mapped call for all intervals: a compact graph (and one derivative of it)
             # instead of N copies of the step.
             step_fn = reduced_rk4_step(self.model, dt) if reduced else radau_step(self.model, dt, d)
-            x_ends = step_fn.map(n)(ca.horzcat(*X[:n]), ca.horzcat(*U), ca.DM.zeros(3, n))
+            x_ends = step_fn.map(n)(ca.horzcat(*X[:n]), ca.horzcat(*U), ca.repmat(load, 1, n))
         # Full 6-state nodes for the constraint and cost expressions; the reduced model's
         # current is the quasi-steady one of the voltage applied from (or up to) that node.
         F = [self._full_state(X[k], U[min(k, n - 1)]) for k in range(n + 1)]
@@ -187,7 +191,7 @@ class TrackingOCP:
                 ]
                 for r in range(1, d + 1):
                     slope = sum(C[j, r] * pts[j] for j in range(d + 1))
-                    rows.append((slope - dt * self.model.ode(pts[r], U[k], zero_w)) / xs)
+                    rows.append((slope - dt * self.model.ode(pts[r], U[k], load)) / xs)
                 x_end = sum(D[j] * pts[j] for j in range(d + 1))
             else:
                 x_end = x_ends[:, k]
@@ -195,7 +199,7 @@ class TrackingOCP:
             n_dyn = sum(row.shape[0] for row in rows)
             lo += [np.zeros(n_dyn)]
             hi += [np.zeros(n_dyn)]
-            e_pair = self._stage_efforts(F[k], self._full_state(X[k + 1], U[k]), U[k])
+            e_pair = self._stage_efforts(F[k], self._full_state(X[k + 1], U[k]), U[k], load)
             efforts.append(e_pair)
             for e in e_pair:
                 if soft:
@@ -249,12 +253,12 @@ class TrackingOCP:
         self._effort_eval = BufferedFunction(self.effort_function)
         self.symbolic = sym
 
-    def _inverse_dynamics(self, velocity: ca.SX, acceleration: ca.SX) -> tuple:
+    def _inverse_dynamics(self, velocity: ca.SX, acceleration: ca.SX, load: ca.SX) -> tuple:
         """State and voltage that produce a body velocity and acceleration (eqs. 3, 14, 18, 19).
 
-        φ = K·v, i = (J·K·a + b·φ + K⁻ᵀ·c(v))/k_m (load-free), u = R_A·i + φ/k_n; the
+        φ = K·v, i = (J·K·a + b·φ + M_w/n + K⁻ᵀ·c(v))/k_m, u = R_A·i + φ/k_n; the
         quasi-static feed-forward the voltage cost is measured from, and with a = 0 the
-        steady state the terminal cost is measured from.
+        steady state the terminal cost is measured from (``model.steady_state(v, M_w)``).
         """
         prm, model = self.model.params, self.model
         k = ca.DM(model.speed_matrix)
@@ -263,6 +267,7 @@ class TrackingOCP:
         torque = (
             ca.DM(model.inertia_matrix) @ (k @ acceleration)
             + prm.damping_nms * phi
+            + load / prm.gear_ratio
             + ca.DM(np.linalg.inv(model.speed_matrix).T) @ gyro
         )
         current = torque / prm.torque_constant_nm_per_a
@@ -270,18 +275,19 @@ class TrackingOCP:
         return ca.vertcat(phi, current), voltage
 
     def _full_state(self, x: ca.SX | ca.MX, u: ca.SX | ca.MX) -> ca.SX | ca.MX:
-        """(φ, i) from a node: itself, or for the reduced model φ with i = i_qs(φ, u)."""
+        """(φ, i) from a node: itself, or for the reduced model φ with i = i_qs(φ, u) (eq. 18
+        has no load torque, so neither has i_qs)."""
         if self.nx == N_STATES:
             return x
         return ca.vertcat(x, quasi_steady_current(self.model.params, x, u))
 
-    def _stage_efforts(self, x_start, x_end, u) -> list:
-        """Constrained friction efforts of one interval (see the module docstring)."""
-        zero_w = ca.DM.zeros(3)
+    def _stage_efforts(self, x_start, x_end, u, load) -> list:
+        """Constrained friction efforts of one interval (see the module docstring); the load
+        torque changes the accelerations and so the contact forces."""
         if self.tuning.constraints.between_samples:
             qs = self.model.friction_effort_quasi_steady
-            return [qs(x_start, u, zero_w), qs(x_end, u, zero_w)]
-        return [self.model.friction_effort(x_end, zero_w)]
+            return [qs(x_start, u, load), qs(x_end, u, load)]
+        return [self.model.friction_effort(x_end, load)]
 
     def _layout(self, n: int, stage_size: int, n_g_stage: int, n_s: int) -> OCPLayout:
         nx = self.nx
@@ -303,7 +309,12 @@ class TrackingOCP:
 
     # Numeric helpers (per step, no symbolic work) -----------------------------------------
     def parameters(
-        self, x0: FloatArray, v_ref: FloatArray, a_ref: FloatArray, u_prev: FloatArray
+        self,
+        x0: FloatArray,
+        v_ref: FloatArray,
+        a_ref: FloatArray,
+        u_prev: FloatArray,
+        load_torque: FloatArray | None = None,
     ) -> FloatArray:
         """Pack p.
 
@@ -313,8 +324,12 @@ class TrackingOCP:
         v_ref : shape (N + 1, 3)  reference body velocity, rows k = 0..N  [m/s, m/s, rad/s]
         a_ref : shape (N, 3)  its derivative, rows k = 0..N−1  [m/s², m/s², rad/s²]
         u_prev : shape (3,)  last applied voltages  [V]
+        load_torque : shape (3,)  M_w held over the horizon  [N·m], default zero
         """
-        return np.concatenate([np.ravel(x0), np.ravel(v_ref), np.ravel(a_ref), np.ravel(u_prev)])
+        load = np.zeros(N_LOAD) if load_torque is None else np.ravel(load_torque)
+        return np.concatenate(
+            [np.ravel(x0), np.ravel(v_ref), np.ravel(a_ref), np.ravel(u_prev), load]
+        )
 
     def initial_guess(self, x0: FloatArray, u: FloatArray) -> FloatArray:
         """w with every state (and collocation state) at x0 and every input at u, no slack."""
