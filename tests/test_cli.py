@@ -1,6 +1,7 @@
 """The command line driven as a user would: subprocesses, files written, exit statuses."""
 
 import csv
+import re
 import subprocess
 import sys
 import textwrap
@@ -102,7 +103,12 @@ def test_bench_subset_writes_tables_and_figures(tmp_path, png_size):
     assert all(int(r["n_steps"]) == 50 for r in rows)
     md = (out / "table.md").read_text()
     assert md.count("| paper_step |") == 1
-    assert "peak |u_m|" in md
+    assert r"peak \|u_m\|" in md
+    # Well-formed: every table line has as many cell separators (unescaped |) as the header.
+    table = [line for line in md.splitlines() if line.startswith("|")]
+    counts = {len(re.findall(r"(?<!\\)\|", line)) for line in table}
+    assert len(table) == 4
+    assert len(counts) == 1
     for name in ("paper_step_pi", "spin_translate_pi", "paper_step_comparison"):
         width, height = png_size(out / f"{name}.png")
         assert width > 500
