@@ -250,7 +250,7 @@ def plot_sweep(results: Sequence[CaseResult], path: str | Path) -> Path:
     ax_slip, ax_err = fig.subplots(1, 2)
     groups: dict[tuple[str, float], dict[float, list[CaseResult]]] = {}
     for r in results:
-        key = (r.spec.controller.value, r.spec.options.constraints.friction_margin)
+        key = (r.label, r.spec.options.constraints.friction_margin)
         mu = r.spec.plant.friction_coefficient or r.spec.params.friction_coefficient
         groups.setdefault(key, {}).setdefault(round(mu, 3), []).append(r)
     for k, ((name, margin), by_mu) in enumerate(sorted(groups.items())):

@@ -16,7 +16,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass, field
 
@@ -42,6 +42,8 @@ class SweepGrid:
     friction_coefficients : the true floor's μ [-] (the controllers believe the nominal 0.8)
     load_torques_nm : constant load-torque triples at the wheels [N·m]
     friction_margins : the MPCs' friction bound is 1 − margin [-]
+    offset_free : run each controller plain (False) and/or behind the load-torque Kalman
+        filter (True, :class:`~mecanum_mpc.controllers.offset_free.OffsetFreeController`)
     seeds : noise seeds (with ``noise``)
     noise : encoder-like speed and current noise on
     horizon, sample_time_s : MPC horizon [-] and control period [s]
@@ -54,6 +56,7 @@ class SweepGrid:
     friction_coefficients: tuple[float, ...] = (0.8,)
     load_torques_nm: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0),)
     friction_margins: tuple[float, ...] = (0.0,)
+    offset_free: tuple[bool, ...] = (False,)
     seeds: tuple[int, ...] = (0,)
     noise: bool = False
     horizon: int = 25
@@ -68,7 +71,8 @@ class SweepGrid:
 
     def cases(self) -> list[RunSpec]:
         """Every combination as a RunSpec (scenario-major order, reproducible); the PI
-        baseline, which has no friction constraint, only at the first friction margin."""
+        baseline, which has no friction constraint and takes no load estimate, only at the
+        first friction margin and the first ``offset_free`` value."""
         combos = itertools.product(
             self.scenarios,
             self.controllers,
@@ -76,6 +80,7 @@ class SweepGrid:
             self.friction_coefficients,
             self.load_torques_nm,
             self.friction_margins,
+            self.offset_free,
             self.seeds,
         )
         return [
@@ -86,6 +91,7 @@ class SweepGrid:
                     sample_time_s=self.sample_time_s,
                     horizon=self.horizon,
                     constraints=ConstraintSettings(friction_margin=margin),
+                    offset_free=bool(free),
                 ),
                 plant=PlantOptions(
                     payload_kg=payload,
@@ -96,9 +102,12 @@ class SweepGrid:
                 ),
                 duration_s=self.duration_s,
             )
-            for scenario, kind, payload, mu, load, margin, seed in combos
-            # The PI baseline has no friction constraint: run it once, at margin 0.
-            if not (kind is ControllerKind.PI and margin != self.friction_margins[0])
+            for scenario, kind, payload, mu, load, margin, free, seed in combos
+            # The PI baseline has no friction constraint and no disturbance input: run it once.
+            if not (
+                kind is ControllerKind.PI
+                and (margin != self.friction_margins[0] or free != self.offset_free[0])
+            )
         ]
 
 
@@ -155,6 +164,11 @@ class CaseResult:
     fallback_count: int
 
     @property
+    def label(self) -> str:
+        """The controller as the tables name it: ``lmpc``, ``lmpc+offset-free``."""
+        return controller_label(self.spec)
+
+    @property
     def voltage_violation(self) -> bool:
         """Some applied voltage exceeded U_max (the driver must never let this happen)."""
         return self.peak_voltage_ratio > 1.0 + 1e-12
@@ -168,6 +182,18 @@ class CaseResult:
     def slipped(self) -> bool:
         """Some wheel slipped above the metrics' threshold."""
         return self.steps_slipping > 0
+
+
+def controller_label(spec: RunSpec) -> str:
+    """``kind`` or ``kind+offset-free`` for a run (what summaries and plots group by)."""
+    suffix = "+offset-free" if spec.options.offset_free else ""
+    return spec.controller.value + suffix
+
+
+def by_controller_and_margin(result: CaseResult) -> str:
+    """Group key for :func:`summarize`: the controller, and its friction margin when > 0."""
+    margin = result.spec.options.constraints.friction_margin
+    return result.label if margin == 0.0 else f"{result.label}, margin {margin:g}"
 
 
 def run_case(spec: RunSpec) -> CaseResult:
@@ -213,11 +239,14 @@ class ControllerSummary:
     extra: dict[str, float] = field(default_factory=dict)
 
 
-def summarize(results: Iterable[CaseResult]) -> list[ControllerSummary]:
-    """Per controller, in the order they first appear."""
+def summarize(
+    results: Iterable[CaseResult], key: Callable[[CaseResult], str] | None = None
+) -> list[ControllerSummary]:
+    """Per controller (``key``, default :attr:`CaseResult.label`; e.g.
+    :func:`by_controller_and_margin`), in the order they first appear."""
     groups: dict[str, list[CaseResult]] = {}
     for r in results:
-        groups.setdefault(r.spec.controller.value, []).append(r)
+        groups.setdefault(r.label if key is None else key(r), []).append(r)
     out = []
     for name, rs in groups.items():
         err = np.array([r.tracking_error for r in rs])
@@ -268,6 +297,7 @@ def results_csv_rows(results: Iterable[CaseResult]) -> list[dict[str, object]]:
                 "friction_coefficient": p.friction_coefficient,
                 "load_torque_nm": " ".join(f"{v:g}" for v in p.load_torque_nm),
                 "friction_margin": r.spec.options.constraints.friction_margin,
+                "offset_free": r.spec.options.offset_free,
                 "seed": p.seed,
                 "tracking_error_m_s": r.tracking_error,
                 "peak_voltage_ratio": r.peak_voltage_ratio,

@@ -93,3 +93,32 @@ def test_dask_cluster_gives_the_process_pool_results(pool_results):
 def test_case_runner_is_a_plain_function_of_its_spec():
     spec = GRID.cases()[0]
     assert _deterministic(run_case(spec)) == _deterministic(run_case(spec))
+
+
+def test_offset_free_dimension_runs_each_mpc_both_ways_and_removes_the_load_offset():
+    grid = SweepGrid(
+        scenarios=("paper_step",),
+        controllers=(ControllerKind.PI, ControllerKind.LMPC),
+        payloads_kg=(5.0,),
+        load_torques_nm=((0.3, 0.3, 0.3),),
+        offset_free=(False, True),
+        horizon=10,
+        duration_s=2.0,
+    )
+    cases = grid.cases()
+    # The PI takes no load estimate: once; the LMPC plain and offset-free.
+    assert [(c.controller, c.options.offset_free) for c in cases] == [
+        (ControllerKind.PI, False),
+        (ControllerKind.LMPC, False),
+        (ControllerKind.LMPC, True),
+    ]
+    results = [run_case(c) for c in cases]
+    summaries = {s.controller: s for s in summarize(results)}
+    assert set(summaries) == {"pi", "lmpc", "lmpc+offset-free"}
+    assert all(s.runs == 1 for s in summaries.values())
+    # Equal wheel loads turn the robot: the plain MPC keeps a yaw-rate offset that the
+    # offset-free one removes (the step reaches its hold after ~0.8 s, so it dominates the RMS).
+    plain = next(r for r in results if r.label == "lmpc")
+    free = next(r for r in results if r.label == "lmpc+offset-free")
+    assert free.rms_velocity_error[2] < 0.2 * plain.rms_velocity_error[2]
+    assert summaries["lmpc+offset-free"].voltage_violation_rate == 0.0

@@ -23,6 +23,9 @@ def _floats(text: str) -> tuple[float, ...]:
     return values
 
 
+_OFFSET_FREE = {"off": (False,), "on": (True,), "both": (False, True)}
+
+
 def _names(text: str) -> tuple[str, ...]:
     return tuple(v.strip() for v in text.split(",") if v.strip())
 
@@ -44,6 +47,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--friction-margin", type=_floats, default=(0.0,), help="MPC friction margins, comma list"
+    )
+    parser.add_argument(
+        "--offset-free",
+        choices=tuple(_OFFSET_FREE),
+        default="off",
+        help="MPCs plain (off), behind the load-torque Kalman filter (on), or both (off)",
     )
     parser.add_argument("--seeds", type=int, default=1, help="noise seeds per case (1)")
     parser.add_argument("--noise", action="store_true", help="encoder and current noise")
@@ -88,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
         friction_coefficients=args.mu,
         load_torques_nm=tuple((t, t, t) for t in args.load_torque),
         friction_margins=args.friction_margin,
+        offset_free=_OFFSET_FREE[getattr(args, "offset_free", "off")],
         seeds=tuple(range(args.seeds)),
         noise=args.noise,
         horizon=args.horizon,
