@@ -234,6 +234,7 @@ class ControllerSummary:
     tracking_error_p50_m_s: float
     tracking_error_p90_m_s: float
     tracking_error_max_m_s: float
+    yaw_rate_error_p50_rad_s: float
     peak_friction_effort_max: float
     fallbacks: int
     extra: dict[str, float] = field(default_factory=dict)
@@ -260,6 +261,9 @@ def summarize(
                 tracking_error_p50_m_s=float(np.percentile(err, 50)),
                 tracking_error_p90_m_s=float(np.percentile(err, 90)),
                 tracking_error_max_m_s=float(err.max()),
+                yaw_rate_error_p50_rad_s=float(
+                    np.percentile([r.rms_velocity_error[2] for r in rs], 50)
+                ),
                 peak_friction_effort_max=float(max(r.peak_friction_effort for r in rs)),
                 fallbacks=int(sum(r.fallback_count for r in rs)),
             )
@@ -271,14 +275,16 @@ def summary_markdown(summaries: Sequence[ControllerSummary]) -> str:
     """The per-controller summary as a Markdown table."""
     header = (
         "| controller | runs | voltage > U_max | friction effort > 1 | wheel slip | "
-        "planar error p50 [mm/s] | p90 [mm/s] | max [mm/s] | max peak \\|u_m\\| | fallbacks |\n"
-        "|---|---|---|---|---|---|---|---|---|---|\n"
+        "planar error p50 [mm/s] | p90 [mm/s] | max [mm/s] | ω_R error p50 [mrad/s] | "
+        "max peak \\|u_m\\| | fallbacks |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     rows = [
         f"| {s.controller} | {s.runs} | {100 * s.voltage_violation_rate:.0f} % | "
         f"{100 * s.friction_violation_rate:.0f} % | {100 * s.slip_rate:.0f} % | "
         f"{1e3 * s.tracking_error_p50_m_s:.2f} | {1e3 * s.tracking_error_p90_m_s:.2f} | "
-        f"{1e3 * s.tracking_error_max_m_s:.2f} | {s.peak_friction_effort_max:.3f} | {s.fallbacks} |"
+        f"{1e3 * s.tracking_error_max_m_s:.2f} | {1e3 * s.yaw_rate_error_p50_rad_s:.2f} | "
+        f"{s.peak_friction_effort_max:.3f} | {s.fallbacks} |"
         for s in summaries
     ]
     return header + "\n".join(rows) + "\n"
@@ -300,6 +306,7 @@ def results_csv_rows(results: Iterable[CaseResult]) -> list[dict[str, object]]:
                 "offset_free": r.spec.options.offset_free,
                 "seed": p.seed,
                 "tracking_error_m_s": r.tracking_error,
+                "rms_yaw_rate_error_rad_s": r.rms_velocity_error[2],
                 "peak_voltage_ratio": r.peak_voltage_ratio,
                 "peak_friction_effort": r.peak_friction_effort,
                 "peak_slip_m_s": r.peak_slip_m_s,

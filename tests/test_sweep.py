@@ -121,4 +121,6 @@ def test_offset_free_dimension_runs_each_mpc_both_ways_and_removes_the_load_offs
     plain = next(r for r in results if r.label == "lmpc")
     free = next(r for r in results if r.label == "lmpc+offset-free")
     assert free.rms_velocity_error[2] < 0.2 * plain.rms_velocity_error[2]
+    # One run per group: the group's median yaw-rate error is that run's.
+    assert summaries["lmpc"].yaw_rate_error_p50_rad_s == plain.rms_velocity_error[2]
     assert summaries["lmpc+offset-free"].voltage_violation_rate == 0.0
