@@ -99,7 +99,8 @@ REFERENCE = ConstantVelocity(VELOCITY, DT, DURATION_S)
 def make_mpc(kind: str):
     if kind == "lmpc":
         return LinearMPC(LMPCConfig(params=PARAMS, tuning=TUNING))
-    return NonlinearMPC(NMPCConfig(params=PARAMS, tuning=TUNING, solver=NMPCSolver.RTI))
+    solver = NMPCSolver.IPOPT if kind == "nmpc-ipopt" else NMPCSolver.RTI
+    return NonlinearMPC(NMPCConfig(params=PARAMS, tuning=TUNING, solver=solver))
 
 
 def offset_free(kind: str, estimator_type=LoadTorqueEstimator) -> OffsetFreeController:
@@ -215,8 +216,15 @@ def test_exact_load_knowledge_has_no_offset(kind):
     np.testing.assert_allclose(log.applied_voltages[SETTLED].mean(axis=0), u_ss, atol=1e-2)
 
 
+def test_offset_free_ipopt_nmpc_settles_to_the_reference():
+    wrapped = offset_free("nmpc-ipopt")
+    log = run_closed_loop(plant(), wrapped, REFERENCE)
+    assert np.all(np.abs(settled_error(log)) < TOLERANCE)
+    np.testing.assert_allclose(wrapped.last_estimate.load_torque, LOAD, atol=LOAD_TOLERANCE_NM)
+
+
 # Unit level: where the load enters ---------------------------------------------------------
-@pytest.fixture(scope="module", params=["lmpc", "nmpc-rti"])
+@pytest.fixture(scope="module", params=["lmpc", "nmpc-rti", "nmpc-ipopt"])
 def mpc(request):
     return make_mpc(request.param)
 
