@@ -15,6 +15,10 @@ without a line search: that is the RTI scheme of Diehl et al. (2002), which reli
 shifted solution being close to the optimum, as it is when the sample time is short compared
 with the dynamics being controlled.
 
+Everything that changes from step to step — measured state, reference preview, previous
+voltages and the load torques M_w of ``NonlinearMPC.set_load_torque`` — is in the parameter
+vector p of the QP-data function, so it is built once and never rebuilt.
+
 The function is evaluated through :meth:`casadi.Function.buffer` (no conversion of inputs and
 outputs to DM per step), optionally just-in-time compiled.
 """
