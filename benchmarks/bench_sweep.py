@@ -16,9 +16,10 @@ Grid (full factorial, :class:`mecanum_mpc.sweep.SweepGrid`):
 MPC horizon N = 25, dt = 10 ms, no measurement noise (so that the offset is the load's and not
 the noise's). 108 closed loops; ≈ 1–2 min on 2 workers on this machine.
 
-Output: the per-controller summary (over both scenarios, then per scenario) as Markdown tables
-(:func:`mecanum_mpc.sweep.summary_markdown`), the plot (slip rate and median tracking error
-against μ, :func:`mecanum_mpc.plots.plot_sweep`) and every run as CSV in ``--out``.
+Output: the per-controller summary (over both scenarios, then per scenario and mismatch) as
+Markdown tables (:func:`mecanum_mpc.sweep.summary_markdown`), the plots (slip rate and median
+tracking error against μ, :func:`mecanum_mpc.plots.plot_sweep`; all runs, and per scenario) and
+every run as CSV in ``--out``.
 
 Run: ``python benchmarks/bench_sweep.py [--workers 2] [--out out/bench_sweep]``.
 """
@@ -106,8 +107,11 @@ def main() -> None:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    plot = plot_sweep(results, out / "sweep.png")
-    print(f"written: {plot}, {out / 'runs.csv'}")
+    plots = [plot_sweep(results, out / "sweep.png")]
+    for scenario in GRID.scenarios:
+        mine = [r for r in results if r.spec.scenario == scenario]
+        plots.append(plot_sweep(mine, out / f"sweep_{scenario}.png"))
+    print("written: " + ", ".join(str(p) for p in [*plots, out / "runs.csv"]))
 
 
 if __name__ == "__main__":
