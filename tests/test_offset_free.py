@@ -276,3 +276,49 @@ def test_set_load_torque_rejects_bad_input(mpc, bad):
     with pytest.raises(ValueError, match="load_torque_nm"):
         mpc.set_load_torque(bad)
     np.testing.assert_array_equal(mpc.load_torque, np.zeros(3))  # unchanged
+
+
+class _RecordingController:
+    """A stand-in inner controller: records the load torques it is handed."""
+
+    sample_time_s = 0.01
+    horizon = 1
+
+    def __init__(self):
+        self.loads = []
+
+    def reset(self):
+        self.loads.clear()
+
+    def set_load_torque(self, load):
+        self.loads.append(np.asarray(load, dtype=float))
+
+    def step(self, time_s, measurement, preview):
+        from mecanum_mpc.controllers.base import ControlResult
+
+        return ControlResult(voltages=np.zeros(3))
+
+
+def test_estimated_load_handed_to_the_controller_is_bounded():
+    # Measurements that no load-free model explains: full speed with no current. The filter
+    # answers with a large negative load; the wrapper must pass at most the bound.
+    from mecanum_mpc.controllers.offset_free import OffsetFreeController
+    from mecanum_mpc.estimator import LoadTorqueEstimator
+    from mecanum_mpc.model import PlatformModel
+    from mecanum_mpc.params import PlatformParams
+    from mecanum_mpc.signals import Measurement, ReferencePreview
+
+    inner = _RecordingController()
+    wrapper = OffsetFreeController(
+        inner, LoadTorqueEstimator(PlatformModel(PlatformParams()), 0.01), max_load_torque_nm=0.5
+    )
+    preview = ReferencePreview(np.zeros(2), np.zeros((2, 3)), np.zeros((2, 3)))
+    y = Measurement(np.array([300.0, -300.0, 300.0]), np.zeros(3))
+    for k in range(20):
+        wrapper.step(0.01 * k, y, preview)
+    raw = wrapper.last_estimate.load_torque
+    assert np.max(np.abs(raw)) > 0.5  # the filter itself went past the bound
+    assert all(np.max(np.abs(load)) <= 0.5 + 1e-12 for load in inner.loads)
+    assert wrapper.clamped_steps > 0
+    with pytest.raises(ValueError, match="max_load_torque_nm"):
+        OffsetFreeController(inner, wrapper.estimator, max_load_torque_nm=-1.0)

@@ -29,13 +29,33 @@ class OffsetFreeController:
     ----------
     controller : any controller; it receives M̂_w if it has ``set_load_torque``
     estimator : the filter, with the controller's sample time
+    max_load_torque_nm : bound on each |M̂_w| handed to the controller [N·m], None = none.
+        The filter explains every mismatch as a load torque, wheel slip included: on a floor
+        far more slippery than the controller believes, the estimate ran to ±16 N·m (more
+        than the 8.7 N·m stall torque at the wheel) within three steps, and the MPC then
+        demanded ten times the available traction to overcome a load that was not there.
+        The default 1 N·m is twice the largest load the offset-free tests use, about 11 % of
+        the wheel stall torque; with it the same run peaked at 1.7 instead of 10, and runs
+        without slip do not reach the bound.
 
     Attributes
     ----------
     last_estimate : the estimate used in the last step (None before the first)
+    clamped_steps : steps since ``reset`` in which the bound cut the estimate
     """
 
-    def __init__(self, controller: Controller, estimator: LoadTorqueEstimator) -> None:
+    def __init__(
+        self,
+        controller: Controller,
+        estimator: LoadTorqueEstimator,
+        *,
+        max_load_torque_nm: float | None = 1.0,
+    ) -> None:
+        if max_load_torque_nm is not None and not (
+            np.isfinite(max_load_torque_nm) and max_load_torque_nm > 0.0
+        ):
+            raise ValueError(f"max_load_torque_nm must be > 0 or None, got {max_load_torque_nm!r}")
+        self.max_load_torque_nm = max_load_torque_nm
         if not np.isclose(estimator.sample_time_s, controller.sample_time_s):
             raise ValueError(
                 f"estimator sample time {estimator.sample_time_s} s differs from the "
@@ -55,6 +75,7 @@ class OffsetFreeController:
         self.estimator.reset()
         self._held = np.zeros(3)
         self.last_estimate: StateEstimate | None = None
+        self.clamped_steps = 0
 
     def step(
         self, time_s: float, measurement: Measurement, preview: ReferencePreview
@@ -62,7 +83,12 @@ class OffsetFreeController:
         """Filter, then let the inner controller act on the estimate."""
         estimate = self.estimator.update(measurement, self._held)
         if self._takes_load:
-            self.controller.set_load_torque(estimate.load_torque)
+            load = estimate.load_torque
+            if self.max_load_torque_nm is not None:
+                bound = self.max_load_torque_nm
+                self.clamped_steps += int(np.any(np.abs(load) > bound))
+                load = np.clip(load, -bound, bound)
+            self.controller.set_load_torque(load)
         result = self.controller.step(time_s, estimate.measurement, preview)
         self._held = np.asarray(result.voltages, dtype=float)
         self.last_estimate = estimate
