@@ -164,6 +164,77 @@ def test_unconstrained_first_input_equals_lqr(gyroscopic, horizon):
     np.testing.assert_allclose(result.voltages, expected, rtol=1e-3, atol=2e-3)
 
 
+@pytest.mark.parametrize("v_ref", [(0.02, -0.01, 0.0), (-0.01, 0.02, 0.05)])
+def test_cold_start_at_default_tolerance_is_the_lqr_law(v_ref):
+    """Default solver settings, first step after construction (no warm start). LQR (python-
+    control) is the independent method. Tolerance 2e-3 V: the cold solve stops at a scaled dual
+    residual ~1e-6 (gradient entries are O(1) after the slack's column scaling), measured
+    ~1e-4 V off; before that scaling the L1 price (1e3) set OSQP's relative tolerance and the
+    first voltage was volts off."""
+    N = 25
+    weights = TrackingWeights(voltage_rate=0.0)  # no rate term: the MPC law is the LQR law
+    ctrl = make(horizon=N, weights=weights)
+    mdl = ctrl.model
+    x0 = np.zeros(6)
+    x_ss, u_ss = mdl.steady_state(np.asarray(v_ref))
+    disc = discretize_zoh(Linearizer(mdl)(x0, np.zeros(3)), DT)
+    cv = np.linalg.inv(mdl.speed_matrix) @ np.eye(3, 6)
+    K, _, _ = control.dlqr(
+        disc.Ad, disc.Bd, cv.T @ weights.velocity_matrix @ cv, weights.voltage * np.eye(3)
+    )
+    expected = u_ss - K @ (x0 - x_ss)
+    result = ctrl.step(0.0, Measurement(x0[:3], x0[3:]), constant_preview(v_ref, N))
+    assert result.status is SolverStatus.SOLVED
+    assert np.max(np.abs(result.predicted_friction_effort)) < 0.9  # constraints inactive
+    assert np.max(np.abs(result.predicted_inputs)) < U_MAX
+    assert np.max(np.abs(expected)) > 1.0  # a real step, not a trivially small input
+    np.testing.assert_allclose(result.voltages, expected, atol=2e-3)
+
+
+def test_cold_start_with_active_friction_bound_matches_the_tight_qp():
+    """A step that saturates the friction bound, default weights and solver: the cold first
+    input equals the same QP solved to 1e-9 (a second controller) within 5e-3 V, ~0.02 % of
+    U_max; the plain default tolerance from a cold start was several volts off here."""
+    N = 25
+    preview = constant_preview((0.1, 0.05, 0.2), N)
+    tight = make(horizon=N, solver=OSQPSettings(eps_abs=1e-9, eps_rel=1e-9, max_iter=100_000)).step(
+        0.0, np.zeros(6), preview
+    )
+    cold = make(horizon=N).step(0.0, np.zeros(6), preview)
+    assert tight.status is cold.status is SolverStatus.SOLVED
+    assert np.max(np.abs(tight.predicted_friction_effort)) > 0.99  # the bound is active
+    np.testing.assert_allclose(cold.voltages, tight.voltages, atol=5e-3)
+
+
+def test_warm_started_solves_under_model_mismatch_stay_at_the_qp_optimum():
+    """Plant with an 8 kg payload the controller does not know, constant reference: every
+    warm-started solve at the default tolerance is compared with the same QP (same OSQP data)
+    continued to 1e-9. Near steady state the cost is flat in the voltages, and with the L1
+    price dominating OSQP's relative criterion the solves stopped ~0.2–0.6 V off; bound 0.03 V
+    (~10× the residual measured with the slack scaled)."""
+    from mecanum_mpc.simulator import PlantConfig, Simulator
+
+    N = 25
+    ctrl = make(horizon=N)
+    solver, defaults = ctrl._solver, ctrl.config.solver
+    sim = Simulator(PlantConfig(params=PARAMS).with_payload(8.0))
+    y = sim.reset()
+    worst = 0.0
+    for k in range(120):
+        r = ctrl.step(k * DT, y, constant_preview((0.5, 0.2, 0.3), N, k * DT))
+        assert r.fallback is FallbackKind.NONE
+        if k >= 60:
+            solver.update_settings(eps_abs=1e-9, eps_rel=1e-9, max_iter=50_000)
+            exact = solver.solve()
+            solver.update_settings(
+                eps_abs=defaults.eps_abs, eps_rel=defaults.eps_rel, max_iter=defaults.max_iter
+            )
+            u0 = (exact.x * ctrl.layout.col_scale)[ctrl.layout.u_cols[0]]
+            worst = max(worst, float(np.max(np.abs(u0 - r.voltages))))
+        y = sim.step(r.voltages, DT)
+    assert worst < 0.03
+
+
 # Fixed sparsity ------------------------------------------------------------------------------
 @pytest.mark.parametrize("mode", list(LinearizationMode))
 def test_pattern_never_changes_and_values_match_the_discretised_model(model, prediction, mode):
@@ -318,7 +389,7 @@ def test_iteration_cap_uses_shifted_plan_then_safe_brake():
 
 
 def test_first_step_failure_without_plan_brakes():
-    ctrl = make(solver=OSQPSettings(max_iter=1))
+    ctrl = make(solver=OSQPSettings(max_iter=1, cold_start_eps=None))
     x = body_state(ctrl.model, (0.5, 0.0, 0.0))
     r = ctrl.step(0.0, x, constant_preview((1.0, 0.0, 0.0), 15))
     assert r.status is SolverStatus.MAX_ITER

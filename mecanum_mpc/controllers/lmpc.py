@@ -148,6 +148,7 @@ class LinearMPC:
             effort_input=self._effort.Eu,
             current_coefficients=current,
             scaling=config.scaling,
+            slack_scale=1.0 / cons.friction_l1_penalty,
         )
         self._terminal = self._terminal_weight()
         self._build_bounds()
@@ -302,7 +303,7 @@ class LinearMPC:
         if finite:
             self._solver.update(q, lo, hi, a_data)
             self._warm_start(x0)
-            res = self._solver.solve()
+            res = self._solve(cold=self._z_ws is None)
             status = STATUS_MAP.get(res.status, SolverStatus.NUMERICAL_ERROR)
             if status in _ACCEPTED and not math.isfinite(res.x.sum()):
                 status = SolverStatus.NUMERICAL_ERROR
@@ -457,6 +458,28 @@ class LinearMPC:
         lo *= lay.row_scale
         hi *= lay.row_scale
         return lo, hi
+
+    def _solve(self, *, cold: bool) -> SolveOutcome:
+        """Solve; without a warm start to the tighter cold-start tolerance and budget.
+
+        From a cold start the default tolerance stops far from the optimum (the first
+        voltages were measured a volt and more off); the shifted warm starts of the later steps
+        start near it. The cold-start budget is spent once per ``reset``.
+        """
+        cfg = self.config.solver
+        if not cold or cfg.cold_start_eps is None:
+            return self._solver.solve()
+        self._solver.update_settings(
+            eps_abs=min(cfg.cold_start_eps, cfg.eps_abs),
+            eps_rel=min(cfg.cold_start_eps, cfg.eps_rel),
+            max_iter=max(cfg.cold_start_max_iter, cfg.max_iter),
+        )
+        try:
+            return self._solver.solve()
+        finally:
+            self._solver.update_settings(
+                eps_abs=cfg.eps_abs, eps_rel=cfg.eps_rel, max_iter=cfg.max_iter
+            )
 
     def _warm_start(self, x0: FloatArray) -> None:
         if not self.config.solver.warm_start:

@@ -31,6 +31,15 @@ class OSQPSettings:
     for LTV (an update every step). The duality-gap test (``check_dualgap``) gave a slightly
     lower mean but a longer tail (p99 31 vs 25 iterations) and is off.
 
+    The tolerances are relative to the QP as the controller scales it, whose slack column is
+    scaled so that the L1 price no longer dominates ‖q‖∞ (see :mod:`.qp_layout`); before that,
+    the relative dual tolerance was ~1 and the solves stopped up to ~0.6 V from the optimum
+    under model mismatch (now ~2e-3 V). Accurate solves cost iterations when the friction
+    bound is active: on the aggressive reference p99 75 instead of 30 (median 5–10 unchanged).
+    A solve without a warm start (the first after ``reset``) runs to ``cold_start_eps`` = 1e-6:
+    at the default tolerance the first voltage was ~0.03 V (scaled) and ~2–3 V (unscaled slack)
+    off the optimum; 1e-6 costs ~100–500 iterations (1–6 ms at N = 25) once.
+
     Attributes
     ----------
     eps_abs, eps_rel : termination tolerances  [-]
@@ -44,6 +53,9 @@ class OSQPSettings:
     time_limit_s : OSQP time limit, None for none  [s]
     warm_start : warm-start from the shifted previous solution
     check_dualgap : also require OSQP's duality-gap criterion
+    cold_start_eps : tolerance (eps_abs = eps_rel, or the default if tighter) of a solve
+        without a warm start (first step, after ``reset``); None: the default tolerance  [-]
+    cold_start_max_iter : iteration cap of such a solve (the larger of it and max_iter)  [-]
     """
 
     eps_abs: float = 1e-4
@@ -60,15 +72,27 @@ class OSQPSettings:
     time_limit_s: float | None = None
     warm_start: bool = True
     check_dualgap: bool = False
+    cold_start_eps: float | None = 1e-6
+    cold_start_max_iter: int = 4000
 
     def __post_init__(self) -> None:
         for name in ("eps_abs", "eps_rel", "rho", "sigma"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        if self.cold_start_eps is not None and not (
+            np.isfinite(self.cold_start_eps) and self.cold_start_eps > 0.0
+        ):
+            raise ValueError(f"cold_start_eps must be None or > 0, got {self.cold_start_eps!r}")
         if not (np.isfinite(self.alpha) and 0.0 < self.alpha < 2.0):
             raise ValueError(f"alpha must lie in (0, 2), got {self.alpha!r}")
-        for name in ("max_iter", "adaptive_rho_interval", "check_termination", "scaling"):
+        for name in (
+            "max_iter",
+            "adaptive_rho_interval",
+            "check_termination",
+            "scaling",
+            "cold_start_max_iter",
+        ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ValueError(f"{name} must be an integer >= 0, got {value!r}")

@@ -23,6 +23,12 @@ Scaling. The motor speeds (~10² rad/s), currents (~1 A) and voltages (~10 V) di
 of magnitude, and the electrical rows of A_d carry entries ~10² A/(rad/s). A fixed diagonal
 scaling z = D_c·z̃ of the columns and a row scaling D_r (dynamics rows by the state scale, voltage
 rows by the voltage scale) brings every block to O(1) before OSQP's own Ruiz equilibration.
+The slack column is scaled by ``slack_scale`` (the controller passes 1/l1, the inverse exact-
+penalty price): OSQP's relative dual tolerance is eps_rel·max(‖Pz‖∞, ‖Aᵀy‖∞, ‖q‖∞) computed
+on the data it is given (Ruiz scaling does not change that), and an unscaled L1 price of 1e3
+made ‖q‖∞ = 1e3, a dual tolerance of ~1 against tracking gradients of ~2 and voltage gradients
+of ~1e-3: cold solves stopped volts from the optimum. With the slack's price at 1 in the QP's
+units, ‖q‖∞ is set by the tracking terms and eps_rel means what it says.
 """
 
 from __future__ import annotations
@@ -106,6 +112,7 @@ class QPLayout:
     effort_input : E_u, shape (3, 3), ∂(friction effort)/∂u (constant for this model)
     current_coefficients : (∂i_qs/∂φ, ∂i_qs/∂u), diagonal 3-vectors, when ``current_limit``
     scaling : fixed variable scaling
+    slack_scale : column scale of the slacks (physical slack = slack_scale × OSQP's variable)
     """
 
     def __init__(
@@ -120,6 +127,7 @@ class QPLayout:
         effort_input: FloatArray,
         current_coefficients: tuple[FloatArray, FloatArray] | None,
         scaling: VariableScaling,
+        slack_scale: float = 1.0,
     ) -> None:
         N = horizon
         self.horizon = N
@@ -141,6 +149,8 @@ class QPLayout:
         col_scale = np.ones(self.n)
         col_scale[self.x_cols] = scaling.state
         col_scale[self.u_cols] = scaling.voltage_v
+        if self.s_cols is not None:
+            col_scale[self.s_cols] = slack_scale
         self.col_scale = col_scale
 
         # Rows ------------------------------------------------------------------------------
