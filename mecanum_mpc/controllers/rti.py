@@ -37,7 +37,8 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from mecanum_mpc.controllers.base import SolverStatus
-from mecanum_mpc.controllers.transcription import TrackingOCP
+from mecanum_mpc.controllers.discretization import Discretization, radau_step_jacobian
+from mecanum_mpc.controllers.transcription import N_LOAD, TrackingOCP
 
 FloatArray = NDArray[np.float64]
 
@@ -93,24 +94,12 @@ class RealTimeIteration:
         self.ocp = ocp
         w, p = ocp.w, ocp.p
         n_w = ocp.layout.n_w
-        jac = ca.jacobian(ocp.g, w)
         # Only variables with a finite bound get a QP row (voltages, slacks).
         self._bounded = np.flatnonzero(np.isfinite(ocp.lbw) | np.isfinite(ocp.ubw))
         select = ca.DM.eye(n_w)[self._bounded.tolist(), :]
-        a_full = ca.vertcat(jac, select)
-        grad = ca.gradient(ocp.f, w)
         hess = ca.triu(ca.hessian(ocp.f, w)[0])
         opts = jit_options(jit_flags, jit_directory) if jit else {}
-        # Nonzeros as dense outputs: fixed length, written straight into numpy buffers.
-        self._data = ca.Function(
-            "rti_qp_data",
-            [w, p],
-            [grad, _nonzeros(a_full, ocp.symbolic), ocp.g],
-            ["w", "p"],
-            ["grad", "a_nz", "g"],
-            opts,
-        )
-        self._a_sparsity = a_full.sparsity()
+        self._data, self._a_sparsity = _qp_data_function(ocp, select, opts)
         hess_fn = ca.Function("rti_hessian", [w, p], [hess])
         h_dm = hess_fn(np.zeros(n_w), np.zeros(p.shape[0]))
         self._P = _to_csc(h_dm)
@@ -214,9 +203,58 @@ class RealTimeIteration:
         )
 
 
-def _nonzeros(matrix: ca.SX | ca.MX, sym: type) -> ca.SX | ca.MX:
+def _qp_data_function(
+    ocp: TrackingOCP, select: ca.DM, opts: dict[str, object]
+) -> tuple[ca.Function, ca.Sparsity]:
+    """(w, p) -> (∇f, nonzeros of [∂g/∂w; select], g) and the pattern of that matrix.
+
+    Radau shooting: the N implicit steps and their Jacobians come from one mapped
+    :func:`radau_step_jacobian` call (implicit-function theorem at the Newton root), and
+    everything else from one SX function of the OCP with those end states linearised at w
+    (:meth:`TrackingOCP.shooting_linearization`), the same values as differentiating the MX
+    NLP, at ≈ 1/4 of the cost (CasADi's MX Jacobian re-derives each step per direction block
+    and walks ~5000 MX nodes). Other discretisations are SX already and are differentiated
+    directly.
+    """
+    if ocp.discretization is not Discretization.RADAU_SHOOTING:
+        a_full = ca.vertcat(ca.jacobian(ocp.g, ocp.w), select)
+        data = ca.Function(
+            "rti_qp_data",
+            [ocp.w, ocp.p],
+            [ca.gradient(ocp.f, ocp.w), _nonzeros(a_full), ocp.g],
+            ["w", "p"],
+            ["grad", "a_nz", "g"],
+            opts,
+        )
+        return data, a_full.sparsity()
+    lin = ocp.shooting_linearization()
+    a_full = ca.vertcat(ca.jacobian(lin.g, lin.w), select)
+    core = ca.Function(
+        "rti_qp_core",
+        [lin.w, lin.w_bar, lin.p, lin.x_end, lin.jac],
+        [ca.gradient(lin.f, lin.w), _nonzeros(a_full), lin.g],
+    )
+    lay, n = ocp.layout, ocp.layout.horizon
+    w, p = ca.MX.sym("w", lay.n_w), ca.MX.sym("p", ocp.p.shape[0])
+    x_scale, u_scale = ca.DM(np.diag(ocp.x_scale)), ca.DM(np.diag(ocp.u_scale))
+    x = x_scale @ ca.reshape(w[lay.x_index[:n].ravel().tolist()], lay.n_states, n)
+    u = u_scale @ ca.reshape(w[lay.u_index.ravel().tolist()], 3, n)
+    step = radau_step_jacobian(ocp.model, ocp.tuning.sample_time_s, ocp.degree).map(n)
+    x_end, jac_xu = step(x, u, ca.repmat(p[-N_LOAD:], 1, n))
+    data = ca.Function(
+        "rti_qp_data",
+        [w, p],
+        list(core(w, w, p, x_end, jac_xu)),
+        ["w", "p"],
+        ["grad", "a_nz", "g"],
+        opts,
+    )
+    return data, a_full.sparsity()
+
+
+def _nonzeros(matrix: ca.SX | ca.MX) -> ca.SX | ca.MX:
     """The structural nonzeros of a sparse expression as a dense column (CCS order)."""
-    if sym is ca.SX:
+    if isinstance(matrix, ca.SX):
         return ca.vertcat(*matrix.nonzeros())
     return matrix.nz[:]
 

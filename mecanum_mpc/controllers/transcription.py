@@ -27,6 +27,7 @@ makes the shift of a previous solution (warm start) a slice.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import casadi as ca
@@ -82,6 +83,36 @@ class OCPLayout:
         return self.n_states + self.horizon * self.stage_constraints
 
 
+@dataclass(frozen=True)
+class ShootingLinearization:
+    """The shooting NLP with its end states linearised at w̄, in SX (for the RTI's QP data).
+
+    The end state of interval k is replaced by its first-order expansion about w̄,
+
+        x_end,k(w) = e_k + J_k·((x_k, u_k)(w) − (x_k, u_k)(w̄))     (SI units),
+
+    with e_k and J_k = ∂x_end,k/∂(x_k, u_k) inputs. At w = w̄ with e_k and J_k of the step at
+    w̄, ``g`` and ∂g/∂w equal the shooting NLP's g and its Jacobian exactly (chain rule),
+    and everything but the step is plain SX.
+
+    Attributes
+    ----------
+    w, w_bar : shape (n_w,)  variables and expansion point (scaled)
+    p : shape (n_p,)  parameters, as :meth:`TrackingOCP.parameters` packs them
+    x_end : shape (nx, N)  e_k, column k
+    jac : shape (nx, (nx + 3)·N)  [J_0 J_1 …], J_k = [∂/∂x_k ∂/∂u_k] in SI units
+    f, g : cost and constraints (g's rows in the NLP's order)
+    """
+
+    w: ca.SX
+    w_bar: ca.SX
+    p: ca.SX
+    x_end: ca.SX
+    jac: ca.SX
+    f: ca.SX
+    g: ca.SX
+
+
 class TrackingOCP:
     """The parametric tracking NLP, built once (symbolic), shared by IPOPT and the RTI.
 
@@ -132,41 +163,126 @@ class TrackingOCP:
         self._build(terminal_weight)
 
     # Construction ------------------------------------------------------------------------
-    def _build(self, terminal_weight: FloatArray | None) -> None:
-        tun, con = self.tuning, self.tuning.constraints
-        n, dt, d = tun.horizon, tun.sample_time_s, self.degree
-        collocation = self.discretization is Discretization.COLLOCATION
-        reduced = self.discretization is Discretization.REDUCED_RK4
-        nx = self.nx
-        sym = ca.MX if self.discretization is Discretization.RADAU_SHOOTING else ca.SX
-        soft = con.friction_mode is ConstraintMode.SOFT
+    def _stage_sizes(self) -> tuple[int, int, int]:
+        """(stage size, slacks per stage, collocation states per stage)."""
+        soft = self.tuning.constraints.friction_mode is ConstraintMode.SOFT
         n_s = 3 if soft else 0
-        n_k = N_STATES * d if collocation else 0
-        stage_size = nx + N_INPUTS + n_s + n_k
-        w = sym.sym("w", n * stage_size + nx)
+        n_k = N_STATES * self.degree if self.discretization is Discretization.COLLOCATION else 0
+        return self.nx + N_INPUTS + n_s + n_k, n_s, n_k
+
+    def _symbols(self, sym: type) -> tuple:
+        n = self.tuning.horizon
+        stage_size = self._stage_sizes()[0]
+        w = sym.sym("w", n * stage_size + self.nx)
         p = sym.sym("p", N_STATES + 3 * (n + 1) + 3 * n + N_INPUTS + N_LOAD)
-        x0 = p[:N_STATES]
-        vref = ca.reshape(p[N_STATES : N_STATES + 3 * (n + 1)], 3, n + 1)
-        aref = ca.reshape(p[N_STATES + 3 * (n + 1) : N_STATES + 3 * (2 * n + 1)], 3, n)
-        off = N_STATES + 3 * (2 * n + 1)
-        u_prev = p[off : off + N_INPUTS]
-        load = p[off + N_INPUTS :]
+        return w, p
+
+    def _nodes(self, w: ca.SX | ca.MX) -> tuple[list, list, list]:
+        """SI states x_0..x_N, voltages u_0..u_{N−1} and slacks s_0..s_{N−1} of w."""
+        n, nx = self.tuning.horizon, self.nx
+        stage_size, n_s, _ = self._stage_sizes()
         xs, us = ca.DM(self.x_scale[:nx]), ca.DM(self.u_scale)
-        u_ff = [self._inverse_dynamics(vref[:, k], aref[:, k], load)[1] for k in range(n)]
-        x_ss_n = self._inverse_dynamics(vref[:, n], ca.DM.zeros(3), load)[0]
 
         def block(k: int, start: int, size: int) -> ca.SX | ca.MX:
             return w[k * stage_size + start : k * stage_size + start + size]
 
         X = [xs * block(k, 0, nx) for k in range(n + 1)]
         U = [us * block(k, nx, N_INPUTS) for k in range(n)]
-        S = [block(k, nx + N_INPUTS, n_s) for k in range(n)] if soft else []
-        x_ends = None
-        if not collocation:
+        S = [block(k, nx + N_INPUTS, n_s) for k in range(n)] if n_s else []
+        return X, U, S
+
+    def _build(self, terminal_weight: FloatArray | None) -> None:
+        n, dt, d = self.tuning.horizon, self.tuning.sample_time_s, self.degree
+        reduced = self.discretization is Discretization.REDUCED_RK4
+        sym = ca.MX if self.discretization is Discretization.RADAU_SHOOTING else ca.SX
+        w, p = self._symbols(sym)
+        ends = None
+        if self.discretization is not Discretization.COLLOCATION:
             # One mapped call for all intervals: a compact graph (and one derivative of it)
             # instead of N copies of the step.
             step_fn = reduced_rk4_step(self.model, dt) if reduced else radau_step(self.model, dt, d)
-            x_ends = step_fn.map(n)(ca.horzcat(*X[:n]), ca.horzcat(*U), ca.repmat(load, 1, n))
+
+            def ends(X: list, U: list, load: ca.SX | ca.MX) -> list:
+                x_ends = step_fn.map(n)(ca.horzcat(*X[:n]), ca.horzcat(*U), ca.repmat(load, 1, n))
+                return [x_ends[:, k] for k in range(n)]
+
+        f, g, lbg, ubg, efforts, r = self._assemble(w, p, ends, terminal_weight)
+        stage_size, n_s, n_k = self._stage_sizes()
+        self._terminal_weight = terminal_weight
+        self.w, self.p, self.f, self.g, self.residual = w, p, f, g, r
+        self.lbg, self.ubg = lbg, ubg
+        n_g_stage = (self.g.shape[0] - self.nx) // n
+        self.layout = self._layout(n, stage_size, n_g_stage, n_s)
+        self.lbw, self.ubw = self._variable_bounds(n_s, n_k)
+        e_all = ca.horzcat(*[ca.vertcat(*pair) for pair in efforts]).T  # (N, 6)
+        effort_fn = ca.Function("predicted_efforts", [w, p], [e_all])
+        self.effort_function = effort_fn.expand() if sym is ca.MX else effort_fn
+        self._effort_eval = BufferedFunction(self.effort_function)
+        self.symbolic = sym
+
+    def shooting_linearization(self) -> ShootingLinearization:
+        """The shooting NLP in SX with the interval end states linearised at a second point w̄.
+
+        Only for ``RADAU_SHOOTING``, whose step (an implicit Newton solve) keeps the NLP in MX.
+        See :class:`ShootingLinearization`; the RTI evaluates it at w̄ = w with the end states
+        and Jacobians of :func:`~mecanum_mpc.controllers.discretization.radau_step_jacobian`.
+        """
+        if self.discretization is not Discretization.RADAU_SHOOTING:
+            raise ValueError(
+                f"shooting_linearization needs RADAU_SHOOTING, not {self.discretization.name}"
+            )
+        n, nx = self.tuning.horizon, self.nx
+        w, p = self._symbols(ca.SX)
+        w_bar = ca.SX.sym("w_bar", w.shape[0])
+        x_end = ca.SX.sym("x_end", nx, n)
+        jac = ca.SX.sym("jac_xu", nx, (nx + N_INPUTS) * n)
+        X_bar, U_bar, _ = self._nodes(w_bar)
+
+        def ends(X: list, U: list, load: ca.SX) -> list:
+            out = []
+            for k in range(n):
+                j = jac[:, (nx + N_INPUTS) * k : (nx + N_INPUTS) * (k + 1)]
+                dz = ca.vertcat(X[k] - X_bar[k], U[k] - U_bar[k])
+                out.append(x_end[:, k] + j @ dz)
+            return out
+
+        f, g, _, _, _, _ = self._assemble(w, p, ends, self._terminal_weight)
+        return ShootingLinearization(w, w_bar, p, x_end, jac, f, g)
+
+    def _assemble(
+        self,
+        w: ca.SX | ca.MX,
+        p: ca.SX | ca.MX,
+        ends: Callable[[list, list, ca.SX | ca.MX], list] | None,
+        terminal_weight: FloatArray | None,
+    ) -> tuple:
+        """Cost, constraints (with bounds), constrained efforts and residual of the OCP.
+
+        ``ends(X, U, M_w)`` gives the end states of the N shooting intervals; ``None`` means
+        direct collocation (the collocation states of w and their equations).
+        """
+        tun, con = self.tuning, self.tuning.constraints
+        n, dt, d = tun.horizon, tun.sample_time_s, self.degree
+        collocation = ends is None
+        reduced = self.discretization is Discretization.REDUCED_RK4
+        nx = self.nx
+        soft = con.friction_mode is ConstraintMode.SOFT
+        stage_size, n_s, _ = self._stage_sizes()
+        x0 = p[:N_STATES]
+        vref = ca.reshape(p[N_STATES : N_STATES + 3 * (n + 1)], 3, n + 1)
+        aref = ca.reshape(p[N_STATES + 3 * (n + 1) : N_STATES + 3 * (2 * n + 1)], 3, n)
+        off = N_STATES + 3 * (2 * n + 1)
+        u_prev = p[off : off + N_INPUTS]
+        load = p[off + N_INPUTS :]
+        xs = ca.DM(self.x_scale[:nx])
+        u_ff = [self._inverse_dynamics(vref[:, k], aref[:, k], load)[1] for k in range(n)]
+        x_ss_n = self._inverse_dynamics(vref[:, n], ca.DM.zeros(3), load)[0]
+
+        def block(k: int, start: int, size: int) -> ca.SX | ca.MX:
+            return w[k * stage_size + start : k * stage_size + start + size]
+
+        X, U, S = self._nodes(w)
+        x_ends = None if collocation else ends(X, U, load)
         # Full 6-state nodes for the constraint and cost expressions; the reduced model's
         # current is the quasi-steady one of the voltage applied from (or up to) that node.
         F = [self._full_state(X[k], U[min(k, n - 1)]) for k in range(n + 1)]
@@ -194,7 +310,7 @@ class TrackingOCP:
                     rows.append((slope - dt * self.model.ode(pts[r], U[k], load)) / xs)
                 x_end = sum(D[j] * pts[j] for j in range(d + 1))
             else:
-                x_end = x_ends[:, k]
+                x_end = x_ends[k]
             rows.append((x_end - X[k + 1]) / xs)
             n_dyn = sum(row.shape[0] for row in rows)
             lo += [np.zeros(n_dyn)]
@@ -242,16 +358,7 @@ class TrackingOCP:
             f += con.friction_l1_penalty * ca.sum1(s_all) + con.friction_l2_penalty * ca.sumsqr(
                 s_all
             )
-        self.w, self.p, self.f, self.g, self.residual = w, p, f, ca.vertcat(*g), r
-        self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
-        n_g_stage = (self.g.shape[0] - nx) // n
-        self.layout = self._layout(n, stage_size, n_g_stage, n_s)
-        self.lbw, self.ubw = self._variable_bounds(n_s, n_k)
-        e_all = ca.horzcat(*[ca.vertcat(*pair) for pair in efforts]).T  # (N, 6)
-        effort_fn = ca.Function("predicted_efforts", [w, p], [e_all])
-        self.effort_function = effort_fn.expand() if sym is ca.MX else effort_fn
-        self._effort_eval = BufferedFunction(self.effort_function)
-        self.symbolic = sym
+        return f, ca.vertcat(*g), np.concatenate(lbg), np.concatenate(ubg), efforts, r
 
     def _inverse_dynamics(self, velocity: ca.SX, acceleration: ca.SX, load: ca.SX) -> tuple:
         """State and voltage that produce a body velocity and acceleration (eqs. 3, 14, 18, 19).
