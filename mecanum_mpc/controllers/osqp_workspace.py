@@ -24,11 +24,13 @@ class OSQPSettings:
     back, it does not stall); polishing is off (a second factorisation, not needed at this
     accuracy); adaptive ρ every 25 iterations (a fixed interval, so runs are deterministic; a rho
     update refactorises); termination checked every 5 iterations (checking every iteration cut
-    the median from 10 to 9 iterations but costs a residual evaluation each time). OSQP's Ruiz
-    equilibration on top of the controller's physical scaling shortens the tail (p99 25 vs 35
-    iterations) but re-runs on every update of A, ~185 µs instead of ~50 µs per
-    re-linearisation at N = 25: keep it for OPERATING_POINT (rare updates), use ``scaling=0``
-    for LTV (an update every step). The duality-gap test (``check_dualgap``) gave a slightly
+    the median from 10 to 9 iterations but costs a residual evaluation each time, ~12 µs, as
+    much as an iteration). One pass of OSQP's Ruiz equilibration (``scaling=1``) on top of the
+    controller's physical scaling: OSQP re-runs it on every update of A, ~13 µs per pass on top
+    of ~70 µs for the refactorisation at N = 25; one pass gave the same iteration counts on the
+    figure-eight and aggressive closed loops as ten (mean 10.3 vs 10.1, p99 32 vs 35) for an
+    update of ~87 instead of ~200 µs (none, ``scaling=0``: mean 13.1 iterations). The
+    duality-gap test (``check_dualgap``) gave a slightly
     lower mean but a longer tail (p99 31 vs 25 iterations) and is off.
 
     The tolerances are relative to the QP as the controller scales it, whose slack column is
@@ -68,7 +70,7 @@ class OSQPSettings:
     rho: float = 0.1
     sigma: float = 1e-6
     alpha: float = 1.6
-    scaling: int = 10
+    scaling: int = 1
     time_limit_s: float | None = None
     warm_start: bool = True
     check_dualgap: bool = False
