@@ -96,6 +96,11 @@ __all__ = [
 _ACCEPTED = (SolverStatus.SOLVED, SolverStatus.SOLVED_INACCURATE)
 
 
+def _larger(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Elementwise the one of a, b with the larger magnitude (a on ties)."""
+    return np.where(np.abs(b) > np.abs(a), b, a)
+
+
 class LinearMPC:
     """Linearised MPC on OSQP (see module docstring); implements the ``Controller`` protocol.
 
@@ -154,14 +159,16 @@ class LinearMPC:
         self._build_bounds()
         self._build_index_maps()
         self.linearization_count = 0
+        self._w = np.zeros(3)
+        self._effort_w = np.zeros(3)
         self._linearize_all(np.zeros((self.horizon + 1, NX)), exact=True)
         P = self.layout.scale_p(self._cost_matrix())
         self._solver = OSQPWorkspace(
             P,
-            np.zeros(self.layout.n),
+            self._q_buf,
             self.layout.a_matrix(),
-            self._l_static * self.layout.row_scale,
-            self._u_static * self.layout.row_scale,
+            self._lo_buf,
+            self._hi_buf,
             config.solver.osqp_kwargs(),
         )
         self.setup_count = 1
@@ -204,10 +211,13 @@ class LinearMPC:
         if lay.rows_current is not None:
             lo[lay.rows_current] = -cons.current_limit_a
             hi[lay.rows_current] = cons.current_limit_a
-        self._l_static, self._u_static = lo, hi
-        self._q_static = np.zeros(lay.n)
+        # Scaled l, u and q handed to OSQP (which copies them): the rows that change with the
+        # linearisation or the load torque are rewritten in _refresh_vectors, the initial state,
+        # the rate rows of u_0 and q every step; the others never change.
+        self._lo_buf, self._hi_buf = lo * lay.row_scale, hi * lay.row_scale
+        self._q_buf = np.zeros(lay.n)
         if lay.s_cols is not None:
-            self._q_static[lay.s_cols] = cons.friction_l1_penalty
+            self._q_buf[lay.s_cols] = cons.friction_l1_penalty * lay.col_scale[lay.s_cols]
         self._rate_step = (
             None
             if cons.voltage_rate_limit_v_per_s is None
@@ -217,22 +227,40 @@ class LinearMPC:
     def _build_index_maps(self) -> None:
         """Flat index arrays, so that the per-step path is plain numpy slicing."""
         lay, N, w = self.layout, self.horizon, self.config.tuning.weights
-        self._ix_x_mid = lay.x_cols[1:N].ravel()
-        self._ix_x_last = lay.x_cols[N]
-        self._ix_u = lay.u_cols.ravel()
-        self._ir_init = lay.rows_init
-        self._ir_dyn = lay.rows_dyn.ravel()
+        # The layout stores x_0..x_N, then u_0..u_{N−1}, init rows then dynamics rows, each
+        # block contiguous: the per-step writes are slices.
+        assert np.array_equal(lay.x_cols.ravel(), np.arange(NX * (N + 1)))
+        assert np.array_equal(lay.u_cols.ravel(), lay.u_cols[0, 0] + np.arange(NU * N))
+        assert np.array_equal(lay.rows_dyn.ravel(), NX + np.arange(NX * N))
+        u0 = int(lay.u_cols[0, 0])
+        self._sl_x_mid = slice(NX, NX * N)
+        self._sl_x_last = slice(NX * N, NX * (N + 1))
+        self._sl_u = slice(u0, u0 + NU * N)
+        self._sl_u0 = slice(u0, u0 + NU)
+        self._sl_dyn = slice(NX, NX * (N + 1))
         self._ir_u0 = lay.rows_voltage[0]
         fr = lay.rows_friction  # (N, n_end, sign, wheel)
         self._ir_fric_upper = fr[:, :, 0].ravel()
         self._ir_fric_lower = fr[:, :, -1].ravel()
         self._ix_ends = np.arange(N)[:, None] + np.asarray(lay.friction_ends)[None, :]
-        self._ir_eq = np.concatenate([lay.rows_init, lay.rows_dyn.ravel()])
         cv = self._k_inv @ np.eye(3, NX)
-        self._q_velocity = -2.0 * w.velocity_matrix @ cv  # v_ref (3,) -> q_x (6,)
-        self._q_terminal = -2.0 * self._terminal
         self._x_scale = lay.col_scale[lay.x_cols[0]].copy()
         self._u_scale = lay.col_scale[lay.u_cols[0]].copy()
+        rs = lay.row_scale
+        self._rs_init = rs[lay.rows_init]
+        self._rs_dyn = rs[lay.rows_dyn.ravel()]
+        self._rs_u0 = rs[self._ir_u0]
+        self._rs_fric_upper = rs[self._ir_fric_upper]
+        self._rs_fric_lower = rs[self._ir_fric_lower]
+        # q in OSQP's (scaled) variables: v_ref (3,) -> q_x (6,); feed-forward -> q_u; x_ss -> q_N.
+        self._q_velocity = (-2.0 * w.velocity_matrix @ cv) * self._x_scale
+        self._q_voltage = -2.0 * w.voltage * self._u_scale
+        self._q_rate = -2.0 * w.voltage_rate * self._u_scale
+        # (i, u) = (v, a, v⊗v) @ G + g0 + w @ Gw, see PredictionModel.feedforward_map.
+        self._ff_G, self._ff_g0, self._ff_gw = self.prediction.feedforward_map(self._k)
+        self._ff_const = self._ff_g0.copy()
+        self._feats = np.zeros((N + 1, 15))
+        self._q_terminal = -2.0 * self._terminal * self._x_scale[:, None]
 
     # Public API -----------------------------------------------------------------------------
     def reset(self) -> None:
@@ -246,8 +274,7 @@ class LinearMPC:
         self._z_ws: FloatArray | None = None
         self._y_ws: FloatArray | None = None
         self._phi_lin: FloatArray | None = None
-        self._w = np.zeros(3)
-        self._effort_w = np.zeros(3)
+        self._set_load(np.zeros(3))
 
     def set_load_torque(self, load_torque_nm: ArrayLike) -> None:
         """Set the load torques M_w the prediction uses, held constant over the horizon.
@@ -264,9 +291,13 @@ class LinearMPC:
         ------
         ValueError : not 3 finite numbers
         """
-        w = validate_load_torque(load_torque_nm)
+        self._set_load(validate_load_torque(load_torque_nm))
+
+    def _set_load(self, w: FloatArray) -> None:
         self._w = w
         self._effort_w = self._effort.Ew @ w
+        self._ff_const = self._ff_g0 + w @ self._ff_gw
+        self._refresh_vectors()
 
     @property
     def load_torque(self) -> FloatArray:
@@ -294,11 +325,12 @@ class LinearMPC:
         lay = self.layout
         with np.errstate(all="ignore"):
             a_changed = self._linearize(x0)
-            q = self._cost_vector(v_ref, a_ref) * lay.col_scale
+            q = self._cost_vector(v_ref, a_ref)
             lo, hi = self._bounds(x0)
             a_data = lay.a_data() if a_changed else None
-            # One reduction: any NaN/inf (or an overflow, treated the same) makes it non-finite.
-            total = q.sum() + lo[self._ir_eq].sum() + hi[self._ir_fric_upper].sum()
+            # One reduction: any NaN/inf (or an overflow, treated the same) makes it non-finite;
+            # the rows refreshed at a linearisation are summed then (_refresh_vectors).
+            total = q.sum() + self._vector_total
             if a_data is not None:
                 total += a_data.sum()
         finite = math.isfinite(total)
@@ -428,40 +460,51 @@ class LinearMPC:
         self._cd = np.broadcast_to(cd, (N, NX)).copy()
         # (6·N, 3): w -> the load's share of the affine terms, one product per step.
         self._bwd = np.broadcast_to(Bwd, (N, NX, NU)).reshape(N * NX, NU).copy()
+        self._fric_uniform = (D[0, 0], const[0, 0]) if uniform else None
         self.linearization_count += 1
+        self._refresh_vectors()
+
+    def _refresh_vectors(self) -> None:
+        """Rewrite the bounds that depend on the linearisation and the load torque."""
+        lo, hi = self._lo_buf, self._hi_buf
+        rhs = -(self._cd.ravel() + self._bwd @ self._w)
+        self._dyn_rhs_last = rhs[-NX:]
+        lo[self._sl_dyn] = hi[self._sl_dyn] = rhs * self._rs_dyn
+        bound = self.config.tuning.constraints.friction_bound
+        const = (self._fric_const + self._effort_w).ravel()  # (N, n_end, 3) flattened
+        hi[self._ir_fric_upper] = (bound - const) * self._rs_fric_upper
+        lo[self._ir_fric_lower] = (-bound - const) * self._rs_fric_lower
+        with np.errstate(all="ignore"):
+            self._vector_total = float(rhs.sum() + const.sum())
 
     def _cost_vector(self, v_ref: FloatArray, a_ref: FloatArray) -> FloatArray:
-        """Linear cost term q (physical units, ½·zᵀPz + qᵀz convention)."""
-        w, N = self.config.tuning.weights, self.horizon
-        q = self._q_static.copy()
-        q[self._ix_x_mid] = (v_ref[1:N] @ self._q_velocity).ravel()
-        # Rows 0..N−1: feed-forward of the preview; row N: its steady state (terminal).
-        phi_ref = v_ref @ self._k.T
-        phi_dot = a_ref @ self._k.T
-        phi_dot[N] = 0.0
-        i_ref, u_ref = self.prediction.inverse_dynamics(phi_ref, phi_dot, self._w)
-        x_ss = np.concatenate([phi_ref[N], i_ref[N]])
-        q[self._ix_x_last] = self._q_terminal @ x_ss
-        q_u = -2.0 * w.voltage * u_ref[:N]
-        q_u[0] -= 2.0 * w.voltage_rate * self._u_prev
-        q[self._ix_u] = q_u.ravel()
+        """Linear cost term q in OSQP's variables (½·zᵀPz + qᵀz convention).
+
+        Stages 1..N−1 track v_ref; the voltages of stages 0..N−1 are pulled to the preview's
+        feed-forward; x_N to the steady state of the last preview velocity (terminal cost).
+        """
+        N, q, f = self.horizon, self._q_buf, self._feats
+        f[:, :3] = v_ref
+        f[:, 3:6] = a_ref
+        f[:, 6:] = (v_ref[:, :, None] * v_ref[:, None, :]).reshape(N + 1, 9)
+        q[self._sl_x_mid] = (v_ref[1:N] @ self._q_velocity).ravel()
+        u_ff = f[:N] @ self._ff_G[:, 3:] + self._ff_const[3:]
+        q_u = u_ff * self._q_voltage
+        q_u[0] += self._q_rate * self._u_prev
+        q[self._sl_u] = q_u.ravel()
+        # Steady state of the last preview row: acceleration zero.
+        i_ss = f[N, :3] @ self._ff_G[:3, :3] + f[N, 6:] @ self._ff_G[6:, :3] + self._ff_const[:3]
+        x_ss = np.concatenate([self._k @ v_ref[N], i_ss])
+        q[self._sl_x_last] = self._q_terminal @ x_ss
         return q
 
     def _bounds(self, x0: FloatArray) -> tuple[FloatArray, FloatArray]:
-        lay = self.layout
-        lo, hi = self._l_static.copy(), self._u_static.copy()
-        lo[self._ir_init] = hi[self._ir_init] = x0
-        lo[self._ir_dyn] = hi[self._ir_dyn] = rhs = -(self._cd.ravel() + self._bwd @ self._w)
-        self._dyn_rhs_last = rhs[-NX:]
+        """l, u in OSQP's rows; only the initial state and the rate rows of u_0 change here."""
+        lo, hi = self._lo_buf, self._hi_buf
+        lo[:NX] = hi[:NX] = x0 * self._rs_init
         if self._rate_step is not None:
-            lo[self._ir_u0] = np.maximum(-self._u_max, self._u_prev - self._rate_step)
-            hi[self._ir_u0] = np.minimum(self._u_max, self._u_prev + self._rate_step)
-        bound = self.config.tuning.constraints.friction_bound
-        const = (self._fric_const + self._effort_w).ravel()  # (N, n_end, 3) flattened
-        hi[self._ir_fric_upper] = bound - const
-        lo[self._ir_fric_lower] = -bound - const
-        lo *= lay.row_scale
-        hi *= lay.row_scale
+            lo[self._ir_u0] = np.maximum(-self._u_max, self._u_prev - self._rate_step) * self._rs_u0
+            hi[self._ir_u0] = np.minimum(self._u_max, self._u_prev + self._rate_step) * self._rs_u0
         return lo, hi
 
     def _solve(self, *, cold: bool) -> SolveOutcome:
@@ -544,11 +587,15 @@ class LinearMPC:
     def _predicted_effort(self, x_pred: FloatArray, u_pred: FloatArray) -> FloatArray:
         """The constrained effort of each stage: the end with the larger magnitude, (N, 3)."""
         x_end = x_pred[self._ix_ends]  # (N, n_end, 6)
+        if self._fric_uniform is not None:
+            D, const = self._fric_uniform
+            e = x_end @ D.T + (u_pred @ self._effort.Eu.T + const + self._effort_w)[:, None, :]
+            return e[:, 0] if e.shape[1] == 1 else _larger(e[:, 0], e[:, 1])
         e = np.einsum("kewj,kej->kew", self._fric_D, x_end)
         e += (u_pred @ self._effort.Eu.T)[:, None, :] + self._fric_const + self._effort_w
         if e.shape[1] == 1:
             return e[:, 0]
-        return np.where(np.abs(e[:, 1]) > np.abs(e[:, 0]), e[:, 1], e[:, 0])
+        return _larger(e[:, 0], e[:, 1])
 
     def _fall_back(
         self,

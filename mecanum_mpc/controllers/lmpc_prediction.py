@@ -248,6 +248,44 @@ class PredictionModel:
         voltages = elec_rhs @ self._elec_u_inv_t
         return currents, voltages
 
+    def feedforward_map(
+        self, speed_matrix: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`inverse_dynamics` of body velocities as one affine map of monomials.
+
+        With φ = K·v and φ̇ = K·a the inverse dynamics are exactly affine in the monomials
+        f = (v, a, v⊗v) (15 per row) and in the load torque w::
+
+            (i, u) = f @ G + g0 + w @ Gw
+
+        so the per-step feed-forward of a whole preview is one product.
+
+        Parameters
+        ----------
+        speed_matrix : K, shape (3, 3), φ = K·v
+
+        Returns
+        -------
+        G (15, 6), g0 (6,), Gw (3, 6); columns (currents [A], voltages [V])
+        """
+        K = np.asarray(speed_matrix, dtype=float)
+        mit = self._mech_i_inv_t
+        g_i = np.vstack(
+            [
+                -K.T @ self._mech_phi_t @ mit,
+                K.T @ mit,
+                -np.kron(K, K).T @ self._quad_mech @ mit,
+            ]
+        )
+        g0_i = -self.c0[:3] @ mit
+        gw_i = -self.Bw[:3].T @ mit
+        eut, eit = self._elec_u_inv_t, self._elec_i_t
+        phi_part = np.vstack([K.T @ self._elec_phi_t, np.zeros((12, 3))])
+        g_u = -(phi_part + g_i @ eit) @ eut
+        g0_u = -(self.c0[3:] + g0_i @ eit) @ eut
+        gw_u = -(self.Bw[3:].T + gw_i @ eit) @ eut
+        return np.hstack([g_i, g_u]), np.r_[g0_i, g0_u], np.hstack([gw_i, gw_u])
+
     def _build_inverse_dynamics(self) -> None:
         # Q(φ)_a = ½·Σ_jb φ_j·A_j[a, b]·φ_b as one product with the outer product φ⊗φ.
         self._quad_mech = 0.5 * self.Aphi[:, :3, :3].transpose(0, 2, 1).reshape(9, 3)
