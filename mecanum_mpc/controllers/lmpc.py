@@ -258,9 +258,16 @@ class LinearMPC:
         self._q_rate = -2.0 * w.voltage_rate * self._u_scale
         # (i, u) = (v, a, v⊗v) @ G + g0 + w @ Gw, see PredictionModel.feedforward_map.
         self._ff_G, self._ff_g0, self._ff_gw = self.prediction.feedforward_map(self._k)
-        self._ff_const = self._ff_g0.copy()
+        self._q_ff_map = self._ff_G[:, 3:] * self._q_voltage
+        # Terminal: q_N = Q_t·x_ss, x_ss = (K·v_N, i_ss(v_N, a = 0)); the acceleration rows
+        # of the map are zero (steady state).
+        q_t = -2.0 * self._terminal * self._x_scale[:, None]
+        phi_rows = np.vstack([self._k.T, np.zeros((12, 3))])
+        i_rows = self._ff_G[:, :3].copy()
+        i_rows[3:6] = 0.0
+        self._q_terminal_map = phi_rows @ q_t[:, :3].T + i_rows @ q_t[:, 3:].T
+        self._q_terminal_i = q_t[:, 3:].T
         self._feats = np.zeros((N + 1, 15))
-        self._q_terminal = -2.0 * self._terminal * self._x_scale[:, None]
 
     # Public API -----------------------------------------------------------------------------
     def reset(self) -> None:
@@ -296,7 +303,9 @@ class LinearMPC:
     def _set_load(self, w: FloatArray) -> None:
         self._w = w
         self._effort_w = self._effort.Ew @ w
-        self._ff_const = self._ff_g0 + w @ self._ff_gw
+        ff_const = self._ff_g0 + w @ self._ff_gw
+        self._q_ff_const = ff_const[3:] * self._q_voltage
+        self._q_terminal_const = ff_const[:3] @ self._q_terminal_i
         self._refresh_vectors()
 
     @property
@@ -482,20 +491,18 @@ class LinearMPC:
 
         Stages 1..N−1 track v_ref; the voltages of stages 0..N−1 are pulled to the preview's
         feed-forward; x_N to the steady state of the last preview velocity (terminal cost).
+        Both are affine in the monomials f = (v, a, v⊗v) of the preview rows (see
+        :meth:`PredictionModel.feedforward_map`), so each block is one product.
         """
         N, q, f = self.horizon, self._q_buf, self._feats
         f[:, :3] = v_ref
         f[:, 3:6] = a_ref
         f[:, 6:] = (v_ref[:, :, None] * v_ref[:, None, :]).reshape(N + 1, 9)
         q[self._sl_x_mid] = (v_ref[1:N] @ self._q_velocity).ravel()
-        u_ff = f[:N] @ self._ff_G[:, 3:] + self._ff_const[3:]
-        q_u = u_ff * self._q_voltage
+        q_u = f[:N] @ self._q_ff_map + self._q_ff_const
         q_u[0] += self._q_rate * self._u_prev
         q[self._sl_u] = q_u.ravel()
-        # Steady state of the last preview row: acceleration zero.
-        i_ss = f[N, :3] @ self._ff_G[:3, :3] + f[N, 6:] @ self._ff_G[6:, :3] + self._ff_const[:3]
-        x_ss = np.concatenate([self._k @ v_ref[N], i_ss])
-        q[self._sl_x_last] = self._q_terminal @ x_ss
+        q[self._sl_x_last] = f[N] @ self._q_terminal_map + self._q_terminal_const
         return q
 
     def _bounds(self, x0: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -562,10 +569,10 @@ class LinearMPC:
         iterations: int,
         start: float,
     ) -> ControlResult:
-        lay = self.layout
-        z = res.x * lay.col_scale
-        x_pred = z[lay.x_cols]
-        u_pred = z[lay.u_cols]
+        N = self.horizon
+        z = res.x * self.layout.col_scale
+        x_pred = z[: NX * (N + 1)].reshape(N + 1, NX)
+        u_pred = z[self._sl_u].reshape(N, NU)
         self._z_ws, self._y_ws = res.x, res.y
         self._x_pred = x_pred
         self._plan, self._plan_age = u_pred, 0
@@ -586,11 +593,14 @@ class LinearMPC:
 
     def _predicted_effort(self, x_pred: FloatArray, u_pred: FloatArray) -> FloatArray:
         """The constrained effort of each stage: the end with the larger magnitude, (N, 3)."""
-        x_end = x_pred[self._ix_ends]  # (N, n_end, 6)
         if self._fric_uniform is not None:
-            D, const = self._fric_uniform
-            e = x_end @ D.T + (u_pred @ self._effort.Eu.T + const + self._effort_w)[:, None, :]
-            return e[:, 0] if e.shape[1] == 1 else _larger(e[:, 0], e[:, 1])
+            N, (D, const) = self.horizon, self._fric_uniform
+            xd = x_pred @ D.T
+            base = u_pred @ self._effort.Eu.T + (const + self._effort_w)
+            ends = self.layout.friction_ends
+            first = xd[ends[0] : ends[0] + N] + base
+            return first if len(ends) == 1 else _larger(first, xd[ends[1] : ends[1] + N] + base)
+        x_end = x_pred[self._ix_ends]  # (N, n_end, 6)
         e = np.einsum("kewj,kej->kew", self._fric_D, x_end)
         e += (u_pred @ self._effort.Eu.T)[:, None, :] + self._fric_const + self._effort_w
         if e.shape[1] == 1:
