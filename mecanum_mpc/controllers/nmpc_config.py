@@ -106,6 +106,21 @@ class RTISettings:
         bound (+0.02); otherwise MAX_ITER and the fallback. In the spirit of RTI: an inexact
         iterate that keeps the constraints of the step actually applied, refined next sample.
     initial_iterations : SQP iterations on the first step after ``reset`` (no warm start yet)
+    qp_scaling : OSQP's Ruiz equilibration iterations. They re-run on every matrix update, i.e.
+        every RTI step, ≈ 14 µs each on top of the ≈ 60 µs refactorisation (10, OSQP's
+        default: ≈ 200 µs per update; 5: ≈ 130 µs). Measured on 1292 QPs recorded from the
+        spin_translate, aggressive and raw-step loops, against the same QPs solved to 1e-9:
+        5 and 10 need the same iterations (median 20) and stop with at most ≈ 0.1 V error in
+        u_0; 1–3 stop up to 0.36 V off (8 QPs) and from rest a QP capped at 10 iterations is
+        reported solved at a tenth of the traction it should use; 0 needs 50 % more
+        iterations (the variables are physically scaled, rows and cost are not equilibrated).
+    qp_adaptive_rho_interval : OSQP iterations between ρ updates (OSQP's default 50; 0 would
+        derive it from the measured setup time, i.e. from the machine's load)
+    qp_check_termination : OSQP iterations between termination checks
+    qp_check_dualgap : also require OSQP's duality-gap test (OSQP ≥ 1.0 default) besides the
+        primal and dual residuals. With it 127 of the 1292 recorded QPs hit ``qp_max_iter``
+        (100), without it 59 (mean 21 instead of 29 iterations), and the solutions are no
+        further from the exact ones (u_0 error median 1.3e-6 V, p95 0.025 V vs 0.041 V).
     """
 
     eps_abs: float = 1e-4
@@ -113,16 +128,29 @@ class RTISettings:
     qp_max_iter: int = 100
     accept_capped_qp: bool = True
     initial_iterations: int = 10
+    qp_scaling: int = 5
+    qp_adaptive_rho_interval: int = 50
+    qp_check_termination: int = 10
+    qp_check_dualgap: bool = False
 
     def __post_init__(self) -> None:
         for name in ("eps_abs", "eps_rel"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-        for name in ("qp_max_iter", "initial_iterations"):
+        if not isinstance(self.qp_check_dualgap, bool):
+            raise ValueError(f"qp_check_dualgap must be a bool, got {self.qp_check_dualgap!r}")
+        minimum = {
+            "qp_max_iter": 1,
+            "initial_iterations": 1,
+            "qp_scaling": 0,
+            "qp_adaptive_rho_interval": 0,
+            "qp_check_termination": 1,
+        }
+        for name, low in minimum.items():
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ outputs to DM per step), optionally just-in-time compiled.
 
 from __future__ import annotations
 
+import math
 import os
 import tempfile
 import time
@@ -32,26 +33,15 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-import osqp
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from mecanum_mpc.controllers.base import SolverStatus
 from mecanum_mpc.controllers.discretization import Discretization, radau_step_jacobian
+from mecanum_mpc.controllers.osqp_workspace import STATUS_MAP, OSQPWorkspace
 from mecanum_mpc.controllers.transcription import N_LOAD, TrackingOCP
 
 FloatArray = NDArray[np.float64]
-
-_OSQP_STATUS = {
-    "solved": SolverStatus.SOLVED,
-    "solved inaccurate": SolverStatus.SOLVED_INACCURATE,
-    "maximum iterations reached": SolverStatus.MAX_ITER,
-    "primal infeasible": SolverStatus.INFEASIBLE,
-    "dual infeasible": SolverStatus.INFEASIBLE,
-    "primal infeasible inaccurate": SolverStatus.INFEASIBLE,
-    "dual infeasible inaccurate": SolverStatus.INFEASIBLE,
-    "run time limit reached": SolverStatus.TIME_LIMIT,
-}
 
 
 @dataclass(frozen=True)
@@ -78,6 +68,8 @@ class RealTimeIteration:
     jit : compile the QP-data function with the system C compiler
     jit_flags : compiler flags for ``jit``
     jit_directory : where the compiler's temporary files go (default: the system temp dir)
+    scaling, adaptive_rho_interval, check_termination, check_dualgap : OSQP settings (see
+        :class:`~mecanum_mpc.controllers.nmpc_config.RTISettings` for the measurements)
     """
 
     def __init__(
@@ -90,6 +82,10 @@ class RealTimeIteration:
         jit: bool = False,
         jit_flags: tuple[str, ...] = ("-O2",),
         jit_directory: str | None = None,
+        scaling: int = 5,
+        adaptive_rho_interval: int = 50,
+        check_termination: int = 10,
+        check_dualgap: bool = False,
     ) -> None:
         self.ocp = ocp
         w, p = ocp.w, ocp.p
@@ -104,7 +100,6 @@ class RealTimeIteration:
         h_dm = hess_fn(np.zeros(n_w), np.zeros(p.shape[0]))
         self._P = _to_csc(h_dm)
         self._n_g = ocp.layout.n_g
-        self._buffers(n_w, p.shape[0])
         self._l = np.concatenate([ocp.lbg, ocp.lbw[self._bounded]])
         self._u = np.concatenate([ocp.ubg, ocp.ubw[self._bounded]])
         a_data = np.ones(self._a_sparsity.nnz())
@@ -112,22 +107,36 @@ class RealTimeIteration:
             (a_data, self._a_sparsity.row(), self._a_sparsity.colind()),
             shape=(self._a_sparsity.size1(), self._a_sparsity.size2()),
         )
-        self._solver = osqp.OSQP()
-        self._solver.setup(
+        self._solver = OSQPWorkspace(
             self._P,
             np.zeros(n_w),
             self._A_template,
             -np.ones(self._l.shape[0]),
             np.ones(self._l.shape[0]),
-            eps_abs=eps_abs,
-            eps_rel=eps_rel,
-            max_iter=max_iter,
-            polishing=False,
-            warm_starting=True,
-            verbose=False,
-            check_termination=10,
-            adaptive_rho=True,
+            {
+                "eps_abs": eps_abs,
+                "eps_rel": eps_rel,
+                "max_iter": max_iter,
+                "polishing": False,
+                "warm_starting": True,
+                "verbose": False,
+                "check_termination": check_termination,
+                "adaptive_rho": True,
+                "adaptive_rho_interval": adaptive_rho_interval,
+                "scaling": scaling,
+                "check_dualgap": check_dualgap,
+            },
         )
+        # The raw OSQP calls take bounds within ±OSQP_INFTY (what the Python wrapper clips to).
+        big = self._solver.infinity
+        self._l = np.clip(self._l, -big, big)
+        self._u = np.clip(self._u, -big, big)
+        self._residual = np.zeros(self._l.shape[0])
+        self._l_qp = np.zeros(self._l.shape[0])
+        self._u_qp = np.zeros(self._l.shape[0])
+        self._zero_w = np.zeros(n_w)
+        self._zero_y = np.zeros(self._l.shape[0])
+        self._buffers(n_w, p.shape[0])
 
     @property
     def nnz_constraint_jacobian(self) -> int:
@@ -144,12 +153,13 @@ class RealTimeIteration:
         self._p_in = np.zeros(n_p)
         self._grad = np.zeros(n_w)
         self._a_nz = np.zeros(self._a_sparsity.nnz())
-        self._g = np.zeros(self._n_g)
         buf, self._eval = self._data.buffer()
         buf.set_arg(0, memoryview(self._w_in))
         buf.set_arg(1, memoryview(self._p_in))
         buf.set_res(0, memoryview(self._grad))
         buf.set_res(1, memoryview(self._a_nz))
+        # g goes straight into the head of the QP's residual vector (g(w̄), w̄[bounded]).
+        self._g = self._residual[: self._n_g]
         buf.set_res(2, memoryview(self._g))
         self._buffer = buf  # keeps the memoryviews alive
 
@@ -166,28 +176,29 @@ class RealTimeIteration:
         self._w_in[:] = w_lin
         self._p_in[:] = p
         self._eval()
-        if not (np.all(np.isfinite(self._a_nz)) and np.all(np.isfinite(self._g))):
-            return RTIResult(
-                w_lin, np.zeros(self._l.shape[0]), SolverStatus.NUMERICAL_ERROR, 0, 0.0
-            )
-        residual = np.concatenate([self._g, w_lin[self._bounded]])
-        self._solver.update(q=self._grad, l=self._l - residual, u=self._u - residual, Ax=self._a_nz)
-        y0 = np.zeros(self._l.shape[0]) if lam_g_warm is None else lam_g_warm
-        self._solver.warm_start(x=np.zeros(w_lin.shape[0]), y=y0)
-        res = self._solver.solve(raise_error=False)
-        status = _OSQP_STATUS.get(res.info.status, SolverStatus.NUMERICAL_ERROR)
-        dw = np.asarray(res.x, dtype=float)
-        if status in (SolverStatus.SOLVED, SolverStatus.SOLVED_INACCURATE) and not np.all(
-            np.isfinite(dw)
-        ):
+        # One sum per array: NaN or ±inf anywhere makes it non-finite.
+        if not math.isfinite(self._a_nz.sum() + self._g.sum()):
+            return RTIResult(w_lin, self._zero_y.copy(), SolverStatus.NUMERICAL_ERROR, 0, 0.0)
+        n_g = self._n_g
+        np.take(w_lin, self._bounded, out=self._residual[n_g:])
+        np.subtract(self._l, self._residual, out=self._l_qp)
+        np.subtract(self._u, self._residual, out=self._u_qp)
+        solver = self._solver
+        solver.update(self._grad, self._l_qp, self._u_qp, self._a_nz)
+        solver.warm_start(self._zero_w, self._zero_y if lam_g_warm is None else lam_g_warm)
+        out = solver.solve()
+        status = STATUS_MAP.get(out.status, SolverStatus.NUMERICAL_ERROR)
+        dw = out.x
+        finite = math.isfinite(dw.sum())
+        if status in (SolverStatus.SOLVED, SolverStatus.SOLVED_INACCURATE) and not finite:
             status = SolverStatus.NUMERICAL_ERROR
         return RTIResult(
-            w=w_lin + dw if np.all(np.isfinite(dw)) else w_lin,
-            lam_g=np.asarray(res.y, dtype=float),
+            w=w_lin + dw if finite else w_lin,
+            lam_g=out.y,
             status=status,
-            iterations=int(res.info.iter),
+            iterations=out.iterations,
             solve_time_s=time.perf_counter() - start,
-            qp_time_s=float(res.info.run_time),
+            qp_time_s=out.solve_time_s,
         )
 
     def shift_duals(self, y: FloatArray) -> FloatArray:
