@@ -268,6 +268,10 @@ class LinearMPC:
         self._q_terminal_map = phi_rows @ q_t[:, :3].T + i_rows @ q_t[:, 3:].T
         self._q_terminal_i = q_t[:, 3:].T
         self._feats = np.zeros((N + 1, 15))
+        self._cd = np.zeros((N, NX))
+        self._bwd = np.zeros((N * NX, NU))
+        self._fric_const = np.zeros((N, len(lay.friction_ends), NU))
+        self._effort_cols = list(lay.effort_columns)
 
     # Public API -----------------------------------------------------------------------------
     def reset(self) -> None:
@@ -429,15 +433,20 @@ class LinearMPC:
             if np.max(np.abs(moved)) <= self.config.relinearize_threshold:
                 return False
         self._phi_lin = x0[:3].copy()
-        point = np.r_[x0[:3], np.zeros(3)]
-        self._linearize_all(np.tile(point, (N + 1, 1)), exact=self.config.exact_discretization)
+        points = np.zeros((N + 1, NX))
+        points[:, :3] = x0[:3]
+        self._linearize_all(points, exact=self.config.exact_discretization, uniform=True)
         return True
 
-    def _linearize_all(self, points: FloatArray, *, exact: bool) -> None:
-        """Write A_d, B_d, c_d and the friction rows linearised at ``points`` (N+1, 6)."""
+    def _linearize_all(
+        self, points: FloatArray, *, exact: bool, uniform: bool | None = None
+    ) -> None:
+        """Write A_d, B_d, c_d and the friction rows linearised at ``points`` (N+1, 6);
+        ``uniform``: all rows equal (checked when None)."""
         lay, N = self.layout, self.horizon
         self.linearization_points = points  # diagnostics: where the current QP was built
-        uniform = bool(np.all(points == points[0]))
+        if uniform is None:
+            uniform = bool(np.all(points == points[0]))
         # A uniform linearisation is computed once and broadcast over the stages.
         stage_points = points[:1] if uniform else points[:N]
         if exact:
@@ -451,24 +460,25 @@ class LinearMPC:
         n_end = len(lay.friction_ends)
         if uniform:
             D, const = self._effort.linearize(points[:1])
-            D = np.broadcast_to(D[None], (N, n_end, NU, NX))
-            const = np.broadcast_to(const[None], (N, n_end, NU))
+            D, const = D[:, None], const[:, None]  # (1, 1, 3, 6), (1, 1, 3): broadcast below
         else:
             at_end = points[self._ix_ends]  # (N, n_end, 6)
             D, const = self._effort.linearize(at_end.reshape(-1, NX))
             D, const = D.reshape(N, n_end, NU, NX), const.reshape(N, n_end, NU)
-        self._fric_D, self._fric_const = D, const
+        self._fric_D = D
+        self._fric_const[:] = const
+        # The slots are contiguous slices of the COO values, so these are broadcasting writes
+        # into views (np.broadcast_to + ravel cost ~7 µs each here).
         vals = lay.coo_values
-        vals[lay.slot_ad] = np.broadcast_to(Ad, (N, NX, NX)).ravel()
-        vals[lay.slot_bd] = np.broadcast_to(Bd, (N, NX, NU)).ravel()
+        vals[lay.slot_ad].reshape(-1, NX * NX)[:] = Ad.reshape(-1, NX * NX)
+        vals[lay.slot_bd].reshape(-1, NX * NU)[:] = Bd.reshape(-1, NX * NU)
         shape = (N, n_end, lay.n_sign, NU, len(lay.effort_columns))
-        d_used = D[..., list(lay.effort_columns)]
-        vals[lay.slot_friction] = np.broadcast_to(d_used[:, :, None], shape).ravel()
+        vals[lay.slot_friction].reshape(shape)[:] = D[..., self._effort_cols][:, :, None]
         # Last stage's model, for the warm start's tail (see _warm_start).
         self._ad_last, self._bd_last = Ad[-1], Bd[-1]
-        self._cd = np.broadcast_to(cd, (N, NX)).copy()
-        # (6·N, 3): w -> the load's share of the affine terms, one product per step.
-        self._bwd = np.broadcast_to(Bwd, (N, NX, NU)).reshape(N * NX, NU).copy()
+        self._cd[:] = cd
+        # (6·N, 3): w -> the load's share of the affine terms.
+        self._bwd.reshape(N, NX, NU)[:] = Bwd
         self._fric_uniform = (D[0, 0], const[0, 0]) if uniform else None
         self.linearization_count += 1
         self._refresh_vectors()
