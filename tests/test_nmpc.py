@@ -14,6 +14,7 @@ from mecanum_mpc.controllers.discretization import (
     Discretization,
     radau_collocation,
     radau_step,
+    radau_steps_jacobian,
     reduced_rk4_step,
 )
 from mecanum_mpc.controllers.nmpc import (
@@ -112,6 +113,30 @@ def test_radau_step_is_accurate_against_a_stiff_reference(model):
         i_qs = (u - x0[:3] / PARAMS.speed_constant_rad_per_vs) / PARAMS.resistance_ohm
         bound = 1.5 * damping * np.abs(x0[3:] - i_qs) + 0.02
         assert np.all(np.abs(approx[3:] - exact[3:]) <= bound)
+
+
+def test_batched_radau_steps_match_single_steps_and_their_finite_differences(model):
+    """The batched step is ``radau_step`` per interval; its Jacobian is central differences of
+    that step (a second method), interval by interval, at random states, voltages and loads."""
+    rng = np.random.default_rng(5)
+    n, h = 3, 1e-5
+    x = np.vstack([rng.uniform(-250.0, 250.0, (3, n)), rng.uniform(-15.0, 15.0, (3, n))])
+    u = rng.uniform(-24.0, 24.0, (3, n))
+    w = rng.uniform(-1.0, 1.0, (3, n))
+    x_next, jac = (np.asarray(v) for v in radau_steps_jacobian(model, DT, 2, n)(x, u, w))
+    step = radau_step(model, DT, degree=2)
+    for k in range(n):
+        z = np.concatenate([x[:, k], u[:, k]])
+        single = np.asarray(step(z[:6], z[6:], w[:, k])).ravel()
+        np.testing.assert_allclose(x_next[:, k], single, rtol=1e-10, atol=1e-9)
+        fd = np.empty((6, 9))
+        for j in range(9):
+            e = np.zeros(9)
+            e[j] = h * max(1.0, abs(z[j]))
+            hi = np.asarray(step((z + e)[:6], (z + e)[6:], w[:, k])).ravel()
+            lo = np.asarray(step((z - e)[:6], (z - e)[6:], w[:, k])).ravel()
+            fd[:, j] = (hi - lo) / (2.0 * e[j])
+        np.testing.assert_allclose(jac[6 * k : 6 * k + 6], fd, rtol=1e-5, atol=1e-6)
 
 
 def test_explicit_rk4_at_the_control_period_diverges(model):

@@ -133,34 +133,72 @@ def radau_step(model: PlatformModel, dt: float, degree: int = 3) -> ca.Function:
     return ca.Function("radau_step", [xm, um, wm], [x_next], ["x", "u", "w"], ["x_next"])
 
 
-def radau_step_jacobian(model: PlatformModel, dt: float, degree: int = 3) -> ca.Function:
-    """:func:`radau_step` with its Jacobian: F(x, u, w) -> (x(t + dt), ∂x(t + dt)/∂(x, u)).
+def radau_steps_jacobian(model: PlatformModel, dt: float, degree: int, count: int) -> ca.Function:
+    """``count`` independent :func:`radau_step` calls with their Jacobians, solved together.
 
-    The stages come from the same Newton solve as in :func:`radau_step`; the Jacobian, shape
-    (6, 9), from the implicit-function theorem at that root, ∂v/∂(x, u) = −R_v⁻¹·R_(x,u), with
-    one sparse LU of the 6d × 6d stage matrix R_v for all nine directions. That is what
-    differentiating :func:`radau_step` computes too, but there CasADi re-derives the root
-    and factorises per direction block: ≈ 4× the cost of the step itself at d = 2, this ≈ 1.3×.
+    F(X, U, W) -> (X_next, J): X (6, n), U (3, n), W (3, n) column k for interval k;
+    X_next (6, n); J (6n, 9) with rows 6k..6k+5 = ∂x_next,k/∂(x_k, u_k).
+
+    The stages of all intervals are one block-diagonal Newton system (one sparse
+    factorisation per iteration for all of them, converged to the same residual tolerance as
+    :func:`radau_step`), and the Jacobian follows from the implicit-function theorem at that
+    root, ∂v_k/∂(x_k, u_k) = −R_v⁻¹·R_(x,u), as one block-diagonal solve with the nine
+    directions of every interval stacked. That is what differentiating ``radau_step.map(n)``
+    computes, but CasADi's derivative of the mapped step re-enters the Newton solve and
+    factorises per interval and direction block: at N = 25, d = 2 ≈ 550 µs for step and
+    Jacobian that way, ≈ 260 µs with one factorisation per interval, ≈ 190 µs batched.
     """
-    (v, x, u, w), residual, solver, D = _radau_newton(model, dt, degree)
-    xu = ca.vertcat(x, u)
-    jacobians = ca.Function(
-        "radau_residual_jacobians",
-        [v, x, u, w],
-        [ca.jacobian(residual, v), ca.jacobian(residual, xu)],
+    if not (np.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt must be a positive finite time in s, got {dt!r}")
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise ValueError(f"count must be an integer >= 1, got {count!r}")
+    _, C, D = radau_collocation(degree)
+    ns, m = N_STATES, N_STATES * degree
+    X = ca.SX.sym("x", ns, count)
+    U = ca.SX.sym("u", N_INPUTS, count)
+    W = ca.SX.sym("w", 3, count)
+    V = ca.SX.sym("v", m, count)
+    residuals, sensitivities = [], []
+    for k in range(count):
+        pts = [X[:, k]] + [V[ns * r : ns * (r + 1), k] for r in range(degree)]
+        res = ca.vertcat(
+            *[
+                sum(C[j, r] * pts[j] for j in range(degree + 1))
+                - dt * model.ode(pts[r], U[:, k], W[:, k])
+                for r in range(1, degree + 1)
+            ]
+        )
+        residuals.append(res)
+        sensitivities.append(ca.jacobian(res, ca.vertcat(X[:, k], U[:, k])))
+    v, z = ca.vec(V), ca.vertcat(ca.vec(X), ca.vec(U), ca.vec(W))
+    residual = ca.vertcat(*residuals)
+    solver = ca.rootfinder(
+        "radau_newton_batch",
+        "fast_newton",
+        ca.Function("radau_residuals", [v, z], [residual]),
+        {"abstol": 1e-10, "abstolStep": 1e-12, "max_iter": 8, "error_on_fail": False},
     )
-    xm, um, wm = ca.MX.sym("x", N_STATES), ca.MX.sym("u", N_INPUTS), ca.MX.sym("w", 3)
-    vsol = solver(ca.repmat(xm, degree, 1), ca.vertcat(xm, um, wm))
-    r_v, r_xu = jacobians(vsol, xm, um, wm)
+    jacobians = ca.Function(
+        "radau_residual_jacobians", [v, z], [ca.jacobian(residual, v), ca.vertcat(*sensitivities)]
+    )
+    xm = ca.MX.sym("x", ns, count)
+    um = ca.MX.sym("u", N_INPUTS, count)
+    wm = ca.MX.sym("w", 3, count)
+    zm = ca.vertcat(ca.vec(xm), ca.vec(um), ca.vec(wm))
+    vsol = solver(ca.vec(ca.repmat(xm, degree, 1)), zm)
+    r_v, r_xu = jacobians(vsol, zm)
     dv = -ca.solve(r_v, r_xu, "csparse")
-    d_ends = [ca.DM.eye(N_STATES + N_INPUTS)[:N_STATES, :]] + [
-        dv[N_STATES * r : N_STATES * (r + 1), :] for r in range(degree)
-    ]
-    jac = sum(D[j] * d_ends[j] for j in range(degree + 1))
+
+    def stage_rows(r: int) -> list[int]:  # rows of stage r (1..d) of every interval
+        return [m * k + ns * (r - 1) + i for k in range(count) for i in range(ns)]
+
+    x_next = D[0] * ca.vec(xm) + sum(D[r] * vsol[stage_rows(r)] for r in range(1, degree + 1))
+    eye = ca.repmat(ca.DM.eye(ns + N_INPUTS)[:ns, :], count, 1)
+    jac = D[0] * eye + sum(D[r] * dv[stage_rows(r), :] for r in range(1, degree + 1))
     return ca.Function(
-        "radau_step_jacobian",
+        "radau_steps_jacobian",
         [xm, um, wm],
-        [_radau_end(D, xm, vsol), jac],
+        [ca.reshape(x_next, ns, count), jac],
         ["x", "u", "w"],
         ["x_next", "jac_xu"],
     )

@@ -37,7 +37,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from mecanum_mpc.controllers.base import SolverStatus
-from mecanum_mpc.controllers.discretization import Discretization, radau_step_jacobian
+from mecanum_mpc.controllers.discretization import Discretization, radau_steps_jacobian
 from mecanum_mpc.controllers.osqp_workspace import STATUS_MAP, OSQPWorkspace
 from mecanum_mpc.controllers.transcription import N_LOAD, TrackingOCP
 
@@ -219,8 +219,8 @@ def _qp_data_function(
 ) -> tuple[ca.Function, ca.Sparsity]:
     """(w, p) -> (∇f, nonzeros of [∂g/∂w; select], g) and the pattern of that matrix.
 
-    Radau shooting: the N implicit steps and their Jacobians come from one mapped
-    :func:`radau_step_jacobian` call (implicit-function theorem at the Newton root), and
+    Radau shooting: the N implicit steps and their Jacobians come from one
+    :func:`radau_steps_jacobian` call (implicit-function theorem at the Newton root), and
     everything else from one SX function of the OCP with those end states linearised at w
     (:meth:`TrackingOCP.shooting_linearization`), the same values as differentiating the MX
     NLP, at ≈ 1/4 of the cost (CasADi's MX Jacobian re-derives each step per direction block
@@ -250,7 +250,7 @@ def _qp_data_function(
     x_scale, u_scale = ca.DM(np.diag(ocp.x_scale)), ca.DM(np.diag(ocp.u_scale))
     x = x_scale @ ca.reshape(w[lay.x_index[:n].ravel().tolist()], lay.n_states, n)
     u = u_scale @ ca.reshape(w[lay.u_index.ravel().tolist()], 3, n)
-    step = radau_step_jacobian(ocp.model, ocp.tuning.sample_time_s, ocp.degree).map(n)
+    step = radau_steps_jacobian(ocp.model, ocp.tuning.sample_time_s, ocp.degree, n)
     x_end, jac_xu = step(x, u, ca.repmat(p[-N_LOAD:], 1, n))
     data = ca.Function(
         "rti_qp_data",

@@ -100,7 +100,7 @@ class ShootingLinearization:
     w, w_bar : shape (n_w,)  variables and expansion point (scaled)
     p : shape (n_p,)  parameters, as :meth:`TrackingOCP.parameters` packs them
     x_end : shape (nx, N)  e_k, column k
-    jac : shape (nx, (nx + 3)·N)  [J_0 J_1 …], J_k = [∂/∂x_k ∂/∂u_k] in SI units
+    jac : shape (nx·N, nx + 3)  [J_0; J_1; …], J_k = [∂/∂x_k ∂/∂u_k] in SI units
     f, g : cost and constraints (g's rows in the NLP's order)
     """
 
@@ -225,7 +225,7 @@ class TrackingOCP:
 
         Only for ``RADAU_SHOOTING``, whose step (an implicit Newton solve) keeps the NLP in MX.
         See :class:`ShootingLinearization`; the RTI evaluates it at w̄ = w with the end states
-        and Jacobians of :func:`~mecanum_mpc.controllers.discretization.radau_step_jacobian`.
+        and Jacobians of :func:`~mecanum_mpc.controllers.discretization.radau_steps_jacobian`.
         """
         if self.discretization is not Discretization.RADAU_SHOOTING:
             raise ValueError(
@@ -235,13 +235,13 @@ class TrackingOCP:
         w, p = self._symbols(ca.SX)
         w_bar = ca.SX.sym("w_bar", w.shape[0])
         x_end = ca.SX.sym("x_end", nx, n)
-        jac = ca.SX.sym("jac_xu", nx, (nx + N_INPUTS) * n)
+        jac = ca.SX.sym("jac_xu", nx * n, nx + N_INPUTS)
         X_bar, U_bar, _ = self._nodes(w_bar)
 
         def ends(X: list, U: list, load: ca.SX) -> list:
             out = []
             for k in range(n):
-                j = jac[:, (nx + N_INPUTS) * k : (nx + N_INPUTS) * (k + 1)]
+                j = jac[nx * k : nx * (k + 1), :]
                 dz = ca.vertcat(X[k] - X_bar[k], U[k] - U_bar[k])
                 out.append(x_end[:, k] + j @ dz)
             return out
