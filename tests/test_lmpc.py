@@ -134,6 +134,20 @@ def test_inverse_dynamics_reproduces_the_commanded_acceleration(model, predictio
     np.testing.assert_allclose(v_ss[0], u_ss, atol=1e-10)
 
 
+def test_feedforward_map_is_the_inverse_dynamics_of_body_velocities(model, prediction):
+    """The per-step feed-forward (one affine map of (v, a, v⊗v) and w) against the inverse
+    dynamics evaluated on φ = K·v, φ̇ = K·a, at random rows and a random load."""
+    rng = np.random.default_rng(5)
+    K = model.speed_matrix
+    v, a, w = rng.normal(size=(9, 3)), rng.normal(size=(9, 3)), rng.normal(size=3)
+    G, g0, gw = prediction.feedforward_map(K)
+    features = np.c_[v, a, (v[:, :, None] * v[:, None, :]).reshape(9, 9)]
+    got = features @ G + g0 + w @ gw
+    currents, voltages = prediction.inverse_dynamics(v @ K.T, a @ K.T, w)
+    np.testing.assert_allclose(got[:, :3], currents, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(got[:, 3:], voltages, rtol=1e-12, atol=1e-10)
+
+
 # LQR cross-check ----------------------------------------------------------------------------
 @pytest.mark.parametrize(("gyroscopic", "horizon"), [(False, 40), (True, 40), (False, 3)])
 def test_unconstrained_first_input_equals_lqr(gyroscopic, horizon):

@@ -48,11 +48,24 @@ With OPERATING_POINT the whole horizon uses the model linearised at the current 
 gyroscopic term of the later stages is extrapolated (m·Δω_R·Δv over the horizon, not over one
 interval); the first interval, the one applied, is bounded as above. LTV removes that error.
 
-Cost per step (N = 25, this machine; ``benchmarks/bench_lmpc.py``): OSQP ~12 µs per ADMM
-iteration, 5–25 iterations from the shifted warm start (median 10 on a moving reference); ~70 µs
-of numpy around it; a re-linearisation (OPERATING_POINT: ~8 % of the steps on the figure eight)
-adds ~50 µs for the series ZOH and the friction rows and ~200 µs for OSQP's matrix update
-(Ruiz re-scaling and refactorisation; ~65 µs with OSQP ``scaling=0``).
+Accuracy. OSQP's relative tolerance is relative to the largest entry of q, A'y and Pz; the
+slack's L1 price (1e3) used to be that entry, so eps_rel = 1e-3 allowed a dual residual ~1
+against voltage gradients ~1e-3: cold solves stopped volts from the optimum and warm-started
+ones under model mismatch up to ~0.6 V. The slack column is now scaled by 1/l1
+(:mod:`~mecanum_mpc.controllers.qp_layout`), and a solve without a warm start runs to
+``OSQPSettings.cold_start_eps`` (first step after ``reset``; 1e-6, a few hundred iterations
+once). The first input then equals the LQR law / the tightly solved QP to ~1e-4 V.
+
+Cost per step (N = 25, dt = 10 ms, this 2-core machine shared with other jobs;
+``python benchmarks/bench_lmpc.py``, figure eight + aggressive, 1459 steps after warm-up):
+median ~0.13–0.16 ms, p99 ~0.7–0.95 ms. OSQP: ~11–13 µs per ADMM iteration plus ~25 µs per
+solve, median 5 iterations (the shifted warm start with the measured x_0 and a model-
+consistent x_N; termination checked every 5), p99 30–45 when the friction bound is active;
+~50 µs of numpy around it (q from one product of the preview monomials, bounds written by
+slices into persistent buffers, only x_0 and u_0's rate rows per step). A re-linearisation
+(OPERATING_POINT: ~14 % of the steps on these references) adds ~45 µs for the series ZOH and the
+slot writes and ~85 µs for OSQP's matrix update (one Ruiz pass and the refactorisation); those
+steps, with more iterations (mean 12), set the p99.
 """
 
 from __future__ import annotations
@@ -153,7 +166,11 @@ class LinearMPC:
             effort_input=self._effort.Eu,
             current_coefficients=current,
             scaling=config.scaling,
-            slack_scale=1.0 / cons.friction_l1_penalty,
+            # The slack in units of 1/l1 keeps the L1 price out of OSQP's relative tolerance
+            # (qp_layout); its column in A is then ~1e-3, which only OSQP's equilibration
+            # repairs: without it (scaling=0) the slack converged so slowly that the plans
+            # exceeded the friction bound by up to 0.6 %, so keep the physical slack there.
+            slack_scale=1.0 / cons.friction_l1_penalty if config.solver.scaling > 0 else 1.0,
         )
         self._terminal = self._terminal_weight()
         self._build_bounds()

@@ -19,28 +19,33 @@ class OSQPSettings:
 
     Defaults, measured on closed loops of the figure-eight and aggressive references at N = 25:
     eps 1e-4 absolute / 1e-3 relative (~0.1 % of the velocity and friction-effort scales; the
-    loosest setting tried, 2e-3/3e-3, saved < 1 iteration) converges in 5–25 iterations from the
-    shifted warm start (median 10); the iteration cap bounds the worst case (a capped solve falls
-    back, it does not stall); polishing is off (a second factorisation, not needed at this
-    accuracy); adaptive ρ every 25 iterations (a fixed interval, so runs are deterministic; a rho
-    update refactorises); termination checked every 5 iterations (checking every iteration cut
-    the median from 10 to 9 iterations but costs a residual evaluation each time, ~12 µs, as
-    much as an iteration). One pass of OSQP's Ruiz equilibration (``scaling=1``) on top of the
-    controller's physical scaling: OSQP re-runs it on every update of A, ~13 µs per pass on top
-    of ~70 µs for the refactorisation at N = 25; one pass gave the same iteration counts on the
-    figure-eight and aggressive closed loops as ten (mean 10.3 vs 10.1, p99 32 vs 35) for an
-    update of ~87 instead of ~200 µs (none, ``scaling=0``: mean 13.1 iterations). The
-    duality-gap test (``check_dualgap``) gave a slightly
-    lower mean but a longer tail (p99 31 vs 25 iterations) and is off.
+    loosest setting tried, 2e-3/3e-3, saved < 1 iteration) converges in 5–55 iterations from the
+    shifted warm start (median 5, mean 7, p99 30–45; median 10 before the warm start got the
+    measured x_0 and a model-consistent tail, see ``LinearMPC._warm_start``); the iteration cap
+    bounds the worst case (a capped solve falls back, it does not stall); polishing is off (a
+    second factorisation, not needed at this accuracy); adaptive ρ every 25 iterations (a fixed
+    interval, so runs are deterministic; a ρ update refactorises; ρ 0.03/0.3, intervals 15/50,
+    α 1.4/1.8 and σ 1e-4 were no better); termination checked every 5 iterations (checked
+    every iteration, 37 % of the solves converge after 1 iteration and 64 % within 5, but a
+    check costs a residual evaluation, ~12 µs, as much as an iteration: intervals 1, 2, 3 and 6
+    were slower). One pass of OSQP's Ruiz equilibration (``scaling=1``) on top of the
+    controller's physical scaling: OSQP re-runs it on every update of A, ~13 µs per pass on
+    top of ~70 µs for the refactorisation at N = 25; one pass gave the same iteration counts as
+    ten (mean 10.3 vs 10.1, p99 32 vs 35) for an update of ~87 instead of ~200 µs; none
+    (``scaling=0``) took more iterations (mean 13.1) and leaves the slack column, scaled by
+    1/l1, badly conditioned, so the controller then keeps the physical slack (see
+    :mod:`.qp_layout`). The duality-gap test (``check_dualgap``) gave a slightly lower mean but
+    a longer tail (p99 31 vs 25 iterations) and is off.
 
     The tolerances are relative to the QP as the controller scales it, whose slack column is
     scaled so that the L1 price no longer dominates ‖q‖∞ (see :mod:`.qp_layout`); before that,
     the relative dual tolerance was ~1 and the solves stopped up to ~0.6 V from the optimum
     under model mismatch (now ~2e-3 V). Accurate solves cost iterations when the friction
-    bound is active: on the aggressive reference p99 75 instead of 30 (median 5–10 unchanged).
-    A solve without a warm start (the first after ``reset``) runs to ``cold_start_eps`` = 1e-6:
-    at the default tolerance the first voltage was ~0.03 V (scaled) and ~2–3 V (unscaled slack)
-    off the optimum; 1e-6 costs ~100–500 iterations (1–6 ms at N = 25) once.
+    bound is active: on the aggressive reference p99 75 instead of 30 iterations with the old
+    warm start (45–55 with the current one). A solve without a warm start (the first after
+    ``reset``) runs to ``cold_start_eps`` = 1e-6: at the default tolerance the first voltage was
+    ~0.03 V (slack scaled) and ~2–3 V (slack unscaled) off the optimum; 1e-6 costs ~100–500
+    iterations (1–6 ms at N = 25), once per ``reset``.
 
     Attributes
     ----------
