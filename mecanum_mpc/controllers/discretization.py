@@ -187,7 +187,7 @@ def radau_steps_jacobian(model: PlatformModel, dt: float, degree: int, count: in
     zm = ca.vertcat(ca.vec(xm), ca.vec(um), ca.vec(wm))
     vsol = solver(ca.vec(ca.repmat(xm, degree, 1)), zm)
     r_v, r_xu = jacobians(vsol, zm)
-    dv = -ca.solve(r_v, r_xu, "csparse")
+    dv = -ca.solve(r_v, r_xu, "qr")  # CasADi's own sparse QR: code-generates for ``jit``
 
     def stage_rows(r: int) -> list[int]:  # rows of stage r (1..d) of every interval
         return [m * k + ns * (r - 1) + i for k in range(count) for i in range(ns)]

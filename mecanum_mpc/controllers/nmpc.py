@@ -48,6 +48,7 @@ the last guard. Fallbacks and statuses are counted; with ``strict=True`` a failu
 
 from __future__ import annotations
 
+import math
 import tempfile
 import time
 from dataclasses import dataclass
@@ -269,7 +270,8 @@ class NonlinearMPC:
         )
         sol = self._solve(guess, p)
         self.status_counts[sol.status] += 1
-        if sol.status in _ACCEPTED and np.all(np.isfinite(sol.w)):
+        # A NaN or ±inf anywhere in w makes its sum non-finite (one reduction, no temporary).
+        if sol.status in _ACCEPTED and math.isfinite(sol.w.sum()):
             return self._accept(sol, p, start)
         if self.config.strict:
             raise NMPCSolveError(f"NMPC solve failed at t = {time_s:.4f} s: {sol.status.value}")
@@ -422,9 +424,9 @@ class NonlinearMPC:
     def _guard(self, voltages: FloatArray) -> FloatArray:
         """Last line of defence: finite and within ±U_max, whatever produced it."""
         u = np.asarray(voltages, dtype=float).ravel()
-        if u.shape != (3,) or not np.all(np.isfinite(u)):
+        if u.shape != (3,) or not np.isfinite(u).all():
             u = np.zeros(3)
-        return np.clip(u, -self._u_max, self._u_max)
+        return np.minimum(np.maximum(u, -self._u_max), self._u_max)
 
     # Inputs ------------------------------------------------------------------------------
     @staticmethod
@@ -446,7 +448,8 @@ class NonlinearMPC:
             )
         if preview.horizon >= 1:
             dt = float(preview.time_s[1] - preview.time_s[0])
-            if not np.isclose(dt, self.sample_time_s, rtol=1e-6, atol=1e-12):
+            # np.isclose(dt, T, rtol=1e-6, atol=1e-12) in scalar arithmetic (≈ 10× cheaper).
+            if not abs(dt - self.sample_time_s) <= 1e-12 + 1e-6 * abs(self.sample_time_s):
                 raise ValueError(
                     f"preview sample time {dt!r} s differs from the controller's "
                     f"{self.sample_time_s!r} s"
