@@ -24,11 +24,12 @@ of magnitude, and the electrical rows of A_d carry entries ~10² A/(rad/s). A fi
 scaling z = D_c·z̃ of the columns and a row scaling D_r (dynamics rows by the state scale, voltage
 rows by the voltage scale) brings every block to O(1) before OSQP's own Ruiz equilibration.
 The slack column is scaled by ``slack_scale`` (the controller passes 1/l1, the inverse exact-
-penalty price): OSQP's relative dual tolerance is eps_rel·max(‖Pz‖∞, ‖Aᵀy‖∞, ‖q‖∞) computed
-on the data it is given (Ruiz scaling does not change that), and an unscaled L1 price of 1e3
-made ‖q‖∞ = 1e3, a dual tolerance of ~1 against tracking gradients of ~2 and voltage gradients
-of ~1e-3: cold solves stopped volts from the optimum. With the slack's price at 1 in the QP's
-units, ‖q‖∞ is set by the tracking terms and eps_rel means what it says.
+penalty price, when OSQP's Ruiz equilibration is on; that column is ~1e-3 in A and needs it).
+OSQP's relative dual tolerance is eps_rel·max(‖Pz‖∞, ‖Aᵀy‖∞, ‖q‖∞) computed on the data it
+is given (Ruiz scaling does not change that), and an unscaled L1 price of 1e3 made ‖q‖∞ = 1e3,
+a dual tolerance of ~1 against tracking gradients of ~2 and voltage gradients of ~1e-3: cold
+solves stopped volts from the optimum. With the slack's price at 1 in the QP's units, ‖q‖∞ is
+set by the tracking terms and eps_rel means what it says.
 """
 
 from __future__ import annotations
