@@ -139,6 +139,29 @@ def test_batched_radau_steps_match_single_steps_and_their_finite_differences(mod
         np.testing.assert_allclose(jac[6 * k : 6 * k + 6], fd, rtol=1e-5, atol=1e-6)
 
 
+def test_compiled_function_is_cached_by_its_code(tmp_path):
+    """Compiled once per distinct function: the same code loads the same library (no
+    recompile), a changed function gets its own; both evaluate like the uncompiled one."""
+    from mecanum_mpc.controllers.rti import compiled_function
+
+    x = ca.SX.sym("x", 3)
+    first = ca.Function("cache_probe", [x], [ca.sin(x) * x[0]])
+    lib = compiled_function(first, ("-O1",), str(tmp_path))
+    files = sorted(tmp_path.glob("*.so"))
+    assert len(files) == 1
+    stamp = files[0].stat().st_mtime_ns
+    again = compiled_function(first, ("-O1",), str(tmp_path))
+    assert sorted(tmp_path.glob("*.so")) == files
+    assert files[0].stat().st_mtime_ns == stamp
+    other = compiled_function(ca.Function("cache_probe", [x], [ca.cos(x)]), ("-O1",), str(tmp_path))
+    assert len(list(tmp_path.glob("*.so"))) == 2
+    v = np.array([0.3, -1.2, 2.0])
+    expected = np.sin(v) * v[0]
+    for fn in (lib, again):
+        np.testing.assert_allclose(np.asarray(fn(v)).ravel(), expected, rtol=1e-14)
+    np.testing.assert_allclose(np.asarray(other(v)).ravel(), np.cos(v), rtol=1e-14)
+
+
 def test_explicit_rk4_at_the_control_period_diverges(model):
     """Limit case: RK4's stability polynomial at λ·dt ≈ −54.6 is ≈ 3.4e5, Radau stays bounded."""
     x0, _ = model.steady_state(np.array([0.5, 0.0, 0.0]))

@@ -116,16 +116,26 @@ def test_node_only_friction_constraint_exceeds_the_bound_in_the_simulator():
 
 
 @pytest.mark.slow
-def test_jit_compiled_rti_computes_the_same_qp_and_loop(rti):
-    """JIT changes how the functions run, not what they compute."""
-    jit = NonlinearMPC(NMPCConfig(solver=NMPCSolver.RTI, jit=True))
+def test_jit_compiled_rti_computes_the_same_qp_and_loop(rti, tmp_path):
+    """JIT changes how the functions run, not what they compute; a second controller loads
+    the library the first one compiled into the cache."""
+    config = NMPCConfig(solver=NMPCSolver.RTI, jit=True, jit_cache_dir=str(tmp_path))
+    jit = NonlinearMPC(config)
+    libraries = sorted(tmp_path.glob("*.so"))
+    assert len(libraries) == 1
+    stamp = libraries[0].stat().st_mtime_ns
+    again = NonlinearMPC(config)
+    assert sorted(tmp_path.glob("*.so")) == libraries
+    assert libraries[0].stat().st_mtime_ns == stamp
     rng = np.random.default_rng(3)
     w = rng.uniform(-0.5, 0.5, rti.ocp.layout.n_w)
     p = rng.uniform(-1.0, 1.0, rti.ocp.p.shape[0])
     plain = [np.asarray(v) for v in rti._rti._data(w, p)]
     compiled = [np.asarray(v) for v in jit._rti._data(w, p)]
-    for a, b in zip(plain, compiled, strict=True):
+    loaded = [np.asarray(v) for v in again._rti._data(w, p)]
+    for a, b, c in zip(plain, compiled, loaded, strict=True):
         np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-9)
+        np.testing.assert_array_equal(c, b)
     # In the loop the QP solutions differ only at OSQP's tolerance (1e-4 of U_max scale).
     ref = StepReference([0.8, -0.3, 0.6], 0.3)
     a = run_closed_loop(Simulator(PlantConfig()), rti, ref)

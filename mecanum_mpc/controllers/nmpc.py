@@ -68,7 +68,7 @@ from mecanum_mpc.controllers.nmpc_config import (
     NMPCSolver,
     RTISettings,
 )
-from mecanum_mpc.controllers.rti import RealTimeIteration, jit_options
+from mecanum_mpc.controllers.rti import RealTimeIteration, default_jit_cache_dir, jit_options
 from mecanum_mpc.controllers.transcription import TrackingOCP
 from mecanum_mpc.controllers.tuning import MPCTuning
 from mecanum_mpc.linear import Linearizer, discretize_zoh
@@ -185,6 +185,9 @@ class NonlinearMPC:
                 jit=config.jit,
                 jit_flags=config.jit_flags,
                 jit_directory=self._jit_dir,
+                jit_cache_dir=(config.jit_cache_dir or default_jit_cache_dir())
+                if config.jit_cache
+                else None,
             )
         self._brake = SafeBrake(
             self.model,

@@ -172,6 +172,11 @@ class NMPCConfig:
     jit : compile the CasADi functions with the system C compiler (``gcc`` via CasADi's
         ``shell`` compiler); takes seconds to tens of seconds at construction
     jit_flags : compiler flags for ``jit``
+    jit_cache : with ``jit`` and the RTI, compile the QP-data function once into
+        ``jit_cache_dir`` and load it from there afterwards (keyed by a hash of its C code;
+        ≈ 30 s the first time, ≈ 1 s after). IPOPT's JIT always compiles at construction.
+    jit_cache_dir : the cache folder; ``None``: ``$MECANUM_MPC_JIT_CACHE``, else
+        ``$XDG_CACHE_HOME/mecanum_mpc/jit`` (default ``~/.cache/mecanum_mpc/jit``)
     ipopt, rti : solver settings
     brake_time_constant_s, brake_effort_bound : :class:`SafeBrake` settings  [s], [-]
     strict : raise :class:`NMPCSolveError` instead of falling back
@@ -185,6 +190,8 @@ class NMPCConfig:
     gyroscopic: bool = True
     jit: bool = False
     jit_flags: tuple[str, ...] = ("-O2",)
+    jit_cache: bool = True
+    jit_cache_dir: str | None = None
     ipopt: IpoptSettings = field(default_factory=IpoptSettings)
     rti: RTISettings = field(default_factory=RTISettings)
     brake_time_constant_s: float = 0.3
@@ -205,6 +212,14 @@ class NMPCConfig:
         if self.discretization is not None and not isinstance(self.discretization, Discretization):
             raise ValueError(
                 f"discretization must be a Discretization or None, got {self.discretization!r}"
+            )
+        if not isinstance(self.jit_cache, bool):
+            raise ValueError(f"jit_cache must be a bool, got {self.jit_cache!r}")
+        if self.jit_cache_dir is not None and not (
+            isinstance(self.jit_cache_dir, str) and self.jit_cache_dir
+        ):
+            raise ValueError(
+                f"jit_cache_dir must be a non-empty path or None, got {self.jit_cache_dir!r}"
             )
         degree = self.collocation_degree
         if isinstance(degree, bool) or not isinstance(degree, int) or not 1 <= degree <= 9:

@@ -25,8 +25,10 @@ outputs to DM per step), optionally just-in-time compiled.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
+import subprocess
 import tempfile
 import time
 from dataclasses import dataclass
@@ -68,6 +70,8 @@ class RealTimeIteration:
     jit : compile the QP-data function with the system C compiler
     jit_flags : compiler flags for ``jit``
     jit_directory : where the compiler's temporary files go (default: the system temp dir)
+    jit_cache_dir : with ``jit``, compile the QP-data function once into this folder (see
+        :func:`compiled_function`) instead of at every construction; ``None``: no cache
     scaling, adaptive_rho_interval, check_termination, check_dualgap : OSQP settings (see
         :class:`~mecanum_mpc.controllers.nmpc_config.RTISettings` for the measurements)
     """
@@ -82,6 +86,7 @@ class RealTimeIteration:
         jit: bool = False,
         jit_flags: tuple[str, ...] = ("-O2",),
         jit_directory: str | None = None,
+        jit_cache_dir: str | None = None,
         scaling: int = 5,
         adaptive_rho_interval: int = 50,
         check_termination: int = 10,
@@ -94,8 +99,11 @@ class RealTimeIteration:
         self._bounded = np.flatnonzero(np.isfinite(ocp.lbw) | np.isfinite(ocp.ubw))
         select = ca.DM.eye(n_w)[self._bounded.tolist(), :]
         hess = ca.triu(ca.hessian(ocp.f, w)[0])
-        opts = jit_options(jit_flags, jit_directory) if jit else {}
+        cached = jit and jit_cache_dir is not None
+        opts = jit_options(jit_flags, jit_directory) if jit and not cached else {}
         self._data, self._a_sparsity = _qp_data_function(ocp, select, opts)
+        if cached:
+            self._data = compiled_function(self._data, jit_flags, jit_cache_dir)
         hess_fn = ca.Function("rti_hessian", [w, p], [hess])
         h_dm = hess_fn(np.zeros(n_w), np.zeros(p.shape[0]))
         self._P = _to_csc(h_dm)
@@ -276,6 +284,47 @@ def _to_csc(matrix: ca.DM) -> sp.csc_matrix:
         (np.asarray(matrix.nonzeros(), dtype=float), spy.row(), spy.colind()),
         shape=(spy.size1(), spy.size2()),
     )
+
+
+def default_jit_cache_dir() -> str:
+    """``$MECANUM_MPC_JIT_CACHE``, else ``$XDG_CACHE_HOME/mecanum_mpc/jit`` (``~/.cache``)."""
+    explicit = os.environ.get("MECANUM_MPC_JIT_CACHE")
+    if explicit:
+        return explicit
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "mecanum_mpc", "jit")
+
+
+def compiled_function(function: ca.Function, flags: tuple[str, ...], cache_dir: str) -> ca.Function:
+    """``function`` compiled to a shared library once per machine, then loaded from a cache.
+
+    The library's name carries a hash of the generated C code, the compiler flags and the
+    CasADi version, so a changed problem (horizon, weights, model) compiles anew and an
+    unchanged one is only loaded: ≈ 1 s (code generation and hashing) instead of the
+    ≈ 30 s compile. The compiler is ``$CC`` (default ``gcc``). Written to a temporary file
+    and renamed, so concurrent processes never load a half-written library.
+
+    Raises
+    ------
+    RuntimeError : the compiler failed (its message attached)
+    """
+    generator = ca.CodeGenerator(f"{function.name()}.c")
+    generator.add(function)
+    source = generator.dump()
+    key = hashlib.sha256("\0".join([source, *flags, ca.__version__]).encode()).hexdigest()[:24]
+    os.makedirs(cache_dir, exist_ok=True)
+    library = os.path.join(cache_dir, f"{function.name()}_{key}.so")
+    if not os.path.exists(library):
+        with tempfile.TemporaryDirectory(dir=cache_dir) as tmp:
+            c_file, out = os.path.join(tmp, "f.c"), os.path.join(tmp, "f.so")
+            with open(c_file, "w") as handle:
+                handle.write(source)
+            command = [os.environ.get("CC", "gcc"), *flags, "-fPIC", "-shared", c_file, "-o", out]
+            done = subprocess.run(command, capture_output=True, text=True, check=False)
+            if done.returncode != 0:
+                raise RuntimeError(f"compiling {function.name()} failed: {done.stderr[-2000:]}")
+            os.replace(out, library)
+    return ca.external(function.name(), library)
 
 
 def jit_options(flags: tuple[str, ...], directory: str | None) -> dict[str, object]:
