@@ -58,14 +58,16 @@ once). The first input then equals the LQR law / the tightly solved QP to ~1e-4 
 
 Cost per step (N = 25, dt = 10 ms, this 2-core machine shared with other jobs;
 ``python benchmarks/bench_lmpc.py``, figure eight + aggressive, 1459 steps after warm-up):
-median ~0.13–0.16 ms, p99 ~0.7–0.95 ms. OSQP: ~11–13 µs per ADMM iteration plus ~25 µs per
-solve, median 5 iterations (the shifted warm start with the measured x_0 and a model-
-consistent x_N; termination checked every 5), p99 30–45 when the friction bound is active;
-~50 µs of numpy around it (q from one product of the preview monomials, bounds written by
-slices into persistent buffers, only x_0 and u_0's rate rows per step). A re-linearisation
-(OPERATING_POINT: ~14 % of the steps on these references) adds ~45 µs for the series ZOH and the
-slot writes and ~85 µs for OSQP's matrix update (one Ruiz pass and the refactorisation); those
-steps, with more iterations (mean 12), set the p99.
+median ~0.13–0.15 ms, p99 ~0.7–1.1 ms (before this tuning 0.24–0.28 and ~0.8 ms). OSQP:
+~11–13 µs per ADMM iteration plus ~25 µs per solve, median 5 iterations (the shifted warm
+start with the measured x_0 and a model-consistent x_N; termination checked every 5); ~50 µs
+of numpy around it (q from one product of the preview monomials, bounds written by slices into
+persistent buffers, only x_0 and u_0's rate rows per step). A re-linearisation
+(OPERATING_POINT: ~14 % of the steps on these references) adds ~45 µs for the series ZOH and
+the slot writes and ~85 µs for OSQP's matrix update (one Ruiz pass and the refactorisation).
+The p99 is set by runs of re-linearised steps where the friction bound is violated in the
+plan (slack > 0, the L1 regime): 55–60 iterations each to the now meaningful tolerance (the
+loose old criterion stopped there after 20–30).
 """
 
 from __future__ import annotations
