@@ -146,7 +146,8 @@ def radau_steps_jacobian(model: PlatformModel, dt: float, degree: int, count: in
     directions of every interval stacked. That is what differentiating ``radau_step.map(n)``
     computes, but CasADi's derivative of the mapped step re-enters the Newton solve and
     factorises per interval and direction block: at N = 25, d = 2 ≈ 550 µs for step and
-    Jacobian that way, ≈ 260 µs with one factorisation per interval, ≈ 190 µs batched.
+    Jacobian that way, ≈ 260 µs with one factorisation per interval, ≈ 190 µs batched. The
+    solve uses CasADi's own sparse QR (as fast as csparse here, and it code-generates).
     """
     if not (np.isfinite(dt) and dt > 0.0):
         raise ValueError(f"dt must be a positive finite time in s, got {dt!r}")

@@ -24,12 +24,15 @@ Solvers (:class:`NMPCSolver`):
   OSQP (:mod:`~mecanum_mpc.controllers.rti`). A QP stopped at its iteration cap is used only
   if the model check below passes for the voltages it applies (see :class:`RTISettings`).
   Chosen over CasADi's ``sqpmethod`` with ``max_iter=1`` because it measured 3–4× faster on
-  this problem (N = 25: ≈ 1.4 ms vs ≈ 5 ms median per step with ``qrqp`` or ``osqp``; the
-  ``hpipm`` plugin rejects the NLP's structure, as does ``fatrop``'s structure detection):
-  the cost is linear least squares, so Gauss–Newton is exact for it and its Hessian constant,
-  the QP data come from one function in a fixed pattern, and OSQP's update/warm-start path
-  avoids ``nlpsol``'s per-call setup. With ``jit=True`` the QP-data function is compiled
-  (≈ 0.8 ms median per step).
+  this problem already in its first version (N = 25: ≈ 1.4 ms vs ≈ 5 ms median per step with
+  ``qrqp`` or ``osqp``; the ``hpipm`` plugin rejects the NLP's structure, as does
+  ``fatrop``'s structure detection): the cost is linear least squares, so Gauss–Newton is
+  exact for it and its Hessian constant, the QP data come from one function in a fixed
+  pattern, and OSQP's update/warm-start path avoids ``nlpsol``'s per-call setup. Now
+  ≈ 0.85 ms median per step (QP data by a batched implicit step and an SX function, OSQP
+  tuned for a matrix update every step; the breakdown is in the rti module). With
+  ``jit=True`` the QP-data function is compiled (≈ 0.65 ms median; ≈ 30–40 s to compile,
+  once per machine with ``jit_cache``, then ≈ 0.4 s to load).
 
 Disturbance. :meth:`NonlinearMPC.set_load_torque` sets load torques M_w at the wheels (eq. 21),
 held over the horizon. They are the last three NLP parameters (see

@@ -19,8 +19,27 @@ Everything that changes from step to step — measured state, reference preview,
 voltages and the load torques M_w of ``NonlinearMPC.set_load_torque`` — is in the parameter
 vector p of the QP-data function, so it is built once and never rebuilt.
 
-The function is evaluated through :meth:`casadi.Function.buffer` (no conversion of inputs and
-outputs to DM per step), optionally just-in-time compiled.
+How the QP data are computed (Radau shooting, see :func:`_qp_data_function`): the N implicit
+steps and their Jacobians by the implicit-function theorem as one block-diagonal Newton system
+(:func:`~mecanum_mpc.controllers.discretization.radau_steps_jacobian`), everything else by one
+SX function of the OCP with the end states linearised at w̄
+(:meth:`~mecanum_mpc.controllers.transcription.TrackingOCP.shooting_linearization`). Same
+values as differentiating the MX NLP (to 1e-13), at about a quarter of the cost. The
+function is evaluated through :meth:`casadi.Function.buffer` straight into the arrays handed
+to OSQP (g into the head of the residual vector), and OSQP is called through its compiled
+workspace (:class:`~mecanum_mpc.controllers.osqp_workspace.OSQPWorkspace`), so a step
+allocates only its results. With ``jit`` the function is compiled (optionally once into a
+cache, :func:`compiled_function`).
+
+Cost per step, N = 25, dt = 10 ms, 2 Radau stages (QP 306 variables, 606 rows, 3756
+nonzeros), medians over the spin_translate and aggressive closed loops on the 2-core test
+machine (noisy, shared): QP data ≈ 240 µs (it was ≈ 900 µs differentiating the MX NLP: the
+derivative of the mapped implicit step re-entered the Newton solve and factorised per
+direction block, over ~5000 MX nodes), OSQP matrix update ≈ 130 µs (5 Ruiz passes; ≈ 200 µs
+with OSQP's default 10), OSQP solve ≈ 280 µs (≈ 20 ADMM iterations of ≈ 14 µs; median
+unchanged, but 59 instead of 127 of 1292 recorded QPs hit the 100-iteration cap without the
+duality-gap test), the rest of the controller step ≈ 80 µs. Whole step ≈ 0.85 ms median
+(1.7 ms before these changes, interleaved runs in one process), ≈ 0.65 ms with ``jit``.
 """
 
 from __future__ import annotations
