@@ -50,9 +50,9 @@ def lmpc_variants(horizon: int) -> dict[str, Callable[[], Controller]]:
         base,
         tuning=replace(base.tuning, constraints=ConstraintSettings(between_samples=False)),
     )
-    ltv = replace(
-        base, linearization=LinearizationMode.LTV, solver=OSQPSettings(scaling=0, rho=0.3)
-    )
+    # One Ruiz pass per matrix update costs ~15 µs more than none, and the L1-scaled slack
+    # column needs OSQP's equilibration to keep the tolerance meaningful.
+    ltv = replace(base, linearization=LinearizationMode.LTV, solver=OSQPSettings())
     return {
         "lmpc-op": lambda: LinearMPC(base),
         "lmpc-ltv": lambda: LinearMPC(ltv),

@@ -26,6 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from mecanum_mpc.closed_loop import run_closed_loop
 from mecanum_mpc.controllers.base import Controller
@@ -175,4 +176,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with threadpool_limits(limits=1):  # small matrices: BLAS threads only add contention
+        main()

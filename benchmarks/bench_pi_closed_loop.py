@@ -15,6 +15,7 @@ import argparse
 import time
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from mecanum_mpc.closed_loop import run_closed_loop
 from mecanum_mpc.controllers.pi import PIController
@@ -84,4 +85,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with threadpool_limits(limits=1):  # small matrices: BLAS threads only add contention
+        main()
