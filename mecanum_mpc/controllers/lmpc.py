@@ -11,7 +11,8 @@ series of the exact ZOH (error ~5e-6 relative, numpy only); ``exact_discretizati
 scipy's matrix exponential instead (see :mod:`~mecanum_mpc.controllers.lmpc_prediction` for
 both and for why the series is the default).
 
-QP (layout in :mod:`~mecanum_mpc.controllers.qp_layout`). Cost, with e_k the body-velocity
+QP (layout in :mod:`~mecanum_mpc.controllers.qp_layout`, the per-step numbers written by
+:mod:`~mecanum_mpc.controllers.lmpc_qp_data`). Cost, with e_k the body-velocity
 error K⁻¹·φ_k − u*_ref,k and u_ff,k the reference's feed-forward voltage (inverse dynamics of
 the preview's velocity and acceleration)::
 
@@ -85,6 +86,7 @@ from mecanum_mpc.controllers.disturbance import validate_load_torque
 from mecanum_mpc.controllers.fallback import SafeBrake
 from mecanum_mpc.controllers.lmpc_config import LinearizationMode, LMPCConfig, LMPCSolveError
 from mecanum_mpc.controllers.lmpc_prediction import PredictionModel
+from mecanum_mpc.controllers.lmpc_qp_data import LMPCQPData
 from mecanum_mpc.controllers.osqp_workspace import (
     STATUS_MAP,
     OSQPSettings,
@@ -109,11 +111,6 @@ __all__ = [
 
 
 _ACCEPTED = (SolverStatus.SOLVED, SolverStatus.SOLVED_INACCURATE)
-
-
-def _larger(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Elementwise the one of a, b with the larger magnitude (a on ties)."""
-    return np.where(np.abs(b) > np.abs(a), b, a)
 
 
 class LinearMPC:
@@ -175,19 +172,28 @@ class LinearMPC:
             slack_scale=1.0 / cons.friction_l1_penalty if config.solver.scaling > 0 else 1.0,
         )
         self._terminal = self._terminal_weight()
-        self._build_bounds()
-        self._build_index_maps()
+        # The per-step numbers (A's varying values, q, l, u, warm start) live in LMPCQPData's
+        # persistent buffers; OSQP copies q, l and u at setup and at each update.
+        self._data = LMPCQPData(
+            self.layout,
+            self.prediction,
+            self._effort,
+            tuning.weights,
+            cons,
+            self._terminal,
+            self._k,
+            self.sample_time_s,
+            self._u_max,
+        )
         self.linearization_count = 0
-        self._w = np.zeros(3)
-        self._effort_w = np.zeros(3)
         self._linearize_all(np.zeros((self.horizon + 1, NX)), exact=True)
         P = self.layout.scale_p(self._cost_matrix())
         self._solver = OSQPWorkspace(
             P,
-            self._q_buf,
+            self._data.q,
             self.layout.a_matrix(),
-            self._lo_buf,
-            self._hi_buf,
+            self._data.lo,
+            self._data.hi,
             config.solver.osqp_kwargs(),
         )
         self.setup_count = 1
@@ -216,81 +222,6 @@ class LinearMPC:
             # A tiny floor keeps the slack's curvature positive even with l2 = 0.
             slack=max(cons.friction_l2_penalty, 1e-9),
         )
-
-    def _build_bounds(self) -> None:
-        lay, cons = self.layout, self.config.tuning.constraints
-        inf = 1e30  # OSQP_INFTY: larger bounds are treated as absent
-        lo, hi = np.full(lay.m, -inf), np.full(lay.m, inf)
-        lo[lay.rows_voltage], hi[lay.rows_voltage] = -self._u_max, self._u_max
-        if lay.rows_slack is not None:
-            lo[lay.rows_slack] = 0.0
-        if lay.rows_rate is not None:
-            step = cons.voltage_rate_limit_v_per_s * self.sample_time_s
-            lo[lay.rows_rate], hi[lay.rows_rate] = -step, step
-        if lay.rows_current is not None:
-            lo[lay.rows_current] = -cons.current_limit_a
-            hi[lay.rows_current] = cons.current_limit_a
-        # Scaled l, u and q handed to OSQP (which copies them): the rows that change with the
-        # linearisation or the load torque are rewritten in _refresh_vectors, the initial state,
-        # the rate rows of u_0 and q every step; the others never change.
-        self._lo_buf, self._hi_buf = lo * lay.row_scale, hi * lay.row_scale
-        self._q_buf = np.zeros(lay.n)
-        if lay.s_cols is not None:
-            self._q_buf[lay.s_cols] = cons.friction_l1_penalty * lay.col_scale[lay.s_cols]
-        self._rate_step = (
-            None
-            if cons.voltage_rate_limit_v_per_s is None
-            else cons.voltage_rate_limit_v_per_s * self.sample_time_s
-        )
-
-    def _build_index_maps(self) -> None:
-        """Flat index arrays, so that the per-step path is plain numpy slicing."""
-        lay, N, w = self.layout, self.horizon, self.config.tuning.weights
-        # The layout stores x_0..x_N, then u_0..u_{N−1}, init rows then dynamics rows, each
-        # block contiguous: the per-step writes are slices.
-        assert np.array_equal(lay.x_cols.ravel(), np.arange(NX * (N + 1)))
-        assert np.array_equal(lay.u_cols.ravel(), lay.u_cols[0, 0] + np.arange(NU * N))
-        assert np.array_equal(lay.rows_dyn.ravel(), NX + np.arange(NX * N))
-        u0 = int(lay.u_cols[0, 0])
-        self._sl_x_mid = slice(NX, NX * N)
-        self._sl_x_last = slice(NX * N, NX * (N + 1))
-        self._sl_u = slice(u0, u0 + NU * N)
-        self._sl_u0 = slice(u0, u0 + NU)
-        self._sl_dyn = slice(NX, NX * (N + 1))
-        self._ir_u0 = lay.rows_voltage[0]
-        fr = lay.rows_friction  # (N, n_end, sign, wheel)
-        self._ir_fric_upper = fr[:, :, 0].ravel()
-        self._ir_fric_lower = fr[:, :, -1].ravel()
-        self._ix_ends = np.arange(N)[:, None] + np.asarray(lay.friction_ends)[None, :]
-        cv = self._k_inv @ np.eye(3, NX)
-        self._x_scale = lay.col_scale[lay.x_cols[0]].copy()
-        self._u_scale = lay.col_scale[lay.u_cols[0]].copy()
-        rs = lay.row_scale
-        self._rs_init = rs[lay.rows_init]
-        self._rs_dyn = rs[lay.rows_dyn.ravel()]
-        self._rs_u0 = rs[self._ir_u0]
-        self._rs_fric_upper = rs[self._ir_fric_upper]
-        self._rs_fric_lower = rs[self._ir_fric_lower]
-        # q in OSQP's (scaled) variables: v_ref (3,) -> q_x (6,); feed-forward -> q_u; x_ss -> q_N.
-        self._q_velocity = (-2.0 * w.velocity_matrix @ cv) * self._x_scale
-        self._q_voltage = -2.0 * w.voltage * self._u_scale
-        self._q_rate = -2.0 * w.voltage_rate * self._u_scale
-        # (i, u) = (v, a, v⊗v) @ G + g0 + w @ Gw, see PredictionModel.feedforward_map.
-        self._ff_G, self._ff_g0, self._ff_gw = self.prediction.feedforward_map(self._k)
-        self._q_ff_map = self._ff_G[:, 3:] * self._q_voltage
-        # Terminal: q_N = Q_t·x_ss, x_ss = (K·v_N, i_ss(v_N, a = 0)); the acceleration rows
-        # of the map are zero (steady state).
-        q_t = -2.0 * self._terminal * self._x_scale[:, None]
-        phi_rows = np.vstack([self._k.T, np.zeros((12, 3))])
-        i_rows = self._ff_G[:, :3].copy()
-        i_rows[3:6] = 0.0
-        self._q_terminal_map = phi_rows @ q_t[:, :3].T + i_rows @ q_t[:, 3:].T
-        self._q_terminal_i = q_t[:, 3:].T
-        self._feats = np.zeros((N + 1, 15))
-        self._cd = np.zeros((N, NX))
-        self._bwd = np.zeros((N * NX, NU))
-        self._fric_const = np.zeros((N, len(lay.friction_ends), NU))
-        self._effort_cols = list(lay.effort_columns)
 
     # Public API -----------------------------------------------------------------------------
     def reset(self) -> None:
@@ -325,11 +256,7 @@ class LinearMPC:
 
     def _set_load(self, w: FloatArray) -> None:
         self._w = w
-        self._effort_w = self._effort.Ew @ w
-        ff_const = self._ff_g0 + w @ self._ff_gw
-        self._q_ff_const = ff_const[3:] * self._q_voltage
-        self._q_terminal_const = ff_const[:3] @ self._q_terminal_i
-        self._refresh_vectors()
+        self._data.set_load(w)
 
     @property
     def load_torque(self) -> FloatArray:
@@ -357,12 +284,12 @@ class LinearMPC:
         lay = self.layout
         with np.errstate(all="ignore"):
             a_changed = self._linearize(x0)
-            q = self._cost_vector(v_ref, a_ref)
-            lo, hi = self._bounds(x0)
+            q = self._data.cost_vector(v_ref, a_ref, self._u_prev)
+            lo, hi = self._data.bounds(x0, self._u_prev)
             a_data = lay.a_data() if a_changed else None
             # One reduction: any NaN/inf (or an overflow, treated the same) makes it non-finite;
-            # the rows refreshed at a linearisation are summed then (_refresh_vectors).
-            total = q.sum() + self._vector_total
+            # the rows refreshed at a linearisation are summed then (LMPCQPData.refresh).
+            total = q.sum() + self._data.vector_total
             if a_data is not None:
                 total += a_data.sum()
         finite = math.isfinite(total)
@@ -460,88 +387,11 @@ class LinearMPC:
     def _linearize_all(
         self, points: FloatArray, *, exact: bool, uniform: bool | None = None
     ) -> None:
-        """Write A_d, B_d, c_d and the friction rows linearised at ``points`` (N+1, 6);
+        """Write the QP data linearised at ``points`` (N+1, 6) (:meth:`LMPCQPData.linearize`);
         ``uniform``: all rows equal (checked when None)."""
-        lay, N = self.layout, self.horizon
         self.linearization_points = points  # diagnostics: where the current QP was built
-        if uniform is None:
-            uniform = bool(np.all(points == points[0]))
-        # A uniform linearisation is computed once and broadcast over the stages.
-        stage_points = points[:1] if uniform else points[:N]
-        if exact:
-            discs = [self.prediction.discretize_exact(p) for p in stage_points]
-            Ad = np.stack([d.Ad for d in discs])
-            Bd = np.stack([d.Bd for d in discs])
-            Bwd = np.stack([d.Bwd for d in discs])
-            cd = np.stack([d.cd for d in discs])
-        else:
-            Ad, Bd, Bwd, cd = self.prediction.discretize_series_with_load(stage_points)
-        n_end = len(lay.friction_ends)
-        if uniform:
-            D, const = self._effort.linearize(points[:1])
-            D, const = D[:, None], const[:, None]  # (1, 1, 3, 6), (1, 1, 3): broadcast below
-        else:
-            at_end = points[self._ix_ends]  # (N, n_end, 6)
-            D, const = self._effort.linearize(at_end.reshape(-1, NX))
-            D, const = D.reshape(N, n_end, NU, NX), const.reshape(N, n_end, NU)
-        self._fric_D = D
-        self._fric_const[:] = const
-        # The slots are contiguous slices of the COO values, so these are broadcasting writes
-        # into views (np.broadcast_to + ravel cost ~7 µs each here).
-        vals = lay.coo_values
-        vals[lay.slot_ad].reshape(-1, NX * NX)[:] = Ad.reshape(-1, NX * NX)
-        vals[lay.slot_bd].reshape(-1, NX * NU)[:] = Bd.reshape(-1, NX * NU)
-        shape = (N, n_end, lay.n_sign, NU, len(lay.effort_columns))
-        vals[lay.slot_friction].reshape(shape)[:] = D[..., self._effort_cols][:, :, None]
-        # Last stage's model, for the warm start's tail (see _warm_start).
-        self._ad_last, self._bd_last = Ad[-1], Bd[-1]
-        self._cd[:] = cd
-        # (6·N, 3): w -> the load's share of the affine terms.
-        self._bwd.reshape(N, NX, NU)[:] = Bwd
-        self._fric_uniform = (D[0, 0], const[0, 0]) if uniform else None
+        self._data.linearize(points, exact=exact, uniform=uniform)
         self.linearization_count += 1
-        self._refresh_vectors()
-
-    def _refresh_vectors(self) -> None:
-        """Rewrite the bounds that depend on the linearisation and the load torque."""
-        lo, hi = self._lo_buf, self._hi_buf
-        rhs = -(self._cd.ravel() + self._bwd @ self._w)
-        self._dyn_rhs_last = rhs[-NX:]
-        lo[self._sl_dyn] = hi[self._sl_dyn] = rhs * self._rs_dyn
-        bound = self.config.tuning.constraints.friction_bound
-        const = (self._fric_const + self._effort_w).ravel()  # (N, n_end, 3) flattened
-        hi[self._ir_fric_upper] = (bound - const) * self._rs_fric_upper
-        lo[self._ir_fric_lower] = (-bound - const) * self._rs_fric_lower
-        with np.errstate(all="ignore"):
-            self._vector_total = float(rhs.sum() + const.sum())
-
-    def _cost_vector(self, v_ref: FloatArray, a_ref: FloatArray) -> FloatArray:
-        """Linear cost term q in OSQP's variables (½·zᵀPz + qᵀz convention).
-
-        Stages 1..N−1 track v_ref; the voltages of stages 0..N−1 are pulled to the preview's
-        feed-forward; x_N to the steady state of the last preview velocity (terminal cost).
-        Both are affine in the monomials f = (v, a, v⊗v) of the preview rows (see
-        :meth:`PredictionModel.feedforward_map`), so each block is one product.
-        """
-        N, q, f = self.horizon, self._q_buf, self._feats
-        f[:, :3] = v_ref
-        f[:, 3:6] = a_ref
-        f[:, 6:] = (v_ref[:, :, None] * v_ref[:, None, :]).reshape(N + 1, 9)
-        q[self._sl_x_mid] = (v_ref[1:N] @ self._q_velocity).ravel()
-        q_u = f[:N] @ self._q_ff_map + self._q_ff_const
-        q_u[0] += self._q_rate * self._u_prev
-        q[self._sl_u] = q_u.ravel()
-        q[self._sl_x_last] = f[N] @ self._q_terminal_map + self._q_terminal_const
-        return q
-
-    def _bounds(self, x0: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """l, u in OSQP's rows; only the initial state and the rate rows of u_0 change here."""
-        lo, hi = self._lo_buf, self._hi_buf
-        lo[:NX] = hi[:NX] = x0 * self._rs_init
-        if self._rate_step is not None:
-            lo[self._ir_u0] = np.maximum(-self._u_max, self._u_prev - self._rate_step) * self._rs_u0
-            hi[self._ir_u0] = np.minimum(self._u_max, self._u_prev + self._rate_step) * self._rs_u0
-        return lo, hi
 
     def _solve(self, *, cold: bool) -> SolveOutcome:
         """Solve; without a warm start to the tighter cold-start tolerance and budget.
@@ -570,24 +420,10 @@ class LinearMPC:
             return
         lay = self.layout
         if self._z_ws is None:
-            z = np.zeros(lay.n)
-            z[lay.x_cols] = x0
-            z[lay.u_cols] = self._u_prev
-            self._solver.warm_start(z / lay.col_scale, np.zeros(lay.m))
+            self._solver.warm_start(self._data.initial_primal(x0, self._u_prev), np.zeros(lay.m))
             return
-        # Shifted plan, made consistent with this step's data: x_0 is the measurement (the
-        # init row), x_N the last stage's model applied to (x_{N−1}, u_{N−1}) instead of a
-        # repeated x_N, so the dynamics rows start with no residual at the tail. Measured on the
-        # figure-eight and aggressive closed loops (N = 25): mean 8.7 -> 5.1 ADMM iterations to
-        # convergence, median step iterations 10 -> 5 (termination checked every 5).
-        N = self.horizon
-        z = self._z_ws[lay.z_shift]
-        sx, su = self._x_scale, self._u_scale
-        z[:NX] = x0 / sx
-        x_prev = z[lay.x_cols[N - 1]] * sx
-        u_last = z[lay.u_cols[N - 1]] * su
-        x_n = self._ad_last @ x_prev + self._bd_last @ u_last - self._dyn_rhs_last
-        z[lay.x_cols[N]] = x_n / sx
+        # Shifted plan made consistent with this step's data (LMPCQPData.shifted_primal).
+        z = self._data.shifted_primal(self._z_ws, x0)
         self._solver.warm_start(z, self._y_ws[lay.y_shift])
 
     def _accept(
@@ -598,10 +434,7 @@ class LinearMPC:
         iterations: int,
         start: float,
     ) -> ControlResult:
-        N = self.horizon
-        z = res.x * self.layout.col_scale
-        x_pred = z[: NX * (N + 1)].reshape(N + 1, NX)
-        u_pred = z[self._sl_u].reshape(N, NU)
+        x_pred, u_pred = self._data.unpack(res.x)
         self._z_ws, self._y_ws = res.x, res.y
         self._x_pred = x_pred
         self._plan, self._plan_age = u_pred, 0
@@ -617,24 +450,8 @@ class LinearMPC:
             fallback_count=self.fallback_count,
             predicted_states=x_pred,
             predicted_inputs=u_pred,
-            predicted_friction_effort=self._predicted_effort(x_pred, u_pred),
+            predicted_friction_effort=self._data.predicted_effort(x_pred, u_pred),
         )
-
-    def _predicted_effort(self, x_pred: FloatArray, u_pred: FloatArray) -> FloatArray:
-        """The constrained effort of each stage: the end with the larger magnitude, (N, 3)."""
-        if self._fric_uniform is not None:
-            N, (D, const) = self.horizon, self._fric_uniform
-            xd = x_pred @ D.T
-            base = u_pred @ self._effort.Eu.T + (const + self._effort_w)
-            ends = self.layout.friction_ends
-            first = xd[ends[0] : ends[0] + N] + base
-            return first if len(ends) == 1 else _larger(first, xd[ends[1] : ends[1] + N] + base)
-        x_end = x_pred[self._ix_ends]  # (N, n_end, 6)
-        e = np.einsum("kewj,kej->kew", self._fric_D, x_end)
-        e += (u_pred @ self._effort.Eu.T)[:, None, :] + self._fric_const + self._effort_w
-        if e.shape[1] == 1:
-            return e[:, 0]
-        return _larger(e[:, 0], e[:, 1])
 
     def _fall_back(
         self,

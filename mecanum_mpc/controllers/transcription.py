@@ -22,7 +22,8 @@ current U_max/R_A, voltages by U_max) so that IPOPT and OSQP see O(1) numbers.
 
 The variable vector is stage-major: stage k = (x_k, u_k, s_k[, collocation states]), then x_N;
 the constraint vector is the initial condition followed by uniform stage blocks. That layout
-makes the shift of a previous solution (warm start) a slice.
+(:class:`~mecanum_mpc.controllers.ocp_layout.OCPLayout`) makes the shift of a previous solution
+(warm start) a slice.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from mecanum_mpc.controllers.discretization import (
     radau_step,
     reduced_rk4_step,
 )
+from mecanum_mpc.controllers.ocp_layout import OCPLayout, stage_major_layout
 from mecanum_mpc.controllers.tuning import ConstraintMode, MPCTuning
 from mecanum_mpc.model import N_INPUTS, N_STATES, PlatformModel, quasi_steady_current
 
@@ -48,39 +50,8 @@ FloatArray = NDArray[np.float64]
 
 N_LOAD = 3  # load torques M_w at the wheels, eq. (21)
 
-
-@dataclass(frozen=True)
-class OCPLayout:
-    """Where the blocks sit in the NLP vectors (all index arrays into w or g).
-
-    Attributes
-    ----------
-    horizon : N
-    n_states : states per node (6, or 3 for the reduced model)
-    stage_size : number of variables per stage (x_k, u_k, s_k, collocation states)
-    stage_constraints : number of constraint rows per stage
-    x_index : shape (N + 1, n_states)  indices of the scaled states in w
-    u_index : shape (N, 3)  indices of the scaled voltages in w
-    s_index : shape (N, 3)  indices of the friction slacks in w (empty in hard mode)
-    """
-
-    horizon: int
-    n_states: int
-    stage_size: int
-    stage_constraints: int
-    x_index: NDArray[np.int64]
-    u_index: NDArray[np.int64]
-    s_index: NDArray[np.int64]
-
-    @property
-    def n_w(self) -> int:
-        """Number of NLP variables."""
-        return self.horizon * self.stage_size + self.n_states
-
-    @property
-    def n_g(self) -> int:
-        """Number of constraint rows (initial condition + stages)."""
-        return self.n_states + self.horizon * self.stage_constraints
+# OCPLayout moved to ocp_layout; re-exported so that imports from here keep working.
+__all__ = ["N_LOAD", "OCPLayout", "ShootingLinearization", "TrackingOCP"]
 
 
 @dataclass(frozen=True)
@@ -212,7 +183,7 @@ class TrackingOCP:
         self.w, self.p, self.f, self.g, self.residual = w, p, f, g, r
         self.lbg, self.ubg = lbg, ubg
         n_g_stage = (self.g.shape[0] - self.nx) // n
-        self.layout = self._layout(n, stage_size, n_g_stage, n_s)
+        self.layout: OCPLayout = stage_major_layout(n, self.nx, stage_size, n_g_stage, n_s)
         self.lbw, self.ubw = self._variable_bounds(n_s, n_k)
         e_all = ca.horzcat(*[ca.vertcat(*pair) for pair in efforts]).T  # (N, 6)
         effort_fn = ca.Function("predicted_efforts", [w, p], [e_all])
@@ -395,14 +366,6 @@ class TrackingOCP:
             qs = self.model.friction_effort_quasi_steady
             return [qs(x_start, u, load), qs(x_end, u, load)]
         return [self.model.friction_effort(x_end, load)]
-
-    def _layout(self, n: int, stage_size: int, n_g_stage: int, n_s: int) -> OCPLayout:
-        nx = self.nx
-        base = np.arange(n + 1)[:, None] * stage_size
-        x_index = base + np.arange(nx)[None, :]
-        u_index = base[:n] + nx + np.arange(N_INPUTS)[None, :]
-        s_index = base[:n] + nx + N_INPUTS + np.arange(n_s)[None, :]
-        return OCPLayout(n, nx, stage_size, n_g_stage, x_index, u_index, s_index)
 
     def _variable_bounds(self, n_s: int, n_k: int) -> tuple[FloatArray, FloatArray]:
         lay = self.layout

@@ -1,0 +1,300 @@
+"""The numbers of the linearised MPC's QP: written into persistent buffers, step by step.
+
+:class:`LMPCQPData` owns what changes between steps in the fixed QP of
+:class:`~mecanum_mpc.controllers.lmpc.LinearMPC` (layout in
+:mod:`~mecanum_mpc.controllers.qp_layout`): the values of A that a linearisation writes
+(A_d, B_d and the friction rows, in their fixed slots), the vectors q, l and u in OSQP's scaled
+variables, the load torque's share of them, the shifted warm start and the predicted friction
+effort of a solution. The controller decides when to linearise, solves, and falls back; this
+class only computes and writes, so the per-step path is plain numpy slicing into views.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mecanum_mpc.controllers.lmpc_prediction import EffortStructure, PredictionModel
+from mecanum_mpc.controllers.qp_layout import NU, NX, QPLayout
+from mecanum_mpc.controllers.tuning import ConstraintSettings, TrackingWeights
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["LMPCQPData"]
+
+
+def _larger(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Elementwise the one of a, b with the larger magnitude (a on ties)."""
+    return np.where(np.abs(b) > np.abs(a), b, a)
+
+
+class LMPCQPData:
+    """Per-step data of the linearised MPC's QP, in persistent buffers.
+
+    Parameters
+    ----------
+    layout : the fixed QP layout (its ``coo_values`` are written by :meth:`linearize`)
+    prediction : the identified prediction model (discretisations, feed-forward map)
+    effort : the constrained friction-effort structure (quasi-steady or at the samples)
+    weights, constraints : from the controller's tuning
+    terminal : shape (6, 6)  terminal weight on the SI state deviation
+    speed_matrix : shape (3, 3)  K = (n/R)·G, φ = K·v
+    sample_time_s : dt  [s]
+    u_max : U_max  [V]
+
+    Attributes
+    ----------
+    q, lo, hi : shape (n,), (m,), (m,)  the scaled q, l, u handed to OSQP (which copies them)
+    ix_ends : shape (N, n_end)  node index of each constrained end of each interval
+    load_torque : shape (3,)  [N·m]  the load torques M_w currently in the vectors
+    vector_total : sum of the rows refreshed at a linearisation (non-finite if any entry is)
+    """
+
+    def __init__(
+        self,
+        layout: QPLayout,
+        prediction: PredictionModel,
+        effort: EffortStructure,
+        weights: TrackingWeights,
+        constraints: ConstraintSettings,
+        terminal: FloatArray,
+        speed_matrix: FloatArray,
+        sample_time_s: float,
+        u_max: float,
+    ) -> None:
+        self.layout = layout
+        self.prediction = prediction
+        self.effort = effort
+        self.horizon = layout.horizon
+        self._weights, self._cons = weights, constraints
+        self._terminal = terminal
+        self._k = speed_matrix
+        self._k_inv = np.linalg.inv(speed_matrix)
+        self._dt = sample_time_s
+        self._u_max = u_max
+        self._build_bounds()
+        self._build_index_maps()
+        self.load_torque = np.zeros(3)
+        self._effort_w = np.zeros(3)
+
+    # Construction ---------------------------------------------------------------------------
+    def _build_bounds(self) -> None:
+        lay, cons = self.layout, self._cons
+        inf = 1e30  # OSQP_INFTY: larger bounds are treated as absent
+        lo, hi = np.full(lay.m, -inf), np.full(lay.m, inf)
+        lo[lay.rows_voltage], hi[lay.rows_voltage] = -self._u_max, self._u_max
+        if lay.rows_slack is not None:
+            lo[lay.rows_slack] = 0.0
+        if lay.rows_rate is not None:
+            step = cons.voltage_rate_limit_v_per_s * self._dt
+            lo[lay.rows_rate], hi[lay.rows_rate] = -step, step
+        if lay.rows_current is not None:
+            lo[lay.rows_current] = -cons.current_limit_a
+            hi[lay.rows_current] = cons.current_limit_a
+        # The rows that change with the linearisation or the load torque are rewritten in
+        # refresh, the initial state, the rate rows of u_0 and q every step; the others never
+        # change.
+        self.lo, self.hi = lo * lay.row_scale, hi * lay.row_scale
+        self.q = np.zeros(lay.n)
+        if lay.s_cols is not None:
+            self.q[lay.s_cols] = cons.friction_l1_penalty * lay.col_scale[lay.s_cols]
+        self._rate_step = (
+            None
+            if cons.voltage_rate_limit_v_per_s is None
+            else cons.voltage_rate_limit_v_per_s * self._dt
+        )
+
+    def _build_index_maps(self) -> None:
+        """Flat index arrays, so that the per-step path is plain numpy slicing."""
+        lay, N, w = self.layout, self.horizon, self._weights
+        # The layout stores x_0..x_N, then u_0..u_{N−1}, init rows then dynamics rows, each
+        # block contiguous: the per-step writes are slices.
+        assert np.array_equal(lay.x_cols.ravel(), np.arange(NX * (N + 1)))
+        assert np.array_equal(lay.u_cols.ravel(), lay.u_cols[0, 0] + np.arange(NU * N))
+        assert np.array_equal(lay.rows_dyn.ravel(), NX + np.arange(NX * N))
+        u0 = int(lay.u_cols[0, 0])
+        self._sl_x_mid = slice(NX, NX * N)
+        self._sl_x_last = slice(NX * N, NX * (N + 1))
+        self._sl_u = slice(u0, u0 + NU * N)
+        self._sl_dyn = slice(NX, NX * (N + 1))
+        self._ir_u0 = lay.rows_voltage[0]
+        fr = lay.rows_friction  # (N, n_end, sign, wheel)
+        self._ir_fric_upper = fr[:, :, 0].ravel()
+        self._ir_fric_lower = fr[:, :, -1].ravel()
+        self.ix_ends = np.arange(N)[:, None] + np.asarray(lay.friction_ends)[None, :]
+        cv = self._k_inv @ np.eye(3, NX)
+        self._x_scale = lay.col_scale[lay.x_cols[0]].copy()
+        self._u_scale = lay.col_scale[lay.u_cols[0]].copy()
+        rs = lay.row_scale
+        self._rs_init = rs[lay.rows_init]
+        self._rs_dyn = rs[lay.rows_dyn.ravel()]
+        self._rs_u0 = rs[self._ir_u0]
+        self._rs_fric_upper = rs[self._ir_fric_upper]
+        self._rs_fric_lower = rs[self._ir_fric_lower]
+        # q in OSQP's (scaled) variables: v_ref (3,) -> q_x (6,); feed-forward -> q_u; x_ss -> q_N.
+        self._q_velocity = (-2.0 * w.velocity_matrix @ cv) * self._x_scale
+        self._q_voltage = -2.0 * w.voltage * self._u_scale
+        self._q_rate = -2.0 * w.voltage_rate * self._u_scale
+        # (i, u) = (v, a, v⊗v) @ G + g0 + w @ Gw, see PredictionModel.feedforward_map.
+        self._ff_G, self._ff_g0, self._ff_gw = self.prediction.feedforward_map(self._k)
+        self._q_ff_map = self._ff_G[:, 3:] * self._q_voltage
+        # Terminal: q_N = Q_t·x_ss, x_ss = (K·v_N, i_ss(v_N, a = 0)); the acceleration rows
+        # of the map are zero (steady state).
+        q_t = -2.0 * self._terminal * self._x_scale[:, None]
+        phi_rows = np.vstack([self._k.T, np.zeros((12, 3))])
+        i_rows = self._ff_G[:, :3].copy()
+        i_rows[3:6] = 0.0
+        self._q_terminal_map = phi_rows @ q_t[:, :3].T + i_rows @ q_t[:, 3:].T
+        self._q_terminal_i = q_t[:, 3:].T
+        self._feats = np.zeros((N + 1, 15))
+        self._cd = np.zeros((N, NX))
+        self._bwd = np.zeros((N * NX, NU))
+        self._fric_const = np.zeros((N, len(lay.friction_ends), NU))
+        self._effort_cols = list(lay.effort_columns)
+
+    # Model- and load-dependent data -----------------------------------------------------------
+    def linearize(self, points: FloatArray, *, exact: bool, uniform: bool | None = None) -> None:
+        """Write A_d, B_d, c_d and the friction rows linearised at ``points`` (N+1, 6);
+        ``uniform``: all rows equal (checked when None)."""
+        lay, N = self.layout, self.horizon
+        if uniform is None:
+            uniform = bool(np.all(points == points[0]))
+        # A uniform linearisation is computed once and broadcast over the stages.
+        stage_points = points[:1] if uniform else points[:N]
+        if exact:
+            discs = [self.prediction.discretize_exact(p) for p in stage_points]
+            Ad = np.stack([d.Ad for d in discs])
+            Bd = np.stack([d.Bd for d in discs])
+            Bwd = np.stack([d.Bwd for d in discs])
+            cd = np.stack([d.cd for d in discs])
+        else:
+            Ad, Bd, Bwd, cd = self.prediction.discretize_series_with_load(stage_points)
+        n_end = len(lay.friction_ends)
+        if uniform:
+            D, const = self.effort.linearize(points[:1])
+            D, const = D[:, None], const[:, None]  # (1, 1, 3, 6), (1, 1, 3): broadcast below
+        else:
+            at_end = points[self.ix_ends]  # (N, n_end, 6)
+            D, const = self.effort.linearize(at_end.reshape(-1, NX))
+            D, const = D.reshape(N, n_end, NU, NX), const.reshape(N, n_end, NU)
+        self._fric_D = D
+        self._fric_const[:] = const
+        # The slots are contiguous slices of the COO values, so these are broadcasting writes
+        # into views (np.broadcast_to + ravel cost ~7 µs each here).
+        vals = lay.coo_values
+        vals[lay.slot_ad].reshape(-1, NX * NX)[:] = Ad.reshape(-1, NX * NX)
+        vals[lay.slot_bd].reshape(-1, NX * NU)[:] = Bd.reshape(-1, NX * NU)
+        shape = (N, n_end, lay.n_sign, NU, len(lay.effort_columns))
+        vals[lay.slot_friction].reshape(shape)[:] = D[..., self._effort_cols][:, :, None]
+        # Last stage's model, for the warm start's tail (see shifted_primal).
+        self._ad_last, self._bd_last = Ad[-1], Bd[-1]
+        self._cd[:] = cd
+        # (6·N, 3): w -> the load's share of the affine terms.
+        self._bwd.reshape(N, NX, NU)[:] = Bwd
+        self._fric_uniform = (D[0, 0], const[0, 0]) if uniform else None
+        self.refresh()
+
+    def set_load(self, w: FloatArray) -> None:
+        """Put validated load torques w (3,) [N·m] into the affine terms, efforts and q."""
+        self.load_torque = w
+        self._effort_w = self.effort.Ew @ w
+        ff_const = self._ff_g0 + w @ self._ff_gw
+        self._q_ff_const = ff_const[3:] * self._q_voltage
+        self._q_terminal_const = ff_const[:3] @ self._q_terminal_i
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Rewrite the bounds that depend on the linearisation and the load torque."""
+        lo, hi = self.lo, self.hi
+        rhs = -(self._cd.ravel() + self._bwd @ self.load_torque)
+        self._dyn_rhs_last = rhs[-NX:]
+        lo[self._sl_dyn] = hi[self._sl_dyn] = rhs * self._rs_dyn
+        bound = self._cons.friction_bound
+        const = (self._fric_const + self._effort_w).ravel()  # (N, n_end, 3) flattened
+        hi[self._ir_fric_upper] = (bound - const) * self._rs_fric_upper
+        lo[self._ir_fric_lower] = (-bound - const) * self._rs_fric_lower
+        with np.errstate(all="ignore"):
+            self.vector_total = float(rhs.sum() + const.sum())
+
+    # Per step ---------------------------------------------------------------------------------
+    def cost_vector(self, v_ref: FloatArray, a_ref: FloatArray, u_prev: FloatArray) -> FloatArray:
+        """Linear cost term q in OSQP's variables (½·zᵀPz + qᵀz convention).
+
+        Stages 1..N−1 track v_ref; the voltages of stages 0..N−1 are pulled to the preview's
+        feed-forward; x_N to the steady state of the last preview velocity (terminal cost).
+        Both are affine in the monomials f = (v, a, v⊗v) of the preview rows (see
+        :meth:`PredictionModel.feedforward_map`), so each block is one product.
+
+        Parameters
+        ----------
+        v_ref, a_ref : shape (N+1, 3)  preview rows 0..N  [m/s, m/s, rad/s] and per second
+        u_prev : shape (3,)  the last applied voltages u_{−1}  [V]
+        """
+        N, q, f = self.horizon, self.q, self._feats
+        f[:, :3] = v_ref
+        f[:, 3:6] = a_ref
+        f[:, 6:] = (v_ref[:, :, None] * v_ref[:, None, :]).reshape(N + 1, 9)
+        q[self._sl_x_mid] = (v_ref[1:N] @ self._q_velocity).ravel()
+        q_u = f[:N] @ self._q_ff_map + self._q_ff_const
+        q_u[0] += self._q_rate * u_prev
+        q[self._sl_u] = q_u.ravel()
+        q[self._sl_x_last] = f[N] @ self._q_terminal_map + self._q_terminal_const
+        return q
+
+    def bounds(self, x0: FloatArray, u_prev: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """l, u in OSQP's rows; only the initial state and the rate rows of u_0 change here."""
+        lo, hi = self.lo, self.hi
+        lo[:NX] = hi[:NX] = x0 * self._rs_init
+        if self._rate_step is not None:
+            lo[self._ir_u0] = np.maximum(-self._u_max, u_prev - self._rate_step) * self._rs_u0
+            hi[self._ir_u0] = np.minimum(self._u_max, u_prev + self._rate_step) * self._rs_u0
+        return lo, hi
+
+    def initial_primal(self, x0: FloatArray, u_prev: FloatArray) -> FloatArray:
+        """Scaled primal warm start without a previous plan: x0 and u_prev held, no slack."""
+        lay = self.layout
+        z = np.zeros(lay.n)
+        z[lay.x_cols] = x0
+        z[lay.u_cols] = u_prev
+        return z / lay.col_scale
+
+    def shifted_primal(self, z_prev: FloatArray, x0: FloatArray) -> FloatArray:
+        """The previous scaled solution shifted one stage, consistent with this step's data.
+
+        x_0 is the measurement (the init row), x_N the last stage's model applied to
+        (x_{N−1}, u_{N−1}) instead of a repeated x_N, so the dynamics rows start with no
+        residual at the tail. Measured on the figure-eight and aggressive closed loops
+        (N = 25): mean 8.7 -> 5.1 ADMM iterations to convergence, median step iterations
+        10 -> 5 (termination checked every 5).
+        """
+        lay, N = self.layout, self.horizon
+        z = z_prev[lay.z_shift]
+        sx, su = self._x_scale, self._u_scale
+        z[:NX] = x0 / sx
+        x_prev = z[lay.x_cols[N - 1]] * sx
+        u_last = z[lay.u_cols[N - 1]] * su
+        x_n = self._ad_last @ x_prev + self._bd_last @ u_last - self._dyn_rhs_last
+        z[lay.x_cols[N]] = x_n / sx
+        return z
+
+    def unpack(self, z_scaled: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Predicted states (N+1, 6) [rad/s, A] and inputs (N, 3) [V] of a scaled solution."""
+        N = self.horizon
+        z = z_scaled * self.layout.col_scale
+        return z[: NX * (N + 1)].reshape(N + 1, NX), z[self._sl_u].reshape(N, NU)
+
+    def predicted_effort(self, x_pred: FloatArray, u_pred: FloatArray) -> FloatArray:
+        """The constrained effort of each stage: the end with the larger magnitude, (N, 3)."""
+        if self._fric_uniform is not None:
+            N, (D, const) = self.horizon, self._fric_uniform
+            xd = x_pred @ D.T
+            base = u_pred @ self.effort.Eu.T + (const + self._effort_w)
+            ends = self.layout.friction_ends
+            first = xd[ends[0] : ends[0] + N] + base
+            return first if len(ends) == 1 else _larger(first, xd[ends[1] : ends[1] + N] + base)
+        x_end = x_pred[self.ix_ends]  # (N, n_end, 6)
+        e = np.einsum("kewj,kej->kew", self._fric_D, x_end)
+        e += (u_pred @ self.effort.Eu.T)[:, None, :] + self._fric_const + self._effort_w
+        if e.shape[1] == 1:
+            return e[:, 0]
+        return _larger(e[:, 0], e[:, 1])
