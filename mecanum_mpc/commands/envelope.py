@@ -25,6 +25,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="sample time [s] of the shipped scenarios' references whose peak constraint "
         "use is tabulated (default 0.01)",
     )
+    add_envelope_arguments(parser)
+
+
+def add_envelope_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--friction-usage`` and ``--voltage-usage``, shared with ``mecanum-mpc scenarios``."""
     parser.add_argument(
         "--friction-usage",
         type=float,
@@ -39,10 +44,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def run(args: argparse.Namespace) -> int:
-    envelope = CapabilityEnvelope.from_params(
+def envelope_from_args(args: argparse.Namespace) -> CapabilityEnvelope:
+    """The envelope the options of :func:`add_envelope_arguments` describe."""
+    return CapabilityEnvelope.from_params(
         friction_usage=args.friction_usage, voltage_usage=args.voltage_usage
     )
+
+
+def run(args: argparse.Namespace) -> int:
+    envelope = envelope_from_args(args)
     p = envelope.params
     u_lim = envelope.voltage_usage * p.supply_voltage_v
     box = envelope.acceleration_box

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from mecanum_mpc.envelope import CapabilityEnvelope
+from mecanum_mpc.commands.envelope import add_envelope_arguments, envelope_from_args
 from mecanum_mpc.reference import EnvelopePolicy, generate_reference
 from mecanum_mpc.scenario import list_scenarios, load_scenario
 
@@ -21,24 +21,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--only", action="store_true", help="list only the FILEs, not the shipped scenarios"
     )
-    parser.add_argument(
-        "--friction-usage",
-        type=float,
-        default=0.8,
-        help="share of the friction limit a reference may use (default 0.8)",
-    )
-    parser.add_argument(
-        "--voltage-usage",
-        type=float,
-        default=0.85,
-        help="share of U_max a reference may use (default 0.85)",
-    )
+    add_envelope_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
-    envelope = CapabilityEnvelope.from_params(
-        friction_usage=args.friction_usage, voltage_usage=args.voltage_usage
-    )
+    envelope = envelope_from_args(args)
     sources = ([] if args.only else list(list_scenarios())) + list(args.files)
     if not sources:
         raise ValueError("no scenarios to list")
