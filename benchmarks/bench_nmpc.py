@@ -35,29 +35,12 @@ from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
 from mecanum_mpc.envelope import capability_envelope
 from mecanum_mpc.metrics import compute_metrics
 from mecanum_mpc.params import PlatformParams
-from mecanum_mpc.reference import EnvelopePolicy, generate_reference
+from mecanum_mpc.reference import EnvelopePolicy, SampledReference, generate_reference
 from mecanum_mpc.scenario import load_scenario
-from mecanum_mpc.signals import ReferencePreview
 from mecanum_mpc.simulator import PlantConfig, Simulator
 
 DT = 0.01
 RAW_STEP = "raw_paper_step"
-
-
-class StepReference:
-    """Velocity step from rest at t = 0 (the paper's open-loop experiment as a reference)."""
-
-    def __init__(self, velocity: tuple[float, float, float], duration_s: float) -> None:
-        self.dt = DT
-        self.duration_s = duration_s
-        n = round(duration_s / DT) + 1
-        self.time_s = DT * np.arange(n)
-        self.body_velocity = np.tile(np.asarray(velocity, dtype=float), (n, 1))
-
-    def preview(self, k: int, horizon: int) -> ReferencePreview:
-        rows = np.arange(k, k + horizon + 1)
-        idx = np.minimum(rows, len(self.time_s) - 1)
-        return ReferencePreview(rows * DT, self.body_velocity[idx], np.zeros((horizon + 1, 3)))
 
 
 @dataclass(frozen=True)
@@ -102,7 +85,7 @@ def _references(names: list[str]) -> dict[str, tuple[object, bool]]:
     out: dict[str, tuple[object, bool]] = {}
     for name in names:
         if name == RAW_STEP:
-            out[name] = (StepReference((1.0, 0.2, 0.0), 1.5), False)
+            out[name] = (SampledReference.step((1.0, 0.2, 0.0), DT, 1.5), False)
             continue
         scenario = load_scenario(name)
         out[name] = (

@@ -87,7 +87,6 @@ class Reference:
     profile_velocity: FloatArray
     profile_acceleration: FloatArray
     target_reached_s: FloatArray
-    _last: int = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         for name in (
@@ -100,7 +99,6 @@ class Reference:
             "target_reached_s",
         ):
             getattr(self, name).flags.writeable = False
-        object.__setattr__(self, "_last", self.time_s.shape[0] - 1)
 
     @property
     def n_samples(self) -> int:
@@ -117,19 +115,86 @@ class Reference:
         k : sample index of "now", >= 0 (may lie past the end)
         horizon : N >= 0; the preview has N + 1 rows
         """
-        if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 0:
-            raise ValueError(f"k must be an integer >= 0, got {k!r}")
-        if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 0:
-            raise ValueError(f"horizon must be an integer >= 0, got {horizon!r}")
-        rows = np.arange(k, k + horizon + 1)
-        idx = np.minimum(rows, self._last)
-        acceleration = self.body_acceleration[idx]
-        acceleration[rows > self._last] = 0.0
-        return ReferencePreview(
-            time_s=rows * self.dt,
-            body_velocity=self.body_velocity[idx],
-            body_acceleration=acceleration,
+        return _preview(self.dt, self.body_velocity, self.body_acceleration, k, horizon)
+
+
+@dataclass(frozen=True, eq=False)
+class SampledReference:
+    """A reference given directly as samples: a test signal, a logged run, your own planner.
+
+    It offers what the closed loop and the controllers need of a :class:`Reference`
+    (``dt``, ``duration_s``, ``time_s``, ``body_velocity``, ``preview``), with the same
+    preview semantics: past the last sample it is held, with zero acceleration.
+
+    Attributes
+    ----------
+    dt : sample time [s]
+    body_velocity : ndarray, shape (K, 3)  [m/s, m/s, rad/s]
+    body_acceleration : ndarray, shape (K, 3)  [m/s², m/s², rad/s²]; ``None`` means zero
+        (no feed-forward of acceleration)
+    pose : ndarray, shape (K, 3)  [m, m, rad], or ``None`` when the reference has none
+    time_s : shape (K,)  [s], k·dt (derived);  duration_s : (K − 1)·dt [s] (derived)
+    """
+
+    dt: float
+    body_velocity: FloatArray
+    body_acceleration: FloatArray | None = None
+    pose: FloatArray | None = None
+    time_s: FloatArray = field(init=False, repr=False)
+    duration_s: float = field(init=False)
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.dt, int | float) and math.isfinite(self.dt) and self.dt > 0.0):
+            raise ValueError(f"dt must be a positive time in s, got {self.dt!r}")
+        v = np.array(self.body_velocity, dtype=float)
+        if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] < 1:
+            raise ValueError(f"body_velocity must have shape (K, 3), got {v.shape}")
+        a = (
+            np.zeros_like(v)
+            if self.body_acceleration is None
+            else np.array(self.body_acceleration, dtype=float)
         )
+        arrays = {"body_velocity": v, "body_acceleration": a}
+        if self.pose is not None:
+            arrays["pose"] = np.array(self.pose, dtype=float)
+        for name, arr in arrays.items():
+            if arr.shape != v.shape or not np.all(np.isfinite(arr)):
+                raise ValueError(f"{name} must be finite with shape {v.shape}, got {arr.shape}")
+            arr.flags.writeable = False
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "time_s", self.dt * np.arange(v.shape[0]))
+        object.__setattr__(self, "duration_s", self.dt * (v.shape[0] - 1))
+
+    @classmethod
+    def step(
+        cls, velocity: NDArray, dt: float, duration_s: float, *, start_s: float = 0.0
+    ) -> SampledReference:
+        """Zero until ``start_s``, then ``velocity`` [m/s, m/s, rad/s], sampled over
+        ``duration_s`` (round(duration_s/dt) + 1 samples): an unshaped velocity step."""
+        time_s = dt * np.arange(round(duration_s / dt) + 1)
+        on = time_s >= start_s - 1e-12
+        return cls(dt, on[:, None] * np.asarray(velocity, dtype=float))
+
+    def preview(self, k: int, horizon: int) -> ReferencePreview:
+        """Rows k..k+horizon, as :meth:`Reference.preview`."""
+        return _preview(self.dt, self.body_velocity, self.body_acceleration, k, horizon)
+
+
+def _preview(
+    dt: float, velocity: FloatArray, acceleration: FloatArray, k: int, horizon: int
+) -> ReferencePreview:
+    """Rows k..k+horizon of sampled (velocity, acceleration); past the end the last velocity
+    is held with zero acceleration."""
+    if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 0:
+        raise ValueError(f"k must be an integer >= 0, got {k!r}")
+    if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 0:
+        raise ValueError(f"horizon must be an integer >= 0, got {horizon!r}")
+    last = velocity.shape[0] - 1
+    rows = np.arange(k, k + horizon + 1)
+    idx = np.minimum(rows, last)
+    held = acceleration[idx]
+    held[rows > last] = 0.0
+    return ReferencePreview(time_s=rows * dt, body_velocity=velocity[idx], body_acceleration=held)
 
 
 @dataclass(frozen=True)

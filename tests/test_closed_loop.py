@@ -12,34 +12,22 @@ from mecanum_mpc.closed_loop import ClosedLoopLog, run_closed_loop
 from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
 from mecanum_mpc.controllers.pi import PIController
 from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.reference import SampledReference
 from mecanum_mpc.signals import ReferencePreview
 from mecanum_mpc.simulator import PlantConfig, PlantState, Simulator
 
 PARAMS = PlatformParams()
 
 
-class StepReference:
-    """Stand-in for mecanum_mpc.reference.Reference: a velocity step at ``step_s``."""
-
-    def __init__(self, velocity, dt=0.01, duration_s=0.3, step_s=0.0, with_pose=False):
-        self.dt, self.duration_s = dt, duration_s
-        self.time_s = np.arange(round(duration_s / dt) + 1) * dt
-        self.body_velocity = (self.time_s >= step_s - 1e-12)[:, None] * np.asarray(velocity)
-        if with_pose:  # straight-line motion only (θ stays 0)
-            self.pose = np.column_stack(
-                [
-                    np.cumsum(self.body_velocity[:, 0]) * dt,
-                    np.cumsum(self.body_velocity[:, 1]) * dt,
-                    np.zeros_like(self.time_s),
-                ]
-            )
-
-    def preview(self, k, horizon):
-        rows = np.arange(k, k + horizon + 1)
-        v = self.body_velocity[np.minimum(rows, self.time_s.size - 1)]
-        return ReferencePreview(
-            time_s=rows * self.dt, body_velocity=v, body_acceleration=np.zeros_like(v)
-        )
+def step_reference(velocity, dt=0.01, duration_s=0.3, step_s=0.0, with_pose=False):
+    """A velocity step at ``step_s``; ``with_pose`` adds the pose of the straight-line motion
+    (θ stays 0), integrated by the rectangle rule."""
+    ref = SampledReference.step(velocity, dt, duration_s, start_s=step_s)
+    if not with_pose:
+        return ref
+    v = ref.body_velocity
+    pose = np.column_stack([np.cumsum(v[:, 0]) * dt, np.cumsum(v[:, 1]) * dt, np.zeros(len(v))])
+    return SampledReference(dt, v, pose=pose)
 
 
 class FixedVoltages:
@@ -72,7 +60,7 @@ class FixedVoltages:
 def test_log_rows_line_up_with_the_plant():
     plant = Simulator()
     controller = FixedVoltages([30.0, -2.0, 1.0], horizon=3)
-    log = run_closed_loop(plant, controller, StepReference([0.5, 0.0, 0.0]))
+    log = run_closed_loop(plant, controller, step_reference([0.5, 0.0, 0.0]))
     n = 30
     assert log.n_steps == n
     assert controller.resets == 1
@@ -105,7 +93,7 @@ def test_log_rows_line_up_with_the_plant():
 
 
 def test_duration_past_the_reference_holds_its_last_sample():
-    reference = StepReference([0.2, 0.0, 0.0], duration_s=0.1)
+    reference = step_reference([0.2, 0.0, 0.0], duration_s=0.1)
     log = run_closed_loop(Simulator(), PIController(PARAMS), reference, duration_s=0.25)
     assert log.n_steps == 25
     np.testing.assert_array_equal(log.reference_body_velocity[-1], [0.2, 0.0, 0.0])
@@ -117,7 +105,7 @@ def test_progress_and_initial_state():
     log = run_closed_loop(
         Simulator(),
         PIController(PARAMS),
-        StepReference([0.3, 0.0, 0.0], duration_s=0.5),
+        step_reference([0.3, 0.0, 0.0], duration_s=0.5),
         initial_state=start,
         progress=fractions.append,
     )
@@ -130,17 +118,17 @@ def test_progress_and_initial_state():
 
 def test_bad_wiring_raises():
     with pytest.raises(ValueError, match="sample time"):
-        run_closed_loop(Simulator(), FixedVoltages([0, 0, 0], dt=0.02), StepReference([0, 0, 0]))
+        run_closed_loop(Simulator(), FixedVoltages([0, 0, 0], dt=0.02), step_reference([0, 0, 0]))
 
     class NotAResult(FixedVoltages):
         def step(self, time_s, measurement, preview):
             return self.voltages
 
     with pytest.raises(ValueError, match="ControlResult"):
-        run_closed_loop(Simulator(), NotAResult([0, 0, 0]), StepReference([0, 0, 0]))
+        run_closed_loop(Simulator(), NotAResult([0, 0, 0]), step_reference([0, 0, 0]))
     with pytest.raises(ValueError, match="duration"):
         run_closed_loop(
-            Simulator(), FixedVoltages([0, 0, 0]), StepReference([0, 0, 0]), duration_s=-1.0
+            Simulator(), FixedVoltages([0, 0, 0]), step_reference([0, 0, 0]), duration_s=-1.0
         )
 
 
@@ -163,7 +151,7 @@ def _assert_logs_equal(a: ClosedLoopLog, b: ClosedLoopLog, *, timings: bool = Tr
 
 def test_saved_log_round_trips_exactly(tmp_path):
     plant = Simulator(PlantConfig(speed_noise_std_rad_s=0.1, seed=11))
-    reference = StepReference([0.4, -0.1, 0.0], with_pose=True)
+    reference = step_reference([0.4, -0.1, 0.0], with_pose=True)
     log = run_closed_loop(plant, PIController(PARAMS), reference, scenario="unit step")
     path = log.save(tmp_path / "run")
     assert path.suffix == ".npz"
@@ -179,7 +167,7 @@ def test_saved_log_round_trips_exactly(tmp_path):
 
 
 def test_load_rejects_unknown_format(tmp_path):
-    log = run_closed_loop(Simulator(), FixedVoltages([1, 1, 1]), StepReference([0, 0, 0]))
+    log = run_closed_loop(Simulator(), FixedVoltages([1, 1, 1]), step_reference([0, 0, 0]))
     path = log.save(tmp_path / "run.npz")
     with np.load(path) as data:
         contents = dict(data)
@@ -190,6 +178,6 @@ def test_load_rejects_unknown_format(tmp_path):
 
 
 def test_log_validates_shapes():
-    log = run_closed_loop(Simulator(), FixedVoltages([1, 1, 1]), StepReference([0, 0, 0]))
+    log = run_closed_loop(Simulator(), FixedVoltages([1, 1, 1]), step_reference([0, 0, 0]))
     with pytest.raises(ValueError, match="applied_voltages"):
         dataclasses.replace(log, applied_voltages=np.zeros((log.n_steps, 2)))

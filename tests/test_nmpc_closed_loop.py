@@ -11,9 +11,8 @@ from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
 from mecanum_mpc.controllers.tuning import ConstraintSettings, MPCTuning
 from mecanum_mpc.envelope import capability_envelope
 from mecanum_mpc.params import PlatformParams
-from mecanum_mpc.reference import EnvelopePolicy, generate_reference
+from mecanum_mpc.reference import EnvelopePolicy, SampledReference, generate_reference
 from mecanum_mpc.scenario import load_scenario
-from mecanum_mpc.signals import ReferencePreview
 from mecanum_mpc.simulator import PlantConfig, Simulator
 
 DT = 0.01
@@ -26,28 +25,13 @@ PARAMS = PlatformParams()
 EFFORT_TOLERANCE = 0.01
 
 
-class StepReference:
+def step_reference(velocity, duration_s: float) -> SampledReference:
     """A velocity step from rest at t = 0: the paper's open-loop experiment as a reference.
 
     Not jerk-limited and not within the capability envelope on purpose: the unconstrained
     voltages for it ask for a friction effort of about 2 (DESIGN.md), so the bound must bite.
     """
-
-    def __init__(self, velocity, duration_s: float) -> None:
-        self.dt = DT
-        self.duration_s = duration_s
-        n = round(duration_s / DT) + 1
-        self.time_s = DT * np.arange(n)
-        self.body_velocity = np.tile(np.asarray(velocity, dtype=float), (n, 1))
-
-    def preview(self, k: int, horizon: int) -> ReferencePreview:
-        rows = np.arange(k, k + horizon + 1)
-        idx = np.minimum(rows, len(self.time_s) - 1)
-        return ReferencePreview(
-            time_s=rows * DT,
-            body_velocity=self.body_velocity[idx],
-            body_acceleration=np.zeros((horizon + 1, 3)),
-        )
+    return SampledReference.step(velocity, DT, duration_s)
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +83,7 @@ def test_ipopt_scenarios_keep_voltage_and_traction(name):
 
 def test_raw_paper_step_holds_the_friction_bound_between_samples(rti):
     """The bound is active for the first ~0.2 s and holds on the simulator's fine grid."""
-    log = run_closed_loop(Simulator(PlantConfig()), rti, StepReference([1.0, 0.2, 0.0], 0.6))
+    log = run_closed_loop(Simulator(PlantConfig()), rti, step_reference([1.0, 0.2, 0.0], 0.6))
     _check_log(log, fits=False)
     peak = np.max(np.abs(log.demanded_friction_effort_peak), axis=1)
     assert peak.max() <= 1.0 + EFFORT_TOLERANCE
@@ -111,7 +95,7 @@ def test_node_only_friction_constraint_exceeds_the_bound_in_the_simulator():
     """The counterfactual: constraining u_m at the sample instants only lets the peak through."""
     tuning = MPCTuning(constraints=ConstraintSettings(between_samples=False))
     ctl = NonlinearMPC(NMPCConfig(solver=NMPCSolver.RTI, tuning=tuning))
-    log = run_closed_loop(Simulator(PlantConfig()), ctl, StepReference([1.0, 0.2, 0.0], 0.2))
+    log = run_closed_loop(Simulator(PlantConfig()), ctl, step_reference([1.0, 0.2, 0.0], 0.2))
     assert np.max(np.abs(log.demanded_friction_effort_peak)) > 1.05
 
 
@@ -137,7 +121,7 @@ def test_jit_compiled_rti_computes_the_same_qp_and_loop(rti, tmp_path):
         np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-9)
         np.testing.assert_array_equal(c, b)
     # In the loop the QP solutions differ only at OSQP's tolerance (1e-4 of U_max scale).
-    ref = StepReference([0.8, -0.3, 0.6], 0.3)
+    ref = step_reference([0.8, -0.3, 0.6], 0.3)
     a = run_closed_loop(Simulator(PlantConfig()), rti, ref)
     b = run_closed_loop(Simulator(PlantConfig()), jit, ref)
     np.testing.assert_allclose(a.applied_voltages, b.applied_voltages, atol=0.1)
@@ -149,7 +133,7 @@ def test_reduced_model_rti_holds_the_bound_on_the_full_simulator():
     from mecanum_mpc.controllers.discretization import Discretization
 
     ctl = NonlinearMPC(NMPCConfig(solver=NMPCSolver.RTI, discretization=Discretization.REDUCED_RK4))
-    log = run_closed_loop(Simulator(PlantConfig()), ctl, StepReference([1.0, 0.2, 0.0], 0.6))
+    log = run_closed_loop(Simulator(PlantConfig()), ctl, step_reference([1.0, 0.2, 0.0], 0.6))
     _check_log(log, fits=False)
     assert np.max(np.abs(log.demanded_friction_effort_peak)) <= 1.0 + EFFORT_TOLERANCE
     np.testing.assert_allclose(log.true_body_velocity[-1], [1.0, 0.2, 0.0], atol=0.01)

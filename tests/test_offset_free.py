@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from mecanum_mpc.closed_loop import run_closed_loop
+from mecanum_mpc.controllers.base import ControlResult
 from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
 from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
 from mecanum_mpc.controllers.offset_free import OffsetFreeController
@@ -30,7 +31,8 @@ from mecanum_mpc.estimator import LoadTorqueEstimator
 from mecanum_mpc.linear import Linearizer, discretize_zoh
 from mecanum_mpc.model import PlatformModel
 from mecanum_mpc.params import PlatformParams
-from mecanum_mpc.signals import ReferencePreview
+from mecanum_mpc.reference import SampledReference
+from mecanum_mpc.signals import Measurement, ReferencePreview
 from mecanum_mpc.simulator import PlantConfig, Simulator
 
 DT = 0.01
@@ -47,22 +49,6 @@ DURATION_S = 2.0
 SETTLED = slice(-50, None)
 TOLERANCE = 1e-4  # m/s, m/s, rad/s
 LOAD_TOLERANCE_NM = 1e-3  # ≈ 2e-4 rad/s of offset: well inside TOLERANCE's reasoning
-
-
-class ConstantVelocity:
-    """A duck-typed reference: the same body velocity from t = 0 (a step from rest)."""
-
-    def __init__(self, velocity: np.ndarray, dt: float, duration_s: float) -> None:
-        self.dt = dt
-        self.duration_s = duration_s
-        n = round(duration_s / dt) + 1
-        self.time_s = np.arange(n) * dt
-        self.body_velocity = np.tile(velocity, (n, 1))
-
-    def preview(self, k: int, horizon: int) -> ReferencePreview:
-        rows = np.arange(k, k + horizon + 1)
-        v = np.tile(self.body_velocity[0], (horizon + 1, 1))
-        return ReferencePreview(rows * self.dt, v, np.zeros_like(v))
 
 
 class KnownLoad:
@@ -93,7 +79,7 @@ class WrongPrior(LoadTorqueEstimator):
 
 PARAMS = PlatformParams()
 TUNING = MPCTuning(horizon=HORIZON, sample_time_s=DT)
-REFERENCE = ConstantVelocity(VELOCITY, DT, DURATION_S)
+REFERENCE = SampledReference.step(VELOCITY, DT, DURATION_S)
 
 
 def make_mpc(kind: str):
@@ -294,19 +280,12 @@ class _RecordingController:
         self.loads.append(np.asarray(load, dtype=float))
 
     def step(self, time_s, measurement, preview):
-        from mecanum_mpc.controllers.base import ControlResult
-
         return ControlResult(voltages=np.zeros(3))
 
 
 def test_estimated_load_handed_to_the_controller_is_bounded():
     # Measurements that no load-free model explains: full speed with no current. The filter
     # answers with a large negative load; the wrapper must pass at most the bound.
-    from mecanum_mpc.controllers.offset_free import OffsetFreeController
-    from mecanum_mpc.estimator import LoadTorqueEstimator
-    from mecanum_mpc.model import PlatformModel
-    from mecanum_mpc.params import PlatformParams
-    from mecanum_mpc.signals import Measurement, ReferencePreview
 
     inner = _RecordingController()
     wrapper = OffsetFreeController(

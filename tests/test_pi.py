@@ -15,29 +15,18 @@ from mecanum_mpc.linear import Linearizer, discretize_zoh, paper_poles, paper_st
 from mecanum_mpc.metrics import compute_metrics
 from mecanum_mpc.model import PlatformModel
 from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.reference import SampledReference
 from mecanum_mpc.signals import Measurement, ReferencePreview
 from mecanum_mpc.simulator import PlantConfig, Simulator
 
 PARAMS = PlatformParams()
 
 
-class ConstantReference:
-    """Minimal stand-in for mecanum_mpc.reference.Reference: a velocity from t = 0 on."""
-
-    def __init__(self, velocity, dt=0.01, duration_s=1.0, ramp_s=0.0):
-        self.dt, self.duration_s = dt, duration_s
-        self.time_s = np.arange(round(duration_s / dt) + 1) * dt
-        ramp = np.ones_like(self.time_s) if ramp_s == 0 else np.minimum(self.time_s / ramp_s, 1)
-        self.body_velocity = ramp[:, None] * np.asarray(velocity, dtype=float)
-
-    def preview(self, k, horizon):
-        idx = np.minimum(np.arange(k, k + horizon + 1), self.time_s.size - 1)
-        v = self.body_velocity[idx]
-        return ReferencePreview(
-            time_s=np.arange(k, k + horizon + 1) * self.dt,
-            body_velocity=v,
-            body_acceleration=np.zeros_like(v),
-        )
+def constant_reference(velocity, dt=0.01, duration_s=1.0, ramp_s=0.0):
+    """``velocity`` from t = 0 on, optionally reached by a linear ramp over ``ramp_s``."""
+    time_s = np.arange(round(duration_s / dt) + 1) * dt
+    ramp = np.ones_like(time_s) if ramp_s == 0 else np.minimum(time_s / ramp_s, 1)
+    return SampledReference(dt, ramp[:, None] * np.asarray(velocity, dtype=float))
 
 
 @pytest.fixture(scope="module")
@@ -151,20 +140,20 @@ def test_anti_windup_bounds_the_integrator_while_saturated():
 def test_integral_action_removes_the_error_of_an_unknown_load():
     # The feed-forward knows nothing of the load torque; the integrators must take it up.
     plant = Simulator(PlantConfig(load_torque_nm=(0.3, -0.2, 0.25)))
-    reference = ConstantReference([0.3, 0.1, 0.2], duration_s=2.0, ramp_s=0.3)
+    reference = constant_reference([0.3, 0.1, 0.2], duration_s=2.0, ramp_s=0.3)
     log = run_closed_loop(plant, PIController(PARAMS), reference)
     np.testing.assert_allclose(log.final_state[6:9], [0.3, 0.1, 0.2], atol=2e-3)
 
 
 def test_gentle_ramp_rolls_but_a_step_makes_the_pi_slip():
     gentle = run_closed_loop(
-        Simulator(), PIController(PARAMS), ConstantReference([1.0, 0.2, 0.0], ramp_s=1.0)
+        Simulator(), PIController(PARAMS), constant_reference([1.0, 0.2, 0.0], ramp_s=1.0)
     )
     m = compute_metrics(gentle, PARAMS)
     assert m.steps_friction_effort_above_1 == 0
     assert m.steps_slipping == 0
     step = run_closed_loop(
-        Simulator(), PIController(PARAMS), ConstantReference([1.0, 0.2, 0.0], duration_s=0.5)
+        Simulator(), PIController(PARAMS), constant_reference([1.0, 0.2, 0.0], duration_s=0.5)
     )
     m = compute_metrics(step, PARAMS)
     assert m.steps_friction_effort_above_1 >= 1

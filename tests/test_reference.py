@@ -317,3 +317,37 @@ def test_random_profiles_never_break_limits(scenario, dt):
         assert np.all((seg_v >= lo) & (seg_v <= hi))
         still = starts[j] == starts[j + 1]
         assert np.all(np.abs(ref.profile_acceleration[inside][:, still]) <= 1e-12)
+
+
+def test_sampled_reference_previews_like_a_generated_one():
+    # The same samples wrapped as a SampledReference give the generated reference's previews,
+    # past the end included (held velocity, zero acceleration).
+
+    ref = generate_reference(load_scenario("paper_step"), 0.01)
+    sampled = reference_module.SampledReference(
+        ref.dt, ref.body_velocity, ref.body_acceleration, ref.pose
+    )
+    assert sampled.duration_s == pytest.approx(ref.dt * (ref.n_samples - 1))
+    np.testing.assert_array_equal(sampled.time_s, ref.time_s)
+    for k in (0, 137, ref.n_samples - 3, ref.n_samples + 10):
+        a, b = sampled.preview(k, 12), ref.preview(k, 12)
+        np.testing.assert_array_equal(a.time_s, b.time_s)
+        np.testing.assert_array_equal(a.body_velocity, b.body_velocity)
+        np.testing.assert_array_equal(a.body_acceleration, b.body_acceleration)
+
+
+def test_sampled_step_and_bad_input():
+
+    step = reference_module.SampledReference.step([1.0, 0.2, 0.0], 0.01, 0.5, start_s=0.1)
+    assert step.body_velocity.shape == (51, 3)
+    np.testing.assert_array_equal(step.body_velocity[:10], 0.0)
+    np.testing.assert_array_equal(step.body_velocity[10:], [[1.0, 0.2, 0.0]] * 41)
+    np.testing.assert_array_equal(step.preview(0, 3).body_acceleration, 0.0)
+    with pytest.raises(ValueError, match="dt"):
+        reference_module.SampledReference(0.0, np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="body_velocity"):
+        reference_module.SampledReference(0.01, np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="pose"):
+        reference_module.SampledReference(0.01, np.zeros((3, 3)), pose=np.full((3, 3), np.nan))
+    with pytest.raises(ValueError, match="horizon"):
+        step.preview(0, -1)
