@@ -106,12 +106,14 @@ class RunSpec:
 
 @dataclass(frozen=True, eq=False)
 class RunOutcome:
-    """A finished run: what was asked, the full log, and its metrics."""
+    """A finished run: what was asked, the full log, its metrics, and the simulated robot's
+    true parameters (what its limits are to be judged and drawn against)."""
 
     spec: RunSpec
     log: ClosedLoopLog
     metrics: ClosedLoopMetrics
     build_time_s: float
+    plant_params: PlatformParams
 
 
 def run_one(spec: RunSpec, progress: Callable[[float], None] | None = None) -> RunOutcome:
@@ -141,7 +143,8 @@ def _run_one(spec: RunSpec, progress: Callable[[float], None] | None) -> RunOutc
         progress=progress,
         scenario=scenario.name,
     )
-    return RunOutcome(spec, log, compute_metrics(log, plant_config.params), build)
+    true = plant_config.params
+    return RunOutcome(spec, log, compute_metrics(log, true), build, true)
 
 
 def run_matrix(

@@ -100,14 +100,14 @@ def _plots(outcomes: list[RunOutcome], out: Path) -> None:
 
     by_scenario: dict[str, list[RunOutcome]] = {}
     for o in outcomes:
-        params = o.spec.plant.plant_config(o.spec.params).params
-        plot_closed_loop(o.log, params, out / f"{o.metrics.scenario}_{o.spec.controller.value}.png")
+        plot_closed_loop(
+            o.log, o.plant_params, out / f"{o.metrics.scenario}_{o.spec.controller.value}.png"
+        )
         by_scenario.setdefault(o.metrics.scenario, []).append(o)
     for name, group in by_scenario.items():
-        params = group[0].spec.plant.plant_config(group[0].spec.params).params
         plot_comparison(
             [o.log for o in group],
-            params,
+            group[0].plant_params,
             out / f"{name}_comparison.png",
             labels=[o.spec.controller.value for o in group],
         )

@@ -163,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         from mecanum_mpc.plots import plot_closed_loop, plot_comparison
 
-        plant_params = spec.plant.plant_config(spec.params).params
+        plant_params = outcomes[0].plant_params
         print(f"plot written to {plot_closed_loop(outcomes[0].log, plant_params, args.plot)}")
         if len(outcomes) > 1:
             path = Path(args.plot)
