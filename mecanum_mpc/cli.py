@@ -1,8 +1,9 @@
 """The ``mecanum-mpc`` command line.
 
 Each subcommand lives in ``mecanum_mpc/commands/<name>.py`` and provides ``HELP`` (one line),
-``add_arguments(parser)`` and ``run(args) -> int``. Commands are imported only when chosen, so
-``mecanum-mpc --help`` stays fast and one command's heavy imports do not slow another.
+``add_arguments(parser)`` and ``run(args) -> int``. The command modules import only what their
+arguments need; each ``run`` imports its heavy machinery itself, so ``mecanum-mpc --help`` stays
+fast and one command's imports do not slow another.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from collections.abc import Sequence
 
 from threadpoolctl import threadpool_limits
 
-# name -> module under mecanum_mpc.commands; a command whose module is absent is not offered.
+# The subcommands, each a module under mecanum_mpc.commands, in the order --help lists them.
 COMMANDS = ("step", "scenarios", "envelope", "run", "bench", "sweep")
 
 
@@ -23,15 +24,8 @@ class UserError(Exception):
     """A problem with what the user asked for: reported as one line, exit status 2."""
 
 
-def _available_commands() -> dict[str, object]:
-    found = {}
-    for name in COMMANDS:
-        try:
-            found[name] = importlib.import_module(f"mecanum_mpc.commands.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"mecanum_mpc.commands.{name}":
-                raise
-    return found
+def _commands() -> dict[str, object]:
+    return {name: importlib.import_module(f"mecanum_mpc.commands.{name}") for name in COMMANDS}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -49,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(
         dest="command", required=True, metavar="COMMAND", parser_class=_Parser
     )
-    for name, module in _available_commands().items():
+    for name, module in _commands().items():
         cmd = sub.add_parser(name, help=module.HELP, description=module.HELP)
         module.add_arguments(cmd)
         cmd.set_defaults(handler=module.run)
