@@ -20,10 +20,6 @@ from threadpoolctl import threadpool_limits
 COMMANDS = ("step", "scenarios", "envelope", "run", "bench", "sweep")
 
 
-class UserError(Exception):
-    """A problem with what the user asked for: reported as one line, exit status 2."""
-
-
 def _commands() -> dict[str, object]:
     return {name: importlib.import_module(f"mecanum_mpc.commands.{name}") for name in COMMANDS}
 
@@ -56,7 +52,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         with threadpool_limits(limits=1):  # small matrices: BLAS threads only cost time
             return int(args.handler(args) or 0)
-    except (UserError, ValueError, FileNotFoundError, KeyError) as exc:
+    except (ValueError, FileNotFoundError, KeyError) as exc:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"mecanum-mpc {args.command}: error: {message}", file=sys.stderr)
         return 2

@@ -12,6 +12,8 @@ from typing import TYPE_CHECKING
 from mecanum_mpc.commands.run import (
     add_controller_arguments,
     add_plant_arguments,
+    comma_kinds,
+    comma_names,
     controller_options,
     plant_options,
 )
@@ -23,19 +25,13 @@ if TYPE_CHECKING:
 HELP = "benchmark controllers × scenarios; writes a table (Markdown, CSV) and plots"
 
 
-def _names(text: str | None, allowed: list[str], what: str) -> list[str]:
-    if not text:
-        return allowed
-    names = [n.strip() for n in text.split(",") if n.strip()]
-    if not names:
-        raise ValueError(f"--{what} lists no names")
-    return names
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenarios", default=None, help="comma-separated (default: all shipped)")
+    parser.add_argument(
+        "--scenarios", type=comma_names, default=None, help="comma-separated (default: all shipped)"
+    )
     parser.add_argument(
         "--controllers",
+        type=comma_kinds,
         default=None,
         help="comma-separated from " + ", ".join(k.value for k in ControllerKind) + " (all)",
     )
@@ -49,13 +45,10 @@ def run(args: argparse.Namespace) -> int:
     from mecanum_mpc.benchmark import csv_table, markdown_table, run_matrix, text_table
     from mecanum_mpc.scenario import list_scenarios, load_scenario
 
-    scenarios = _names(args.scenarios, list(list_scenarios()), "scenarios")
+    scenarios = args.scenarios or list_scenarios()
     for name in scenarios:
         load_scenario(name)  # fail on a bad name before any run
-    kinds = [
-        ControllerKind.parse(n)
-        for n in _names(args.controllers, [k.value for k in ControllerKind], "controllers")
-    ]
+    kinds = args.controllers or tuple(ControllerKind)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 

@@ -18,9 +18,18 @@ if TYPE_CHECKING:
 HELP = "run a controller on a scenario in closed loop against the full simulator"
 
 
-def _kinds(text: str) -> tuple[ControllerKind, ...]:
+def comma_names(text: str) -> tuple[str, ...]:
+    """argparse type: a comma-separated list of names, at least one."""
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected comma-separated names, got {text!r}")
+    return names
+
+
+def comma_kinds(text: str) -> tuple[ControllerKind, ...]:
+    """argparse type: a comma-separated list of controller names."""
     try:
-        return tuple(ControllerKind.parse(n.strip()) for n in text.split(",") if n.strip())
+        return tuple(ControllerKind.parse(n) for n in comma_names(text))
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
@@ -67,7 +76,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_plant_arguments(parser)
     parser.add_argument(
         "--compare",
-        type=_kinds,
+        type=comma_kinds,
         default=(),
         metavar="CONTROLLERS",
         help="also run these (comma-separated) on the same scenario and plot them together",

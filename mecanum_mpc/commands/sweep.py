@@ -6,6 +6,7 @@ import argparse
 import csv
 from pathlib import Path
 
+from mecanum_mpc.commands.run import comma_kinds, comma_names
 from mecanum_mpc.controllers.registry import ControllerKind
 
 HELP = "robustness sweep over mismatch × scenarios × controllers (process pool or Dask)"
@@ -26,14 +27,13 @@ def _floats(text: str) -> tuple[float, ...]:
 _OFFSET_FREE = {"off": (False,), "on": (True,), "both": (False, True)}
 
 
-def _names(text: str) -> tuple[str, ...]:
-    return tuple(v.strip() for v in text.split(",") if v.strip())
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenarios", type=_names, default=("paper_step",), help="comma list")
+    parser.add_argument("--scenarios", type=comma_names, default=("paper_step",), help="comma list")
     parser.add_argument(
-        "--controllers", type=_names, default=("pi", "lmpc"), help="comma list (pi,lmpc)"
+        "--controllers",
+        type=comma_kinds,
+        default=(ControllerKind.PI, ControllerKind.LMPC),
+        help="comma list (pi,lmpc)",
     )
     parser.add_argument("--payload", type=_floats, default=(0.0,), help="payloads [kg], comma list")
     parser.add_argument(
@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
         load_scenario(name)
     grid = SweepGrid(
         scenarios=args.scenarios,
-        controllers=tuple(ControllerKind.parse(n) for n in args.controllers),
+        controllers=args.controllers,
         payloads_kg=args.payload,
         friction_coefficients=args.mu,
         load_torques_nm=tuple((t, t, t) for t in args.load_torque),
