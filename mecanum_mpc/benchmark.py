@@ -23,6 +23,7 @@ from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions, 
 from mecanum_mpc.faults import FaultKind, default_faults
 from mecanum_mpc.metrics import ClosedLoopMetrics, compute_metrics
 from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.platform import Platform
 from mecanum_mpc.reference import EnvelopePolicy, generate_reference
 from mecanum_mpc.scenario import load_scenario
 from mecanum_mpc.simulator import PlantConfig, Simulator
@@ -42,7 +43,8 @@ class PlantOptions:
     ----------
     payload_kg : extra mass at the centre [kg]
     friction_coefficient : the floor's true μ [-], None = the controller's
-    load_torque_nm : constant load torques M_w at the wheels [N·m]
+    load_torque_nm : constant load torques M_w at the wheels [N·m], one per wheel of the
+        platform (n); None (default) is none
     noise : encoder-like speed noise and current noise (levels: module constants)
     delay : one-sample actuation delay
     seed : noise seed
@@ -54,7 +56,7 @@ class PlantOptions:
 
     payload_kg: float = 0.0
     friction_coefficient: float | None = None
-    load_torque_nm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    load_torque_nm: tuple[float, ...] | None = None
     noise: bool = False
     delay: bool = False
     seed: int | None = 0
@@ -73,9 +75,12 @@ class PlantOptions:
         if mu is not None and not (math.isfinite(mu) and mu > 0.0):
             raise ValueError(f"friction_coefficient must be > 0, got {mu!r}")
 
-    def plant_config(self, params: PlatformParams, duration_s: float | None = None) -> PlantConfig:
-        """The simulator's configuration around the nominal ``params``; ``duration_s`` [s] is
-        the run's length, which places the mid-run faults (required when there are any)."""
+    def plant_config(
+        self, params: PlatformParams | Platform, duration_s: float | None = None
+    ) -> PlantConfig:
+        """The simulator's configuration around the nominal ``params`` (the paper's
+        ``PlatformParams`` or any ``Platform``); ``duration_s`` [s] is the run's length, which
+        places the mid-run faults (required when there are any)."""
         if self.faults and duration_s is None:
             raise ValueError("plant_config needs the run's duration_s to place its faults")
         true = params.with_payload(self.payload_kg) if self.payload_kg else params
@@ -83,7 +88,7 @@ class PlantOptions:
             true = true.replace(friction_coefficient=self.friction_coefficient)
         return PlantConfig(
             params=true,
-            load_torque_nm=self.load_torque_nm,
+            load_torque_nm=None if self.load_torque_nm is None else tuple(self.load_torque_nm),
             speed_noise_std_rad_s=NOISE_SPEED_STD_RAD_S if self.noise else 0.0,
             speed_quantum_rad_s=NOISE_SPEED_QUANTUM_RAD_S if self.noise else 0.0,
             current_noise_std_a=NOISE_CURRENT_STD_A if self.noise else 0.0,
@@ -105,8 +110,10 @@ class RunSpec:
     options : controller settings (dt, horizon, weights, constraints)
     plant : mismatch and disturbances of the simulated robot
     duration_s : simulated time [s], None = the scenario's duration
-    policy : what to do when the scenario exceeds the capability envelope
-    params : the controller's (nominal) parameters
+    policy : what to do when the scenario exceeds the capability envelope (of ``params``)
+    params : the platform, nominal: what the controller believes and what the plant is built
+        around (``plant`` adds the mismatch); the paper's ``PlatformParams()`` by default, or
+        any :class:`~mecanum_mpc.platform.Platform` (it pickles, for pools and Dask)
     """
 
     scenario: str
@@ -115,7 +122,20 @@ class RunSpec:
     plant: PlantOptions = field(default_factory=PlantOptions)
     duration_s: float | None = None
     policy: EnvelopePolicy = EnvelopePolicy.PASS
-    params: PlatformParams = field(default_factory=PlatformParams)
+    params: PlatformParams | Platform = field(default_factory=PlatformParams)
+
+
+def wheel_count(params: PlatformParams | Platform) -> int:
+    """n: the paper's ``PlatformParams`` have three wheels."""
+    return params.n_wheels if isinstance(params, Platform) else 3
+
+
+def platform_label(params: PlatformParams | Platform) -> str | None:
+    """How summaries, tables and figures name the platform: None for the paper's
+    ``PlatformParams`` (whose output stays as it always was), else ``"mecanum4, 4 wheels"``."""
+    if isinstance(params, Platform):
+        return f"{params.name}, {params.n_wheels} wheels"
+    return None
 
 
 @dataclass(frozen=True, eq=False)
@@ -127,7 +147,7 @@ class RunOutcome:
     log: ClosedLoopLog
     metrics: ClosedLoopMetrics
     build_time_s: float
-    plant_params: PlatformParams
+    plant_params: PlatformParams | Platform
 
 
 def run_one(spec: RunSpec, progress: Callable[[float], None] | None = None) -> RunOutcome:
@@ -169,11 +189,13 @@ def run_matrix(
     options: ControllerOptions | None = None,
     plant: PlantOptions | None = None,
     duration_s: float | None = None,
+    params: PlatformParams | Platform | None = None,
     on_start: Callable[[RunSpec, int, int], None] | None = None,
     progress: Callable[[float], None] | None = None,
     on_done: Callable[[RunOutcome], None] | None = None,
 ) -> list[RunOutcome]:
-    """Every scenario with every controller, in this process (timings comparable).
+    """Every scenario with every controller, in this process (timings comparable), on the
+    platform ``params`` (default: the paper's ``PlatformParams()``).
 
     ``on_start(spec, k, total)`` is called before run k (0-based) of ``total``;
     ``progress(runs_done)`` with the runs finished so far, fractions of the current one
@@ -186,6 +208,7 @@ def run_matrix(
             options=options or ControllerOptions(),
             plant=plant or PlantOptions(),
             duration_s=duration_s,
+            params=PlatformParams() if params is None else params,
         )
         for name in scenarios
         for kind in controllers
@@ -355,8 +378,14 @@ def text_table(outcomes: Iterable[RunOutcome], columns: Sequence[Column] = CONSO
 
 
 def csv_table(outcomes: Iterable[RunOutcome]) -> str:
-    """Every metric (unformatted, SI units) as CSV, one row per outcome."""
-    rows = [o.metrics.as_row() | {"controller": o.spec.controller.value} for o in outcomes]
+    """Every metric (unformatted, SI units) as CSV, one row per outcome; a ``platform``
+    column (name) for runs on any other platform than the paper's ``PlatformParams``."""
+    rows = [
+        o.metrics.as_row()
+        | {"controller": o.spec.controller.value}
+        | ({"platform": o.spec.params.name} if isinstance(o.spec.params, Platform) else {})
+        for o in outcomes
+    ]
     if not rows:
         return ""
     buffer = io.StringIO()

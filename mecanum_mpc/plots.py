@@ -399,7 +399,8 @@ def sweep_figure(results: Sequence[CaseResult]) -> Figure:
     for a in (ax_slip, ax_err):
         a.grid(True, alpha=0.3)
         _legend_above(a, ncols=2)
-    fig.suptitle("Robustness sweep")
+    platform = getattr(results[0].spec.params, "name", None) if results else None
+    fig.suptitle("Robustness sweep" + ("" if platform is None else f" on {platform}"))
     return fig
 
 

@@ -31,12 +31,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mecanum_mpc.benchmark import PlantOptions, RunSpec, run_one
+from mecanum_mpc.benchmark import PlantOptions, RunSpec, run_one, wheel_count
 from mecanum_mpc.casadi_lock import casadi_construction
 from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions
 from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S, ConstraintSettings
 from mecanum_mpc.faults import FaultKind
 from mecanum_mpc.metrics import VOLTAGE_RATIO_TOLERANCE
+from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.platform import Platform
 
 if TYPE_CHECKING:
     from distributed import Client as DaskClient
@@ -55,7 +57,7 @@ class SweepGrid:
     scenarios, controllers : what to run
     payloads_kg : extra payload of the true robot [kg]
     friction_coefficients : the true floor's μ [-] (the controllers believe the nominal 0.8)
-    load_torques_nm : constant load-torque triples at the wheels [N·m]
+    load_torques_nm : constant load torques at the wheels [N·m], each one per wheel (n)
     friction_margins : the MPCs' friction bound is 1 − margin [-]
     offset_free : run each controller plain (False) and/or behind the load-torque Kalman
         filter (True, :class:`~mecanum_mpc.controllers.offset_free.OffsetFreeController`)
@@ -67,13 +69,15 @@ class SweepGrid:
     step_budget_s : the MPCs' step budget [s], None = ``OFFLINE_STEP_BUDGET_S`` (a sweep is an
         offline study: its results must not depend on the machine's load; the
         ``solver-stall`` fault sets it far too small)
+    params : the platform of every run, nominal (controllers' model and plant; the mismatch
+        comes on top): the paper's ``PlatformParams()`` by default, or any ``Platform``
     """
 
     scenarios: tuple[str, ...] = ("paper_step",)
     controllers: tuple[ControllerKind, ...] = (ControllerKind.PI, ControllerKind.LMPC)
     payloads_kg: tuple[float, ...] = (0.0,)
     friction_coefficients: tuple[float, ...] = (0.8,)
-    load_torques_nm: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0),)
+    load_torques_nm: tuple[tuple[float, ...], ...] = ((0.0, 0.0, 0.0),)
     friction_margins: tuple[float, ...] = (0.0,)
     offset_free: tuple[bool, ...] = (False,)
     seeds: tuple[int, ...] = (0,)
@@ -83,12 +87,20 @@ class SweepGrid:
     duration_s: float | None = None
     faults: tuple[FaultKind, ...] = ()
     step_budget_s: float | None = None
+    params: PlatformParams | Platform = field(default_factory=PlatformParams)
 
     def __post_init__(self) -> None:
         for name in (f.name for f in dataclasses.fields(self)):
             value = getattr(self, name)
             if isinstance(value, tuple) and not value and name != "faults":
                 raise ValueError(f"SweepGrid.{name} must list at least one value")
+        n = wheel_count(self.params)
+        for load in self.load_torques_nm:
+            if len(load) != n:  # here, not in a worker after the sweep has started
+                raise ValueError(
+                    f"SweepGrid.load_torques_nm must hold {n} values per case, one per wheel, "
+                    f"got {tuple(load)!r}"
+                )
 
     def cases(self) -> list[RunSpec]:
         """Every combination as a RunSpec (scenario-major order, reproducible); the PI
@@ -128,6 +140,7 @@ class SweepGrid:
                     faults=self.faults,
                 ),
                 duration_s=self.duration_s,
+                params=self.params,
             )
             for scenario, kind, payload, mu, load, margin, free, seed in combos
             # The PI baseline has no friction constraint and no disturbance input: run it once.
@@ -158,7 +171,11 @@ def random_cases(
             base,
             payloads_kg=(float(rng.uniform(*payload_range_kg)),),
             friction_coefficients=(float(rng.uniform(*friction_range)),),
-            load_torques_nm=(tuple(float(v) for v in rng.uniform(*load_torque_range_nm, 3)),),
+            load_torques_nm=(
+                tuple(
+                    float(v) for v in rng.uniform(*load_torque_range_nm, wheel_count(base.params))
+                ),
+            ),
             seeds=(seed * 100_003 + k,),
         )
         cases.extend(grid.cases())
@@ -467,13 +484,16 @@ def results_csv_rows(results: Iterable[CaseResult]) -> list[dict[str, object]]:
     rows = []
     for r in results:
         p = r.spec.plant
+        loads = p.load_torque_nm or (0.0,) * wheel_count(r.spec.params)
+        platform = r.spec.params
         rows.append(
-            {
+            ({"platform": platform.name} if isinstance(platform, Platform) else {})
+            | {
                 "scenario": r.spec.scenario,
                 "controller": r.spec.controller.value,
                 "payload_kg": p.payload_kg,
                 "friction_coefficient": p.friction_coefficient,
-                "load_torque_nm": " ".join(f"{v:g}" for v in p.load_torque_nm),
+                "load_torque_nm": " ".join(f"{v:g}" for v in loads),
                 "friction_margin": r.spec.options.constraints.friction_margin,
                 "offset_free": r.spec.options.offset_free,
                 "seed": p.seed,

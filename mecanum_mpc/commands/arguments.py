@@ -14,10 +14,16 @@ import math
 import os
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from mecanum_mpc.messages import plain
 
+if TYPE_CHECKING:
+    from mecanum_mpc.params import PlatformParams
+    from mecanum_mpc.platform import Platform
+
 __all__ = [
+    "add_platform_argument",
     "comma_floats",
     "figure_path",
     "finite_float",
@@ -25,6 +31,7 @@ __all__ = [
     "nonnegative_float",
     "nonnegative_int",
     "npz_path",
+    "platform_from_args",
     "positive_float",
     "positive_int",
     "share",
@@ -142,3 +149,45 @@ def npz_path(text: str) -> Path:
             f"the log is an .npz archive: give a name ending in .npz, got {text!r}"
         )
     return path
+
+
+PLATFORM_HELP = (
+    "the robot: a preset (mecanum-mpc platforms) or a platform file "
+    "(default: kubela2008, the paper's robot)"
+)
+
+CLOSED_LOOP_PLATFORM_HELP = (
+    "; both the simulated robot and the controllers' model (--payload, --mu and the other "
+    "mismatch options act on top of it). A scenario beyond its capability envelope is run as "
+    "given, as on the paper's robot, to test constraint handling (run prints a note)"
+)
+
+
+def add_platform_argument(parser: argparse.ArgumentParser, closed_loop: bool = False) -> None:
+    """``--platform NAME|FILE.toml``, one definition for every command. ``closed_loop`` adds
+    what it means for ``run``, ``bench`` and ``sweep`` (plant and model, envelope policy).
+
+    The value is resolved by :func:`platform_from_args` at the start of the command, so that a
+    bad file exits 2 naming the file and the key before anything runs."""
+    parser.add_argument(
+        "--platform",
+        default=None,
+        metavar="NAME|FILE.toml",
+        help=PLATFORM_HELP + (CLOSED_LOOP_PLATFORM_HELP if closed_loop else ""),
+    )
+
+
+def platform_from_args(args: argparse.Namespace) -> PlatformParams | Platform:
+    """The platform ``--platform`` names: without the flag the paper's ``PlatformParams()``
+    itself (its code path and published numbers exactly as they were), else the preset or
+    file as a :class:`~mecanum_mpc.platform.Platform`.
+
+    Raises ``ValueError`` naming the file and key of a bad platform file, or listing the
+    presets for an unknown name (the command line exits 2)."""
+    if getattr(args, "platform", None) is None:
+        from mecanum_mpc.params import PlatformParams
+
+        return PlatformParams()
+    from mecanum_mpc.platform_file import resolve_platform
+
+    return resolve_platform(args.platform)

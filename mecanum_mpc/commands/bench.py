@@ -9,6 +9,7 @@ import platform
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from mecanum_mpc.commands.arguments import add_platform_argument, platform_from_args
 from mecanum_mpc.commands.run import (
     add_controller_arguments,
     add_plant_arguments,
@@ -43,6 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="no progress (a bar on a terminal, plain lines otherwise, on stderr)",
     )
+    add_platform_argument(parser, closed_loop=True)
     add_controller_arguments(parser)
     add_plant_arguments(parser)
     parser.epilog = (
@@ -57,13 +59,17 @@ def run(args: argparse.Namespace) -> int:
         CONSOLE_LEGEND,
         csv_table,
         markdown_table,
+        platform_label,
         run_matrix,
         text_table,
     )
     from mecanum_mpc.scenario import list_scenarios
 
+    robot = platform_from_args(args)  # a bad platform file: exit 2 before any run
     scenarios = args.scenarios or list_scenarios()
     check_runs(scenarios, args.dt, args.duration)  # fail on a bad name or file before any run
+    plant = plant_options(args, robot)
+    options = controller_options(args)
     kinds = args.controllers or tuple(ControllerKind)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -87,9 +93,10 @@ def run(args: argparse.Namespace) -> int:
         outcomes = run_matrix(
             scenarios,
             kinds,
-            options=controller_options(args),
-            plant=plant_options(args),
+            options=options,
+            plant=plant,
             duration_s=args.duration,
+            params=robot,
             on_start=starting,
             progress=progress.update,
             on_done=report,
@@ -98,15 +105,19 @@ def run(args: argparse.Namespace) -> int:
         f"{platform.machine()}, {os.cpu_count()} cores, "
         f"{platform.python_implementation()} {platform.python_version()}"
     )
+    label = platform_label(robot)
+    on = "" if label is None else f"platform {label}, "
     header = (
-        f"Closed-loop benchmark: dt = {args.dt * 1e3:g} ms, horizon N = {args.horizon}, "
+        f"Closed-loop benchmark: {on}dt = {args.dt * 1e3:g} ms, horizon N = {args.horizon}, "
         f"machine: {machine}\n\n"
     )
     (out / "table.md").write_text(header + markdown_table(outcomes))
     (out / "table.csv").write_text(csv_table(outcomes))
     if not args.no_plots:
-        _plots(outcomes, out)
+        _plots(outcomes, out, label)
     print()
+    if label is not None:
+        print(f"platform {label}")
     print(text_table(outcomes), end="")
     print(CONSOLE_LEGEND)
     print(
@@ -115,15 +126,18 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _plots(outcomes: list[RunOutcome], out: Path) -> None:
+def _plots(outcomes: list[RunOutcome], out: Path, label: str | None) -> None:
+    """The figures; titled with the platform ``label`` when it is not the paper's robot."""
     from mecanum_mpc.plots import plot_closed_loop, plot_comparison
 
+    on = "" if label is None else f" ({label})"
     by_scenario: dict[str, list[RunOutcome]] = {}
     for o in outcomes:
         plot_closed_loop(
             o.log,
             o.plant_params,
             out / f"{o.metrics.scenario}_{o.spec.controller.value}.png",
+            title=None if label is None else f"{o.log.controller_name} on {o.metrics.scenario}{on}",
             slip_threshold_m_s=o.metrics.slip_threshold_m_s,
         )
         by_scenario.setdefault(o.metrics.scenario, []).append(o)
@@ -132,5 +146,6 @@ def _plots(outcomes: list[RunOutcome], out: Path) -> None:
             [o.log for o in group],
             group[0].plant_params,
             out / f"{name}_comparison.png",
+            title=None if label is None else f"controllers compared on {name}{on}",
             labels=[o.spec.controller.value for o in group],
         )

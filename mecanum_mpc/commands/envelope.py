@@ -6,7 +6,7 @@ import argparse
 
 import numpy as np
 
-from mecanum_mpc.commands.arguments import figure_path, share
+from mecanum_mpc.commands.arguments import add_platform_argument, figure_path, share
 from mecanum_mpc.envelope import PROFILE_CHECK_DT_S, CapabilityEnvelope
 from mecanum_mpc.scenario import Scenario, list_scenarios, load_scenario
 
@@ -32,13 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def add_envelope_arguments(parser: argparse.ArgumentParser) -> None:
     """``--platform``, ``--friction-usage`` and ``--voltage-usage``, shared with
     ``mecanum-mpc scenarios``."""
-    parser.add_argument(
-        "--platform",
-        default=None,
-        metavar="NAME|FILE.toml",
-        help="the robot: a preset (mecanum-mpc platforms) or a platform file "
-        "(default: kubela2008, the paper's robot)",
-    )
+    add_platform_argument(parser)
     parser.add_argument(
         "--friction-usage",
         type=share,

@@ -8,12 +8,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from mecanum_mpc.commands.arguments import (
+    add_platform_argument,
     figure_path,
     finite_float,
     fraction_below_1,
     nonnegative_float,
     nonnegative_int,
     npz_path,
+    platform_from_args,
     positive_float,
     positive_int,
     writable_file,
@@ -24,6 +26,8 @@ from mecanum_mpc.faults import SOLVER_STALL_BUDGET_S, FaultKind
 if TYPE_CHECKING:
     from mecanum_mpc.benchmark import PlantOptions, RunOutcome, RunSpec
     from mecanum_mpc.controllers.registry import ControllerOptions
+    from mecanum_mpc.params import PlatformParams
+    from mecanum_mpc.platform import Platform
 
 HELP = "run a controller on a scenario in closed loop against the full simulator"
 
@@ -97,10 +101,10 @@ def add_plant_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--load-torque",
         type=finite_float,
-        nargs=3,
-        default=(0.0, 0.0, 0.0),
-        metavar=("M1", "M2", "M3"),
-        help="constant load torques at the wheels [N·m]",
+        nargs="+",
+        default=None,
+        metavar=("M1", "M2"),
+        help="constant load torques at the wheels [N·m], one per wheel (3 on the paper's robot)",
     )
     parser.add_argument("--noise", action="store_true", help="encoder and current noise")
     parser.add_argument("--delay", action="store_true", help="one-sample actuation delay")
@@ -117,6 +121,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--scenario", default="paper_step", help="shipped scenario name or TOML path"
     )
+    add_platform_argument(parser, closed_loop=True)
     add_controller_arguments(parser)
     add_plant_arguments(parser)
     parser.add_argument(
@@ -194,13 +199,22 @@ def controller_options(args: argparse.Namespace) -> ControllerOptions:
     )
 
 
-def plant_options(args: argparse.Namespace) -> PlantOptions:
-    from mecanum_mpc.benchmark import PlantOptions
+def plant_options(args: argparse.Namespace, platform: PlatformParams | Platform) -> PlantOptions:
+    """The plant's mismatch and disturbances; ``--load-torque`` must give one value per wheel
+    of ``platform`` (ValueError naming the flag otherwise, before any run)."""
+    from mecanum_mpc.benchmark import PlantOptions, platform_label, wheel_count
 
+    loads = None if args.load_torque is None else tuple(args.load_torque)
+    n = wheel_count(platform)
+    if loads is not None and len(loads) != n:
+        label = platform_label(platform) or "the paper's robot, 3 wheels"
+        raise ValueError(
+            f"--load-torque: expected {n} values, one per wheel ({label}), got {len(loads)}"
+        )
     return PlantOptions(
         payload_kg=args.payload,
         friction_coefficient=args.mu,
-        load_torque_nm=tuple(args.load_torque),
+        load_torque_nm=loads,
         noise=args.noise,
         delay=args.delay,
         seed=args.seed,
@@ -213,6 +227,7 @@ def run(args: argparse.Namespace) -> int:
     from mecanum_mpc.envelope import capability_envelope
     from mecanum_mpc.scenario import load_scenario
 
+    platform = platform_from_args(args)  # a bad platform file: exit 2 before anything runs
     kind = ControllerKind.parse(args.controller)
     scenario = load_scenario(args.scenario)
     check_runs([args.scenario], args.dt, args.duration)
@@ -220,8 +235,9 @@ def run(args: argparse.Namespace) -> int:
         scenario=args.scenario,
         controller=kind,
         options=controller_options(args),
-        plant=plant_options(args),
+        plant=plant_options(args, platform),
         duration_s=args.duration,
+        params=platform,
     )
     problems = capability_envelope(spec.params).check(scenario)
     if problems:
@@ -269,18 +285,27 @@ def companion_paths(path: str | Path, outcomes: list[RunOutcome]) -> list[Path]:
 
 
 def _plot(outcomes: list[RunOutcome], plot: str) -> None:
+    from mecanum_mpc.benchmark import platform_label
     from mecanum_mpc.plots import plot_closed_loop, plot_comparison
 
     first = outcomes[0]
     threshold = first.metrics.slip_threshold_m_s
-    written = plot_closed_loop(first.log, first.plant_params, plot, slip_threshold_m_s=threshold)
+    label = platform_label(first.spec.params)
+    on = "" if label is None else f" ({label})"
+    title = (
+        None if label is None else f"{first.log.controller_name} on {first.metrics.scenario}{on}"
+    )
+    written = plot_closed_loop(
+        first.log, first.plant_params, plot, title=title, slip_threshold_m_s=threshold
+    )
     print(f"figure of {first.spec.controller.value} written to {written}")
     if len(outcomes) > 1:
         path = Path(plot)
         path = path.with_name(f"{path.stem}_comparison{path.suffix or '.png'}")
         logs = [o.log for o in outcomes]
         labels = [o.spec.controller.value for o in outcomes]
-        written = plot_comparison(logs, first.plant_params, path, labels=labels)
+        title = None if label is None else f"controllers compared on {first.metrics.scenario}{on}"
+        written = plot_comparison(logs, first.plant_params, path, title=title, labels=labels)
         print(f"comparison written to {written}")
 
 
@@ -308,11 +333,15 @@ factor = simulated time / wall time of the loop."""
 
 def summary(outcome: RunOutcome) -> str:
     """A readable summary of one run, every figure beside its limit (terms: SUMMARY_EPILOG)."""
+    from mecanum_mpc.benchmark import platform_label
+
     m, spec = outcome.metrics, outcome.spec
     dt_ms = spec.options.sample_time_s * 1e3
     rms, peak = 1e3 * m.rms_velocity_error, 1e3 * m.peak_velocity_error
+    label = platform_label(spec.params)
+    on = "" if label is None else f" ({label})"
     lines = [
-        f"{spec.controller.value} on {m.scenario}: {m.n_steps} steps of {dt_ms:g} ms "
+        f"{spec.controller.value} on {m.scenario}{on}: {m.n_steps} steps of {dt_ms:g} ms "
         f"({m.n_steps * dt_ms / 1e3:.2f} s simulated); controller built in "
         f"{outcome.build_time_s:.2f} s",
         "  tracking error (true − reference), RMS / peak",

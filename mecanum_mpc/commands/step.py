@@ -6,12 +6,16 @@ import argparse
 
 import numpy as np
 
-from mecanum_mpc.commands.arguments import figure_path, finite_float, positive_float
+from mecanum_mpc.commands.arguments import (
+    add_platform_argument,
+    figure_path,
+    finite_float,
+    platform_from_args,
+    positive_float,
+)
 from mecanum_mpc.messages import plain
 from mecanum_mpc.model import PlatformModel
 from mecanum_mpc.open_loop import PAPER_STEP_VELOCITY, paper_step
-from mecanum_mpc.params import PlatformParams
-from mecanum_mpc.platform_file import DEFAULT_PLATFORM
 
 HELP = "simulate the paper's open-loop velocity step (Fig. 5) and plot it"
 
@@ -26,13 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="desired body velocity [m/s m/s rad/s] (default: the paper's 1 0.2 0)",
     )
     parser.add_argument("--duration", type=positive_float, default=1.5, help="simulated time [s]")
-    parser.add_argument(
-        "--platform",
-        default=None,
-        metavar="NAME|FILE.toml",
-        help=f"the robot: a preset (mecanum-mpc platforms) or a platform file "
-        f"(default: {DEFAULT_PLATFORM}, the paper's robot)",
-    )
+    add_platform_argument(parser)
     parser.add_argument(
         "--plot", type=figure_path, default="step.png", help="PNG file to write (step.png)"
     )
@@ -44,11 +42,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mecanum_mpc.platform_file import resolve_platform
     from mecanum_mpc.plots import plot_step_response
 
     # No --platform: the paper's PlatformParams() itself, so the published numbers stay exact.
-    platform = PlatformParams() if args.platform is None else resolve_platform(args.platform)
+    platform = platform_from_args(args)
     model = PlatformModel(platform, gyroscopic=not args.no_gyroscopic)
     try:
         response = paper_step(model, np.asarray(args.velocity), args.duration)

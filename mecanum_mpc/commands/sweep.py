@@ -9,10 +9,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from mecanum_mpc.commands.arguments import (
+    add_platform_argument,
     comma_floats,
     finite_float,
     fraction_below_1,
     nonnegative_float,
+    platform_from_args,
     positive_float,
     positive_int,
 )
@@ -46,6 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=(ControllerKind.PI, ControllerKind.LMPC),
         help="comma list (pi,lmpc)",
     )
+    add_platform_argument(parser, closed_loop=True)
     parser.add_argument(
         "--payload",
         type=comma_floats(nonnegative_float),
@@ -125,6 +128,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from mecanum_mpc.benchmark import platform_label, wheel_count
     from mecanum_mpc.sweep import (
         SweepGrid,
         SweepWorkerError,
@@ -135,13 +139,14 @@ def run(args: argparse.Namespace) -> int:
         summary_markdown,
     )
 
+    robot = platform_from_args(args)  # a bad platform file: exit 2 before anything runs
     check_runs(args.scenarios, args.dt, args.duration)
     grid = SweepGrid(
         scenarios=args.scenarios,
         controllers=args.controllers,
         payloads_kg=args.payload,
         friction_coefficients=args.mu,
-        load_torques_nm=tuple((t, t, t) for t in args.load_torque),
+        load_torques_nm=tuple((t,) * wheel_count(robot) for t in args.load_torque),
         friction_margins=args.friction_margin,
         offset_free=_OFFSET_FREE[getattr(args, "offset_free", "off")],
         seeds=tuple(range(args.seeds)),
@@ -151,6 +156,7 @@ def run(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         faults=plant_faults(args),
         step_budget_s=step_budget(args),
+        params=robot,
     )
     cases = grid.cases() if args.random is None else random_cases(grid, args.random)
     from mecanum_mpc.progress import Progress
@@ -181,7 +187,10 @@ def run(args: argparse.Namespace) -> int:
         return 1
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    label = platform_label(robot)
     table = summary_markdown(summarize(results))
+    if label is not None:
+        table = f"Sweep on platform {label}\n\n" + table
     (out / "summary.md").write_text(table)
     rows = results_csv_rows(results)
     with (out / "runs.csv").open("w", newline="") as f:
