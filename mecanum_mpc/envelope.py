@@ -63,10 +63,11 @@ from mecanum_mpc.envelope_matrices import (
 from mecanum_mpc.envelope_scaling import largest_scale, scaled_scenario
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform import Platform
+from mecanum_mpc.reference_profile import sample_profile
 from mecanum_mpc.scenario import Scenario, TargetFrame
 
 if TYPE_CHECKING:
-    from mecanum_mpc.reference import Reference
+    from mecanum_mpc.reference_profile import Reference
 
 FloatArray = NDArray[np.float64]
 
@@ -585,9 +586,7 @@ def _headings(scenario: Scenario) -> FloatArray:
 def _check_profile(scenario: Scenario) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Body velocity (K, 3), body acceleration (K, 3) and time (K,) of the scenario's Ruckig
     profile every ``PROFILE_CHECK_DT_S`` (planned once per scenario; scenarios are frozen)."""
-    from mecanum_mpc.reference import EnvelopePolicy, generate_reference
-
-    reference = generate_reference(scenario, PROFILE_CHECK_DT_S, policy=EnvelopePolicy.PASS)
+    reference = sample_profile(scenario, PROFILE_CHECK_DT_S)
     return reference.body_velocity, reference.body_acceleration, reference.time_s
 
 
