@@ -44,7 +44,6 @@ wheel index beyond the platform's wheels is reported when the floor is used with
 from __future__ import annotations
 
 import enum
-import math
 import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -53,7 +52,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from mecanum_mpc.toml_files import read_toml, resolve_file
+from mecanum_mpc.toml_files import KeyProblem, check_keys, read_toml, resolve_file
+from mecanum_mpc.validation import positive_number, real_number
 
 FloatArray = NDArray[np.float64]
 
@@ -78,19 +78,11 @@ class PatchShape(enum.Enum):
 
 
 def _real(name: str, value: object, *, allow_infinite: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise FloorError(name, f"must be a number, got {value!r}")
-    value = float(value)
-    if math.isnan(value) or (not allow_infinite and math.isinf(value)):
-        raise FloorError(name, f"must be finite, got {value!r}")
-    return value
+    return real_number(name, value, FloorError, allow_infinite=allow_infinite)
 
 
 def _friction(name: str, value: object) -> float:
-    value = _real(name, value)
-    if value <= 0.0:
-        raise FloorError(name, f"must be > 0, got {value!r}")
-    return value
+    return positive_number(name, value, FloorError)
 
 
 def _text(name: str, value: object) -> str:
@@ -347,17 +339,14 @@ def load_floor(path: str | Path) -> FloorMap:
         raise ValueError(f"{path}: key '{exc.field}': {exc.problem}") from None
 
 
+def _floor_key_error(problem: KeyProblem, key: str, detail: str) -> FloorError:
+    return FloorError(key, f"is {problem.value}{detail}")
+
+
 def _check_keys(
     table: Mapping[str, object], required: tuple[str, ...], optional: tuple[str, ...], where: str
 ) -> None:
-    prefix = f"{where}." if where else ""
-    allowed = required + optional
-    for key in table:
-        if key not in allowed:
-            raise FloorError(f"{prefix}{key}", f"is unknown (allowed here: {', '.join(allowed)})")
-    for key in required:
-        if key not in table:
-            raise FloorError(f"{prefix}{key}", "is missing")
+    check_keys(table, required, optional, where, error=_floor_key_error)
 
 
 def _tables(data: Mapping[str, object], key: str) -> list[Mapping[str, object]]:

@@ -30,7 +30,6 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
-import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,6 +37,7 @@ from numpy.typing import NDArray
 
 from mecanum_mpc.load_transfer import LoadDistribution, LoadError
 from mecanum_mpc.params import G_CM2, KG_CM2, MH, MM, MNM, RPM, PlatformParams
+from mecanum_mpc.validation import non_negative_number, positive_number, real_number
 
 FloatArray = NDArray[np.float64]
 
@@ -67,27 +67,19 @@ class RollerType(enum.Enum):
     OTHER = "other"
 
 
+_KIND = "a real number"  # the wording the platform's messages have always had
+
+
 def _real(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise PlatformError(name, f"must be a real number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise PlatformError(name, f"must be finite, got {value!r}")
-    return value
+    return real_number(name, value, PlatformError, kind=_KIND)
 
 
 def _positive(name: str, value: object) -> float:
-    value = _real(name, value)
-    if value <= 0.0:
-        raise PlatformError(name, f"must be > 0, got {value!r}")
-    return value
+    return positive_number(name, value, PlatformError, kind=_KIND)
 
 
 def _non_negative(name: str, value: object) -> float:
-    value = _real(name, value)
-    if value < 0.0:
-        raise PlatformError(name, f"must be >= 0, got {value!r}")
-    return value
+    return non_negative_number(name, value, PlatformError, kind=_KIND)
 
 
 def _check_fields(obj: object, positive: tuple[str, ...], non_negative: tuple[str, ...]) -> None:

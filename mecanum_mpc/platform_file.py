@@ -51,6 +51,7 @@ from dataclasses import fields
 from pathlib import Path
 
 from mecanum_mpc.platform import Motor, Platform, PlatformError, Wheel
+from mecanum_mpc.toml_files import check_keys as _check_keys
 from mecanum_mpc.toml_files import read_toml, resolve_file
 
 PLATFORM_DIR = Path(__file__).resolve().parent / "platforms"
@@ -99,19 +100,6 @@ def load_platform(path: str | Path) -> Platform:
         raise ValueError(f"{path}: key '{key}': {exc.problem}") from None
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from None
-
-
-def _check_keys(
-    table: Mapping[str, object], required: tuple[str, ...], optional: tuple[str, ...], where: str
-) -> None:
-    prefix = f"{where}." if where else ""
-    allowed = required + optional
-    for key in table:
-        if key not in allowed:
-            raise ValueError(f"unknown key '{prefix}{key}' (allowed here: {', '.join(allowed)})")
-    for key in required:
-        if key not in table:
-            raise ValueError(f"missing key '{prefix}{key}'")
 
 
 def _table(value: object, key: str) -> Mapping[str, object]:

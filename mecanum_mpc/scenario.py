@@ -38,8 +38,6 @@ naming the file and the offending key; a file either loads completely or not at 
 from __future__ import annotations
 
 import enum
-import math
-import numbers
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -49,7 +47,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mecanum_mpc.messages import plain
-from mecanum_mpc.toml_files import read_toml, resolve_file
+from mecanum_mpc.toml_files import check_keys, read_toml, resolve_file
+from mecanum_mpc.validation import positive_number, real_number
 
 AXIS_KEYS = ("x", "y", "yaw")
 """Keys of the ``[limits.*]`` tables, in the order of the velocity vector."""
@@ -70,20 +69,16 @@ class TargetFrame(enum.Enum):
     WORLD = "world"
 
 
+def _key_error(key: str, problem: str) -> ValueError:
+    return ValueError(f"key '{key}': {problem}")
+
+
 def _check_real(key: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ValueError(f"key '{key}': must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"key '{key}': must be finite, got {plain(value)}")
-    return value
+    return real_number(key, value, _key_error, show=plain)
 
 
 def _check_positive(key: str, value: object) -> float:
-    value = _check_real(key, value)
-    if value <= 0.0:
-        raise ValueError(f"key '{key}': must be > 0, got {plain(value)}")
-    return value
+    return positive_number(key, value, _key_error, show=plain)
 
 
 @dataclass(frozen=True)
@@ -262,14 +257,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ValueError(f"{path}: {exc}") from None
 
 
-def _check_keys(table: Mapping[str, object], allowed: Sequence[str], where: str) -> None:
-    prefix = f"{where}." if where else ""
-    for key in table:
-        if key not in allowed:
-            raise ValueError(f"unknown key '{prefix}{key}' (allowed here: {', '.join(allowed)})")
-    for key in allowed:
-        if key not in table:
-            raise ValueError(f"missing key '{prefix}{key}'" + _misplaced(table, key))
+def _check_keys(table: Mapping[str, object], allowed: tuple[str, ...], where: str) -> None:
+    """Every key of a scenario table is required (:func:`~mecanum_mpc.toml_files.check_keys`)."""
+    check_keys(table, allowed, (), where, missing_hint=_misplaced)
 
 
 def _misplaced(table: Mapping[str, object], key: str) -> str:

@@ -6,10 +6,54 @@ every problem is one ``ValueError`` that names the file, before anything is buil
 
 from __future__ import annotations
 
+import enum
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
+
+
+class KeyProblem(enum.Enum):
+    """What :func:`check_keys` found wrong with a key."""
+
+    UNKNOWN = "unknown"
+    MISSING = "missing"
+
+
+KeyErrorFactory = Callable[[KeyProblem, str, str], Exception]
+"""``error(problem, dotted_key, detail)``: the exception :func:`check_keys` raises; ``detail``
+is the text to append (the allowed keys, or a hint where a missing key went)."""
+
+
+def key_error(problem: KeyProblem, key: str, detail: str) -> ValueError:
+    """The scenario and platform files' wording: ``unknown key 'body.mas' (allowed here:
+    ...)``, ``missing key 'body.mass_kg'``."""
+    return ValueError(f"{problem.value} key '{key}'{detail}")
+
+
+def check_keys(
+    table: Mapping[str, object],
+    required: tuple[str, ...],
+    optional: tuple[str, ...] = (),
+    where: str = "",
+    *,
+    error: KeyErrorFactory = key_error,
+    missing_hint: Callable[[Mapping[str, object], str], str] | None = None,
+) -> None:
+    """Refuse a key of ``table`` that is neither ``required`` nor ``optional`` (first), then a
+    ``required`` key it lacks; ``where`` is the table's dotted name in the file ("" for the
+    top). ``missing_hint(table, key)`` may say where a missing key went instead."""
+    prefix = f"{where}." if where else ""
+    allowed = required + optional
+    for key in table:
+        if key not in allowed:
+            raise error(
+                KeyProblem.UNKNOWN, f"{prefix}{key}", f" (allowed here: {', '.join(allowed)})"
+            )
+    for key in required:
+        if key not in table:
+            hint = "" if missing_hint is None else missing_hint(table, key)
+            raise error(KeyProblem.MISSING, f"{prefix}{key}", hint)
 
 
 def resolve_file(
