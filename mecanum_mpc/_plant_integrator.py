@@ -153,14 +153,13 @@ class PlantEquations:
         self.n = n = self.platform.n_wheels
         self.n_states = plant_state_size(n)
         self.constants = MotorConstants.of(geometry)
+        levers = kinematics.contact_levers(geometry)
         if paper:
-            prm = geometry
-            self.a: float | np.ndarray = (
-                prm.wheel_radius_m * math.cos(prm.roller_angle_rad) / prm.gear_ratio
-            )
-            mass, yaw = prm.mass_kg, prm.yaw_inertia
+            # The paper's wheels share one lever: a scalar keeps its compiled expressions.
+            self.a: float | np.ndarray = float(levers[0])
+            mass, yaw = geometry.mass_kg, geometry.yaw_inertia
         else:
-            self.a = kinematics.contact_levers(geometry)
+            self.a = levers
             mass, yaw = geometry.mass_kg, geometry.yaw_inertia_kgm2
         self.mass = mass
         self.u_max = self.platform.supply_voltage_v

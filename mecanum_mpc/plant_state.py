@@ -6,7 +6,6 @@ Layout (6 + 2n): motor speeds φ (n) [rad/s], currents i (n) [A], body velocity 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import casadi as ca
@@ -15,7 +14,7 @@ from numpy.typing import NDArray
 
 from mecanum_mpc import kinematics
 from mecanum_mpc.model import gyroscopic_force
-from mecanum_mpc.motor import MotorConstants
+from mecanum_mpc.motor import current_for_torque
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform import Platform
 
@@ -141,7 +140,7 @@ class PlantState:
     def _rolling_paper(cls, params, v, pose, load_torque_nm, s0) -> PlantState:
         w = np.zeros(3) if load_torque_nm is None else vector("load_torque_nm", load_torque_nm)
         E = kinematics.contact_matrix(params)
-        a = _wheel_lever(params)
+        a = float(kinematics.contact_levers(params)[0])  # R·cos α/n, one for all three wheels
         gyro = np.array(gyroscopic_force(params.mass_kg, ca.DM(v))).ravel()
         force = np.linalg.solve(E.T, gyro)
         return cls._from_force(params, v, E, a, force, params.max_friction_force_n, w, pose, s0)
@@ -154,14 +153,7 @@ class PlantState:
                 f"body_velocity {v.tolist()} needs friction effort {effort.tolist()}: "
                 "no steady rolling within μN"
             )
-        c = MotorConstants.of(geometry)
         slip = s0 * np.arctanh(-effort)
         phi = (E @ v - slip) / a
-        torque = c.damping_nms * phi + w / c.gear_ratio + a * force
-        current = torque / c.torque_constant_nm_per_a
+        current = current_for_torque(geometry, phi, a * force, w)  # eq. 19 at rest
         return cls(phi, current, v, np.zeros(3) if pose is None else pose)
-
-
-def _wheel_lever(params: PlatformParams) -> float:
-    """R·cos α/n [m]: roller-axis contact speed per unit motor speed."""
-    return params.wheel_radius_m * math.cos(params.roller_angle_rad) / params.gear_ratio

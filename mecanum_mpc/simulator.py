@@ -69,7 +69,6 @@ from mecanum_mpc._plant_interval import OutputLayout, build_interval_function
 from mecanum_mpc.faults import FaultInjector, FaultSpec
 from mecanum_mpc.floor import FloorMap
 from mecanum_mpc.model import PlatformModel
-from mecanum_mpc.motor import MotorConstants
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.plant_state import DEFAULT_SLIP_VELOCITY_SCALE_M_S, PlantState, vector
 from mecanum_mpc.platform import Platform
@@ -489,10 +488,10 @@ class Simulator:
         return self._eqs.model
 
     def holding_voltages(self, state: PlantState | None = None) -> FloatArray:
-        """Voltages R_A·i + φ/k_n that keep the currents of ``state`` (default: now) steady."""
+        """Voltages R_A·i + φ/k_n that keep the currents of ``state`` (default: now) steady
+        (the model's :attr:`~mecanum_mpc.model.PlatformModel.holding_voltage`, eq. 18)."""
         s = self.state if state is None else state
-        c = MotorConstants.of(self.params)
-        return c.resistance_ohm * s.currents + s.motor_speeds / c.speed_constant_rad_per_vs
+        return np.array(self.model.holding_voltage(s.motor_speeds, s.currents)).ravel()
 
     def substeps(self, dt: float) -> FloatArray:
         """The integrator's substep lengths for a control interval ``dt`` [s]."""

@@ -334,20 +334,16 @@ def _build_law(model: PlatformModel, tuning: PITuning) -> ca.Function:
     """The paper robot's PI step as one compiled CasADi Function of a packed (15,) input.
 
     Feed-forward: the steady-state voltage of the velocity ``v_ahead`` — φ = K·v (eq. 3),
-    k_m·i = b·φ + K⁻ᵀ·c(v) (eq. 19 at rest), u = R_A·i + φ/k_n (eq. 18 at rest), as
+    k_m·i = b·φ + K⁻ᵀ·c(v) (eq. 19 at rest), u = R_A·i + φ/k_n (eq. 18 at rest): the model's
+    :attr:`~mecanum_mpc.model.PlatformModel.inverse_dynamics` at zero acceleration, as
     :meth:`PlatformModel.steady_state` computes it (a test checks they agree).
     """
     prm = model.params
     packed = ca.SX.sym("in", 15)
     x, v_now, v_ahead, integral = packed[0:6], packed[6:9], packed[9:12], packed[12:15]
     K = ca.DM(model.speed_matrix)
-    k_inv_t = ca.DM(np.linalg.inv(model.speed_matrix).T)
     if tuning.feed_forward:
-        phi_ff = K @ v_ahead
-        gyro = model.gyroscopic_force_param(ca.vertcat(phi_ff, ca.SX.zeros(3)), model.nominal_p)
-        torque = prm.damping_nms * phi_ff + k_inv_t @ gyro
-        current = torque / prm.torque_constant_nm_per_a
-        feed_forward = prm.resistance_ohm * current + phi_ff / prm.speed_constant_rad_per_vs
+        feed_forward = model.inverse_dynamics(v_ahead, ca.SX.zeros(3), ca.SX.zeros(3))[2]
     else:
         feed_forward = ca.SX.zeros(3)
     error = K @ v_now - x[0:3]
