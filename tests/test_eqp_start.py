@@ -1,4 +1,4 @@
-"""The cold start of the LMPC from the equality-constrained QP (controllers/eqp_start.py).
+"""The cold start of the LMPC from the equality-constrained QP (controllers/lmpc/eqp_start.py).
 
 Independent references: OSQP run to 1e-9 on the same QP (the optimum), a KKT system factorised
 afresh for the A in question (the refinement's target), and the QP's own rows (dynamics hold).
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from mecanum_mpc.controllers.base import SolverStatus
-from mecanum_mpc.controllers.eqp_start import EqualityStart, same_values
 from mecanum_mpc.controllers.lmpc import ColdStart, LinearMPC, LMPCConfig, OSQPSettings
+from mecanum_mpc.controllers.lmpc.eqp_start import EqualityStart, same_values
 from mecanum_mpc.controllers.tuning import MPCTuning
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.signals import ReferencePreview

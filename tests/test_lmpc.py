@@ -16,7 +16,7 @@ from mecanum_mpc.controllers.lmpc import (
     LMPCSolveError,
     OSQPSettings,
 )
-from mecanum_mpc.controllers.lmpc_prediction import PredictionModel
+from mecanum_mpc.controllers.lmpc.prediction import PredictionModel
 from mecanum_mpc.controllers.osqp_workspace import SolveOutcome
 from mecanum_mpc.controllers.tuning import (
     ConstraintMode,

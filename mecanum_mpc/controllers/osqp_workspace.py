@@ -19,7 +19,7 @@ class ColdStart(enum.Enum):
     """Start of a solve without a shifted plan (the first after construction or ``reset``)."""
 
     PLAIN = "plain"  # the measured state and the last voltage held, zero duals
-    EQUALITY_QP = "equality_qp"  # optimum of the QP with its equality rows only (eqp_start)
+    EQUALITY_QP = "equality_qp"  # optimum of the QP with its equality rows only (lmpc.eqp_start)
 
 
 @dataclass(frozen=True)
@@ -43,11 +43,11 @@ class OSQPSettings:
     ten (mean 10.3 vs 10.1, p99 32 vs 35) for an update of ~87 instead of ~200 µs; none
     (``scaling=0``) took more iterations (mean 13.1) and leaves the slack column, scaled by
     1/l1, badly conditioned, so the controller then keeps the physical slack (see
-    :mod:`.qp_layout`). The duality-gap test (``check_dualgap``) gave a slightly lower mean but
+    :mod:`.lmpc.qp_layout`). The duality-gap test (``check_dualgap``) gave a slightly lower mean but
     a longer tail (p99 31 vs 25 iterations) and is off.
 
     The tolerances are relative to the QP as the controller scales it, whose slack column is
-    scaled so that the L1 price no longer dominates ‖q‖∞ (see :mod:`.qp_layout`); before that,
+    scaled so that the L1 price no longer dominates ‖q‖∞ (see :mod:`.lmpc.qp_layout`); before that,
     the relative dual tolerance was ~1 and the solves stopped up to ~0.6 V from the optimum
     under model mismatch (now ~2e-3 V). Accurate solves cost iterations when the friction
     bound is active: on the aggressive reference p99 75 instead of 30 iterations with the old

@@ -2,7 +2,7 @@
 
 :class:`LMPCQPData` owns what changes between steps in the fixed QP of
 :class:`~mecanum_mpc.controllers.lmpc.LinearMPC` (layout in
-:mod:`~mecanum_mpc.controllers.qp_layout`): the values of A that a linearisation writes
+:mod:`~mecanum_mpc.controllers.lmpc.qp_layout`): the values of A that a linearisation writes
 (A_d, B_d and the friction rows, in their fixed slots), the vectors q, l and u in OSQP's scaled
 variables, the load torque's share of them, the shifted warm start and the predicted friction
 effort of a solution. The controller decides when to linearise, solves, and falls back; this
@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from mecanum_mpc.controllers.lmpc_prediction import EffortStructure, PredictionModel
-from mecanum_mpc.controllers.qp_layout import NU, NX, QPLayout
+from mecanum_mpc.controllers.lmpc.prediction import EffortStructure, PredictionModel
+from mecanum_mpc.controllers.lmpc.qp_layout import NU, NX, QPLayout
 from mecanum_mpc.controllers.tuning import (
     VOLTAGE_BOUND_BACKOFF,
     ConstraintSettings,

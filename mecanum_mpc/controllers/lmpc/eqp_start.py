@@ -30,7 +30,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 
-from mecanum_mpc.controllers.qp_layout import QPLayout
+from mecanum_mpc.controllers.lmpc.qp_layout import QPLayout
 
 FloatArray = NDArray[np.float64]
 

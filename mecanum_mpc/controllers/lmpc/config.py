@@ -1,4 +1,4 @@
-"""Description of a linearised MPC: one frozen configuration (see :mod:`.lmpc`)."""
+"""Description of a linearised MPC: one frozen configuration (see :mod:`.controller`)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mecanum_mpc.controllers.lmpc.qp_layout import VariableScaling
 from mecanum_mpc.controllers.osqp_workspace import OSQPSettings
-from mecanum_mpc.controllers.qp_layout import VariableScaling
 from mecanum_mpc.controllers.tuning import MPCTuning
 from mecanum_mpc.params import PlatformParams
 

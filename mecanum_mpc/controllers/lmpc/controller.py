@@ -8,11 +8,11 @@ exact zero-order hold) or stage by stage along the previous predicted trajectory
 which is bilinear in the body velocity, so the Jacobians are affine in the speeds and the zero-
 order hold is a series in them: by default the per-step discretisation is the second-order
 series of the exact ZOH (error ~5e-6 relative, numpy only); ``exact_discretization=True`` calls
-scipy's matrix exponential instead (see :mod:`~mecanum_mpc.controllers.lmpc_prediction` for
+scipy's matrix exponential instead (see :mod:`~mecanum_mpc.controllers.lmpc.prediction` for
 both and for why the series is the default).
 
-QP (layout in :mod:`~mecanum_mpc.controllers.qp_layout`, the per-step numbers written by
-:mod:`~mecanum_mpc.controllers.lmpc_qp_data`). Cost, with e_k the body-velocity
+QP (layout in :mod:`~mecanum_mpc.controllers.lmpc.qp_layout`, the per-step numbers written by
+:mod:`~mecanum_mpc.controllers.lmpc.qp_data`). Cost, with e_k the body-velocity
 error K⁻¹·φ_k − u*_ref,k and u_ff,k the reference's feed-forward voltage (inverse dynamics of
 the preview's velocity and acceleration)::
 
@@ -53,11 +53,11 @@ Accuracy. OSQP's relative tolerance is relative to the largest entry of q, A'y a
 slack's L1 price (1e3) used to be that entry, so eps_rel = 1e-3 allowed a dual residual ~1
 against voltage gradients ~1e-3: cold solves stopped volts from the optimum and warm-started
 ones under model mismatch up to ~0.6 V. The slack column is now scaled by 1/l1
-(:mod:`~mecanum_mpc.controllers.qp_layout`), and a solve without a warm start runs to
+(:mod:`~mecanum_mpc.controllers.lmpc.qp_layout`), and a solve without a warm start runs to
 ``OSQPSettings.cold_start_eps`` (first step after ``reset``; 1e-6, a few hundred iterations
 once). The first input then equals the LQR law / the tightly solved QP to ~1e-4 V. That solve
 starts from the optimum of the QP with its equality rows only (``ColdStart.EQUALITY_QP``,
-:mod:`~mecanum_mpc.controllers.eqp_start`, a sparse KKT solve factorised at construction): the
+:mod:`~mecanum_mpc.controllers.lmpc.eqp_start`, a sparse KKT solve factorised at construction): the
 QP's optimum when no bound is active, else polished by OSQP; the 1e-6 phase only runs when
 polishing fails.
 
@@ -92,11 +92,12 @@ from mecanum_mpc.casadi_lock import builds_casadi
 from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
 from mecanum_mpc.controllers.budget import StepBudget
 from mecanum_mpc.controllers.disturbance import validate_load_torque
-from mecanum_mpc.controllers.eqp_start import EqualityStart, StartPoint, same_values
 from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck, SafeBrake
-from mecanum_mpc.controllers.lmpc_config import LinearizationMode, LMPCConfig, LMPCSolveError
-from mecanum_mpc.controllers.lmpc_prediction import PredictionModel
-from mecanum_mpc.controllers.lmpc_qp_data import LMPCQPData
+from mecanum_mpc.controllers.lmpc.config import LinearizationMode, LMPCConfig, LMPCSolveError
+from mecanum_mpc.controllers.lmpc.eqp_start import EqualityStart, StartPoint, same_values
+from mecanum_mpc.controllers.lmpc.prediction import PredictionModel
+from mecanum_mpc.controllers.lmpc.qp_data import LMPCQPData
+from mecanum_mpc.controllers.lmpc.qp_layout import NU, NX, QPLayout, VariableScaling
 from mecanum_mpc.controllers.osqp_workspace import (
     STATUS_MAP,
     ColdStart,
@@ -104,7 +105,6 @@ from mecanum_mpc.controllers.osqp_workspace import (
     OSQPWorkspace,
     SolveOutcome,
 )
-from mecanum_mpc.controllers.qp_layout import NU, NX, QPLayout, VariableScaling
 from mecanum_mpc.controllers.supervision import MeasurementSupervisor, supervised
 from mecanum_mpc.controllers.tuning import ConstraintMode
 from mecanum_mpc.model import PlatformModel, quasi_steady_current

@@ -1,0 +1,22 @@
+"""The linearised MPC on OSQP (see :mod:`.controller` for the formulation).
+
+Modules: :mod:`.config` (the frozen description), :mod:`.prediction` (the model's identified
+polynomial structure and its discretisation), :mod:`.qp_layout` (the fixed sparse QP),
+:mod:`.qp_data` (the per-step numbers), :mod:`.eqp_start` (the cold start) and
+:mod:`.controller` (:class:`LinearMPC`).
+"""
+
+from mecanum_mpc.controllers.lmpc.config import LinearizationMode, LMPCConfig, LMPCSolveError
+from mecanum_mpc.controllers.lmpc.controller import LinearMPC
+from mecanum_mpc.controllers.lmpc.qp_layout import VariableScaling
+from mecanum_mpc.controllers.osqp_workspace import ColdStart, OSQPSettings
+
+__all__ = [
+    "ColdStart",
+    "LMPCConfig",
+    "LMPCSolveError",
+    "LinearMPC",
+    "LinearizationMode",
+    "OSQPSettings",
+    "VariableScaling",
+]
