@@ -13,8 +13,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from mecanum_mpc.controllers import jit_cache
-from mecanum_mpc.controllers.jit_cache import JITCacheError, compiled_function, library_digest
+from mecanum_mpc.controllers.nmpc import jit_cache
+from mecanum_mpc.controllers.nmpc.jit_cache import JITCacheError, compiled_function, library_digest
 
 pytestmark = pytest.mark.skipif(
     shutil.which(os.environ.get("CC", "gcc")) is None, reason="no C compiler"

@@ -155,7 +155,7 @@ def test_batched_radau_steps_match_single_steps_and_their_finite_differences(mod
 def test_compiled_function_is_cached_by_its_code(tmp_path):
     """Compiled once per distinct function: the same code loads the same library (no
     recompile), a changed function gets its own; both evaluate like the uncompiled one."""
-    from mecanum_mpc.controllers.rti import compiled_function
+    from mecanum_mpc.controllers.nmpc.rti import compiled_function
 
     x = ca.SX.sym("x", 3)
     first = ca.Function("cache_probe", [x], [ca.sin(x) * x[0]])

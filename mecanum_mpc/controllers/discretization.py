@@ -21,7 +21,7 @@ speeds to 0.1–0.2 % of their change over the interval; the current just after 
 to |R(λ_e·dt)| ≈ 3.7 % of the jump, R(z) ≈ 2/|z| being the 2-stage Radau IIA damping of the
 fast mode where the exact factor is exp(λ_e·dt) ≈ 1e-24, and damped by the same factor again
 every further interval. More stages do not help there (R(z) ≈ c_d/|z| with c_d growing); the
-constrained quasi-steady efforts (see :mod:`~mecanum_mpc.controllers.transcription`) do not
+constrained quasi-steady efforts (see :mod:`~mecanum_mpc.controllers.nmpc.transcription`) do not
 depend on the predicted current at all.
 
 Reduced model (``REDUCED_RK4``). Singular perturbation: with ε = L_A/R_A → 0 the current is

@@ -7,7 +7,7 @@ pattern:
     min_Δ  ½·Δᵀ·H·Δ + ∇f(w̄)ᵀ·Δ
     s.t.   lbg − g(w̄) <= ∂g/∂w(w̄)·Δ <= ubg − g(w̄),    lbw − w̄ <= Δ <= ubw − w̄.
 
-The tracking residual of :class:`~mecanum_mpc.controllers.transcription.TrackingOCP` is
+The tracking residual of :class:`~mecanum_mpc.controllers.nmpc.transcription.TrackingOCP` is
 linear in w, so the Gauss–Newton Hessian H is constant (set once); only the gradient, the
 constraint Jacobian values and the bounds are updated per step (OSQP ``update``), and the
 solver is warm-started with Δ = 0 and the shifted duals. The new iterate w̄ + Δ is accepted
@@ -23,7 +23,7 @@ How the QP data are computed (Radau shooting, see :func:`_qp_data_function`): th
 steps and their Jacobians by the implicit-function theorem as one block-diagonal Newton system
 (:func:`~mecanum_mpc.controllers.discretization.radau_steps_jacobian`), everything else by one
 SX function of the OCP with the end states linearised at w̄
-(:meth:`~mecanum_mpc.controllers.transcription.TrackingOCP.shooting_linearization`). Same
+(:meth:`~mecanum_mpc.controllers.nmpc.transcription.TrackingOCP.shooting_linearization`). Same
 values as differentiating the MX NLP (to 1e-13), at about a quarter of the cost. The
 function is evaluated through :meth:`casadi.Function.buffer` straight into the arrays handed
 to OSQP (g into the head of the residual vector), and OSQP is called through its compiled
@@ -62,9 +62,9 @@ from mecanum_mpc.controllers.discretization import (
     Discretization,
     radau_steps_jacobian,
 )
-from mecanum_mpc.controllers.jit_cache import compiled_function
+from mecanum_mpc.controllers.nmpc.jit_cache import compiled_function
+from mecanum_mpc.controllers.nmpc.transcription import N_LOAD, TrackingOCP
 from mecanum_mpc.controllers.osqp_workspace import STATUS_MAP, OSQPWorkspace
-from mecanum_mpc.controllers.transcription import N_LOAD, TrackingOCP
 
 FloatArray = NDArray[np.float64]
 
@@ -96,7 +96,7 @@ class RealTimeIteration:
     jit_cache_dir : with ``jit``, compile the QP-data function once into this folder (see
         :func:`compiled_function`) instead of at every construction; ``None``: no cache
     scaling, adaptive_rho_interval, check_termination, check_dualgap : OSQP settings (see
-        :class:`~mecanum_mpc.controllers.nmpc_config.RTISettings` for the measurements)
+        :class:`~mecanum_mpc.controllers.nmpc.config.RTISettings` for the measurements)
     """
 
     @builds_casadi

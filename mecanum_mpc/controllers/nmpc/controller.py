@@ -3,7 +3,7 @@
 The optimal-control problem is the linearised MPC's (same :class:`MPCTuning`, same cost, same
 constraint semantics), but on the nonlinear model with its gyroscopic terms and the nonlinear
 friction-effort expressions, discretised by Radau IIA collocation so that the stiff electrical
-pole is handled (see :mod:`~mecanum_mpc.controllers.transcription`). Cost, with e_k the
+pole is handled (see :mod:`~mecanum_mpc.controllers.nmpc.transcription`). Cost, with e_k the
 body-velocity error K⁻¹·φ_k − u*_ref,k and u_ff,k the feed-forward voltage of the reference's
 velocity and acceleration::
 
@@ -21,7 +21,7 @@ Solvers (:class:`NMPCSolver`):
   reference preview and previous voltages as parameters; warm-started in primal and dual
   variables from the shifted previous solution (see :class:`IpoptSettings` for the options).
 - ``RTI``: one Gauss–Newton SQP step per sample on the Radau multiple-shooting NLP, QPs by
-  OSQP (:mod:`~mecanum_mpc.controllers.rti`). A QP stopped at its iteration cap is used only
+  OSQP (:mod:`~mecanum_mpc.controllers.nmpc.rti`). A QP stopped at its iteration cap is used only
   if the model check below passes for the voltages it applies (see :class:`RTISettings`).
   Chosen over CasADi's ``sqpmethod`` with ``max_iter=1`` because it measured 3–4× faster on
   this problem already in its first version (N = 25: ≈ 1.4 ms vs ≈ 5 ms median per step with
@@ -36,7 +36,7 @@ Solvers (:class:`NMPCSolver`):
 
 Disturbance. :meth:`NonlinearMPC.set_load_torque` sets load torques M_w at the wheels (eq. 21),
 held over the horizon. They are the last three NLP parameters (see
-:class:`~mecanum_mpc.controllers.transcription.TrackingOCP`), so the NLP and the RTI's QP-data
+:class:`~mecanum_mpc.controllers.nmpc.transcription.TrackingOCP`), so the NLP and the RTI's QP-data
 function are built once and a new M_w only changes the parameter vector.
 
 Failures and the step budget (one implementation with the LMPC,
@@ -74,16 +74,16 @@ from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStat
 from mecanum_mpc.controllers.budget import StepBudget
 from mecanum_mpc.controllers.disturbance import validate_load_torque
 from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck, SafeBrake
-from mecanum_mpc.controllers.jit_cache import default_jit_cache_dir
-from mecanum_mpc.controllers.nmpc_config import (
+from mecanum_mpc.controllers.nmpc.config import (
     IpoptSettings,
     NMPCConfig,
     NMPCSolver,
     RTISettings,
 )
-from mecanum_mpc.controllers.rti import RealTimeIteration, jit_options
+from mecanum_mpc.controllers.nmpc.jit_cache import default_jit_cache_dir
+from mecanum_mpc.controllers.nmpc.rti import RealTimeIteration, jit_options
+from mecanum_mpc.controllers.nmpc.transcription import TrackingOCP
 from mecanum_mpc.controllers.supervision import MeasurementSupervisor, supervised
-from mecanum_mpc.controllers.transcription import TrackingOCP
 from mecanum_mpc.controllers.tuning import MPCTuning
 from mecanum_mpc.linear import Linearizer, discretize_zoh
 from mecanum_mpc.model import PlatformModel

@@ -22,7 +22,7 @@ current U_max/R_A, voltages by U_max) so that IPOPT and OSQP see O(1) numbers.
 
 The variable vector is stage-major: stage k = (x_k, u_k, s_k[, collocation states]), then x_N;
 the constraint vector is the initial condition followed by uniform stage blocks. That layout
-(:class:`~mecanum_mpc.controllers.ocp_layout.OCPLayout`) makes the shift of a previous solution
+(:class:`~mecanum_mpc.controllers.nmpc.ocp_layout.OCPLayout`) makes the shift of a previous solution
 (warm start) a slice.
 """
 
@@ -43,7 +43,7 @@ from mecanum_mpc.controllers.discretization import (
     radau_step,
     reduced_rk4_step,
 )
-from mecanum_mpc.controllers.ocp_layout import OCPLayout, stage_major_layout
+from mecanum_mpc.controllers.nmpc.ocp_layout import OCPLayout, stage_major_layout
 from mecanum_mpc.controllers.tuning import VOLTAGE_BOUND_BACKOFF, ConstraintMode, MPCTuning
 from mecanum_mpc.model import N_INPUTS, N_STATES, PlatformModel, quasi_steady_current
 

@@ -1,6 +1,6 @@
 """Where the blocks of the tracking OCP sit in the NLP's variable and constraint vectors.
 
-The variable vector of :class:`~mecanum_mpc.controllers.transcription.TrackingOCP` is
+The variable vector of :class:`~mecanum_mpc.controllers.nmpc.transcription.TrackingOCP` is
 stage-major: stage k = (x_k, u_k, s_k[, collocation states]), then x_N; the constraint vector
 is the initial condition followed by uniform stage blocks. That layout makes the shift of a
 previous solution (warm start) a slice.
