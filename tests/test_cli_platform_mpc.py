@@ -1,5 +1,9 @@
-"""``mecanum-mpc run --platform mecanum4`` with the MPCs: the goals of issue 12 on a scenario
-that fits the 4-wheel envelope (``warehouse_aisle``), on the plant.
+"""The MPCs on ``mecanum4`` through the run specification ``run --platform`` builds: the goals
+of issue 12 on a scenario that fits the 4-wheel envelope (``warehouse_aisle``), on the plant.
+
+The step budget is the offline one (as in a sweep): with the default, the period less a
+margin, the count of budget-capped steps follows the machine's load (1 to 12 of 150 RTI steps
+on this shared machine), which a test must not.
 
 The LMPC and NMPC for n wheels are other branches of issue 12 (issue-lmpc, issue-nmpc). Until
 each is merged ``make_controller`` refuses a 4-wheel platform, which its strict xfail expects;
@@ -12,10 +16,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mecanum_mpc import cli
-from mecanum_mpc.closed_loop import ClosedLoopLog
-from mecanum_mpc.controllers.registry import make_controller
-from mecanum_mpc.metrics import compute_metrics
+from mecanum_mpc.benchmark import RunSpec, run_one
+from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions, make_controller
+from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S
 from mecanum_mpc.platform_file import resolve_platform
 
 MECANUM4 = resolve_platform("mecanum4")
@@ -32,25 +35,22 @@ def _not_yet(branch: str) -> pytest.MarkDecorator:
 @pytest.mark.parametrize(
     "controller",
     [
-        pytest.param("lmpc", marks=_not_yet("issue-lmpc")),
-        pytest.param("nmpc-rti", marks=_not_yet("issue-nmpc")),
+        pytest.param(ControllerKind.LMPC, marks=_not_yet("issue-lmpc")),
+        pytest.param(ControllerKind.NMPC_RTI, marks=_not_yet("issue-nmpc")),
     ],
 )
-def test_mpc_on_mecanum4_keeps_traction_and_voltage(controller, tmp_path, capsys):
-    make_controller(controller, MECANUM4)  # refused today (the xfail); built once L/N land
-    npz = tmp_path / "run.npz"
-    args = ["run", "--platform", "mecanum4", "--controller", controller]
-    args += ["--scenario", "warehouse_aisle", "--duration", "1.5", "--quiet"]
-    status = cli.main([*args, "--save", str(npz)])
-    err = capsys.readouterr().err
-    assert status == 0, err
-    log = ClosedLoopLog.load(npz)
+def test_mpc_on_mecanum4_keeps_traction_and_voltage(controller):
+    options = ControllerOptions(step_budget_s=OFFLINE_STEP_BUDGET_S)
+    make_controller(controller, MECANUM4, options)  # refused today (the xfail)
+    spec = RunSpec("warehouse_aisle", controller, options, duration_s=1.5, params=MECANUM4)
+    outcome = run_one(spec)
+    log, m = outcome.log, outcome.metrics
     assert log.n_wheels == 4
-    m = compute_metrics(log, MECANUM4)
+    assert outcome.plant_params == MECANUM4
     assert m.peak_friction_effort <= 1.02  # between samples, on the plant
     assert m.fallback_count == 0
     assert m.peak_planned_voltage_ratio <= 1.0
     assert np.all(np.abs(log.applied_voltages) <= MECANUM4.supply_voltage_v)
-    # It tracks: the reference's speed is reached to within 5 % of its peak.
+    # It tracks: the error stays within 5 % of the reference's peak speed.
     peak = np.abs(log.reference_body_velocity).max()
     assert np.abs(log.true_body_velocity - log.reference_body_velocity).max() <= 0.05 * peak
