@@ -1,6 +1,6 @@
 """Issue 12's goals, measured: the 4-wheel preset beside the paper's robot, in one process.
 
-Run: python benchmarks/bench_platforms.py [--quick] [--horizon N] [--platforms a,b]
+Run: python benchmarks/bench_platforms.py [--quick] [--offline-budget] [--horizon N] [--platforms a,b]
 
 For each platform (default: the paper's robot as ``PlatformParams()``, the published code path,
 and the ``mecanum4`` preset) and each controller (PI, LMPC, NMPC-RTI; built by
@@ -15,7 +15,10 @@ Columns of the first table (the goals of issue 12 in brackets):
 - fits: the scenario is inside the platform's envelope (``CapabilityEnvelope.fits``);
 - peak |u_m|: the largest friction effort F/(μN) any wheel demanded *between samples*, on
   the plant (``metrics.peak_friction_effort``) [<= 1.00; tests allow 1.02];
-- fallbacks: steps whose voltages came from a fallback instead of the solver [0];
+- fallbacks: steps whose voltages came from a fallback instead of the solver, by kind [0];
+  ``capped_solve`` is a solve the step budget (the period less a margin, wall clock) cut
+  short: on a loaded machine it measures the load (``--offline-budget`` takes the budget
+  away, to see the algorithm's own);
 - plan |u|/U_max: the largest voltage the controller itself planned, before any guard or
   clip (``peak_planned_voltage_ratio``) [<= 1];
 - RMS e_vx, e_vy [mm/s], e_ω [mrad/s]: tracking error, true minus reference body velocity;
@@ -40,12 +43,15 @@ import os
 import platform as host
 import sys
 import time
+from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
 
 from mecanum_mpc.benchmark import RunOutcome, RunSpec, run_one, wheel_count
+from mecanum_mpc.controllers.base import FallbackKind
 from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions, make_controller
+from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S
 from mecanum_mpc.envelope import capability_envelope
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform import Platform
@@ -94,10 +100,13 @@ def _buildable(
 
 
 def run_rows(
-    platforms: dict[str, PlatformParams | Platform], horizon: int, duration_s: float | None
+    platforms: dict[str, PlatformParams | Platform],
+    horizon: int,
+    duration_s: float | None,
+    step_budget_s: float | None = None,
 ) -> list[Row]:
     """Every platform × controller × (fitting scenario, plus ``aggressive``)."""
-    opts = ControllerOptions(horizon=horizon)
+    opts = ControllerOptions(horizon=horizon, step_budget_s=step_budget_s)
     rows = []
     for name, params in platforms.items():
         env = capability_envelope(params)
@@ -139,6 +148,14 @@ def _verdict(row: Row) -> str:
     return word if not misses else f"NOT {word}: " + ", ".join(misses)
 
 
+def _fallbacks(outcome: RunOutcome) -> str:
+    """The count, with the kinds: ``capped_solve`` is a solve the step budget (wall clock)
+    stopped, so on a loaded machine it counts time, not the algorithm."""
+    kinds = Counter(k for k in outcome.log.fallback.tolist() if k != FallbackKind.NONE.value)
+    detail = ", ".join(f"{kind} {count}" for kind, count in sorted(kinds.items()))
+    return f"{outcome.metrics.fallback_count}" + (f" ({detail})" if detail else "")
+
+
 def _cell(text: str) -> str:
     return text.replace("|", "\\|")  # a bare | would split the Markdown cell
 
@@ -159,7 +176,7 @@ def results_table(rows: list[Row]) -> str:
         m = r.outcome.metrics
         e = 1e3 * m.rms_velocity_error
         lines.append(
-            lead + f" {m.peak_friction_effort:.3f} | {m.fallback_count} | "
+            lead + f" {m.peak_friction_effort:.3f} | {_fallbacks(r.outcome)} | "
             f"{m.peak_planned_voltage_ratio:.3f} | {e[0]:.2f} | {e[1]:.2f} | {e[2]:.2f} | "
             f"{m.steps_slipping} | {1e3 * m.step_time_median_s:.3f} | "
             f"{1e3 * m.step_time_p99_s:.3f} | {_cell(_verdict(r))} |"
@@ -213,6 +230,12 @@ def main() -> None:
     )
     parser.add_argument("--horizon", type=int, default=25, help="MPC horizon N (25)")
     parser.add_argument(
+        "--offline-budget",
+        action="store_true",
+        help="no wall-clock step budget (OFFLINE_STEP_BUDGET_S, as a sweep): fallbacks that "
+        "do not depend on the machine's load",
+    )
+    parser.add_argument(
         "--platforms",
         default="kubela2008,mecanum4",
         help="comma list of presets or files; kubela2008 is the paper's PlatformParams()",
@@ -225,10 +248,12 @@ def main() -> None:
     duration = QUICK_DURATION_S if args.quick else None
     length = f"quick ({QUICK_DURATION_S:g} s per run)" if args.quick else "whole scenarios"
     start = time.perf_counter()
-    rows = run_rows(platforms, args.horizon, duration)
+    budget = OFFLINE_STEP_BUDGET_S if args.offline_budget else None
+    rows = run_rows(platforms, args.horizon, duration, budget)
     print()
     print(
         f"Platforms benchmark: N = {args.horizon}, dt = 10 ms, "
+        f"step budget {'offline' if args.offline_budget else 'real time'}, "
         f"{length}; "
         f"machine: {host.machine()}, {os.cpu_count()} cores, Python {host.python_version()}; "
         f"{time.perf_counter() - start:.0f} s in all\n"
