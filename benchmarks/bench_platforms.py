@@ -1,6 +1,7 @@
 """Issue 12's goals, measured: the 4-wheel preset beside the paper's robot, in one process.
 
-Run: python benchmarks/bench_platforms.py [--quick] [--offline-budget] [--horizon N] [--platforms a,b]
+Run: python benchmarks/bench_platforms.py [--quick] [--offline-budget] [--horizon N]
+     [--platforms a,b]
 
 For each platform (default: the paper's robot as ``PlatformParams()``, the published code path,
 and the ``mecanum4`` preset) and each controller (PI, LMPC, NMPC-RTI; built by
