@@ -29,6 +29,7 @@ from mecanum_mpc.closed_loop import ClosedLoopLog
 from mecanum_mpc.kinematics import body_to_world, roller_axes, rolling_directions, wheel_positions
 from mecanum_mpc.metrics import DEFAULT_SLIP_THRESHOLD_M_S, anchored_reference_pose
 from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.platform import Platform
 
 WRITERS = {".gif": "pillow", ".mp4": "ffmpeg"}
 """File suffix -> matplotlib animation writer."""
@@ -71,6 +72,20 @@ def _outline(params: PlatformParams) -> NDArray[np.float64]:
     p = wheel_positions(params)
     p = p[np.argsort(np.arctan2(p[:, 1], p[:, 0]))]
     return np.vstack([p, p[:1]])
+
+
+def _wheel_radii(params: PlatformParams | Platform) -> NDArray[np.float64]:
+    """R_i, shape (n,) [m]: the paper's one radius, or each wheel's own."""
+    if isinstance(params, Platform):
+        return np.array([w.wheel_radius_m for w in params.wheels])
+    return np.full(3, params.wheel_radius_m)
+
+
+def _reach(params: PlatformParams | Platform) -> float:
+    """The farthest wheel from the centre [m]: L for the paper's robot."""
+    if isinstance(params, Platform):
+        return float(np.max(np.hypot(*wheel_positions(params).T)))
+    return params.platform_radius_m
 
 
 def animate_run(
@@ -172,10 +187,11 @@ def _figure(log: ClosedLoopLog, params: PlatformParams, slip_threshold_m_s: floa
     pose, ref = log.true_pose, anchored_reference_pose(log)
     outline, wheels = _outline(params), wheel_positions(params)
     n = wheels.shape[0]
-    half_wheel = params.wheel_radius_m * rolling_directions(params)  # (n, 2) half a tyre
+    half_wheel = _wheel_radii(params)[:, None] * rolling_directions(params)  # (n, 2) half a tyre
     axes_r = roller_axes(params)
 
-    margin = params.platform_radius_m + ARROW_M_PER_EFFORT
+    reach = _reach(params)
+    margin = reach + ARROW_M_PER_EFFORT
     both = np.vstack([pose[:, :2], ref[:, :2]])
     lo, hi = both.min(axis=0) - margin, both.max(axis=0) + margin
     ax.set_xlim(lo[0], hi[0])
@@ -238,7 +254,7 @@ def _figure(log: ClosedLoopLog, params: PlatformParams, slip_threshold_m_s: floa
         ghost.set_data(g[:, 0], g[:, 1])
         b = to_world(k, outline)
         body.set_data(b[:, 0], b[:, 1])
-        tip = to_world(k, np.array([[0.0, 0.0], [params.platform_radius_m, 0.0]]))
+        tip = to_world(k, np.array([[0.0, 0.0], [reach, 0.0]]))
         nose.set_data(tip[:, 0], tip[:, 1])
         centres = to_world(k, wheels)
         for i, tyre in enumerate(tyres):

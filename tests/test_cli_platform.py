@@ -174,3 +174,18 @@ def test_without_platform_the_run_is_the_paper_robots(capsys):
         preset.log.applied_voltages, paper.log.applied_voltages, rtol=0, atol=1e-6
     )
     assert f"{paper.metrics.peak_friction_effort:.3f}" in default
+
+
+def test_run_animates_a_platform(tmp_path, capsys):
+    """The animation draws each wheel with its own radius and frames the farthest wheel (it
+    read the paper's single radius and L, and failed after the run)."""
+    from mecanum_mpc.animation import _reach, _wheel_radii
+
+    np.testing.assert_array_equal(_wheel_radii(MECANUM4), np.full(4, 0.0475))
+    assert _reach(MECANUM4) == pytest.approx(np.hypot(0.47 / 2, 0.30 / 2), rel=1e-12)
+    assert _reach(PlatformParams()) == PlatformParams().platform_radius_m
+    gif = tmp_path / "run.gif"
+    args = ["run", "--platform", "mecanum4", "--controller", "pi", "--duration", "0.2"]
+    assert cli.main([*args, "--animate", str(gif), "--quiet"]) == 0
+    assert gif.read_bytes()[:6] in (b"GIF87a", b"GIF89a")
+    assert f"animation written to {gif}" in capsys.readouterr().out
