@@ -189,3 +189,19 @@ def test_run_animates_a_platform(tmp_path, capsys):
     assert cli.main([*args, "--animate", str(gif), "--quiet"]) == 0
     assert gif.read_bytes()[:6] in (b"GIF87a", b"GIF89a")
     assert f"animation written to {gif}" in capsys.readouterr().out
+
+
+def test_random_sweep_draws_one_load_per_wheel():
+    """n load torques per case on a platform; the paper robot's three draws as they were
+    (payload, μ, then three loads from one generator)."""
+    from mecanum_mpc.sweep import random_cases
+
+    base = SweepGrid(controllers=(ControllerKind.PI,))
+    four = random_cases(SweepGrid(controllers=(ControllerKind.PI,), params=MECANUM4), 3)
+    assert all(len(c.plant.load_torque_nm) == 4 for c in four)
+    assert all(c.params is MECANUM4 for c in four)
+    rng = np.random.default_rng(0)
+    rng.uniform(0.0, 10.0)
+    rng.uniform(0.4, 0.9)
+    expected = tuple(float(v) for v in rng.uniform(-0.3, 0.3, 3))
+    assert random_cases(base, 1)[0].plant.load_torque_nm == expected
