@@ -65,7 +65,8 @@ class SweepGrid:
     scenarios, controllers : what to run
     payloads_kg : extra payload of the true robot [kg]
     friction_coefficients : the true floor's μ [-] (the controllers believe the nominal 0.8)
-    load_torques_nm : constant load torques at the wheels [N·m], each one per wheel (n)
+    load_torques_nm : constant load torques at the wheels [N·m], each one per wheel (n), or
+        None for none (the default: one case without load torque, on any platform)
     friction_margins : the MPCs' friction bound is 1 − margin [-]
     offset_free : run each controller plain (False) and/or behind the load-torque Kalman
         filter (True, :class:`~mecanum_mpc.controllers.offset_free.OffsetFreeController`)
@@ -85,7 +86,7 @@ class SweepGrid:
     controllers: tuple[ControllerKind, ...] = (ControllerKind.PI, ControllerKind.LMPC)
     payloads_kg: tuple[float, ...] = (0.0,)
     friction_coefficients: tuple[float, ...] = (0.8,)
-    load_torques_nm: tuple[tuple[float, ...], ...] = ((0.0, 0.0, 0.0),)
+    load_torques_nm: tuple[tuple[float, ...] | None, ...] = (None,)
     friction_margins: tuple[float, ...] = (0.0,)
     offset_free: tuple[bool, ...] = (False,)
     seeds: tuple[int, ...] = (0,)
@@ -104,7 +105,9 @@ class SweepGrid:
                 raise ValueError(f"SweepGrid.{name} must list at least one value")
         n = wheel_count(self.params)
         for load in self.load_torques_nm:
-            if len(load) != n:  # here, not in a worker after the sweep has started
+            if (
+                load is not None and len(load) != n
+            ):  # here, not in a worker after the sweep has started
                 raise ValueError(
                     f"SweepGrid.load_torques_nm must hold {n} values per case, one per wheel, "
                     f"got {tuple(load)!r}"
@@ -142,7 +145,7 @@ class SweepGrid:
                 plant=PlantOptions(
                     payload_kg=payload,
                     friction_coefficient=mu,
-                    load_torque_nm=tuple(load),
+                    load_torque_nm=None if load is None else tuple(load),
                     noise=self.noise,
                     seed=seed,
                     faults=self.faults,

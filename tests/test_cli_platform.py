@@ -197,6 +197,7 @@ def test_random_sweep_draws_one_load_per_wheel():
     from mecanum_mpc.sweep import random_cases
 
     base = SweepGrid(controllers=(ControllerKind.PI,))
+    assert SweepGrid(params=MECANUM4).cases()[0].plant.load_torque_nm is None  # none, any n
     four = random_cases(SweepGrid(controllers=(ControllerKind.PI,), params=MECANUM4), 3)
     assert all(len(c.plant.load_torque_nm) == 4 for c in four)
     assert all(c.params is MECANUM4 for c in four)
