@@ -105,9 +105,8 @@ class SweepGrid:
                 raise ValueError(f"SweepGrid.{name} must list at least one value")
         n = wheel_count(self.params)
         for load in self.load_torques_nm:
-            if (
-                load is not None and len(load) != n
-            ):  # here, not in a worker after the sweep has started
+            # Here, not in a worker after the sweep has started.
+            if load is not None and len(load) != n:
                 raise ValueError(
                     f"SweepGrid.load_torques_nm must hold {n} values per case, one per wheel, "
                     f"got {tuple(load)!r}"
