@@ -28,6 +28,9 @@ from mecanum_mpc.reference import EnvelopePolicy, generate_reference
 from mecanum_mpc.scenario import load_scenario
 from mecanum_mpc.simulator import PlantConfig, Simulator
 
+PlatformLike = PlatformParams | Platform
+"""What a run is built on: the paper's ``PlatformParams`` or any :class:`Platform`."""
+
 # Measurement noise when a run asks for it: an encoder of 4096 counts/rev read at 10 ms gives
 # a speed quantum of 2π/4096/0.01 ≈ 0.15 rad/s; 0.3 rad/s and 20 mA of white noise on top.
 NOISE_SPEED_STD_RAD_S = 0.3
@@ -43,8 +46,8 @@ class PlantOptions:
     ----------
     payload_kg : extra mass at the centre [kg]
     friction_coefficient : the floor's true μ [-], None = the controller's
-    load_torque_nm : constant load torques M_w at the wheels [N·m], one per wheel of the
-        platform (n); None (default) is none
+    load_torque_nm : constant load torques M_w at the wheels [N·m]
+        (one per wheel of the platform, n; None, the default, is none)
     noise : encoder-like speed noise and current noise (levels: module constants)
     delay : one-sample actuation delay
     seed : noise seed

@@ -24,10 +24,8 @@ from mecanum_mpc.controllers.registry import ControllerKind
 from mecanum_mpc.faults import SOLVER_STALL_BUDGET_S, FaultKind
 
 if TYPE_CHECKING:
-    from mecanum_mpc.benchmark import PlantOptions, RunOutcome, RunSpec
+    from mecanum_mpc.benchmark import PlantOptions, PlatformLike, RunOutcome, RunSpec
     from mecanum_mpc.controllers.registry import ControllerOptions
-    from mecanum_mpc.params import PlatformParams
-    from mecanum_mpc.platform import Platform
 
 HELP = "run a controller on a scenario in closed loop against the full simulator"
 
@@ -199,7 +197,7 @@ def controller_options(args: argparse.Namespace) -> ControllerOptions:
     )
 
 
-def plant_options(args: argparse.Namespace, platform: PlatformParams | Platform) -> PlantOptions:
+def plant_options(args: argparse.Namespace, platform: PlatformLike) -> PlantOptions:
     """The plant's mismatch and disturbances; ``--load-torque`` must give one value per wheel
     of ``platform`` (ValueError naming the flag otherwise, before any run)."""
     from mecanum_mpc.benchmark import PlantOptions, platform_label, wheel_count

@@ -128,7 +128,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mecanum_mpc.benchmark import platform_label, wheel_count
     from mecanum_mpc.sweep import (
         SweepGrid,
         SweepWorkerError,
@@ -140,6 +139,8 @@ def run(args: argparse.Namespace) -> int:
     )
 
     robot = platform_from_args(args)  # a bad platform file: exit 2 before anything runs
+    from mecanum_mpc.benchmark import platform_label, wheel_count
+
     check_runs(args.scenarios, args.dt, args.duration)
     grid = SweepGrid(
         scenarios=args.scenarios,
