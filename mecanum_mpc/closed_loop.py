@@ -324,8 +324,13 @@ def run_closed_loop(
         preview = reference.preview(k, horizon)
         rows["time_s"][k] = t
         rows["reference_body_velocity"][k] = preview.body_velocity[0]
+        # The preview's pose follows the held velocity past the reference's end.
         rows["reference_pose"][k] = (
-            ref_pose[min(k, len(ref_pose) - 1)] if ref_pose is not None else np.nan
+            preview.pose[0]
+            if preview.pose is not None
+            else ref_pose[min(k, len(ref_pose) - 1)]
+            if ref_pose is not None
+            else np.nan
         )
         rows["measured_motor_speeds"][k] = measurement.motor_speeds
         rows["measured_currents"][k] = measurement.currents

@@ -207,3 +207,50 @@ def body_to_world(heading_rad: float | NDArray, body_vector: NDArray) -> FloatAr
 def world_to_body(heading_rad: float | NDArray, world_vector: NDArray) -> FloatArray:
     """Inverse of :func:`body_to_world`."""
     return body_to_world(-np.asarray(heading_rad), world_vector)
+
+
+def planar_displacement(body_velocity: NDArray, duration_s: float | NDArray) -> FloatArray:
+    """Exact body-frame displacement after ``duration_s`` at constant body velocity.
+
+    The planar rigid motion (Ẋ, Ẏ) = Rot(θ)·(v_x, v_y), θ̇ = ω integrates in closed form (the
+    SE(2) exponential): with φ = ω·h,
+
+        Δ_body = (sin φ·v_x − (1 − cos φ)·v_y,  (1 − cos φ)·v_x + sin φ·v_y) / ω,   Δθ = φ,
+
+    a chord of the circular arc of radius |v|/|ω| (the straight line h·v for ω → 0, taken by a
+    series where |φ| is small so that no 0/0 appears).
+
+    Parameters
+    ----------
+    body_velocity : array, shape (3,) or (N, 3)  [m/s, m/s, rad/s]  (v_x, v_y, ω)
+    duration_s : h [s], scalar or shape (N,)
+
+    Returns
+    -------
+    ndarray, shape like ``body_velocity``  [m, m, rad]  (Δx, Δy) in the body frame at the start,
+    then Δθ
+    """
+    v = np.asarray(body_velocity, dtype=float)
+    h = np.asarray(duration_s, dtype=float)
+    phi = v[..., 2] * h
+    small = np.abs(phi) < 1e-4
+    safe = np.where(small, 1.0, phi)
+    # sin φ/φ and (1 − cos φ)/φ, by their series below 1e-4 (error < 1e-17)
+    s = np.where(small, 1.0 - phi**2 / 6.0, np.sin(safe) / safe)
+    c = np.where(small, 0.5 * phi - phi**3 / 24.0, (1.0 - np.cos(safe)) / safe)
+    out = np.empty(np.broadcast_shapes(v.shape, h.shape + (3,)))
+    out[..., 0] = h * (s * v[..., 0] - c * v[..., 1])
+    out[..., 1] = h * (c * v[..., 0] + s * v[..., 1])
+    out[..., 2] = phi
+    return out
+
+
+def planar_pose_step(pose: NDArray, body_velocity: NDArray, duration_s: float) -> FloatArray:
+    """World pose (X, Y, θ) after ``duration_s`` [s] at constant body velocity from ``pose``.
+
+    Exact (:func:`planar_displacement` rotated into the world by the starting heading); shapes
+    (3,) or (N, 3) for ``pose`` and ``body_velocity`` alike [m, m, rad], [m/s, m/s, rad/s].
+    """
+    p = np.asarray(pose, dtype=float)
+    step = planar_displacement(body_velocity, duration_s)
+    return p + body_to_world(p[..., 2], step)

@@ -32,7 +32,7 @@ import numpy as np
 import ruckig
 from numpy.typing import NDArray
 
-from mecanum_mpc.kinematics import body_to_world
+from mecanum_mpc.kinematics import body_to_world, planar_pose_step
 from mecanum_mpc.messages import plain
 from mecanum_mpc.scenario import Scenario, TargetFrame
 from mecanum_mpc.signals import ReferencePreview
@@ -108,8 +108,16 @@ class Reference:
         ----------
         k : sample index of "now", >= 0 (may lie past the end)
         horizon : N >= 0; the preview has N + 1 rows
+
+        The preview carries the reference pose of each row (``ReferencePreview.pose``); past
+        the end it follows the held velocity (:func:`extend_pose`).
         """
-        return _preview(self.dt, self.body_velocity, self.body_acceleration, k, horizon)
+        return _preview(self.dt, self.body_velocity, self.body_acceleration, k, horizon, self.pose)
+
+    def pose_at(self, k: int) -> FloatArray:
+        """The reference pose of sample ``k`` >= 0, shape (3,) [m, m, rad]; past the last
+        sample the final velocity is held and the pose follows it (:func:`extend_pose`)."""
+        return extend_pose(self.pose, self.body_velocity[-1], self.dt, np.array([k]))[0]
 
 
 @dataclass(frozen=True, eq=False)
@@ -169,16 +177,66 @@ class SampledReference:
         on = time_s >= start_s - 1e-12
         return cls(dt, on[:, None] * np.asarray(velocity, dtype=float))
 
+    def with_pose(self, start: NDArray | None = None) -> SampledReference:
+        """A copy whose ``pose`` is its body velocity integrated from ``start`` (default the
+        origin, heading 0) by :func:`integrate_body_velocity`."""
+        pose = integrate_body_velocity(self.body_velocity, self.dt, start)
+        return SampledReference(self.dt, self.body_velocity, self.body_acceleration, pose)
+
     def preview(self, k: int, horizon: int) -> ReferencePreview:
-        """Rows k..k+horizon, as :meth:`Reference.preview`."""
-        return _preview(self.dt, self.body_velocity, self.body_acceleration, k, horizon)
+        """Rows k..k+horizon, as :meth:`Reference.preview` (with poses when it has one)."""
+        return _preview(self.dt, self.body_velocity, self.body_acceleration, k, horizon, self.pose)
+
+
+def integrate_body_velocity(
+    body_velocity: NDArray, dt: float, start: NDArray | None = None
+) -> FloatArray:
+    """World pose of body velocities sampled every ``dt`` [s], shape (K, 3) [m, m, rad].
+
+    Each interval is one exact step of the planar kinematics
+    (:func:`~mecanum_mpc.kinematics.planar_pose_step`) at the mean of its two samples: exact
+    for a constant body velocity (the circular arc), second order in ``dt`` otherwise.
+
+    Parameters
+    ----------
+    body_velocity : shape (K, 3)  [m/s, m/s, rad/s]
+    dt : sample time [s]
+    start : pose at sample 0, shape (3,) (default the origin, heading 0)
+    """
+    v = np.asarray(body_velocity, dtype=float)
+    pose = np.empty_like(v)
+    pose[0] = np.zeros(3) if start is None else np.asarray(start, dtype=float)
+    mean = 0.5 * (v[1:] + v[:-1])
+    for k in range(v.shape[0] - 1):
+        pose[k + 1] = planar_pose_step(pose[k], mean[k], dt)
+    return pose
+
+
+def extend_pose(
+    pose: FloatArray, final_velocity: NDArray, dt: float, rows: NDArray
+) -> FloatArray:
+    """Poses of sample indices ``rows`` (>= 0), shape (len(rows), 3) [m, m, rad]: the
+    sampled ``pose`` (K, 3) where it exists, past its end the last pose moved on at the held
+    ``final_velocity`` [m/s, m/s, rad/s] by the exact planar kinematics."""
+    last = pose.shape[0] - 1
+    rows = np.asarray(rows)
+    out = pose[np.minimum(rows, last)].copy()
+    past = rows > last
+    if past.any():
+        out[past] = planar_pose_step(pose[last], final_velocity, dt * (rows[past] - last))
+    return out
 
 
 def _preview(
-    dt: float, velocity: FloatArray, acceleration: FloatArray, k: int, horizon: int
+    dt: float,
+    velocity: FloatArray,
+    acceleration: FloatArray,
+    k: int,
+    horizon: int,
+    pose: FloatArray | None = None,
 ) -> ReferencePreview:
-    """Rows k..k+horizon of sampled (velocity, acceleration); past the end the last velocity
-    is held with zero acceleration."""
+    """Rows k..k+horizon of sampled (velocity, acceleration, pose); past the end the last
+    velocity is held with zero acceleration (and the pose follows it)."""
     if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 0:
         raise ValueError(f"k must be an integer >= 0, got {k!r}")
     if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 0:
@@ -188,7 +246,10 @@ def _preview(
     idx = np.minimum(rows, last)
     held = acceleration[idx]
     held[rows > last] = 0.0
-    return ReferencePreview(time_s=rows * dt, body_velocity=velocity[idx], body_acceleration=held)
+    poses = None if pose is None else extend_pose(pose, velocity[last], dt, rows)
+    return ReferencePreview(
+        time_s=rows * dt, body_velocity=velocity[idx], body_acceleration=held, pose=poses
+    )
 
 
 @dataclass(frozen=True)

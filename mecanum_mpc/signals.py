@@ -127,11 +127,14 @@ class ReferencePreview:
     time_s : ndarray, shape (N+1,)  [s]
     body_velocity : ndarray, shape (N+1, 3)  [m/s, m/s, rad/s]  (v_x, v_y, ω_R) in the body frame
     body_acceleration : ndarray, shape (N+1, 3)  [m/s², m/s², rad/s²]  its time derivative
+    pose : ndarray, shape (N+1, 3)  [m, m, rad]  the reference's world pose (X, Y, θ) of each
+        row, or None when the reference has none
     """
 
     time_s: NDArray[np.float64]
     body_velocity: NDArray[np.float64]
     body_acceleration: NDArray[np.float64]
+    pose: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         t = np.asarray(self.time_s, dtype=float)
@@ -148,6 +151,11 @@ class ReferencePreview:
         object.__setattr__(self, "time_s", t)
         object.__setattr__(self, "body_velocity", v)
         object.__setattr__(self, "body_acceleration", a)
+        if self.pose is not None:
+            pose = np.asarray(self.pose, dtype=float)
+            if pose.shape != (n, 3) or not np.all(np.isfinite(pose)):
+                raise ValueError(f"ReferencePreview.pose must be finite, shape ({n}, 3)")
+            object.__setattr__(self, "pose", pose)
 
     @property
     def horizon(self) -> int:
