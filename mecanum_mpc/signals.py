@@ -39,6 +39,8 @@ class Measurement:
     motor_speeds : ndarray, shape (n,)  [rad/s]  encoder speeds ω_1..ω_n (NaN where lost)
     currents : ndarray, shape (n,)  [A]  armature currents i_1..i_n (NaN where lost)
     valid : ndarray of bool, shape (2n,), or None (= all valid)  which channels were read
+    pose : the localisation fix that arrived at this instant (:class:`PoseMeasurement`, which
+        carries its own time stamp), or None when none arrived or the robot has no such sensor
 
     Construction raises ``ValueError`` for a wrong shape, or a non-finite value in a channel
     marked valid.
@@ -47,6 +49,7 @@ class Measurement:
     motor_speeds: NDArray[np.float64]
     currents: NDArray[np.float64]
     valid: NDArray[np.bool_] | None = None
+    pose: PoseMeasurement | None = None
 
     def __post_init__(self) -> None:
         speeds = _channels("motor_speeds", self.motor_speeds)
@@ -76,6 +79,8 @@ class Measurement:
         object.__setattr__(self, "motor_speeds", speeds)
         object.__setattr__(self, "currents", currents)
         object.__setattr__(self, "valid", mask)
+        if self.pose is not None and not isinstance(self.pose, PoseMeasurement):
+            raise ValueError(f"pose must be a PoseMeasurement or None, got {self.pose!r}")
 
     @classmethod
     def from_readings(cls, motor_speeds: NDArray, currents: NDArray) -> Measurement:
@@ -161,3 +166,46 @@ class ReferencePreview:
     def horizon(self) -> int:
         """N, the number of steps ahead (rows − 1)."""
         return self.time_s.shape[0] - 1
+
+
+@dataclass(frozen=True)
+class PoseMeasurement:
+    """One fix of a localisation system (:mod:`mecanum_mpc.localisation`): the world pose the
+    robot had at ``time_s``, delivered later (its latency), or a fix that was lost.
+
+    Attributes
+    ----------
+    pose : ndarray, shape (3,)  [m, m, rad]  measured (X, Y, θ), θ wrapped to (−π, π]; NaN
+        when the fix was lost
+    time_s : plant time the pose describes (the sample instant, not the arrival) [s]
+    valid : False for a fix the system lost (``pose`` is then NaN)
+    position_std_m : the system's stated noise of X and Y (each) [m]
+    heading_std_rad : the system's stated noise of θ [rad]
+    """
+
+    pose: NDArray[np.float64]
+    time_s: float
+    valid: bool = True
+    position_std_m: float = 0.0
+    heading_std_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        pose = np.array(self.pose, dtype=float)
+        if pose.shape != (3,):
+            raise ValueError(f"PoseMeasurement.pose must have shape (3,), got {pose.shape}")
+        valid = bool(self.valid)
+        if valid and not np.all(np.isfinite(pose)):
+            raise ValueError(f"a valid PoseMeasurement must be finite, got {pose.tolist()}")
+        stds = (self.time_s, self.position_std_m, self.heading_std_rad)
+        if not all(np.isfinite(v) for v in stds) or min(stds[1:]) < 0.0:
+            raise ValueError(
+                "PoseMeasurement.time_s must be finite and its standard deviations finite "
+                f">= 0, got {stds}"
+            )
+        if not valid:
+            pose[:] = np.nan
+        pose.setflags(write=False)
+        object.__setattr__(self, "pose", pose)
+        object.__setattr__(self, "valid", valid)
+        for name in ("time_s", "position_std_m", "heading_std_rad"):
+            object.__setattr__(self, name, float(getattr(self, name)))

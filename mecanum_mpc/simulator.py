@@ -55,6 +55,7 @@ in < 1 ms, so the effort peaks between samples).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -68,6 +69,7 @@ from mecanum_mpc._plant_integrator import IntegratorSettings
 from mecanum_mpc._plant_interval import OutputLayout, build_interval_function
 from mecanum_mpc.faults import FaultInjector, FaultSpec
 from mecanum_mpc.floor import FloorMap
+from mecanum_mpc.localisation import LocalisationConfig, LocalisationSensor
 from mecanum_mpc.model import PlatformModel
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.plant_state import DEFAULT_SLIP_VELOCITY_SCALE_M_S, PlantState, vector
@@ -135,6 +137,8 @@ class PlantConfig:
         each fault's wheel must exist (index < n).
     floor : the true floor (μ per wheel from the pose, :mod:`mecanum_mpc.floor`), or None
         (default) for the platform's own uniform μ. When set it replaces that μ.
+    localisation : a localisation system's world-pose fixes (:mod:`mecanum_mpc.localisation`,
+        in ``Measurement.pose``), or None (default) for none.
     """
 
     params: PlatformParams | Platform = field(default_factory=PlatformParams)
@@ -149,6 +153,7 @@ class PlantConfig:
     integrator: IntegratorSettings = field(default_factory=IntegratorSettings)
     faults: tuple[FaultSpec, ...] = ()
     floor: FloorMap | None = None
+    localisation: LocalisationConfig | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, PlatformParams | Platform):
@@ -192,6 +197,10 @@ class PlantConfig:
                 raise ValueError(f"floor must be a FloorMap or None, got {self.floor!r}")
             positions = np.array([[w.x_m, w.y_m] for w in self.platform.wheels])
             self.floor.wheel_friction(np.zeros(3), positions)  # wheel overrides exist?
+        if self.localisation is not None and not isinstance(self.localisation, LocalisationConfig):
+            raise ValueError(
+                f"localisation must be a LocalisationConfig or None, got {self.localisation!r}"
+            )
 
     @classmethod
     def from_platform(cls, platform: Platform | PlatformParams, **changes: object) -> PlantConfig:
@@ -383,6 +392,8 @@ class Simulator:
         self._pending = np.zeros(n)
         self._rng = np.random.default_rng(self.config.seed)
         self._faults = FaultInjector(self.config.faults, self.config.seed, n)
+        fixes = self.config.localisation
+        self._fixes = None if fixes is None else LocalisationSensor(fixes, self.config.seed)
         return self._measure()
 
     def step(self, voltages: NDArray, dt: float) -> Measurement:
@@ -517,4 +528,8 @@ class Simulator:
             speeds = cfg.speed_quantum_rad_s * np.round(speeds / cfg.speed_quantum_rad_s)
         if cfg.current_noise_std_a > 0.0:
             currents += self._rng.normal(0.0, cfg.current_noise_std_a, n)
-        return self._faults.measure(self._time, speeds, currents)
+        measurement = self._faults.measure(self._time, speeds, currents)
+        if self._fixes is None:
+            return measurement
+        fix = self._fixes.read(self._time, self._y[2 * n + 3 : 2 * n + 6])
+        return measurement if fix is None else dataclasses.replace(measurement, pose=fix)
