@@ -238,7 +238,7 @@ def planar_displacement(body_velocity: NDArray, duration_s: float | NDArray) -> 
     # sin φ/φ and (1 − cos φ)/φ, by their series below 1e-4 (error < 1e-17)
     s = np.where(small, 1.0 - phi**2 / 6.0, np.sin(safe) / safe)
     c = np.where(small, 0.5 * phi - phi**3 / 24.0, (1.0 - np.cos(safe)) / safe)
-    out = np.empty(np.broadcast_shapes(v.shape, h.shape + (3,)))
+    out = np.empty(np.broadcast_shapes(v.shape, (*h.shape, 3)))
     out[..., 0] = h * (s * v[..., 0] - c * v[..., 1])
     out[..., 1] = h * (c * v[..., 0] + s * v[..., 1])
     out[..., 2] = phi

@@ -212,9 +212,7 @@ def integrate_body_velocity(
     return pose
 
 
-def extend_pose(
-    pose: FloatArray, final_velocity: NDArray, dt: float, rows: NDArray
-) -> FloatArray:
+def extend_pose(pose: FloatArray, final_velocity: NDArray, dt: float, rows: NDArray) -> FloatArray:
     """Poses of sample indices ``rows`` (>= 0), shape (len(rows), 3) [m, m, rad]: the
     sampled ``pose`` (K, 3) where it exists, past its end the last pose moved on at the held
     ``final_velocity`` [m/s, m/s, rad/s] by the exact planar kinematics."""

@@ -28,17 +28,20 @@ def _run(config: PlantConfig, steps: int) -> tuple[list[Measurement], list[np.nd
 def test_ideal_sensor_reports_the_true_pose_at_every_instant():
     ms, poses = _run(PlantConfig(localisation=LocalisationConfig.ideal(), seed=1), 60)
     for k, (m, pose) in enumerate(zip(ms, poses, strict=True)):
-        assert m.pose is not None and m.pose.valid
+        assert m.pose is not None
+        assert m.pose.valid
         assert m.pose.time_s == pytest.approx(k * DT, abs=1e-12)
         wrapped = pose.copy()
         wrapped[2] = math.remainder(pose[2], math.tau)
         np.testing.assert_allclose(m.pose.pose, wrapped, atol=1e-15)
-    assert abs(poses[-1][2]) > 0.05 and np.hypot(*poses[-1][:2]) > 0.01  # it moved
+    assert abs(poses[-1][2]) > 0.05
+    assert np.hypot(*poses[-1][:2]) > 0.01
 
 
 def test_rate_and_latency_without_noise():
-    cfg = LocalisationConfig(position_noise_std_m=0.0, heading_noise_std_rad=0.0,
-                             loss_probability=0.0)  # 20 Hz, 50 ms
+    cfg = LocalisationConfig(
+        position_noise_std_m=0.0, heading_noise_std_rad=0.0, loss_probability=0.0
+    )  # 20 Hz, 50 ms
     ms, poses = _run(PlantConfig(localisation=cfg, seed=3), 100)
     arrivals = [k for k, m in enumerate(ms) if m.pose is not None]
     assert arrivals == list(range(5, 101, 5))  # every 50 ms, the first 50 ms after t = 0
@@ -71,8 +74,9 @@ def _fixes(config: LocalisationConfig, seed: int, n: int, pose=(1.0, -2.0, 0.5))
 
 
 def test_noise_statistics_and_loss_rate():
-    cfg = LocalisationConfig(position_noise_std_m=0.01, heading_noise_std_rad=0.02,
-                             loss_probability=0.3)
+    cfg = LocalisationConfig(
+        position_noise_std_m=0.01, heading_noise_std_rad=0.02, loss_probability=0.3
+    )
     fixes = _fixes(cfg, seed=11, n=10_000)  # 2000 fixes at 20 Hz
     assert len(fixes) == pytest.approx(2000, abs=1)
     lost = np.array([not f.valid for f in fixes])
