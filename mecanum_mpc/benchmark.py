@@ -277,6 +277,24 @@ SUMMARY_COLUMNS: tuple[Column, ...] = (
         "{:.1f}",
         ("drift", "final"),
     ),
+    Column(
+        "peak heading error [mrad]",
+        lambda o: 1e3 * o.metrics.peak_heading_drift_rad,
+        "{:.1f}",
+        ("head", "mrad"),
+    ),
+    Column(
+        "peak path error [mm]",
+        lambda o: 1e3 * o.metrics.peak_path_error_m,
+        "{:.1f}",
+        ("path", "mm"),
+    ),
+    Column(
+        "RMS path error [mm]",
+        lambda o: 1e3 * o.metrics.rms_path_error_m,
+        "{:.1f}",
+        ("path", "RMS mm"),
+    ),
     # The plan before any guard or clip: the applied voltage is clipped and cannot show it.
     Column(
         "peak planned |u_n|/U_max",
@@ -321,6 +339,8 @@ SUMMARY_COLUMNS: tuple[Column, ...] = (
 
 CONSOLE_OMITTED = (
     "peak drift [mm]",
+    "peak heading error [mrad]",
+    "RMS path error [mm]",
     "peak slip [mm/s]",
     "step median [ms]",
     "steps clipped",
@@ -334,7 +354,8 @@ CONSOLE_COLUMNS: tuple[Column, ...] = tuple(
 
 CONSOLE_LEGEND = (
     "e_vx, e_vy, e_ω: RMS of true minus reference body velocity; drift: distance of the robot\n"
-    "from the reference path at the end; plan |u|/U_max: peak planned voltage (before any\n"
+    "from the reference position at the end; path: its peak distance from the reference path\n"
+    "(anywhere along it); plan |u|/U_max: peak planned voltage (before any\n"
     "clip) over the supply; |u_m|: peak friction effort F/(μN) between samples (> 1: more\n"
     "traction asked than the floor gives); slip steps: intervals with a wheel slipping faster\n"
     "than 10 mm/s; solve: controller time per step; real-time x: simulated time / wall time.\n"

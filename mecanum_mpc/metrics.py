@@ -10,15 +10,23 @@ traction than μN_i; the traction actually used is ≤ 1 by the tanh law and sho
 A wheel counts as slipping in an interval when its slip-velocity peak exceeds
 ``slip_threshold_m_s`` (default 1 cm/s = 10·s0 of the default plant, where the contact force
 is saturated: tanh(10) = 1 − 4·10⁻⁹).
+
+Pose errors are the TRUE pose minus the reference pose at the same instant (position: the
+distance [m]; heading: wrapped to (−π, π] [rad]). The path-following error is the distance of
+the true position from the reference *path*, the polyline through every reference position,
+wherever along it (:func:`distance_to_path`): a robot on the path but late has a position
+error and no path error.
 """
 
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from mecanum_mpc.closed_loop import ClosedLoopLog
 from mecanum_mpc.kinematics import body_to_world
@@ -79,6 +87,9 @@ class ClosedLoopMetrics:
     real_time_factor : simulated time / wall time of the loop [-]
     n_steps : number of control intervals
     controller_name, scenario : from the log
+    peak_heading_drift_rad : max |θ − θ_ref| over the run [rad]
+    peak_path_error_m, rms_path_error_m, final_path_error_m : distance of the true (X, Y) from
+        the reference path (module docstring): peak, RMS over the samples, at the end [m]
     """
 
     rms_velocity_error: FloatArray
@@ -117,6 +128,10 @@ class ClosedLoopMetrics:
     n_steps: int
     controller_name: str
     scenario: str
+    peak_heading_drift_rad: float
+    peak_path_error_m: float
+    rms_path_error_m: float
+    final_path_error_m: float
 
     def as_row(self) -> dict[str, float | int | str]:
         """Flat dict of scalars for tables (vectors split per axis: vx, vy, wz)."""
@@ -160,6 +175,7 @@ def compute_metrics(
     drift = log.true_pose - ref_pose
     position = np.hypot(drift[:, 0], drift[:, 1])
     heading = np.angle(np.exp(1j * drift[:, 2]))  # wrapped to (−π, π]
+    path = distance_to_path(log.true_pose[:, :2], ref_pose[:, :2])
     u_max = params.supply_voltage_v
     applied = np.abs(log.applied_voltages) / u_max
     commanded = np.abs(log.commanded_voltages) / u_max
@@ -208,6 +224,10 @@ def compute_metrics(
         n_steps=log.n_steps,
         controller_name=log.controller_name,
         scenario=log.scenario,
+        peak_heading_drift_rad=float(np.abs(heading).max()),
+        peak_path_error_m=float(path.max()),
+        rms_path_error_m=float(np.sqrt(np.mean(path**2))),
+        final_path_error_m=float(path[-1]),
     )
 
 
@@ -246,3 +266,45 @@ def integrate_reference_pose(
         [np.zeros((1, 2)), np.cumsum(0.5 * dt * (world[1:, :2] + world[:-1, :2]), axis=0)]
     )
     return np.column_stack([xy + start[:2], theta])
+
+
+def distance_to_path(points: NDArray, path: NDArray) -> FloatArray:
+    """Distance of each point from a polyline, shape (K,) [m].
+
+    Parameters
+    ----------
+    points : shape (K, 2)  [m]  e.g. the robot's (X, Y) at each sample
+    path : shape (M, 2)  [m]  the polyline's vertices in order (M >= 1), e.g. the reference
+        positions; repeated vertices (a robot standing still) are allowed
+
+    The exact distance to the nearest point of any segment. A k-d tree of the vertices
+    limits the search: a segment of length ℓ that comes within d of a point has an end within
+    d + ℓ/2, so with d_v the nearest vertex's distance only segments with an end within
+    d_v + ℓ_max/2 can be nearer.
+    """
+    q = np.asarray(points, dtype=float)
+    v = np.asarray(path, dtype=float)
+    if q.ndim != 2 or q.shape[1] != 2 or v.ndim != 2 or v.shape[1] != 2 or v.shape[0] < 1:
+        raise ValueError(
+            f"points must be (K, 2) and path (M, 2) with M >= 1, got {q.shape}, {v.shape}"
+        )
+    tree = cKDTree(v)
+    nearest, _ = tree.query(q)
+    if v.shape[0] == 1:
+        return nearest
+    start, end = v[:-1], v[1:]
+    step = end - start
+    length2 = np.einsum("ij,ij->i", step, step)
+    reach = nearest + 0.5 * math.sqrt(float(length2.max())) + 1e-12
+    out = nearest.copy()
+    last = v.shape[0] - 2
+    for k, candidates in enumerate(tree.query_ball_point(q, reach)):
+        idx = np.asarray(candidates)
+        seg = np.unique(np.clip(np.concatenate([idx - 1, idx]), 0, last))
+        rel = q[k] - start[seg]
+        t = np.clip(
+            np.einsum("ij,ij->i", rel, step[seg]) / np.maximum(length2[seg], 1e-300), 0.0, 1.0
+        )
+        gap = rel - t[:, None] * step[seg]
+        out[k] = min(out[k], float(np.sqrt(np.einsum("ij,ij->i", gap, gap).min())))
+    return out

@@ -7,10 +7,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.ticker import FormatStrFormatter, NullFormatter
 
-from mecanum_mpc.metrics import DEFAULT_SLIP_THRESHOLD_M_S, anchored_reference_pose
+from mecanum_mpc.metrics import (
+    DEFAULT_SLIP_THRESHOLD_M_S,
+    anchored_reference_pose,
+    distance_to_path,
+)
 from mecanum_mpc.open_loop import StepResponse
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.plots_envelope import envelope_figure
@@ -178,6 +183,8 @@ def _drift_panel(ax: Axes, log: ClosedLoopLog) -> None:
     drift = log.true_pose - anchored_reference_pose(log)
     distance_mm = 1e3 * np.hypot(drift[:, 0], drift[:, 1])
     ax.plot(log.time_s, distance_mm, color="tab:blue", label="distance from reference position")
+    path_mm = 1e3 * distance_to_path(log.true_pose[:, :2], anchored_reference_pose(log)[:, :2])
+    ax.plot(log.time_s, path_mm, color="tab:orange", label="distance from reference path")
     k = int(np.argmax(distance_mm))
     ax.plot(log.time_s[k], distance_mm[k], "v", color="k", label=f"peak {distance_mm[k]:.1f} mm")
     ax.plot(
@@ -195,11 +202,41 @@ def _path_panel(ax: Axes, log: ClosedLoopLog) -> None:
     ax.plot(pose[:, 0], pose[:, 1], color="tab:blue", label="robot")
     ax.plot(pose[0, 0], pose[0, 1], "o", color="tab:green", label="start")
     ax.plot(pose[-1, 0], pose[-1, 1], "s", color="tab:blue", label="end")
+    # The error: from where the robot should be to where it is at the same instant (about 25
+    # links along the run), magnified to show at the path's scale, and the point farthest
+    # from the path.
+    every = max(1, len(pose) // 25)
+    error = pose[::every, :2] - ref[::every, :2]
+    scale = _magnification(np.ptp(ref[:, :2], axis=0).max(), np.hypot(*error.T).max())
+    links = np.stack([ref[::every, :2], ref[::every, :2] + scale * error], axis=1)
+    ax.add_collection(LineCollection(links, colors="tab:red", linewidths=0.8))
+    ax.plot([], [], color="tab:red", lw=0.8, label=f"position error ×{scale:g}")
+    path_m = distance_to_path(pose[:, :2], ref[:, :2])
+    k = int(np.argmax(path_m))
+    ax.plot(
+        pose[k, 0],
+        pose[k, 1],
+        "x",
+        color="tab:orange",
+        label=f"peak path error {1e3 * path_m[k]:.1f} mm",
+    )
     ax.set_xlabel("world X [m]")
     ax.set_ylabel("world Y [m]")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, alpha=0.3)
     _legend_above(ax)
+
+
+def _magnification(extent_m: float, error_m: float) -> float:
+    """1, 2 or 5 × 10^k that brings the largest error to about a tenth of the path's extent
+    (at least 1: an error already that large is drawn as it is)."""
+    if not (error_m > 0.0 and extent_m > 0.0):
+        return 1.0
+    wanted = 0.1 * extent_m / error_m
+    if wanted <= 1.0:
+        return 1.0
+    decade = 10.0 ** np.floor(np.log10(wanted))
+    return float(max(m * decade for m in (1.0, 2.0, 5.0) if m * decade <= wanted))
 
 
 def _solve_time_panel(ax: Axes, log: ClosedLoopLog) -> None:

@@ -318,8 +318,11 @@ def _run_with_progress(spec: RunSpec, quiet: bool) -> RunOutcome:
 
 SUMMARY_EPILOG = """What the summary reports (all against the simulated, "true" robot):
 tracking error = true body velocity minus reference, RMS and peak over the run, per axis;
-position drift = distance of the robot's (X, Y) from the reference path's, peak over the run
-and at the end (the reference path starts at the robot's true initial pose);
+position drift = distance of the robot's (X, Y) from the reference position at the same
+instant, peak over the run
+and at the end (the reference path starts at the robot's true initial pose); heading error =
+robot's heading minus the reference's at the same instant; path error = distance of the
+robot's (X, Y) from the reference path anywhere along it (on the path but late: no path error);
 peak voltage / U_max = largest applied |motor voltage| over the supply voltage (the driver
 clips, so it never exceeds 1; the commanded peak may); friction effort = F/(mu*N), the share
 of the floor's traction a wheel uses, largest value between samples (above 1: more asked than
@@ -346,7 +349,12 @@ def summary(outcome: RunOutcome) -> str:
         f"                              v_x {rms[0]:.2f} / {peak[0]:.2f} mm/s, "
         f"v_y {rms[1]:.2f} / {peak[1]:.2f} mm/s, ω_R {rms[2]:.2f} / {peak[2]:.2f} mrad/s",
         f"  position drift, peak / final  {1e3 * m.peak_position_drift_m:.1f} / "
-        f"{1e3 * m.final_position_drift_m:.1f} mm   (from the reference path)",
+        f"{1e3 * m.final_position_drift_m:.1f} mm   (from the reference position)",
+        f"  heading error, peak / final   {1e3 * m.peak_heading_drift_rad:.1f} / "
+        f"{1e3 * abs(m.final_heading_drift_rad):.1f} mrad",
+        f"  path error, peak / RMS / final  {1e3 * m.peak_path_error_m:.1f} / "
+        f"{1e3 * m.rms_path_error_m:.1f} / {1e3 * m.final_path_error_m:.1f} mm   "
+        "(from the reference path)",
         f"  peak voltage / U_max        {m.peak_voltage_ratio:.3f}   (limit 1; steps above: "
         f"{m.steps_voltage_above_1}; commanded peak {m.peak_commanded_voltage_ratio:.3f}, "
         f"clipped by the driver in {m.steps_clipped} steps)",
