@@ -21,9 +21,11 @@ from threadpoolctl import threadpool_limits
 from mecanum_mpc.closed_loop import ClosedLoopLog, run_closed_loop
 from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions, make_controller
 from mecanum_mpc.faults import FaultKind, default_faults
+from mecanum_mpc.localisation import LocalisationConfig
 from mecanum_mpc.metrics import ClosedLoopMetrics, compute_metrics
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform import Platform
+from mecanum_mpc.pose_estimator import PoseEstimator
 from mecanum_mpc.reference import EnvelopePolicy, generate_reference
 from mecanum_mpc.scenario import load_scenario
 from mecanum_mpc.simulator import PlantConfig, Simulator
@@ -55,6 +57,10 @@ class PlantOptions:
     faults : injected plant faults (:func:`mecanum_mpc.faults.default_faults`: wheel 0, the
         dropout from the start, the others from mid-run); ``solver-stall`` is a controller
         setting (ControllerOptions.step_budget_s) and is refused here
+    localisation : the robot's localisation sensor (``--localisation``:
+        :meth:`LocalisationConfig.typical`), None = none; with one, a
+        :class:`~mecanum_mpc.pose_estimator.PoseEstimator` runs beside the controller and its
+        error is reported
     """
 
     payload_kg: float = 0.0
@@ -65,8 +71,13 @@ class PlantOptions:
     seed: int | None = 0
     current_limit_a: float | None = None
     faults: tuple[FaultKind, ...] = ()
+    localisation: LocalisationConfig | None = None
 
     def __post_init__(self) -> None:
+        if self.localisation is not None and not isinstance(self.localisation, LocalisationConfig):
+            raise ValueError(
+                f"localisation must be a LocalisationConfig, got {self.localisation!r}"
+            )
         if not all(isinstance(f, FaultKind) and f.in_plant for f in self.faults):
             raise ValueError(
                 f"faults must be plant FaultKinds (solver-stall is a controller setting), "
@@ -99,6 +110,7 @@ class PlantOptions:
             seed=self.seed,
             current_limit_a=self.current_limit_a,
             faults=default_faults(self.faults, duration_s) if self.faults else (),
+            localisation=self.localisation,
         )
 
 
@@ -180,6 +192,8 @@ def _run_one(spec: RunSpec, progress: Callable[[float], None] | None) -> RunOutc
         duration_s=spec.duration_s,
         progress=progress,
         scenario=scenario.name,
+        # The estimate the pose-tracking controllers are to use, on the nominal model.
+        pose_estimator=None if plant_config.localisation is None else PoseEstimator(spec.params),
     )
     true = plant_config.params
     return RunOutcome(spec, log, compute_metrics(log, true), build, true)
@@ -240,6 +254,11 @@ class Column:
     short: tuple[str, str] | None = None
 
 
+def _mm_or_dash(metres: float) -> str:
+    """[mm] to one decimal, or "–" for a run without the quantity (NaN)."""
+    return "–" if math.isnan(metres) else f"{1e3 * metres:.1f}"
+
+
 def _ms(seconds: float) -> float:
     return 1e3 * seconds
 
@@ -288,6 +307,12 @@ SUMMARY_COLUMNS: tuple[Column, ...] = (
         lambda o: 1e3 * o.metrics.peak_path_error_m,
         "{:.1f}",
         ("path", "mm"),
+    ),
+    Column(
+        "peak estimate error [mm]",
+        lambda o: _mm_or_dash(o.metrics.peak_estimate_error_m),
+        "{}",
+        ("est.", "mm"),
     ),
     Column(
         "RMS path error [mm]",
@@ -340,6 +365,7 @@ SUMMARY_COLUMNS: tuple[Column, ...] = (
 CONSOLE_OMITTED = (
     "peak drift [mm]",
     "peak heading error [mrad]",
+    "peak estimate error [mm]",
     "RMS path error [mm]",
     "peak slip [mm/s]",
     "step median [ms]",

@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mecanum_mpc.controllers.base import Controller, ControlResult
+from mecanum_mpc.pose_estimator import PoseEstimator
 from mecanum_mpc.signals import ReferencePreview
 from mecanum_mpc.simulator import PlantState, Simulator
 
@@ -79,6 +80,7 @@ _COLUMNS: tuple[tuple[str, tuple[int | str, ...], str], ...] = (
     ("measurement_status", (), "U16"),
     ("mode", (), "U16"),
     ("detected_fault", (), "U16"),
+    ("estimated_pose", (3,), "f8"),
 )
 
 
@@ -101,6 +103,7 @@ _V2_DEFAULTS = {
     # Added within format 3 (the plant's true loads and floor); NaN in logs written before.
     "normal_loads_end_n": np.nan,
     "friction_coefficient_end": np.nan,
+    "estimated_pose": np.nan,  # added with the pose estimator (NaN: none ran)
 }
 _META = ("controller_name", "dt_s", "scenario", "seed", "loop_wall_time_s")
 
@@ -134,6 +137,8 @@ class ClosedLoopLog:
     normal_loads_end_n : (K, 3) [N]  the plant's true normal loads at t_k + dt (load transfer);
         NaN if not recorded (optional fields, listed last)
     friction_coefficient_end : (K, 3) [-]  the floor's true μ under each wheel at t_k + dt
+    estimated_pose : (K, 3) [m, m, rad]  the pose estimator's (X, Y, θ) at time_s, NaN when
+        none ran (``run_closed_loop(pose_estimator=...)``)
     electrical_energy_j, friction_dissipation_j : (K,) [J]  per interval
     solve_time_s, step_time_s : (K,) [s]  as reported by the controller
     plant_time_s : (K,) [s]  wall time of plant.step
@@ -189,14 +194,16 @@ class ClosedLoopLog:
     loop_wall_time_s: float
     normal_loads_end_n: FloatArray | None = None
     friction_coefficient_end: FloatArray | None = None
+    estimated_pose: FloatArray | None = None
 
     def __post_init__(self) -> None:
         n = np.shape(self.time_s)[0] if np.ndim(self.time_s) == 1 else -1
         speeds = np.shape(self.measured_motor_speeds)
         wheels = speeds[1] if len(speeds) == 2 and speeds[1] >= 3 else 3
-        for name in ("normal_loads_end_n", "friction_coefficient_end"):
+        for name in ("normal_loads_end_n", "friction_coefficient_end", "estimated_pose"):
             if getattr(self, name) is None:  # optional: NaN when not recorded
-                object.__setattr__(self, name, np.full((max(n, 0), wheels), np.nan))
+                size = 3 if name == "estimated_pose" else wheels
+                object.__setattr__(self, name, np.full((max(n, 0), size), np.nan))
         for name, spec, dtype in _COLUMNS:
             shape = _shape(spec, wheels)
             arr = np.asarray(getattr(self, name), dtype=dtype)
@@ -275,6 +282,7 @@ def run_closed_loop(
     initial_state: PlantState | None = None,
     progress: Callable[[float], None] | None = None,
     scenario: str | None = None,
+    pose_estimator: PoseEstimator | None = None,
 ) -> ClosedLoopLog:
     """Run ``controller`` against ``plant`` along ``reference`` and log every step.
 
@@ -289,6 +297,9 @@ def run_closed_loop(
     initial_state : plant state at t = 0, default at rest
     progress : called with the completed fraction (0..1] about a hundred times per run
     scenario : name stored in the log, default the reference's scenario name
+    pose_estimator : a :class:`~mecanum_mpc.pose_estimator.PoseEstimator` run beside the
+        controller on every measurement (reset at the true initial pose, which the robot is
+        taken to know), its estimate logged in ``estimated_pose``; None = none
 
     Returns
     -------
@@ -317,6 +328,8 @@ def run_closed_loop(
     }
     measurement = plant.reset(initial_state)
     controller.reset()
+    if pose_estimator is not None:
+        pose_estimator.reset(plant.state.pose)
     report_every = max(1, n // 100)
     loop_start = time.perf_counter()
     for k in range(n):
@@ -336,6 +349,9 @@ def run_closed_loop(
         rows["measured_currents"][k] = measurement.currents
         rows["measurement_valid"][k] = measurement.valid
         rows["true_state"][k] = plant.state_vector
+        rows["estimated_pose"][k] = (
+            np.nan if pose_estimator is None else pose_estimator.update(t, measurement).pose
+        )
 
         result = controller.step(t, measurement, preview)
         if not isinstance(result, ControlResult):

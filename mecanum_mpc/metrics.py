@@ -90,6 +90,9 @@ class ClosedLoopMetrics:
     peak_heading_drift_rad : max |θ − θ_ref| over the run [rad]
     peak_path_error_m, rms_path_error_m, final_path_error_m : distance of the true (X, Y) from
         the reference path (module docstring): peak, RMS over the samples, at the end [m]
+    peak_estimate_error_m, final_estimate_error_m : distance of the pose estimator's (X, Y)
+        from the true position, peak and at the end [m]; NaN when no estimator ran
+    peak_estimate_heading_error_rad : max |θ_estimated − θ| [rad]; NaN likewise
     """
 
     rms_velocity_error: FloatArray
@@ -132,6 +135,9 @@ class ClosedLoopMetrics:
     peak_path_error_m: float
     rms_path_error_m: float
     final_path_error_m: float
+    peak_estimate_error_m: float
+    final_estimate_error_m: float
+    peak_estimate_heading_error_rad: float
 
     def as_row(self) -> dict[str, float | int | str]:
         """Flat dict of scalars for tables (vectors split per axis: vx, vy, wz)."""
@@ -228,7 +234,25 @@ def compute_metrics(
         peak_path_error_m=float(path.max()),
         rms_path_error_m=float(np.sqrt(np.mean(path**2))),
         final_path_error_m=float(path[-1]),
+        **_estimate_errors(log),
     )
+
+
+def _estimate_errors(log: ClosedLoopLog) -> dict[str, float]:
+    """Peak and final error of the logged pose estimate (NaN without one)."""
+    if not np.all(np.isfinite(log.estimated_pose)):
+        nan = float("nan")
+        return dict.fromkeys(
+            ("peak_estimate_error_m", "final_estimate_error_m", "peak_estimate_heading_error_rad"),
+            nan,
+        )
+    error = log.estimated_pose - log.true_pose
+    distance = np.hypot(error[:, 0], error[:, 1])
+    return {
+        "peak_estimate_error_m": float(distance.max()),
+        "final_estimate_error_m": float(distance[-1]),
+        "peak_estimate_heading_error_rad": float(np.abs(np.angle(np.exp(1j * error[:, 2]))).max()),
+    }
 
 
 def anchored_reference_pose(log: ClosedLoopLog) -> FloatArray:

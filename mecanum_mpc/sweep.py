@@ -36,6 +36,7 @@ from mecanum_mpc.casadi_lock import casadi_construction
 from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions
 from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S, ConstraintSettings
 from mecanum_mpc.faults import FaultKind
+from mecanum_mpc.localisation import LocalisationConfig
 from mecanum_mpc.metrics import VOLTAGE_RATIO_TOLERANCE
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform import Platform
@@ -67,6 +68,8 @@ class SweepGrid:
     horizon, sample_time_s : MPC horizon [-] and control period [s]
     duration_s : simulated time per run [s], None = each scenario's own
     faults : plant faults injected in every run (:class:`~mecanum_mpc.benchmark.PlantOptions`)
+    localisation : the robot's localisation sensor in every run (a pose estimator then runs
+        beside each controller), None = none
     step_budget_s : the MPCs' step budget [s], None = ``OFFLINE_STEP_BUDGET_S`` (a sweep is an
         offline study: its results must not depend on the machine's load; the
         ``solver-stall`` fault sets it far too small)
@@ -87,6 +90,7 @@ class SweepGrid:
     sample_time_s: float = 0.01
     duration_s: float | None = None
     faults: tuple[FaultKind, ...] = ()
+    localisation: LocalisationConfig | None = None
     step_budget_s: float | None = None
     params: PlatformParams | Platform = field(default_factory=PlatformParams)
 
@@ -140,6 +144,7 @@ class SweepGrid:
                     noise=self.noise,
                     seed=seed,
                     faults=self.faults,
+                    localisation=self.localisation,
                 ),
                 duration_s=self.duration_s,
                 params=self.params,

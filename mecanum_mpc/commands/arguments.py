@@ -19,15 +19,18 @@ from typing import TYPE_CHECKING
 from mecanum_mpc.messages import plain
 
 if TYPE_CHECKING:
+    from mecanum_mpc.localisation import LocalisationConfig
     from mecanum_mpc.params import PlatformParams
     from mecanum_mpc.platform import Platform
 
 __all__ = [
+    "add_localisation_argument",
     "add_platform_argument",
     "comma_floats",
     "figure_path",
     "finite_float",
     "fraction_below_1",
+    "localisation_from_args",
     "nonnegative_float",
     "nonnegative_int",
     "npz_path",
@@ -191,3 +194,23 @@ def platform_from_args(args: argparse.Namespace) -> PlatformParams | Platform:
     from mecanum_mpc.platform_file import resolve_platform
 
     return resolve_platform(args.platform)
+
+
+def add_localisation_argument(parser: argparse.ArgumentParser) -> None:
+    """``--localisation``, one definition for ``run``, ``bench`` and ``sweep``."""
+    parser.add_argument(
+        "--localisation",
+        action="store_true",
+        help="a localisation sensor on the robot (world-pose fixes at 20 Hz, 5 mm / 5 mrad of "
+        "noise, 50 ms late, 5 %% lost) and a pose estimator fusing them with the wheel "
+        "odometry beside the controller; its error is reported",
+    )
+
+
+def localisation_from_args(args: argparse.Namespace) -> LocalisationConfig | None:
+    """The sensor ``--localisation`` asks for (its typical settings), else None."""
+    if not getattr(args, "localisation", False):
+        return None
+    from mecanum_mpc.localisation import LocalisationConfig
+
+    return LocalisationConfig.typical()

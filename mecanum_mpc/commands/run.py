@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import argparse
+import math
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from mecanum_mpc.commands.arguments import (
+    add_localisation_argument,
     add_platform_argument,
     figure_path,
     finite_float,
     fraction_below_1,
+    localisation_from_args,
     nonnegative_float,
     nonnegative_int,
     npz_path,
@@ -108,6 +111,7 @@ def add_plant_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--delay", action="store_true", help="one-sample actuation delay")
     parser.add_argument("--seed", type=nonnegative_int, default=0, help="noise and fault seed (0)")
     add_fault_argument(parser)
+    add_localisation_argument(parser)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -217,6 +221,7 @@ def plant_options(args: argparse.Namespace, platform: PlatformLike) -> PlantOpti
         delay=args.delay,
         seed=args.seed,
         faults=plant_faults(args),
+        localisation=localisation_from_args(args),
     )
 
 
@@ -355,6 +360,15 @@ def summary(outcome: RunOutcome) -> str:
         f"  path error, peak / RMS / final  {1e3 * m.peak_path_error_m:.1f} / "
         f"{1e3 * m.rms_path_error_m:.1f} / {1e3 * m.final_path_error_m:.1f} mm   "
         "(from the reference path)",
+        *(
+            [
+                f"  pose estimate error, peak / final  {1e3 * m.peak_estimate_error_m:.1f} / "
+                f"{1e3 * m.final_estimate_error_m:.1f} mm, heading peak "
+                f"{1e3 * m.peak_estimate_heading_error_rad:.1f} mrad   (odometry + fixes)"
+            ]
+            if math.isfinite(m.peak_estimate_error_m)
+            else []
+        ),
         f"  peak voltage / U_max        {m.peak_voltage_ratio:.3f}   (limit 1; steps above: "
         f"{m.steps_voltage_above_1}; commanded peak {m.peak_commanded_voltage_ratio:.3f}, "
         f"clipped by the driver in {m.steps_clipped} steps)",

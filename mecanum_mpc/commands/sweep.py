@@ -9,10 +9,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from mecanum_mpc.commands.arguments import (
+    add_localisation_argument,
     add_platform_argument,
     comma_floats,
     finite_float,
     fraction_below_1,
+    localisation_from_args,
     nonnegative_float,
     platform_from_args,
     positive_float,
@@ -82,6 +84,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=positive_int, default=1, help="noise seeds per case (1)")
     parser.add_argument("--noise", action="store_true", help="encoder and current noise")
     add_fault_argument(parser)
+    add_localisation_argument(parser)
     parser.add_argument(
         "--random",
         type=positive_int,
@@ -156,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
         sample_time_s=args.dt,
         duration_s=args.duration,
         faults=plant_faults(args),
+        localisation=localisation_from_args(args),
         step_budget_s=step_budget(args),
         params=robot,
     )
