@@ -113,6 +113,10 @@ class ControlResult:
 class Controller(Protocol):
     """Interface of every controller.
 
+    Optional methods, which wrappers and the closed loop look up with ``getattr``:
+    ``set_load_torque(M_w)``, shape (n,) [N·m], the load torques the prediction uses (both
+    MPCs; see :mod:`~mecanum_mpc.controllers.disturbance`), and :meth:`TractionAware.set_traction`.
+
     Attributes
     ----------
     sample_time_s : control period dt [s]
@@ -130,4 +134,16 @@ class Controller(Protocol):
         self, time_s: float, measurement: Measurement, preview: ReferencePreview
     ) -> ControlResult:
         """Compute the voltages to hold over the next control period."""
+        ...
+
+
+@runtime_checkable
+class TractionAware(Protocol):
+    """A controller that takes the friction coefficient it assumes under each wheel (optional;
+    the linearised MPC implements it, a traction estimator calls it)."""
+
+    def set_traction(self, mu: NDArray[np.float64] | None) -> None:
+        """μ_i assumed under each wheel, shape (n,) [-], finite and > 0 (``ValueError``
+        otherwise), effective from the next step; ``None`` and ``reset()`` restore the
+        platform's μ."""
         ...

@@ -91,7 +91,7 @@ from numpy.typing import ArrayLike, NDArray
 from mecanum_mpc.casadi_lock import builds_casadi
 from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
 from mecanum_mpc.controllers.budget import StepBudget
-from mecanum_mpc.controllers.disturbance import validate_load_torque
+from mecanum_mpc.controllers.disturbance import validate_load_torque, validate_traction
 from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck, SafeBrake
 from mecanum_mpc.controllers.lmpc.config import LinearizationMode, LMPCConfig, LMPCSolveError
 from mecanum_mpc.controllers.lmpc.eqp_start import EqualityStart, StartPoint, same_values
@@ -176,6 +176,7 @@ class LinearMPC:
         self._k = self.model.speed_matrix
         self._k_inv = np.linalg.inv(self._k)
         self._u_max = prm.supply_voltage_v
+        self._mu_model = float(self.model.nominal_p[1])  # the model's μ [-]
         self._soft = cons.friction_mode is ConstraintMode.SOFT
         self._between = cons.between_samples
         self._effort = self.prediction.effort_qs if self._between else self.prediction.effort_sample
@@ -295,6 +296,7 @@ class LinearMPC:
         self._y_ws: FloatArray | None = None
         self._phi_lin: FloatArray | None = None
         self._set_load(np.zeros(3))
+        self.set_traction(None)
         self.budget.reset()
         self.supervisor.reset()
 
@@ -318,6 +320,36 @@ class LinearMPC:
     def _set_load(self, w: FloatArray) -> None:
         self._w = w
         self._data.set_load(w)
+
+    def set_traction(self, mu: ArrayLike | None) -> None:
+        """Set the friction coefficient the controller assumes under each wheel.
+
+        Effective from the next step: every wheel's friction force is then kept within
+        μ_i·N_i (its effort F_i/(μ_i·N_i) within the friction bound) in the QP, in the check of
+        a fallback input and in the braking law; ``predicted_friction_effort`` is relative to
+        these μ_i. With the CG at floor height the normal loads are constant and only the
+        constraint vectors change (no re-factorisation). ``reset()`` and ``None`` restore the
+        platform's own μ.
+
+        Parameters
+        ----------
+        mu : shape (n,)  [-], finite and > 0, or None for the platform's μ
+
+        Raises
+        ------
+        ValueError : not n finite numbers > 0
+        """
+        n = self.model.n_wheels
+        nominal = np.full(n, self._mu_model)
+        self._mu = nominal if mu is None else validate_traction(mu, n)
+        ratio = self._mu / self._mu_model
+        self._data.set_traction(ratio)
+        self.fallback.set_traction_scale(1.0 / ratio)
+
+    @property
+    def traction(self) -> FloatArray:
+        """The friction coefficients μ_i the controller assumes, shape (n,)  [-]."""
+        return self._mu.copy()
 
     @property
     def load_torque(self) -> FloatArray:

@@ -81,6 +81,9 @@ class LMPCQPData:
         self._build_index_maps()
         self.load_torque = np.zeros(3)
         self._effort_w = np.zeros(3)
+        # μ_assumed/μ_model per wheel (set_traction): the effort F/(μ_model·N) may reach
+        # bound·ratio; ones = the model's own μ.
+        self.traction_ratio = np.ones(NU)
 
     # Construction ---------------------------------------------------------------------------
     def _build_bounds(self) -> None:
@@ -216,11 +219,17 @@ class LMPCQPData:
         lo[self._sl_dyn] = hi[self._sl_dyn] = rhs * self._rs_dyn
         # Without the friction limit (a counterfactual) the rows stay, unbounded.
         bound = self._cons.friction_bound if self._cons.friction_limit else 1e30
-        const = (self._fric_const + self._effort_w).ravel()  # (N, n_end, 3) flattened
-        hi[self._ir_fric_upper] = (bound - const) * self._rs_fric_upper
-        lo[self._ir_fric_lower] = (-bound - const) * self._rs_fric_lower
+        const = self._fric_const + self._effort_w  # (N, n_end, 3)
+        per_wheel = bound * self.traction_ratio
+        hi[self._ir_fric_upper] = (per_wheel - const).ravel() * self._rs_fric_upper
+        lo[self._ir_fric_lower] = (-per_wheel - const).ravel() * self._rs_fric_lower
         with np.errstate(all="ignore"):
             self.vector_total = float(rhs.sum() + const.sum())
+
+    def set_traction(self, ratio: FloatArray) -> None:
+        """μ_assumed/μ_model per wheel, shape (n,) [-]: the friction rows' bounds follow."""
+        self.traction_ratio = ratio
+        self.refresh()
 
     # Per step ---------------------------------------------------------------------------------
     def cost_vector(self, v_ref: FloatArray, a_ref: FloatArray, u_prev: FloatArray) -> FloatArray:
@@ -290,7 +299,11 @@ class LMPCQPData:
         return z[: NX * (N + 1)].reshape(N + 1, NX), z[self._sl_u].reshape(N, NU)
 
     def predicted_effort(self, x_pred: FloatArray, u_pred: FloatArray) -> FloatArray:
-        """The constrained effort of each stage: the end with the larger magnitude, (N, 3)."""
+        """The constrained effort of each stage, F/(μ·N) against the assumed μ of each wheel:
+        the end with the larger magnitude, (N, n)."""
+        return self._model_effort(x_pred, u_pred) / self.traction_ratio
+
+    def _model_effort(self, x_pred: FloatArray, u_pred: FloatArray) -> FloatArray:
         if self._fric_uniform is not None:
             N, (D, const) = self.horizon, self._fric_uniform
             xd = x_pred @ D.T
