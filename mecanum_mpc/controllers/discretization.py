@@ -102,11 +102,12 @@ def _radau_newton(model: PlatformModel, dt: float, degree: int) -> tuple:
     if not (np.isfinite(dt) and dt > 0.0):
         raise ValueError(f"dt must be a positive finite time in s, got {dt!r}")
     _, C, D = radau_collocation(degree)
-    x = ca.SX.sym("x", N_STATES)
-    u = ca.SX.sym("u", N_INPUTS)
-    w = ca.SX.sym("w", N_STATES // 2)
-    v = ca.SX.sym("v", N_STATES * degree)
-    pts = [x] + [v[N_STATES * r : N_STATES * (r + 1)] for r in range(degree)]
+    ns, nu = model.n_states, model.n_inputs
+    x = ca.SX.sym("x", ns)
+    u = ca.SX.sym("u", nu)
+    w = ca.SX.sym("w", model.n_disturbances)
+    v = ca.SX.sym("v", ns * degree)
+    pts = [x] + [v[ns * r : ns * (r + 1)] for r in range(degree)]
     res = []
     for r in range(1, degree + 1):
         slope = sum(C[j, r] * pts[j] for j in range(degree + 1))
@@ -123,8 +124,18 @@ def _radau_newton(model: PlatformModel, dt: float, degree: int) -> tuple:
 
 
 def _radau_end(D: FloatArray, x: ca.MX, v: ca.MX) -> ca.MX:
-    ends = [x] + [v[N_STATES * r : N_STATES * (r + 1)] for r in range(len(D) - 1)]
+    ns = x.numel()
+    ends = [x] + [v[ns * r : ns * (r + 1)] for r in range(len(D) - 1)]
     return sum(D[j] * ends[j] for j in range(len(D)))
+
+
+def _mx_symbols(model: PlatformModel) -> tuple[ca.MX, ca.MX, ca.MX]:
+    """MX symbols of one interval's state, voltages and load torques, sized by the model."""
+    return (
+        ca.MX.sym("x", model.n_states),
+        ca.MX.sym("u", model.n_inputs),
+        ca.MX.sym("w", model.n_disturbances),
+    )
 
 
 @builds_casadi
@@ -135,7 +146,7 @@ def radau_step(model: PlatformModel, dt: float, degree: int = 3) -> ca.Function:
     method started from X_r = x. Derivatives follow from the implicit-function theorem.
     """
     _, _, solver, D = _radau_newton(model, dt, degree)
-    xm, um, wm = ca.MX.sym("x", N_STATES), ca.MX.sym("u", N_INPUTS), ca.MX.sym("w", 3)
+    xm, um, wm = _mx_symbols(model)
     vsol = solver(ca.repmat(xm, degree, 1), ca.vertcat(xm, um, wm))
     x_next = _radau_end(D, xm, vsol)
     return ca.Function("radau_step", [xm, um, wm], [x_next], ["x", "u", "w"], ["x_next"])
@@ -151,7 +162,7 @@ def radau_step_checked(model: PlatformModel, dt: float, degree: int = 2) -> ca.F
     is dt·ẋ-scaled states); the step is trustworthy when r <= :data:`NEWTON_RESIDUAL_TOLERANCE`.
     """
     _, residual, solver, D = _radau_newton(model, dt, degree)
-    xm, um, wm = ca.MX.sym("x", N_STATES), ca.MX.sym("u", N_INPUTS), ca.MX.sym("w", 3)
+    xm, um, wm = _mx_symbols(model)
     z = ca.vertcat(xm, um, wm)
     vsol = solver(ca.repmat(xm, degree, 1), z)
     outputs = [_radau_end(D, xm, vsol), ca.norm_inf(residual(vsol, z))]
@@ -164,8 +175,9 @@ def radau_step_checked(model: PlatformModel, dt: float, degree: int = 2) -> ca.F
 def radau_steps_jacobian(model: PlatformModel, dt: float, degree: int, count: int) -> ca.Function:
     """``count`` independent :func:`radau_step` calls with their Jacobians, solved together.
 
-    F(X, U, W) -> (X_next, J, r): X (6, n), U (3, n), W (3, n) column k for interval k;
-    X_next (6, n); J (6n, 9) with rows 6k..6k+5 = ∂x_next,k/∂(x_k, u_k); r the ∞-norm of the
+    F(X, U, W) -> (X_next, J, r): X (nx, c), U (nu, c), W (nw, c) column k for interval k
+    (c = ``count``; nx = 6, nu = nw = 3 for the paper's robot, the model's sizes otherwise);
+    X_next (nx, c); J (nx·c, nx + nu) with rows nx·k.. = ∂x_next,k/∂(x_k, u_k); r the ∞-norm of the
     collocation residual at the returned stages (the Newton solve does not raise when it fails
     to converge, so the caller checks r against :data:`NEWTON_RESIDUAL_TOLERANCE`).
 
@@ -184,10 +196,11 @@ def radau_steps_jacobian(model: PlatformModel, dt: float, degree: int, count: in
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
         raise ValueError(f"count must be an integer >= 1, got {count!r}")
     _, C, D = radau_collocation(degree)
-    ns, m = N_STATES, N_STATES * degree
+    ns, nu, nw = model.n_states, model.n_inputs, model.n_disturbances
+    m = ns * degree
     X = ca.SX.sym("x", ns, count)
-    U = ca.SX.sym("u", N_INPUTS, count)
-    W = ca.SX.sym("w", 3, count)
+    U = ca.SX.sym("u", nu, count)
+    W = ca.SX.sym("w", nw, count)
     V = ca.SX.sym("v", m, count)
     residuals, sensitivities = [], []
     for k in range(count):
@@ -214,8 +227,8 @@ def radau_steps_jacobian(model: PlatformModel, dt: float, degree: int, count: in
         "radau_residual_jacobians", [v, z], [ca.jacobian(residual, v), ca.vertcat(*sensitivities)]
     )
     xm = ca.MX.sym("x", ns, count)
-    um = ca.MX.sym("u", N_INPUTS, count)
-    wm = ca.MX.sym("w", 3, count)
+    um = ca.MX.sym("u", nu, count)
+    wm = ca.MX.sym("w", nw, count)
     zm = ca.vertcat(ca.vec(xm), ca.vec(um), ca.vec(wm))
     vsol = solver(ca.vec(ca.repmat(xm, degree, 1)), zm)
     r_v, r_xu = jacobians(vsol, zm)
@@ -225,7 +238,7 @@ def radau_steps_jacobian(model: PlatformModel, dt: float, degree: int, count: in
         return [m * k + ns * (r - 1) + i for k in range(count) for i in range(ns)]
 
     x_next = D[0] * ca.vec(xm) + sum(D[r] * vsol[stage_rows(r)] for r in range(1, degree + 1))
-    eye = ca.repmat(ca.DM.eye(ns + N_INPUTS)[:ns, :], count, 1)
+    eye = ca.repmat(ca.DM.eye(ns + nu)[:ns, :], count, 1)
     jac = D[0] * eye + sum(D[r] * dv[stage_rows(r), :] for r in range(1, degree + 1))
     return ca.Function(
         "radau_steps_jacobian",

@@ -11,6 +11,7 @@ from mecanum_mpc.controllers.lmpc.qp_layout import VariableScaling
 from mecanum_mpc.controllers.osqp_workspace import OSQPSettings
 from mecanum_mpc.controllers.tuning import MPCTuning
 from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.platform import Platform
 
 
 class LinearizationMode(enum.Enum):
@@ -30,7 +31,8 @@ class LMPCConfig:
 
     Attributes
     ----------
-    params : the controller's model parameters
+    params : the controller's model: the paper's :class:`PlatformParams` (default) or any
+        :class:`~mecanum_mpc.platform.Platform` of n >= 3 Mecanum or omni wheels
     tuning : horizon, sample time, weights, constraints (shared with the NMPC)
     solver : OSQP settings
     linearization : where the model is linearised
@@ -44,7 +46,7 @@ class LMPCConfig:
     strict : raise :class:`LMPCSolveError` instead of falling back
     """
 
-    params: PlatformParams = field(default_factory=PlatformParams)
+    params: PlatformParams | Platform = field(default_factory=PlatformParams)
     tuning: MPCTuning = field(default_factory=MPCTuning)
     solver: OSQPSettings = field(default_factory=OSQPSettings)
     linearization: LinearizationMode = LinearizationMode.OPERATING_POINT

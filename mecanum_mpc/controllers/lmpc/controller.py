@@ -83,6 +83,7 @@ from __future__ import annotations
 import math
 import time
 
+import casadi as ca
 import control
 import numpy as np
 import scipy.sparse as sp
@@ -97,7 +98,7 @@ from mecanum_mpc.controllers.lmpc.config import LinearizationMode, LMPCConfig, L
 from mecanum_mpc.controllers.lmpc.eqp_start import EqualityStart, StartPoint, same_values
 from mecanum_mpc.controllers.lmpc.prediction import PredictionModel
 from mecanum_mpc.controllers.lmpc.qp_data import LMPCQPData
-from mecanum_mpc.controllers.lmpc.qp_layout import NU, NX, QPLayout, VariableScaling
+from mecanum_mpc.controllers.lmpc.qp_layout import QPLayout, VariableScaling
 from mecanum_mpc.controllers.osqp_workspace import (
     STATUS_MAP,
     ColdStart,
@@ -107,7 +108,7 @@ from mecanum_mpc.controllers.osqp_workspace import (
 )
 from mecanum_mpc.controllers.supervision import MeasurementSupervisor, supervised
 from mecanum_mpc.controllers.tuning import ConstraintMode
-from mecanum_mpc.model import PlatformModel, quasi_steady_current
+from mecanum_mpc.model import Coordinates, PlatformModel
 from mecanum_mpc.signals import Measurement, ReferencePreview
 
 FloatArray = NDArray[np.float64]
@@ -157,9 +158,9 @@ class LinearMPC:
         cons = tuning.constraints
         self.sample_time_s = tuning.sample_time_s
         self.horizon = tuning.horizon
-        prm = config.params
-        self.model = PlatformModel(prm, gyroscopic=config.gyroscopic)
-        self.prediction = PredictionModel(self.model, self.sample_time_s)
+        self.model = PlatformModel(config.params, gyroscopic=config.gyroscopic)
+        self.prediction = PredictionModel(self.model, self.sample_time_s, cons.friction_bound)
+        self.nx, self.nu = self.model.n_states, self.model.n_inputs
         self.brake = SafeBrake(self.model)
         self.fallback = CheckedFallback(
             InputCheck(
@@ -173,28 +174,31 @@ class LinearMPC:
         self.budget = StepBudget(
             tuning.step_budget, _BUDGET_RESERVE * tuning.step_budget, "LinearMPC"
         )
-        self._k = self.model.speed_matrix
-        self._k_inv = np.linalg.inv(self._k)
-        self._u_max = prm.supply_voltage_v
+        self._velocity_map = self.prediction.velocity_map  # ν = S·x, shape (3, nx)
+        # Channels (φ, i) -> state (q̇, i): identity for the paper's robot, (K⁺·φ, i) for
+        # n >= 4 (the least-squares body velocity of the measured wheel speeds).
+        self._to_state = (
+            None
+            if self.model.coordinates is Coordinates.MOTOR_SPEEDS
+            else np.linalg.pinv(self.model.speed_matrix)
+        )
+        self._u_max = self.model.supply_voltage_v
         self._mu_model = float(self.model.nominal_p[1])  # the model's μ [-]
         self._soft = cons.friction_mode is ConstraintMode.SOFT
         self._between = cons.between_samples
-        self._effort = self.prediction.effort_qs if self._between else self.prediction.effort_sample
-        self._varying = bool(np.any(self.prediction.Aphi) or np.any(self._effort.Dphi))
-
-        current = None
-        if cons.current_limit_a is not None:
-            d_phi = np.diag(quasi_steady_current(prm, np.eye(3), np.zeros((3, 3)))).copy()
-            d_u = np.diag(quasi_steady_current(prm, np.zeros((3, 3)), np.eye(3))).copy()
-            current = (d_phi, d_u)
+        self._rows = self.prediction.rows_qs if self._between else self.prediction.rows_sample
+        self._varying = bool(
+            np.any(self.prediction.Aphi) or any(np.any(p.Dphi) for p in self._rows.parts)
+        )
+        current = self._current_coefficients() if cons.current_limit_a is not None else None
         self.layout = QPLayout(
             self.horizon,
             soft=self._soft,
             rate_limit=cons.voltage_rate_limit_v_per_s is not None and self.horizon > 1,
             current_limit=current is not None,
             friction_ends=(0, 1) if self._between else (1,),
-            effort_columns=self._effort.state_columns,
-            effort_input=self._effort.Eu,
+            effort_columns=self._rows.state_columns,
+            effort_input=self._rows.input_matrix(np.ones(self.nu)),
             current_coefficients=current,
             scaling=config.scaling,
             # The slack in units of 1/l1 keeps the L1 price out of OSQP's relative tolerance
@@ -202,6 +206,10 @@ class LinearMPC:
             # repairs: without it (scaling=0) the slack converged so slowly that the plans
             # exceeded the friction bound by up to 0.6 %, so keep the physical slack there.
             slack_scale=1.0 / cons.friction_l1_penalty if config.solver.scaling > 0 else 1.0,
+            n_states=self.nx,
+            n_inputs=self.nu,
+            motor_speeds=self.model.coordinates is Coordinates.MOTOR_SPEEDS,
+            paired_rows=self._rows.load_transfer,
         )
         self._terminal = self._terminal_weight()
         # The per-step numbers (A's varying values, q, l, u, warm start) live in LMPCQPData's
@@ -209,16 +217,15 @@ class LinearMPC:
         self._data = LMPCQPData(
             self.layout,
             self.prediction,
-            self._effort,
+            self._rows,
             tuning.weights,
             cons,
             self._terminal,
-            self._k,
             self.sample_time_s,
             self._u_max,
         )
         self.linearization_count = 0
-        self._linearize_all(np.zeros((self.horizon + 1, NX)), exact=True)
+        self._linearize_all(np.zeros((self.horizon + 1, self.nx)), exact=True)
         P = self.layout.scale_p(self._cost_matrix())
         self._solver = OSQPWorkspace(
             P,
@@ -249,10 +256,10 @@ class LinearMPC:
         (a limit of a few ms would stop the first real step at 0 iterations), and the first
         pass through the per-step code (numpy, OSQP's workspace) is slower than the later ones.
         """
-        rest = np.zeros(NX)
+        rest = np.zeros(self.nx)
         zero = np.zeros((self.horizon + 1, 3))
-        q = self._data.cost_vector(zero, zero, np.zeros(NU))
-        lo, hi = self._data.bounds(rest, np.zeros(NU))
+        q = self._data.cost_vector(zero, zero, np.zeros(self.nu))
+        lo, hi = self._data.bounds(rest, np.zeros(self.nu))
         self._solver.update(q, lo, hi, None)
         if self._eqp is not None:
             # Factorises the KKT matrix at rest (the A of a start at rest) and runs its path.
@@ -261,18 +268,18 @@ class LinearMPC:
 
     def _terminal_weight(self) -> FloatArray:
         w = self.config.tuning.weights
-        cv = self._k_inv @ np.eye(3, NX)
+        cv = self._velocity_map
         q_state = cv.T @ w.velocity_matrix @ cv
         if not w.terminal_riccati:
             return q_state
-        rest = self.prediction.discretize_exact(np.zeros(NX))
-        r = max(w.voltage, 1e-9) * np.eye(NU)  # dare needs R > 0
+        rest = self.prediction.discretize_exact(np.zeros(self.nx))
+        r = max(w.voltage, 1e-9) * np.eye(self.nu)  # dare needs R > 0
         P, _, _ = control.dare(rest.Ad, rest.Bd, q_state, r)
         return 0.5 * (P + P.T)
 
     def _cost_matrix(self) -> sp.csc_matrix:
         w, cons = self.config.tuning.weights, self.config.tuning.constraints
-        cv = self._k_inv @ np.eye(3, NX)
+        cv = self._velocity_map
         return self.layout.cost_matrix(
             stage_state=cv.T @ w.velocity_matrix @ cv,
             terminal_state=self._terminal,
@@ -287,7 +294,7 @@ class LinearMPC:
         """Forget warm starts, the stored plan, counters and the last applied voltage."""
         self.fallback_count = 0
         self.linearization_count = 0
-        self._u_prev = np.zeros(NU)
+        self._u_prev = np.zeros(self.nu)
         self._plan: FloatArray | None = None
         self._plan_age = 0
         self._x_pred: FloatArray | None = None
@@ -295,7 +302,7 @@ class LinearMPC:
         self._cold_start: StartPoint | None = None
         self._y_ws: FloatArray | None = None
         self._phi_lin: FloatArray | None = None
-        self._set_load(np.zeros(3))
+        self._set_load(np.zeros(self.nu))
         self.set_traction(None)
         self.budget.reset()
         self.supervisor.reset()
@@ -309,13 +316,13 @@ class LinearMPC:
 
         Parameters
         ----------
-        load_torque_nm : shape (3,)  [N·m], at the wheels (eq. 21)
+        load_torque_nm : shape (n,)  [N·m], at the wheels (eq. 21)
 
         Raises
         ------
-        ValueError : not 3 finite numbers
+        ValueError : not n finite numbers
         """
-        self._set_load(validate_load_torque(load_torque_nm))
+        self._set_load(validate_load_torque(load_torque_nm, self.nu))
 
     def _set_load(self, w: FloatArray) -> None:
         self._w = w
@@ -353,7 +360,7 @@ class LinearMPC:
 
     @property
     def load_torque(self) -> FloatArray:
-        """The load torques M_w the prediction currently uses, shape (3,)  [N·m]."""
+        """The load torques M_w the prediction currently uses, shape (n,)  [N·m]."""
         return self._w.copy()
 
     @supervised
@@ -365,12 +372,13 @@ class LinearMPC:
         Parameters
         ----------
         time_s : current time  [s] (the preview carries the timing; unused otherwise)
-        measurement : a :class:`Measurement` or the state x = (φ, i), shape (6,)  [rad/s, A]
+        measurement : a :class:`Measurement` (channels (φ, i), 2n), or the model state
+            x = (q̇, i), shape (3 + n,)  [rad/s or m/s, rad/s; A]
         preview : reference rows 0..N (at least N+1 rows)
 
         Returns
         -------
-        ControlResult with voltages (3,) within ±U_max and the diagnostics
+        ControlResult with voltages (n,) within ±U_max and the diagnostics
         """
         start = time.perf_counter()
         x0 = self._measured_state(measurement)
@@ -378,6 +386,8 @@ class LinearMPC:
         lay = self.layout
         with np.errstate(all="ignore"):
             a_changed = self._linearize(x0)
+            if self._data.a_dirty:  # a traction change rewrote friction rows (load transfer)
+                a_changed, self._data.a_dirty = True, False
             q = self._data.cost_vector(v_ref, a_ref, self._u_prev)
             lo, hi = self._data.bounds(x0, self._u_prev)
             a_data = lay.a_data() if a_changed else None
@@ -478,17 +488,37 @@ class LinearMPC:
         self._solver.update_settings(**changes)
 
     # Per-step pieces ----------------------------------------------------------------------------
-    @staticmethod
-    def _measured_state(measurement: Measurement | NDArray) -> FloatArray:
+    def _measured_state(self, measurement: Measurement | NDArray) -> FloatArray:
+        """The model state (q̇, i) (nx,): a :class:`Measurement`'s channels (φ, i) mapped to
+        it (n >= 4: ν = K⁺·φ), or an array that already is one."""
         if isinstance(measurement, Measurement):
             x = measurement.state
+            if x.shape != (2 * self.nu,):
+                raise ValueError(
+                    f"measurement has {x.shape[0] // 2} wheels, the controller's platform {self.nu}"
+                )
+            if self._to_state is not None:
+                n = self.nu
+                x = np.concatenate([self._to_state @ x[:n], x[n:]])
         else:
             x = np.asarray(measurement, dtype=float)
-            if x.shape != (NX,):
-                raise ValueError(f"measurement state must have shape (6,), got {x.shape}")
+            if x.shape != (self.nx,):
+                raise ValueError(
+                    f"measurement state must have shape ({self.nx},) "
+                    f"({', '.join(self.model.state_names)}), got {x.shape}"
+                )
         if not np.all(np.isfinite(x)):
             raise ValueError(f"measurement must be finite, got {x.tolist()}")
         return x
+
+    def _current_coefficients(self) -> tuple[FloatArray, FloatArray]:
+        """(∂i_qs/∂q̇ (n, 3), ∂i_qs/∂u (n,)) of the model's quasi-steady current (linear)."""
+        m = self.model
+        s = m.symbols
+        i_qs = m.quasi_steady_current(m.motor_speeds(s.x), s.u)
+        jac = ca.Function("i_qs_jac", [s.x, s.u], [ca.jacobian(i_qs, s.x), ca.jacobian(i_qs, s.u)])
+        d_x, d_u = (np.array(v) for v in jac(np.zeros(self.nx), np.zeros(self.nu)))
+        return d_x[:, :3].copy(), np.diag(d_u).copy()
 
     def _reference(self, preview: ReferencePreview) -> tuple[FloatArray, FloatArray]:
         if not isinstance(preview, ReferencePreview):
@@ -508,18 +538,18 @@ class LinearMPC:
             return False
         N = self.horizon
         if self.config.linearization is LinearizationMode.LTV and self._x_pred is not None:
-            points = np.empty((N + 1, NX))
+            points = np.empty((N + 1, self.nx))
             points[:N] = self._x_pred[1:]
             points[N] = self._x_pred[N]
             points[0] = x0
             self._linearize_all(points, exact=self.config.exact_discretization)
             return True
         if self._phi_lin is not None:
-            moved = self._k_inv @ (x0[:3] - self._phi_lin)
+            moved = self._velocity_map[:, :3] @ (x0[:3] - self._phi_lin)
             if np.max(np.abs(moved)) <= self.config.relinearize_threshold:
                 return False
         self._phi_lin = x0[:3].copy()
-        points = np.zeros((N + 1, NX))
+        points = np.zeros((N + 1, self.nx))
         points[:, :3] = x0[:3]
         self._linearize_all(points, exact=self.config.exact_discretization, uniform=True)
         return True

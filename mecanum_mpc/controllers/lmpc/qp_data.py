@@ -4,9 +4,10 @@
 :class:`~mecanum_mpc.controllers.lmpc.LinearMPC` (layout in
 :mod:`~mecanum_mpc.controllers.lmpc.qp_layout`): the values of A that a linearisation writes
 (A_d, B_d and the friction rows, in their fixed slots), the vectors q, l and u in OSQP's scaled
-variables, the load torque's share of them, the shifted warm start and the predicted friction
-effort of a solution. The controller decides when to linearise, solves, and falls back; this
-class only computes and writes, so the per-step path is plain numpy slicing into views.
+variables, the load torque's and the assumed traction's share of them, the shifted warm start
+and the predicted friction effort of a solution. The controller decides when to linearise,
+solves, and falls back; this class only computes and writes, so the per-step path is plain
+numpy slicing into views.
 """
 
 from __future__ import annotations
@@ -14,8 +15,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from mecanum_mpc.controllers.lmpc.prediction import EffortStructure, PredictionModel
-from mecanum_mpc.controllers.lmpc.qp_layout import NU, NX, QPLayout
+from mecanum_mpc.controllers.lmpc.prediction import PredictionModel
+from mecanum_mpc.controllers.lmpc.qp_layout import QPLayout
+from mecanum_mpc.controllers.lmpc.structure import FrictionRows
 from mecanum_mpc.controllers.tuning import (
     VOLTAGE_BOUND_BACKOFF,
     ConstraintSettings,
@@ -39,10 +41,9 @@ class LMPCQPData:
     ----------
     layout : the fixed QP layout (its ``coo_values`` are written by :meth:`linearize`)
     prediction : the identified prediction model (discretisations, feed-forward map)
-    effort : the constrained friction-effort structure (quasi-steady or at the samples)
+    rows : the constrained friction rows (quasi-steady or at the samples, :mod:`.structure`)
     weights, constraints : from the controller's tuning
-    terminal : shape (6, 6)  terminal weight on the SI state deviation
-    speed_matrix : shape (3, 3)  K = (n/R)·G, φ = K·v
+    terminal : shape (nx, nx)  terminal weight on the SI state deviation
     sample_time_s : dt  [s]
     u_max : U_max  [V]
 
@@ -50,7 +51,10 @@ class LMPCQPData:
     ----------
     q, lo, hi : shape (n,), (m,), (m,)  the scaled q, l, u handed to OSQP (which copies them)
     ix_ends : shape (N, n_end)  node index of each constrained end of each interval
-    load_torque : shape (3,)  [N·m]  the load torques M_w currently in the vectors
+    load_torque : shape (n,)  [N·m]  the load torques M_w currently in the vectors
+    traction_ratio : shape (n,)  [-]  μ_assumed/μ_model per wheel currently in the rows
+    a_dirty : A's values changed outside a linearisation (a traction change with load
+        transfer); the controller hands them to OSQP and clears it
     vector_total : sum of the rows refreshed at a linearisation (non-finite if any entry is)
     """
 
@@ -58,32 +62,29 @@ class LMPCQPData:
         self,
         layout: QPLayout,
         prediction: PredictionModel,
-        effort: EffortStructure,
+        rows: FrictionRows,
         weights: TrackingWeights,
         constraints: ConstraintSettings,
         terminal: FloatArray,
-        speed_matrix: FloatArray,
         sample_time_s: float,
         u_max: float,
     ) -> None:
         self.layout = layout
         self.prediction = prediction
-        self.effort = effort
+        self.rows = rows
         self.horizon = layout.horizon
+        self.nx, self.nu = layout.nx, layout.nu
         self._weights, self._cons = weights, constraints
         self._terminal = terminal
-        self._k = speed_matrix
-        self._k_inv = np.linalg.inv(speed_matrix)
         self._dt = sample_time_s
         # Without the voltage limit (a counterfactual) the voltage rows stay, unbounded.
         self._u_max = (1.0 - VOLTAGE_BOUND_BACKOFF) * u_max if constraints.voltage_limit else 1e30
         self._build_bounds()
         self._build_index_maps()
-        self.load_torque = np.zeros(3)
-        self._effort_w = np.zeros(3)
-        # μ_assumed/μ_model per wheel (set_traction): the effort F/(μ_model·N) may reach
-        # bound·ratio; ones = the model's own μ.
-        self.traction_ratio = np.ones(NU)
+        self.load_torque = np.zeros(self.nu)
+        self.traction_ratio = np.ones(self.nu)
+        self._effort_w = np.zeros((rows.n_sign, self.nu))
+        self.a_dirty = False
 
     # Construction ---------------------------------------------------------------------------
     def _build_bounds(self) -> None:
@@ -99,9 +100,9 @@ class LMPCQPData:
         if lay.rows_current is not None:
             lo[lay.rows_current] = -cons.current_limit_a
             hi[lay.rows_current] = cons.current_limit_a
-        # The rows that change with the linearisation or the load torque are rewritten in
-        # refresh, the initial state, the rate rows of u_0 and q every step; the others never
-        # change.
+        # The rows that change with the linearisation, the load torque or the traction are
+        # rewritten in refresh, the initial state, the rate rows of u_0 and q every step; the
+        # others never change.
         self.lo, self.hi = lo * lay.row_scale, hi * lay.row_scale
         self.q = np.zeros(lay.n)
         if lay.s_cols is not None:
@@ -115,22 +116,23 @@ class LMPCQPData:
     def _build_index_maps(self) -> None:
         """Flat index arrays, so that the per-step path is plain numpy slicing."""
         lay, N, w = self.layout, self.horizon, self._weights
+        nx, nu = self.nx, self.nu
         # The layout stores x_0..x_N, then u_0..u_{N−1}, init rows then dynamics rows, each
         # block contiguous: the per-step writes are slices.
-        assert np.array_equal(lay.x_cols.ravel(), np.arange(NX * (N + 1)))
-        assert np.array_equal(lay.u_cols.ravel(), lay.u_cols[0, 0] + np.arange(NU * N))
-        assert np.array_equal(lay.rows_dyn.ravel(), NX + np.arange(NX * N))
+        assert np.array_equal(lay.x_cols.ravel(), np.arange(nx * (N + 1)))
+        assert np.array_equal(lay.u_cols.ravel(), lay.u_cols[0, 0] + np.arange(nu * N))
+        assert np.array_equal(lay.rows_dyn.ravel(), nx + np.arange(nx * N))
         u0 = int(lay.u_cols[0, 0])
-        self._sl_x_mid = slice(NX, NX * N)
-        self._sl_x_last = slice(NX * N, NX * (N + 1))
-        self._sl_u = slice(u0, u0 + NU * N)
-        self._sl_dyn = slice(NX, NX * (N + 1))
+        self._sl_x_mid = slice(nx, nx * N)
+        self._sl_x_last = slice(nx * N, nx * (N + 1))
+        self._sl_u = slice(u0, u0 + nu * N)
+        self._sl_dyn = slice(nx, nx * (N + 1))
         self._ir_u0 = lay.rows_voltage[0]
         fr = lay.rows_friction  # (N, n_end, sign, wheel)
         self._ir_fric_upper = fr[:, :, 0].ravel()
         self._ir_fric_lower = fr[:, :, -1].ravel()
         self.ix_ends = np.arange(N)[:, None] + np.asarray(lay.friction_ends)[None, :]
-        cv = self._k_inv @ np.eye(3, NX)
+        cv = self.prediction.velocity_map  # ν = S·x
         self._x_scale = lay.col_scale[lay.x_cols[0]].copy()
         self._u_scale = lay.col_scale[lay.u_cols[0]].copy()
         rs = lay.row_scale
@@ -139,32 +141,33 @@ class LMPCQPData:
         self._rs_u0 = rs[self._ir_u0]
         self._rs_fric_upper = rs[self._ir_fric_upper]
         self._rs_fric_lower = rs[self._ir_fric_lower]
-        # q in OSQP's (scaled) variables: v_ref (3,) -> q_x (6,); feed-forward -> q_u; x_ss -> q_N.
+        # q in OSQP's (scaled) variables: v_ref (3,) -> q_x (nx,); feed-forward -> q_u; x_ss -> q_N.
         self._q_velocity = (-2.0 * w.velocity_matrix @ cv) * self._x_scale
         self._q_voltage = -2.0 * w.voltage * self._u_scale
         self._q_rate = -2.0 * w.voltage_rate * self._u_scale
-        # (i, u) = (v, a, v⊗v) @ G + g0 + w @ Gw, see PredictionModel.feedforward_map.
-        self._ff_G, self._ff_g0, self._ff_gw = self.prediction.feedforward_map(self._k)
-        self._q_ff_map = self._ff_G[:, 3:] * self._q_voltage
-        # Terminal: q_N = Q_t·x_ss, x_ss = (K·v_N, i_ss(v_N, a = 0)); the acceleration rows
-        # of the map are zero (steady state).
-        q_t = -2.0 * self._terminal * self._x_scale[:, None]
-        phi_rows = np.vstack([self._k.T, np.zeros((12, 3))])
-        i_rows = self._ff_G[:, :3].copy()
-        i_rows[3:6] = 0.0
-        self._q_terminal_map = phi_rows @ q_t[:, :3].T + i_rows @ q_t[:, 3:].T
-        self._q_terminal_i = q_t[:, 3:].T
+        # (x, i, u) = (v, a, v⊗v) @ G + g0 + w @ Gw, see PredictionModel.feedforward_map.
+        self._ff_G, self._ff_g0, self._ff_gw = self.prediction.feedforward_map()
+        self._cols_u = slice(nx + nu, nx + 2 * nu)
+        self._q_ff_map = self._ff_G[:, self._cols_u] * self._q_voltage
+        # Terminal: q_N = Q_t·x_ss, x_ss the state of v_N at a = 0 (the acceleration rows of
+        # the map zeroed: steady state).
+        self._q_t = -2.0 * self._terminal * self._x_scale[:, None]
+        x_rows = self._ff_G[:, :nx].copy()
+        x_rows[3:6] = 0.0
+        self._q_terminal_map = x_rows @ self._q_t.T
         self._feats = np.zeros((N + 1, 15))
-        self._cd = np.zeros((N, NX))
-        self._bwd = np.zeros((N * NX, NU))
-        self._fric_const = np.zeros((N, len(lay.friction_ends), NU))
+        self._cd = np.zeros((N, nx))
+        self._bwd = np.zeros((N * nx, nu))
+        n_end = len(lay.friction_ends)
+        self._fric_const = np.zeros((N, n_end, self.rows.n_sign, nu))
+        self._fric_parts: list[tuple[FloatArray, FloatArray]] = []
         self._effort_cols = list(lay.effort_columns)
 
-    # Model- and load-dependent data -----------------------------------------------------------
+    # Model-, load- and traction-dependent data ------------------------------------------------
     def linearize(self, points: FloatArray, *, exact: bool, uniform: bool | None = None) -> None:
-        """Write A_d, B_d, c_d and the friction rows linearised at ``points`` (N+1, 6);
+        """Write A_d, B_d, c_d and the friction rows linearised at ``points`` (N+1, nx);
         ``uniform``: all rows equal (checked when None)."""
-        lay, N = self.layout, self.horizon
+        lay, N, nx, nu = self.layout, self.horizon, self.nx, self.nu
         if uniform is None:
             uniform = bool(np.all(points == points[0]))
         # A uniform linearisation is computed once and broadcast over the stages.
@@ -179,57 +182,79 @@ class LMPCQPData:
             Ad, Bd, Bwd, cd = self.prediction.discretize_series_with_load(stage_points)
         n_end = len(lay.friction_ends)
         if uniform:
-            D, const = self.effort.linearize(points[:1])
-            D, const = D[:, None], const[:, None]  # (1, 1, 3, 6), (1, 1, 3): broadcast below
+            # (1, 1, n, nx), (1, 1, n): broadcast over stages and ends below
+            parts = [(D[:, None], c[:, None]) for D, c in self.rows.linearize(points[:1])]
         else:
-            at_end = points[self.ix_ends]  # (N, n_end, 6)
-            D, const = self.effort.linearize(at_end.reshape(-1, NX))
-            D, const = D.reshape(N, n_end, NU, NX), const.reshape(N, n_end, NU)
-        self._fric_D = D
-        self._fric_const[:] = const
+            at_end = points[self.ix_ends].reshape(-1, nx)  # (N·n_end, nx)
+            parts = [
+                (D.reshape(N, n_end, nu, nx), c.reshape(N, n_end, nu))
+                for D, c in self.rows.linearize(at_end)
+            ]
+        self._fric_parts = parts
+        self._uniform = uniform
         # The slots are contiguous slices of the COO values, so these are broadcasting writes
         # into views (np.broadcast_to + ravel cost ~7 µs each here).
         vals = lay.coo_values
-        vals[lay.slot_ad].reshape(-1, NX * NX)[:] = Ad.reshape(-1, NX * NX)
-        vals[lay.slot_bd].reshape(-1, NX * NU)[:] = Bd.reshape(-1, NX * NU)
-        shape = (N, n_end, lay.n_sign, NU, len(lay.effort_columns))
-        vals[lay.slot_friction].reshape(shape)[:] = D[..., self._effort_cols][:, :, None]
+        vals[lay.slot_ad].reshape(-1, nx * nx)[:] = Ad.reshape(-1, nx * nx)
+        vals[lay.slot_bd].reshape(-1, nx * nu)[:] = Bd.reshape(-1, nx * nu)
+        self._write_friction()
         # Last stage's model, for the warm start's tail (see shifted_primal).
         self._ad_last, self._bd_last = Ad[-1], Bd[-1]
         self._cd[:] = cd
-        # (6·N, 3): w -> the load's share of the affine terms.
-        self._bwd.reshape(N, NX, NU)[:] = Bwd
-        self._fric_uniform = (D[0, 0], const[0, 0]) if uniform else None
+        # (nx·N, n): w -> the load's share of the affine terms.
+        self._bwd.reshape(N, nx, nu)[:] = Bwd
         self.refresh()
 
+    def _write_friction(self) -> None:
+        """The friction rows' values in A and their constants, from the parts' linearisation
+        and the assumed traction."""
+        lay, N, nu = self.layout, self.horizon, self.nu
+        n_end = len(lay.friction_ends)
+        D, const = self.rows.combine(self._fric_parts, self.traction_ratio)
+        self._fric_const[:] = const
+        vals = lay.coo_values
+        shape = (N, n_end, lay.n_sign, nu, len(lay.effort_columns))
+        vals[lay.slot_friction].reshape(shape)[:] = D[..., self._effort_cols]
+        if self.rows.load_transfer:
+            vals[lay.slot_friction_u].reshape(N, n_end, lay.n_sign, nu, nu)[:] = (
+                self.rows.input_matrix(self.traction_ratio)
+            )
+
     def set_load(self, w: FloatArray) -> None:
-        """Put validated load torques w (3,) [N·m] into the affine terms, efforts and q."""
+        """Put validated load torques w (n,) [N·m] into the affine terms, efforts and q."""
         self.load_torque = w
-        self._effort_w = self.effort.Ew @ w
+        self._effort_w = self.rows.load_matrix(self.traction_ratio) @ w
         ff_const = self._ff_g0 + w @ self._ff_gw
-        self._q_ff_const = ff_const[3:] * self._q_voltage
-        self._q_terminal_const = ff_const[:3] @ self._q_terminal_i
+        self._q_ff_const = ff_const[self._cols_u] * self._q_voltage
+        self._q_terminal_const = ff_const[: self.nx] @ self._q_t.T
+        self.refresh()
+
+    def set_traction(self, ratio: FloatArray) -> None:
+        """μ_assumed/μ_model per wheel, shape (n,) [-]: the friction rows follow (their bounds;
+        with load transfer their coefficients in A too, flagged by ``a_dirty``)."""
+        self.traction_ratio = ratio
+        if self.rows.load_transfer:
+            if self._fric_parts:
+                self._write_friction()
+                self.a_dirty = True
+            self._effort_w = self.rows.load_matrix(ratio) @ self.load_torque
         self.refresh()
 
     def refresh(self) -> None:
-        """Rewrite the bounds that depend on the linearisation and the load torque."""
-        lo, hi = self.lo, self.hi
+        """Rewrite the bounds that depend on the linearisation, load torque and traction."""
+        lo, hi, nx = self.lo, self.hi, self.nx
         rhs = -(self._cd.ravel() + self._bwd @ self.load_torque)
-        self._dyn_rhs_last = rhs[-NX:]
+        self._dyn_rhs_last = rhs[-nx:]
         lo[self._sl_dyn] = hi[self._sl_dyn] = rhs * self._rs_dyn
-        # Without the friction limit (a counterfactual) the rows stay, unbounded.
-        bound = self._cons.friction_bound if self._cons.friction_limit else 1e30
-        const = self._fric_const + self._effort_w  # (N, n_end, 3)
-        per_wheel = bound * self.traction_ratio
-        hi[self._ir_fric_upper] = (per_wheel - const).ravel() * self._rs_fric_upper
-        lo[self._ir_fric_lower] = (-per_wheel - const).ravel() * self._rs_fric_lower
+        const = self._fric_const + self._effort_w  # (N, n_end, S, n)
+        if self._cons.friction_limit:
+            upper, lower = self.rows.bounds(self.traction_ratio)
+        else:  # a counterfactual: the rows stay, unbounded
+            upper, lower = 1e30, -1e30
+        hi[self._ir_fric_upper] = (upper - const[..., 0, :]).ravel() * self._rs_fric_upper
+        lo[self._ir_fric_lower] = (lower - const[..., -1, :]).ravel() * self._rs_fric_lower
         with np.errstate(all="ignore"):
             self.vector_total = float(rhs.sum() + const.sum())
-
-    def set_traction(self, ratio: FloatArray) -> None:
-        """μ_assumed/μ_model per wheel, shape (n,) [-]: the friction rows' bounds follow."""
-        self.traction_ratio = ratio
-        self.refresh()
 
     # Per step ---------------------------------------------------------------------------------
     def cost_vector(self, v_ref: FloatArray, a_ref: FloatArray, u_prev: FloatArray) -> FloatArray:
@@ -243,7 +268,7 @@ class LMPCQPData:
         Parameters
         ----------
         v_ref, a_ref : shape (N+1, 3)  preview rows 0..N  [m/s, m/s, rad/s] and per second
-        u_prev : shape (3,)  the last applied voltages u_{−1}  [V]
+        u_prev : shape (n,)  the last applied voltages u_{−1}  [V]
         """
         N, q, f = self.horizon, self.q, self._feats
         f[:, :3] = v_ref
@@ -259,7 +284,7 @@ class LMPCQPData:
     def bounds(self, x0: FloatArray, u_prev: FloatArray) -> tuple[FloatArray, FloatArray]:
         """l, u in OSQP's rows; only the initial state and the rate rows of u_0 change here."""
         lo, hi = self.lo, self.hi
-        lo[:NX] = hi[:NX] = x0 * self._rs_init
+        lo[: self.nx] = hi[: self.nx] = x0 * self._rs_init
         if self._rate_step is not None:
             lo[self._ir_u0] = np.maximum(-self._u_max, u_prev - self._rate_step) * self._rs_u0
             hi[self._ir_u0] = np.minimum(self._u_max, u_prev + self._rate_step) * self._rs_u0
@@ -285,7 +310,7 @@ class LMPCQPData:
         lay, N = self.layout, self.horizon
         z = z_prev[lay.z_shift]
         sx, su = self._x_scale, self._u_scale
-        z[:NX] = x0 / sx
+        z[: self.nx] = x0 / sx
         x_prev = z[lay.x_cols[N - 1]] * sx
         u_last = z[lay.u_cols[N - 1]] * su
         x_n = self._ad_last @ x_prev + self._bd_last @ u_last - self._dyn_rhs_last
@@ -293,27 +318,22 @@ class LMPCQPData:
         return z
 
     def unpack(self, z_scaled: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Predicted states (N+1, 6) [rad/s, A] and inputs (N, 3) [V] of a scaled solution."""
-        N = self.horizon
+        """Predicted states (N+1, nx) [rad/s or m/s, rad/s; A] and inputs (N, n) [V] of a
+        scaled solution."""
+        N, nx = self.horizon, self.nx
         z = z_scaled * self.layout.col_scale
-        return z[: NX * (N + 1)].reshape(N + 1, NX), z[self._sl_u].reshape(N, NU)
+        return z[: nx * (N + 1)].reshape(N + 1, nx), z[self._sl_u].reshape(N, self.nu)
 
     def predicted_effort(self, x_pred: FloatArray, u_pred: FloatArray) -> FloatArray:
-        """The constrained effort of each stage, F/(μ·N) against the assumed μ of each wheel:
-        the end with the larger magnitude, (N, n)."""
-        return self._model_effort(x_pred, u_pred) / self.traction_ratio
-
-    def _model_effort(self, x_pred: FloatArray, u_pred: FloatArray) -> FloatArray:
-        if self._fric_uniform is not None:
-            N, (D, const) = self.horizon, self._fric_uniform
-            xd = x_pred @ D.T
-            base = u_pred @ self.effort.Eu.T + (const + self._effort_w)
-            ends = self.layout.friction_ends
-            first = xd[ends[0] : ends[0] + N] + base
-            return first if len(ends) == 1 else _larger(first, xd[ends[1] : ends[1] + N] + base)
-        x_end = x_pred[self.ix_ends]  # (N, n_end, 6)
-        e = np.einsum("kewj,kej->kew", self._fric_D, x_end)
-        e += (u_pred @ self.effort.Eu.T)[:, None, :] + self._fric_const + self._effort_w
+        """The constrained effort of each stage, F/(μ_i·N_i) against the assumed μ_i of each
+        wheel on the linearised rows: the end with the larger magnitude, (N, n)."""
+        x_end = x_pred[self.ix_ends]  # (N, n_end, nx)
+        w = self.load_torque
+        values = []
+        for (D, const), part in zip(self._fric_parts, self.rows.parts, strict=True):
+            v = np.matmul(D, x_end[..., None])[..., 0] + const
+            values.append(v + (u_pred @ part.Eu.T + part.Ew @ w)[:, None, :])
+        e = self.rows.effort(values, self.traction_ratio)
         if e.shape[1] == 1:
             return e[:, 0]
         return _larger(e[:, 0], e[:, 1])

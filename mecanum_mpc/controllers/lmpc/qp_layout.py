@@ -2,18 +2,23 @@
 
 Decision vector (physical units; OSQP sees it scaled, see below)::
 
-    z = (x_0, …, x_N, u_0, …, u_{N−1}, s_0, …, s_{N−1})      x_k (6,), u_k (3,), s_k scalar (soft)
+    z = (x_0, …, x_N, u_0, …, u_{N−1}, s_0, …, s_{N−1})      x_k (nx,), u_k (n,), s_k scalar (soft)
+
+(nx = 3 + n states of the model, n wheels: 6 and 3 for the paper's robot.)
 
 Constraint rows, in this order (l <= A·z <= u)::
 
-    init      x_0 = x_measured                                                   6
-    dyn       A_d,k·x_k + B_d,k·u_k − x_{k+1} = −c_d,k                            6·N
-    voltage   −U_max <= u_k <= U_max  (row 0 also carries the rate limit to u_{−1})   3·N
-    friction  e_k,end = D_k,end·x_{k+end} + E_u·u_k, end ∈ {0, 1}, for each wheel:
-              soft: e − s_k <= b − const and e + s_k >= −b − const (2 rows), hard: one row
+    init      x_0 = x_measured                                                   nx
+    dyn       A_d,k·x_k + B_d,k·u_k − x_{k+1} = −c_d,k                            nx·N
+    voltage   −U_max <= u_k <= U_max  (row 0 also carries the rate limit to u_{−1})   n·N
+    friction  g_k,end = D_k,end·x_{k+end} + E_u·u_k, end ∈ {0, 1}, for each wheel:
+              soft: g⁺ − s_k <= β⁺ − const and g⁻ + s_k >= β⁻ − const (2 rows), hard: the
+              same without s_k, or one two-sided row when g⁺ = g⁻ (constant loads)
     slack     s_k >= 0  (soft only)                                               N
-    rate      −r·dt <= u_k − u_{k−1} <= r·dt,  k = 1..N−1  (optional)              3·(N−1)
-    current   quasi-steady current at both ends within ±I_max (optional)           6·N
+    rate      −r·dt <= u_k − u_{k−1} <= r·dt,  k = 1..N−1  (optional)              n·(N−1)
+    current   quasi-steady current at both ends within ±I_max (optional)           2n·N
+
+(The friction rows g⁺, g⁻ and bounds β⁺, β⁻: :mod:`~mecanum_mpc.controllers.lmpc.structure`.)
 
 Every entry that a linearisation can make non-zero has a slot, so the CSC pattern of A (and
 of P, which is constant) is fixed at construction; a step writes new values into
@@ -43,9 +48,6 @@ from numpy.typing import NDArray
 IntArray = NDArray[np.int64]
 FloatArray = NDArray[np.float64]
 
-NX = 6
-NU = 3
-
 
 @dataclass(frozen=True)
 class VariableScaling:
@@ -53,25 +55,32 @@ class VariableScaling:
 
     Attributes
     ----------
-    speed_rad_per_s : motor speeds  [rad/s]
+    speed_rad_per_s : motor speeds (the paper robot's state)  [rad/s]
     current_a : currents  [A]
     voltage_v : voltages  [V]
+    body_velocity : body velocity (the state of n >= 4 wheels)  [m/s, m/s, rad/s]
     """
 
     speed_rad_per_s: float = 100.0
     current_a: float = 2.0
     voltage_v: float = 10.0
+    body_velocity: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("speed_rad_per_s", "current_a", "voltage_v"):
+        for name in ("speed_rad_per_s", "current_a", "voltage_v", "body_velocity"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be finite and > 0, got {value!r}")
 
     @property
     def state(self) -> FloatArray:
-        """Scale of x = (φ, i), shape (6,)."""
-        return np.r_[np.full(3, self.speed_rad_per_s), np.full(3, self.current_a)]
+        """Scale of the paper robot's x = (φ, i), shape (6,)."""
+        return self.state_of(motor_speeds=True, n_wheels=3)
+
+    def state_of(self, *, motor_speeds: bool, n_wheels: int) -> FloatArray:
+        """Scale of x = (q̇, i), shape (3 + n,): q̇ = φ (``motor_speeds``) or ν."""
+        speed = self.speed_rad_per_s if motor_speeds else self.body_velocity
+        return np.r_[np.full(3, speed), np.full(n_wheels, self.current_a)]
 
 
 class _Triplets:
@@ -109,11 +118,17 @@ class QPLayout:
     current_limit : add quasi-steady current rows
     friction_ends : which ends of each interval carry friction rows: (0, 1) bounds the
         between-sample peak at both ends, (1,) only the effort at the sample instants
-    effort_columns : state components the friction effort depends on (slots only for those)
-    effort_input : E_u, shape (3, 3), ∂(friction effort)/∂u (constant for this model)
-    current_coefficients : (∂i_qs/∂φ, ∂i_qs/∂u), diagonal 3-vectors, when ``current_limit``
+    effort_columns : state components the friction rows depend on (slots only for those)
+    effort_input : E_u per sign, shape (S, n, n), ∂(friction row)/∂u (S = 1: one
+        coefficient for both rows; written again through ``slot_friction_u``)
+    current_coefficients : (∂i_qs/∂q̇ (n, 3), ∂i_qs/∂u (n,)) when ``current_limit``; only the
+        non-zero entries of the first get slots
     scaling : fixed variable scaling
     slack_scale : column scale of the slacks (physical slack = slack_scale × OSQP's variable)
+    n_states, n_inputs : nx = 3 + n and n (6 and 3: the paper's robot)
+    motor_speeds : the state's q̇ is φ (the paper's robot) rather than ν (scaling)
+    paired_rows : the friction rows' upper and lower coefficients differ (load transfer):
+        two rows per wheel and end even when hard
     """
 
     def __init__(
@@ -129,11 +144,17 @@ class QPLayout:
         current_coefficients: tuple[FloatArray, FloatArray] | None,
         scaling: VariableScaling,
         slack_scale: float = 1.0,
+        n_states: int = 6,
+        n_inputs: int = 3,
+        motor_speeds: bool = True,
+        paired_rows: bool = False,
     ) -> None:
         N = horizon
+        NX, NU = n_states, n_inputs
+        self.nx, self.nu = NX, NU
         self.horizon = N
         self.soft = soft
-        n_sign = 2 if soft else 1
+        n_sign = 2 if soft or paired_rows else 1
         self.n_sign = n_sign
 
         # Variables ----------------------------------------------------------------------
@@ -148,7 +169,7 @@ class QPLayout:
         self.n = off
 
         col_scale = np.ones(self.n)
-        col_scale[self.x_cols] = scaling.state
+        col_scale[self.x_cols] = scaling.state_of(motor_speeds=motor_speeds, n_wheels=NU)
         col_scale[self.u_cols] = scaling.voltage_v
         if self.s_cols is not None:
             col_scale[self.s_cols] = slack_scale
@@ -181,8 +202,9 @@ class QPLayout:
         self.m = row
 
         row_scale = np.ones(self.m)
-        row_scale[self.rows_init] = 1.0 / scaling.state
-        row_scale[self.rows_dyn] = 1.0 / scaling.state
+        state_scale = scaling.state_of(motor_speeds=motor_speeds, n_wheels=NU)
+        row_scale[self.rows_init] = 1.0 / state_scale
+        row_scale[self.rows_dyn] = 1.0 / state_scale
         row_scale[self.rows_voltage] = 1.0 / scaling.voltage_v
         if self.rows_rate is not None:
             row_scale[self.rows_rate] = 1.0 / scaling.voltage_v
@@ -213,10 +235,11 @@ class QPLayout:
         self.slot_friction = t.add(
             fr[..., None], x_at_end[:, :, None, None, :], np.zeros((N, n_end, n_sign, NU, n_col))
         )
-        t.add(
+        e_u = np.asarray(effort_input, dtype=float)
+        self.slot_friction_u = t.add(
             fr[..., None],
             self.u_cols[:, None, None, None, :],
-            np.broadcast_to(effort_input, (N, n_end, n_sign, NU, NU)),
+            np.broadcast_to(e_u[None, None] if e_u.ndim == 3 else e_u, (N, n_end, n_sign, NU, NU)),
         )
         if soft:
             sign = np.array([-1.0, 1.0])[None, None, :, None]
@@ -227,10 +250,15 @@ class QPLayout:
             t.add(self.rows_rate, self.u_cols[:-1], -1.0)
         if self.rows_current is not None:
             assert current_coefficients is not None
-            d_phi, d_u = current_coefficients
-            rc = self.rows_current
-            x_both = np.stack([self.x_cols[k], self.x_cols[k + 1]], axis=1)
-            t.add(rc, x_both[:, :, :3], np.broadcast_to(d_phi, rc.shape))
+            d_q, d_u = current_coefficients
+            rc = self.rows_current  # (N, 2, n)
+            x_both = np.stack([self.x_cols[k], self.x_cols[k + 1]], axis=1)  # (N, 2, nx)
+            wheel, speed = np.nonzero(np.asarray(d_q))
+            t.add(
+                rc[:, :, wheel],
+                x_both[:, :, speed],
+                np.broadcast_to(np.asarray(d_q)[wheel, speed], (N, 2, wheel.size)),
+            )
             t.add(
                 rc,
                 np.broadcast_to(self.u_cols[:, None, :], rc.shape),
@@ -290,7 +318,7 @@ class QPLayout:
         for k in range(1, N):
             block(self.x_cols[k], self.x_cols[k], stage_state)
         block(self.x_cols[N], self.x_cols[N], terminal_state)
-        eye = np.eye(NU)
+        eye = np.eye(self.nu)
         for k in range(N):
             # u_k appears in (u_k − u_{k−1})² and, except for the last, in (u_{k+1} − u_k)².
             diag = voltage + voltage_rate * (2.0 if k < N - 1 else 1.0)
