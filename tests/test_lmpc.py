@@ -16,7 +16,7 @@ from mecanum_mpc.controllers.lmpc import (
     LMPCSolveError,
     OSQPSettings,
 )
-from mecanum_mpc.controllers.lmpc.prediction import PredictionModel
+from mecanum_mpc.controllers.lmpc.prediction import PredictionModel, monomials
 from mecanum_mpc.controllers.osqp_workspace import SolveOutcome
 from mecanum_mpc.controllers.tuning import (
     ConstraintMode,
@@ -125,33 +125,38 @@ def test_series_zoh_matches_the_matrix_exponential(model, velocity):
         assert np.max(np.abs(cd[0] - exact.cd)) <= rtol * max(1.0, np.max(np.abs(exact.Ad @ x)))
 
 
-def test_inverse_dynamics_reproduces_the_commanded_acceleration(model, prediction):
-    rng = np.random.default_rng(5)
-    phi = rng.uniform(-500, 500, (6, 3))
-    phi_dot = rng.uniform(-3000, 3000, (6, 3))
-    currents, voltages = prediction.inverse_dynamics(phi, phi_dot)
-    for k in range(6):
-        xdot = np.array(model.ode(np.r_[phi[k], currents[k]], voltages[k], np.zeros(3))).ravel()
-        np.testing.assert_allclose(xdot[:3], phi_dot[k], rtol=1e-9, atol=1e-6)
-        np.testing.assert_allclose(xdot[3:], 0.0, atol=1e-6)  # current at rest
-    x_ss, u_ss = model.steady_state(np.array([1.0, 0.2, 0.5]))
-    i_ss, v_ss = prediction.inverse_dynamics(x_ss[None, :3], np.zeros((1, 3)))
-    np.testing.assert_allclose(i_ss[0], x_ss[3:], atol=1e-12)
-    np.testing.assert_allclose(v_ss[0], u_ss, atol=1e-10)
-
-
-def test_feedforward_map_is_the_inverse_dynamics_of_body_velocities(model, prediction):
-    """The per-step feed-forward (one affine map of (v, a, v⊗v) and w) against the inverse
-    dynamics evaluated on φ = K·v, φ̇ = K·a, at random rows and a random load."""
+def test_feedforward_map_reproduces_the_commanded_acceleration(model, prediction):
+    """The feed-forward (x, i, u) of random body velocities and accelerations, put through the
+    model's own ODE, accelerates the motors at K·a with the current at rest (i̇ = 0)."""
     rng = np.random.default_rng(5)
     K = model.speed_matrix
+    v, a = rng.uniform(-2, 2, (6, 3)), rng.uniform(-10, 10, (6, 3))
+    w = rng.normal(size=3)
+    G, g0, gw = prediction.feedforward_map()
+    out = monomials(v, a) @ G + g0 + w @ gw  # columns (x (6), i (3), u (3))
+    for k in range(6):
+        x, i, u = out[k, :6], out[k, 6:9], out[k, 9:]
+        np.testing.assert_allclose(x[:3], K @ v[k], rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(i, x[3:], rtol=1e-12, atol=1e-12)
+        xdot = np.array(model.ode(x, u, w)).ravel()
+        np.testing.assert_allclose(xdot[:3], K @ a[k], rtol=1e-9, atol=1e-6)
+        np.testing.assert_allclose(xdot[3:], 0.0, atol=1e-6)  # current at rest
+    x_ss, u_ss = model.steady_state(np.array([1.0, 0.2, 0.5]))
+    ss = monomials(np.array([[1.0, 0.2, 0.5]]), np.zeros((1, 3))) @ G + g0
+    np.testing.assert_allclose(ss[0, :6], x_ss, atol=1e-10)
+    np.testing.assert_allclose(ss[0, 9:], u_ss, atol=1e-10)
+
+
+def test_feedforward_map_is_the_models_inverse_dynamics(model, prediction):
+    """The per-step feed-forward (one affine map of (v, a, v⊗v) and w) against the model's
+    inverse dynamics evaluated by CasADi, at random rows and a random load."""
+    rng = np.random.default_rng(6)
     v, a, w = rng.normal(size=(9, 3)), rng.normal(size=(9, 3)), rng.normal(size=3)
-    G, g0, gw = prediction.feedforward_map(K)
-    features = np.c_[v, a, (v[:, :, None] * v[:, None, :]).reshape(9, 9)]
-    got = features @ G + g0 + w @ gw
-    currents, voltages = prediction.inverse_dynamics(v @ K.T, a @ K.T, w)
-    np.testing.assert_allclose(got[:, :3], currents, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(got[:, 3:], voltages, rtol=1e-12, atol=1e-10)
+    G, g0, gw = prediction.feedforward_map()
+    got = monomials(v, a) @ G + g0 + w @ gw
+    for k in range(9):
+        want = np.concatenate([np.array(o).ravel() for o in model.inverse_dynamics(v[k], a[k], w)])
+        np.testing.assert_allclose(got[k], want, rtol=1e-12, atol=1e-10)
 
 
 # LQR cross-check ----------------------------------------------------------------------------

@@ -372,8 +372,8 @@ class LinearMPC:
         Parameters
         ----------
         time_s : current time  [s] (the preview carries the timing; unused otherwise)
-        measurement : a :class:`Measurement` (channels (φ, i), 2n), or the model state
-            x = (q̇, i), shape (3 + n,)  [rad/s or m/s, rad/s; A]
+        measurement : a :class:`Measurement` or its channels (φ, i), shape (2n,)  [rad/s, A]
+            (for the paper's robot the state x = (φ, i))
         preview : reference rows 0..N (at least N+1 rows)
 
         Returns
@@ -489,26 +489,27 @@ class LinearMPC:
 
     # Per-step pieces ----------------------------------------------------------------------------
     def _measured_state(self, measurement: Measurement | NDArray) -> FloatArray:
-        """The model state (q̇, i) (nx,): a :class:`Measurement`'s channels (φ, i) mapped to
-        it (n >= 4: ν = K⁺·φ), or an array that already is one."""
+        """The model state (q̇, i) (nx,) of a :class:`Measurement` or of its channels (φ, i),
+        shape (2n,): the same for the paper's robot, (K⁺·φ, i) for n >= 4 (the least-squares
+        body velocity of the measured wheel speeds)."""
+        n = self.nu
         if isinstance(measurement, Measurement):
             x = measurement.state
-            if x.shape != (2 * self.nu,):
+            if x.shape != (2 * n,):
                 raise ValueError(
-                    f"measurement has {x.shape[0] // 2} wheels, the controller's platform {self.nu}"
+                    f"measurement has {x.shape[0] // 2} wheels, the controller's platform {n}"
                 )
-            if self._to_state is not None:
-                n = self.nu
-                x = np.concatenate([self._to_state @ x[:n], x[n:]])
         else:
             x = np.asarray(measurement, dtype=float)
-            if x.shape != (self.nx,):
+            if x.shape != (2 * n,):
                 raise ValueError(
-                    f"measurement state must have shape ({self.nx},) "
-                    f"({', '.join(self.model.state_names)}), got {x.shape}"
+                    f"measurement state must have shape ({2 * n},) (motor speeds, then "
+                    f"currents), got {x.shape}"
                 )
         if not np.all(np.isfinite(x)):
             raise ValueError(f"measurement must be finite, got {x.tolist()}")
+        if self._to_state is not None:
+            x = np.concatenate([self._to_state @ x[:n], x[n:]])
         return x
 
     def _current_coefficients(self) -> tuple[FloatArray, FloatArray]:

@@ -155,13 +155,15 @@ class FrictionRows:
     def combine(
         self, parts: list[tuple[FloatArray, FloatArray]], ratio: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
-        """Rows' (D (M, S, n, nx), const (M, S, n)) from the parts' linearisations."""
+        """Rows' (D (..., S, n, nx), const (..., S, n)) from the parts' linearisations
+        (D (..., n, nx), const (..., n) each): the sign axis S goes before the wheels."""
         if not self.load_transfer:
             D, const = parts[0]
-            return D[:, None], const[:, None]
+            return D[..., None, :, :], const[..., None, :]
         (df, cf), (dl, cl) = parts
-        k = self._signs(ratio)
-        return df[:, None] + k[None, :, :, None] * dl[:, None], cf[:, None] + k * cl[:, None]
+        k = self._signs(ratio)  # (2, n)
+        D = df[..., None, :, :] + k[:, :, None] * dl[..., None, :, :]
+        return D, cf[..., None, :] + k * cl[..., None, :]
 
     def input_matrix(self, ratio: FloatArray) -> FloatArray:
         """∂row/∂u per sign, shape (S, n, n) (constant for this model)."""
