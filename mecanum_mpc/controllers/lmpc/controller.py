@@ -1,5 +1,12 @@
 """Linearised MPC on OSQP: sparse QP built once, updated every step.
 
+Platform. Any :class:`~mecanum_mpc.platform.Platform` of n >= 3 Mecanum or omni wheels, or
+the paper's :class:`~mecanum_mpc.params.PlatformParams`. The state is the model's
+x = (q̇, i) of size 3 + n (q̇ = φ for the paper's robot, the body velocity ν for n >= 4,
+``model.coordinates``), the inputs the n voltages; every size comes from the model. A
+:class:`~mecanum_mpc.signals.Measurement` of n wheel speeds and currents becomes the state
+through the least-squares body velocity ν = K⁺·φ for n >= 4 (identity for n = 3).
+
 Prediction. The CasADi model is linearised (gyroscopic terms included) either at the measured
 operating point (:attr:`LinearizationMode.OPERATING_POINT`, re-linearised only when the body
 velocity has moved more than ``relinearize_threshold`` since the last linearisation, with the
@@ -13,8 +20,9 @@ both and for why the series is the default).
 
 QP (layout in :mod:`~mecanum_mpc.controllers.lmpc.qp_layout`, the per-step numbers written by
 :mod:`~mecanum_mpc.controllers.lmpc.qp_data`). Cost, with e_k the body-velocity
-error K⁻¹·φ_k − u*_ref,k and u_ff,k the reference's feed-forward voltage (inverse dynamics of
-the preview's velocity and acceleration)::
+error S·x_k − u*_ref,k (ν = S·x: S = [K⁻¹ 0] for the paper's robot, [I 0] for n >= 4) and
+u_ff,k the reference's feed-forward voltage (the model's ``inverse_dynamics`` of the preview's
+velocity and acceleration; for n >= 4 its minimum-norm torques, no internal forces)::
 
     Σ_{k=1}^{N−1} e_kᵀ·Q_v·e_k + Σ_{k=0}^{N−1} [r·|u_k − u_ff,k|² + ρ·|u_k − u_{k−1}|²]
       + (x_N − x_ss,N)ᵀ·P_f·(x_N − x_ss,N) + Σ (l1·s + l2·s²),
@@ -24,15 +32,29 @@ the model discretised at rest, x_ss,N the steady state of the last preview veloc
 ``terminal_riccati`` the terminal term is the stage term. Constraints: |u_k| <= U_max (hard),
 friction effort (below), optional rate and current limits.
 
+Traction allocation (n >= 4). The n − 3 internal torque combinations
+(``model.internal_torques``) change no acceleration, so they cost no tracking error: only the
+input terms price them, with the same r and ρ as every voltage direction. Those weights are
+light on purpose (defaults r = 1e-4 1/V², ρ = 1e-3 1/V²: 10 V of internal voltage cost as much
+as a 1 cm/s velocity error over one stage), and the friction bound is an exact penalty, so the
+QP takes whatever internal torque a wheel's bound needs (force off a front wheel unloaded by
+the load transfer) and otherwise returns to the minimum-norm allocation of u_ff. A zero price
+was not chosen: the internal directions would then have no curvature at all (a singular
+Hessian, and an arbitrary internal torque wherever no bound is active).
+
 Friction effort between samples. After a voltage step the current reaches its quasi-steady
 value (u_k − φ/k_n)/R_A within ~1 ms (L_A/R_A ≈ 0.18 ms), and for the rest of the interval it
-tracks that value as φ moves. With the gyroscopic force frozen over 10 ms, u_m is affine in
-(φ, i), so along the interval it is affine in φ(t); φ moves monotonically over 10 ms (the
-mechanical poles are ≥ 36 ms), so the quasi-steady effort at (φ_k, u_k) and at (φ_{k+1}, u_k)
-bounds it over the whole interval. Both are constrained for every stage k. Residuals not
-covered: the ~0.2 ms current transient between the previous and the new quasi-steady value
-(its effort lies between the two bounded values), the lag of the current behind its
-quasi-steady value (L_A/R_A·φ̇/(k_n·R_A), ~1e-3 A), the curvature of the gyroscopic term
+tracks that value as φ moves. The bound is per wheel: |e_i| <= b on the effort e = F/(μ·N) when
+the CG is at floor height (the paper's robot: constant loads), and with the CG above the floor,
+where the loads N_i(a) move with the acceleration, |F_i| <= b·μ·N_i(a) as two rows per wheel
+(:mod:`~mecanum_mpc.controllers.lmpc.structure`; their sum implies N_i >= 0), from the model's
+``friction_bound_quasi_steady``. With the gyroscopic force frozen over 10 ms, u_m (or F and N)
+is affine in (φ, i), so along the interval it is affine in φ(t); φ moves monotonically over 10
+ms (the mechanical poles are ≥ 36 ms), so the quasi-steady effort at (φ_k, u_k) and at
+(φ_{k+1}, u_k) bounds it over the whole interval. Both are constrained for every stage k.
+Residuals not covered: the ~0.2 ms current transient between the previous and the new quasi-
+steady value (its effort lies between the two bounded values), the lag of the current behind
+its quasi-steady value (L_A/R_A·φ̇/(k_n·R_A), ~1e-3 A), the curvature of the gyroscopic term
 within an interval (m·Δω_R·Δv, < 0.1 % of μN) and plant/model mismatch. With
 ``between_samples=False`` only the effort at the sample instants (the actual current) is
 constrained, the formulation that exceeds the limit between samples.
@@ -42,6 +64,13 @@ held over the horizon: the dynamics rows get B_wd·w in their affine term (B_wd 
 same ZOH), the friction rows E_w·w (the load changes the accelerations and hence the contact
 forces), and the feed-forward u_ff,k and the terminal x_ss,N are the inverse dynamics with w.
 The QP's matrices do not depend on w; only vectors change.
+
+Traction. :meth:`LinearMPC.set_traction` sets the friction coefficient μ_i assumed under each
+wheel (a traction estimator's bound), from the next step: the bounds become |e_i| <= b·μ_i/μ
+(constant loads: only the constraint vectors change, no re-factorisation) or
+|F_i| <= b·μ_i·N_i(a) (load transfer: μ_i is a coefficient of the rows, so A's values change in
+their fixed pattern and OSQP refactorises once); the fallback check and the braking law use
+the same μ_i. ``reset()`` restores the platform's μ.
 
 Soft constraint: one slack per stage covers all wheels and both ends, with an exact L1 penalty
 and a small quadratic term, so the QP stays feasible; ``ConstraintMode.HARD`` drops the slacks.

@@ -215,10 +215,6 @@ class LMPCQPData:
         vals = lay.coo_values
         shape = (N, n_end, lay.n_sign, nu, len(lay.effort_columns))
         vals[lay.slot_friction].reshape(shape)[:] = D[..., self._effort_cols]
-        if self.rows.load_transfer:
-            vals[lay.slot_friction_u].reshape(N, n_end, lay.n_sign, nu, nu)[:] = (
-                self.rows.input_matrix(self.traction_ratio)
-            )
 
     def set_load(self, w: FloatArray) -> None:
         """Put validated load torques w (n,) [N·m] into the affine terms, efforts and q."""
@@ -232,11 +228,17 @@ class LMPCQPData:
     def set_traction(self, ratio: FloatArray) -> None:
         """μ_assumed/μ_model per wheel, shape (n,) [-]: the friction rows follow (their bounds;
         with load transfer their coefficients in A too, flagged by ``a_dirty``)."""
+        changed = not np.array_equal(ratio, self.traction_ratio)
         self.traction_ratio = ratio
-        if self.rows.load_transfer:
+        if self.rows.load_transfer and changed:
+            lay, N, nu = self.layout, self.horizon, self.nu
+            n_end = len(lay.friction_ends)
+            lay.coo_values[lay.slot_friction_u].reshape(N, n_end, lay.n_sign, nu, nu)[:] = (
+                self.rows.input_matrix(ratio)
+            )
             if self._fric_parts:
                 self._write_friction()
-                self.a_dirty = True
+            self.a_dirty = True
             self._effort_w = self.rows.load_matrix(ratio) @ self.load_torque
         self.refresh()
 
