@@ -43,7 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mecanum_mpc.casadi_lock import builds_casadi
-from mecanum_mpc.model import N_INPUTS, N_STATES, PlatformModel, quasi_steady_current
+from mecanum_mpc.model import N_STATES, PlatformModel
 
 FloatArray = NDArray[np.float64]
 
@@ -251,7 +251,9 @@ def radau_steps_jacobian(model: PlatformModel, dt: float, degree: int, count: in
 
 @builds_casadi
 def reduced_rk4_step(model: PlatformModel, dt: float, substeps: int = 1) -> ca.Function:
-    """One RK4 step of the reduced (quasi-steady-current) model: F(φ, u, w) -> φ(t + dt).
+    """One RK4 step of the reduced (quasi-steady-current) model: F(q̇, u, w) -> q̇(t + dt).
+
+    q̇ = φ for the paper's robot (the argument keeps its name ``phi``), ν for n >= 4.
 
     Parameters
     ----------
@@ -262,11 +264,15 @@ def reduced_rk4_step(model: PlatformModel, dt: float, substeps: int = 1) -> ca.F
     if not (np.isfinite(dt) and dt > 0.0):
         raise ValueError(f"dt must be a positive finite time in s, got {dt!r}")
     phi = ca.SX.sym("phi", 3)
-    u = ca.SX.sym("u", N_INPUTS)
-    w = ca.SX.sym("w", 3)
+    u = ca.SX.sym("u", model.n_inputs)
+    w = ca.SX.sym("w", model.n_disturbances)
+    zero_current = ca.SX.zeros(model.n_inputs)
 
     def rate(speeds: ca.SX) -> ca.SX:
-        current = quasi_steady_current(model.params, speeds, u)
+        # The model's quasi-steady current at the motor speeds of q̇ (φ = q̇ for n = 3).
+        current = model.quasi_steady_current(
+            model.motor_speeds(ca.vertcat(speeds, zero_current)), u
+        )
         return model.ode(ca.vertcat(speeds, current), u, w)[:3]
 
     h = dt / substeps
