@@ -253,6 +253,7 @@ def test_set_traction_with_load_transfer_rewrites_a_in_its_pattern():
     np.testing.assert_array_equal(ctrl.traction, np.full(4, plat.friction_coefficient))
 
 
+@pytest.mark.slow  # two closed loops on aggressive (~5 s)
 def test_told_a_low_floor_mecanum4_stays_within_it():
     plat = platform("mecanum4")
     plant = PlantConfig(params=plat).with_friction_coefficient(0.4)

@@ -115,6 +115,7 @@ def test_halving_one_wheels_mu_halves_the_force_it_may_carry():
     assert np.max(peaks["halved"]) <= 1.0 + EFFORT_TOL
 
 
+@pytest.mark.slow  # two closed loops on aggressive (~5 s)
 def test_told_the_true_floor_the_controller_stays_within_it():
     """Plant on μ = 0.4: believing 0.8 the MPC asks for more than the floor gives; told 0.4
     (all wheels) the plant's own effort stays within the bound."""

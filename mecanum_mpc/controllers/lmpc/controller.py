@@ -124,7 +124,12 @@ from mecanum_mpc.controllers.budget import StepBudget
 from mecanum_mpc.controllers.disturbance import validate_load_torque, validate_traction
 from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck, SafeBrake
 from mecanum_mpc.controllers.lmpc.config import LinearizationMode, LMPCConfig, LMPCSolveError
-from mecanum_mpc.controllers.lmpc.eqp_start import EqualityStart, StartPoint, same_values
+from mecanum_mpc.controllers.lmpc.eqp_start import (
+    EqualityStart,
+    StartPoint,
+    cold_solve,
+    same_values,
+)
 from mecanum_mpc.controllers.lmpc.prediction import PredictionModel
 from mecanum_mpc.controllers.lmpc.qp_data import LMPCQPData
 from mecanum_mpc.controllers.lmpc.qp_layout import QPLayout, VariableScaling
@@ -594,55 +599,18 @@ class LinearMPC:
         self.linearization_count += 1
 
     def _solve(self, *, cold: bool, start: float) -> SolveOutcome:
-        """Solve; without a warm start, on to the accuracy of ``cold_start_eps``.
-
-        From a cold start the default tolerance stops far from the optimum (the first
-        voltages were measured a volt and more off); the shifted warm starts of the later steps
-        start near it. A cold solve from the equality-constrained QP's optimum
-        (:mod:`.eqp_start`) needs nothing more when that start satisfies every inequality (it
-        is the QP's optimum; OSQP stops at its first termination check); otherwise it runs to
-        the default tolerance with OSQP's polishing (the KKT system of the active set, solved
-        directly: exact when the active set is right). Without that start, or when polishing
-        fails, the solve goes on (OSQP continues from its last iterate) to ``cold_start_eps``
-        within what the step budget has left; when the budget stops that phase, the first
-        one's solution is used. The cold-start budget is spent once per ``reset``.
-        """
+        """Solve; without a warm start, on to the accuracy of ``cold_start_eps`` from the
+        equality-constrained QP's optimum (:func:`.eqp_start.cold_solve`), within what the step
+        budget has left. The cold-start budget is spent once per ``reset``."""
         cfg = self.config.solver
         if not cold or cfg.cold_start_eps is None:
             return self._solver.solve()
-        eqp = self._cold_start
-        if eqp is not None and eqp.optimal:
-            return self._solver.solve()
-        self._solver.update_settings(
-            max_iter=max(cfg.cold_start_max_iter, cfg.max_iter), polishing=eqp is not None
+        return cold_solve(
+            self._solver,
+            cfg,
+            self._cold_start,
+            lambda: self._time_limit(self.budget.solver_limit(start)),
         )
-        try:
-            first = self._solver.solve()
-            if first.polished or STATUS_MAP.get(first.status) is not SolverStatus.SOLVED:
-                return first
-            self._solver.update_settings(
-                eps_abs=min(cfg.cold_start_eps, cfg.eps_abs),
-                eps_rel=min(cfg.cold_start_eps, cfg.eps_rel),
-                polishing=False,
-            )
-            self._solver.set_time_limit(self._time_limit(self.budget.solver_limit(start)))
-            tight = self._solver.solve()
-        finally:
-            self._solver.update_settings(
-                eps_abs=cfg.eps_abs,
-                eps_rel=cfg.eps_rel,
-                max_iter=cfg.max_iter,
-                polishing=cfg.polishing,
-            )
-        if STATUS_MAP.get(tight.status) is SolverStatus.SOLVED and math.isfinite(tight.x.sum()):
-            return SolveOutcome(
-                tight.status,
-                first.iterations + tight.iterations,
-                first.solve_time_s + tight.solve_time_s,
-                tight.x,
-                tight.y,
-            )
-        return first
 
     def _warm_start(self, x0: FloatArray, q: FloatArray, lo: FloatArray, hi: FloatArray) -> None:
         """Shifted previous plan; without one, the equality-constrained QP's optimum

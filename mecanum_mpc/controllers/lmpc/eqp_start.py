@@ -23,6 +23,8 @@ triangular solves. Costs: BENCHMARKS.md (``python benchmarks/bench_nmpc.py``).
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,11 +32,18 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 
+from mecanum_mpc.controllers.base import SolverStatus
 from mecanum_mpc.controllers.lmpc.qp_layout import QPLayout
+from mecanum_mpc.controllers.osqp_workspace import (
+    STATUS_MAP,
+    OSQPSettings,
+    OSQPWorkspace,
+    SolveOutcome,
+)
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["EqualityStart", "StartPoint", "same_values"]
+__all__ = ["EqualityStart", "StartPoint", "cold_solve", "same_values"]
 
 # Refinement of a start whose A differs from the factorised one: steps, relative residual.
 _REFINE_STEPS = 8
@@ -185,3 +194,53 @@ class EqualityStart:
         if self._slack_coef is not None:
             y[lay.rows_slack] = -q[lay.s_cols] / self._slack_coef
         return z, y
+
+
+def cold_solve(
+    solver: OSQPWorkspace,
+    cfg: OSQPSettings,
+    start: StartPoint | None,
+    time_limit: Callable[[], float],
+) -> SolveOutcome:
+    """The LMPC's solve without a shifted plan, on to the accuracy of ``cold_start_eps``.
+
+    From a cold start the default tolerance stops far from the optimum (the first voltages were
+    measured a volt and more off); the shifted warm starts of the later steps start near it. A
+    cold solve from the equality-constrained QP's optimum (``start``, this module) needs
+    nothing more when that start satisfies every inequality (it is the QP's optimum; OSQP
+    stops at its first termination check); otherwise it runs to the default tolerance with
+    OSQP's polishing (the KKT system of the active set, solved directly: exact when the active
+    set is right). Without that start, or when polishing fails, the solve goes on (OSQP
+    continues from its last iterate) to ``cold_start_eps`` within ``time_limit()`` [s] (what
+    the step budget has left then); when that stops the phase, the first one's solution is
+    used. The settings are restored to ``cfg`` afterwards.
+    """
+    if start is not None and start.optimal:
+        return solver.solve()
+    solver.update_settings(
+        max_iter=max(cfg.cold_start_max_iter, cfg.max_iter), polishing=start is not None
+    )
+    try:
+        first = solver.solve()
+        if first.polished or STATUS_MAP.get(first.status) is not SolverStatus.SOLVED:
+            return first
+        solver.update_settings(
+            eps_abs=min(cfg.cold_start_eps, cfg.eps_abs),
+            eps_rel=min(cfg.cold_start_eps, cfg.eps_rel),
+            polishing=False,
+        )
+        solver.set_time_limit(time_limit())
+        tight = solver.solve()
+    finally:
+        solver.update_settings(
+            eps_abs=cfg.eps_abs, eps_rel=cfg.eps_rel, max_iter=cfg.max_iter, polishing=cfg.polishing
+        )
+    if STATUS_MAP.get(tight.status) is SolverStatus.SOLVED and math.isfinite(tight.x.sum()):
+        return SolveOutcome(
+            tight.status,
+            first.iterations + tight.iterations,
+            first.solve_time_s + tight.solve_time_s,
+            tight.x,
+            tight.y,
+        )
+    return first
