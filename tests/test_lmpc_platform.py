@@ -185,6 +185,23 @@ def test_hard_friction_rows_with_load_transfer_solve():
     assert np.max(np.abs(log.demanded_friction_effort_peak)) <= 1.0 + EFFORT_TOL
 
 
+def test_margin_and_current_limit_hold_on_mecanum4():
+    """The friction margin enters the load-transfer rows' coefficients (|F| <= b·μ·N(a),
+    b = 0.9) and the current rows map the body velocity through K: on ``aggressive`` (both
+    active) the plant stays within 0.9 and the measured currents within the limit (the
+    currents settle within ~1 ms to the bounded quasi-steady value)."""
+    plat = platform("mecanum4")
+    ref = reference("mecanum4", "aggressive")
+    cons = ConstraintSettings(friction_margin=0.1)
+    log = run_closed_loop(Simulator(PlantConfig(params=plat)), lmpc(plat, cons), ref)
+    assert np.all(log.fallback == "none")
+    assert 0.85 <= np.max(np.abs(log.demanded_friction_effort_peak)) <= 0.9 + EFFORT_TOL
+    cons = ConstraintSettings(current_limit_a=1.5)
+    log = run_closed_loop(Simulator(PlantConfig(params=plat)), lmpc(plat, cons), ref)
+    assert np.all(log.fallback == "none")
+    assert 1.4 <= np.max(np.abs(log.measured_currents)) <= 1.5 * 1.01
+
+
 # Traction allocation ------------------------------------------------------------------------
 # A body acceleration from rest (lateral, forward and yaw) whose minimum-norm allocation loads
 # one wheel beyond μ·N(a) with the CG's load transfer, found by a search over directions.
