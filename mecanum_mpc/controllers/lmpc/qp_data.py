@@ -83,6 +83,7 @@ class LMPCQPData:
         self._build_index_maps()
         self.load_torque = np.zeros(self.nu)
         self.traction_ratio = np.ones(self.nu)
+        self._scaled_traction = False
         self._effort_w = np.zeros((rows.n_sign, self.nu))
         self.a_dirty = False
 
@@ -220,6 +221,7 @@ class LMPCQPData:
         """Put validated load torques w (n,) [N·m] into the affine terms, efforts and q."""
         self.load_torque = w
         self._effort_w = self.rows.load_matrix(self.traction_ratio) @ w
+        self._part_w = [part.Ew @ w for part in self.rows.parts]
         ff_const = self._ff_g0 + w @ self._ff_gw
         self._q_ff_const = ff_const[self._cols_u] * self._q_voltage
         self._q_terminal_const = ff_const[: self.nx] @ self._q_t.T
@@ -230,6 +232,7 @@ class LMPCQPData:
         with load transfer their coefficients in A too, flagged by ``a_dirty``)."""
         changed = not np.array_equal(ratio, self.traction_ratio)
         self.traction_ratio = ratio
+        self._scaled_traction = bool(np.any(ratio != 1.0))
         if self.rows.load_transfer and changed:
             lay, N, nu = self.layout, self.horizon, self.nu
             n_end = len(lay.friction_ends)
@@ -329,13 +332,21 @@ class LMPCQPData:
     def predicted_effort(self, x_pred: FloatArray, u_pred: FloatArray) -> FloatArray:
         """The constrained effort of each stage, F/(μ_i·N_i) against the assumed μ_i of each
         wheel on the linearised rows: the end with the larger magnitude, (N, n)."""
-        x_end = x_pred[self.ix_ends]  # (N, n_end, nx)
-        w = self.load_torque
-        values = []
-        for (D, const), part in zip(self._fric_parts, self.rows.parts, strict=True):
-            v = np.matmul(D, x_end[..., None])[..., 0] + const
-            values.append(v + (u_pred @ part.Eu.T + part.Ew @ w)[:, None, :])
-        e = self.rows.effort(values, self.traction_ratio)
-        if e.shape[1] == 1:
-            return e[:, 0]
-        return _larger(e[:, 0], e[:, 1])
+        parts = [self._part_values(k, x_pred, u_pred) for k in range(len(self.rows.parts))]
+        if self.rows.load_transfer or self._scaled_traction:
+            e = self.rows.efforts(parts, self.traction_ratio)
+        else:  # the model's own μ: the effort rows are the efforts
+            e = parts[0]
+        return e[0] if len(e) == 1 else _larger(e[0], e[1])
+
+    def _part_values(self, k: int, x_pred: FloatArray, u_pred: FloatArray) -> list[FloatArray]:
+        """Part k's linearised value at each constrained end of every stage: [(N, n)] per end."""
+        N, ends = self.horizon, self.layout.friction_ends
+        (D, const), part = self._fric_parts[k], self.rows.parts[k]
+        base = u_pred @ part.Eu.T + self._part_w[k]  # (N, n)
+        if D.shape[0] == 1 and D.shape[1] == 1:  # uniform: one product for all nodes
+            xd = x_pred @ D[0, 0].T  # (N+1, n)
+            base += const[0, 0]
+            return [xd[e : e + N] + base for e in ends]
+        v = np.einsum("kenj,kej->ken", D, x_pred[self.ix_ends]) + const
+        return [v[:, j] + base for j in range(len(ends))]

@@ -188,9 +188,10 @@ class FrictionRows:
         per_wheel = self.bound * np.asarray(ratio, dtype=float)
         return per_wheel, -per_wheel
 
-    def effort(self, values: list[FloatArray], ratio: FloatArray) -> FloatArray:
-        """F/(μ_i·N_i) against the assumed μ_i from the parts' values (shape (..., n) each)."""
-        with np.errstate(divide="ignore", invalid="ignore"):
-            if not self.load_transfer:
-                return values[0] / ratio
-            return values[0] / (ratio * values[1])
+    def efforts(self, values: list[list[FloatArray]], ratio: FloatArray) -> list[FloatArray]:
+        """F/(μ_i·N_i) against the assumed μ_i from the parts' values, ``values[part][end]``
+        of shape (..., n) each: one array per end."""
+        if not self.load_transfer:
+            return [v / ratio for v in values[0]]  # ratio > 0
+        with np.errstate(divide="ignore", invalid="ignore"):  # a lifted wheel: N = 0
+            return [f / (ratio * ell) for f, ell in zip(values[0], values[1], strict=True)]
