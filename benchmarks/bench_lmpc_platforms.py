@@ -112,6 +112,7 @@ def main() -> None:
     wall: dict[str, list[np.ndarray]] = {name: [] for name in platforms}
     cpu: dict[str, list[np.ndarray]] = {name: [] for name in platforms}
     iters: dict[str, list[np.ndarray]] = {name: [] for name in platforms}
+    per_scenario: dict[tuple[str, str], list[np.ndarray]] = {key: [] for key in references}
     last = {}
     for _ in range(args.rounds):
         for sc in args.scenarios:
@@ -122,6 +123,7 @@ def main() -> None:
                 wall[name].append(log.step_time_s[args.warmup :])
                 cpu[name].append(np.asarray(ctrl.cpu_s)[args.warmup :])
                 iters[name].append(log.iterations[args.warmup :])
+                per_scenario[(name, sc)].append(np.asarray(ctrl.cpu_s)[args.warmup :])
                 last[(name, sc)] = log
 
     base = next(iter(platforms))
@@ -139,6 +141,14 @@ def main() -> None:
             f" {w_med / ref_wall:10.2f} {c_med / ref_cpu:9.2f} {np.median(it):8.0f}"
             f" {np.percentile(it, 99):5.0f}"
         )
+
+    print("\ncpu median per scenario [ms] (ratio to the first platform)")
+    for sc in args.scenarios:
+        medians = {name: stats(per_scenario[(name, sc)])[0] for name in platforms}
+        cells = "  ".join(
+            f"{name} {med:.3f} ({med / medians[base]:.2f})" for name, med in medians.items()
+        )
+        print(f"  {sc:16s} {cells}")
 
     print("\nclosed-loop metrics (last round; plant = controller parameters, no noise)")
     print(
