@@ -25,6 +25,7 @@ import pytest
 from mecanum_mpc.allocation import ForceAllocation
 from mecanum_mpc.closed_loop import ClosedLoopLog, run_closed_loop
 from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
+from mecanum_mpc.controllers.lmpc.prediction import PredictionModel
 from mecanum_mpc.controllers.registry import make_controller
 from mecanum_mpc.controllers.tuning import ConstraintMode, ConstraintSettings, MPCTuning
 from mecanum_mpc.envelope import capability_envelope
@@ -83,6 +84,47 @@ def test_each_platform_has_fitting_scenarios_and_a_raised_cg():
     assert len(fitting("omni3")) >= 4
     for name in ("mecanum4", "omni3"):
         assert platform(name).cg_height_m > 0.0  # the load-transfer rows are exercised
+
+
+def test_load_transfer_rows_are_the_models_friction_bound():
+    """The identified rows f ∓ b·ρ·ℓ against the model's own bound evaluated by CasADi at
+    random states, voltages, loads and traction: F − b·μ_i·N and F + b·μ_i·N over μ·N_0; and
+    their linearisation is exact at its point, with the finite-difference Jacobian."""
+    plat = platform("mecanum4")
+    model = PlatformModel(plat)
+    rows = PredictionModel(model, DT, friction_bound=0.9).rows_qs
+    assert rows.load_transfer
+    mu = plat.friction_coefficient
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        x = np.r_[rng.uniform(-1.5, 1.5, 3), rng.uniform(-3.0, 3.0, 4)]
+        u, w, ratio = rng.uniform(-20, 20, 4), rng.uniform(-0.5, 0.5, 4), rng.uniform(0.2, 1.5, 4)
+        upper, _, lift = (np.array(v).ravel() for v in model.friction_bound_quasi_steady(x, u, w))
+        force, load = upper - mu * lift, -lift  # the model's F and N
+        scale = mu * model.normal_loads
+        parts = [p.value(x[None], u[None], w)[0] for p in rows.parts]
+        k = 0.9 * ratio
+        got_up = parts[0] - k * parts[1]
+        got_lo = parts[0] + k * parts[1]
+        np.testing.assert_allclose(got_up, (force - 0.9 * ratio * mu * load) / scale, atol=1e-9)
+        np.testing.assert_allclose(got_lo, (force + 0.9 * ratio * mu * load) / scale, atol=1e-9)
+        lin = rows.linearize(x[None])
+        D, const = rows.combine(lin, ratio)
+        e_u = rows.input_matrix(ratio)
+        e_w = rows.load_matrix(ratio)
+        at_point = D[0] @ x + e_u @ u + const[0] + e_w @ w  # (2, n): both rows
+        np.testing.assert_allclose(at_point[0], got_up, atol=1e-9)
+        np.testing.assert_allclose(at_point[1], got_lo, atol=1e-9)
+        h = 1e-5
+        for j in range(3):
+            dx = np.zeros(7)
+            dx[j] = h
+            fd = [
+                (p.value((x + dx)[None], u[None], w)[0] - p.value((x - dx)[None], u[None], w)[0])
+                / (2 * h)
+                for p in rows.parts
+            ]
+            np.testing.assert_allclose(D[0, 0, :, j], fd[0] - k * fd[1], rtol=1e-6, atol=1e-7)
 
 
 @pytest.mark.parametrize("name", ["kubela2008", "mecanum4", "omni3"])
