@@ -5,10 +5,10 @@ The step budget is the offline one (as in a sweep): with the default, the period
 margin, the count of budget-capped steps follows the machine's load (1 to 12 of 150 RTI steps
 on this shared machine), which a test must not.
 
-The LMPC and NMPC for n wheels are other branches of issue 12 (issue-lmpc, issue-nmpc). Until
-each is merged ``make_controller`` refuses a 4-wheel platform, which its strict xfail expects;
-once it is, its case passes, the strict mark fails the run, and that mark is to be removed (a
-reminder that cannot be missed).
+The LMPC and NMPC for n wheels are other branches of issue 12 (issue-lmpc, merged; issue-nmpc).
+Until the NMPC's is merged ``make_controller`` refuses a 4-wheel platform for it, which its
+strict xfail expects; once it is, its case passes, the strict mark fails the run, and that
+mark is to be removed (a reminder that cannot be missed).
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ def _not_yet(branch: str) -> pytest.MarkDecorator:
 @pytest.mark.parametrize(
     "controller",
     [
-        pytest.param(ControllerKind.LMPC, marks=_not_yet("issue-lmpc")),
+        ControllerKind.LMPC,
         pytest.param(ControllerKind.NMPC_RTI, marks=_not_yet("issue-nmpc")),
     ],
 )
