@@ -43,7 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mecanum_mpc.casadi_lock import builds_casadi
-from mecanum_mpc.model import N_INPUTS, N_STATES, PlatformModel, quasi_steady_current
+from mecanum_mpc.model import N_STATES, PlatformModel
 
 FloatArray = NDArray[np.float64]
 
@@ -63,8 +63,13 @@ class Discretization(enum.Enum):
 
     @property
     def n_states(self) -> int:
-        """Number of states the transcription carries per node (6, or 3 for the reduced)."""
+        """States per node of the paper robot's model (6, or 3 for the reduced); any platform:
+        :meth:`node_states`."""
         return 3 if self is Discretization.REDUCED_RK4 else N_STATES
+
+    def node_states(self, model: PlatformModel) -> int:
+        """States per node for ``model``: its n_states = 3 + n, or 3 (q̇) for the reduced."""
+        return 3 if self is Discretization.REDUCED_RK4 else model.n_states
 
 
 def radau_collocation(degree: int) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -102,11 +107,12 @@ def _radau_newton(model: PlatformModel, dt: float, degree: int) -> tuple:
     if not (np.isfinite(dt) and dt > 0.0):
         raise ValueError(f"dt must be a positive finite time in s, got {dt!r}")
     _, C, D = radau_collocation(degree)
-    x = ca.SX.sym("x", N_STATES)
-    u = ca.SX.sym("u", N_INPUTS)
-    w = ca.SX.sym("w", N_STATES // 2)
-    v = ca.SX.sym("v", N_STATES * degree)
-    pts = [x] + [v[N_STATES * r : N_STATES * (r + 1)] for r in range(degree)]
+    nx = model.n_states
+    x = ca.SX.sym("x", nx)
+    u = ca.SX.sym("u", model.n_inputs)
+    w = ca.SX.sym("w", model.n_disturbances)
+    v = ca.SX.sym("v", nx * degree)
+    pts = [x] + [v[nx * r : nx * (r + 1)] for r in range(degree)]
     res = []
     for r in range(1, degree + 1):
         slope = sum(C[j, r] * pts[j] for j in range(degree + 1))
@@ -123,8 +129,18 @@ def _radau_newton(model: PlatformModel, dt: float, degree: int) -> tuple:
 
 
 def _radau_end(D: FloatArray, x: ca.MX, v: ca.MX) -> ca.MX:
-    ends = [x] + [v[N_STATES * r : N_STATES * (r + 1)] for r in range(len(D) - 1)]
+    nx = x.shape[0]
+    ends = [x] + [v[nx * r : nx * (r + 1)] for r in range(len(D) - 1)]
     return sum(D[j] * ends[j] for j in range(len(D)))
+
+
+def _mx_arguments(model: PlatformModel) -> tuple[ca.MX, ca.MX, ca.MX]:
+    """MX symbols x (n_states), u (n_inputs), w (n_disturbances) of one step."""
+    return (
+        ca.MX.sym("x", model.n_states),
+        ca.MX.sym("u", model.n_inputs),
+        ca.MX.sym("w", model.n_disturbances),
+    )
 
 
 @builds_casadi
@@ -135,7 +151,7 @@ def radau_step(model: PlatformModel, dt: float, degree: int = 3) -> ca.Function:
     method started from X_r = x. Derivatives follow from the implicit-function theorem.
     """
     _, _, solver, D = _radau_newton(model, dt, degree)
-    xm, um, wm = ca.MX.sym("x", N_STATES), ca.MX.sym("u", N_INPUTS), ca.MX.sym("w", 3)
+    xm, um, wm = _mx_arguments(model)
     vsol = solver(ca.repmat(xm, degree, 1), ca.vertcat(xm, um, wm))
     x_next = _radau_end(D, xm, vsol)
     return ca.Function("radau_step", [xm, um, wm], [x_next], ["x", "u", "w"], ["x_next"])
@@ -151,7 +167,7 @@ def radau_step_checked(model: PlatformModel, dt: float, degree: int = 2) -> ca.F
     is dt·ẋ-scaled states); the step is trustworthy when r <= :data:`NEWTON_RESIDUAL_TOLERANCE`.
     """
     _, residual, solver, D = _radau_newton(model, dt, degree)
-    xm, um, wm = ca.MX.sym("x", N_STATES), ca.MX.sym("u", N_INPUTS), ca.MX.sym("w", 3)
+    xm, um, wm = _mx_arguments(model)
     z = ca.vertcat(xm, um, wm)
     vsol = solver(ca.repmat(xm, degree, 1), z)
     outputs = [_radau_end(D, xm, vsol), ca.norm_inf(residual(vsol, z))]
@@ -164,8 +180,9 @@ def radau_step_checked(model: PlatformModel, dt: float, degree: int = 2) -> ca.F
 def radau_steps_jacobian(model: PlatformModel, dt: float, degree: int, count: int) -> ca.Function:
     """``count`` independent :func:`radau_step` calls with their Jacobians, solved together.
 
-    F(X, U, W) -> (X_next, J, r): X (6, n), U (3, n), W (3, n) column k for interval k;
-    X_next (6, n); J (6n, 9) with rows 6k..6k+5 = ∂x_next,k/∂(x_k, u_k); r the ∞-norm of the
+    F(X, U, W) -> (X_next, J, r): X (nx, count), U and W (n, count), column k for interval k;
+    X_next (nx, count); J (nx·count, nx + n) with rows nx·k.. = ∂x_next,k/∂(x_k, u_k) (the
+    paper robot: nx = 6, n = 3); r the ∞-norm of the
     collocation residual at the returned stages (the Newton solve does not raise when it fails
     to converge, so the caller checks r against :data:`NEWTON_RESIDUAL_TOLERANCE`).
 
@@ -184,10 +201,11 @@ def radau_steps_jacobian(model: PlatformModel, dt: float, degree: int, count: in
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
         raise ValueError(f"count must be an integer >= 1, got {count!r}")
     _, C, D = radau_collocation(degree)
-    ns, m = N_STATES, N_STATES * degree
+    ns, nu, nw = model.n_states, model.n_inputs, model.n_disturbances
+    m = ns * degree
     X = ca.SX.sym("x", ns, count)
-    U = ca.SX.sym("u", N_INPUTS, count)
-    W = ca.SX.sym("w", 3, count)
+    U = ca.SX.sym("u", nu, count)
+    W = ca.SX.sym("w", nw, count)
     V = ca.SX.sym("v", m, count)
     residuals, sensitivities = [], []
     for k in range(count):
@@ -214,8 +232,8 @@ def radau_steps_jacobian(model: PlatformModel, dt: float, degree: int, count: in
         "radau_residual_jacobians", [v, z], [ca.jacobian(residual, v), ca.vertcat(*sensitivities)]
     )
     xm = ca.MX.sym("x", ns, count)
-    um = ca.MX.sym("u", N_INPUTS, count)
-    wm = ca.MX.sym("w", 3, count)
+    um = ca.MX.sym("u", nu, count)
+    wm = ca.MX.sym("w", nw, count)
     zm = ca.vertcat(ca.vec(xm), ca.vec(um), ca.vec(wm))
     vsol = solver(ca.vec(ca.repmat(xm, degree, 1)), zm)
     r_v, r_xu = jacobians(vsol, zm)
@@ -225,7 +243,7 @@ def radau_steps_jacobian(model: PlatformModel, dt: float, degree: int, count: in
         return [m * k + ns * (r - 1) + i for k in range(count) for i in range(ns)]
 
     x_next = D[0] * ca.vec(xm) + sum(D[r] * vsol[stage_rows(r)] for r in range(1, degree + 1))
-    eye = ca.repmat(ca.DM.eye(ns + N_INPUTS)[:ns, :], count, 1)
+    eye = ca.repmat(ca.DM.eye(ns + nu)[:ns, :], count, 1)
     jac = D[0] * eye + sum(D[r] * dv[stage_rows(r), :] for r in range(1, degree + 1))
     return ca.Function(
         "radau_steps_jacobian",
@@ -249,11 +267,14 @@ def reduced_rk4_step(model: PlatformModel, dt: float, substeps: int = 1) -> ca.F
     if not (np.isfinite(dt) and dt > 0.0):
         raise ValueError(f"dt must be a positive finite time in s, got {dt!r}")
     phi = ca.SX.sym("phi", 3)
-    u = ca.SX.sym("u", N_INPUTS)
-    w = ca.SX.sym("w", 3)
+    u = ca.SX.sym("u", model.n_inputs)
+    w = ca.SX.sym("w", model.n_disturbances)
+    no_current = ca.DM.zeros(model.n_inputs)
 
     def rate(speeds: ca.SX) -> ca.SX:
-        current = quasi_steady_current(model.params, speeds, u)
+        # q̇ = φ (n = 3) or ν (n >= 4); the quasi-steady current of the motor speeds it gives.
+        motor_speeds = model.motor_speeds(ca.vertcat(speeds, no_current))
+        current = model.quasi_steady_current(motor_speeds, u)
         return model.ode(ca.vertcat(speeds, current), u, w)[:3]
 
     h = dt / substeps

@@ -12,17 +12,18 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 
-def validate_load_torque(value: ArrayLike) -> NDArray[np.float64]:
-    """A load-torque triple as a fresh float array, shape (3,)  [N·m].
+def validate_load_torque(value: ArrayLike, n_wheels: int = 3) -> NDArray[np.float64]:
+    """A load-torque vector as a fresh float array, shape (n,)  [N·m] (n = ``n_wheels``).
 
     Raises
     ------
-    ValueError : ``value`` is not 3 finite numbers
+    ValueError : ``value`` is not n finite numbers
     """
+    what = "3 finite numbers" if n_wheels == 3 else f"{n_wheels} finite numbers (one per wheel)"
     try:
         w = np.array(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"load_torque_nm must be 3 finite numbers [N·m], got {value!r}") from None
-    if w.shape != (3,) or not np.all(np.isfinite(w)):
-        raise ValueError(f"load_torque_nm must be 3 finite numbers [N·m], got {value!r}")
+        raise ValueError(f"load_torque_nm must be {what} [N·m], got {value!r}") from None
+    if w.shape != (n_wheels,) or not np.all(np.isfinite(w)):
+        raise ValueError(f"load_torque_nm must be {what} [N·m], got {value!r}")
     return w

@@ -14,6 +14,7 @@ import numpy as np
 from mecanum_mpc.controllers.discretization import Discretization
 from mecanum_mpc.controllers.tuning import MPCTuning
 from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.platform import Platform
 
 
 class NMPCSolver(enum.Enum):
@@ -159,7 +160,8 @@ class NMPCConfig:
 
     Attributes
     ----------
-    params : platform parameters of the controller's model
+    params : the controller's platform: the paper's :class:`PlatformParams` (default) or any
+        :class:`Platform` of n >= 3 Mecanum or omni wheels (n states 3 + n, n voltages)
     tuning : horizon, sample time, weights and constraints (shared with the linearised MPC)
     solver : IPOPT or RTI
     discretization : ``None`` picks the measured-fastest full-model scheme per solver
@@ -180,9 +182,13 @@ class NMPCConfig:
     ipopt, rti : solver settings
     brake_time_constant_s, brake_effort_bound : :class:`SafeBrake` settings  [s], [-]
     strict : raise :class:`NMPCSolveError` instead of falling back
+    internal_voltage_weight : ε in [0, 1], the share of the voltage weight r that prices the
+        internal voltage components of a platform of n >= 4 wheels (torque combinations that
+        move nothing; traction allocation, see :mod:`~mecanum_mpc.controllers.nmpc.friction`);
+        no effect for n = 3  [-]
     """
 
-    params: PlatformParams = field(default_factory=PlatformParams)
+    params: PlatformParams | Platform = field(default_factory=PlatformParams)
     tuning: MPCTuning = field(default_factory=MPCTuning)
     solver: NMPCSolver = NMPCSolver.IPOPT
     discretization: Discretization | None = None
@@ -197,10 +203,11 @@ class NMPCConfig:
     brake_time_constant_s: float = 0.3
     brake_effort_bound: float = 0.8
     strict: bool = False
+    internal_voltage_weight: float = 0.01
 
     def __post_init__(self) -> None:
         checks = (
-            ("params", PlatformParams),
+            ("params", PlatformParams | Platform),
             ("tuning", MPCTuning),
             ("solver", NMPCSolver),
             ("ipopt", IpoptSettings),
@@ -208,7 +215,13 @@ class NMPCConfig:
         )
         for name, kind in checks:
             if not isinstance(getattr(self, name), kind):
-                raise ValueError(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r}")
+                label = " or ".join(k.__name__ for k in getattr(kind, "__args__", (kind,)))
+                raise ValueError(f"{name} must be a {label}, got {getattr(self, name)!r}")
+        share = self.internal_voltage_weight
+        if isinstance(share, bool) or not (
+            isinstance(share, int | float) and np.isfinite(share) and 0.0 <= share <= 1.0
+        ):
+            raise ValueError(f"internal_voltage_weight must lie in [0, 1], got {share!r}")
         if self.discretization is not None and not isinstance(self.discretization, Discretization):
             raise ValueError(
                 f"discretization must be a Discretization or None, got {self.discretization!r}"

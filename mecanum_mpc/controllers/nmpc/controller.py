@@ -80,13 +80,14 @@ from mecanum_mpc.controllers.nmpc.config import (
     NMPCSolver,
     RTISettings,
 )
+from mecanum_mpc.controllers.nmpc.friction import voltage_weight_root
 from mecanum_mpc.controllers.nmpc.jit_cache import default_jit_cache_dir
 from mecanum_mpc.controllers.nmpc.rti import RealTimeIteration, jit_options
 from mecanum_mpc.controllers.nmpc.transcription import TrackingOCP
 from mecanum_mpc.controllers.supervision import MeasurementSupervisor, supervised
 from mecanum_mpc.controllers.tuning import MPCTuning
 from mecanum_mpc.linear import Linearizer, discretize_zoh
-from mecanum_mpc.model import PlatformModel
+from mecanum_mpc.model import Coordinates, PlatformModel
 from mecanum_mpc.signals import Measurement, ReferencePreview
 
 FloatArray = NDArray[np.float64]
@@ -138,16 +139,27 @@ class _Solution:
     solve_time_s: float
 
 
-def terminal_riccati_weight(model: PlatformModel, tuning: MPCTuning) -> FloatArray:
-    """P_f: discrete Riccati matrix of the model linearised at rest, shape (6, 6).
+def terminal_riccati_weight(
+    model: PlatformModel, tuning: MPCTuning, internal_voltage_weight: float = 0.01
+) -> FloatArray:
+    """P_f: discrete Riccati matrix of the model linearised at rest, shape (3 + n, 3 + n).
 
-    Stage weights Q = Cᵀ·Q_v·C on the body velocity v = C·x = K⁻¹·φ and R = r·I on the voltages
-    (the rate term is left out of the terminal LQR).
+    Stage weights Q = Cᵀ·Q_v·C on the body velocity v = C·x (C = K⁻¹·[I 0] on the paper
+    robot's (φ, i), [I 0] on (ν, i) for n >= 4) and R = r·I on the voltages, for n >= 4 with
+    the internal voltage components at the share ``internal_voltage_weight`` of r, as in the
+    stage cost (the rate term is left out of the terminal LQR).
     """
-    rest = discretize_zoh(Linearizer(model)(np.zeros(6), np.zeros(3)), tuning.sample_time_s)
-    cv = np.linalg.inv(model.speed_matrix) @ np.eye(3, 6)
+    nx, n = model.n_states, model.n_inputs
+    rest = discretize_zoh(Linearizer(model)(np.zeros(nx), np.zeros(n)), tuning.sample_time_s)
+    if model.coordinates is Coordinates.MOTOR_SPEEDS:
+        cv = np.linalg.inv(model.speed_matrix) @ np.eye(3, nx)
+    else:
+        cv = np.eye(3, nx)
     q = cv.T @ tuning.weights.velocity_matrix @ cv
-    r = max(tuning.weights.voltage, 1e-9) * np.eye(3)
+    r = max(tuning.weights.voltage, 1e-9) * np.eye(n)
+    root = voltage_weight_root(model, max(internal_voltage_weight, 1e-6))
+    if root is not None:
+        r = r @ (root.T @ root)
     P = scipy.linalg.solve_discrete_are(rest.Ad, rest.Bd, q, r)
     return 0.5 * (P + P.T)
 
@@ -175,8 +187,9 @@ class NonlinearMPC:
         self.sample_time_s = config.tuning.sample_time_s
         self.horizon = config.tuning.horizon
         self.model = PlatformModel(config.params, gyroscopic=config.gyroscopic)
+        self.n_wheels = self.model.n_wheels
         terminal = (
-            terminal_riccati_weight(self.model, config.tuning)
+            terminal_riccati_weight(self.model, config.tuning, config.internal_voltage_weight)
             if config.tuning.weights.terminal_riccati
             else None
         )
@@ -186,7 +199,13 @@ class NonlinearMPC:
             config.resolved_discretization,
             config.collocation_degree,
             terminal,
+            config.internal_voltage_weight,
         )
+        self._mu_nominal = np.full(self.n_wheels, self.ocp.friction.mu_nominal)
+        # Measured channels (φ, i) -> the model's state: (K⁺·φ, i) for n >= 4 (least squares;
+        # the rolling constraints make it exact for rigid motion), the identity for n = 3.
+        motor = self.model.coordinates is Coordinates.MOTOR_SPEEDS
+        self._speeds_to_state = None if motor else np.linalg.pinv(self.model.speed_matrix)
         # Compiler scratch files live (and die) with the controller, never in the cwd.
         self._jit_tmp = (
             tempfile.TemporaryDirectory(prefix="mecanum_nmpc_jit_") if config.jit else None
@@ -221,7 +240,7 @@ class NonlinearMPC:
             time_constant_s=config.brake_time_constant_s,
             effort_bound=config.brake_effort_bound,
         )
-        self._u_max = config.params.supply_voltage_v
+        self._u_max = self.model.supply_voltage_v
         cons = config.tuning.constraints
         self._fallback = CheckedFallback(
             InputCheck(
@@ -245,9 +264,9 @@ class NonlinearMPC:
         (the RTI's first real QP would stop at 0 iterations), and the first IPOPT call and
         the first pass through the per-step code are slower than the later ones.
         """
-        n, zero = self.horizon, np.zeros(6)
-        p = self.ocp.parameters(zero, np.zeros((n + 1, 3)), np.zeros((n, 3)), zero[:3], zero[:3])
-        guess = self.ocp.initial_guess(zero, zero[:3])
+        n, zero, u0 = self.horizon, np.zeros(self.model.n_states), np.zeros(self.n_wheels)
+        p = self.ocp.parameters(zero, np.zeros((n + 1, 3)), np.zeros((n, 3)), u0, u0)
+        guess = self.ocp.initial_guess(zero, u0)
         if self._rti is not None:
             self._rti.iterate(guess, p, None, time_limit_s=60.0)
         else:
@@ -277,14 +296,16 @@ class NonlinearMPC:
 
     # Controller protocol ------------------------------------------------------------------
     def reset(self) -> None:
-        """Forget warm starts, the stored plan, the previous voltages and all counters."""
+        """Forget warm starts, the stored plan, the previous voltages and all counters; the load
+        torques back to zero and the traction back to the platform's μ."""
         self._w_guess: FloatArray | None = None
         self._lam_w: FloatArray | None = None
         self._lam_g: FloatArray | None = None
         self._plan: FloatArray | None = None
         self._plan_age = 0
-        self._u_prev = np.zeros(3)
-        self._w = np.zeros(3)
+        self._u_prev = np.zeros(self.n_wheels)
+        self._w = np.zeros(self.n_wheels)
+        self._mu = self._mu_nominal.copy()
         self.fallback_count = 0
         self.status_counts: dict[SolverStatus, int] = dict.fromkeys(SolverStatus, 0)
         self.budget.reset()
@@ -300,18 +321,53 @@ class NonlinearMPC:
 
         Parameters
         ----------
-        load_torque_nm : shape (3,)  [N·m], at the wheels (eq. 21)
+        load_torque_nm : shape (n,)  [N·m], at the wheels (eq. 21)
 
         Raises
         ------
-        ValueError : not 3 finite numbers
+        ValueError : not n finite numbers
         """
-        self._w = validate_load_torque(load_torque_nm)
+        self._w = validate_load_torque(load_torque_nm, self.n_wheels)
 
     @property
     def load_torque(self) -> FloatArray:
-        """The load torques M_w the prediction currently uses, shape (3,)  [N·m]."""
+        """The load torques M_w the prediction currently uses, shape (n,)  [N·m]."""
         return self._w.copy()
+
+    def set_traction(self, mu: ArrayLike | None) -> None:
+        """Set the friction coefficient assumed under each wheel, from the next step on.
+
+        μ_i is a parameter of the NLP (and of the RTI's QP-data function): nothing is rebuilt.
+        It scales the friction rows, |F_i| <= b·μ_i·N_i (the efforts F_i/(μ_i·N_i) reported
+        in ``predicted_friction_effort`` too). The fallback's model check and the braking law
+        keep the platform's μ. ``None`` (and ``reset()``) restores the platform's μ.
+
+        Parameters
+        ----------
+        mu : shape (n,)  [-], finite and > 0; or None
+
+        Raises
+        ------
+        ValueError : not n finite numbers > 0
+        """
+        if mu is None:
+            self._mu = self._mu_nominal.copy()
+            return
+        n = self.n_wheels
+        try:
+            value = np.array(mu, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"traction mu must be {n} finite numbers > 0, got {mu!r}") from None
+        if value.shape != (n,) or not np.all(np.isfinite(value)) or np.any(value <= 0.0):
+            raise ValueError(
+                f"traction mu must be {n} finite numbers > 0 (one per wheel), got {mu!r}"
+            )
+        self._mu = value
+
+    @property
+    def traction(self) -> FloatArray:
+        """The friction coefficients the friction rows assume, shape (n,)  [-]."""
+        return self._mu.copy()
 
     @supervised
     def step(
@@ -328,7 +384,7 @@ class NonlinearMPC:
         start = time.perf_counter()
         x0 = self._measured_state(measurement)
         v_ref, a_ref = self._reference(preview)
-        p = self.ocp.parameters(x0, v_ref, a_ref, self._u_prev, self._w)
+        p = self.ocp.parameters(x0, v_ref, a_ref, self._u_prev, self._w, self._mu)
         guess = (
             self._w_guess if self._w_guess is not None else self.ocp.initial_guess(x0, self._u_prev)
         )
@@ -456,7 +512,7 @@ class NonlinearMPC:
             iterations=sol.iterations,
             fallback=kind,
             fallback_count=self.fallback_count,
-            predicted_states=ocp.states(sol.w, p[:6]),
+            predicted_states=ocp.states(sol.w, p[: self.model.n_states]),
             predicted_inputs=plan,
             predicted_friction_effort=ocp.peak_efforts(sol.w, p),
             planned_voltages=plan[0].copy(),
@@ -525,19 +581,26 @@ class NonlinearMPC:
     def _guard(self, voltages: FloatArray) -> FloatArray:
         """Last line of defence: finite and within ±U_max, whatever produced it."""
         u = np.asarray(voltages, dtype=float).ravel()
-        if u.shape != (3,) or not np.isfinite(u).all():
-            u = np.zeros(3)
+        if u.shape != (self.n_wheels,) or not np.isfinite(u).all():
+            u = np.zeros(self.n_wheels)
         return np.minimum(np.maximum(u, -self._u_max), self._u_max)
 
     # Inputs ------------------------------------------------------------------------------
-    @staticmethod
-    def _measured_state(measurement: Measurement) -> FloatArray:
+    def _measured_state(self, measurement: Measurement) -> FloatArray:
+        """The model's state from the 2n channels (φ, i): (K⁺·φ, i) for n >= 4."""
+        n = self.n_wheels
         if isinstance(measurement, Measurement):
-            return measurement.state
-        x = np.asarray(measurement, dtype=float)
-        if x.shape != (6,) or not np.all(np.isfinite(x)):
-            raise ValueError(f"measurement must be a Measurement or 6 finite numbers, got {x!r}")
-        return x
+            x = measurement.state
+        else:
+            x = np.asarray(measurement, dtype=float)
+        if x.shape != (2 * n,) or not np.all(np.isfinite(x)):
+            raise ValueError(
+                f"measurement must be a Measurement of {n} wheels or {2 * n} finite numbers "
+                f"(motor speeds, currents), got {x!r}"
+            )
+        if self._speeds_to_state is None:
+            return x
+        return np.concatenate([self._speeds_to_state @ x[:n], x[n:]])
 
     def _reference(self, preview: ReferencePreview) -> tuple[FloatArray, FloatArray]:
         if not isinstance(preview, ReferencePreview):

@@ -13,8 +13,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from mecanum_mpc.model import N_INPUTS
-
 __all__ = ["OCPLayout", "stage_major_layout"]
 
 
@@ -25,12 +23,12 @@ class OCPLayout:
     Attributes
     ----------
     horizon : N
-    n_states : states per node (6, or 3 for the reduced model)
+    n_states : states per node (the model's 3 + n, or 3 for the reduced model)
     stage_size : number of variables per stage (x_k, u_k, s_k, collocation states)
     stage_constraints : number of constraint rows per stage
     x_index : shape (N + 1, n_states)  indices of the scaled states in w
-    u_index : shape (N, 3)  indices of the scaled voltages in w
-    s_index : shape (N, 3)  indices of the friction slacks in w (empty in hard mode)
+    u_index : shape (N, n)  indices of the scaled voltages in w (n wheels)
+    s_index : shape (N, n)  indices of the friction slacks in w (empty in hard mode)
     """
 
     horizon: int
@@ -53,21 +51,27 @@ class OCPLayout:
 
 
 def stage_major_layout(
-    horizon: int, n_states: int, stage_size: int, stage_constraints: int, n_slacks: int
+    horizon: int,
+    n_states: int,
+    stage_size: int,
+    stage_constraints: int,
+    n_slacks: int,
+    n_inputs: int = 3,
 ) -> OCPLayout:
     """The stage-major layout: stage k's block starts at k·stage_size with (x_k, u_k, s_k).
 
     Parameters
     ----------
     horizon : N
-    n_states : states per node (6, or 3 for the reduced model)
+    n_states : states per node (the model's 3 + n, or 3 for the reduced model)
     stage_size : variables per stage, collocation states included
     stage_constraints : constraint rows per stage
-    n_slacks : friction slacks per stage (3 in soft mode, 0 in hard mode)
+    n_slacks : friction slacks per stage (n in soft mode, 0 in hard mode)
+    n_inputs : voltages per stage, n (3 for the paper's robot)
     """
     n, nx = horizon, n_states
     base = np.arange(n + 1)[:, None] * stage_size
     x_index = base + np.arange(nx)[None, :]
-    u_index = base[:n] + nx + np.arange(N_INPUTS)[None, :]
-    s_index = base[:n] + nx + N_INPUTS + np.arange(n_slacks)[None, :]
+    u_index = base[:n] + nx + np.arange(n_inputs)[None, :]
+    s_index = base[:n] + nx + n_inputs + np.arange(n_slacks)[None, :]
     return OCPLayout(n, nx, stage_size, stage_constraints, x_index, u_index, s_index)

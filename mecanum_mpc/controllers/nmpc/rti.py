@@ -63,7 +63,7 @@ from mecanum_mpc.controllers.discretization import (
     radau_steps_jacobian,
 )
 from mecanum_mpc.controllers.nmpc.jit_cache import compiled_function
-from mecanum_mpc.controllers.nmpc.transcription import N_LOAD, TrackingOCP
+from mecanum_mpc.controllers.nmpc.transcription import TrackingOCP
 from mecanum_mpc.controllers.osqp_workspace import STATUS_MAP, OSQPWorkspace
 
 FloatArray = NDArray[np.float64]
@@ -301,9 +301,9 @@ def _qp_data_function(
     w, p = ca.MX.sym("w", lay.n_w), ca.MX.sym("p", ocp.p.shape[0])
     x_scale, u_scale = ca.DM(np.diag(ocp.x_scale)), ca.DM(np.diag(ocp.u_scale))
     x = x_scale @ ca.reshape(w[lay.x_index[:n].ravel().tolist()], lay.n_states, n)
-    u = u_scale @ ca.reshape(w[lay.u_index.ravel().tolist()], 3, n)
+    u = u_scale @ ca.reshape(w[lay.u_index.ravel().tolist()], ocp.n_inputs, n)
     step = radau_steps_jacobian(ocp.model, ocp.tuning.sample_time_s, ocp.degree, n)
-    x_end, jac_xu, newton = step(x, u, ca.repmat(p[-N_LOAD:], 1, n))
+    x_end, jac_xu, newton = step(x, u, ca.repmat(p[ocp.load_slice], 1, n))
     data = ca.Function(
         "rti_qp_data",
         [w, p],

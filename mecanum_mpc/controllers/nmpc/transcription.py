@@ -1,4 +1,11 @@
-"""Transcription of the tracking OCP into a parametric NLP (stiff 6-state model or reduced).
+"""Transcription of the tracking OCP into a parametric NLP (stiff full model or reduced).
+
+Any platform: the state per node is the model's x = (q̇, i) of size 3 + n (φ for the paper's
+robot, ν for n >= 4, :class:`~mecanum_mpc.model.Coordinates`), n voltages, n load torques.
+The feed-forward and terminal steady state come from ``model.inverse_dynamics``, the
+quasi-steady currents from ``model.quasi_steady_current``, the friction rows (per wheel, with
+the load-transfer bound when the CG is above the floor) and the light price on internal
+voltages (n >= 4) from :mod:`~mecanum_mpc.controllers.nmpc.friction`.
 
 The discretisation of each control interval is chosen by
 :class:`~mecanum_mpc.controllers.discretization.Discretization` (see that module for the
@@ -17,8 +24,9 @@ u_m,qs(φ_k, u_k). The collocation points alone would miss this peak, since the 
 collocation points is already the smooth, settled one. The residual error (curvature of φ(t),
 gyroscopic term) is what the closed-loop tests measure against the simulator.
 
-Decision variables are scaled (speeds by the no-load speed U_max·k_n, currents by the stall
-current U_max/R_A, voltages by U_max) so that IPOPT and OSQP see O(1) numbers.
+Decision variables are scaled (motor speeds by the no-load speed U_max·k_n, a body velocity
+component by the speed at which its first wheel reaches that, currents by the stall current
+U_max/R_A, voltages by U_max) so that IPOPT and OSQP see O(1) numbers.
 
 The variable vector is stage-major: stage k = (x_k, u_k, s_k[, collocation states]), then x_N;
 the constraint vector is the initial condition followed by uniform stage blocks. That layout
@@ -43,13 +51,19 @@ from mecanum_mpc.controllers.discretization import (
     radau_step,
     reduced_rk4_step,
 )
+from mecanum_mpc.controllers.nmpc.friction import FrictionRows, voltage_weight_root
 from mecanum_mpc.controllers.nmpc.ocp_layout import OCPLayout, stage_major_layout
 from mecanum_mpc.controllers.tuning import VOLTAGE_BOUND_BACKOFF, ConstraintMode, MPCTuning
-from mecanum_mpc.model import N_INPUTS, N_STATES, PlatformModel, quasi_steady_current
+from mecanum_mpc.model import Coordinates, PlatformModel
+from mecanum_mpc.motor import quasi_steady_current
 
 FloatArray = NDArray[np.float64]
 
-N_LOAD = 3  # load torques M_w at the wheels, eq. (21)
+N_LOAD = 3  # the paper robot's load torques M_w at the wheels, eq. (21); any n: n_wheels
+
+# Share of the voltage weight r that prices the internal voltage components (n >= 4), see
+# :mod:`~mecanum_mpc.controllers.nmpc.friction`.
+INTERNAL_VOLTAGE_WEIGHT = 0.01
 
 # OCPLayout moved to ocp_layout; re-exported so that imports from here keep working.
 __all__ = ["N_LOAD", "OCPLayout", "ShootingLinearization", "TrackingOCP"]
@@ -72,7 +86,7 @@ class ShootingLinearization:
     w, w_bar : shape (n_w,)  variables and expansion point (scaled)
     p : shape (n_p,)  parameters, as :meth:`TrackingOCP.parameters` packs them
     x_end : shape (nx, N)  e_k, column k
-    jac : shape (nx·N, nx + 3)  [J_0; J_1; …], J_k = [∂/∂x_k ∂/∂u_k] in SI units
+    jac : shape (nx·N, nx + n)  [J_0; J_1; …], J_k = [∂/∂x_k ∂/∂u_k] in SI units
     f, g : cost and constraints (g's rows in the NLP's order)
     """
 
@@ -90,17 +104,22 @@ class TrackingOCP:
 
     min_w  |r(w, p)|² + ρ₁·Σ s + ρ₂·Σ s²   s.t.  lbg <= g(w, p) <= ubg,  lbw <= w <= ubw
 
-    with the residual r linear in w: √Q_v·(v_k − v_ref,k) for k = 1..N−1 (v = K⁻¹·φ, eq. 13),
-    √r·(u_k − u_ff,k) and √ρ·(u_k − u_{k−1}) for k = 0..N−1 (u_{−1} the previously applied
-    voltages, u_ff,k the feed-forward voltage of the reference's velocity and acceleration),
+    with the residual r linear in w: √Q_v·(v_k − v_ref,k) for k = 1..N−1 (v = K⁻¹·φ, eq. 13,
+    for the paper's robot; the state's ν for n >= 4), √r·M·(u_k − u_ff,k) and
+    √ρ·(u_k − u_{k−1}) for k = 0..N−1 (u_{−1} the previously applied voltages, u_ff,k the
+    feed-forward voltage of the reference's velocity and acceleration, M the identity for
+    n = 3 and the light price on internal voltages for n >= 4, see
+    :func:`~mecanum_mpc.controllers.nmpc.friction.voltage_weight_root`),
     and the terminal term R_P·(x_N − x_ss,N) with R_PᵀR_P = P the terminal weight and x_ss,N
     the steady state of v_ref,N (or √Q_v·(v_N − v_ref,N) without P). The cost is the
     linearised MPC's term by term. Because r is linear, its Gauss–Newton Hessian is the exact
     Hessian of the cost.
 
-    Parameters p = (x_0 [6], v_ref,0..N [3(N+1)], a_ref,0..N−1 [3N], u_{−1} [3], M_w [3]), SI
-    units, packed by :meth:`parameters`. The load torque M_w (eq. 21) is held over the horizon
-    and enters the dynamics, the friction efforts, the feed-forward u_ff,k and x_ss,N.
+    Parameters p = (x_0 [nx], v_ref,0..N [3(N+1)], a_ref,0..N−1 [3N], u_{−1} [n], M_w [n],
+    μ_1..μ_n [n]), SI units, packed by :meth:`parameters` (nx = 3 + n; the paper's robot:
+    6 and 3). The load torque M_w (eq. 21) is held over the horizon and enters the dynamics,
+    the friction efforts, the feed-forward u_ff,k and x_ss,N; μ_i is the friction coefficient
+    assumed under wheel i (the friction rows).
 
     Parameters
     ----------
@@ -108,7 +127,8 @@ class TrackingOCP:
     tuning : horizon, sample time, weights, constraints
     discretization : see :class:`Discretization`
     degree : Radau IIA stages per interval
-    terminal_weight : shape (6, 6), P on the SI state deviation; ``None`` uses √W on v_N
+    terminal_weight : shape (nx, nx), P on the SI state deviation; ``None`` uses √W on v_N
+    internal_voltage_weight : ε, the share of r on the internal voltage components (n >= 4)
     """
 
     @builds_casadi
@@ -119,6 +139,7 @@ class TrackingOCP:
         discretization: Discretization,
         degree: int,
         terminal_weight: FloatArray | None,
+        internal_voltage_weight: float = INTERNAL_VOLTAGE_WEIGHT,
     ) -> None:
         if not isinstance(discretization, Discretization):
             raise ValueError(f"discretization must be a Discretization, got {discretization!r}")
@@ -126,28 +147,37 @@ class TrackingOCP:
         self.tuning = tuning
         self.discretization = discretization
         self.degree = degree
-        prm = model.params
-        self.x_scale = np.r_[
-            np.full(3, prm.supply_voltage_v * prm.speed_constant_rad_per_vs),
-            np.full(3, prm.supply_voltage_v / prm.resistance_ohm),
-        ]
-        self.u_scale = np.full(3, prm.supply_voltage_v)
-        self.nx = discretization.n_states
+        n = self.n_inputs = model.n_inputs
+        self.n_full = model.n_states
+        self.x_scale, self.u_scale = _scales(model)
+        self.nx = discretization.node_states(model)
+        self.friction = FrictionRows(model, tuning.constraints)
+        self._voltage_root = voltage_weight_root(model, internal_voltage_weight)
+        # Body velocity of a node's q̇: K⁻¹·φ for the paper's robot, ν itself for n >= 4.
+        motor = model.coordinates is Coordinates.MOTOR_SPEEDS
+        self._k_inv = ca.DM(np.linalg.inv(model.speed_matrix)) if motor else None
+        self._k = None if motor else ca.DM(model.speed_matrix)
+        # Where the blocks of p start (see the class docstring).
+        off = self.n_full + 3 * (2 * tuning.horizon + 1)
+        self.u_prev_slice = slice(off, off + n)
+        self.load_slice = slice(off + n, off + 2 * n)
+        self.traction_slice = slice(off + 2 * n, off + 3 * n)
         self._build(terminal_weight)
 
     # Construction ------------------------------------------------------------------------
     def _stage_sizes(self) -> tuple[int, int, int]:
         """(stage size, slacks per stage, collocation states per stage)."""
         soft = self.tuning.constraints.friction_mode is ConstraintMode.SOFT
-        n_s = 3 if soft else 0
-        n_k = N_STATES * self.degree if self.discretization is Discretization.COLLOCATION else 0
-        return self.nx + N_INPUTS + n_s + n_k, n_s, n_k
+        n_s = self.n_inputs if soft else 0
+        collocation = self.discretization is Discretization.COLLOCATION
+        n_k = self.n_full * self.degree if collocation else 0
+        return self.nx + self.n_inputs + n_s + n_k, n_s, n_k
 
     def _symbols(self, sym: type) -> tuple:
         n = self.tuning.horizon
         stage_size = self._stage_sizes()[0]
         w = sym.sym("w", n * stage_size + self.nx)
-        p = sym.sym("p", N_STATES + 3 * (n + 1) + 3 * n + N_INPUTS + N_LOAD)
+        p = sym.sym("p", self.traction_slice.stop)
         return w, p
 
     def _nodes(self, w: ca.SX | ca.MX) -> tuple[list, list, list]:
@@ -159,9 +189,10 @@ class TrackingOCP:
         def block(k: int, start: int, size: int) -> ca.SX | ca.MX:
             return w[k * stage_size + start : k * stage_size + start + size]
 
+        nu = self.n_inputs
         X = [xs * block(k, 0, nx) for k in range(n + 1)]
-        U = [us * block(k, nx, N_INPUTS) for k in range(n)]
-        S = [block(k, nx + N_INPUTS, n_s) for k in range(n)] if n_s else []
+        U = [us * block(k, nx, nu) for k in range(n)]
+        S = [block(k, nx + nu, n_s) for k in range(n)] if n_s else []
         return X, U, S
 
     def _build(self, terminal_weight: FloatArray | None) -> None:
@@ -185,9 +216,11 @@ class TrackingOCP:
         self.w, self.p, self.f, self.g, self.residual = w, p, f, g, r
         self.lbg, self.ubg = lbg, ubg
         n_g_stage = (self.g.shape[0] - self.nx) // n
-        self.layout: OCPLayout = stage_major_layout(n, self.nx, stage_size, n_g_stage, n_s)
+        self.layout: OCPLayout = stage_major_layout(
+            n, self.nx, stage_size, n_g_stage, n_s, self.n_inputs
+        )
         self.lbw, self.ubw = self._variable_bounds(n_s, n_k)
-        e_all = ca.horzcat(*[ca.vertcat(*pair) for pair in efforts]).T  # (N, 6)
+        e_all = ca.horzcat(*[ca.vertcat(*pair) for pair in efforts]).T  # (N, 2n)
         effort_fn = ca.Function("predicted_efforts", [w, p], [e_all])
         self.effort_function = effort_fn.expand() if sym is ca.MX else effort_fn
         self._effort_eval = BufferedFunction(self.effort_function)
@@ -208,7 +241,7 @@ class TrackingOCP:
         w, p = self._symbols(ca.SX)
         w_bar = ca.SX.sym("w_bar", w.shape[0])
         x_end = ca.SX.sym("x_end", nx, n)
-        jac = ca.SX.sym("jac_xu", nx * n, nx + N_INPUTS)
+        jac = ca.SX.sym("jac_xu", nx * n, nx + self.n_inputs)
         X_bar, U_bar, _ = self._nodes(w_bar)
 
         def ends(X: list, U: list, load: ca.SX) -> list:
@@ -237,16 +270,15 @@ class TrackingOCP:
         tun, con = self.tuning, self.tuning.constraints
         n, dt, d = tun.horizon, tun.sample_time_s, self.degree
         collocation = ends is None
-        reduced = self.discretization is Discretization.REDUCED_RK4
-        nx = self.nx
+        nx, nf = self.nx, self.n_full
         soft = con.friction_mode is ConstraintMode.SOFT
         stage_size, n_s, _ = self._stage_sizes()
-        x0 = p[:N_STATES]
-        vref = ca.reshape(p[N_STATES : N_STATES + 3 * (n + 1)], 3, n + 1)
-        aref = ca.reshape(p[N_STATES + 3 * (n + 1) : N_STATES + 3 * (2 * n + 1)], 3, n)
-        off = N_STATES + 3 * (2 * n + 1)
-        u_prev = p[off : off + N_INPUTS]
-        load = p[off + N_INPUTS :]
+        x0 = p[:nf]
+        vref = ca.reshape(p[nf : nf + 3 * (n + 1)], 3, n + 1)
+        aref = ca.reshape(p[nf + 3 * (n + 1) : nf + 3 * (2 * n + 1)], 3, n)
+        u_prev = p[self.u_prev_slice]
+        load = p[self.load_slice]
+        traction = p[self.traction_slice]
         xs = ca.DM(self.x_scale[:nx])
         u_ff = [self._inverse_dynamics(vref[:, k], aref[:, k], load)[1] for k in range(n)]
         x_ss_n = self._inverse_dynamics(vref[:, n], ca.DM.zeros(3), load)[0]
@@ -256,28 +288,25 @@ class TrackingOCP:
 
         X, U, S = self._nodes(w)
         x_ends = None if collocation else ends(X, U, load)
-        # Full 6-state nodes for the constraint and cost expressions; the reduced model's
+        # Full nodes (q̇, i) for the constraint and cost expressions; the reduced model's
         # current is the quasi-steady one of the voltage applied from (or up to) that node.
         F = [self._full_state(X[k], U[min(k, n - 1)]) for k in range(n + 1)]
         _, C, D = radau_collocation(d)
 
-        k_inv = ca.DM(np.linalg.inv(self.model.speed_matrix))
         sqrt_w = ca.DM(np.sqrt(np.asarray(tun.weights.velocity, dtype=float)))
         residuals, g = [], [(X[0] - x0[:nx]) / xs]
         lbg, ubg = [np.zeros(nx)], [np.zeros(nx)]
         efforts = []
-        # Without the friction limit (a counterfactual) the rows stay, unbounded.
-        bound = con.friction_bound if con.friction_limit else np.inf
         for k in range(n):
             if k > 0:
-                residuals.append(sqrt_w * (k_inv @ X[k][:3] - vref[:, k]))
-            residuals.append(np.sqrt(tun.weights.voltage) * (U[k] - u_ff[k]))
+                residuals.append(sqrt_w * (self._body_velocity(X[k]) - vref[:, k]))
+            residuals.append(np.sqrt(tun.weights.voltage) * self._weigh_voltage(U[k] - u_ff[k]))
             previous = u_prev if k == 0 else U[k - 1]
             residuals.append(np.sqrt(tun.weights.voltage_rate) * (U[k] - previous))
             rows, lo, hi = [], [], []
             if collocation:
                 pts = [X[k]] + [
-                    xs * block(k, nx + N_INPUTS + n_s + N_STATES * r, N_STATES) for r in range(d)
+                    xs * block(k, nx + self.n_inputs + n_s + nf * r, nf) for r in range(d)
                 ]
                 for r in range(1, d + 1):
                     slope = sum(C[j, r] * pts[j] for j in range(d + 1))
@@ -289,40 +318,24 @@ class TrackingOCP:
             n_dyn = sum(row.shape[0] for row in rows)
             lo += [np.zeros(n_dyn)]
             hi += [np.zeros(n_dyn)]
-            e_pair = self._stage_efforts(F[k], self._full_state(X[k + 1], U[k]), U[k], load)
-            efforts.append(e_pair)
-            for e in e_pair:
-                if soft:
-                    # |e| <= b + s as two one-sided rows: e − s <= b and e + s >= −b.
-                    rows += [e - S[k], e + S[k]]
-                    lo += [np.full(3, -np.inf), np.full(3, -bound)]
-                    hi += [np.full(3, bound), np.full(3, np.inf)]
-                else:
-                    rows.append(e)
-                    lo.append(np.full(3, -bound))
-                    hi.append(np.full(3, bound))
+            ends_k = (F[k], self._full_state(X[k + 1], U[k]))
+            stage = self._friction_rows(ends_k, U[k], load, traction, S[k] if soft else None)
+            efforts.append(stage[0])
+            rows += stage[1]
+            lo += stage[2]
+            hi += stage[3]
             if con.current_limit_a is not None:
-                prm = self.model.params
-                i_qs = [
-                    (U[k] - X[j][:3] / prm.speed_constant_rad_per_vs) / prm.resistance_ohm
-                    for j in (k, k + 1)
-                ]
-                lim = con.current_limit_a
-                node = [] if reduced else [X[k + 1][3:]]  # reduced: i_qs is the node current
-                for i_val in (*node, *i_qs):
-                    rows.append(i_val / lim)
-                    lo.append(np.full(3, -1.0))
-                    hi.append(np.full(3, 1.0))
+                self._current_rows(X, U, k, rows, lo, hi)
             if con.voltage_rate_limit_v_per_s is not None:
                 rate = con.voltage_rate_limit_v_per_s * dt
                 rows.append((U[k] - previous) / rate)
-                lo.append(np.full(3, -1.0))
-                hi.append(np.full(3, 1.0))
+                lo.append(np.full(self.n_inputs, -1.0))
+                hi.append(np.full(self.n_inputs, 1.0))
             g.append(ca.vertcat(*rows))
             lbg += lo
             ubg += hi
         if terminal_weight is None:
-            residuals.append(sqrt_w * (k_inv @ X[n][:3] - vref[:, n]))
+            residuals.append(sqrt_w * (self._body_velocity(X[n]) - vref[:, n]))
         else:
             residuals.append(ca.DM(_square_root(terminal_weight)) @ (F[n] - x_ss_n))
         r = ca.vertcat(*residuals)
@@ -334,41 +347,62 @@ class TrackingOCP:
             )
         return f, ca.vertcat(*g), np.concatenate(lbg), np.concatenate(ubg), efforts, r
 
+    def _friction_rows(self, ends: tuple, u, load, traction, slack) -> tuple:
+        """(efforts, rows, lower, upper) of one interval: at both ends at the quasi-steady
+        current of u (``between_samples``, module docstring), else at the end state."""
+        fr = self.friction
+        if self.tuning.constraints.between_samples:
+            points, qs = ends, True
+        else:
+            points, qs = ends[1:], False
+        efforts, rows, lo, hi = [], [], [], []
+        for x in points:
+            efforts.append(fr.effort(x, u, load, traction, quasi_steady=qs))
+            r, low, high = fr.rows(x, u, load, traction, slack, quasi_steady=qs)
+            rows += r
+            lo += low
+            hi += high
+        return efforts, rows, lo, hi
+
+    def _current_rows(self, X: list, U: list, k: int, rows: list, lo: list, hi: list) -> None:
+        """|i| <= I_max at the node and at the quasi-steady current of u_k at both ends."""
+        model, lim = self.model, self.tuning.constraints.current_limit_a
+        i_qs = [model.quasi_steady_current(self._motor_speeds(X[j][:3]), U[k]) for j in (k, k + 1)]
+        # The reduced model's node current is i_qs itself.
+        node = [] if self.nx != self.n_full else [X[k + 1][3:]]
+        for i_val in (*node, *i_qs):
+            rows.append(i_val / lim)
+            lo.append(np.full(self.n_inputs, -1.0))
+            hi.append(np.full(self.n_inputs, 1.0))
+
+    def _body_velocity(self, x: ca.SX | ca.MX) -> ca.SX | ca.MX:
+        """ν of a node: K⁻¹·φ (paper's robot, eq. 13) or the state's own ν (n >= 4)."""
+        return x[:3] if self._k_inv is None else self._k_inv @ x[:3]
+
+    def _motor_speeds(self, qdot: ca.SX | ca.MX) -> ca.SX | ca.MX:
+        """φ of q̇: itself (paper's robot) or K·ν (n >= 4)."""
+        return qdot if self._k is None else self._k @ qdot
+
+    def _weigh_voltage(self, du: ca.SX | ca.MX) -> ca.SX | ca.MX:
+        """M·(u − u_ff): the internal part lightly priced for n >= 4 (friction module)."""
+        return du if self._voltage_root is None else ca.DM(self._voltage_root) @ du
+
     def _inverse_dynamics(self, velocity: ca.SX, acceleration: ca.SX, load: ca.SX) -> tuple:
         """State and voltage that produce a body velocity and acceleration (eqs. 3, 14, 18, 19).
 
-        φ = K·v, i = (J·K·a + b·φ + M_w/n + K⁻ᵀ·c(v))/k_m, u = R_A·i + φ/k_n; the
+        ``model.inverse_dynamics`` (currents settled; minimum-norm torques for n >= 4): the
         quasi-static feed-forward the voltage cost is measured from, and with a = 0 the
         steady state the terminal cost is measured from (``model.steady_state(v, M_w)``).
         """
-        prm, model = self.model.params, self.model
-        k = ca.DM(model.speed_matrix)
-        phi = k @ velocity
-        gyro = model.gyroscopic_force_param(ca.vertcat(phi, ca.DM.zeros(3)), model.nominal_p)
-        torque = (
-            ca.DM(model.inertia_matrix) @ (k @ acceleration)
-            + prm.damping_nms * phi
-            + load / prm.gear_ratio
-            + ca.DM(np.linalg.inv(model.speed_matrix).T) @ gyro
-        )
-        current = torque / prm.torque_constant_nm_per_a
-        voltage = prm.resistance_ohm * current + phi / prm.speed_constant_rad_per_vs
-        return ca.vertcat(phi, current), voltage
+        x, _, voltage = self.model.inverse_dynamics(velocity, acceleration, load)
+        return x, voltage
 
     def _full_state(self, x: ca.SX | ca.MX, u: ca.SX | ca.MX) -> ca.SX | ca.MX:
-        """(φ, i) from a node: itself, or for the reduced model φ with i = i_qs(φ, u) (eq. 18
+        """(q̇, i) from a node: itself, or for the reduced model q̇ with i = i_qs(φ, u) (eq. 18
         has no load torque, so neither has i_qs)."""
-        if self.nx == N_STATES:
+        if self.nx == self.n_full:
             return x
-        return ca.vertcat(x, quasi_steady_current(self.model.params, x, u))
-
-    def _stage_efforts(self, x_start, x_end, u, load) -> list:
-        """Constrained friction efforts of one interval (see the module docstring); the load
-        torque changes the accelerations and so the contact forces."""
-        if self.tuning.constraints.between_samples:
-            qs = self.model.friction_effort_quasi_steady
-            return [qs(x_start, u, load), qs(x_end, u, load)]
-        return [self.model.friction_effort(x_end, load)]
+        return ca.vertcat(x, self.model.quasi_steady_current(self._motor_speeds(x), u))
 
     def _variable_bounds(self, n_s: int, n_k: int) -> tuple[FloatArray, FloatArray]:
         lay = self.layout
@@ -390,20 +424,24 @@ class TrackingOCP:
         a_ref: FloatArray,
         u_prev: FloatArray,
         load_torque: FloatArray | None = None,
+        traction: FloatArray | None = None,
     ) -> FloatArray:
         """Pack p.
 
         Parameters
         ----------
-        x0 : shape (6,)  measured state  [rad/s, A]
+        x0 : shape (3 + n,)  measured state in the model's coordinates  [rad/s or m/s, A]
         v_ref : shape (N + 1, 3)  reference body velocity, rows k = 0..N  [m/s, m/s, rad/s]
         a_ref : shape (N, 3)  its derivative, rows k = 0..N−1  [m/s², m/s², rad/s²]
-        u_prev : shape (3,)  last applied voltages  [V]
-        load_torque : shape (3,)  M_w held over the horizon  [N·m], default zero
+        u_prev : shape (n,)  last applied voltages  [V]
+        load_torque : shape (n,)  M_w held over the horizon  [N·m], default zero
+        traction : shape (n,)  μ assumed under each wheel  [-], default the platform's μ
         """
-        load = np.zeros(N_LOAD) if load_torque is None else np.ravel(load_torque)
+        n = self.n_inputs
+        load = np.zeros(n) if load_torque is None else np.ravel(load_torque)
+        mu = np.full(n, self.friction.mu_nominal) if traction is None else np.ravel(traction)
         return np.concatenate(
-            [np.ravel(x0), np.ravel(v_ref), np.ravel(a_ref), np.ravel(u_prev), load]
+            [np.ravel(x0), np.ravel(v_ref), np.ravel(a_ref), np.ravel(u_prev), load, mu]
         )
 
     def initial_guess(self, x0: FloatArray, u: FloatArray) -> FloatArray:
@@ -413,9 +451,9 @@ class TrackingOCP:
         xs = np.asarray(x0, dtype=float) / self.x_scale
         stage = np.zeros(lay.stage_size)
         stage[:nx] = xs[:nx]
-        stage[nx : nx + N_INPUTS] = np.asarray(u, dtype=float) / self.u_scale
+        stage[nx : nx + self.n_inputs] = np.asarray(u, dtype=float) / self.u_scale
         if self.discretization is Discretization.COLLOCATION:
-            stage[lay.stage_size - N_STATES * self.degree :] = np.tile(xs, self.degree)
+            stage[lay.stage_size - self.n_full * self.degree :] = np.tile(xs, self.degree)
         w[: lay.horizon * lay.stage_size] = np.tile(stage, lay.horizon)
         w[-nx:] = xs[:nx]
         return w
@@ -429,7 +467,7 @@ class TrackingOCP:
         last = w[(lay.horizon - 1) * m : lay.horizon * m].copy()
         last[:nx] = w[-nx:]
         if self.discretization is Discretization.COLLOCATION:
-            last[m - N_STATES * self.degree :] = np.tile(w[-nx:], self.degree)
+            last[m - self.n_full * self.degree :] = np.tile(w[-nx:], self.degree)
         out[(lay.horizon - 1) * m : lay.horizon * m] = last
         out[-nx:] = w[-nx:]
         return out
@@ -455,41 +493,64 @@ class TrackingOCP:
         return out
 
     def states(self, w: FloatArray, x0: FloatArray | None = None) -> FloatArray:
-        """Predicted states x_0..x_N, shape (N + 1, 6)  [rad/s, A].
+        """Predicted states x_0..x_N, shape (N + 1, 3 + n)  [rad/s or m/s, A].
 
         For the reduced model the currents are the quasi-steady ones of the voltage applied
         from each node (of u_{N−1} at x_N), and row 0 takes the measured ``x0`` when given.
         """
         x = w[self.layout.x_index] * self.x_scale[: self.nx]
-        if self.nx == N_STATES:
+        if self.nx == self.n_full:
             return x
         u = self.inputs(w)
         u_node = np.vstack([u, u[-1:]])
-        current = quasi_steady_current(self.model.params, x, u_node)
+        phi = x if self._k is None else x @ self.model.speed_matrix.T
+        current = quasi_steady_current(self.model.platform, phi, u_node)
         full = np.hstack([x, current])
         if x0 is not None:
             full[0] = x0
         return full
 
     def inputs(self, w: FloatArray) -> FloatArray:
-        """Planned voltages u_0..u_{N−1}, shape (N, 3)  [V]."""
+        """Planned voltages u_0..u_{N−1}, shape (N, n)  [V]."""
         return w[self.layout.u_index] * self.u_scale
 
     def peak_efforts(self, w: FloatArray, p: FloatArray) -> FloatArray:
-        """Constrained friction efforts per interval, the larger-magnitude end, shape (N, 3)."""
+        """Constrained friction efforts per interval, the larger-magnitude end, shape (N, n)
+        (F_i/(μ_i·N_i) at the assumed traction μ_i)."""
         flat = self._effort_eval(w, p)[0]
         e = flat.reshape(-1, self.layout.horizon).T  # CasADi stores column-major
-        if e.shape[1] == 3:
+        n = self.n_inputs
+        if e.shape[1] == n:
             return e
-        a, b = e[:, :3], e[:, 3:]
+        a, b = e[:, :n], e[:, n:]
         return np.where(np.abs(a) >= np.abs(b), a, b)
+
+
+def _scales(model: PlatformModel) -> tuple[FloatArray, FloatArray]:
+    """Scales of the state (q̇, i) and the voltages (module docstring), shapes (3 + n,), (n,).
+
+    Motor speeds by the no-load speed U_max·k_n, body velocity component j by the smallest
+    U_max·k_n,i/|K_ij| (where its first wheel reaches no-load speed), currents by the stall
+    current U_max/R_A, voltages by U_max.
+    """
+    n, u_max = model.n_wheels, model.supply_voltage_v
+    c = model.motor_constants
+    k_n = np.broadcast_to(np.asarray(c.speed_constant_rad_per_vs, dtype=float), (n,))
+    r_a = np.broadcast_to(np.asarray(c.resistance_ohm, dtype=float), (n,))
+    if model.coordinates is Coordinates.MOTOR_SPEEDS:
+        speed = u_max * k_n
+    else:
+        K = np.abs(model.speed_matrix)
+        with np.errstate(divide="ignore"):
+            speed = np.min((u_max * k_n)[:, None] / K, axis=0)
+    return np.r_[speed, u_max / r_a], np.full(n, u_max)
 
 
 def _square_root(matrix: FloatArray) -> FloatArray:
     """R with RᵀR = M for a symmetric positive semidefinite M (eigen-decomposition)."""
     m = np.asarray(matrix, dtype=float)
-    if m.shape != (N_STATES, N_STATES) or not np.all(np.isfinite(m)):
-        raise ValueError(f"terminal_weight must be a finite (6, 6) matrix, got shape {m.shape}")
+    if m.ndim != 2 or m.shape[0] != m.shape[1] or not np.all(np.isfinite(m)):
+        raise ValueError(f"terminal_weight must be a finite square matrix, got shape {m.shape}")
     vals, vecs = np.linalg.eigh(0.5 * (m + m.T))
     if vals.min() < -1e-9 * max(1.0, vals.max()):
         raise ValueError("terminal_weight must be positive semidefinite")
