@@ -8,9 +8,15 @@ import dataclasses
 import numpy as np
 import pytest
 
+from mecanum_mpc.allocation import ForceAllocation
+from mecanum_mpc.closed_loop import run_closed_loop
 from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
 from mecanum_mpc.controllers.tuning import MPCTuning
+from mecanum_mpc.model import PlatformModel
+from mecanum_mpc.platform_file import resolve_platform
+from mecanum_mpc.reference import SampledReference
 from mecanum_mpc.signals import Measurement, ReferencePreview
+from mecanum_mpc.simulator import PlantConfig, Simulator
 
 DT = 0.01
 N = 25
@@ -84,3 +90,60 @@ def test_set_traction_resets_and_validates(paper_controller):
         with pytest.raises(ValueError, match="traction mu must be 3 finite numbers > 0"):
             ctl.set_traction(bad)
     np.testing.assert_array_equal(ctl.traction, np.full(3, 0.8))  # a bad call changes nothing
+
+
+# Traction allocation (n >= 4) ----------------------------------------------------------------
+
+MECANUM4 = resolve_platform("mecanum4")
+LAUNCH_ACCELERATION = 5.0  # m/s², forward, from rest
+
+
+def _launch_reference(acceleration: float, ramp: int = 12, hold: int = 30) -> SampledReference:
+    a = np.zeros((ramp + hold + 1, 3))
+    a[:ramp, 0] = acceleration
+    v = np.zeros_like(a)
+    v[1:, 0] = np.cumsum(a[:-1, 0]) * DT
+    return SampledReference(DT, v, a)
+
+
+def test_launch_needs_internal_forces_by_the_force_lp():
+    """The case itself, from the model and the allocation LP alone: accelerating forward at
+    5 m/s² unloads the front wheels (CG 0.08 m up) so much that the minimum-norm allocation
+    (equal forces) asks more than μ·N of them, while some allocation keeps every wheel within
+    μ·N_i (shift force to the rear pair through the internal torques)."""
+    model = PlatformModel(MECANUM4)
+    v, a, w = np.zeros(3), np.array([LAUNCH_ACCELERATION, 0.0, 0.0]), np.zeros(4)
+    _, effort = model.motion_forces(v, a, w)
+    loads = np.array(model.motion_normal_loads(v, a)).ravel()
+    front = np.array([wh.x_m > 0.0 for wh in MECANUM4.wheels])
+    assert np.all(loads[front] < loads[~front])
+    assert np.min(np.abs(np.array(effort).ravel()[front])) > 1.05
+    mu_n = MECANUM4.friction_coefficient * loads
+    lp = ForceAllocation.build(model.contact_matrix, mu_n, np.ones(4))
+    body_force = np.array([MECANUM4.mass_kg * LAUNCH_ACCELERATION, 0.0, 0.0])
+    assert lp.solve(body_force, np.zeros(4)).peak_friction_effort < 0.95
+
+
+@pytest.mark.parametrize("solver", [NMPCSolver.RTI, NMPCSolver.IPOPT], ids=["rti", "ipopt"])
+def test_launch_uses_internal_torques_and_keeps_every_wheel_within_its_bound(solver):
+    ctl = NonlinearMPC(untimed(params=MECANUM4, solver=solver))
+    log = run_closed_loop(Simulator(PlantConfig(params=MECANUM4)), ctl, _launch_reference(5.0))
+    # On the plant, with its true (load-transferred) normal loads: no wheel beyond μ·N_i.
+    assert np.max(np.abs(log.friction_effort_peak)) <= 1.02
+    assert ctl.fallback_count == 0
+    # The plan carries internal torques: torque combinations that move nothing, taking force
+    # off the unloaded front pair (the minimum-norm allocation drives all four equally).
+    model = ctl.model
+    z = model.internal_torques[:, 0]
+    front = np.array([wh.x_m > 0.0 for wh in MECANUM4.wheels])
+    k_m = np.array([wh.motor.torque_constant_nm_per_a for wh in MECANUM4.wheels])
+    ramp = slice(2, 12)
+    torques = log.measured_currents[ramp] * k_m  # the plan's voltages, settled
+    internal = torques @ z
+    along_front = internal[:, None] * z[None, front]
+    mean_torque = np.mean(np.abs(torques), axis=1)
+    assert np.all(along_front < 0.0)  # the internal part unloads the front wheels
+    # At the LP's limit (every wheel at μ·N_i, as the plan's interval starts are) the forces
+    # follow the loads, N_front/N_rear ≈ 0.68 here: an internal part of ≈ 0.19 of the mean
+    # torque. Half of that is asked for (the currents are sampled after the back-EMF rise).
+    assert np.all(np.abs(along_front[:, 0]) > 0.1 * mean_torque)
