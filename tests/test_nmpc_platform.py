@@ -12,9 +12,12 @@ from mecanum_mpc.allocation import ForceAllocation
 from mecanum_mpc.closed_loop import run_closed_loop
 from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
 from mecanum_mpc.controllers.tuning import MPCTuning
+from mecanum_mpc.envelope import capability_envelope
 from mecanum_mpc.model import PlatformModel
+from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform_file import resolve_platform
-from mecanum_mpc.reference import SampledReference
+from mecanum_mpc.reference import EnvelopePolicy, SampledReference, generate_reference
+from mecanum_mpc.scenario import load_scenario
 from mecanum_mpc.signals import Measurement, ReferencePreview
 from mecanum_mpc.simulator import PlantConfig, Simulator
 
@@ -147,3 +150,86 @@ def test_launch_uses_internal_torques_and_keeps_every_wheel_within_its_bound(sol
     # follow the loads, N_front/N_rear ≈ 0.68 here: an internal part of ≈ 0.19 of the mean
     # torque. Half of that is asked for (the currents are sampled after the back-EMF rise).
     assert np.all(np.abs(along_front[:, 0]) > 0.1 * mean_torque)
+
+
+# Closed loops on the shipped scenarios that fit each platform's envelope --------------------
+
+OMNI3 = resolve_platform("omni3")
+slow = pytest.mark.slow
+CLOSED_LOOPS = [
+    pytest.param(MECANUM4, NMPCSolver.RTI, "warehouse_aisle", id="mecanum4-rti-warehouse"),
+    pytest.param(OMNI3, NMPCSolver.RTI, "paper_step", id="omni3-rti-paper_step"),
+    pytest.param(MECANUM4, NMPCSolver.RTI, "square_world", id="mecanum4-rti-square", marks=slow),
+    pytest.param(
+        MECANUM4, NMPCSolver.IPOPT, "warehouse_aisle", id="mecanum4-ipopt-warehouse", marks=slow
+    ),
+    pytest.param(
+        MECANUM4, NMPCSolver.IPOPT, "square_world", id="mecanum4-ipopt-square", marks=slow
+    ),
+    pytest.param(OMNI3, NMPCSolver.RTI, "spin_translate", id="omni3-rti-spin", marks=slow),
+    pytest.param(OMNI3, NMPCSolver.RTI, "figure_eight", id="omni3-rti-eight", marks=slow),
+    pytest.param(OMNI3, NMPCSolver.IPOPT, "paper_step", id="omni3-ipopt-paper_step", marks=slow),
+]
+
+
+@pytest.mark.parametrize(("platform", "solver", "scenario"), CLOSED_LOOPS)
+def test_closed_loop_on_a_scenario_that_fits(platform, solver, scenario):
+    shipped = load_scenario(scenario)
+    assert capability_envelope(platform).fits(shipped)  # the premise: a request it can meet
+    ctl = NonlinearMPC(untimed(params=platform, solver=solver))
+    reference = generate_reference(shipped, DT, policy=EnvelopePolicy.PASS)
+    log = run_closed_loop(Simulator(PlantConfig(params=platform)), ctl, reference)
+    # Between samples, on the plant's true loads (load transfer included).
+    assert np.max(np.abs(log.friction_effort_peak)) <= 1.02
+    assert ctl.fallback_count == 0
+    assert np.max(np.abs(log.planned_voltages)) <= platform.supply_voltage_v * (1.0 + 1e-9)
+    assert not np.any(log.clipped)
+    # It tracks: a reference inside the envelope is followed to within a few cm/s.
+    error = log.true_body_velocity - log.reference_body_velocity
+    assert np.max(np.abs(error[:, :2])) < 0.05
+
+
+# Symmetry and reduction ---------------------------------------------------------------------
+
+
+def _mirror_reference(velocity: np.ndarray) -> SampledReference:
+    return SampledReference(DT, velocity, np.gradient(velocity, DT, axis=0))
+
+
+def test_mirrored_request_gives_mirrored_voltages_on_mecanum4():
+    """Mirroring the platform in its x axis (y → −y) swaps left and right wheels (the X
+    arrangement is its own mirror image): (v_x, v_y, ω) → (v_x, −v_y, −ω) must give the
+    voltages with FL ↔ FR and RL ↔ RR swapped."""
+    t = DT * np.arange(121)
+    ramp = np.clip(t / 0.6, 0.0, 1.0)
+    velocity = np.c_[0.3 * ramp, 0.2 * ramp, 0.8 * ramp]
+    mirrored = velocity * np.array([1.0, -1.0, -1.0])
+    positions = np.array([(w.x_m, w.y_m) for w in MECANUM4.wheels])
+    swap = [
+        int(np.flatnonzero(np.all(np.isclose(positions, (x, -y)), axis=1))[0]) for x, y in positions
+    ]
+    assert swap != list(range(4))
+    runs = []
+    for request in (velocity, mirrored):
+        # A fresh controller each: OSQP's adapted ρ outlives ``reset`` and, in the internal
+        # direction the cost hardly curves, moves a later run's voltages by up to ≈ 0.06 V.
+        ctl = NonlinearMPC(untimed(params=MECANUM4, solver=NMPCSolver.RTI))
+        plant = Simulator(PlantConfig(params=MECANUM4))
+        runs.append(run_closed_loop(plant, ctl, _mirror_reference(request)).commanded_voltages)
+    first, second = runs
+    assert np.max(np.abs(first)) > 3.0  # a real request, not a trivial zero
+    np.testing.assert_allclose(second[:, swap], first, atol=1e-6)
+
+
+@pytest.mark.parametrize("solver", [NMPCSolver.RTI, NMPCSolver.IPOPT], ids=["rti", "ipopt"])
+def test_paper_robot_as_a_platform_gives_the_paper_robots_voltages(solver):
+    """kubela2008 given as a Platform (per-wheel arrays) against PlatformParams() (scalars): the
+    same robot, so the same closed loop up to rounding."""
+    reference = generate_reference(load_scenario("paper_step"), DT, policy=EnvelopePolicy.PASS)
+    runs = []
+    for params in (PlatformParams(), resolve_platform("kubela2008")):
+        ctl = NonlinearMPC(untimed(params=params, solver=solver))
+        plant = Simulator(PlantConfig())
+        runs.append(run_closed_loop(plant, ctl, reference, duration_s=1.5).commanded_voltages)
+    assert np.max(np.abs(runs[0])) > 5.0
+    np.testing.assert_allclose(runs[1], runs[0], atol=1e-6)
