@@ -16,8 +16,15 @@ iterations, fallbacks, tracking (RMS and peak body-velocity error) and constrain
 planned |u|/U_max before any clip, driver clips, peak demanded friction effort between samples,
 intervals above 1).
 
-Run: ``python benchmarks/bench_nmpc.py [--no-jit] [--scenarios paper_step spin_translate]``.
-JIT variants compile with the system C compiler at construction (10–60 s each).
+Platforms (``--platforms``, presets or platform files; default ``kubela2008 mecanum4``): every
+controller and scenario runs on each, the controller's model and the plant both that platform,
+in one process so that the platforms' step times compare (mecanum4: 4 wheels, state (ν, i) of
+7, N = 25; NLP and QP sizes printed per controller). JIT variants and the LMPC run on the paper
+robot only (the LMPC is skipped, with a note, where it does not take the platform).
+
+Run: ``python benchmarks/bench_nmpc.py [--no-jit] [--scenarios paper_step spin_translate]
+[--platforms kubela2008 mecanum4]``. JIT variants compile with the system C compiler at
+construction (10–60 s each).
 """
 
 from __future__ import annotations
@@ -37,6 +44,8 @@ from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
 from mecanum_mpc.envelope import capability_envelope
 from mecanum_mpc.metrics import compute_metrics
 from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.platform import Platform
+from mecanum_mpc.platform_file import resolve_platform
 from mecanum_mpc.reference import EnvelopePolicy, SampledReference, generate_reference
 from mecanum_mpc.scenario import load_scenario
 from mecanum_mpc.simulator import PlantConfig, Simulator
@@ -53,25 +62,34 @@ class Entry:
     build: Callable[[], Controller]
 
 
-def _controllers(jit: bool) -> list[Entry]:
+def _controllers(jit: bool, params: PlatformParams | Platform) -> list[Entry]:
     entries = []
-    try:
-        from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
+    paper = isinstance(params, PlatformParams)
+    if paper:
+        try:
+            from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
 
-        entries.append(Entry("LMPC (OSQP)", lambda: LinearMPC(LMPCConfig())))
-    except ImportError:  # pragma: no cover - the LMPC is part of the package
-        print("LMPC not available; skipped")
+            entries.append(Entry("LMPC (OSQP)", lambda: LinearMPC(LMPCConfig())))
+        except ImportError:  # pragma: no cover - the LMPC is part of the package
+            print("LMPC not available; skipped")
     entries += [
-        Entry("NMPC-IPOPT", lambda: NonlinearMPC(NMPCConfig(solver=NMPCSolver.IPOPT))),
-        Entry("NMPC-RTI", lambda: NonlinearMPC(NMPCConfig(solver=NMPCSolver.RTI))),
+        Entry(
+            "NMPC-IPOPT",
+            lambda: NonlinearMPC(NMPCConfig(params=params, solver=NMPCSolver.IPOPT)),
+        ),
+        Entry("NMPC-RTI", lambda: NonlinearMPC(NMPCConfig(params=params, solver=NMPCSolver.RTI))),
         Entry(
             "NMPC-RTI-REDUCED",
             lambda: NonlinearMPC(
-                NMPCConfig(solver=NMPCSolver.RTI, discretization=Discretization.REDUCED_RK4)
+                NMPCConfig(
+                    params=params,
+                    solver=NMPCSolver.RTI,
+                    discretization=Discretization.REDUCED_RK4,
+                )
             ),
         ),
     ]
-    if jit:
+    if jit and paper:
         entries += [
             Entry("NMPC-IPOPT-JIT", lambda: NonlinearMPC(NMPCConfig(jit=True))),
             Entry(
@@ -82,8 +100,10 @@ def _controllers(jit: bool) -> list[Entry]:
     return entries
 
 
-def _references(names: list[str]) -> dict[str, tuple[object, bool]]:
-    env = capability_envelope(PlatformParams())
+def _references(
+    names: list[str], params: PlatformParams | Platform
+) -> dict[str, tuple[object, bool]]:
+    env = capability_envelope(params)
     out: dict[str, tuple[object, bool]] = {}
     for name in names:
         if name == RAW_STEP:
@@ -120,38 +140,35 @@ def main() -> None:
         nargs="+",
         default=["paper_step", "spin_translate", "aggressive", RAW_STEP],
     )
+    parser.add_argument(
+        "--platforms",
+        nargs="+",
+        default=["kubela2008", "mecanum4"],
+        help="presets or platform files; kubela2008 runs as the paper's PlatformParams()",
+    )
     args = parser.parse_args()
-    params = PlatformParams()
-    references = _references(args.scenarios)
     print(f"N = 25, dt = {DT * 1e3:g} ms, plant: full simulator, nominal parameters")
     header = (
-        f"{'controller':17s} {'scenario':16s} {'fits':>4s} {'med ms':>7s} {'p99 ms':>7s} "
+        f"{'platform':10s} {'controller':17s} {'scenario':16s} {'fits':>4s} "
+        f"{'med ms':>7s} {'p99 ms':>7s} "
         f"{'max ms':>7s} {'max0 ms':>7s} {'st0 ms':>7s} {'TL':>3s} {'it med':>6s} {'fb':>3s} "
         f"{'rms vx':>8s} {'rms vy':>8s} {'rms wz':>8s} "
         f"{'peak |e|':>8s} {'plan/Umax':>9s} {'clip':>4s} {'peak um':>7s} {'>1':>3s}"
     )
+    runs = []
+    for platform_name in args.platforms:
+        params = _platform(platform_name)
+        references = _references(args.scenarios, params)
+        runs += [
+            (order, platform_name, params, entry, references)
+            for order, entry in enumerate(_controllers(not args.no_jit, params))
+        ]
+    # Controller by controller, the platforms back to back: the machine's load drifts, and the
+    # comparison that matters is one solver on two platforms.
+    runs.sort(key=lambda run: run[0])
     rows = []
-    for entry in _controllers(not args.no_jit):
-        start = time.perf_counter()
-        controller = entry.build()
-        build_s = time.perf_counter() - start
-        print(f"{entry.name}: built in {build_s:.2f} s; {_size(controller)}")
-        for scen, (reference, fits) in references.items():
-            log = run_closed_loop(Simulator(PlantConfig()), controller, reference, scenario=scen)
-            met = compute_metrics(log, params)
-            steps = log.step_time_s[args.warmup :] * 1e3
-            rows.append(
-                f"{entry.name:17s} {scen:16s} {'yes' if fits else 'no':>4s} "
-                f"{np.median(steps):7.3f} {np.percentile(steps, 99):7.3f} {steps.max():7.3f} "
-                f"{1e3 * log.step_time_s.max():7.3f} {1e3 * log.step_time_s[0]:7.3f} "
-                f"{int(np.sum(log.status == 'time_limit')):3d} "
-                f"{int(np.median(log.iterations)):6d} {met.fallback_count:3d} "
-                f"{met.rms_velocity_error[0]:8.2e} {met.rms_velocity_error[1]:8.2e} "
-                f"{met.rms_velocity_error[2]:8.2e} {np.max(met.peak_velocity_error):8.2e} "
-                f"{met.peak_planned_voltage_ratio:9.4f} {met.steps_clipped:4d} "
-                f"{met.peak_friction_effort:7.4f} "
-                f"{met.steps_friction_effort_above_1:3d}"
-            )
+    for _, platform_name, params, entry, references in runs:
+        rows += _rows(platform_name, params, entry, references, args.warmup)
     print()
     print(header)
     for row in rows:
@@ -165,6 +182,43 @@ def main() -> None:
         "rms: body-velocity error [m/s, m/s, rad/s]; peak um: max demanded friction effort "
         "between samples; >1: intervals above 1."
     )
+
+
+def _platform(name: str) -> PlatformParams | Platform:
+    """The paper's PlatformParams for kubela2008 (its published code path), else the preset."""
+    return PlatformParams() if name == "kubela2008" else resolve_platform(name)
+
+
+def _rows(
+    platform_name: str,
+    params: PlatformParams | Platform,
+    entry: Entry,
+    references: dict[str, tuple[object, bool]],
+    warmup: int,
+) -> list[str]:
+    rows = []
+    start = time.perf_counter()
+    controller = entry.build()
+    build_s = time.perf_counter() - start
+    print(f"{platform_name} {entry.name}: built in {build_s:.2f} s; {_size(controller)}")
+    plant = PlantConfig(params=params)
+    for scen, (reference, fits) in references.items():
+        log = run_closed_loop(Simulator(plant), controller, reference, scenario=scen)
+        met = compute_metrics(log, params)
+        steps = log.step_time_s[warmup:] * 1e3
+        rows.append(
+            f"{platform_name:10s} {entry.name:17s} {scen:16s} {'yes' if fits else 'no':>4s} "
+            f"{np.median(steps):7.3f} {np.percentile(steps, 99):7.3f} {steps.max():7.3f} "
+            f"{1e3 * log.step_time_s.max():7.3f} {1e3 * log.step_time_s[0]:7.3f} "
+            f"{int(np.sum(log.status == 'time_limit')):3d} "
+            f"{int(np.median(log.iterations)):6d} {met.fallback_count:3d} "
+            f"{met.rms_velocity_error[0]:8.2e} {met.rms_velocity_error[1]:8.2e} "
+            f"{met.rms_velocity_error[2]:8.2e} {np.max(met.peak_velocity_error):8.2e} "
+            f"{met.peak_planned_voltage_ratio:9.4f} {met.steps_clipped:4d} "
+            f"{met.peak_friction_effort:7.4f} "
+            f"{met.steps_friction_effort_above_1:3d}"
+        )
+    return rows
 
 
 if __name__ == "__main__":

@@ -7,7 +7,11 @@ the method):
   the solver settings (frozen, SI units);
 - :mod:`~mecanum_mpc.controllers.nmpc.transcription`: the tracking OCP as a parametric NLP;
 - :mod:`~mecanum_mpc.controllers.nmpc.ocp_layout`: where its blocks sit in the NLP vectors;
+- :mod:`~mecanum_mpc.controllers.nmpc.friction`: the friction rows (per wheel, load transfer)
+  and the light price on internal voltages (n >= 4);
 - :mod:`~mecanum_mpc.controllers.nmpc.rti`: one Gauss–Newton SQP step per sample on OSQP;
+- :mod:`~mecanum_mpc.controllers.nmpc.solvers`: IPOPT's construction and call, the terminal
+  Riccati weight;
 - :mod:`~mecanum_mpc.controllers.nmpc.jit_cache`: the per-user cache of compiled functions;
 - :mod:`~mecanum_mpc.controllers.nmpc.controller`: :class:`NonlinearMPC` itself.
 
@@ -22,12 +26,8 @@ from mecanum_mpc.controllers.nmpc.config import (
     NMPCSolver,
     RTISettings,
 )
-from mecanum_mpc.controllers.nmpc.controller import (
-    NMPCSolveError,
-    NonlinearMPC,
-    _Solution,
-    terminal_riccati_weight,
-)
+from mecanum_mpc.controllers.nmpc.controller import NMPCSolveError, NonlinearMPC
+from mecanum_mpc.controllers.nmpc.solvers import _Solution, terminal_riccati_weight
 
 __all__ = [
     "IpoptSettings",

@@ -1,11 +1,21 @@
-"""Nonlinear MPC on the full 6-state CasADi model: IPOPT or a real-time iteration.
+"""Nonlinear MPC on the full CasADi model of any platform: IPOPT or a real-time iteration.
+
+Platforms. ``NMPCConfig.params`` is the paper's :class:`~mecanum_mpc.params.PlatformParams`
+(6 states (φ, i), 3 voltages; its numbers as published) or any
+:class:`~mecanum_mpc.platform.Platform` of n >= 3 Mecanum or omni wheels: the model's state
+x = (q̇, i) of size 3 + n (q̇ = ν for n >= 4), n voltages, n load torques, sizes from the
+model. The measured motor speeds enter as K⁺·φ for n >= 4 (least squares over the rolling
+constraints). Friction rows per wheel, with the load-transfer bound |F_i| <= μ_i·N_i(a) as
+linear rows when the CG is above the floor; for n >= 4 the internal voltage components
+(torques that move nothing) are priced lightly so that the optimiser allocates traction (see
+:mod:`~mecanum_mpc.controllers.nmpc.friction`).
 
 The optimal-control problem is the linearised MPC's (same :class:`MPCTuning`, same cost, same
 constraint semantics), but on the nonlinear model with its gyroscopic terms and the nonlinear
 friction-effort expressions, discretised by Radau IIA collocation so that the stiff electrical
 pole is handled (see :mod:`~mecanum_mpc.controllers.nmpc.transcription`). Cost, with e_k the
-body-velocity error K⁻¹·φ_k − u*_ref,k and u_ff,k the feed-forward voltage of the reference's
-velocity and acceleration::
+body-velocity error K⁻¹·φ_k − u*_ref,k (ν_k − u*_ref,k for n >= 4) and u_ff,k the feed-forward
+voltage of the reference's velocity and acceleration (``model.inverse_dynamics``)::
 
     Σ_{k=1}^{N−1} e_kᵀ·Q_v·e_k + Σ_{k=0}^{N−1} [r·|u_k − u_ff,k|² + ρ·|u_k − u_{k−1}|²]
       + (x_N − x_ss,N)ᵀ·P_f·(x_N − x_ss,N) + Σ (l1·s + l2·s²)
@@ -34,10 +44,11 @@ Solvers (:class:`NMPCSolver`):
   ``jit=True`` the QP-data function is compiled (≈ 0.65 ms median; ≈ 30–40 s to compile,
   once per machine with ``jit_cache``, then ≈ 0.4 s to load).
 
-Disturbance. :meth:`NonlinearMPC.set_load_torque` sets load torques M_w at the wheels (eq. 21),
-held over the horizon. They are the last three NLP parameters (see
-:class:`~mecanum_mpc.controllers.nmpc.transcription.TrackingOCP`), so the NLP and the RTI's QP-data
-function are built once and a new M_w only changes the parameter vector.
+Disturbance and traction. :meth:`NonlinearMPC.set_load_torque` sets load torques M_w at the
+wheels (eq. 21), held over the horizon; :meth:`NonlinearMPC.set_traction` the friction
+coefficient μ_i assumed under each wheel. Both are NLP parameters (see
+:class:`~mecanum_mpc.controllers.nmpc.transcription.TrackingOCP`), so the NLP and the RTI's
+QP-data function are built once and a new value only changes the parameter vector.
 
 Failures and the step budget (one implementation with the LMPC,
 :mod:`~mecanum_mpc.controllers.fallback`). An accurate solve is applied. An inaccurate one
@@ -62,11 +73,9 @@ from __future__ import annotations
 import math
 import tempfile
 import time
-from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from mecanum_mpc.casadi_lock import builds_casadi
@@ -80,13 +89,16 @@ from mecanum_mpc.controllers.nmpc.config import (
     NMPCSolver,
     RTISettings,
 )
-from mecanum_mpc.controllers.nmpc.friction import voltage_weight_root
 from mecanum_mpc.controllers.nmpc.jit_cache import default_jit_cache_dir
-from mecanum_mpc.controllers.nmpc.rti import RealTimeIteration, jit_options
+from mecanum_mpc.controllers.nmpc.rti import RealTimeIteration
+from mecanum_mpc.controllers.nmpc.solvers import (
+    _Solution,
+    build_ipopt,
+    solve_ipopt,
+    terminal_riccati_weight,
+)
 from mecanum_mpc.controllers.nmpc.transcription import TrackingOCP
 from mecanum_mpc.controllers.supervision import MeasurementSupervisor, supervised
-from mecanum_mpc.controllers.tuning import MPCTuning
-from mecanum_mpc.linear import Linearizer, discretize_zoh
 from mecanum_mpc.model import Coordinates, PlatformModel
 from mecanum_mpc.signals import Measurement, ReferencePreview
 
@@ -115,53 +127,10 @@ _RTI_RESERVE = 0.15
 # are inexact ADMM solves warm-started at Δ = 0), so this is reached after ≈ 4 instead of 10,
 # and every later RTI step refines the plan further anyway.
 _SQP_CONVERGED_STEP = 1e-3
-_IPOPT_STATUS = {
-    "Solve_Succeeded": SolverStatus.SOLVED,
-    "Solved_To_Acceptable_Level": SolverStatus.SOLVED_INACCURATE,
-    "Maximum_Iterations_Exceeded": SolverStatus.MAX_ITER,
-    "Infeasible_Problem_Detected": SolverStatus.INFEASIBLE,
-    "Maximum_CpuTime_Exceeded": SolverStatus.TIME_LIMIT,
-    "Maximum_WallTime_Exceeded": SolverStatus.TIME_LIMIT,
-}
 
 
 class NMPCSolveError(RuntimeError):
     """Raised by a ``strict`` controller when the solver returns no acceptable plan."""
-
-
-@dataclass(frozen=True)
-class _Solution:
-    w: FloatArray
-    lam_w: FloatArray | None
-    lam_g: FloatArray | None
-    status: SolverStatus
-    iterations: int
-    solve_time_s: float
-
-
-def terminal_riccati_weight(
-    model: PlatformModel, tuning: MPCTuning, internal_voltage_weight: float = 0.01
-) -> FloatArray:
-    """P_f: discrete Riccati matrix of the model linearised at rest, shape (3 + n, 3 + n).
-
-    Stage weights Q = Cᵀ·Q_v·C on the body velocity v = C·x (C = K⁻¹·[I 0] on the paper
-    robot's (φ, i), [I 0] on (ν, i) for n >= 4) and R = r·I on the voltages, for n >= 4 with
-    the internal voltage components at the share ``internal_voltage_weight`` of r, as in the
-    stage cost (the rate term is left out of the terminal LQR).
-    """
-    nx, n = model.n_states, model.n_inputs
-    rest = discretize_zoh(Linearizer(model)(np.zeros(nx), np.zeros(n)), tuning.sample_time_s)
-    if model.coordinates is Coordinates.MOTOR_SPEEDS:
-        cv = np.linalg.inv(model.speed_matrix) @ np.eye(3, nx)
-    else:
-        cv = np.eye(3, nx)
-    q = cv.T @ tuning.weights.velocity_matrix @ cv
-    r = max(tuning.weights.voltage, 1e-9) * np.eye(n)
-    root = voltage_weight_root(model, max(internal_voltage_weight, 1e-6))
-    if root is not None:
-        r = r @ (root.T @ root)
-    P = scipy.linalg.solve_discrete_are(rest.Ad, rest.Bd, q, r)
-    return 0.5 * (P + P.T)
 
 
 class NonlinearMPC:
@@ -273,20 +242,10 @@ class NonlinearMPC:
             self._solve_ipopt(guess, p)
 
     def _build_ipopt(self) -> ca.Function:
-        ocp, cfg = self.ocp, self.config
-        opts = cfg.ipopt.options()
         # The step budget caps IPOPT's wall time (a fixed option: the work before the solve
         # is a parameter vector, ≈ 20 µs); a configured cap, if tighter, wins.
         wall = self.budget.budget_s - self.budget.reserve_s
-        if cfg.ipopt.max_wall_time_s is not None:
-            wall = min(wall, cfg.ipopt.max_wall_time_s)
-        opts["ipopt.max_wall_time"] = wall
-        if ocp.symbolic is ca.SX:
-            opts["expand"] = True
-        if cfg.jit:
-            opts.update(jit_options(cfg.jit_flags, self._jit_dir))
-        nlp = {"x": ocp.w, "p": ocp.p, "f": ocp.f, "g": ocp.g}
-        return ca.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
+        return build_ipopt(self.ocp, self.config, wall, self._jit_dir)
 
     @property
     def name(self) -> str:
@@ -432,31 +391,7 @@ class NonlinearMPC:
         return self._solve_rti(guess, p, start)
 
     def _solve_ipopt(self, guess: FloatArray, p: FloatArray) -> _Solution:
-        ocp = self.ocp
-        lam_w = np.zeros(ocp.layout.n_w) if self._lam_w is None else self._lam_w
-        lam_g = np.zeros(ocp.layout.n_g) if self._lam_g is None else self._lam_g
-        start = time.perf_counter()
-        sol = self._ipopt(
-            x0=guess,
-            p=p,
-            lbx=ocp.lbw,
-            ubx=ocp.ubw,
-            lbg=ocp.lbg,
-            ubg=ocp.ubg,
-            lam_x0=lam_w,
-            lam_g0=lam_g,
-        )
-        elapsed = time.perf_counter() - start
-        stats = self._ipopt.stats()
-        status = _IPOPT_STATUS.get(stats.get("return_status", ""), SolverStatus.NUMERICAL_ERROR)
-        return _Solution(
-            w=np.asarray(sol["x"]).ravel(),
-            lam_w=np.asarray(sol["lam_x"]).ravel(),
-            lam_g=np.asarray(sol["lam_g"]).ravel(),
-            status=status,
-            iterations=int(stats.get("iter_count", 0)),
-            solve_time_s=elapsed,
-        )
+        return solve_ipopt(self._ipopt, self.ocp, guess, p, self._lam_w, self._lam_g)
 
     def _solve_rti(self, guess: FloatArray, p: FloatArray, start: float) -> _Solution:
         """One SQP sweep, or after ``reset`` up to ``initial_iterations`` of them while the

@@ -52,7 +52,14 @@ from mecanum_mpc.controllers.discretization import (
     reduced_rk4_step,
 )
 from mecanum_mpc.controllers.nmpc.friction import FrictionRows, voltage_weight_root
-from mecanum_mpc.controllers.nmpc.ocp_layout import OCPLayout, stage_major_layout
+from mecanum_mpc.controllers.nmpc.ocp_layout import (
+    OCPLayout,
+    shift_constraints_dual,
+    shift_primal,
+    shift_variables_dual,
+    stage_major_layout,
+    variable_scales,
+)
 from mecanum_mpc.controllers.tuning import VOLTAGE_BOUND_BACKOFF, ConstraintMode, MPCTuning
 from mecanum_mpc.model import Coordinates, PlatformModel
 from mecanum_mpc.motor import quasi_steady_current
@@ -149,7 +156,7 @@ class TrackingOCP:
         self.degree = degree
         n = self.n_inputs = model.n_inputs
         self.n_full = model.n_states
-        self.x_scale, self.u_scale = _scales(model)
+        self.x_scale, self.u_scale = variable_scales(model)
         self.nx = discretization.node_states(model)
         self.friction = FrictionRows(model, tuning.constraints)
         self._voltage_root = voltage_weight_root(model, internal_voltage_weight)
@@ -460,37 +467,16 @@ class TrackingOCP:
 
     def shift_primal(self, w: FloatArray) -> FloatArray:
         """Move a solution one stage ahead; the last stage repeats (x_N held, u_{N−1} held)."""
-        lay, nx = self.layout, self.nx
-        m = lay.stage_size
-        out = np.empty_like(w)
-        out[: (lay.horizon - 1) * m] = w[m : lay.horizon * m]
-        last = w[(lay.horizon - 1) * m : lay.horizon * m].copy()
-        last[:nx] = w[-nx:]
-        if self.discretization is Discretization.COLLOCATION:
-            last[m - self.n_full * self.degree :] = np.tile(w[-nx:], self.degree)
-        out[(lay.horizon - 1) * m : lay.horizon * m] = last
-        out[-nx:] = w[-nx:]
-        return out
+        collocation = self.discretization is Discretization.COLLOCATION
+        return shift_primal(self.layout, w, self.n_full * self.degree if collocation else 0)
 
     def shift_variables_dual(self, lam_w: FloatArray) -> FloatArray:
         """Shift bound multipliers like the primal, the last stage repeated."""
-        lay = self.layout
-        m = lay.stage_size
-        out = np.empty_like(lam_w)
-        out[: (lay.horizon - 1) * m] = lam_w[m : lay.horizon * m]
-        out[(lay.horizon - 1) * m :] = lam_w[(lay.horizon - 1) * m :]
-        return out
+        return shift_variables_dual(self.layout, lam_w)
 
     def shift_constraints_dual(self, lam_g: FloatArray) -> FloatArray:
         """Shift constraint multipliers by one stage block; the initial-condition rows stay."""
-        lay, nx = self.layout, self.nx
-        m = lay.stage_constraints
-        out = np.empty_like(lam_g)
-        out[:nx] = lam_g[:nx]
-        body = lam_g[nx:]
-        out[nx : nx + (lay.horizon - 1) * m] = body[m:]
-        out[nx + (lay.horizon - 1) * m :] = body[(lay.horizon - 1) * m :]
-        return out
+        return shift_constraints_dual(self.layout, lam_g)
 
     def states(self, w: FloatArray, x0: FloatArray | None = None) -> FloatArray:
         """Predicted states x_0..x_N, shape (N + 1, 3 + n)  [rad/s or m/s, A].
@@ -524,26 +510,6 @@ class TrackingOCP:
             return e
         a, b = e[:, :n], e[:, n:]
         return np.where(np.abs(a) >= np.abs(b), a, b)
-
-
-def _scales(model: PlatformModel) -> tuple[FloatArray, FloatArray]:
-    """Scales of the state (q̇, i) and the voltages (module docstring), shapes (3 + n,), (n,).
-
-    Motor speeds by the no-load speed U_max·k_n, body velocity component j by the smallest
-    U_max·k_n,i/|K_ij| (where its first wheel reaches no-load speed), currents by the stall
-    current U_max/R_A, voltages by U_max.
-    """
-    n, u_max = model.n_wheels, model.supply_voltage_v
-    c = model.motor_constants
-    k_n = np.broadcast_to(np.asarray(c.speed_constant_rad_per_vs, dtype=float), (n,))
-    r_a = np.broadcast_to(np.asarray(c.resistance_ohm, dtype=float), (n,))
-    if model.coordinates is Coordinates.MOTOR_SPEEDS:
-        speed = u_max * k_n
-    else:
-        K = np.abs(model.speed_matrix)
-        with np.errstate(divide="ignore"):
-            speed = np.min((u_max * k_n)[:, None] / K, axis=0)
-    return np.r_[speed, u_max / r_a], np.full(n, u_max)
 
 
 def _square_root(matrix: FloatArray) -> FloatArray:
