@@ -14,9 +14,12 @@ platform's μ by default) and b the bound of :class:`ConstraintSettings` (1, or 
 - **Load transfer** (CG height > 0): |F_i| <= b·μ_i·N_i(a) as two linear inequalities and
   N_i >= 0, from ``model.friction_bound_quasi_steady`` (evaluated at μ = 0, where its rows are
   F and −N), each divided by μ_i·N_i,0 (the load at rest) so that the rows and their slack are
-  in effort units: q_i − b·ℓ_i <= s_i, q_i + b·ℓ_i >= −s_i, ℓ_i >= −s_i with q = F/(μ_i·N_0)
-  and ℓ = N/N_0. At rest (N = N_0) they are the effort rows above; in hard mode (s = 0) the
-  lift row is implied by the other two (their sum is N >= 0) and kept only for its meaning.
+  in effort units: q_i − b·ℓ_i <= s_i, q_i + b·ℓ_i >= −s_i and ℓ_i >= 0, with q = F/(μ_i·N_0)
+  and ℓ = N/N_0. At rest (N = N_0) the first two are the effort rows above. The lift row is
+  hard, without the slack: at zero slack the two friction rows imply it (their sum is
+  N >= 0), the presets lift a wheel only far beyond their traction (mecanum4 at ≈ 29 m/s²),
+  and sharing the friction slack made OSQP slow: on mecanum4's warehouse_aisle 33 % of the
+  RTI's QPs stopped at the 100-iteration cap with it, none without (median 20 either way).
 
 Input weighting (n >= 4, traction allocation). The voltage cost r·|u − u_ff|² measures the
 voltages from the feed-forward u_ff of ``model.inverse_dynamics``, whose torques are the
@@ -128,7 +131,7 @@ class FrictionRows:
         inf = np.full(n, np.inf)
         zero = np.zeros(n)
         s = 0.0 if slack is None else slack
-        rows = [q - b * share - s, q + b * share + s, share + s]
+        rows = [q - b * share - s, q + b * share + s, share]  # lift row hard (see module)
         if self.limited:
             return rows, [-inf, zero, zero], [zero, inf, inf]
         return rows, [-inf, -inf, -inf], [inf, inf, inf]
