@@ -233,3 +233,24 @@ def test_paper_robot_as_a_platform_gives_the_paper_robots_voltages(solver):
         runs.append(run_closed_loop(plant, ctl, reference, duration_s=1.5).commanded_voltages)
     assert np.max(np.abs(runs[0])) > 5.0
     np.testing.assert_allclose(runs[1], runs[0], atol=1e-6)
+
+
+def test_sizes_and_inputs_follow_the_platform():
+    ctl = NonlinearMPC(untimed(params=MECANUM4, solver=NMPCSolver.RTI))
+    assert ctl.model.n_states == 7
+    assert ctl.ocp.layout.u_index.shape == (N, 4)
+    ctl.set_load_torque([0.1, 0.2, 0.3, 0.4])
+    np.testing.assert_array_equal(ctl.load_torque, [0.1, 0.2, 0.3, 0.4])
+    with pytest.raises(ValueError, match="load_torque_nm must be 4 finite numbers"):
+        ctl.set_load_torque([0.1, 0.2, 0.3])
+    with pytest.raises(ValueError, match="traction mu must be 4 finite numbers > 0"):
+        ctl.set_traction([0.8, 0.8, 0.8])
+    ctl.reset()
+    res = ctl.step(0.0, at_rest(4), constant_preview((0.2, 0.0, 0.0)))
+    assert res.voltages.shape == (4,)
+    assert res.predicted_states.shape == (N + 1, 7)
+    assert res.predicted_friction_effort.shape == (N, 4)
+    with pytest.raises(ValueError, match="params must be a PlatformParams or Platform"):
+        NMPCConfig(params="mecanum4")
+    with pytest.raises(ValueError, match="internal_voltage_weight must lie in"):
+        NMPCConfig(internal_voltage_weight=2.0)
