@@ -141,6 +141,12 @@ def main() -> None:
         default=["paper_step", "spin_translate", "aggressive", RAW_STEP],
     )
     parser.add_argument(
+        "--controllers",
+        nargs="+",
+        default=None,
+        help="only these controllers (names as in the table, e.g. NMPC-RTI NMPC-IPOPT)",
+    )
+    parser.add_argument(
         "--platforms",
         nargs="+",
         default=["kubela2008", "mecanum4"],
@@ -162,6 +168,7 @@ def main() -> None:
         runs += [
             (order, platform_name, params, entry, references)
             for order, entry in enumerate(_controllers(not args.no_jit, params))
+            if args.controllers is None or entry.name in args.controllers
         ]
     # Controller by controller, the platforms back to back: the machine's load drifts, and the
     # comparison that matters is one solver on two platforms.

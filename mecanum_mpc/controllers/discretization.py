@@ -63,13 +63,8 @@ class Discretization(enum.Enum):
 
     @property
     def n_states(self) -> int:
-        """States per node of the paper robot's model (6, or 3 for the reduced); any platform:
-        :meth:`node_states`."""
+        """Number of states the transcription carries per node (6, or 3 for the reduced)."""
         return 3 if self is Discretization.REDUCED_RK4 else N_STATES
-
-    def node_states(self, model: PlatformModel) -> int:
-        """States per node for ``model``: its n_states = 3 + n, or 3 (q̇) for the reduced."""
-        return 3 if self is Discretization.REDUCED_RK4 else model.n_states
 
 
 def radau_collocation(degree: int) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -107,12 +102,12 @@ def _radau_newton(model: PlatformModel, dt: float, degree: int) -> tuple:
     if not (np.isfinite(dt) and dt > 0.0):
         raise ValueError(f"dt must be a positive finite time in s, got {dt!r}")
     _, C, D = radau_collocation(degree)
-    nx = model.n_states
-    x = ca.SX.sym("x", nx)
-    u = ca.SX.sym("u", model.n_inputs)
+    ns, nu = model.n_states, model.n_inputs
+    x = ca.SX.sym("x", ns)
+    u = ca.SX.sym("u", nu)
     w = ca.SX.sym("w", model.n_disturbances)
-    v = ca.SX.sym("v", nx * degree)
-    pts = [x] + [v[nx * r : nx * (r + 1)] for r in range(degree)]
+    v = ca.SX.sym("v", ns * degree)
+    pts = [x] + [v[ns * r : ns * (r + 1)] for r in range(degree)]
     res = []
     for r in range(1, degree + 1):
         slope = sum(C[j, r] * pts[j] for j in range(degree + 1))
@@ -129,13 +124,13 @@ def _radau_newton(model: PlatformModel, dt: float, degree: int) -> tuple:
 
 
 def _radau_end(D: FloatArray, x: ca.MX, v: ca.MX) -> ca.MX:
-    nx = x.shape[0]
-    ends = [x] + [v[nx * r : nx * (r + 1)] for r in range(len(D) - 1)]
+    ns = x.numel()
+    ends = [x] + [v[ns * r : ns * (r + 1)] for r in range(len(D) - 1)]
     return sum(D[j] * ends[j] for j in range(len(D)))
 
 
-def _mx_arguments(model: PlatformModel) -> tuple[ca.MX, ca.MX, ca.MX]:
-    """MX symbols x (n_states), u (n_inputs), w (n_disturbances) of one step."""
+def _mx_symbols(model: PlatformModel) -> tuple[ca.MX, ca.MX, ca.MX]:
+    """MX symbols of one interval's state, voltages and load torques, sized by the model."""
     return (
         ca.MX.sym("x", model.n_states),
         ca.MX.sym("u", model.n_inputs),
@@ -151,7 +146,7 @@ def radau_step(model: PlatformModel, dt: float, degree: int = 3) -> ca.Function:
     method started from X_r = x. Derivatives follow from the implicit-function theorem.
     """
     _, _, solver, D = _radau_newton(model, dt, degree)
-    xm, um, wm = _mx_arguments(model)
+    xm, um, wm = _mx_symbols(model)
     vsol = solver(ca.repmat(xm, degree, 1), ca.vertcat(xm, um, wm))
     x_next = _radau_end(D, xm, vsol)
     return ca.Function("radau_step", [xm, um, wm], [x_next], ["x", "u", "w"], ["x_next"])
@@ -167,7 +162,7 @@ def radau_step_checked(model: PlatformModel, dt: float, degree: int = 2) -> ca.F
     is dt·ẋ-scaled states); the step is trustworthy when r <= :data:`NEWTON_RESIDUAL_TOLERANCE`.
     """
     _, residual, solver, D = _radau_newton(model, dt, degree)
-    xm, um, wm = _mx_arguments(model)
+    xm, um, wm = _mx_symbols(model)
     z = ca.vertcat(xm, um, wm)
     vsol = solver(ca.repmat(xm, degree, 1), z)
     outputs = [_radau_end(D, xm, vsol), ca.norm_inf(residual(vsol, z))]
@@ -180,9 +175,9 @@ def radau_step_checked(model: PlatformModel, dt: float, degree: int = 2) -> ca.F
 def radau_steps_jacobian(model: PlatformModel, dt: float, degree: int, count: int) -> ca.Function:
     """``count`` independent :func:`radau_step` calls with their Jacobians, solved together.
 
-    F(X, U, W) -> (X_next, J, r): X (nx, count), U and W (n, count), column k for interval k;
-    X_next (nx, count); J (nx·count, nx + n) with rows nx·k.. = ∂x_next,k/∂(x_k, u_k) (the
-    paper robot: nx = 6, n = 3); r the ∞-norm of the
+    F(X, U, W) -> (X_next, J, r): X (nx, c), U (nu, c), W (nw, c) column k for interval k
+    (c = ``count``; nx = 6, nu = nw = 3 for the paper's robot, the model's sizes otherwise);
+    X_next (nx, c); J (nx·c, nx + nu) with rows nx·k.. = ∂x_next,k/∂(x_k, u_k); r the ∞-norm of the
     collocation residual at the returned stages (the Newton solve does not raise when it fails
     to converge, so the caller checks r against :data:`NEWTON_RESIDUAL_TOLERANCE`).
 
@@ -256,7 +251,9 @@ def radau_steps_jacobian(model: PlatformModel, dt: float, degree: int, count: in
 
 @builds_casadi
 def reduced_rk4_step(model: PlatformModel, dt: float, substeps: int = 1) -> ca.Function:
-    """One RK4 step of the reduced (quasi-steady-current) model: F(φ, u, w) -> φ(t + dt).
+    """One RK4 step of the reduced (quasi-steady-current) model: F(q̇, u, w) -> q̇(t + dt).
+
+    q̇ = φ for the paper's robot (the argument keeps its name ``phi``), ν for n >= 4.
 
     Parameters
     ----------
@@ -269,12 +266,13 @@ def reduced_rk4_step(model: PlatformModel, dt: float, substeps: int = 1) -> ca.F
     phi = ca.SX.sym("phi", 3)
     u = ca.SX.sym("u", model.n_inputs)
     w = ca.SX.sym("w", model.n_disturbances)
-    no_current = ca.DM.zeros(model.n_inputs)
+    zero_current = ca.SX.zeros(model.n_inputs)
 
     def rate(speeds: ca.SX) -> ca.SX:
-        # q̇ = φ (n = 3) or ν (n >= 4); the quasi-steady current of the motor speeds it gives.
-        motor_speeds = model.motor_speeds(ca.vertcat(speeds, no_current))
-        current = model.quasi_steady_current(motor_speeds, u)
+        # The model's quasi-steady current at the motor speeds of q̇ (φ = q̇ for n = 3).
+        current = model.quasi_steady_current(
+            model.motor_speeds(ca.vertcat(speeds, zero_current)), u
+        )
         return model.ode(ca.vertcat(speeds, current), u, w)[:3]
 
     h = dt / substeps

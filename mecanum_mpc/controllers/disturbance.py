@@ -1,9 +1,12 @@
-"""The MPCs' disturbance input: load torques M_w at the wheels (eq. 21), held over the horizon.
+"""The MPCs' disturbance and traction inputs: load torques M_w at the wheels (eq. 21) and the
+friction coefficient assumed under each wheel, both held over the horizon.
 
-Both MPCs take a load-torque triple through ``set_load_torque`` (an offset-free wrapper feeds
+Both MPCs take the load torques through ``set_load_torque`` (an offset-free wrapper feeds
 them the estimate of :class:`~mecanum_mpc.estimator.LoadTorqueEstimator`) and predict with it
 wherever the load-free prediction has w = 0: the dynamics, the friction efforts, the
-feed-forward voltages and steady state of the cost, and the braking fallback.
+feed-forward voltages and steady state of the cost, and the braking fallback. A controller that
+implements ``set_traction`` (the linearised MPC) takes the μ it assumes under each wheel (a
+traction estimator's bound) and keeps every wheel's friction force within it.
 """
 
 from __future__ import annotations
@@ -13,17 +16,34 @@ from numpy.typing import ArrayLike, NDArray
 
 
 def validate_load_torque(value: ArrayLike, n_wheels: int = 3) -> NDArray[np.float64]:
-    """A load-torque vector as a fresh float array, shape (n,)  [N·m] (n = ``n_wheels``).
+    """A load-torque vector as a fresh float array, shape (n_wheels,)  [N·m].
 
     Raises
     ------
-    ValueError : ``value`` is not n finite numbers
+    ValueError : ``value`` is not ``n_wheels`` finite numbers
     """
-    what = "3 finite numbers" if n_wheels == 3 else f"{n_wheels} finite numbers (one per wheel)"
+    message = f"load_torque_nm must be {n_wheels} finite numbers [N·m], got {value!r}"
     try:
         w = np.array(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"load_torque_nm must be {what} [N·m], got {value!r}") from None
+        raise ValueError(message) from None
     if w.shape != (n_wheels,) or not np.all(np.isfinite(w)):
-        raise ValueError(f"load_torque_nm must be {what} [N·m], got {value!r}")
+        raise ValueError(message)
     return w
+
+
+def validate_traction(value: ArrayLike, n_wheels: int) -> NDArray[np.float64]:
+    """Friction coefficients μ_i assumed under the wheels, fresh float array, shape (n_wheels,).
+
+    Raises
+    ------
+    ValueError : ``value`` is not ``n_wheels`` finite numbers > 0
+    """
+    message = f"traction mu must be {n_wheels} finite numbers > 0 (one per wheel), got {value!r}"
+    try:
+        mu = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(message) from None
+    if mu.shape != (n_wheels,) or not np.all(np.isfinite(mu)) or not np.all(mu > 0.0):
+        raise ValueError(message)
+    return mu

@@ -77,6 +77,9 @@ class SafeBrake:
         self.effort_bound = effort_bound
         self._grid = np.linspace(0.0, 1.0, _BRAKE_GRID)
         self._ends, self._efforts = _brake_functions(model, time_constant_s, _BRAKE_GRID + 1)
+        # μ_model/μ_assumed per wheel: the effort F/(μ·N) against the traction a controller
+        # assumes (set_traction) is the model's effort times this; ones = the model's own μ.
+        self.traction_scale = np.ones(model.n_wheels)
 
     def voltages(self, state: NDArray, load_torque: NDArray | None = None) -> FloatArray:
         """Braking voltages, shape (n,)  [V], within ±U_max (see :meth:`plan`)."""
@@ -112,6 +115,8 @@ class SafeBrake:
     def _law(self, x: FloatArray, w: FloatArray) -> FloatArray:
         n = self.model.n_wheels
         hold, brake, e_hold, e_brake = self._ends(x, w)
+        scale = self.traction_scale
+        e_hold, e_brake = e_hold * scale, e_brake * scale
         # The exact share for the unclipped law (exact where the effort is affine in u), and a
         # grid: the ±U_max clip bends the path.
         exact = braking_scale(e_hold, e_brake - e_hold, self.effort_bound)
@@ -119,7 +124,7 @@ class SafeBrake:
         u_max = self.model.supply_voltage_v
         candidates = np.clip(hold + shares[:, None] * (brake - hold), -u_max, u_max)
         # Row-major candidates are the column-major nonzeros of U (n, shares), and back.
-        efforts = self._efforts(x, candidates, w)[0].reshape(shares.size, n)
+        efforts = self._efforts(x, candidates, w)[0].reshape(shares.size, n) * scale
         peak = np.max(np.abs(efforts), axis=1)
         if not np.all(np.isfinite(peak)):
             return np.full(n, np.nan)  # a non-physical state: plan() answers 0 V
@@ -232,6 +237,8 @@ class InputCheck:
         self._between = constraints.between_samples
         self._friction = friction_constrained
         self.limit = constraints.friction_bound + tolerance
+        # μ_model/μ_assumed per wheel (see SafeBrake.traction_scale); ones = the model's μ.
+        self.traction_scale = np.ones(model.n_wheels)
 
     def __call__(self, x0: NDArray, u: NDArray, load_torque: NDArray) -> bool:
         """True when ``u`` (n,) [V] held from ``x0`` (3 + n,) keeps the bounds (see class)."""
@@ -249,7 +256,10 @@ class InputCheck:
             efforts = [self._effort_qs(x, u, load_torque)[0] for x in (x0, x1)]
         else:
             efforts = [self._effort(x1, load_torque)[0]]
-        return all(np.all(np.isfinite(e)) and np.max(np.abs(e)) <= self.limit for e in efforts)
+        scale = self.traction_scale
+        return all(
+            np.all(np.isfinite(e)) and np.max(np.abs(e * scale)) <= self.limit for e in efforts
+        )
 
 
 @dataclass(frozen=True)
@@ -287,3 +297,8 @@ class CheckedFallback:
         if candidate is not None and self.check(x0, candidate, load_torque):
             return FallbackChoice(np.array(candidate, dtype=float), FallbackKind.SHIFTED_PLAN)
         return FallbackChoice(self.brake.plan(x0, load_torque), FallbackKind.SAFE_BRAKE)
+
+    def set_traction_scale(self, scale: NDArray) -> None:
+        """μ_model/μ_assumed per wheel, shape (n,) [-], for the check and the brake: both then
+        bound the effort against the traction the controller assumes (its ``set_traction``)."""
+        self.check.traction_scale = self.brake.traction_scale = np.array(scale, dtype=float)

@@ -81,7 +81,7 @@ from numpy.typing import ArrayLike, NDArray
 from mecanum_mpc.casadi_lock import builds_casadi
 from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
 from mecanum_mpc.controllers.budget import StepBudget
-from mecanum_mpc.controllers.disturbance import validate_load_torque
+from mecanum_mpc.controllers.disturbance import validate_load_torque, validate_traction
 from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck, SafeBrake
 from mecanum_mpc.controllers.nmpc.config import (
     IpoptSettings,
@@ -264,7 +264,7 @@ class NonlinearMPC:
         self._plan_age = 0
         self._u_prev = np.zeros(self.n_wheels)
         self._w = np.zeros(self.n_wheels)
-        self._mu = self._mu_nominal.copy()
+        self.set_traction(None)
         self.fallback_count = 0
         self.status_counts: dict[SolverStatus, int] = dict.fromkeys(SolverStatus, 0)
         self.budget.reset()
@@ -298,8 +298,9 @@ class NonlinearMPC:
 
         μ_i is a parameter of the NLP (and of the RTI's QP-data function): nothing is rebuilt.
         It scales the friction rows, |F_i| <= b·μ_i·N_i (the efforts F_i/(μ_i·N_i) reported
-        in ``predicted_friction_effort`` too). The fallback's model check and the braking law
-        keep the platform's μ. ``None`` (and ``reset()``) restores the platform's μ.
+        in ``predicted_friction_effort`` too), and the fallback's model check and braking law
+        bound the effort against it as well. ``None`` (and ``reset()``) restores the
+        platform's μ.
 
         Parameters
         ----------
@@ -309,19 +310,9 @@ class NonlinearMPC:
         ------
         ValueError : not n finite numbers > 0
         """
-        if mu is None:
-            self._mu = self._mu_nominal.copy()
-            return
-        n = self.n_wheels
-        try:
-            value = np.array(mu, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"traction mu must be {n} finite numbers > 0, got {mu!r}") from None
-        if value.shape != (n,) or not np.all(np.isfinite(value)) or np.any(value <= 0.0):
-            raise ValueError(
-                f"traction mu must be {n} finite numbers > 0 (one per wheel), got {mu!r}"
-            )
-        self._mu = value
+        value = self._mu_nominal if mu is None else validate_traction(mu, self.n_wheels)
+        self._mu = value.copy()
+        self._fallback.set_traction_scale(self._mu_nominal / self._mu)
 
     @property
     def traction(self) -> FloatArray:

@@ -157,7 +157,9 @@ class TrackingOCP:
         n = self.n_inputs = model.n_inputs
         self.n_full = model.n_states
         self.x_scale, self.u_scale = variable_scales(model)
-        self.nx = discretization.node_states(model)
+        # States per node: the model's 3 + n, or q̇ alone for the reduced model.
+        reduced = discretization is Discretization.REDUCED_RK4
+        self.nx = 3 if reduced else model.n_states
         self.friction = FrictionRows(model, tuning.constraints)
         self._voltage_root = voltage_weight_root(model, internal_voltage_weight)
         # Body velocity of a node's q̇: K⁻¹·φ for the paper's robot, ν itself for n >= 4.
