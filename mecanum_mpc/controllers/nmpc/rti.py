@@ -16,8 +16,9 @@ shifted solution being close to the optimum, as it is when the sample time is sh
 with the dynamics being controlled.
 
 Everything that changes from step to step — measured state, reference preview, previous
-voltages and the load torques M_w of ``NonlinearMPC.set_load_torque`` — is in the parameter
-vector p of the QP-data function, so it is built once and never rebuilt.
+voltages, the load torques M_w of ``NonlinearMPC.set_load_torque`` and the per-wheel μ of
+``NonlinearMPC.set_traction`` — is in the parameter vector p of the QP-data function, so it is
+built once and never rebuilt.
 
 How the QP data are computed (Radau shooting, see :func:`_qp_data_function`): the N implicit
 steps and their Jacobians by the implicit-function theorem as one block-diagonal Newton system
@@ -31,8 +32,8 @@ workspace (:class:`~mecanum_mpc.controllers.osqp_workspace.OSQPWorkspace`), so a
 allocates only its results. With ``jit`` the function is compiled (optionally once into a
 cache, :func:`compiled_function`).
 
-Cost per step, N = 25, dt = 10 ms, 2 Radau stages (QP 306 variables, 606 rows, 3756
-nonzeros), medians over the spin_translate and aggressive closed loops on the 2-core test
+Cost per step, paper robot, N = 25, dt = 10 ms, 2 Radau stages (QP 306 variables, 606 rows,
+3756 nonzeros; mecanum4 with load transfer: 382 variables, 982 rows, 6907 nonzeros), medians over the spin_translate and aggressive closed loops on the 2-core test
 machine (noisy, shared): QP data ≈ 240 µs (it was ≈ 900 µs differentiating the MX NLP: the
 derivative of the mapped implicit step re-entered the Newton solve and factorised per
 direction block, over ~5000 MX nodes), OSQP matrix update ≈ 130 µs (5 Ruiz passes; ≈ 200 µs
