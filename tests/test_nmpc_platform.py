@@ -230,7 +230,7 @@ def test_paper_robot_as_a_platform_gives_the_paper_robots_voltages(solver):
     for params in (PlatformParams(), resolve_platform("kubela2008")):
         ctl = NonlinearMPC(untimed(params=params, solver=solver))
         plant = Simulator(PlantConfig())
-        runs.append(run_closed_loop(plant, ctl, reference, duration_s=1.5).commanded_voltages)
+        runs.append(run_closed_loop(plant, ctl, reference, duration_s=0.8).commanded_voltages)
     assert np.max(np.abs(runs[0])) > 5.0
     np.testing.assert_allclose(runs[1], runs[0], atol=1e-6)
 

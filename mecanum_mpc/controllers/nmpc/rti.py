@@ -33,8 +33,9 @@ allocates only its results. With ``jit`` the function is compiled (optionally on
 cache, :func:`compiled_function`).
 
 Cost per step, paper robot, N = 25, dt = 10 ms, 2 Radau stages (QP 306 variables, 606 rows,
-3756 nonzeros; mecanum4 with load transfer: 382 variables, 982 rows, 6907 nonzeros), medians over the spin_translate and aggressive closed loops on the 2-core test
-machine (noisy, shared): QP data ≈ 240 µs (it was ≈ 900 µs differentiating the MX NLP: the
+3756 nonzeros; mecanum4 with load transfer: 382 variables, 982 rows, 6907 nonzeros), medians
+over the spin_translate and aggressive closed loops on the 2-core test machine (noisy,
+shared): QP data ≈ 240 µs (it was ≈ 900 µs differentiating the MX NLP: the
 derivative of the mapped implicit step re-entered the Newton solve and factorised per
 direction block, over ~5000 MX nodes), OSQP matrix update ≈ 130 µs (5 Ruiz passes; ≈ 200 µs
 with OSQP's default 10), OSQP solve ≈ 280 µs (≈ 20 ADMM iterations of ≈ 14 µs; median
