@@ -189,6 +189,25 @@ def test_closed_loop_on_a_scenario_that_fits(platform, solver, scenario):
     assert np.max(np.abs(error[:, :2])) < 0.05
 
 
+@slow
+@pytest.mark.parametrize(
+    ("platform", "solver"),
+    [(MECANUM4, NMPCSolver.RTI), (MECANUM4, NMPCSolver.IPOPT), (OMNI3, NMPCSolver.RTI)],
+    ids=["mecanum4-rti", "mecanum4-ipopt", "omni3-rti"],
+)
+def test_aggressive_stays_graceful(platform, solver):
+    """Beyond both limits (friction and, on mecanum4, voltage): the plan stays within them."""
+    shipped = load_scenario("aggressive")
+    assert not capability_envelope(platform).fits(shipped)
+    ctl = NonlinearMPC(untimed(params=platform, solver=solver))
+    reference = generate_reference(shipped, DT, policy=EnvelopePolicy.PASS)
+    log = run_closed_loop(Simulator(PlantConfig(params=platform)), ctl, reference)
+    assert np.max(np.abs(log.friction_effort_peak)) <= 1.02
+    assert ctl.fallback_count == 0
+    assert np.max(np.abs(log.planned_voltages)) <= platform.supply_voltage_v * (1.0 + 1e-9)
+    assert not np.any(log.clipped)
+
+
 # Symmetry and reduction ---------------------------------------------------------------------
 
 
