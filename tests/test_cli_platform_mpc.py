@@ -36,7 +36,7 @@ def _not_yet(branch: str) -> pytest.MarkDecorator:
     "controller",
     [
         pytest.param(ControllerKind.LMPC, marks=_not_yet("issue-lmpc")),
-        pytest.param(ControllerKind.NMPC_RTI, marks=_not_yet("issue-nmpc")),
+        ControllerKind.NMPC_RTI,
     ],
 )
 def test_mpc_on_mecanum4_keeps_traction_and_voltage(controller):
