@@ -1,5 +1,12 @@
 """Linearised MPC on OSQP: sparse QP built once, updated every step.
 
+Platform. Any :class:`~mecanum_mpc.platform.Platform` of n >= 3 Mecanum or omni wheels, or
+the paper's :class:`~mecanum_mpc.params.PlatformParams`. The state is the model's
+x = (q̇, i) of size 3 + n (q̇ = φ for the paper's robot, the body velocity ν for n >= 4,
+``model.coordinates``), the inputs the n voltages; every size comes from the model. A
+:class:`~mecanum_mpc.signals.Measurement` of n wheel speeds and currents becomes the state
+through the least-squares body velocity ν = K⁺·φ for n >= 4 (identity for n = 3).
+
 Prediction. The CasADi model is linearised (gyroscopic terms included) either at the measured
 operating point (:attr:`LinearizationMode.OPERATING_POINT`, re-linearised only when the body
 velocity has moved more than ``relinearize_threshold`` since the last linearisation, with the
@@ -13,8 +20,9 @@ both and for why the series is the default).
 
 QP (layout in :mod:`~mecanum_mpc.controllers.lmpc.qp_layout`, the per-step numbers written by
 :mod:`~mecanum_mpc.controllers.lmpc.qp_data`). Cost, with e_k the body-velocity
-error K⁻¹·φ_k − u*_ref,k and u_ff,k the reference's feed-forward voltage (inverse dynamics of
-the preview's velocity and acceleration)::
+error S·x_k − u*_ref,k (ν = S·x: S = [K⁻¹ 0] for the paper's robot, [I 0] for n >= 4) and
+u_ff,k the reference's feed-forward voltage (the model's ``inverse_dynamics`` of the preview's
+velocity and acceleration; for n >= 4 its minimum-norm torques, no internal forces)::
 
     Σ_{k=1}^{N−1} e_kᵀ·Q_v·e_k + Σ_{k=0}^{N−1} [r·|u_k − u_ff,k|² + ρ·|u_k − u_{k−1}|²]
       + (x_N − x_ss,N)ᵀ·P_f·(x_N − x_ss,N) + Σ (l1·s + l2·s²),
@@ -24,15 +32,29 @@ the model discretised at rest, x_ss,N the steady state of the last preview veloc
 ``terminal_riccati`` the terminal term is the stage term. Constraints: |u_k| <= U_max (hard),
 friction effort (below), optional rate and current limits.
 
+Traction allocation (n >= 4). The n − 3 internal torque combinations
+(``model.internal_torques``) change no acceleration, so they cost no tracking error: only the
+input terms price them, with the same r and ρ as every voltage direction. Those weights are
+light on purpose (defaults r = 1e-4 1/V², ρ = 1e-3 1/V²: 10 V of internal voltage cost as much
+as a 1 cm/s velocity error over one stage), and the friction bound is an exact penalty, so the
+QP takes whatever internal torque a wheel's bound needs (force off a front wheel unloaded by
+the load transfer) and otherwise returns to the minimum-norm allocation of u_ff. A zero price
+was not chosen: the internal directions would then have no curvature at all (a singular
+Hessian, and an arbitrary internal torque wherever no bound is active).
+
 Friction effort between samples. After a voltage step the current reaches its quasi-steady
 value (u_k − φ/k_n)/R_A within ~1 ms (L_A/R_A ≈ 0.18 ms), and for the rest of the interval it
-tracks that value as φ moves. With the gyroscopic force frozen over 10 ms, u_m is affine in
-(φ, i), so along the interval it is affine in φ(t); φ moves monotonically over 10 ms (the
-mechanical poles are ≥ 36 ms), so the quasi-steady effort at (φ_k, u_k) and at (φ_{k+1}, u_k)
-bounds it over the whole interval. Both are constrained for every stage k. Residuals not
-covered: the ~0.2 ms current transient between the previous and the new quasi-steady value
-(its effort lies between the two bounded values), the lag of the current behind its
-quasi-steady value (L_A/R_A·φ̇/(k_n·R_A), ~1e-3 A), the curvature of the gyroscopic term
+tracks that value as φ moves. The bound is per wheel: |e_i| <= b on the effort e = F/(μ·N) when
+the CG is at floor height (the paper's robot: constant loads), and with the CG above the floor,
+where the loads N_i(a) move with the acceleration, |F_i| <= b·μ·N_i(a) as two rows per wheel
+(:mod:`~mecanum_mpc.controllers.lmpc.structure`; their sum implies N_i >= 0), from the model's
+``friction_bound_quasi_steady``. With the gyroscopic force frozen over 10 ms, u_m (or F and N)
+is affine in (φ, i), so along the interval it is affine in φ(t); φ moves monotonically over 10
+ms (the mechanical poles are ≥ 36 ms), so the quasi-steady effort at (φ_k, u_k) and at
+(φ_{k+1}, u_k) bounds it over the whole interval. Both are constrained for every stage k.
+Residuals not covered: the ~0.2 ms current transient between the previous and the new quasi-
+steady value (its effort lies between the two bounded values), the lag of the current behind
+its quasi-steady value (L_A/R_A·φ̇/(k_n·R_A), ~1e-3 A), the curvature of the gyroscopic term
 within an interval (m·Δω_R·Δv, < 0.1 % of μN) and plant/model mismatch. With
 ``between_samples=False`` only the effort at the sample instants (the actual current) is
 constrained, the formulation that exceeds the limit between samples.
@@ -42,6 +64,13 @@ held over the horizon: the dynamics rows get B_wd·w in their affine term (B_wd 
 same ZOH), the friction rows E_w·w (the load changes the accelerations and hence the contact
 forces), and the feed-forward u_ff,k and the terminal x_ss,N are the inverse dynamics with w.
 The QP's matrices do not depend on w; only vectors change.
+
+Traction. :meth:`LinearMPC.set_traction` sets the friction coefficient μ_i assumed under each
+wheel (a traction estimator's bound), from the next step: the bounds become |e_i| <= b·μ_i/μ
+(constant loads: only the constraint vectors change, no re-factorisation) or
+|F_i| <= b·μ_i·N_i(a) (load transfer: μ_i is a coefficient of the rows, so A's values change in
+their fixed pattern and OSQP refactorises once); the fallback check and the braking law use
+the same μ_i. ``reset()`` restores the platform's μ.
 
 Soft constraint: one slack per stage covers all wheels and both ends, with an exact L1 penalty
 and a small quadratic term, so the QP stays feasible; ``ConstraintMode.HARD`` drops the slacks.
@@ -83,6 +112,7 @@ from __future__ import annotations
 import math
 import time
 
+import casadi as ca
 import control
 import numpy as np
 import scipy.sparse as sp
@@ -91,13 +121,18 @@ from numpy.typing import ArrayLike, NDArray
 from mecanum_mpc.casadi_lock import builds_casadi
 from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
 from mecanum_mpc.controllers.budget import StepBudget
-from mecanum_mpc.controllers.disturbance import validate_load_torque
+from mecanum_mpc.controllers.disturbance import validate_load_torque, validate_traction
 from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck, SafeBrake
 from mecanum_mpc.controllers.lmpc.config import LinearizationMode, LMPCConfig, LMPCSolveError
-from mecanum_mpc.controllers.lmpc.eqp_start import EqualityStart, StartPoint, same_values
+from mecanum_mpc.controllers.lmpc.eqp_start import (
+    EqualityStart,
+    StartPoint,
+    cold_solve,
+    same_values,
+)
 from mecanum_mpc.controllers.lmpc.prediction import PredictionModel
 from mecanum_mpc.controllers.lmpc.qp_data import LMPCQPData
-from mecanum_mpc.controllers.lmpc.qp_layout import NU, NX, QPLayout, VariableScaling
+from mecanum_mpc.controllers.lmpc.qp_layout import QPLayout, VariableScaling
 from mecanum_mpc.controllers.osqp_workspace import (
     STATUS_MAP,
     ColdStart,
@@ -107,7 +142,7 @@ from mecanum_mpc.controllers.osqp_workspace import (
 )
 from mecanum_mpc.controllers.supervision import MeasurementSupervisor, supervised
 from mecanum_mpc.controllers.tuning import ConstraintMode
-from mecanum_mpc.model import PlatformModel, quasi_steady_current
+from mecanum_mpc.model import Coordinates, PlatformModel
 from mecanum_mpc.signals import Measurement, ReferencePreview
 
 FloatArray = NDArray[np.float64]
@@ -157,9 +192,9 @@ class LinearMPC:
         cons = tuning.constraints
         self.sample_time_s = tuning.sample_time_s
         self.horizon = tuning.horizon
-        prm = config.params
-        self.model = PlatformModel(prm, gyroscopic=config.gyroscopic)
-        self.prediction = PredictionModel(self.model, self.sample_time_s)
+        self.model = PlatformModel(config.params, gyroscopic=config.gyroscopic)
+        self.prediction = PredictionModel(self.model, self.sample_time_s, cons.friction_bound)
+        self.nx, self.nu = self.model.n_states, self.model.n_inputs
         self.brake = SafeBrake(self.model)
         self.fallback = CheckedFallback(
             InputCheck(
@@ -173,27 +208,31 @@ class LinearMPC:
         self.budget = StepBudget(
             tuning.step_budget, _BUDGET_RESERVE * tuning.step_budget, "LinearMPC"
         )
-        self._k = self.model.speed_matrix
-        self._k_inv = np.linalg.inv(self._k)
-        self._u_max = prm.supply_voltage_v
+        self._velocity_map = self.prediction.velocity_map  # ν = S·x, shape (3, nx)
+        # Channels (φ, i) -> state (q̇, i): identity for the paper's robot, (K⁺·φ, i) for
+        # n >= 4 (the least-squares body velocity of the measured wheel speeds).
+        self._to_state = (
+            None
+            if self.model.coordinates is Coordinates.MOTOR_SPEEDS
+            else np.linalg.pinv(self.model.speed_matrix)
+        )
+        self._u_max = self.model.supply_voltage_v
+        self._mu_model = float(self.model.nominal_p[1])  # the model's μ [-]
         self._soft = cons.friction_mode is ConstraintMode.SOFT
         self._between = cons.between_samples
-        self._effort = self.prediction.effort_qs if self._between else self.prediction.effort_sample
-        self._varying = bool(np.any(self.prediction.Aphi) or np.any(self._effort.Dphi))
-
-        current = None
-        if cons.current_limit_a is not None:
-            d_phi = np.diag(quasi_steady_current(prm, np.eye(3), np.zeros((3, 3)))).copy()
-            d_u = np.diag(quasi_steady_current(prm, np.zeros((3, 3)), np.eye(3))).copy()
-            current = (d_phi, d_u)
+        self._rows = self.prediction.rows_qs if self._between else self.prediction.rows_sample
+        self._varying = bool(
+            np.any(self.prediction.Aphi) or any(np.any(p.Dphi) for p in self._rows.parts)
+        )
+        current = self._current_coefficients() if cons.current_limit_a is not None else None
         self.layout = QPLayout(
             self.horizon,
             soft=self._soft,
             rate_limit=cons.voltage_rate_limit_v_per_s is not None and self.horizon > 1,
             current_limit=current is not None,
             friction_ends=(0, 1) if self._between else (1,),
-            effort_columns=self._effort.state_columns,
-            effort_input=self._effort.Eu,
+            effort_columns=self._rows.state_columns,
+            effort_input=self._rows.input_matrix(np.ones(self.nu)),
             current_coefficients=current,
             scaling=config.scaling,
             # The slack in units of 1/l1 keeps the L1 price out of OSQP's relative tolerance
@@ -201,6 +240,10 @@ class LinearMPC:
             # repairs: without it (scaling=0) the slack converged so slowly that the plans
             # exceeded the friction bound by up to 0.6 %, so keep the physical slack there.
             slack_scale=1.0 / cons.friction_l1_penalty if config.solver.scaling > 0 else 1.0,
+            n_states=self.nx,
+            n_inputs=self.nu,
+            motor_speeds=self.model.coordinates is Coordinates.MOTOR_SPEEDS,
+            paired_rows=self._rows.load_transfer,
         )
         self._terminal = self._terminal_weight()
         # The per-step numbers (A's varying values, q, l, u, warm start) live in LMPCQPData's
@@ -208,16 +251,15 @@ class LinearMPC:
         self._data = LMPCQPData(
             self.layout,
             self.prediction,
-            self._effort,
+            self._rows,
             tuning.weights,
             cons,
             self._terminal,
-            self._k,
             self.sample_time_s,
             self._u_max,
         )
         self.linearization_count = 0
-        self._linearize_all(np.zeros((self.horizon + 1, NX)), exact=True)
+        self._linearize_all(np.zeros((self.horizon + 1, self.nx)), exact=True)
         P = self.layout.scale_p(self._cost_matrix())
         self._solver = OSQPWorkspace(
             P,
@@ -248,10 +290,10 @@ class LinearMPC:
         (a limit of a few ms would stop the first real step at 0 iterations), and the first
         pass through the per-step code (numpy, OSQP's workspace) is slower than the later ones.
         """
-        rest = np.zeros(NX)
+        rest = np.zeros(self.nx)
         zero = np.zeros((self.horizon + 1, 3))
-        q = self._data.cost_vector(zero, zero, np.zeros(NU))
-        lo, hi = self._data.bounds(rest, np.zeros(NU))
+        q = self._data.cost_vector(zero, zero, np.zeros(self.nu))
+        lo, hi = self._data.bounds(rest, np.zeros(self.nu))
         self._solver.update(q, lo, hi, None)
         if self._eqp is not None:
             # Factorises the KKT matrix at rest (the A of a start at rest) and runs its path.
@@ -260,18 +302,18 @@ class LinearMPC:
 
     def _terminal_weight(self) -> FloatArray:
         w = self.config.tuning.weights
-        cv = self._k_inv @ np.eye(3, NX)
+        cv = self._velocity_map
         q_state = cv.T @ w.velocity_matrix @ cv
         if not w.terminal_riccati:
             return q_state
-        rest = self.prediction.discretize_exact(np.zeros(NX))
-        r = max(w.voltage, 1e-9) * np.eye(NU)  # dare needs R > 0
+        rest = self.prediction.discretize_exact(np.zeros(self.nx))
+        r = max(w.voltage, 1e-9) * np.eye(self.nu)  # dare needs R > 0
         P, _, _ = control.dare(rest.Ad, rest.Bd, q_state, r)
         return 0.5 * (P + P.T)
 
     def _cost_matrix(self) -> sp.csc_matrix:
         w, cons = self.config.tuning.weights, self.config.tuning.constraints
-        cv = self._k_inv @ np.eye(3, NX)
+        cv = self._velocity_map
         return self.layout.cost_matrix(
             stage_state=cv.T @ w.velocity_matrix @ cv,
             terminal_state=self._terminal,
@@ -286,7 +328,7 @@ class LinearMPC:
         """Forget warm starts, the stored plan, counters and the last applied voltage."""
         self.fallback_count = 0
         self.linearization_count = 0
-        self._u_prev = np.zeros(NU)
+        self._u_prev = np.zeros(self.nu)
         self._plan: FloatArray | None = None
         self._plan_age = 0
         self._x_pred: FloatArray | None = None
@@ -294,7 +336,8 @@ class LinearMPC:
         self._cold_start: StartPoint | None = None
         self._y_ws: FloatArray | None = None
         self._phi_lin: FloatArray | None = None
-        self._set_load(np.zeros(3))
+        self._set_load(np.zeros(self.nu))
+        self.set_traction(None)
         self.budget.reset()
         self.supervisor.reset()
 
@@ -307,21 +350,51 @@ class LinearMPC:
 
         Parameters
         ----------
-        load_torque_nm : shape (3,)  [N·m], at the wheels (eq. 21)
+        load_torque_nm : shape (n,)  [N·m], at the wheels (eq. 21)
 
         Raises
         ------
-        ValueError : not 3 finite numbers
+        ValueError : not n finite numbers
         """
-        self._set_load(validate_load_torque(load_torque_nm))
+        self._set_load(validate_load_torque(load_torque_nm, self.nu))
 
     def _set_load(self, w: FloatArray) -> None:
         self._w = w
         self._data.set_load(w)
 
+    def set_traction(self, mu: ArrayLike | None) -> None:
+        """Set the friction coefficient the controller assumes under each wheel.
+
+        Effective from the next step: every wheel's friction force is then kept within
+        μ_i·N_i (its effort F_i/(μ_i·N_i) within the friction bound) in the QP, in the check of
+        a fallback input and in the braking law; ``predicted_friction_effort`` is relative to
+        these μ_i. With the CG at floor height the normal loads are constant and only the
+        constraint vectors change (no re-factorisation). ``reset()`` and ``None`` restore the
+        platform's own μ.
+
+        Parameters
+        ----------
+        mu : shape (n,)  [-], finite and > 0, or None for the platform's μ
+
+        Raises
+        ------
+        ValueError : not n finite numbers > 0
+        """
+        n = self.model.n_wheels
+        nominal = np.full(n, self._mu_model)
+        self._mu = nominal if mu is None else validate_traction(mu, n)
+        ratio = self._mu / self._mu_model
+        self._data.set_traction(ratio)
+        self.fallback.set_traction_scale(1.0 / ratio)
+
+    @property
+    def traction(self) -> FloatArray:
+        """The friction coefficients μ_i the controller assumes, shape (n,)  [-]."""
+        return self._mu.copy()
+
     @property
     def load_torque(self) -> FloatArray:
-        """The load torques M_w the prediction currently uses, shape (3,)  [N·m]."""
+        """The load torques M_w the prediction currently uses, shape (n,)  [N·m]."""
         return self._w.copy()
 
     @supervised
@@ -333,12 +406,13 @@ class LinearMPC:
         Parameters
         ----------
         time_s : current time  [s] (the preview carries the timing; unused otherwise)
-        measurement : a :class:`Measurement` or the state x = (φ, i), shape (6,)  [rad/s, A]
+        measurement : a :class:`Measurement` or its channels (φ, i), shape (2n,)  [rad/s, A]
+            (for the paper's robot the state x = (φ, i))
         preview : reference rows 0..N (at least N+1 rows)
 
         Returns
         -------
-        ControlResult with voltages (3,) within ±U_max and the diagnostics
+        ControlResult with voltages (n,) within ±U_max and the diagnostics
         """
         start = time.perf_counter()
         x0 = self._measured_state(measurement)
@@ -346,6 +420,8 @@ class LinearMPC:
         lay = self.layout
         with np.errstate(all="ignore"):
             a_changed = self._linearize(x0)
+            if self._data.a_dirty:  # a traction change rewrote friction rows (load transfer)
+                a_changed, self._data.a_dirty = True, False
             q = self._data.cost_vector(v_ref, a_ref, self._u_prev)
             lo, hi = self._data.bounds(x0, self._u_prev)
             a_data = lay.a_data() if a_changed else None
@@ -446,17 +522,38 @@ class LinearMPC:
         self._solver.update_settings(**changes)
 
     # Per-step pieces ----------------------------------------------------------------------------
-    @staticmethod
-    def _measured_state(measurement: Measurement | NDArray) -> FloatArray:
+    def _measured_state(self, measurement: Measurement | NDArray) -> FloatArray:
+        """The model state (q̇, i) (nx,) of a :class:`Measurement` or of its channels (φ, i),
+        shape (2n,): the same for the paper's robot, (K⁺·φ, i) for n >= 4 (the least-squares
+        body velocity of the measured wheel speeds)."""
+        n = self.nu
         if isinstance(measurement, Measurement):
             x = measurement.state
+            if x.shape != (2 * n,):
+                raise ValueError(
+                    f"measurement has {x.shape[0] // 2} wheels, the controller's platform {n}"
+                )
         else:
             x = np.asarray(measurement, dtype=float)
-            if x.shape != (NX,):
-                raise ValueError(f"measurement state must have shape (6,), got {x.shape}")
+            if x.shape != (2 * n,):
+                raise ValueError(
+                    f"measurement state must have shape ({2 * n},) (motor speeds, then "
+                    f"currents), got {x.shape}"
+                )
         if not np.all(np.isfinite(x)):
             raise ValueError(f"measurement must be finite, got {x.tolist()}")
+        if self._to_state is not None:
+            x = np.concatenate([self._to_state @ x[:n], x[n:]])
         return x
+
+    def _current_coefficients(self) -> tuple[FloatArray, FloatArray]:
+        """(∂i_qs/∂q̇ (n, 3), ∂i_qs/∂u (n,)) of the model's quasi-steady current (linear)."""
+        m = self.model
+        s = m.symbols
+        i_qs = m.quasi_steady_current(m.motor_speeds(s.x), s.u)
+        jac = ca.Function("i_qs_jac", [s.x, s.u], [ca.jacobian(i_qs, s.x), ca.jacobian(i_qs, s.u)])
+        d_x, d_u = (np.array(v) for v in jac(np.zeros(self.nx), np.zeros(self.nu)))
+        return d_x[:, :3].copy(), np.diag(d_u).copy()
 
     def _reference(self, preview: ReferencePreview) -> tuple[FloatArray, FloatArray]:
         if not isinstance(preview, ReferencePreview):
@@ -476,18 +573,18 @@ class LinearMPC:
             return False
         N = self.horizon
         if self.config.linearization is LinearizationMode.LTV and self._x_pred is not None:
-            points = np.empty((N + 1, NX))
+            points = np.empty((N + 1, self.nx))
             points[:N] = self._x_pred[1:]
             points[N] = self._x_pred[N]
             points[0] = x0
             self._linearize_all(points, exact=self.config.exact_discretization)
             return True
         if self._phi_lin is not None:
-            moved = self._k_inv @ (x0[:3] - self._phi_lin)
+            moved = self._velocity_map[:, :3] @ (x0[:3] - self._phi_lin)
             if np.max(np.abs(moved)) <= self.config.relinearize_threshold:
                 return False
         self._phi_lin = x0[:3].copy()
-        points = np.zeros((N + 1, NX))
+        points = np.zeros((N + 1, self.nx))
         points[:, :3] = x0[:3]
         self._linearize_all(points, exact=self.config.exact_discretization, uniform=True)
         return True
@@ -502,55 +599,18 @@ class LinearMPC:
         self.linearization_count += 1
 
     def _solve(self, *, cold: bool, start: float) -> SolveOutcome:
-        """Solve; without a warm start, on to the accuracy of ``cold_start_eps``.
-
-        From a cold start the default tolerance stops far from the optimum (the first
-        voltages were measured a volt and more off); the shifted warm starts of the later steps
-        start near it. A cold solve from the equality-constrained QP's optimum
-        (:mod:`.eqp_start`) needs nothing more when that start satisfies every inequality (it
-        is the QP's optimum; OSQP stops at its first termination check); otherwise it runs to
-        the default tolerance with OSQP's polishing (the KKT system of the active set, solved
-        directly: exact when the active set is right). Without that start, or when polishing
-        fails, the solve goes on (OSQP continues from its last iterate) to ``cold_start_eps``
-        within what the step budget has left; when the budget stops that phase, the first
-        one's solution is used. The cold-start budget is spent once per ``reset``.
-        """
+        """Solve; without a warm start, on to the accuracy of ``cold_start_eps`` from the
+        equality-constrained QP's optimum (:func:`.eqp_start.cold_solve`), within what the step
+        budget has left. The cold-start budget is spent once per ``reset``."""
         cfg = self.config.solver
         if not cold or cfg.cold_start_eps is None:
             return self._solver.solve()
-        eqp = self._cold_start
-        if eqp is not None and eqp.optimal:
-            return self._solver.solve()
-        self._solver.update_settings(
-            max_iter=max(cfg.cold_start_max_iter, cfg.max_iter), polishing=eqp is not None
+        return cold_solve(
+            self._solver,
+            cfg,
+            self._cold_start,
+            lambda: self._time_limit(self.budget.solver_limit(start)),
         )
-        try:
-            first = self._solver.solve()
-            if first.polished or STATUS_MAP.get(first.status) is not SolverStatus.SOLVED:
-                return first
-            self._solver.update_settings(
-                eps_abs=min(cfg.cold_start_eps, cfg.eps_abs),
-                eps_rel=min(cfg.cold_start_eps, cfg.eps_rel),
-                polishing=False,
-            )
-            self._solver.set_time_limit(self._time_limit(self.budget.solver_limit(start)))
-            tight = self._solver.solve()
-        finally:
-            self._solver.update_settings(
-                eps_abs=cfg.eps_abs,
-                eps_rel=cfg.eps_rel,
-                max_iter=cfg.max_iter,
-                polishing=cfg.polishing,
-            )
-        if STATUS_MAP.get(tight.status) is SolverStatus.SOLVED and math.isfinite(tight.x.sum()):
-            return SolveOutcome(
-                tight.status,
-                first.iterations + tight.iterations,
-                first.solve_time_s + tight.solve_time_s,
-                tight.x,
-                tight.y,
-            )
-        return first
 
     def _warm_start(self, x0: FloatArray, q: FloatArray, lo: FloatArray, hi: FloatArray) -> None:
         """Shifted previous plan; without one, the equality-constrained QP's optimum

@@ -1,11 +1,21 @@
-"""Nonlinear MPC on the full 6-state CasADi model: IPOPT or a real-time iteration.
+"""Nonlinear MPC on the full CasADi model of any platform: IPOPT or a real-time iteration.
+
+Platforms. ``NMPCConfig.params`` is the paper's :class:`~mecanum_mpc.params.PlatformParams`
+(6 states (φ, i), 3 voltages; its numbers as published) or any
+:class:`~mecanum_mpc.platform.Platform` of n >= 3 Mecanum or omni wheels: the model's state
+x = (q̇, i) of size 3 + n (q̇ = ν for n >= 4), n voltages, n load torques, sizes from the
+model. The measured motor speeds enter as K⁺·φ for n >= 4 (least squares over the rolling
+constraints). Friction rows per wheel, with the load-transfer bound |F_i| <= μ_i·N_i(a) as
+linear rows when the CG is above the floor; for n >= 4 the internal voltage components
+(torques that move nothing) are priced lightly so that the optimiser allocates traction (see
+:mod:`~mecanum_mpc.controllers.nmpc.friction`).
 
 The optimal-control problem is the linearised MPC's (same :class:`MPCTuning`, same cost, same
 constraint semantics), but on the nonlinear model with its gyroscopic terms and the nonlinear
 friction-effort expressions, discretised by Radau IIA collocation so that the stiff electrical
 pole is handled (see :mod:`~mecanum_mpc.controllers.nmpc.transcription`). Cost, with e_k the
-body-velocity error K⁻¹·φ_k − u*_ref,k and u_ff,k the feed-forward voltage of the reference's
-velocity and acceleration::
+body-velocity error K⁻¹·φ_k − u*_ref,k (ν_k − u*_ref,k for n >= 4) and u_ff,k the feed-forward
+voltage of the reference's velocity and acceleration (``model.inverse_dynamics``)::
 
     Σ_{k=1}^{N−1} e_kᵀ·Q_v·e_k + Σ_{k=0}^{N−1} [r·|u_k − u_ff,k|² + ρ·|u_k − u_{k−1}|²]
       + (x_N − x_ss,N)ᵀ·P_f·(x_N − x_ss,N) + Σ (l1·s + l2·s²)
@@ -34,10 +44,11 @@ Solvers (:class:`NMPCSolver`):
   ``jit=True`` the QP-data function is compiled (≈ 0.65 ms median; ≈ 30–40 s to compile,
   once per machine with ``jit_cache``, then ≈ 0.4 s to load).
 
-Disturbance. :meth:`NonlinearMPC.set_load_torque` sets load torques M_w at the wheels (eq. 21),
-held over the horizon. They are the last three NLP parameters (see
-:class:`~mecanum_mpc.controllers.nmpc.transcription.TrackingOCP`), so the NLP and the RTI's QP-data
-function are built once and a new M_w only changes the parameter vector.
+Disturbance and traction. :meth:`NonlinearMPC.set_load_torque` sets load torques M_w at the
+wheels (eq. 21), held over the horizon; :meth:`NonlinearMPC.set_traction` the friction
+coefficient μ_i assumed under each wheel. Both are NLP parameters (see
+:class:`~mecanum_mpc.controllers.nmpc.transcription.TrackingOCP`), so the NLP and the RTI's
+QP-data function are built once and a new value only changes the parameter vector.
 
 Failures and the step budget (one implementation with the LMPC,
 :mod:`~mecanum_mpc.controllers.fallback`). An accurate solve is applied. An inaccurate one
@@ -62,17 +73,15 @@ from __future__ import annotations
 import math
 import tempfile
 import time
-from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from mecanum_mpc.casadi_lock import builds_casadi
 from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
 from mecanum_mpc.controllers.budget import StepBudget
-from mecanum_mpc.controllers.disturbance import validate_load_torque
+from mecanum_mpc.controllers.disturbance import validate_load_torque, validate_traction
 from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck, SafeBrake
 from mecanum_mpc.controllers.nmpc.config import (
     IpoptSettings,
@@ -81,12 +90,16 @@ from mecanum_mpc.controllers.nmpc.config import (
     RTISettings,
 )
 from mecanum_mpc.controllers.nmpc.jit_cache import default_jit_cache_dir
-from mecanum_mpc.controllers.nmpc.rti import RealTimeIteration, jit_options
+from mecanum_mpc.controllers.nmpc.rti import RealTimeIteration
+from mecanum_mpc.controllers.nmpc.solvers import (
+    _Solution,
+    build_ipopt,
+    solve_ipopt,
+    terminal_riccati_weight,
+)
 from mecanum_mpc.controllers.nmpc.transcription import TrackingOCP
 from mecanum_mpc.controllers.supervision import MeasurementSupervisor, supervised
-from mecanum_mpc.controllers.tuning import MPCTuning
-from mecanum_mpc.linear import Linearizer, discretize_zoh
-from mecanum_mpc.model import PlatformModel
+from mecanum_mpc.model import Coordinates, PlatformModel
 from mecanum_mpc.signals import Measurement, ReferencePreview
 
 FloatArray = NDArray[np.float64]
@@ -114,42 +127,10 @@ _RTI_RESERVE = 0.15
 # are inexact ADMM solves warm-started at Δ = 0), so this is reached after ≈ 4 instead of 10,
 # and every later RTI step refines the plan further anyway.
 _SQP_CONVERGED_STEP = 1e-3
-_IPOPT_STATUS = {
-    "Solve_Succeeded": SolverStatus.SOLVED,
-    "Solved_To_Acceptable_Level": SolverStatus.SOLVED_INACCURATE,
-    "Maximum_Iterations_Exceeded": SolverStatus.MAX_ITER,
-    "Infeasible_Problem_Detected": SolverStatus.INFEASIBLE,
-    "Maximum_CpuTime_Exceeded": SolverStatus.TIME_LIMIT,
-    "Maximum_WallTime_Exceeded": SolverStatus.TIME_LIMIT,
-}
 
 
 class NMPCSolveError(RuntimeError):
     """Raised by a ``strict`` controller when the solver returns no acceptable plan."""
-
-
-@dataclass(frozen=True)
-class _Solution:
-    w: FloatArray
-    lam_w: FloatArray | None
-    lam_g: FloatArray | None
-    status: SolverStatus
-    iterations: int
-    solve_time_s: float
-
-
-def terminal_riccati_weight(model: PlatformModel, tuning: MPCTuning) -> FloatArray:
-    """P_f: discrete Riccati matrix of the model linearised at rest, shape (6, 6).
-
-    Stage weights Q = Cᵀ·Q_v·C on the body velocity v = C·x = K⁻¹·φ and R = r·I on the voltages
-    (the rate term is left out of the terminal LQR).
-    """
-    rest = discretize_zoh(Linearizer(model)(np.zeros(6), np.zeros(3)), tuning.sample_time_s)
-    cv = np.linalg.inv(model.speed_matrix) @ np.eye(3, 6)
-    q = cv.T @ tuning.weights.velocity_matrix @ cv
-    r = max(tuning.weights.voltage, 1e-9) * np.eye(3)
-    P = scipy.linalg.solve_discrete_are(rest.Ad, rest.Bd, q, r)
-    return 0.5 * (P + P.T)
 
 
 class NonlinearMPC:
@@ -175,8 +156,9 @@ class NonlinearMPC:
         self.sample_time_s = config.tuning.sample_time_s
         self.horizon = config.tuning.horizon
         self.model = PlatformModel(config.params, gyroscopic=config.gyroscopic)
+        self.n_wheels = self.model.n_wheels
         terminal = (
-            terminal_riccati_weight(self.model, config.tuning)
+            terminal_riccati_weight(self.model, config.tuning, config.internal_voltage_weight)
             if config.tuning.weights.terminal_riccati
             else None
         )
@@ -186,7 +168,13 @@ class NonlinearMPC:
             config.resolved_discretization,
             config.collocation_degree,
             terminal,
+            config.internal_voltage_weight,
         )
+        self._mu_nominal = np.full(self.n_wheels, self.ocp.friction.mu_nominal)
+        # Measured channels (φ, i) -> the model's state: (K⁺·φ, i) for n >= 4 (least squares;
+        # the rolling constraints make it exact for rigid motion), the identity for n = 3.
+        motor = self.model.coordinates is Coordinates.MOTOR_SPEEDS
+        self._speeds_to_state = None if motor else np.linalg.pinv(self.model.speed_matrix)
         # Compiler scratch files live (and die) with the controller, never in the cwd.
         self._jit_tmp = (
             tempfile.TemporaryDirectory(prefix="mecanum_nmpc_jit_") if config.jit else None
@@ -221,7 +209,7 @@ class NonlinearMPC:
             time_constant_s=config.brake_time_constant_s,
             effort_bound=config.brake_effort_bound,
         )
-        self._u_max = config.params.supply_voltage_v
+        self._u_max = self.model.supply_voltage_v
         cons = config.tuning.constraints
         self._fallback = CheckedFallback(
             InputCheck(
@@ -245,29 +233,19 @@ class NonlinearMPC:
         (the RTI's first real QP would stop at 0 iterations), and the first IPOPT call and
         the first pass through the per-step code are slower than the later ones.
         """
-        n, zero = self.horizon, np.zeros(6)
-        p = self.ocp.parameters(zero, np.zeros((n + 1, 3)), np.zeros((n, 3)), zero[:3], zero[:3])
-        guess = self.ocp.initial_guess(zero, zero[:3])
+        n, zero, u0 = self.horizon, np.zeros(self.model.n_states), np.zeros(self.n_wheels)
+        p = self.ocp.parameters(zero, np.zeros((n + 1, 3)), np.zeros((n, 3)), u0, u0)
+        guess = self.ocp.initial_guess(zero, u0)
         if self._rti is not None:
             self._rti.iterate(guess, p, None, time_limit_s=60.0)
         else:
             self._solve_ipopt(guess, p)
 
     def _build_ipopt(self) -> ca.Function:
-        ocp, cfg = self.ocp, self.config
-        opts = cfg.ipopt.options()
         # The step budget caps IPOPT's wall time (a fixed option: the work before the solve
         # is a parameter vector, ≈ 20 µs); a configured cap, if tighter, wins.
         wall = self.budget.budget_s - self.budget.reserve_s
-        if cfg.ipopt.max_wall_time_s is not None:
-            wall = min(wall, cfg.ipopt.max_wall_time_s)
-        opts["ipopt.max_wall_time"] = wall
-        if ocp.symbolic is ca.SX:
-            opts["expand"] = True
-        if cfg.jit:
-            opts.update(jit_options(cfg.jit_flags, self._jit_dir))
-        nlp = {"x": ocp.w, "p": ocp.p, "f": ocp.f, "g": ocp.g}
-        return ca.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
+        return build_ipopt(self.ocp, self.config, wall, self._jit_dir)
 
     @property
     def name(self) -> str:
@@ -277,14 +255,16 @@ class NonlinearMPC:
 
     # Controller protocol ------------------------------------------------------------------
     def reset(self) -> None:
-        """Forget warm starts, the stored plan, the previous voltages and all counters."""
+        """Forget warm starts, the stored plan, the previous voltages and all counters; the load
+        torques back to zero and the traction back to the platform's μ."""
         self._w_guess: FloatArray | None = None
         self._lam_w: FloatArray | None = None
         self._lam_g: FloatArray | None = None
         self._plan: FloatArray | None = None
         self._plan_age = 0
-        self._u_prev = np.zeros(3)
-        self._w = np.zeros(3)
+        self._u_prev = np.zeros(self.n_wheels)
+        self._w = np.zeros(self.n_wheels)
+        self.set_traction(None)
         self.fallback_count = 0
         self.status_counts: dict[SolverStatus, int] = dict.fromkeys(SolverStatus, 0)
         self.budget.reset()
@@ -300,18 +280,44 @@ class NonlinearMPC:
 
         Parameters
         ----------
-        load_torque_nm : shape (3,)  [N·m], at the wheels (eq. 21)
+        load_torque_nm : shape (n,)  [N·m], at the wheels (eq. 21)
 
         Raises
         ------
-        ValueError : not 3 finite numbers
+        ValueError : not n finite numbers
         """
-        self._w = validate_load_torque(load_torque_nm)
+        self._w = validate_load_torque(load_torque_nm, self.n_wheels)
 
     @property
     def load_torque(self) -> FloatArray:
-        """The load torques M_w the prediction currently uses, shape (3,)  [N·m]."""
+        """The load torques M_w the prediction currently uses, shape (n,)  [N·m]."""
         return self._w.copy()
+
+    def set_traction(self, mu: ArrayLike | None) -> None:
+        """Set the friction coefficient assumed under each wheel, from the next step on.
+
+        μ_i is a parameter of the NLP (and of the RTI's QP-data function): nothing is rebuilt.
+        It scales the friction rows, |F_i| <= b·μ_i·N_i (the efforts F_i/(μ_i·N_i) reported
+        in ``predicted_friction_effort`` too), and the fallback's model check and braking law
+        bound the effort against it as well. ``None`` (and ``reset()``) restores the
+        platform's μ.
+
+        Parameters
+        ----------
+        mu : shape (n,)  [-], finite and > 0; or None
+
+        Raises
+        ------
+        ValueError : not n finite numbers > 0
+        """
+        value = self._mu_nominal if mu is None else validate_traction(mu, self.n_wheels)
+        self._mu = value.copy()
+        self._fallback.set_traction_scale(self._mu_nominal / self._mu)
+
+    @property
+    def traction(self) -> FloatArray:
+        """The friction coefficients the friction rows assume, shape (n,)  [-]."""
+        return self._mu.copy()
 
     @supervised
     def step(
@@ -328,7 +334,7 @@ class NonlinearMPC:
         start = time.perf_counter()
         x0 = self._measured_state(measurement)
         v_ref, a_ref = self._reference(preview)
-        p = self.ocp.parameters(x0, v_ref, a_ref, self._u_prev, self._w)
+        p = self.ocp.parameters(x0, v_ref, a_ref, self._u_prev, self._w, self._mu)
         guess = (
             self._w_guess if self._w_guess is not None else self.ocp.initial_guess(x0, self._u_prev)
         )
@@ -376,31 +382,7 @@ class NonlinearMPC:
         return self._solve_rti(guess, p, start)
 
     def _solve_ipopt(self, guess: FloatArray, p: FloatArray) -> _Solution:
-        ocp = self.ocp
-        lam_w = np.zeros(ocp.layout.n_w) if self._lam_w is None else self._lam_w
-        lam_g = np.zeros(ocp.layout.n_g) if self._lam_g is None else self._lam_g
-        start = time.perf_counter()
-        sol = self._ipopt(
-            x0=guess,
-            p=p,
-            lbx=ocp.lbw,
-            ubx=ocp.ubw,
-            lbg=ocp.lbg,
-            ubg=ocp.ubg,
-            lam_x0=lam_w,
-            lam_g0=lam_g,
-        )
-        elapsed = time.perf_counter() - start
-        stats = self._ipopt.stats()
-        status = _IPOPT_STATUS.get(stats.get("return_status", ""), SolverStatus.NUMERICAL_ERROR)
-        return _Solution(
-            w=np.asarray(sol["x"]).ravel(),
-            lam_w=np.asarray(sol["lam_x"]).ravel(),
-            lam_g=np.asarray(sol["lam_g"]).ravel(),
-            status=status,
-            iterations=int(stats.get("iter_count", 0)),
-            solve_time_s=elapsed,
-        )
+        return solve_ipopt(self._ipopt, self.ocp, guess, p, self._lam_w, self._lam_g)
 
     def _solve_rti(self, guess: FloatArray, p: FloatArray, start: float) -> _Solution:
         """One SQP sweep, or after ``reset`` up to ``initial_iterations`` of them while the
@@ -456,7 +438,7 @@ class NonlinearMPC:
             iterations=sol.iterations,
             fallback=kind,
             fallback_count=self.fallback_count,
-            predicted_states=ocp.states(sol.w, p[:6]),
+            predicted_states=ocp.states(sol.w, p[: self.model.n_states]),
             predicted_inputs=plan,
             predicted_friction_effort=ocp.peak_efforts(sol.w, p),
             planned_voltages=plan[0].copy(),
@@ -525,19 +507,26 @@ class NonlinearMPC:
     def _guard(self, voltages: FloatArray) -> FloatArray:
         """Last line of defence: finite and within ±U_max, whatever produced it."""
         u = np.asarray(voltages, dtype=float).ravel()
-        if u.shape != (3,) or not np.isfinite(u).all():
-            u = np.zeros(3)
+        if u.shape != (self.n_wheels,) or not np.isfinite(u).all():
+            u = np.zeros(self.n_wheels)
         return np.minimum(np.maximum(u, -self._u_max), self._u_max)
 
     # Inputs ------------------------------------------------------------------------------
-    @staticmethod
-    def _measured_state(measurement: Measurement) -> FloatArray:
+    def _measured_state(self, measurement: Measurement) -> FloatArray:
+        """The model's state from the 2n channels (φ, i): (K⁺·φ, i) for n >= 4."""
+        n = self.n_wheels
         if isinstance(measurement, Measurement):
-            return measurement.state
-        x = np.asarray(measurement, dtype=float)
-        if x.shape != (6,) or not np.all(np.isfinite(x)):
-            raise ValueError(f"measurement must be a Measurement or 6 finite numbers, got {x!r}")
-        return x
+            x = measurement.state
+        else:
+            x = np.asarray(measurement, dtype=float)
+        if x.shape != (2 * n,) or not np.all(np.isfinite(x)):
+            raise ValueError(
+                f"measurement must be a Measurement of {n} wheels or {2 * n} finite numbers "
+                f"(motor speeds, currents), got {x!r}"
+            )
+        if self._speeds_to_state is None:
+            return x
+        return np.concatenate([self._speeds_to_state @ x[:n], x[n:]])
 
     def _reference(self, preview: ReferencePreview) -> tuple[FloatArray, FloatArray]:
         if not isinstance(preview, ReferencePreview):
