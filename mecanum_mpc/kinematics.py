@@ -28,6 +28,7 @@ for α = 45° means ξ_i = ϑ_i + 45°, i.e. ξ = (75°, 195°, 315°).
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, TypeAlias
 
 import numpy as np
@@ -231,6 +232,8 @@ def planar_displacement(body_velocity: NDArray, duration_s: float | NDArray) -> 
     then Δθ
     """
     v = np.asarray(body_velocity, dtype=float)
+    if v.shape == (3,) and isinstance(duration_s, float | int):
+        return _planar_displacement_one(v, float(duration_s))  # the per-step path, in scalars
     h = np.asarray(duration_s, dtype=float)
     phi = v[..., 2] * h
     small = np.abs(phi) < 1e-4
@@ -243,6 +246,17 @@ def planar_displacement(body_velocity: NDArray, duration_s: float | NDArray) -> 
     out[..., 1] = h * (c * v[..., 0] + s * v[..., 1])
     out[..., 2] = phi
     return out
+
+
+def _planar_displacement_one(v: FloatArray, h: float) -> FloatArray:
+    """:func:`planar_displacement` for one velocity and one duration (same formulas)."""
+    vx, vy, w = float(v[0]), float(v[1]), float(v[2])
+    phi = w * h
+    if abs(phi) < 1e-4:
+        s, c = 1.0 - phi * phi / 6.0, 0.5 * phi - phi**3 / 24.0
+    else:
+        s, c = math.sin(phi) / phi, (1.0 - math.cos(phi)) / phi
+    return np.array([h * (s * vx - c * vy), h * (c * vx + s * vy), phi])
 
 
 def planar_pose_step(pose: NDArray, body_velocity: NDArray, duration_s: float) -> FloatArray:

@@ -75,7 +75,11 @@ class PoseEstimatorConfig:
     ----------
     speed_noise_std_rad_s : σ_φ, white noise of each measured motor speed [rad/s]
     relative_drift_std : r, the odometry's random-walk error relative to speed [1/√s]
-        (module docstring): 0.02 = 2 cm of position uncertainty per √s at 1 m/s
+        (module docstring): 0.005 = 5 mm of position uncertainty per √s at 1 m/s. The
+        default is a compromise: the simulated robot's rolling wheels drift some ten times
+        less (r ≈ 3·10⁻⁴, where the filter is consistent), a slipping wheel far more (which
+        no r describes: the gate and ``max_rejections`` handle it);
+        ``benchmarks/bench_pose_estimator.py`` measures the result
     yaw_rate_noise_std_rad_s : the gyroscope's yaw-rate error, bias included [rad/s]
     lost_velocity_std : extra σ of each velocity component while the wheels cannot give it
         [m/s, rad/s]
@@ -93,7 +97,7 @@ class PoseEstimatorConfig:
     """
 
     speed_noise_std_rad_s: float = 0.3
-    relative_drift_std: float = 0.02
+    relative_drift_std: float = 0.005
     yaw_rate_noise_std_rad_s: float = 0.01
     lost_velocity_std: float = 0.2
     initial_position_std_m: float = 0.0
@@ -350,7 +354,7 @@ class PoseEstimator:
         innovation = fix.pose - pose
         innovation[2] = math.remainder(innovation[2], math.tau)
         S = cov + R
-        S_inv = np.linalg.pinv(S, hermitian=True)  # singular only for an ideal fix on P = 0
+        S_inv = _inverse(S)
         if cfg.gate is not None and float(innovation @ S_inv @ innovation) > cfg.gate:
             if self._rejected_in_row < cfg.max_rejections:
                 self._rejected_in_row += 1
@@ -358,7 +362,7 @@ class PoseEstimator:
             # Taken after a run of rejections: the odometry is the suspect, so the observed
             # discrepancy becomes uncertainty first and the fix is followed.
             cov = cov + np.diag(innovation**2)
-            S_inv = np.linalg.pinv(cov + R, hermitian=True)
+            S_inv = _inverse(cov + R)
         self._rejected_in_row = 0
         gain = cov @ S_inv
         new_cov = (np.eye(3) - gain) @ cov @ (np.eye(3) - gain).T + gain @ R @ gain.T  # Joseph
@@ -367,3 +371,12 @@ class PoseEstimator:
     def _trim(self, now: float) -> None:
         while len(self._buffer) > 1 and self._buffer[1].time_s < now - self.config.history_s:
             self._buffer.popleft()
+
+
+def _inverse(S: FloatArray) -> FloatArray:
+    """S⁻¹ of the 3 × 3 innovation covariance; its pseudo-inverse where S is singular (an
+    ideal fix, R = 0, on a covariance that is still 0)."""
+    try:
+        return np.linalg.inv(S)
+    except np.linalg.LinAlgError:
+        return np.linalg.pinv(S, hermitian=True)
