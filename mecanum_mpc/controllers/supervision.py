@@ -327,6 +327,12 @@ class MeasurementSupervisor:
         mode, fault, wheel = self._mode()
         return SupervisedSample(acting, observed, status, mode, fault, wheel, self._residual)
 
+    def set_traction_scale(self, scale: NDArray) -> None:
+        """μ_model/μ_assumed per wheel, shape (n,) [-]: the supervisor's brake bounds the effort
+        against the traction the controller assumes (its ``set_traction``), as the
+        controller's own fallback does."""
+        self._brake.traction_scale = np.array(scale, dtype=float)
+
     def brake_voltages(self, sample: SupervisedSample) -> FloatArray:
         """Braking voltages within the friction limit at the sample's estimate [V], (n,).
 

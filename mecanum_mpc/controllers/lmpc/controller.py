@@ -386,6 +386,7 @@ class LinearMPC:
         ratio = self._mu / self._mu_model
         self._data.set_traction(ratio)
         self.fallback.set_traction_scale(1.0 / ratio)
+        self.supervisor.set_traction_scale(1.0 / ratio)
 
     @property
     def traction(self) -> FloatArray:

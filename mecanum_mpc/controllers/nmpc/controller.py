@@ -313,6 +313,7 @@ class NonlinearMPC:
         value = self._mu_nominal if mu is None else validate_traction(mu, self.n_wheels)
         self._mu = value.copy()
         self._fallback.set_traction_scale(self._mu_nominal / self._mu)
+        self.supervisor.set_traction_scale(self._mu_nominal / self._mu)
 
     @property
     def traction(self) -> FloatArray:
