@@ -205,6 +205,8 @@ class CaseResult:
     fallback_count : steps whose voltages came from a fallback
     peak_planned_voltage_ratio : max |planned u_n|/U_max, before any guard or clip [-]
     steps_clipped : intervals in which the driver clipped some wheel
+    final_position_drift_m, peak_path_error_m : pose errors (ClosedLoopMetrics) [m]
+    peak_estimate_error_m : the pose estimator's peak position error [m], None without one
     """
 
     spec: RunSpec
@@ -217,6 +219,9 @@ class CaseResult:
     fallback_count: int
     peak_planned_voltage_ratio: float = 0.0
     steps_clipped: int = 0
+    final_position_drift_m: float = math.nan
+    peak_path_error_m: float = math.nan
+    peak_estimate_error_m: float | None = None
 
     @property
     def label(self) -> str:
@@ -274,6 +279,11 @@ def run_case(spec: RunSpec) -> CaseResult:
         fallback_count=int(m.fallback_count),
         peak_planned_voltage_ratio=float(m.peak_planned_voltage_ratio),
         steps_clipped=int(m.steps_clipped),
+        final_position_drift_m=float(m.final_position_drift_m),
+        peak_path_error_m=float(m.peak_path_error_m),
+        peak_estimate_error_m=(
+            None if math.isnan(m.peak_estimate_error_m) else float(m.peak_estimate_error_m)
+        ),
     )
 
 
@@ -513,6 +523,11 @@ def results_csv_rows(results: Iterable[CaseResult]) -> list[dict[str, object]]:
                 "peak_slip_m_s": r.peak_slip_m_s,
                 "steps_slipping": r.steps_slipping,
                 "fallback_count": r.fallback_count,
+                "final_position_drift_m": r.final_position_drift_m,
+                "peak_path_error_m": r.peak_path_error_m,
+                "peak_estimate_error_m": (
+                    "" if r.peak_estimate_error_m is None else r.peak_estimate_error_m
+                ),
             }
         )
     return rows

@@ -88,3 +88,24 @@ def test_sweep_cases_carry_the_sensor():
     assert all(case.plant.localisation == LocalisationConfig() for case in grid.cases())
     with pytest.raises(ValueError, match="localisation"):
         PlantOptions(localisation="on")
+
+
+def test_a_sweep_case_keeps_the_pose_errors():
+    from mecanum_mpc.sweep import results_csv_rows, run_case
+
+    plain = RunSpec("paper_step", ControllerKind.PI, duration_s=1.0)
+    fixed = RunSpec(
+        "paper_step",
+        ControllerKind.PI,
+        duration_s=1.0,
+        plant=PlantOptions(localisation=LocalisationConfig()),
+    )
+    results = [run_case(plain), run_case(fixed)]
+    assert results[0].peak_estimate_error_m is None
+    assert 0.0 < results[1].peak_estimate_error_m < 0.02
+    assert results[0].final_position_drift_m == pytest.approx(
+        run_one(plain).metrics.final_position_drift_m
+    )
+    rows = results_csv_rows(results)
+    assert rows[0]["peak_estimate_error_m"] == ""
+    assert rows[1]["peak_path_error_m"] == results[1].peak_path_error_m
