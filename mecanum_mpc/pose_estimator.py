@@ -194,6 +194,8 @@ class PoseEstimator:
         self.config = PoseEstimatorConfig() if config is None else config
         if not isinstance(self.config, PoseEstimatorConfig):
             raise ValueError(f"config must be a PoseEstimatorConfig, got {config!r}")
+        if not isinstance(platform, PlatformParams | Platform):
+            raise ValueError(f"platform must be a PlatformParams or a Platform, got {platform!r}")
         self._K = speed_matrix(platform)
         self.n_wheels = self._K.shape[0]
         self._K_pinv = np.linalg.pinv(self._K)

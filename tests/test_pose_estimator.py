@@ -194,6 +194,8 @@ def test_bad_input_is_refused():
         PoseEstimatorConfig(gate=0.0)
     with pytest.raises(ValueError, match="max_rejections"):
         PoseEstimatorConfig(max_rejections=-1)
+    with pytest.raises(ValueError, match="platform"):
+        PoseEstimator("mecanum4")
     est = PoseEstimator(PAPER)
     with pytest.raises(ValueError, match="3 wheels"):
         est.update(0.0, Measurement(np.zeros(4), np.zeros(4)))
