@@ -10,6 +10,7 @@ module and nothing else.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import math
 import time
@@ -21,6 +22,8 @@ from threadpoolctl import threadpool_limits
 from mecanum_mpc.closed_loop import ClosedLoopLog, run_closed_loop
 from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions, make_controller
 from mecanum_mpc.faults import FaultKind, default_faults
+from mecanum_mpc.floor import FloorMap
+from mecanum_mpc.imu import IMUConfig
 from mecanum_mpc.metrics import ClosedLoopMetrics, compute_metrics
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.reference import EnvelopePolicy, generate_reference
@@ -41,7 +44,8 @@ class PlantOptions:
     Attributes
     ----------
     payload_kg : extra mass at the centre [kg]
-    friction_coefficient : the floor's true μ [-], None = the controller's
+    friction_coefficient : the floor's true μ [-], None = the controller's; with ``floor``,
+        the floor's μ outside its patches (patches and wheel overrides keep theirs)
     load_torque_nm : constant load torques M_w at the wheels [N·m]
     noise : encoder-like speed noise and current noise (levels: module constants)
     delay : one-sample actuation delay
@@ -50,6 +54,8 @@ class PlantOptions:
     faults : injected plant faults (:func:`mecanum_mpc.faults.default_faults`: wheel 0, the
         dropout from the start, the others from mid-run); ``solver-stall`` is a controller
         setting (ControllerOptions.step_budget_s) and is refused here
+    floor : the true floor map (``--floor``), None = uniform
+    imu : an IMU on the robot (``--imu``: :meth:`IMUConfig.typical`), None = none
     """
 
     payload_kg: float = 0.0
@@ -60,8 +66,12 @@ class PlantOptions:
     seed: int | None = 0
     current_limit_a: float | None = None
     faults: tuple[FaultKind, ...] = ()
+    floor: FloorMap | None = None
+    imu: IMUConfig | None = None
 
     def __post_init__(self) -> None:
+        if self.floor is not None and not isinstance(self.floor, FloorMap):
+            raise ValueError(f"floor must be a FloorMap or None, got {self.floor!r}")
         if not all(isinstance(f, FaultKind) and f.in_plant for f in self.faults):
             raise ValueError(
                 f"faults must be plant FaultKinds (solver-stall is a controller setting), "
@@ -79,7 +89,10 @@ class PlantOptions:
         if self.faults and duration_s is None:
             raise ValueError("plant_config needs the run's duration_s to place its faults")
         true = params.with_payload(self.payload_kg) if self.payload_kg else params
-        if self.friction_coefficient is not None:
+        floor = self.floor
+        if floor is not None and self.friction_coefficient is not None:
+            floor = dataclasses.replace(floor, friction_coefficient=self.friction_coefficient)
+        elif self.friction_coefficient is not None:
             true = true.replace(friction_coefficient=self.friction_coefficient)
         return PlantConfig(
             params=true,
@@ -91,6 +104,8 @@ class PlantOptions:
             seed=self.seed,
             current_limit_a=self.current_limit_a,
             faults=default_faults(self.faults, duration_s) if self.faults else (),
+            floor=floor,
+            imu=self.imu,
         )
 
 

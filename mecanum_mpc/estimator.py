@@ -36,6 +36,16 @@ so a controller that takes M̂_w predicts the same motion. Its noise model carri
 per-wheel walk σ gives A·Aᵀ·σ² on Q_w, a motor-speed process noise σ gives K⁺·K⁺ᵀ·σ² on ν.
 For three wheels A is invertible and this is the per-wheel estimate above, computed as
 before.
+
+Slip. A slipping wheel's contact force is capped at μ·N, and the rest of its torque spins it
+up: the filter, whose model assumes rolling, would read that as a load torque (it did: ±16 N·m
+within three steps on a slippery floor). :meth:`LoadTorqueEstimator.set_slipping` marks the
+wheels a traction estimator (:mod:`mecanum_mpc.traction`) found slipping; until it is called
+again the filter **freezes** their load torques: their Kalman gain rows are zeroed (the
+correction leaves them as they are; the Joseph update keeps P consistent for any gain) and
+their random walk adds no covariance. The state channels are still corrected. For n >= 4 the
+loads are the three generalised ones, each fed by every wheel, so a slip on any wheel freezes
+all three. With no wheel marked (the default) the filter is exactly as before.
 """
 
 from __future__ import annotations
@@ -164,6 +174,7 @@ class LoadTorqueEstimator:
             t.load_torque_walk_std**2 * load_cov,
         )
         self._R = np.diag([t.speed_noise_std_rad_s**2] * n + [t.current_noise_std_a**2] * n)
+        self._frozen = np.zeros(self._nz - self._nx, dtype=bool)
         self.reset()
 
     def reset(self, state: NDArray | None = None, load_torque: NDArray | None = None) -> None:
@@ -187,6 +198,23 @@ class LoadTorqueEstimator:
         )
         self._prior_state = state is not None
         self._started = False
+
+    def set_slipping(self, slipping: NDArray | None) -> None:
+        """Freeze the load torques of the wheels marked True (shape (n,)), from the next update
+        on, until called again; None or all False unfreezes (module docstring, "Slip")."""
+        n = self.n_wheels
+        mask = np.zeros(n, dtype=bool) if slipping is None else np.asarray(slipping, dtype=bool)
+        if mask.shape != (n,):
+            raise ValueError(f"slipping must have shape ({n},), got {mask.shape}")
+        if self._load_map is None:
+            self._frozen = mask.copy()
+        else:
+            self._frozen = np.full(3, bool(mask.any()))
+
+    @property
+    def frozen_loads(self) -> NDArray[np.bool_]:
+        """Which disturbance states are frozen now (shape (3,) for n >= 4, else (n,))."""
+        return self._frozen.copy()
 
     @property
     def estimate(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -257,7 +285,7 @@ class LoadTorqueEstimator:
         R = self._R[np.ix_(rows, rows)]
         if self._T is None:
             S = self._P[np.ix_(rows, rows)] + R
-            K = np.linalg.solve(S, self._P[rows, :]).T
+            K = self._freeze(np.linalg.solve(S, self._P[rows, :]).T)
             self._z = self._z + K @ innovation[rows]
             I_KH = np.eye(self._nz)
             I_KH[:, rows] -= K
@@ -265,11 +293,17 @@ class LoadTorqueEstimator:
             H = np.zeros((rows.shape[0], self._nz))
             H[:, : self._nx] = self._T[rows]
             PH = self._P @ H.T
-            K = np.linalg.solve(H @ PH + R, PH.T).T
+            K = self._freeze(np.linalg.solve(H @ PH + R, PH.T).T)
             self._z = self._z + K @ innovation[rows]
             I_KH = np.eye(self._nz) - K @ H
         # Joseph form keeps P symmetric positive semi-definite.
         self._P = I_KH @ self._P @ I_KH.T + K @ R @ K.T
+
+    def _freeze(self, gain: NDArray) -> NDArray:
+        """``gain`` with the rows of frozen loads zeroed (a slipping wheel: no correction)."""
+        if self._frozen.any():
+            gain[self._nx + np.flatnonzero(self._frozen), :] = 0.0
+        return gain
 
     def _predict(self, u: NDArray) -> None:
         nx = self._nx
@@ -281,7 +315,13 @@ class LoadTorqueEstimator:
         F[:nx, :nx] = lin.Ad
         F[:nx, nx:] = bwd
         self._z = np.r_[lin.Ad @ x + lin.Bd @ u + lin.Bwd @ w + lin.cd, d]
-        self._P = F @ self._P @ F.T + self._Q
+        Q = self._Q
+        if self._frozen.any():
+            Q = Q.copy()
+            frozen = self._nx + np.flatnonzero(self._frozen)
+            Q[frozen, :] = 0.0
+            Q[:, frozen] = 0.0
+        self._P = F @ self._P @ F.T + Q
 
 
 def _block_diag(*blocks: NDArray) -> NDArray[np.float64]:

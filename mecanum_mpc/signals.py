@@ -39,6 +39,8 @@ class Measurement:
     motor_speeds : ndarray, shape (n,)  [rad/s]  encoder speeds ω_1..ω_n (NaN where lost)
     currents : ndarray, shape (n,)  [A]  armature currents i_1..i_n (NaN where lost)
     valid : ndarray of bool, shape (2n,), or None (= all valid)  which channels were read
+    imu : the inertial sensor's latest sample (:class:`IMUReading`), or None when the robot
+        has no IMU; controllers that do not use it ignore it
 
     Construction raises ``ValueError`` for a wrong shape, or a non-finite value in a channel
     marked valid.
@@ -47,6 +49,7 @@ class Measurement:
     motor_speeds: NDArray[np.float64]
     currents: NDArray[np.float64]
     valid: NDArray[np.bool_] | None = None
+    imu: IMUReading | None = None
 
     def __post_init__(self) -> None:
         speeds = _channels("motor_speeds", self.motor_speeds)
@@ -73,6 +76,8 @@ class Measurement:
         speeds[~mask[:n]] = np.nan
         currents[~mask[n:]] = np.nan
         mask.setflags(write=False)
+        if self.imu is not None and not isinstance(self.imu, IMUReading):
+            raise ValueError(f"imu must be an IMUReading or None, got {self.imu!r}")
         object.__setattr__(self, "motor_speeds", speeds)
         object.__setattr__(self, "currents", currents)
         object.__setattr__(self, "valid", mask)
@@ -108,6 +113,43 @@ class Measurement:
     def complete(self) -> bool:
         """Every channel was read."""
         return bool(self.valid.all())
+
+
+@dataclass(frozen=True)
+class IMUReading:
+    """One sample of a planar inertial measurement unit (:mod:`mecanum_mpc.imu`).
+
+    Attributes
+    ----------
+    yaw_rate_rad_s : gyroscope, the body's yaw rate ω_R plus bias and noise [rad/s]
+    specific_force_m_s2 : ndarray, shape (2,)  [m/s²]  accelerometer, the planar specific force
+        at the IMU's mounting point in body axes (x, y), bias and noise included; on a level
+        floor gravity is normal to the plane, so this is the point's inertial acceleration
+    sample_time_s : plant time at which this sample was taken [s]
+    new_sample : True when the sample was taken at this measurement instant, False when it is
+        the previous one held (an IMU slower than the control loop)
+    """
+
+    yaw_rate_rad_s: float
+    specific_force_m_s2: NDArray[np.float64]
+    sample_time_s: float
+    new_sample: bool = True
+
+    def __post_init__(self) -> None:
+        force = np.array(self.specific_force_m_s2, dtype=float)
+        if force.shape != (2,) or not np.all(np.isfinite(force)):
+            raise ValueError(f"specific_force_m_s2 must be 2 finite numbers, got {force!r}")
+        rate = float(self.yaw_rate_rad_s)
+        if not (np.isfinite(rate) and np.isfinite(self.sample_time_s)):
+            raise ValueError(
+                f"yaw_rate_rad_s and sample_time_s must be finite, got {rate!r}, "
+                f"{self.sample_time_s!r}"
+            )
+        force.setflags(write=False)
+        object.__setattr__(self, "specific_force_m_s2", force)
+        object.__setattr__(self, "yaw_rate_rad_s", rate)
+        object.__setattr__(self, "sample_time_s", float(self.sample_time_s))
+        object.__setattr__(self, "new_sample", bool(self.new_sample))
 
 
 def channel_names(n_wheels: int) -> tuple[str, ...]:

@@ -55,6 +55,7 @@ in < 1 ms, so the effort peaks between samples).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -68,12 +69,13 @@ from mecanum_mpc._plant_integrator import IntegratorSettings
 from mecanum_mpc._plant_interval import OutputLayout, build_interval_function
 from mecanum_mpc.faults import FaultInjector, FaultSpec
 from mecanum_mpc.floor import FloorMap
+from mecanum_mpc.imu import IMUConfig, IMUSensor
 from mecanum_mpc.model import PlatformModel
 from mecanum_mpc.motor import MotorConstants
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.plant_state import DEFAULT_SLIP_VELOCITY_SCALE_M_S, PlantState, vector
 from mecanum_mpc.platform import Platform
-from mecanum_mpc.signals import Measurement
+from mecanum_mpc.signals import IMUReading, Measurement
 
 __all__ = [
     "DEFAULT_SLIP_VELOCITY_SCALE_M_S",
@@ -136,6 +138,8 @@ class PlantConfig:
         each fault's wheel must exist (index < n).
     floor : the true floor (μ per wheel from the pose, :mod:`mecanum_mpc.floor`), or None
         (default) for the platform's own uniform μ. When set it replaces that μ.
+    imu : an inertial sensor on the robot (:mod:`mecanum_mpc.imu`; its samples arrive in
+        ``Measurement.imu``), or None (default) for none.
     """
 
     params: PlatformParams | Platform = field(default_factory=PlatformParams)
@@ -150,6 +154,7 @@ class PlantConfig:
     integrator: IntegratorSettings = field(default_factory=IntegratorSettings)
     faults: tuple[FaultSpec, ...] = ()
     floor: FloorMap | None = None
+    imu: IMUConfig | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, PlatformParams | Platform):
@@ -193,6 +198,8 @@ class PlantConfig:
                 raise ValueError(f"floor must be a FloorMap or None, got {self.floor!r}")
             positions = np.array([[w.x_m, w.y_m] for w in self.platform.wheels])
             self.floor.wheel_friction(np.zeros(3), positions)  # wheel overrides exist?
+        if self.imu is not None and not isinstance(self.imu, IMUConfig):
+            raise ValueError(f"imu must be an IMUConfig or None, got {self.imu!r}")
 
     @classmethod
     def from_platform(cls, platform: Platform | PlatformParams, **changes: object) -> PlantConfig:
@@ -384,6 +391,9 @@ class Simulator:
         self._pending = np.zeros(n)
         self._rng = np.random.default_rng(self.config.seed)
         self._faults = FaultInjector(self.config.faults, self.config.seed, n)
+        imu = self.config.imu
+        self._imu = None if imu is None else IMUSensor(imu, self.config.seed)
+        self._applied = np.zeros(n)
         return self._measure()
 
     def step(self, voltages: NDArray, dt: float) -> Measurement:
@@ -442,6 +452,7 @@ class Simulator:
         )
         self._y = y_new
         self._state = None
+        self._applied = applied
         self._time += dt
         self._history.append(report)
         return self._measure()
@@ -518,4 +529,16 @@ class Simulator:
             speeds = cfg.speed_quantum_rad_s * np.round(speeds / cfg.speed_quantum_rad_s)
         if cfg.current_noise_std_a > 0.0:
             currents += self._rng.normal(0.0, cfg.current_noise_std_a, n)
-        return self._faults.measure(self._time, speeds, currents)
+        measurement = self._faults.measure(self._time, speeds, currents)
+        if self._imu is None:
+            return measurement
+        return dataclasses.replace(measurement, imu=self._imu_reading())
+
+    def _imu_reading(self) -> IMUReading:
+        """The IMU's sample now: the true ν and ν̇ (the plant ODE at the state reached)."""
+        if not self._imu.due(self._time):
+            return self._imu.hold()
+        n = self.n_wheels
+        y_dot = np.array(self.ode(self._y, self._applied, self._load)).ravel()
+        velocity = self._y[2 * n : 2 * n + 3]
+        return self._imu.sample(self._time, velocity, y_dot[2 * n : 2 * n + 3])

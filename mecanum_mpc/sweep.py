@@ -36,6 +36,8 @@ from mecanum_mpc.casadi_lock import casadi_construction
 from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions
 from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S, ConstraintSettings
 from mecanum_mpc.faults import FaultKind
+from mecanum_mpc.floor import FloorMap
+from mecanum_mpc.imu import IMUConfig
 from mecanum_mpc.metrics import VOLTAGE_RATIO_TOLERANCE
 
 if TYPE_CHECKING:
@@ -59,6 +61,11 @@ class SweepGrid:
     friction_margins : the MPCs' friction bound is 1 − margin [-]
     offset_free : run each controller plain (False) and/or behind the load-torque Kalman
         filter (True, :class:`~mecanum_mpc.controllers.offset_free.OffsetFreeController`)
+    adaptive_traction : run each MPC with its fixed friction bound (False) and/or with the
+        bound from the traction estimator (True); the PI baseline always without
+    floor : the true floor map of every run, None = uniform (``friction_coefficients`` then
+        give its μ outside the patches; None in that list keeps the floor's own)
+    imu : the robot carries this IMU in every run (None = none)
     seeds : noise seeds (with ``noise``)
     noise : encoder-like speed and current noise on
     horizon, sample_time_s : MPC horizon [-] and control period [s]
@@ -76,6 +83,9 @@ class SweepGrid:
     load_torques_nm: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0),)
     friction_margins: tuple[float, ...] = (0.0,)
     offset_free: tuple[bool, ...] = (False,)
+    adaptive_traction: tuple[bool, ...] = (False,)
+    floor: FloorMap | None = None
+    imu: IMUConfig | None = None
     seeds: tuple[int, ...] = (0,)
     noise: bool = False
     horizon: int = 25
@@ -102,6 +112,7 @@ class SweepGrid:
             self.load_torques_nm,
             self.friction_margins,
             self.offset_free,
+            self.adaptive_traction,
             self.seeds,
         )
         return [
@@ -113,6 +124,7 @@ class SweepGrid:
                     horizon=self.horizon,
                     constraints=ConstraintSettings(friction_margin=margin),
                     offset_free=bool(free),
+                    adaptive_traction=bool(adapt) and kind is not ControllerKind.PI,
                     # None: an offline study, whose results must not depend on how loaded
                     # the machine is (the solver-stall fault sets a small budget).
                     step_budget_s=(
@@ -126,14 +138,20 @@ class SweepGrid:
                     noise=self.noise,
                     seed=seed,
                     faults=self.faults,
+                    floor=self.floor,
+                    imu=self.imu,
                 ),
                 duration_s=self.duration_s,
             )
-            for scenario, kind, payload, mu, load, margin, free, seed in combos
+            for scenario, kind, payload, mu, load, margin, free, adapt, seed in combos
             # The PI baseline has no friction constraint and no disturbance input: run it once.
             if not (
                 kind is ControllerKind.PI
-                and (margin != self.friction_margins[0] or free != self.offset_free[0])
+                and (
+                    margin != self.friction_margins[0]
+                    or free != self.offset_free[0]
+                    or adapt != self.adaptive_traction[0]
+                )
             )
         ]
 
@@ -219,6 +237,7 @@ class CaseResult:
 def controller_label(spec: RunSpec) -> str:
     """``kind`` or ``kind+offset-free`` for a run (what summaries and plots group by)."""
     suffix = "+offset-free" if spec.options.offset_free else ""
+    suffix += "+traction" if spec.options.adaptive_traction else ""
     return spec.controller.value + suffix
 
 

@@ -11,7 +11,9 @@ from typing import TYPE_CHECKING
 
 from mecanum_mpc.commands.run import (
     add_controller_arguments,
+    add_floor_arguments,
     add_plant_arguments,
+    check_adaptive,
     check_runs,
     comma_kinds,
     comma_names,
@@ -45,6 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_controller_arguments(parser)
     add_plant_arguments(parser)
+    add_floor_arguments(parser)
     parser.epilog = (
         "The console table leaves out a few columns to fit the terminal; table.md has them all "
         "and table.csv every metric in SI units. Columns: see the legend printed under the "
@@ -65,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
     scenarios = args.scenarios or list_scenarios()
     check_runs(scenarios, args.dt, args.duration)  # fail on a bad name or file before any run
     kinds = args.controllers or tuple(ControllerKind)
+    check_adaptive(args, kinds)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 

@@ -24,6 +24,8 @@ from mecanum_mpc.faults import SOLVER_STALL_BUDGET_S, FaultKind
 if TYPE_CHECKING:
     from mecanum_mpc.benchmark import PlantOptions, RunOutcome, RunSpec
     from mecanum_mpc.controllers.registry import ControllerOptions
+    from mecanum_mpc.floor import FloorMap
+    from mecanum_mpc.imu import IMUConfig
 
 HELP = "run a controller on a scenario in closed loop against the full simulator"
 
@@ -91,9 +93,45 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def floor_map(text: str) -> FloorMap:
+    """argparse type for ``--floor``: a shipped floor's name or a floor file, loaded now, so
+    that a bad file is reported (file and key) before anything runs."""
+    from mecanum_mpc.floor import resolve_floor
+
+    try:
+        return resolve_floor(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_floor_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--floor``, ``--imu`` and ``--adaptive-traction`` for ``run`` and ``bench``."""
+    parser.add_argument(
+        "--floor",
+        type=floor_map,
+        default=None,
+        metavar="NAME|FILE.toml",
+        help="the true floor: a shipped floor (wet_strip, rug_and_puddle) or a floor file; "
+        "with --mu, μ replaces the floor's μ outside its patches",
+    )
+    parser.add_argument(
+        "--imu", action="store_true", help="an IMU on the robot (typical MEMS noise and bias)"
+    )
+    parser.add_argument(
+        "--adaptive-traction",
+        action="store_true",
+        help="the MPC's friction bound from a traction estimator (MPCs only)",
+    )
+
+
 def add_plant_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--payload", type=nonnegative_float, default=0.0, help="extra payload [kg]")
-    parser.add_argument("--mu", type=positive_float, default=None, help="true floor friction μ [-]")
+    parser.add_argument(
+        "--mu",
+        type=positive_float,
+        default=None,
+        help="true floor friction μ [-] (with --floor: outside its patches)",
+    )
     parser.add_argument(
         "--load-torque",
         type=finite_float,
@@ -119,6 +157,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_controller_arguments(parser)
     add_plant_arguments(parser)
+    add_floor_arguments(parser)
     parser.add_argument(
         "--compare",
         type=comma_kinds,
@@ -190,6 +229,7 @@ def controller_options(args: argparse.Namespace) -> ControllerOptions:
         horizon=args.horizon,
         constraints=ConstraintSettings(friction_margin=args.friction_margin),
         offset_free=getattr(args, "offset_free", False),
+        adaptive_traction=getattr(args, "adaptive_traction", False),
         step_budget_s=step_budget(args),
     )
 
@@ -205,7 +245,24 @@ def plant_options(args: argparse.Namespace) -> PlantOptions:
         delay=args.delay,
         seed=args.seed,
         faults=plant_faults(args),
+        floor=getattr(args, "floor", None),
+        imu=_imu(args),
     )
+
+
+def _imu(args: argparse.Namespace) -> IMUConfig | None:
+    from mecanum_mpc.imu import IMUConfig
+
+    return IMUConfig.typical() if getattr(args, "imu", False) else None
+
+
+def check_adaptive(args: argparse.Namespace, kinds: tuple[ControllerKind, ...]) -> None:
+    """``--adaptive-traction`` with the PI baseline is refused before any run."""
+    if getattr(args, "adaptive_traction", False) and ControllerKind.PI in kinds:
+        raise ValueError(
+            "--adaptive-traction needs MPC controllers (lmpc, nmpc, nmpc-rti): pi has no "
+            "friction bound to adapt"
+        )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -214,6 +271,7 @@ def run(args: argparse.Namespace) -> int:
     from mecanum_mpc.scenario import load_scenario
 
     kind = ControllerKind.parse(args.controller)
+    check_adaptive(args, (kind, *args.compare))
     scenario = load_scenario(args.scenario)
     check_runs([args.scenario], args.dt, args.duration)
     spec = RunSpec(

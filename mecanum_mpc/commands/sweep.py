@@ -21,6 +21,7 @@ from mecanum_mpc.commands.run import (
     check_runs,
     comma_kinds,
     comma_names,
+    floor_map,
     plant_faults,
     step_budget,
 )
@@ -55,8 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--mu",
         type=comma_floats(positive_float),
-        default=(0.8,),
-        help="true floor μ values, comma list",
+        default=None,
+        help="true floor μ values, comma list (0.8; with --floor: its μ outside the patches, "
+        "default the floor's own)",
     )
     parser.add_argument(
         "--load-torque",
@@ -76,6 +78,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="off",
         help="MPCs plain (off), behind the load-torque Kalman filter (on), or both (off)",
     )
+    parser.add_argument(
+        "--adaptive-traction",
+        choices=tuple(_OFFSET_FREE),
+        default="off",
+        help="MPCs with their fixed friction bound (off), with the traction estimator's (on), "
+        "or both (off)",
+    )
+    parser.add_argument(
+        "--floor",
+        type=floor_map,
+        default=None,
+        metavar="NAME|FILE.toml",
+        help="the true floor of every run: a shipped floor or a floor file",
+    )
+    parser.add_argument("--imu", action="store_true", help="an IMU on the robot (typical MEMS)")
     parser.add_argument("--seeds", type=positive_int, default=1, help="noise seeds per case (1)")
     parser.add_argument("--noise", action="store_true", help="encoder and current noise")
     add_fault_argument(parser)
@@ -125,6 +142,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from mecanum_mpc.imu import IMUConfig
     from mecanum_mpc.sweep import (
         SweepGrid,
         SweepWorkerError,
@@ -140,10 +158,13 @@ def run(args: argparse.Namespace) -> int:
         scenarios=args.scenarios,
         controllers=args.controllers,
         payloads_kg=args.payload,
-        friction_coefficients=args.mu,
+        friction_coefficients=args.mu or ((None,) if args.floor else (0.8,)),
         load_torques_nm=tuple((t, t, t) for t in args.load_torque),
         friction_margins=args.friction_margin,
         offset_free=_OFFSET_FREE[getattr(args, "offset_free", "off")],
+        adaptive_traction=_OFFSET_FREE[args.adaptive_traction],
+        floor=args.floor,
+        imu=IMUConfig.typical() if args.imu else None,
         seeds=tuple(range(args.seeds)),
         noise=args.noise,
         horizon=args.horizon,

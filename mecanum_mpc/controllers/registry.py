@@ -48,6 +48,9 @@ class ControllerOptions:
     constraints : MPC constraint handling (friction margin, soft/hard, limits)
     offset_free : put the controller behind the load-torque Kalman filter
         (:class:`~mecanum_mpc.controllers.offset_free.OffsetFreeController`)
+    adaptive_traction : set the MPC's friction bound each step from a traction estimator
+        (:class:`~mecanum_mpc.controllers.adaptive_traction.AdaptiveTractionController`,
+        outermost, around the offset-free filter when both are on); MPCs only
     step_budget_s : the MPCs' wall-clock budget per step [s], None = the period less a margin
         (:attr:`MPCTuning.step_budget_s`; the ``solver-stall`` fault sets it far too small)
     supervision : lost samples and sensor faults, for every kind
@@ -59,6 +62,7 @@ class ControllerOptions:
     weights: TrackingWeights = field(default_factory=TrackingWeights)
     constraints: ConstraintSettings = field(default_factory=ConstraintSettings)
     offset_free: bool = False
+    adaptive_traction: bool = False
     step_budget_s: float | None = None
     supervision: SupervisionSettings = field(default_factory=SupervisionSettings)
 
@@ -97,9 +101,27 @@ def make_controller(
     """
     kind = ControllerKind.parse(kind) if isinstance(kind, str) else kind
     opts = options or ControllerOptions()
+    if opts.adaptive_traction and kind is ControllerKind.PI:
+        raise ValueError(
+            "adaptive traction needs an MPC (lmpc, nmpc, nmpc-rti): the pi baseline has no "
+            "friction bound to adapt"
+        )
     controller = _plain_controller(kind, params, opts)
-    if not opts.offset_free:
+    if opts.offset_free:
+        controller = _offset_free(controller, params, opts)
+    if not opts.adaptive_traction:
         return controller
+    from mecanum_mpc.controllers.adaptive_traction import AdaptiveTractionController
+    from mecanum_mpc.model import PlatformModel
+    from mecanum_mpc.traction import TractionEstimator
+
+    estimator = TractionEstimator(PlatformModel(params), opts.sample_time_s)
+    return AdaptiveTractionController(controller, estimator)
+
+
+def _offset_free(
+    controller: Controller, params: PlatformParams | Platform, opts: ControllerOptions
+) -> Controller:
     from mecanum_mpc.controllers.offset_free import OffsetFreeController
     from mecanum_mpc.estimator import LoadTorqueEstimator
     from mecanum_mpc.model import PlatformModel

@@ -1,0 +1,384 @@
+"""Traction estimation: which wheels slip, and how much friction each one has under it.
+
+The controllers are built for a floor of friction μ (the platform's); the true floor may give
+less, and differently under each wheel (:mod:`mecanum_mpc.floor`). The floor's μ shows only
+where the traction is used up: a wheel that rolls proves only that μ_i >= |F_i|/N_i, a wheel
+that slips carries F_i = ±μ_i·N_i and so measures μ_i. :class:`TractionEstimator` finds the
+slipping wheels each sample and turns what they carry into a per-wheel bound μ̂_i for the
+controller (:class:`~mecanum_mpc.controllers.adaptive_traction.AdaptiveTractionController`).
+
+Three sources of slip evidence (DESIGN.md section 5):
+
+1. **Motor dynamics** (every platform; the primary detector). Each wheel's torque balance is
+   J_u,i·φ̇_i = τ_i − a_i·F_i (the model's). While the wheels roll the model ties φ̇ to the
+   platform's inertia; a slipping wheel's contact force saturates at μ_i·N_i, and the rest of
+   its torque spins up its own small inertia J_u,i. Over the interval [t_{k−1}, t_k] the
+   estimator compares the measured wheel acceleration Δφ/dt with the model's φ̇ at the
+   interval's mean state, in force units:
+
+       D_i = J_u,i·(Δφ_i/dt − φ̇_model,i)/a_i = F_rigid,i − F̂_i   [N],
+
+   the force the rolling model says wheel i carries minus what its own torque balance says it
+   carried: the traction deficit. With the paper robot's J_u = 7.1·10⁻⁶ kg·m² and
+   a = 3.1 mm, an encoder noise of 0.3 rad/s gives D a noise of about 0.1 N, against
+   μN = 20–52 N, while a deficit of 1 N spins the wheel up by 4.3 rad/s (13 mm/s of slip) per
+   10 ms: the small inertia makes slip loud. The mean current over the interval is exact from
+   eq. (18), ī = (u − φ̄/k_n)/R_A − (L_A/R_A)·(i_k − i_{k−1})/dt (the model's quasi-steady
+   current of the held voltage at the mean speed, less the part the inductance stored).
+   A wheel slips when its deficit along the force's direction exceeds
+   ``TractionTuning.slip_threshold_n``.
+2. **Rigid motion** (n >= 4): wheel speeds that no rigid motion explains,
+   :func:`~mecanum_mpc.kinematics.rigid_motion_residual`. It sees a slip as a level (the
+   speed offset a spinning wheel keeps) rather than a change, but only in the n − 3
+   directions of the residual, so it cannot say which wheel: when its norm exceeds
+   ``rigid_threshold_rad_s`` it halves the motor-dynamics threshold of every wheel
+   (corroboration).
+3. **IMU** (when the measurement carries one): the wheels' claim of the sensor's acceleration
+   (their mean body acceleration over the interval, through
+   :func:`~mecanum_mpc.imu.rigid_point_acceleration`)
+   against the accelerometer (mean of the samples at both ends, less a bias estimate that
+   tracks slowly while nothing slips). A mismatch beyond ``imu_threshold_m_s2`` corroborates
+   like the rigid-motion test.
+
+The bound. Each wheel keeps μ̂_i (start: the platform's μ, the most it ever hands on):
+
+- on a slip step, μ̂_i = (1 − ``margin``)·|F̂_i|/N_i, the measured μ backed off so that the
+  controller, which rides its bound, stays below the true limit (N_i from the model's loads at
+  the interval's state, load transfer included);
+- while no slip is seen, cautious probing: after ``probe_hold_s`` without slip, μ̂_i rises at
+  ``probe_rate_per_s`` while the wheel uses at least ``probe_usage`` of its bound (the bound is
+  being tested and holds), at ``idle_rate_per_s`` otherwise; a traction used without slipping
+  is a proven lower bound, and μ̂_i is never below it.
+
+Confidence: μ_tested,i / μ̂_i in [0, 1], where μ_tested is the traction the wheel has proven
+since its last slip (the slip's measured μ, then the largest |F̂|/N it carried without
+slipping): 1 when the whole bound has been tested, lower while it rests on probing.
+
+A sample with a lost channel (or the first after one) is not evaluated: the estimate is held
+and marked ``evaluated = False``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from mecanum_mpc import kinematics
+from mecanum_mpc.casadi_lock import builds_casadi
+from mecanum_mpc.imu import rigid_point_acceleration
+from mecanum_mpc.model import Coordinates, PlatformModel
+from mecanum_mpc.motor import motor_torque
+from mecanum_mpc.signals import Measurement
+
+__all__ = ["TractionEstimate", "TractionEstimator", "TractionTuning"]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class TractionTuning:
+    """Thresholds and rates of the traction estimator (SI units; module docstring).
+
+    Attributes
+    ----------
+    slip_threshold_n : traction deficit D that flags a slip [N]. 2 N is 20 times the deficit's
+        noise at 0.3 rad/s of encoder noise on the paper robot and 4–10 % of its μN on the
+        floors of issue 13; a deficit of 2 N spins a wheel up by 26 mm/s per 10 ms.
+    min_slip_friction : a flagged wheel must carry at least this |F̂|/N [-]; a wheel carrying
+        less cannot be at a friction limit (the floor would be ice), so such a flag is noise
+    margin : the bound handed on after a slip is (1 − margin)·measured μ [-]
+    probe_hold_s : no probing for this long after a wheel's last slip [s]
+    probe_rate_per_s : rise of μ̂ per second while the wheel uses >= ``probe_usage`` of its
+        bound without slipping [1/s]
+    idle_rate_per_s : rise of μ̂ per second otherwise [1/s]
+    probe_usage : share of the bound above which the bound counts as tested [-]
+    rigid_threshold_rad_s : norm of the rigid-motion residual that corroborates a slip (n >= 4)
+        [rad/s]; 2 rad/s is 6 mm/s of slip at the paper robot's wheel
+    imu_threshold_m_s2 : wheels-vs-IMU acceleration mismatch that corroborates a slip [m/s²]
+    imu_bias_gain : per-sample gain of the accelerometer-bias tracker while no slip [-]
+    """
+
+    slip_threshold_n: float = 2.0
+    min_slip_friction: float = 0.05
+    margin: float = 0.05
+    probe_hold_s: float = 0.3
+    probe_rate_per_s: float = 0.25
+    idle_rate_per_s: float = 0.05
+    probe_usage: float = 0.8
+    rigid_threshold_rad_s: float = 2.0
+    imu_threshold_m_s2: float = 1.5
+    imu_bias_gain: float = 0.01
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"TractionTuning.{f.name} must be a number, got {value!r}")
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"TractionTuning.{f.name} must be finite and >= 0, got {value!r}")
+        for name in ("slip_threshold_n", "rigid_threshold_rad_s", "imu_threshold_m_s2"):
+            if getattr(self, name) == 0.0:
+                raise ValueError(f"TractionTuning.{name} must be > 0")
+        for name in ("margin", "probe_usage", "imu_bias_gain", "min_slip_friction"):
+            if getattr(self, name) >= 1.0:
+                raise ValueError(f"TractionTuning.{name} must be < 1, got {getattr(self, name)!r}")
+
+
+@dataclass(frozen=True)
+class TractionEstimate:
+    """What the estimator concluded at one sample. Arrays shape (n,), one entry per wheel.
+
+    Attributes
+    ----------
+    time_s : the sample's time [s]
+    friction : μ̂, the friction coefficient to assume under each wheel [-]
+    confidence : the tested share of μ̂, in [0, 1] [-] (module docstring)
+    slipping : the wheels found slipping over the last interval
+    traction_deficit_n : D along each wheel's force direction [N] (> 0: carries less than the
+        rolling model says); NaN when not evaluated
+    contact_force_n : F̂, what each wheel carried by its own torque balance [N]; NaN likewise
+    motor_evidence : wheels whose deficit alone exceeded the threshold
+    rigid_motion_evidence : the rigid-motion residual exceeded its threshold (n >= 4)
+    imu_evidence : the IMU disagreed with the wheels; None without an IMU sample pair
+    evaluated : False when the sample (or the one before) had lost channels: estimate held
+    """
+
+    time_s: float
+    friction: FloatArray
+    confidence: FloatArray
+    slipping: NDArray[np.bool_]
+    traction_deficit_n: FloatArray
+    contact_force_n: FloatArray
+    motor_evidence: NDArray[np.bool_]
+    rigid_motion_evidence: bool
+    imu_evidence: bool | None
+    evaluated: bool
+
+
+class TractionEstimator:
+    """Slip detection and per-wheel friction estimate from encoders, currents and an IMU.
+
+    Parameters
+    ----------
+    model : the controller's model (what it believes of the robot; its μ is the most the
+        estimator ever hands on)
+    sample_time_s : period between measurements [s]
+    tuning : thresholds and rates
+    imu_mounting_point_m : where the IMU sits in body axes, (p_x, p_y) [m] (as its
+        :class:`~mecanum_mpc.imu.IMUConfig` says)
+    """
+
+    @builds_casadi
+    def __init__(
+        self,
+        model: PlatformModel,
+        sample_time_s: float,
+        tuning: TractionTuning | None = None,
+        *,
+        imu_mounting_point_m: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
+        if not (isinstance(sample_time_s, int | float) and math.isfinite(sample_time_s)):
+            raise ValueError(f"sample_time_s must be a positive time in s, got {sample_time_s!r}")
+        if sample_time_s <= 0.0:
+            raise ValueError(f"sample_time_s must be > 0 s, got {sample_time_s!r}")
+        if tuning is not None and not isinstance(tuning, TractionTuning):
+            raise ValueError(f"tuning must be a TractionTuning, got {tuning!r}")
+        self.model = model
+        self.sample_time_s = float(sample_time_s)
+        self.tuning = tuning or TractionTuning()
+        self.n_wheels = n = model.n_wheels
+        self.nominal_friction = float(model.platform.friction_coefficient)
+        c = model.motor_constants
+        self._tau_e = np.broadcast_to(c.inductance_h / np.asarray(c.resistance_ohm), (n,))
+        self._levers = np.asarray(model.contact_levers, dtype=float)
+        self._pinv = np.linalg.pinv(model.speed_matrix)
+        point = np.asarray(imu_mounting_point_m, dtype=float)
+        if point.shape != (2,) or not np.all(np.isfinite(point)):
+            raise ValueError(f"imu_mounting_point_m must be 2 finite numbers, got {point!r}")
+        self._imu_point = point
+        self._balance = self._build_balance(model)
+        self.reset()
+
+    @staticmethod
+    def _build_balance(model: PlatformModel) -> ca.Function:
+        """(φ̄, ī, φ̇_meas, w) -> (F_rigid, F̂, N): the rolling model's force at the mean state,
+        the force of each wheel's own torque balance at the measured acceleration, the loads."""
+        n = model.n_wheels
+        phi, cur = ca.SX.sym("phi", n), ca.SX.sym("i", n)
+        phi_dot, w = ca.SX.sym("phi_dot", n), ca.SX.sym("w", n)
+        if model.coordinates is Coordinates.MOTOR_SPEEDS:
+            qdot = phi
+        else:
+            qdot = ca.DM(np.linalg.pinv(model.speed_matrix)) @ phi
+        x = ca.vertcat(qdot, cur)
+        torque = motor_torque(model.platform, phi, cur, w)
+        j_u = ca.DM(np.broadcast_to(model.motor_constants.drive_inertia_kgm2, (n,)).copy())
+        measured = (torque - j_u * phi_dot) / ca.DM(model.contact_levers)
+        return ca.Function(
+            "traction_balance",
+            [phi, cur, phi_dot, w],
+            [model.contact_force(x, w), measured, model.normal_loads_of_state(x, w)],
+        )
+
+    def reset(self) -> None:
+        """Forget everything: the platform's μ under every wheel, untested."""
+        n = self.n_wheels
+        self._friction = np.full(n, self.nominal_friction)
+        self._tested = np.zeros(n)
+        self._since_slip = np.full(n, math.inf)
+        self._previous: Measurement | None = None
+        self._imu_bias = np.zeros(2)
+        self._last = self._held_estimate(0.0, np.zeros(n, dtype=bool))
+
+    @property
+    def friction(self) -> FloatArray:
+        """The current μ̂ (n,) [-] (a copy)."""
+        return self._friction.copy()
+
+    @property
+    def last_estimate(self) -> TractionEstimate:
+        """The most recent estimate (a held one before the first evaluated sample)."""
+        return self._last
+
+    def update(
+        self,
+        time_s: float,
+        measurement: Measurement,
+        held_voltages: NDArray,
+        load_torque_nm: NDArray | None = None,
+    ) -> TractionEstimate:
+        """Evaluate the interval that ended at ``measurement``.
+
+        Parameters
+        ----------
+        time_s : the sample's time [s]
+        measurement : the new sample (its IMU reading is used when present)
+        held_voltages : shape (n,) [V], the voltages applied over the interval that just ended
+        load_torque_nm : shape (n,) [N·m], load torques believed at the wheels (e.g. an
+            offset-free filter's estimate); default zero. A load torque is indistinguishable
+            from contact force in a wheel's torque balance, so it is taken off F̂.
+        """
+        n = self.n_wheels
+        if not isinstance(measurement, Measurement) or measurement.n_wheels != n:
+            raise ValueError(
+                f"measurement must be a Measurement of {n} wheels, got {measurement!r}"
+            )
+        u = np.asarray(held_voltages, dtype=float)
+        if u.shape != (n,) or not np.all(np.isfinite(u)):
+            raise ValueError(f"held_voltages must be {n} finite numbers, got {held_voltages!r}")
+        w = np.zeros(n) if load_torque_nm is None else np.asarray(load_torque_nm, dtype=float)
+        if w.shape != (n,) or not np.all(np.isfinite(w)):
+            raise ValueError(f"load_torque_nm must be {n} finite numbers, got {load_torque_nm!r}")
+        previous, self._previous = self._previous, measurement
+        if previous is None or not (previous.complete and measurement.complete):
+            self._last = self._held_estimate(time_s, np.zeros(n, dtype=bool))
+            return self._last
+        self._last = self._evaluate(time_s, previous, measurement, u, w)
+        return self._last
+
+    # Internals --------------------------------------------------------------------------
+    def _evaluate(
+        self, time_s: float, before: Measurement, now: Measurement, u: FloatArray, w: FloatArray
+    ) -> TractionEstimate:
+        t, dt = self.tuning, self.sample_time_s
+        phi_mean = 0.5 * (before.motor_speeds + now.motor_speeds)
+        phi_dot = (now.motor_speeds - before.motor_speeds) / dt
+        i_qs = np.array(self.model.quasi_steady_current(phi_mean, u)).ravel()
+        i_mean = i_qs - self._tau_e * (now.currents - before.currents) / dt
+        rigid, carried, loads = (
+            np.array(v).ravel() for v in self._balance(phi_mean, i_mean, phi_dot, w)
+        )
+        direction = np.sign(rigid)
+        deficit = (rigid - carried) * direction
+        motor = deficit > t.slip_threshold_n
+        rigid_flag = self._rigid_evidence(now)
+        imu_flag = self._imu_evidence(before, now, phi_dot)
+        threshold = t.slip_threshold_n * (0.5 if rigid_flag or imu_flag else 1.0)
+        used = np.abs(carried) / np.maximum(loads, 1e-9)
+        slipping = (deficit > threshold) & (used >= t.min_slip_friction)
+        self._update_bounds(slipping, used, dt)
+        if not slipping.any() and imu_flag is not None and now.imu is not None:
+            self._track_imu_bias(before, now, phi_dot)
+        return TractionEstimate(
+            time_s=float(time_s),
+            friction=self._friction.copy(),
+            confidence=self._confidence(),
+            slipping=slipping,
+            traction_deficit_n=deficit,
+            contact_force_n=carried,
+            motor_evidence=motor,
+            rigid_motion_evidence=rigid_flag,
+            imu_evidence=imu_flag,
+            evaluated=True,
+        )
+
+    def _update_bounds(self, slipping: NDArray[np.bool_], used: FloatArray, dt: float) -> None:
+        t = self.tuning
+        measured = np.minimum((1.0 - t.margin) * used, self.nominal_friction)
+        self._friction = np.where(slipping, measured, self._friction)
+        self._tested = np.where(slipping, measured, np.maximum(self._tested, used))
+        self._since_slip = np.where(slipping, 0.0, self._since_slip + dt)
+        probing = (~slipping) & (self._since_slip >= t.probe_hold_s)
+        tested = used >= t.probe_usage * self._friction
+        rate = np.where(tested, t.probe_rate_per_s, t.idle_rate_per_s)
+        raised = self._friction + np.where(probing, rate * dt, 0.0)
+        # A traction carried without slipping is proven: never assume less.
+        raised = np.where(slipping, raised, np.maximum(raised, self._tested))
+        self._friction = np.minimum(raised, self.nominal_friction)
+
+    def _confidence(self) -> FloatArray:
+        return np.clip(self._tested / self._friction, 0.0, 1.0)
+
+    def _rigid_evidence(self, now: Measurement) -> bool:
+        if self.n_wheels == 3:
+            return False
+        residual = kinematics.rigid_motion_residual(self.model.platform, now.motor_speeds)
+        return bool(np.linalg.norm(residual) > self.tuning.rigid_threshold_rad_s)
+
+    def _wheel_claim(
+        self, before: Measurement, now: Measurement, phi_dot: FloatArray
+    ) -> FloatArray:
+        """The IMU point's mean acceleration over the interval if every wheel rolled [m/s²]."""
+        velocity = self._pinv @ (0.5 * (before.motor_speeds + now.motor_speeds))
+        return rigid_point_acceleration(velocity, self._pinv @ phi_dot, self._imu_point)
+
+    def _imu_residual(
+        self, before: Measurement, now: Measurement, phi_dot: FloatArray
+    ) -> FloatArray | None:
+        if before.imu is None or now.imu is None or not now.imu.new_sample:
+            return None
+        measured = 0.5 * (before.imu.specific_force_m_s2 + now.imu.specific_force_m_s2)
+        return self._wheel_claim(before, now, phi_dot) - measured
+
+    def _imu_evidence(
+        self, before: Measurement, now: Measurement, phi_dot: FloatArray
+    ) -> bool | None:
+        residual = self._imu_residual(before, now, phi_dot)
+        if residual is None:
+            return None
+        return bool(np.linalg.norm(residual - self._imu_bias) > self.tuning.imu_threshold_m_s2)
+
+    def _track_imu_bias(self, before: Measurement, now: Measurement, phi_dot: FloatArray) -> None:
+        residual = self._imu_residual(before, now, phi_dot)
+        if residual is not None:
+            self._imu_bias += self.tuning.imu_bias_gain * (residual - self._imu_bias)
+
+    def _held_estimate(self, time_s: float, slipping: NDArray[np.bool_]) -> TractionEstimate:
+        nan = np.full(self.n_wheels, np.nan)
+        none = np.zeros(self.n_wheels, dtype=bool)
+        return TractionEstimate(
+            time_s=float(time_s),
+            friction=self._friction.copy(),
+            confidence=self._confidence(),
+            slipping=slipping,
+            traction_deficit_n=nan,
+            contact_force_n=nan.copy(),
+            motor_evidence=none,
+            rigid_motion_evidence=False,
+            imu_evidence=None,
+            evaluated=False,
+        )
