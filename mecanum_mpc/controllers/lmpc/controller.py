@@ -8,11 +8,11 @@ exact zero-order hold) or stage by stage along the previous predicted trajectory
 which is bilinear in the body velocity, so the Jacobians are affine in the speeds and the zero-
 order hold is a series in them: by default the per-step discretisation is the second-order
 series of the exact ZOH (error ~5e-6 relative, numpy only); ``exact_discretization=True`` calls
-scipy's matrix exponential instead (see :mod:`~mecanum_mpc.controllers.lmpc_prediction` for
+scipy's matrix exponential instead (see :mod:`~mecanum_mpc.controllers.lmpc.prediction` for
 both and for why the series is the default).
 
-QP (layout in :mod:`~mecanum_mpc.controllers.qp_layout`, the per-step numbers written by
-:mod:`~mecanum_mpc.controllers.lmpc_qp_data`). Cost, with e_k the body-velocity
+QP (layout in :mod:`~mecanum_mpc.controllers.lmpc.qp_layout`, the per-step numbers written by
+:mod:`~mecanum_mpc.controllers.lmpc.qp_data`). Cost, with e_k the body-velocity
 error K⁻¹·φ_k − u*_ref,k and u_ff,k the reference's feed-forward voltage (inverse dynamics of
 the preview's velocity and acceleration)::
 
@@ -53,11 +53,11 @@ Accuracy. OSQP's relative tolerance is relative to the largest entry of q, A'y a
 slack's L1 price (1e3) used to be that entry, so eps_rel = 1e-3 allowed a dual residual ~1
 against voltage gradients ~1e-3: cold solves stopped volts from the optimum and warm-started
 ones under model mismatch up to ~0.6 V. The slack column is now scaled by 1/l1
-(:mod:`~mecanum_mpc.controllers.qp_layout`), and a solve without a warm start runs to
+(:mod:`~mecanum_mpc.controllers.lmpc.qp_layout`), and a solve without a warm start runs to
 ``OSQPSettings.cold_start_eps`` (first step after ``reset``; 1e-6, a few hundred iterations
 once). The first input then equals the LQR law / the tightly solved QP to ~1e-4 V. That solve
 starts from the optimum of the QP with its equality rows only (``ColdStart.EQUALITY_QP``,
-:mod:`~mecanum_mpc.controllers.eqp_start`, a sparse KKT solve factorised at construction): the
+:mod:`~mecanum_mpc.controllers.lmpc.eqp_start`, a sparse KKT solve factorised at construction): the
 QP's optimum when no bound is active, else polished by OSQP; the 1e-6 phase only runs when
 polishing fails.
 
@@ -91,12 +91,13 @@ from numpy.typing import ArrayLike, NDArray
 from mecanum_mpc.casadi_lock import builds_casadi
 from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
 from mecanum_mpc.controllers.budget import StepBudget
-from mecanum_mpc.controllers.disturbance import validate_load_torque
-from mecanum_mpc.controllers.eqp_start import EqualityStart, StartPoint, same_values
+from mecanum_mpc.controllers.disturbance import validate_load_torque, validate_traction
 from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck, SafeBrake
-from mecanum_mpc.controllers.lmpc_config import LinearizationMode, LMPCConfig, LMPCSolveError
-from mecanum_mpc.controllers.lmpc_prediction import PredictionModel
-from mecanum_mpc.controllers.lmpc_qp_data import LMPCQPData
+from mecanum_mpc.controllers.lmpc.config import LinearizationMode, LMPCConfig, LMPCSolveError
+from mecanum_mpc.controllers.lmpc.eqp_start import EqualityStart, StartPoint, same_values
+from mecanum_mpc.controllers.lmpc.prediction import PredictionModel
+from mecanum_mpc.controllers.lmpc.qp_data import LMPCQPData
+from mecanum_mpc.controllers.lmpc.qp_layout import NU, NX, QPLayout, VariableScaling
 from mecanum_mpc.controllers.osqp_workspace import (
     STATUS_MAP,
     ColdStart,
@@ -104,7 +105,6 @@ from mecanum_mpc.controllers.osqp_workspace import (
     OSQPWorkspace,
     SolveOutcome,
 )
-from mecanum_mpc.controllers.qp_layout import NU, NX, QPLayout, VariableScaling
 from mecanum_mpc.controllers.supervision import MeasurementSupervisor, supervised
 from mecanum_mpc.controllers.tuning import ConstraintMode
 from mecanum_mpc.model import PlatformModel, quasi_steady_current
@@ -176,6 +176,7 @@ class LinearMPC:
         self._k = self.model.speed_matrix
         self._k_inv = np.linalg.inv(self._k)
         self._u_max = prm.supply_voltage_v
+        self._mu_model = float(self.model.nominal_p[1])  # the model's μ [-]
         self._soft = cons.friction_mode is ConstraintMode.SOFT
         self._between = cons.between_samples
         self._effort = self.prediction.effort_qs if self._between else self.prediction.effort_sample
@@ -295,6 +296,7 @@ class LinearMPC:
         self._y_ws: FloatArray | None = None
         self._phi_lin: FloatArray | None = None
         self._set_load(np.zeros(3))
+        self.set_traction(None)
         self.budget.reset()
         self.supervisor.reset()
 
@@ -318,6 +320,36 @@ class LinearMPC:
     def _set_load(self, w: FloatArray) -> None:
         self._w = w
         self._data.set_load(w)
+
+    def set_traction(self, mu: ArrayLike | None) -> None:
+        """Set the friction coefficient the controller assumes under each wheel.
+
+        Effective from the next step: every wheel's friction force is then kept within
+        μ_i·N_i (its effort F_i/(μ_i·N_i) within the friction bound) in the QP, in the check of
+        a fallback input and in the braking law; ``predicted_friction_effort`` is relative to
+        these μ_i. With the CG at floor height the normal loads are constant and only the
+        constraint vectors change (no re-factorisation). ``reset()`` and ``None`` restore the
+        platform's own μ.
+
+        Parameters
+        ----------
+        mu : shape (n,)  [-], finite and > 0, or None for the platform's μ
+
+        Raises
+        ------
+        ValueError : not n finite numbers > 0
+        """
+        n = self.model.n_wheels
+        nominal = np.full(n, self._mu_model)
+        self._mu = nominal if mu is None else validate_traction(mu, n)
+        ratio = self._mu / self._mu_model
+        self._data.set_traction(ratio)
+        self.fallback.set_traction_scale(1.0 / ratio)
+
+    @property
+    def traction(self) -> FloatArray:
+        """The friction coefficients μ_i the controller assumes, shape (n,)  [-]."""
+        return self._mu.copy()
 
     @property
     def load_torque(self) -> FloatArray:
