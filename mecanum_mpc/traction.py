@@ -26,7 +26,15 @@ Three sources of slip evidence (DESIGN.md section 5):
    eq. (18), ī = (u − φ̄/k_n)/R_A − (L_A/R_A)·(i_k − i_{k−1})/dt (the model's quasi-steady
    current of the held voltage at the mean speed, less the part the inductance stored).
    A wheel slips when its deficit along the force's direction exceeds
-   ``TractionTuning.slip_threshold_n``.
+   ``TractionTuning.slip_threshold_n``, or when its slip velocity estimated from the deficits,
+
+       ŝ_i ← max(0, λ·ŝ_i + D_i·dt/m_eff,i),   m_eff,i = J_u,i/a_i²,  λ = exp(−dt/τ),
+
+   exceeds ``slip_speed_threshold_m_s``: a deficit D over dt changes the slip velocity by
+   D·dt/m_eff (the wheel's torque balance at the contact), so ŝ follows a slip that grows
+   slowly or persists at the limit (the motor-dynamics test sees only changes). The encoder
+   noise does not accumulate in ŝ (the sum of speed differences telescopes); the leak τ
+   forgets model mismatch.
 2. **Rigid motion** (n >= 4): wheel speeds that no rigid motion explains,
    :func:`~mecanum_mpc.kinematics.rigid_motion_residual`. It sees a slip as a level (the
    speed offset a spinning wheel keeps) rather than a change, but only in the n − 3
@@ -85,9 +93,14 @@ class TractionTuning:
 
     Attributes
     ----------
-    slip_threshold_n : traction deficit D that flags a slip [N]. 2 N is 20 times the deficit's
-        noise at 0.3 rad/s of encoder noise on the paper robot and 4–10 % of its μN on the
-        floors of issue 13; a deficit of 2 N spins a wheel up by 26 mm/s per 10 ms.
+    slip_threshold_n : traction deficit D that flags a slip at once [N]. 1 N is 10 times the
+        deficit's noise at 0.3 rad/s of encoder noise on the paper robot and 2–5 % of its μN
+        on the floors of issue 13; a deficit of 1 N spins a wheel up by 13 mm/s per 10 ms.
+    slip_speed_threshold_m_s : estimated slip velocity ŝ that flags a slip [m/s] (module
+        docstring: the deficits integrated, which catches a slip that grows slowly or
+        persists); its noise is about a·σ_encoder ≈ 1 mm/s on the paper robot
+    slip_memory_s : time constant of ŝ's leak [s]: forgets model mismatch, which would
+        otherwise accumulate
     min_slip_friction : a flagged wheel must carry at least this |F̂|/N [-]; a wheel carrying
         less cannot be at a friction limit (the floor would be ice), so such a flag is noise
     margin : the bound handed on after a slip is (1 − margin)·measured μ [-]
@@ -102,12 +115,14 @@ class TractionTuning:
     imu_bias_gain : per-sample gain of the accelerometer-bias tracker while no slip [-]
     """
 
-    slip_threshold_n: float = 2.0
+    slip_threshold_n: float = 1.0
+    slip_speed_threshold_m_s: float = 0.006
+    slip_memory_s: float = 0.1
     min_slip_friction: float = 0.05
     margin: float = 0.05
-    probe_hold_s: float = 0.3
-    probe_rate_per_s: float = 0.25
-    idle_rate_per_s: float = 0.05
+    probe_hold_s: float = 1.0
+    probe_rate_per_s: float = 0.1
+    idle_rate_per_s: float = 0.02
     probe_usage: float = 0.8
     rigid_threshold_rad_s: float = 2.0
     imu_threshold_m_s2: float = 1.5
@@ -141,6 +156,7 @@ class TractionEstimate:
     traction_deficit_n : D along each wheel's force direction [N] (> 0: carries less than the
         rolling model says); NaN when not evaluated
     contact_force_n : F̂, what each wheel carried by its own torque balance [N]; NaN likewise
+    slip_speed_m_s : ŝ, the slip velocity estimated from the deficits [m/s]
     motor_evidence : wheels whose deficit alone exceeded the threshold
     rigid_motion_evidence : the rigid-motion residual exceeded its threshold (n >= 4)
     imu_evidence : the IMU disagreed with the wheels; None without an IMU sample pair
@@ -153,6 +169,7 @@ class TractionEstimate:
     slipping: NDArray[np.bool_]
     traction_deficit_n: FloatArray
     contact_force_n: FloatArray
+    slip_speed_m_s: FloatArray
     motor_evidence: NDArray[np.bool_]
     rigid_motion_evidence: bool
     imu_evidence: bool | None
@@ -195,6 +212,9 @@ class TractionEstimator:
         c = model.motor_constants
         self._tau_e = np.broadcast_to(c.inductance_h / np.asarray(c.resistance_ohm), (n,))
         self._levers = np.asarray(model.contact_levers, dtype=float)
+        j_u = np.broadcast_to(c.drive_inertia_kgm2, (n,))
+        self._effective_mass = j_u / self._levers**2  # m_eff = J_u/a² [kg]
+        self._leak = math.exp(-self.sample_time_s / self.tuning.slip_memory_s)
         self._pinv = np.linalg.pinv(model.speed_matrix)
         point = np.asarray(imu_mounting_point_m, dtype=float)
         if point.shape != (2,) or not np.all(np.isfinite(point)):
@@ -230,6 +250,7 @@ class TractionEstimator:
         self._friction = np.full(n, self.nominal_friction)
         self._tested = np.zeros(n)
         self._since_slip = np.full(n, math.inf)
+        self._slip_speed = np.zeros(n)
         self._previous: Measurement | None = None
         self._imu_bias = np.zeros(2)
         self._last = self._held_estimate(0.0, np.zeros(n, dtype=bool))
@@ -294,12 +315,17 @@ class TractionEstimator:
         )
         direction = np.sign(rigid)
         deficit = (rigid - carried) * direction
-        motor = deficit > t.slip_threshold_n
+        speed = self._leak * self._slip_speed + deficit * dt / self._effective_mass
+        self._slip_speed = np.maximum(speed, 0.0)
+        motor = (deficit > t.slip_threshold_n) | (self._slip_speed > t.slip_speed_threshold_m_s)
         rigid_flag = self._rigid_evidence(now)
         imu_flag = self._imu_evidence(before, now, phi_dot)
-        threshold = t.slip_threshold_n * (0.5 if rigid_flag or imu_flag else 1.0)
+        scale = 0.5 if rigid_flag or imu_flag else 1.0
+        evidence = (deficit > scale * t.slip_threshold_n) | (
+            self._slip_speed > scale * t.slip_speed_threshold_m_s
+        )
         used = np.abs(carried) / np.maximum(loads, 1e-9)
-        slipping = (deficit > threshold) & (used >= t.min_slip_friction)
+        slipping = evidence & (used >= t.min_slip_friction)
         self._update_bounds(slipping, used, dt)
         if not slipping.any() and imu_flag is not None and now.imu is not None:
             self._track_imu_bias(before, now, phi_dot)
@@ -310,6 +336,7 @@ class TractionEstimator:
             slipping=slipping,
             traction_deficit_n=deficit,
             contact_force_n=carried,
+            slip_speed_m_s=self._slip_speed.copy(),
             motor_evidence=motor,
             rigid_motion_evidence=rigid_flag,
             imu_evidence=imu_flag,
@@ -377,6 +404,7 @@ class TractionEstimator:
             slipping=slipping,
             traction_deficit_n=nan,
             contact_force_n=nan.copy(),
+            slip_speed_m_s=self._slip_speed.copy() if hasattr(self, "_slip_speed") else nan,
             motor_evidence=none,
             rigid_motion_evidence=False,
             imu_evidence=None,
