@@ -28,9 +28,9 @@ Three sources of slip evidence (DESIGN.md section 5):
    A wheel slips when its deficit along the force's direction exceeds
    ``TractionTuning.slip_threshold_n``, or when its slip velocity estimated from the deficits,
 
-       ŝ_i ← max(0, λ·ŝ_i + D_i·dt/m_eff,i),   m_eff,i = J_u,i/a_i²,  λ = exp(−dt/τ),
+       ŝ_i ← λ·ŝ_i + (F_rigid,i − F̂_i)·dt/m_eff,i,   m_eff,i = J_u,i/a_i²,  λ = exp(−dt/τ),
 
-   exceeds ``slip_speed_threshold_m_s``: a deficit D over dt changes the slip velocity by
+   read along the force's direction, exceeds ``slip_speed_threshold_m_s``: a deficit D over dt changes the slip velocity by
    D·dt/m_eff (the wheel's torque balance at the contact), so ŝ follows a slip that grows
    slowly or persists at the limit (the motor-dynamics test sees only changes). The encoder
    noise does not accumulate in ŝ (the sum of speed differences telescopes); the leak τ
@@ -102,7 +102,8 @@ class TractionTuning:
     slip_memory_s : time constant of ŝ's leak [s]: forgets model mismatch, which would
         otherwise accumulate
     min_slip_friction : a flagged wheel must carry at least this |F̂|/N [-]; a wheel carrying
-        less cannot be at a friction limit (the floor would be ice), so such a flag is noise
+        less cannot be at a friction limit unless the floor is ice (μ < 0.1, out of scope),
+        so such a flag is noise
     margin : the bound handed on after a slip is (1 − margin)·measured μ [-]
     probe_hold_s : no probing for this long after a wheel's last slip [s]
     probe_rate_per_s : rise of μ̂ per second while the wheel uses >= ``probe_usage`` of its
@@ -118,7 +119,7 @@ class TractionTuning:
     slip_threshold_n: float = 1.0
     slip_speed_threshold_m_s: float = 0.006
     slip_memory_s: float = 0.1
-    min_slip_friction: float = 0.05
+    min_slip_friction: float = 0.1
     margin: float = 0.05
     probe_hold_s: float = 1.0
     probe_rate_per_s: float = 0.1
@@ -156,7 +157,8 @@ class TractionEstimate:
     traction_deficit_n : D along each wheel's force direction [N] (> 0: carries less than the
         rolling model says); NaN when not evaluated
     contact_force_n : F̂, what each wheel carried by its own torque balance [N]; NaN likewise
-    slip_speed_m_s : ŝ, the slip velocity estimated from the deficits [m/s]
+    slip_speed_m_s : ŝ along each wheel's force direction, the slip velocity estimated from
+        the deficits [m/s]
     motor_evidence : wheels whose deficit alone exceeded the threshold
     rigid_motion_evidence : the rigid-motion residual exceeded its threshold (n >= 4)
     imu_evidence : the IMU disagreed with the wheels; None without an IMU sample pair
@@ -213,7 +215,7 @@ class TractionEstimator:
         self._tau_e = np.broadcast_to(c.inductance_h / np.asarray(c.resistance_ohm), (n,))
         self._levers = np.asarray(model.contact_levers, dtype=float)
         j_u = np.broadcast_to(c.drive_inertia_kgm2, (n,))
-        self._effective_mass = j_u / self._levers**2  # m_eff = J_u/a² [kg]
+        self._mass = j_u / self._levers**2  # m_eff = J_u/a² [kg]
         self._leak = math.exp(-self.sample_time_s / self.tuning.slip_memory_s)
         self._pinv = np.linalg.pinv(model.speed_matrix)
         point = np.asarray(imu_mounting_point_m, dtype=float)
@@ -315,14 +317,15 @@ class TractionEstimator:
         )
         direction = np.sign(rigid)
         deficit = (rigid - carried) * direction
-        speed = self._leak * self._slip_speed + deficit * dt / self._effective_mass
-        self._slip_speed = np.maximum(speed, 0.0)
-        motor = (deficit > t.slip_threshold_n) | (self._slip_speed > t.slip_speed_threshold_m_s)
+        # Signed, so that the encoder noise telescopes; read along the force's direction.
+        self._slip_speed = self._leak * self._slip_speed + (rigid - carried) * dt / self._mass
+        slip_speed = self._slip_speed * direction
+        motor = (deficit > t.slip_threshold_n) | (slip_speed > t.slip_speed_threshold_m_s)
         rigid_flag = self._rigid_evidence(now)
         imu_flag = self._imu_evidence(before, now, phi_dot)
         scale = 0.5 if rigid_flag or imu_flag else 1.0
         evidence = (deficit > scale * t.slip_threshold_n) | (
-            self._slip_speed > scale * t.slip_speed_threshold_m_s
+            slip_speed > scale * t.slip_speed_threshold_m_s
         )
         used = np.abs(carried) / np.maximum(loads, 1e-9)
         slipping = evidence & (used >= t.min_slip_friction)
@@ -336,7 +339,7 @@ class TractionEstimator:
             slipping=slipping,
             traction_deficit_n=deficit,
             contact_force_n=carried,
-            slip_speed_m_s=self._slip_speed.copy(),
+            slip_speed_m_s=slip_speed,
             motor_evidence=motor,
             rigid_motion_evidence=rigid_flag,
             imu_evidence=imu_flag,
