@@ -28,13 +28,14 @@ Three sources of slip evidence (DESIGN.md section 5):
    A wheel slips when its deficit along the force's direction exceeds
    ``TractionTuning.slip_threshold_n``, or when its slip velocity estimated from the deficits,
 
-       ŝ_i ← λ·ŝ_i + (F_rigid,i − F̂_i)·dt/m_eff,i,   m_eff,i = J_u,i/a_i²,  λ = exp(−dt/τ),
+       ŝ_i ← λ·ŝ_i + d(F_rigid,i − F̂_i)·dt/m_eff,i,   m_eff,i = J_u,i/a_i²,  λ = exp(−dt/τ),
 
-   read along the force's direction, exceeds ``slip_speed_threshold_m_s``: a deficit D over dt changes the slip velocity by
-   D·dt/m_eff (the wheel's torque balance at the contact), so ŝ follows a slip that grows
-   slowly or persists at the limit (the motor-dynamics test sees only changes). The encoder
-   noise does not accumulate in ŝ (the sum of speed differences telescopes); the leak τ
-   forgets model mismatch.
+   read along the force's direction (d: a dead band of ``slip_deadband_n``), exceeds
+   ``slip_speed_threshold_m_s``: a deficit D over dt changes the slip velocity by D·dt/m_eff
+   (the wheel's torque balance at the contact), so ŝ follows a slip that grows slowly or
+   persists at the limit (the motor-dynamics test sees only changes). The dead band keeps
+   the noise and small model biases out (it applies only to deficits that drive ŝ away from
+   0: a regripping wheel's deficits bring it back in full); the leak τ forgets the rest.
 2. **Rigid motion** (n >= 4): wheel speeds that no rigid motion explains,
    :func:`~mecanum_mpc.kinematics.rigid_motion_residual`. It sees a slip as a level (the
    speed offset a spinning wheel keeps) rather than a change, but only in the n − 3
@@ -52,11 +53,14 @@ The bound. Each wheel keeps μ̂_i (start: the platform's μ, the most it ever h
 
 - on a slip step, μ̂_i = (1 − ``margin``)·|F̂_i|/N_i, the measured μ backed off so that the
   controller, which rides its bound, stays below the true limit (N_i from the model's loads at
-  the interval's state, load transfer included);
+  the interval's state, load transfer included); F̂_i here takes the slipping wheel's mean
+  speed from its own fast dynamics (a free wheel settles in a few ms, so the average of the
+  two samples would misjudge its back-EMF: by up to 80 % at 24 V), and within one slip the
+  least value holds;
 - while no slip is seen, cautious probing: after ``probe_hold_s`` without slip, μ̂_i rises at
   ``probe_rate_per_s`` while the wheel uses at least ``probe_usage`` of its bound (the bound is
   being tested and holds), at ``idle_rate_per_s`` otherwise; a traction used without slipping
-  is a proven lower bound, and μ̂_i is never below it.
+  is a proven lower bound, and μ̂_i is never below it (less the same margin).
 
 Confidence: μ_tested,i / μ̂_i in [0, 1], where μ_tested is the traction the wheel has proven
 since its last slip (the slip's measured μ, then the largest |F̂|/N it carried without
@@ -99,8 +103,10 @@ class TractionTuning:
     slip_speed_threshold_m_s : estimated slip velocity ŝ that flags a slip [m/s] (module
         docstring: the deficits integrated, which catches a slip that grows slowly or
         persists); its noise is about a·σ_encoder ≈ 1 mm/s on the paper robot
-    slip_memory_s : time constant of ŝ's leak [s]: forgets model mismatch, which would
-        otherwise accumulate
+    slip_memory_s : time constant of ŝ's leak [s]: forgets what model mismatch accumulated
+    slip_deadband_n : deficits within ±this are not integrated into ŝ [N]: the noise (0.1 N)
+        and the model's small biases (0.2 N seen on a rolling wheel while the others spin)
+        stay out, a slip's deficit (>= 0.5 N for a slip that grows by 7 mm/s per 10 ms) goes in
     min_slip_friction : a flagged wheel must carry at least this |F̂|/N [-]; a wheel carrying
         less cannot be at a friction limit unless the floor is ice (μ < 0.1, out of scope),
         so such a flag is noise
@@ -118,7 +124,8 @@ class TractionTuning:
 
     slip_threshold_n: float = 1.0
     slip_speed_threshold_m_s: float = 0.006
-    slip_memory_s: float = 0.1
+    slip_memory_s: float = 0.5
+    slip_deadband_n: float = 0.3
     min_slip_friction: float = 0.1
     margin: float = 0.05
     probe_hold_s: float = 1.0
@@ -216,6 +223,18 @@ class TractionEstimator:
         self._levers = np.asarray(model.contact_levers, dtype=float)
         j_u = np.broadcast_to(c.drive_inertia_kgm2, (n,))
         self._mass = j_u / self._levers**2  # m_eff = J_u/a² [kg]
+        self._j_u = np.asarray(j_u, dtype=float)
+        back_emf = np.asarray(c.torque_constant_nm_per_a) / (
+            np.asarray(c.speed_constant_rad_per_vs) * np.asarray(c.resistance_ohm)
+        )
+        self._spin_tau = self._j_u / (back_emf + np.asarray(c.damping_nms))
+        self._spin_decay = np.exp(-self.sample_time_s / self._spin_tau)
+        self._E = np.asarray(model.contact_matrix, dtype=float)
+        body = model.platform
+        m_b = np.diag([body.mass_kg, body.mass_kg, body.yaw_inertia_kgm2])
+        # The rolling platform's inertia in body coordinates, M_b + Σ m_j·E_jᵀ·E_j (= the
+        # model's M_b + Kᵀ·J_u·K, since E_j = a_j·K_j).
+        self._inertia = m_b + (self._E.T * self._mass) @ self._E
         self._leak = math.exp(-self.sample_time_s / self.tuning.slip_memory_s)
         self._pinv = np.linalg.pinv(model.speed_matrix)
         point = np.asarray(imu_mounting_point_m, dtype=float)
@@ -253,6 +272,7 @@ class TractionEstimator:
         self._tested = np.zeros(n)
         self._since_slip = np.full(n, math.inf)
         self._slip_speed = np.zeros(n)
+        self._slipped = np.zeros(n, dtype=bool)
         self._previous: Measurement | None = None
         self._imu_bias = np.zeros(2)
         self._last = self._held_estimate(0.0, np.zeros(n, dtype=bool))
@@ -316,19 +336,20 @@ class TractionEstimator:
             np.array(v).ravel() for v in self._balance(phi_mean, i_mean, phi_dot, w)
         )
         direction = np.sign(rigid)
-        deficit = (rigid - carried) * direction
-        # Signed, so that the encoder noise telescopes; read along the force's direction.
-        self._slip_speed = self._leak * self._slip_speed + (rigid - carried) * dt / self._mass
-        slip_speed = self._slip_speed * direction
-        motor = (deficit > t.slip_threshold_n) | (slip_speed > t.slip_speed_threshold_m_s)
+        used = np.abs(carried) / np.maximum(loads, 1e-9)
         rigid_flag = self._rigid_evidence(now)
         imu_flag = self._imu_evidence(before, now, phi_dot)
         scale = 0.5 if rigid_flag or imu_flag else 1.0
-        evidence = (deficit > scale * t.slip_threshold_n) | (
-            slip_speed > scale * t.slip_speed_threshold_m_s
-        )
-        used = np.abs(carried) / np.maximum(loads, 1e-9)
-        slipping = evidence & (used >= t.min_slip_friction)
+        slipping, signed = self._attribute(phi_dot, rigid - carried, direction, used, scale)
+        # Signed, so that the encoder noise telescopes; read along the force's direction.
+        self._slip_speed = self._leak * self._slip_speed + self._beyond(signed) * dt / self._mass
+        slip_speed = self._slip_speed * direction
+        deficit = signed * direction
+        motor = (deficit > t.slip_threshold_n) | (slip_speed > t.slip_speed_threshold_m_s)
+        if slipping.any():
+            spun = self._slipping_force(before, now, u, w)
+            used = np.where(slipping, np.abs(spun) / np.maximum(loads, 1e-9), used)
+            carried = np.where(slipping, spun, carried)
         self._update_bounds(slipping, used, dt)
         if not slipping.any() and imu_flag is not None and now.imu is not None:
             self._track_imu_bias(before, now, phi_dot)
@@ -346,22 +367,112 @@ class TractionEstimator:
             evaluated=True,
         )
 
+    def _attribute(
+        self,
+        phi_dot: FloatArray,
+        deficit: FloatArray,
+        direction: FloatArray,
+        used: FloatArray,
+        scale: float,
+    ) -> tuple[NDArray[np.bool_], FloatArray]:
+        """Which wheels slip: the fewest that explain the deficits (module docstring).
+
+        Greedy: the wheel with the largest evidence joins the slipping set S, the body's
+        acceleration is recomputed with S's forces as measured (rather than rolling), and the
+        remaining wheels' deficits with it; until no wheel outside S shows evidence.
+        Returns (S as a mask, the signed deficits under S [N]).
+        """
+        t, dt = self.tuning, self.sample_time_s
+        n = self.n_wheels
+        slipping = np.zeros(n, dtype=bool)
+        signed = deficit
+        eligible = used >= t.min_slip_friction
+        nu_dot_rigid = self._pinv @ (phi_dot - deficit * self._levers / self._j_u)
+        for _ in range(n):
+            increment = self._beyond(signed) * dt / self._mass
+            speed = (self._leak * self._slip_speed + increment) * direction
+            score = np.maximum(
+                signed * direction / t.slip_threshold_n, speed / t.slip_speed_threshold_m_s
+            )
+            score[slipping | ~eligible] = -np.inf
+            k = int(np.argmax(score))
+            if score[k] <= scale:
+                break
+            slipping[k] = True
+            signed = self._deficits_given(slipping, nu_dot_rigid, phi_dot)
+        return slipping, signed
+
+    def _slipping_force(
+        self, before: Measurement, now: Measurement, u: FloatArray, w: FloatArray
+    ) -> FloatArray:
+        """F̂ of a wheel that slipped through the interval [N] (module docstring, the bound).
+
+        Its speed then follows its own first-order dynamics, J_u·φ̇ = k_m·(u − φ/k_n)/R_A −
+        b·φ − M_w/n_g − a·μN, of time constant τ_m = J_u/(k_m/(k_n·R_A) + b) (6.8 ms on the
+        paper robot, shorter than dt): its mean speed is that of the exponential through both
+        samples, not their average, and the mean current follows from it exactly (eq. 18).
+        """
+        dt = self.sample_time_s
+        phi0, phi1 = before.motor_speeds, now.motor_speeds
+        decay = self._spin_decay
+        settled = (phi1 - phi0 * decay) / (1.0 - decay)
+        mean = settled + (phi0 - settled) * self._spin_tau * (1.0 - decay) / dt
+        current = np.array(self.model.quasi_steady_current(mean, u)).ravel()
+        current = current - self._tau_e * (now.currents - before.currents) / dt
+        torque = np.asarray(motor_torque(self.model.platform, mean, current, w), dtype=float)
+        return (torque - self._j_u * (phi1 - phi0) / dt) / self._levers
+
+    def _beyond(self, deficit: FloatArray) -> FloatArray:
+        """The deficits that move ŝ [N]: all of one that brings ŝ back towards 0 (a wheel
+        regripping), only the part beyond the dead band of one that drives it away."""
+        band = self.tuning.slip_deadband_n
+        away = np.sign(deficit) * np.maximum(np.abs(deficit) - band, 0.0)
+        return np.where(deficit * self._slip_speed < 0.0, deficit, away)
+
+    def _deficits_given(
+        self, slipping: NDArray[np.bool_], nu_dot_rigid: FloatArray, phi_dot: FloatArray
+    ) -> FloatArray:
+        """Signed deficits when the wheels in ``slipping`` carry what they measured [N].
+
+        The body obeys (M_b + Σ_rolling m_j·E_jᵀE_j)·ν̇ = (what the rolling wheels' torques
+        give) + Σ_slipping E_iᵀ·F̂_i; relative to the all-rolling model's ν̇₀ this is
+        A_S·ν̇_S = A·ν̇₀ − Σ_S m_i·a_i·E_iᵀ·φ̇_i (F̂_i = τ_i/a_i − m_i·a_i·φ̇_i).
+        """
+        E, m, a = self._E, self._mass, self._levers
+        rows = np.flatnonzero(slipping)
+        drop = (E[rows].T * m[rows]) @ E[rows]
+        rhs = self._inertia @ nu_dot_rigid - (E[rows].T * (m[rows] * a[rows])) @ phi_dot[rows]
+        nu_dot = np.linalg.solve(self._inertia - drop, rhs)
+        rolling_phi_dot = (E @ nu_dot) / a
+        return m * a * (phi_dot - rolling_phi_dot)
+
     def _update_bounds(self, slipping: NDArray[np.bool_], used: FloatArray, dt: float) -> None:
         t = self.tuning
         measured = np.minimum((1.0 - t.margin) * used, self.nominal_friction)
-        self._friction = np.where(slipping, measured, self._friction)
-        self._tested = np.where(slipping, measured, np.maximum(self._tested, used))
+        # Within one slip (consecutive slip steps) the least measured value holds: a step in
+        # which the wheel rolled part of the time under-reads μ, which is the safe side.
+        continuing = slipping & self._slipped
+        self._friction = np.where(
+            continuing,
+            np.minimum(self._friction, measured),
+            np.where(slipping, measured, self._friction),
+        )
+        self._tested = np.where(slipping, np.minimum(used, self.nominal_friction), self._tested)
+        self._tested = np.where(slipping, self._tested, np.maximum(self._tested, used))
+        self._slipped = slipping.copy()
         self._since_slip = np.where(slipping, 0.0, self._since_slip + dt)
         probing = (~slipping) & (self._since_slip >= t.probe_hold_s)
         tested = used >= t.probe_usage * self._friction
         rate = np.where(tested, t.probe_rate_per_s, t.idle_rate_per_s)
         raised = self._friction + np.where(probing, rate * dt, 0.0)
-        # A traction carried without slipping is proven: never assume less.
-        raised = np.where(slipping, raised, np.maximum(raised, self._tested))
+        # A traction carried without slipping is proven (to the estimate's accuracy, so less
+        # the same margin as a measured μ): never assume less.
+        floor = (1.0 - t.margin) * self._tested
+        raised = np.where(slipping, raised, np.maximum(raised, floor))
         self._friction = np.minimum(raised, self.nominal_friction)
 
     def _confidence(self) -> FloatArray:
-        return np.clip(self._tested / self._friction, 0.0, 1.0)
+        return np.clip((1.0 - self.tuning.margin) * self._tested / self._friction, 0.0, 1.0)
 
     def _rigid_evidence(self, now: Measurement) -> bool:
         if self.n_wheels == 3:
