@@ -104,9 +104,9 @@ class TractionTuning:
         docstring: the deficits integrated, which catches a slip that grows slowly or
         persists); its noise is about a·σ_encoder ≈ 1 mm/s on the paper robot
     slip_memory_s : time constant of ŝ's leak [s]: forgets what model mismatch accumulated
-    slip_deadband_n : deficits within ±this are not integrated into ŝ [N]: the noise (0.1 N)
-        and the model's small biases (0.2 N seen on a rolling wheel while the others spin)
-        stay out, a slip's deficit (>= 0.5 N for a slip that grows by 7 mm/s per 10 ms) goes in
+    slip_deadband_n : deficits within ±this do not drive ŝ away from 0 [N]: most of the noise
+        (0.1 N) stays out, while a slip that creeps by 4 mm/s per 10 ms (a deficit of 0.3 N,
+        seen when probing overshoots the true μ) still adds up
     min_slip_friction : a flagged wheel must carry at least this |F̂|/N [-]; a wheel carrying
         less cannot be at a friction limit unless the floor is ice (μ < 0.1, out of scope),
         so such a flag is noise
@@ -125,7 +125,7 @@ class TractionTuning:
     slip_threshold_n: float = 1.0
     slip_speed_threshold_m_s: float = 0.006
     slip_memory_s: float = 0.5
-    slip_deadband_n: float = 0.3
+    slip_deadband_n: float = 0.15
     min_slip_friction: float = 0.1
     margin: float = 0.05
     probe_hold_s: float = 1.0
@@ -342,7 +342,7 @@ class TractionEstimator:
         scale = 0.5 if rigid_flag or imu_flag else 1.0
         slipping, signed = self._attribute(phi_dot, rigid - carried, direction, used, scale)
         # Signed, so that the encoder noise telescopes; read along the force's direction.
-        self._slip_speed = self._leak * self._slip_speed + self._beyond(signed) * dt / self._mass
+        self._slip_speed = self._integrate(signed)
         slip_speed = self._slip_speed * direction
         deficit = signed * direction
         motor = (deficit > t.slip_threshold_n) | (slip_speed > t.slip_speed_threshold_m_s)
@@ -389,8 +389,7 @@ class TractionEstimator:
         eligible = used >= t.min_slip_friction
         nu_dot_rigid = self._pinv @ (phi_dot - deficit * self._levers / self._j_u)
         for _ in range(n):
-            increment = self._beyond(signed) * dt / self._mass
-            speed = (self._leak * self._slip_speed + increment) * direction
+            speed = self._integrate(signed) * direction
             score = np.maximum(
                 signed * direction / t.slip_threshold_n, speed / t.slip_speed_threshold_m_s
             )
@@ -421,6 +420,13 @@ class TractionEstimator:
         current = current - self._tau_e * (now.currents - before.currents) / dt
         torque = np.asarray(motor_torque(self.model.platform, mean, current, w), dtype=float)
         return (torque - self._j_u * (phi1 - phi0) / dt) / self._levers
+
+    def _integrate(self, deficit: FloatArray) -> FloatArray:
+        """ŝ after this interval's deficits [m/s]; a regrip brings it back to 0, not past."""
+        previous = self._leak * self._slip_speed
+        speed = previous + self._beyond(deficit) * self.sample_time_s / self._mass
+        crossed = (previous != 0.0) & (np.sign(speed) != np.sign(previous))
+        return np.where(crossed, 0.0, speed)
 
     def _beyond(self, deficit: FloatArray) -> FloatArray:
         """The deficits that move ŝ [N]: all of one that brings ŝ back towards 0 (a wheel

@@ -161,7 +161,9 @@ def test_controllers_and_supervision_ignore_the_imu(kind):
     runs = []
     for imu in (None, IMUConfig.typical()):
         sim = Simulator(PlantConfig(imu=imu, faults=faults, seed=2))
-        controller = make_controller(name, PlatformParams(), ControllerOptions(offset_free=bool(ekf)))
+        controller = make_controller(
+            name, PlatformParams(), ControllerOptions(offset_free=bool(ekf))
+        )
         controller.reset()
         ref = generate_reference(load_scenario("paper_step"), DT)
         m = sim.reset()
