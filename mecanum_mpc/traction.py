@@ -57,9 +57,13 @@ The bound. Each wheel keeps μ̂_i (start: the platform's μ, the most it ever h
   speed from its own fast dynamics (a free wheel settles in a few ms, so the average of the
   two samples would misjudge its back-EMF: by up to 80 % at 24 V), and within one slip the
   least value holds;
-- while no slip is seen, cautious probing: after ``probe_hold_s`` without slip, μ̂_i rises at
-  ``probe_rate_per_s`` while the wheel uses at least ``probe_usage`` of its bound (the bound is
-  being tested and holds), at ``idle_rate_per_s`` otherwise; a traction used without slipping
+- while no slip is seen, cautious probing: after a hold without slip, μ̂_i grows by
+  ``probe_rate_per_s`` (a share of itself per second) while the wheel uses at least
+  ``probe_usage`` of its bound (the bound is being tested and holds), by ``idle_rate_per_s``
+  otherwise. The hold starts at ``probe_hold_s``; a slip found while probing that measures
+  the same μ as the wheel's previous slip (within ``same_floor_tolerance``) says the floor
+  has not changed and doubles it (up to ``probe_hold_max_s``), so that a uniformly slippery
+  floor is probed ever more rarely; a slip on a different μ resets it (a new floor); a traction used without slipping
   is a proven lower bound, and μ̂_i is never below it (less the same margin).
 
 Confidence: μ_tested,i / μ̂_i in [0, 1], where μ_tested is the traction the wheel has proven
@@ -111,10 +115,14 @@ class TractionTuning:
         less cannot be at a friction limit unless the floor is ice (μ < 0.1, out of scope),
         so such a flag is noise
     margin : the bound handed on after a slip is (1 − margin)·measured μ [-]
-    probe_hold_s : no probing for this long after a wheel's last slip [s]
-    probe_rate_per_s : rise of μ̂ per second while the wheel uses >= ``probe_usage`` of its
-        bound without slipping [1/s]
-    idle_rate_per_s : rise of μ̂ per second otherwise [1/s]
+    probe_hold_s : no probing for this long after a wheel's slip, at first [s]
+    probe_hold_max_s : the longest hold, reached by doubling on the same floor [s]
+    same_floor_tolerance : relative difference of two slips' μ within which the floor counts
+        as unchanged [-]
+    probe_rate_per_s : relative growth of μ̂ per second while the wheel uses >=
+        ``probe_usage`` of its bound without slipping [1/s]: 0.3/s brings a bound from 0.29
+        back to 0.8 in 3.4 s of use
+    idle_rate_per_s : relative growth of μ̂ per second otherwise [1/s]
     probe_usage : share of the bound above which the bound counts as tested [-]
     rigid_threshold_rad_s : norm of the rigid-motion residual that corroborates a slip (n >= 4)
         [rad/s]; 2 rad/s is 6 mm/s of slip at the paper robot's wheel
@@ -128,9 +136,11 @@ class TractionTuning:
     slip_deadband_n: float = 0.15
     min_slip_friction: float = 0.1
     margin: float = 0.05
-    probe_hold_s: float = 1.0
-    probe_rate_per_s: float = 0.1
-    idle_rate_per_s: float = 0.02
+    probe_hold_s: float = 0.5
+    probe_hold_max_s: float = 8.0
+    same_floor_tolerance: float = 0.1
+    probe_rate_per_s: float = 0.3
+    idle_rate_per_s: float = 0.15
     probe_usage: float = 0.8
     rigid_threshold_rad_s: float = 2.0
     imu_threshold_m_s2: float = 1.5
@@ -271,6 +281,8 @@ class TractionEstimator:
         self._friction = np.full(n, self.nominal_friction)
         self._tested = np.zeros(n)
         self._since_slip = np.full(n, math.inf)
+        self._hold = np.full(n, self.tuning.probe_hold_s)
+        self._slip_friction = np.full(n, np.nan)  # μ measured at each wheel's last slip
         self._slip_speed = np.zeros(n)
         self._slipped = np.zeros(n, dtype=bool)
         self._previous: Measurement | None = None
@@ -382,8 +394,7 @@ class TractionEstimator:
         remaining wheels' deficits with it; until no wheel outside S shows evidence.
         Returns (S as a mask, the signed deficits under S [N]).
         """
-        t, dt = self.tuning, self.sample_time_s
-        n = self.n_wheels
+        t, n = self.tuning, self.n_wheels
         slipping = np.zeros(n, dtype=bool)
         signed = deficit
         eligible = used >= t.min_slip_friction
@@ -466,16 +477,28 @@ class TractionEstimator:
         self._tested = np.where(slipping, np.minimum(used, self.nominal_friction), self._tested)
         self._tested = np.where(slipping, self._tested, np.maximum(self._tested, used))
         self._slipped = slipping.copy()
+        self._update_hold(slipping & ~continuing, used)
         self._since_slip = np.where(slipping, 0.0, self._since_slip + dt)
-        probing = (~slipping) & (self._since_slip >= t.probe_hold_s)
+        probing = (~slipping) & (self._since_slip >= self._hold)
         tested = used >= t.probe_usage * self._friction
         rate = np.where(tested, t.probe_rate_per_s, t.idle_rate_per_s)
-        raised = self._friction + np.where(probing, rate * dt, 0.0)
+        raised = self._friction * (1.0 + np.where(probing, rate * dt, 0.0))
         # A traction carried without slipping is proven (to the estimate's accuracy, so less
         # the same margin as a measured μ): never assume less.
         floor = (1.0 - t.margin) * self._tested
         raised = np.where(slipping, raised, np.maximum(raised, floor))
         self._friction = np.minimum(raised, self.nominal_friction)
+
+    def _update_hold(self, onset: NDArray[np.bool_], used: FloatArray) -> None:
+        """At a slip's first step: double the hold on the same floor, reset it on a new one."""
+        t = self.tuning
+        previous = self._slip_friction
+        same = np.abs(used - previous) <= t.same_floor_tolerance * previous  # False for NaN
+        while_probing = self._since_slip >= self._hold
+        doubled = np.minimum(2.0 * self._hold, t.probe_hold_max_s)
+        hold = np.where(same & while_probing, doubled, np.where(same, self._hold, t.probe_hold_s))
+        self._hold = np.where(onset, hold, self._hold)
+        self._slip_friction = np.where(onset, used, self._slip_friction)
 
     def _confidence(self) -> FloatArray:
         return np.clip((1.0 - self.tuning.margin) * self._tested / self._friction, 0.0, 1.0)
