@@ -495,6 +495,8 @@ def results_csv_rows(results: Iterable[CaseResult]) -> list[dict[str, object]]:
                 "load_torque_nm": " ".join(f"{v:g}" for v in p.load_torque_nm),
                 "friction_margin": r.spec.options.constraints.friction_margin,
                 "offset_free": r.spec.options.offset_free,
+                "adaptive_traction": r.spec.options.adaptive_traction,
+                "floor": "" if p.floor is None else p.floor.name,
                 "seed": p.seed,
                 "tracking_error_m_s": r.tracking_error,
                 "rms_yaw_rate_error_rad_s": r.rms_velocity_error[2],

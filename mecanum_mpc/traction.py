@@ -63,8 +63,9 @@ The bound. Each wheel keeps μ̂_i (start: the platform's μ, the most it ever h
   otherwise. The hold starts at ``probe_hold_s``; a slip found while probing that measures
   the same μ as the wheel's previous slip (within ``same_floor_tolerance``) says the floor
   has not changed and doubles it (up to ``probe_hold_max_s``), so that a uniformly slippery
-  floor is probed ever more rarely; a slip on a different μ resets it (a new floor); a traction used without slipping
-  is a proven lower bound, and μ̂_i is never below it (less the same margin).
+  floor is probed ever more rarely; a slip on a different μ resets it (a new floor). A
+  traction used without slipping is a proven lower bound, and μ̂_i is never below it (less
+  the same margin).
 
 Confidence: μ_tested,i / μ̂_i in [0, 1], where μ_tested is the traction the wheel has proven
 since its last slip (the slip's measured μ, then the largest |F̂|/N it carried without

@@ -71,7 +71,7 @@ def test_deficit_noise_is_what_the_docstring_says():
 
 
 def test_lost_samples_hold_the_estimate():
-    estimator, out = _open_loop(0.3, np.array([8.0, -8.0, 0.0]), steps=3)
+    estimator, _out = _open_loop(0.3, np.array([8.0, -8.0, 0.0]), steps=3)
     before = estimator.friction
     lost = Measurement.lost(3)
     estimate = estimator.update(0.04, lost, np.zeros(3))
@@ -105,7 +105,9 @@ def test_imu_disagreeing_with_the_wheels_corroborates():
     readings = [2.0, 2.0, 2.0, 0.0, 0.0]
     evidence = []
     for k, a in enumerate(readings):
-        estimate = estimator.update(k * DT, sample(k * DT, np.array([0.02 * k, 0, 0]), [a, 0]), zero)
+        estimate = estimator.update(
+            k * DT, sample(k * DT, np.array([0.02 * k, 0, 0]), [a, 0]), zero
+        )
         evidence.append(estimate.imu_evidence)
     assert evidence == [None, False, False, False, True]
     no_imu = TractionEstimator(PlatformModel(PAPER), DT)
@@ -182,5 +184,6 @@ def test_closed_loop_first_flag_follows_the_first_true_slip():
         m = sim.step(held, DT)
         if first_true is None and np.abs(sim.last_step.slip_velocity_peak).max() > SLIPPING_M_S:
             first_true = k + 1  # the sample at the end of this interval
-    assert first_true is not None and first_flag is not None
+    assert first_true is not None
+    assert first_flag is not None
     assert first_true <= first_flag <= first_true + 2
