@@ -1,11 +1,23 @@
-"""Floor-map benchmark: μ under every wheel per pose, as the simulator will ask it each step.
+"""Floor benchmarks: the floor-map lookup, and the closed loop on floors the controller does
+not know (issue 13's sweep grid), with and without adaptive traction.
 
-Run: python benchmarks/bench_floor.py [--calls N]
+Run: python benchmarks/bench_floor.py [--calls N]            (lookup timing)
+     python benchmarks/bench_floor.py --closed-loop [--scenarios a,b] [--mu 0.8,0.6] [--seeds N]
 
-For each shipped floor and each preset platform it times, after 500 warm-up calls, N single-pose
-lookups ``FloorMap.wheel_friction(pose, wheel_positions)`` at random poses in a 6 m × 6 m area,
-and one batched lookup of all N poses; it reports median and p99 per single call in
-microseconds and the batch time per pose. The machine is shared: compare within one run.
+Lookup. For each shipped floor and each preset platform it times, after 500 warm-up calls, N
+single-pose lookups ``FloorMap.wheel_friction(pose, wheel_positions)`` at random poses in a
+6 m × 6 m area, and one batched lookup of all N poses; it reports median and p99 per single
+call in microseconds and the batch time per pose. The machine is shared: compare within one
+run.
+
+Closed loop. The paper robot, the LMPC (N = 25, dt = 10 ms) believing μ = 0.8, measurement
+noise on (the ``--noise`` levels), the offline step budget (results do not depend on the
+machine's load), over scenarios × true μ × floor × {plain, adaptive traction}: the floor is
+uniform at μ_true, or ``wet`` = the shipped wet_strip (dry 0.8, a strip across
+0.8 m <= X <= 1.4 m) with μ_true on the strip. Columns: share of steps slipping (slip > 10 mm/s),
+peak slip velocity, final position drift, planar tracking error (RMS of the planar velocity
+error), steps the traction estimator flagged as slipping (on the nominal floor: false slip
+detections), and the median step time (controller ``step``, estimator included).
 """
 
 from __future__ import annotations
@@ -21,10 +33,82 @@ from mecanum_mpc.floor import list_floors, resolve_floor
 from mecanum_mpc.platform_file import list_platforms, resolve_platform
 
 
+def closed_loop(scenarios: list[str], mus: list[float], seeds: int) -> None:
+    """The closed-loop grid of the module docstring, one row per case (seeds pooled)."""
+    import dataclasses
+
+    from mecanum_mpc.closed_loop import run_closed_loop
+    from mecanum_mpc.controllers.registry import ControllerOptions, make_controller
+    from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S
+    from mecanum_mpc.metrics import compute_metrics
+    from mecanum_mpc.params import PlatformParams
+    from mecanum_mpc.reference import EnvelopePolicy, generate_reference
+    from mecanum_mpc.scenario import load_scenario
+    from mecanum_mpc.simulator import PlantConfig, Simulator
+
+    params = PlatformParams()
+    strip = resolve_floor("wet_strip")
+    noise = {"speed_noise_std_rad_s": 0.3, "speed_quantum_rad_s": 0.15, "current_noise_std_a": 0.02}
+    print(
+        "| scenario | μ_true | floor | controller | slipping | peak slip [mm/s] | final drift [mm] "
+        "| tracking [mm/s] | flagged steps | step median [ms] |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for scenario in scenarios:
+        reference = generate_reference(load_scenario(scenario), 0.01, policy=EnvelopePolicy.PASS)
+        for mu in mus:
+            wet = dataclasses.replace(
+                strip, patches=(dataclasses.replace(strip.patches[0], friction_coefficient=mu),)
+            )
+            for floor_name, floor in (("uniform", None), ("wet", wet)):
+                if floor_name == "wet" and mu == params.friction_coefficient:
+                    continue  # the same as the uniform floor
+                true = params if floor else params.replace(friction_coefficient=mu)
+                for adaptive in (False, True):
+                    rows = []
+                    for seed in range(seeds):
+                        plant = Simulator(PlantConfig(params=true, floor=floor, seed=seed, **noise))
+                        options = ControllerOptions(
+                            adaptive_traction=adaptive, step_budget_s=OFFLINE_STEP_BUDGET_S
+                        )
+                        controller = make_controller("lmpc", params, options)
+                        log = run_closed_loop(plant, controller, reference)
+                        m = compute_metrics(log, plant.params)
+                        flagged = getattr(controller, "slip_steps", 0)
+                        rows.append((m, flagged))
+                    _row(scenario, mu, floor_name, adaptive, rows)
+
+
+def _row(scenario: str, mu: float, floor: str, adaptive: bool, rows: list) -> None:
+    metrics = [m for m, _ in rows]
+    steps = sum(m.n_steps for m in metrics)
+    slipping = sum(m.steps_slipping for m in metrics)
+    peak = max(m.peak_slip_m_s for m in metrics)
+    drift = max(m.final_position_drift_m for m in metrics)
+    tracking = max(float(np.hypot(*m.rms_velocity_error[:2])) for m in metrics)
+    flagged = sum(f for _, f in rows)
+    step = float(np.median([m.step_time_median_s for m in metrics]))
+    name = "lmpc+traction" if adaptive else "lmpc"
+    print(
+        f"| {scenario} | {mu:g} | {floor} | {name} | {100 * slipping / steps:.1f} % "
+        f"({slipping}/{steps}) | {1e3 * peak:.0f} | {1e3 * drift:.0f} | {1e3 * tracking:.1f} "
+        f"| {flagged if adaptive else '–'} | {1e3 * step:.2f} |",
+        flush=True,
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--calls", type=int, default=5000)
+    parser.add_argument("--closed-loop", action="store_true", help="the closed-loop grid")
+    parser.add_argument("--scenarios", default="aggressive,paper_step")
+    parser.add_argument("--mu", default="0.8,0.6,0.45,0.3")
+    parser.add_argument("--seeds", type=int, default=1)
     args = parser.parse_args()
+    if args.closed_loop:
+        mus = [float(v) for v in args.mu.split(",")]
+        closed_loop(args.scenarios.split(","), mus, args.seeds)
+        return
     rng = np.random.default_rng(0)
     poses = rng.uniform([-3.0, -3.0, -np.pi], [3.0, 3.0, np.pi], (args.calls, 3))
     print(

@@ -88,7 +88,6 @@ from mecanum_mpc import kinematics
 from mecanum_mpc.casadi_lock import builds_casadi
 from mecanum_mpc.imu import rigid_point_acceleration
 from mecanum_mpc.model import Coordinates, PlatformModel
-from mecanum_mpc.motor import motor_torque
 from mecanum_mpc.signals import Measurement
 
 __all__ = ["TractionEstimate", "TractionEstimator", "TractionTuning"]
@@ -230,7 +229,6 @@ class TractionEstimator:
         self.n_wheels = n = model.n_wheels
         self.nominal_friction = float(model.platform.friction_coefficient)
         c = model.motor_constants
-        self._tau_e = np.broadcast_to(c.inductance_h / np.asarray(c.resistance_ohm), (n,))
         self._levers = np.asarray(model.contact_levers, dtype=float)
         j_u = np.broadcast_to(c.drive_inertia_kgm2, (n,))
         self._mass = j_u / self._levers**2  # m_eff = J_u/a² [kg]
@@ -252,27 +250,32 @@ class TractionEstimator:
         if point.shape != (2,) or not np.all(np.isfinite(point)):
             raise ValueError(f"imu_mounting_point_m must be 2 finite numbers, got {point!r}")
         self._imu_point = point
-        self._balance = self._build_balance(model)
+        self._balance = _BufferedCall(self._build_balance(model), n)
         self.reset()
 
     @staticmethod
     def _build_balance(model: PlatformModel) -> ca.Function:
-        """(φ̄, ī, φ̇_meas, w) -> (F_rigid, F̂, N): the rolling model's force at the mean state,
-        the force of each wheel's own torque balance at the measured acceleration, the loads."""
+        """(φ̄, u, Δi/dt, φ̇_meas, w) -> (F_rigid, F̂, N) over an interval: the mean current
+        ī = i_qs(φ̄, u) − (L_A/R_A)·Δi/dt (eq. 18, the model's quasi-steady current), then the
+        rolling model's force at the mean state (φ̄, ī), the force of each wheel's own torque
+        balance at the measured acceleration, and the loads."""
         n = model.n_wheels
-        phi, cur = ca.SX.sym("phi", n), ca.SX.sym("i", n)
+        phi, u, di_dt = ca.SX.sym("phi", n), ca.SX.sym("u", n), ca.SX.sym("di_dt", n)
         phi_dot, w = ca.SX.sym("phi_dot", n), ca.SX.sym("w", n)
+        c = model.motor_constants
+        tau_e = ca.DM(np.broadcast_to(c.inductance_h / np.asarray(c.resistance_ohm), (n,)).copy())
+        cur = model.quasi_steady_current(phi, u) - tau_e * di_dt
         if model.coordinates is Coordinates.MOTOR_SPEEDS:
             qdot = phi
         else:
             qdot = ca.DM(np.linalg.pinv(model.speed_matrix)) @ phi
         x = ca.vertcat(qdot, cur)
-        torque = motor_torque(model.platform, phi, cur, w)
-        j_u = ca.DM(np.broadcast_to(model.motor_constants.drive_inertia_kgm2, (n,)).copy())
+        torque = model.motor_torque(x, w)
+        j_u = ca.DM(np.broadcast_to(c.drive_inertia_kgm2, (n,)).copy())
         measured = (torque - j_u * phi_dot) / ca.DM(model.contact_levers)
         return ca.Function(
             "traction_balance",
-            [phi, cur, phi_dot, w],
+            [phi, u, di_dt, phi_dot, w],
             [model.contact_force(x, w), measured, model.normal_loads_of_state(x, w)],
         )
 
@@ -343,11 +346,8 @@ class TractionEstimator:
         t, dt = self.tuning, self.sample_time_s
         phi_mean = 0.5 * (before.motor_speeds + now.motor_speeds)
         phi_dot = (now.motor_speeds - before.motor_speeds) / dt
-        i_qs = np.array(self.model.quasi_steady_current(phi_mean, u)).ravel()
-        i_mean = i_qs - self._tau_e * (now.currents - before.currents) / dt
-        rigid, carried, loads = (
-            np.array(v).ravel() for v in self._balance(phi_mean, i_mean, phi_dot, w)
-        )
+        di_dt = (now.currents - before.currents) / dt
+        rigid, carried, loads = self._balance(phi_mean, u, di_dt, phi_dot, w)
         direction = np.sign(rigid)
         used = np.abs(carried) / np.maximum(loads, 1e-9)
         rigid_flag = self._rigid_evidence(now)
@@ -428,10 +428,8 @@ class TractionEstimator:
         decay = self._spin_decay
         settled = (phi1 - phi0 * decay) / (1.0 - decay)
         mean = settled + (phi0 - settled) * self._spin_tau * (1.0 - decay) / dt
-        current = np.array(self.model.quasi_steady_current(mean, u)).ravel()
-        current = current - self._tau_e * (now.currents - before.currents) / dt
-        torque = np.asarray(motor_torque(self.model.platform, mean, current, w), dtype=float)
-        return (torque - self._j_u * (phi1 - phi0) / dt) / self._levers
+        di_dt = (now.currents - before.currents) / dt
+        return self._balance(mean, u, di_dt, (phi1 - phi0) / dt, w)[1]
 
     def _integrate(self, deficit: FloatArray) -> FloatArray:
         """ŝ after this interval's deficits [m/s]; a regrip brings it back to 0, not past."""
@@ -554,3 +552,24 @@ class TractionEstimator:
             imu_evidence=None,
             evaluated=False,
         )
+
+
+class _BufferedCall:
+    """A CasADi Function of n-vectors called through preallocated buffers (no DM conversion:
+    about 10 times cheaper per call than ``Function.__call__`` for these small functions)."""
+
+    def __init__(self, function: ca.Function, n: int) -> None:
+        self.function = function
+        self._args = [np.zeros(n) for _ in range(function.n_in())]
+        self._res = [np.zeros(n) for _ in range(function.n_out())]
+        self._buffer, self._eval = function.buffer()
+        for k, arr in enumerate(self._args):
+            self._buffer.set_arg(k, memoryview(arr))
+        for k, arr in enumerate(self._res):
+            self._buffer.set_res(k, memoryview(arr))
+
+    def __call__(self, *args: NDArray) -> tuple[FloatArray, ...]:
+        for buffer, value in zip(self._args, args, strict=True):
+            buffer[:] = value
+        self._eval()
+        return tuple(r.copy() for r in self._res)

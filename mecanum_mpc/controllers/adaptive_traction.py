@@ -96,6 +96,7 @@ class AdaptiveTractionController:
         self._held = np.zeros(self.estimator.n_wheels)
         self.last_traction: TractionEstimate | None = None
         self.slip_steps = 0
+        self._handed: np.ndarray | None = None  # the bound last handed on (reset restores μ)
 
     def step(
         self, time_s: float, measurement: Measurement, preview: ReferencePreview
@@ -108,7 +109,9 @@ class AdaptiveTractionController:
         self.slip_steps += int(estimate.slipping.any())
         if self._filter is not None:
             self._filter.set_slipping(estimate.slipping)
-        self._set_traction(estimate.friction)
+        if self._handed is None or not np.array_equal(estimate.friction, self._handed):
+            self._set_traction(estimate.friction)  # only on a change: it rewrites the QP's rows
+            self._handed = estimate.friction
         result = self.controller.step(time_s, measurement, preview)
         self._held = np.asarray(result.voltages, dtype=float)
         return _with_step_time(result, time.perf_counter() - start)
