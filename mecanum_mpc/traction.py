@@ -26,11 +26,12 @@ Three sources of slip evidence (DESIGN.md section 5):
    eq. (18), ī = (u − φ̄/k_n)/R_A − (L_A/R_A)·(i_k − i_{k−1})/dt (the model's quasi-steady
    current of the held voltage at the mean speed, less the part the inductance stored).
    A wheel slips when its deficit along the force's direction exceeds
-   ``TractionTuning.slip_threshold_n``, or when its slip velocity estimated from the deficits,
+   ``TractionTuning.slip_acceleration_threshold_m_s2``·m_eff,i, or when its slip velocity
+   estimated from the deficits,
 
        ŝ_i ← λ·ŝ_i + d(F_rigid,i − F̂_i)·dt/m_eff,i,   m_eff,i = J_u,i/a_i²,  λ = exp(−dt/τ),
 
-   read along the force's direction (d: a dead band of ``slip_deadband_n``), exceeds
+   read along the force's direction (d: a dead band of ``slip_deadband_m_s2``·m_eff,i), exceeds
    ``slip_speed_threshold_m_s``: a deficit D over dt changes the slip velocity by D·dt/m_eff
    (the wheel's torque balance at the contact), so ŝ follows a slip that grows slowly or
    persists at the limit (the motor-dynamics test sees only changes). The dead band keeps
@@ -101,16 +102,19 @@ class TractionTuning:
 
     Attributes
     ----------
-    slip_threshold_n : traction deficit D that flags a slip at once [N]. 1 N is 10 times the
-        deficit's noise at 0.3 rad/s of encoder noise on the paper robot and 2–5 % of its μN
-        on the floors of issue 13; a deficit of 1 N spins a wheel up by 13 mm/s per 10 ms.
+    slip_acceleration_threshold_m_s2 : the slip acceleration D/m_eff that flags a slip at once
+        [m/s²] (a threshold in the slip's own units, so it means the same on every platform:
+        m_eff is 0.75 kg on the paper robot, 2.3 kg on mecanum4). 1.34 m/s² is a deficit of
+        1 N on the paper robot: 10 times its noise at 0.3 rad/s of encoder noise, 2–5 % of
+        its μN on the floors of issue 13, a slip that grows by 13 mm/s per 10 ms.
     slip_speed_threshold_m_s : estimated slip velocity ŝ that flags a slip [m/s] (module
         docstring: the deficits integrated, which catches a slip that grows slowly or
         persists); its noise is about a·σ_encoder ≈ 1 mm/s on the paper robot
     slip_memory_s : time constant of ŝ's leak [s]: forgets what model mismatch accumulated
-    slip_deadband_n : deficits within ±this do not drive ŝ away from 0 [N]: most of the noise
-        (0.1 N) stays out, while a slip that creeps by 4 mm/s per 10 ms (a deficit of 0.3 N,
-        seen when probing overshoots the true μ) still adds up
+    slip_deadband_m_s2 : slip accelerations within ±this do not drive ŝ away from 0 [m/s²]:
+        most of the noise (0.13 m/s² on the paper robot) and the small biases of the rolling
+        model on a redundant platform (≈ 0.2 m/s² on mecanum4 at full voltage) stay out,
+        while a slip that creeps by 4 mm/s per 10 ms (seen when probing overshoots μ) adds up
     min_slip_friction : a flagged wheel must carry at least this |F̂|/N [-]; a wheel carrying
         less cannot be at a friction limit unless the floor is ice (μ < 0.1, out of scope),
         so such a flag is noise
@@ -130,10 +134,10 @@ class TractionTuning:
     imu_bias_gain : per-sample gain of the accelerometer-bias tracker while no slip [-]
     """
 
-    slip_threshold_n: float = 1.0
+    slip_acceleration_threshold_m_s2: float = 1.34
     slip_speed_threshold_m_s: float = 0.006
     slip_memory_s: float = 0.5
-    slip_deadband_n: float = 0.15
+    slip_deadband_m_s2: float = 0.25
     min_slip_friction: float = 0.1
     margin: float = 0.05
     probe_hold_s: float = 0.5
@@ -153,7 +157,12 @@ class TractionTuning:
                 raise ValueError(f"TractionTuning.{f.name} must be a number, got {value!r}")
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"TractionTuning.{f.name} must be finite and >= 0, got {value!r}")
-        for name in ("slip_threshold_n", "rigid_threshold_rad_s", "imu_threshold_m_s2"):
+        positive = (
+            "slip_acceleration_threshold_m_s2",
+            "rigid_threshold_rad_s",
+            "imu_threshold_m_s2",
+        )
+        for name in positive:
             if getattr(self, name) == 0.0:
                 raise ValueError(f"TractionTuning.{name} must be > 0")
         for name in ("margin", "probe_usage", "imu_bias_gain", "min_slip_friction"):
@@ -358,7 +367,8 @@ class TractionEstimator:
         self._slip_speed = self._integrate(signed)
         slip_speed = self._slip_speed * direction
         deficit = signed * direction
-        motor = (deficit > t.slip_threshold_n) | (slip_speed > t.slip_speed_threshold_m_s)
+        onset = t.slip_acceleration_threshold_m_s2 * self._mass  # [N] per wheel
+        motor = (deficit > onset) | (slip_speed > t.slip_speed_threshold_m_s)
         if slipping.any():
             spun = self._slipping_force(before, now, u, w)
             used = np.where(slipping, np.abs(spun) / np.maximum(loads, 1e-9), used)
@@ -403,7 +413,8 @@ class TractionEstimator:
         for _ in range(n):
             speed = self._integrate(signed) * direction
             score = np.maximum(
-                signed * direction / t.slip_threshold_n, speed / t.slip_speed_threshold_m_s
+                signed * direction / (t.slip_acceleration_threshold_m_s2 * self._mass),
+                speed / t.slip_speed_threshold_m_s,
             )
             score[slipping | ~eligible] = -np.inf
             k = int(np.argmax(score))
@@ -441,7 +452,7 @@ class TractionEstimator:
     def _beyond(self, deficit: FloatArray) -> FloatArray:
         """The deficits that move ŝ [N]: all of one that brings ŝ back towards 0 (a wheel
         regripping), only the part beyond the dead band of one that drives it away."""
-        band = self.tuning.slip_deadband_n
+        band = self.tuning.slip_deadband_m_s2 * self._mass  # [N] per wheel
         away = np.sign(deficit) * np.maximum(np.abs(deficit) - band, 0.0)
         return np.where(deficit * self._slip_speed < 0.0, deficit, away)
 

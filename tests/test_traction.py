@@ -118,7 +118,7 @@ def test_imu_disagreeing_with_the_wheels_corroborates():
 @pytest.mark.parametrize(
     ("changes", "word"),
     [
-        ({"slip_threshold_n": 0.0}, "slip_threshold_n"),
+        ({"slip_acceleration_threshold_m_s2": 0.0}, "slip_acceleration_threshold_m_s2"),
         ({"margin": 1.0}, "margin"),
         ({"probe_rate_per_s": -0.1}, "probe_rate_per_s"),
         ({"probe_usage": float("nan")}, "probe_usage"),
