@@ -79,7 +79,7 @@ and marked ``evaluated = False``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -90,84 +90,11 @@ from mecanum_mpc.casadi_lock import builds_casadi
 from mecanum_mpc.imu import rigid_point_acceleration
 from mecanum_mpc.model import Coordinates, PlatformModel
 from mecanum_mpc.signals import Measurement
+from mecanum_mpc.traction_bounds import FrictionBounds, TractionTuning
 
 __all__ = ["TractionEstimate", "TractionEstimator", "TractionTuning"]
 
 FloatArray = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class TractionTuning:
-    """Thresholds and rates of the traction estimator (SI units; module docstring).
-
-    Attributes
-    ----------
-    slip_acceleration_threshold_m_s2 : the slip acceleration D/m_eff that flags a slip at once
-        [m/s²] (a threshold in the slip's own units, so it means the same on every platform:
-        m_eff is 0.75 kg on the paper robot, 2.3 kg on mecanum4). 1.34 m/s² is a deficit of
-        1 N on the paper robot: 10 times its noise at 0.3 rad/s of encoder noise, 2–5 % of
-        its μN on the floors of issue 13, a slip that grows by 13 mm/s per 10 ms.
-    slip_speed_threshold_m_s : estimated slip velocity ŝ that flags a slip [m/s] (module
-        docstring: the deficits integrated, which catches a slip that grows slowly or
-        persists); its noise is about a·σ_encoder ≈ 1 mm/s on the paper robot
-    slip_memory_s : time constant of ŝ's leak [s]: forgets what model mismatch accumulated
-    slip_deadband_m_s2 : slip accelerations within ±this do not drive ŝ away from 0 [m/s²]:
-        most of the noise (0.13 m/s² on the paper robot) and the small biases of the rolling
-        model on a redundant platform (≈ 0.2 m/s² on mecanum4 at full voltage) stay out,
-        while a slip that creeps by 4 mm/s per 10 ms (seen when probing overshoots μ) adds up
-    min_slip_friction : a flagged wheel must carry at least this |F̂|/N [-]; a wheel carrying
-        less cannot be at a friction limit unless the floor is ice (μ < 0.1, out of scope),
-        so such a flag is noise
-    margin : the bound handed on after a slip is (1 − margin)·measured μ [-]
-    probe_hold_s : no probing for this long after a wheel's slip, at first [s]
-    probe_hold_max_s : the longest hold, reached by doubling on the same floor [s]
-    same_floor_tolerance : relative difference of two slips' μ within which the floor counts
-        as unchanged [-]
-    probe_rate_per_s : relative growth of μ̂ per second while the wheel uses >=
-        ``probe_usage`` of its bound without slipping [1/s]: 0.3/s brings a bound from 0.29
-        back to 0.8 in 3.4 s of use
-    idle_rate_per_s : relative growth of μ̂ per second otherwise [1/s]
-    probe_usage : share of the bound above which the bound counts as tested [-]
-    rigid_threshold_rad_s : norm of the rigid-motion residual that corroborates a slip (n >= 4)
-        [rad/s]; 2 rad/s is 6 mm/s of slip at the paper robot's wheel
-    imu_threshold_m_s2 : wheels-vs-IMU acceleration mismatch that corroborates a slip [m/s²]
-    imu_bias_gain : per-sample gain of the accelerometer-bias tracker while no slip [-]
-    """
-
-    slip_acceleration_threshold_m_s2: float = 1.34
-    slip_speed_threshold_m_s: float = 0.006
-    slip_memory_s: float = 0.5
-    slip_deadband_m_s2: float = 0.25
-    min_slip_friction: float = 0.1
-    margin: float = 0.05
-    probe_hold_s: float = 0.5
-    probe_hold_max_s: float = 8.0
-    same_floor_tolerance: float = 0.1
-    probe_rate_per_s: float = 0.3
-    idle_rate_per_s: float = 0.15
-    probe_usage: float = 0.8
-    rigid_threshold_rad_s: float = 2.0
-    imu_threshold_m_s2: float = 1.5
-    imu_bias_gain: float = 0.01
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ValueError(f"TractionTuning.{f.name} must be a number, got {value!r}")
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"TractionTuning.{f.name} must be finite and >= 0, got {value!r}")
-        positive = (
-            "slip_acceleration_threshold_m_s2",
-            "rigid_threshold_rad_s",
-            "imu_threshold_m_s2",
-        )
-        for name in positive:
-            if getattr(self, name) == 0.0:
-                raise ValueError(f"TractionTuning.{name} must be > 0")
-        for name in ("margin", "probe_usage", "imu_bias_gain", "min_slip_friction"):
-            if getattr(self, name) >= 1.0:
-                raise ValueError(f"TractionTuning.{name} must be < 1, got {getattr(self, name)!r}")
 
 
 @dataclass(frozen=True)
@@ -291,13 +218,8 @@ class TractionEstimator:
     def reset(self) -> None:
         """Forget everything: the platform's μ under every wheel, untested."""
         n = self.n_wheels
-        self._friction = np.full(n, self.nominal_friction)
-        self._tested = np.zeros(n)
-        self._since_slip = np.full(n, math.inf)
-        self._hold = np.full(n, self.tuning.probe_hold_s)
-        self._slip_friction = np.full(n, np.nan)  # μ measured at each wheel's last slip
+        self._bounds = FrictionBounds(n, self.nominal_friction, self.tuning)
         self._slip_speed = np.zeros(n)
-        self._slipped = np.zeros(n, dtype=bool)
         self._previous: Measurement | None = None
         self._imu_bias = np.zeros(2)
         self._last = self._held_estimate(0.0, np.zeros(n, dtype=bool))
@@ -305,7 +227,7 @@ class TractionEstimator:
     @property
     def friction(self) -> FloatArray:
         """The current μ̂ (n,) [-] (a copy)."""
-        return self._friction.copy()
+        return self._bounds.friction.copy()
 
     @property
     def last_estimate(self) -> TractionEstimate:
@@ -373,13 +295,13 @@ class TractionEstimator:
             spun = self._slipping_force(before, now, u, w)
             used = np.where(slipping, np.abs(spun) / np.maximum(loads, 1e-9), used)
             carried = np.where(slipping, spun, carried)
-        self._update_bounds(slipping, used, dt)
+        self._bounds.update(slipping, used, dt)
         if not slipping.any() and imu_flag is not None and now.imu is not None:
             self._track_imu_bias(before, now, phi_dot)
         return TractionEstimate(
             time_s=float(time_s),
-            friction=self._friction.copy(),
-            confidence=self._confidence(),
+            friction=self._bounds.friction.copy(),
+            confidence=self._bounds.confidence(),
             slipping=slipping,
             traction_deficit_n=deficit,
             contact_force_n=carried,
@@ -473,46 +395,6 @@ class TractionEstimator:
         rolling_phi_dot = (E @ nu_dot) / a
         return m * a * (phi_dot - rolling_phi_dot)
 
-    def _update_bounds(self, slipping: NDArray[np.bool_], used: FloatArray, dt: float) -> None:
-        t = self.tuning
-        measured = np.minimum((1.0 - t.margin) * used, self.nominal_friction)
-        # Within one slip (consecutive slip steps) the least measured value holds: a step in
-        # which the wheel rolled part of the time under-reads μ, which is the safe side.
-        continuing = slipping & self._slipped
-        self._friction = np.where(
-            continuing,
-            np.minimum(self._friction, measured),
-            np.where(slipping, measured, self._friction),
-        )
-        self._tested = np.where(slipping, np.minimum(used, self.nominal_friction), self._tested)
-        self._tested = np.where(slipping, self._tested, np.maximum(self._tested, used))
-        self._slipped = slipping.copy()
-        self._update_hold(slipping & ~continuing, used)
-        self._since_slip = np.where(slipping, 0.0, self._since_slip + dt)
-        probing = (~slipping) & (self._since_slip >= self._hold)
-        tested = used >= t.probe_usage * self._friction
-        rate = np.where(tested, t.probe_rate_per_s, t.idle_rate_per_s)
-        raised = self._friction * (1.0 + np.where(probing, rate * dt, 0.0))
-        # A traction carried without slipping is proven (to the estimate's accuracy, so less
-        # the same margin as a measured μ): never assume less.
-        floor = (1.0 - t.margin) * self._tested
-        raised = np.where(slipping, raised, np.maximum(raised, floor))
-        self._friction = np.minimum(raised, self.nominal_friction)
-
-    def _update_hold(self, onset: NDArray[np.bool_], used: FloatArray) -> None:
-        """At a slip's first step: double the hold on the same floor, reset it on a new one."""
-        t = self.tuning
-        previous = self._slip_friction
-        same = np.abs(used - previous) <= t.same_floor_tolerance * previous  # False for NaN
-        while_probing = self._since_slip >= self._hold
-        doubled = np.minimum(2.0 * self._hold, t.probe_hold_max_s)
-        hold = np.where(same & while_probing, doubled, np.where(same, self._hold, t.probe_hold_s))
-        self._hold = np.where(onset, hold, self._hold)
-        self._slip_friction = np.where(onset, used, self._slip_friction)
-
-    def _confidence(self) -> FloatArray:
-        return np.clip((1.0 - self.tuning.margin) * self._tested / self._friction, 0.0, 1.0)
-
     def _rigid_evidence(self, now: Measurement) -> bool:
         if self.n_wheels == 3:
             return False
@@ -552,8 +434,8 @@ class TractionEstimator:
         none = np.zeros(self.n_wheels, dtype=bool)
         return TractionEstimate(
             time_s=float(time_s),
-            friction=self._friction.copy(),
-            confidence=self._confidence(),
+            friction=self._bounds.friction.copy(),
+            confidence=self._bounds.confidence(),
             slipping=slipping,
             traction_deficit_n=nan,
             contact_force_n=nan.copy(),

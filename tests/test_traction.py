@@ -14,6 +14,7 @@ from mecanum_mpc.platform_file import resolve_platform
 from mecanum_mpc.signals import IMUReading, Measurement
 from mecanum_mpc.simulator import PlantConfig, Simulator
 from mecanum_mpc.traction import TractionEstimator, TractionTuning
+from mecanum_mpc.traction_bounds import FrictionBounds
 
 DT = 0.01
 PAPER = PlatformParams()
@@ -187,3 +188,43 @@ def test_closed_loop_first_flag_follows_the_first_true_slip():
     assert first_true is not None
     assert first_flag is not None
     assert first_true <= first_flag <= first_true + 2
+
+
+def test_bounds_probe_at_the_documented_rate_and_hold_longer_on_the_same_floor():
+    tuning = TractionTuning()
+    bounds = FrictionBounds(1, 0.8, tuning)
+    slip, roll = np.array([True]), np.array([False])
+    bounds.update(slip, np.array([0.3]), DT)
+    start = bounds.friction[0]
+    assert start == pytest.approx((1 - tuning.margin) * 0.3)
+    assert bounds.confidence()[0] == pytest.approx(1.0)
+    # The wheel then carries its whole bound without slipping: a hold, then relative growth.
+    held = round(tuning.probe_hold_s / DT)
+    trace = []
+    for _ in range(held + 100):
+        bounds.update(roll, bounds.friction.copy(), DT)
+        trace.append(bounds.friction[0])
+    trace = np.array(trace)
+    first = int(np.flatnonzero(trace > start)[0])
+    assert abs(first - held) <= 1  # the hold, to a sample (time accumulates in floating point)
+    np.testing.assert_allclose(
+        trace[first + 1 :] / trace[first:-1], 1 + tuning.probe_rate_per_s * DT
+    )
+    assert bounds.confidence()[0] < 1.0  # the grown part is untested
+    # A slip while probing that measures the same μ: the next hold is twice as long.
+    bounds.update(slip, np.array([0.305]), DT)
+    for _ in range(2 * held - 2):
+        bounds.update(roll, bounds.friction.copy(), DT)
+    assert bounds.friction[0] == pytest.approx((1 - tuning.margin) * 0.305)
+    for _ in range(3):
+        bounds.update(roll, bounds.friction.copy(), DT)
+    assert bounds.friction[0] > (1 - tuning.margin) * 0.305
+    # A slip on another μ (a new floor) resets the hold.
+    bounds.update(slip, np.array([0.5]), DT)
+    for _ in range(held + 2):
+        bounds.update(roll, bounds.friction.copy(), DT)
+    assert bounds.friction[0] > (1 - tuning.margin) * 0.5
+    # Idle (the bound far from used) grows at the idle rate, never above the nominal μ.
+    for _ in range(5000):
+        bounds.update(roll, np.array([0.0]), DT)
+    assert bounds.friction[0] == 0.8
