@@ -181,3 +181,22 @@ def test_frozen_loads_do_not_move():
     assert ekf.update(sample(), u).load_torque[1] != loads[1]
     with pytest.raises(ValueError, match="slipping"):
         ekf.set_slipping(np.ones(4, dtype=bool))
+
+
+def test_survives_lost_samples_and_keeps_voltages_within_limits():
+    """Dropouts (20 % of samples) on a slippery floor: the estimator holds its estimate over a
+    lost sample, the MPC's supervisor predicts, and no voltage leaves ±U_max."""
+    from mecanum_mpc.faults import FaultKind, FaultSpec
+
+    reference = generate_reference(load_scenario("paper_step"), DT)
+    faults = (FaultSpec(FaultKind.DROPOUT, wheel=1, probability=0.2),)
+    plant = Simulator(
+        PlantConfig(params=PAPER.replace(friction_coefficient=0.3), faults=faults, seed=3)
+    )
+    controller = make_controller("lmpc", PAPER, ControllerOptions(adaptive_traction=True))
+    log = run_closed_loop(plant, controller, reference)
+    metrics = compute_metrics(log, plant.params)
+    assert metrics.samples_lost > 0
+    assert metrics.steps_voltage_above_1 == 0
+    assert np.abs(log.commanded_voltages).max() <= PAPER.supply_voltage_v
+    assert metrics.steps_slipping < 50  # 465 of 482 without adaptation, no dropouts
