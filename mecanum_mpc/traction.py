@@ -40,9 +40,10 @@ Three sources of slip evidence (DESIGN.md section 5):
 2. **Rigid motion** (n >= 4): wheel speeds that no rigid motion explains,
    :func:`~mecanum_mpc.kinematics.rigid_motion_residual`. It sees a slip as a level (the
    speed offset a spinning wheel keeps) rather than a change, but only in the n − 3
-   directions of the residual, so it cannot say which wheel: when its norm exceeds
-   ``rigid_threshold_rad_s`` it halves the motor-dynamics threshold of every wheel
-   (corroboration).
+   directions of the residual, so it rarely says which wheel: when its norm exceeds
+   ``rigid_threshold_rad_s`` it halves the motor-dynamics thresholds of every wheel
+   (corroboration), and if the motor dynamics then find no wheel, the residual accuses the
+   one wheel whose slip would explain it, along its force, and that uses most of its bound.
 3. **IMU** (when the measurement carries one): the wheels' claim of the sensor's acceleration
    (their mean body acceleration over the interval, through
    :func:`~mecanum_mpc.imu.rigid_point_acceleration`)
@@ -182,6 +183,9 @@ class TractionEstimator:
         self._inertia = m_b + (self._E.T * self._mass) @ self._E
         self._leak = math.exp(-self.sample_time_s / self.tuning.slip_memory_s)
         self._pinv = np.linalg.pinv(model.speed_matrix)
+        # Diagonal of P = I − K·K⁺, the projector onto speeds no rigid motion explains.
+        self._projector = np.diag(np.eye(n) - model.speed_matrix @ self._pinv).copy()
+        self._residual = np.zeros(n)
         point = np.asarray(imu_mounting_point_m, dtype=float)
         if point.shape != (2,) or not np.all(np.isfinite(point)):
             raise ValueError(f"imu_mounting_point_m must be 2 finite numbers, got {point!r}")
@@ -285,6 +289,10 @@ class TractionEstimator:
         imu_flag = self._imu_evidence(before, now, phi_dot)
         scale = 0.5 if rigid_flag or imu_flag else 1.0
         slipping, signed = self._attribute(phi_dot, rigid - carried, direction, used, scale)
+        if rigid_flag and not slipping.any():
+            suspect = self._rigid_suspect(direction, used, used >= t.min_slip_friction)
+            if suspect is not None:
+                slipping[suspect] = True
         # Signed, so that the encoder noise telescopes; read along the force's direction.
         self._slip_speed = self._integrate(signed)
         slip_speed = self._slip_speed * direction
@@ -398,8 +406,29 @@ class TractionEstimator:
     def _rigid_evidence(self, now: Measurement) -> bool:
         if self.n_wheels == 3:
             return False
-        residual = kinematics.rigid_motion_residual(self.model.platform, now.motor_speeds)
-        return bool(np.linalg.norm(residual) > self.tuning.rigid_threshold_rad_s)
+        self._residual = kinematics.rigid_motion_residual(self.model.platform, now.motor_speeds)
+        return bool(np.linalg.norm(self._residual) > self.tuning.rigid_threshold_rad_s)
+
+    def _rigid_suspect(
+        self, direction: FloatArray, used: FloatArray, eligible: NDArray[np.bool_]
+    ) -> int | None:
+        """The one wheel the rigid-motion residual accuses (n >= 4), or None.
+
+        If only wheel i slips, by δ_i [rad/s], the residual is P·e_i·δ_i (P = I − K·K⁺), so
+        its least-squares δ_i = r_i/P_ii; the slip velocity a_i·δ_i must point along the
+        wheel's force and exceed the slip-speed threshold. On a symmetric platform several
+        wheels fit equally well; the one that uses most of its bound is taken, and only a wheel
+        that uses at least ``probe_usage`` of it (a slip that creeps while probing rides the
+        bound; a fast one the motor dynamics catch).
+        """
+        t = self.tuning
+        speed = self._levers * self._residual / self._projector * direction
+        at_bound = used >= t.probe_usage * self._bounds.friction  # a slow slip rides its bound
+        fits = eligible & at_bound & (speed > t.slip_speed_threshold_m_s)
+        if not fits.any():
+            return None
+        share = np.where(fits, used / self._bounds.friction, -np.inf)
+        return int(np.argmax(share))
 
     def _wheel_claim(
         self, before: Measurement, now: Measurement, phi_dot: FloatArray

@@ -16,6 +16,7 @@ from mecanum_mpc.floor import DiscPatch, FloorMap
 from mecanum_mpc.metrics import compute_metrics
 from mecanum_mpc.model import PlatformModel
 from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.platform_file import resolve_platform
 from mecanum_mpc.reference import EnvelopePolicy, generate_reference
 from mecanum_mpc.scenario import load_scenario
 from mecanum_mpc.signals import Measurement
@@ -200,3 +201,28 @@ def test_survives_lost_samples_and_keeps_voltages_within_limits():
     assert metrics.steps_voltage_above_1 == 0
     assert np.abs(log.commanded_voltages).max() <= PAPER.supply_voltage_v
     assert metrics.steps_slipping < 50  # 465 of 482 without adaptation, no dropouts
+
+
+def test_four_wheels_nominal_quiet_and_slippery_floor_better():
+    """mecanum4 (m_eff three times the paper robot's, internal forces, load transfer) on
+    aggressive: no false slip at μ = 0.8; at μ = 0.45 measured 160 -> 27 slipping steps and
+    a peak slip of 791 -> 31 mm/s (seed 1)."""
+    platform = resolve_platform("mecanum4")
+    reference = generate_reference(
+        load_scenario("aggressive"), DT, platform, policy=EnvelopePolicy.PASS
+    )
+    results = {}
+    for mu, adaptive in ((0.8, True), (0.45, False), (0.45, True)):
+        true = platform.replace(friction_coefficient=mu)
+        plant = Simulator(PlantConfig(params=true, seed=1, **NOISY))
+        options = ControllerOptions(adaptive_traction=adaptive, step_budget_s=OFFLINE_STEP_BUDGET_S)
+        controller = make_controller("lmpc", platform, options)
+        log = run_closed_loop(plant, controller, reference)
+        results[mu, adaptive] = (compute_metrics(log, plant.params), controller)
+    nominal, controller = results[0.8, True]
+    assert controller.slip_steps == 0
+    assert nominal.steps_slipping == 0
+    plain, adaptive = results[0.45, False][0], results[0.45, True][0]
+    assert plain.steps_slipping >= 120
+    assert adaptive.steps_slipping <= 45
+    assert adaptive.peak_slip_m_s < 0.1 * plain.peak_slip_m_s
