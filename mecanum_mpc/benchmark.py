@@ -26,9 +26,13 @@ from mecanum_mpc.floor import FloorMap
 from mecanum_mpc.imu import IMUConfig
 from mecanum_mpc.metrics import ClosedLoopMetrics, compute_metrics
 from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.platform import Platform
 from mecanum_mpc.reference import EnvelopePolicy, generate_reference
 from mecanum_mpc.scenario import load_scenario
 from mecanum_mpc.simulator import PlantConfig, Simulator
+
+PlatformLike = PlatformParams | Platform
+"""What a run is built on: the paper's ``PlatformParams`` or any :class:`Platform`."""
 
 # Measurement noise when a run asks for it: an encoder of 4096 counts/rev read at 10 ms gives
 # a speed quantum of 2π/4096/0.01 ≈ 0.15 rad/s; 0.3 rad/s and 20 mA of white noise on top.
@@ -47,6 +51,7 @@ class PlantOptions:
     friction_coefficient : the floor's true μ [-], None = the controller's; with ``floor``,
         the floor's μ outside its patches (patches and wheel overrides keep theirs)
     load_torque_nm : constant load torques M_w at the wheels [N·m]
+        (one per wheel of the platform, n; None, the default, is none)
     noise : encoder-like speed noise and current noise (levels: module constants)
     delay : one-sample actuation delay
     seed : noise seed
@@ -60,7 +65,7 @@ class PlantOptions:
 
     payload_kg: float = 0.0
     friction_coefficient: float | None = None
-    load_torque_nm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    load_torque_nm: tuple[float, ...] | None = None
     noise: bool = False
     delay: bool = False
     seed: int | None = 0
@@ -83,9 +88,12 @@ class PlantOptions:
         if mu is not None and not (math.isfinite(mu) and mu > 0.0):
             raise ValueError(f"friction_coefficient must be > 0, got {mu!r}")
 
-    def plant_config(self, params: PlatformParams, duration_s: float | None = None) -> PlantConfig:
-        """The simulator's configuration around the nominal ``params``; ``duration_s`` [s] is
-        the run's length, which places the mid-run faults (required when there are any)."""
+    def plant_config(
+        self, params: PlatformParams | Platform, duration_s: float | None = None
+    ) -> PlantConfig:
+        """The simulator's configuration around the nominal ``params`` (the paper's
+        ``PlatformParams`` or any ``Platform``); ``duration_s`` [s] is the run's length, which
+        places the mid-run faults (required when there are any)."""
         if self.faults and duration_s is None:
             raise ValueError("plant_config needs the run's duration_s to place its faults")
         true = params.with_payload(self.payload_kg) if self.payload_kg else params
@@ -96,7 +104,7 @@ class PlantOptions:
             true = true.replace(friction_coefficient=self.friction_coefficient)
         return PlantConfig(
             params=true,
-            load_torque_nm=self.load_torque_nm,
+            load_torque_nm=None if self.load_torque_nm is None else tuple(self.load_torque_nm),
             speed_noise_std_rad_s=NOISE_SPEED_STD_RAD_S if self.noise else 0.0,
             speed_quantum_rad_s=NOISE_SPEED_QUANTUM_RAD_S if self.noise else 0.0,
             current_noise_std_a=NOISE_CURRENT_STD_A if self.noise else 0.0,
@@ -120,8 +128,10 @@ class RunSpec:
     options : controller settings (dt, horizon, weights, constraints)
     plant : mismatch and disturbances of the simulated robot
     duration_s : simulated time [s], None = the scenario's duration
-    policy : what to do when the scenario exceeds the capability envelope
-    params : the controller's (nominal) parameters
+    policy : what to do when the scenario exceeds the capability envelope (of ``params``)
+    params : the platform, nominal: what the controller believes and what the plant is built
+        around (``plant`` adds the mismatch); the paper's ``PlatformParams()`` by default, or
+        any :class:`~mecanum_mpc.platform.Platform` (it pickles, for pools and Dask)
     """
 
     scenario: str
@@ -130,7 +140,20 @@ class RunSpec:
     plant: PlantOptions = field(default_factory=PlantOptions)
     duration_s: float | None = None
     policy: EnvelopePolicy = EnvelopePolicy.PASS
-    params: PlatformParams = field(default_factory=PlatformParams)
+    params: PlatformParams | Platform = field(default_factory=PlatformParams)
+
+
+def wheel_count(params: PlatformParams | Platform) -> int:
+    """n: the paper's ``PlatformParams`` have three wheels."""
+    return params.n_wheels if isinstance(params, Platform) else 3
+
+
+def platform_label(params: PlatformParams | Platform) -> str | None:
+    """How summaries, tables and figures name the platform: None for the paper's
+    ``PlatformParams`` (whose output stays as it always was), else ``"mecanum4, 4 wheels"``."""
+    if isinstance(params, Platform):
+        return f"{params.name}, {params.n_wheels} wheels"
+    return None
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,7 +165,7 @@ class RunOutcome:
     log: ClosedLoopLog
     metrics: ClosedLoopMetrics
     build_time_s: float
-    plant_params: PlatformParams
+    plant_params: PlatformParams | Platform
 
 
 def run_one(spec: RunSpec, progress: Callable[[float], None] | None = None) -> RunOutcome:
@@ -184,11 +207,13 @@ def run_matrix(
     options: ControllerOptions | None = None,
     plant: PlantOptions | None = None,
     duration_s: float | None = None,
+    params: PlatformParams | Platform | None = None,
     on_start: Callable[[RunSpec, int, int], None] | None = None,
     progress: Callable[[float], None] | None = None,
     on_done: Callable[[RunOutcome], None] | None = None,
 ) -> list[RunOutcome]:
-    """Every scenario with every controller, in this process (timings comparable).
+    """Every scenario with every controller, in this process (timings comparable), on the
+    platform ``params`` (default: the paper's ``PlatformParams()``).
 
     ``on_start(spec, k, total)`` is called before run k (0-based) of ``total``;
     ``progress(runs_done)`` with the runs finished so far, fractions of the current one
@@ -201,6 +226,7 @@ def run_matrix(
             options=options or ControllerOptions(),
             plant=plant or PlantOptions(),
             duration_s=duration_s,
+            params=PlatformParams() if params is None else params,
         )
         for name in scenarios
         for kind in controllers
@@ -370,8 +396,14 @@ def text_table(outcomes: Iterable[RunOutcome], columns: Sequence[Column] = CONSO
 
 
 def csv_table(outcomes: Iterable[RunOutcome]) -> str:
-    """Every metric (unformatted, SI units) as CSV, one row per outcome."""
-    rows = [o.metrics.as_row() | {"controller": o.spec.controller.value} for o in outcomes]
+    """Every metric (unformatted, SI units) as CSV, one row per outcome; a ``platform``
+    column (name) for runs on any other platform than the paper's ``PlatformParams``."""
+    rows = [
+        o.metrics.as_row()
+        | {"controller": o.spec.controller.value}
+        | ({"platform": o.spec.params.name} if isinstance(o.spec.params, Platform) else {})
+        for o in outcomes
+    ]
     if not rows:
         return ""
     buffer = io.StringIO()
