@@ -35,7 +35,7 @@ def _not_yet(branch: str) -> pytest.MarkDecorator:
 @pytest.mark.parametrize(
     "controller",
     [
-        pytest.param(ControllerKind.LMPC, marks=_not_yet("issue-lmpc")),
+        ControllerKind.LMPC,  # issue-lmpc merged: its mark removed
         pytest.param(ControllerKind.NMPC_RTI, marks=_not_yet("issue-nmpc")),
     ],
 )
