@@ -10,14 +10,15 @@ single-pose lookups ``FloorMap.wheel_friction(pose, wheel_positions)`` at random
 call in microseconds and the batch time per pose. The machine is shared: compare within one
 run.
 
-Closed loop. The paper robot, the LMPC (N = 25, dt = 10 ms) believing μ = 0.8, measurement
-noise on (the ``--noise`` levels), the offline step budget (results do not depend on the
-machine's load), over scenarios × true μ × floor × {plain, adaptive traction}: the floor is
-uniform at μ_true, or ``wet`` = the shipped wet_strip (dry 0.8, a strip across
-0.8 m <= X <= 1.4 m) with μ_true on the strip. Columns: share of steps slipping (slip > 10 mm/s),
-peak slip velocity, final position drift, planar tracking error (RMS of the planar velocity
-error), steps the traction estimator flagged as slipping (on the nominal floor: false slip
-detections), and the median step time (controller ``step``, estimator included).
+Closed loop. The paper robot (or ``--platform NAME``), the LMPC (N = 25, dt = 10 ms)
+believing μ = 0.8, measurement noise on (the ``--noise`` levels), the offline step budget
+(results do not depend on the machine's load), over scenarios × true μ × floor × {plain,
+adaptive traction}: the floor is uniform at μ_true, or ``wet`` = the shipped wet_strip (dry
+0.8, a strip across 0.8 m <= X <= 1.4 m) with μ_true on the strip. Columns: share of steps
+slipping (slip > 10 mm/s), peak slip velocity, final position drift, planar tracking error
+(RMS of the planar velocity error), steps the traction estimator flagged as slipping (on the
+nominal floor: false slip detections), and the median step time (controller ``step``,
+estimator included).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from mecanum_mpc.floor import list_floors, resolve_floor
 from mecanum_mpc.platform_file import list_platforms, resolve_platform
 
 
-def closed_loop(scenarios: list[str], mus: list[float], seeds: int) -> None:
+def closed_loop(scenarios: list[str], mus: list[float], seeds: int, platform: str) -> None:
     """The closed-loop grid of the module docstring, one row per case (seeds pooled)."""
     import dataclasses
 
@@ -46,7 +47,7 @@ def closed_loop(scenarios: list[str], mus: list[float], seeds: int) -> None:
     from mecanum_mpc.scenario import load_scenario
     from mecanum_mpc.simulator import PlantConfig, Simulator
 
-    params = PlatformParams()
+    params = PlatformParams() if platform == "kubela2008" else resolve_platform(platform)
     strip = resolve_floor("wet_strip")
     noise = {"speed_noise_std_rad_s": 0.3, "speed_quantum_rad_s": 0.15, "current_noise_std_a": 0.02}
     print(
@@ -55,7 +56,9 @@ def closed_loop(scenarios: list[str], mus: list[float], seeds: int) -> None:
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for scenario in scenarios:
-        reference = generate_reference(load_scenario(scenario), 0.01, policy=EnvelopePolicy.PASS)
+        reference = generate_reference(
+            load_scenario(scenario), 0.01, params, policy=EnvelopePolicy.PASS
+        )
         for mu in mus:
             wet = dataclasses.replace(
                 strip, patches=(dataclasses.replace(strip.patches[0], friction_coefficient=mu),)
@@ -104,10 +107,11 @@ def main() -> None:
     parser.add_argument("--scenarios", default="aggressive,paper_step")
     parser.add_argument("--mu", default="0.8,0.6,0.45,0.3")
     parser.add_argument("--seeds", type=int, default=1)
+    parser.add_argument("--platform", default="kubela2008", help="a preset (closed loop)")
     args = parser.parse_args()
     if args.closed_loop:
         mus = [float(v) for v in args.mu.split(",")]
-        closed_loop(args.scenarios.split(","), mus, args.seeds)
+        closed_loop(args.scenarios.split(","), mus, args.seeds, args.platform)
         return
     rng = np.random.default_rng(0)
     poses = rng.uniform([-3.0, -3.0, -np.pi], [3.0, 3.0, np.pi], (args.calls, 3))

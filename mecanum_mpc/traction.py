@@ -75,6 +75,15 @@ slipping): 1 when the whole bound has been tested, lower while it rests on probi
 
 A sample with a lost channel (or the first after one) is not evaluated: the estimate is held
 and marked ``evaluated = False``.
+
+Limits (measured, see benchmarks/bench_floor.py). On three wheels without an IMU a slip that
+neither grows nor shrinks is invisible (the speeds fit a rigid motion, and the torques then
+fit the measured accelerations): ŝ forgets it at the leak's rate, so such a wheel counts as
+rolling once its bound has been cut. A slip that creeps (a deficit inside the dead band)
+is found late: on the paper robot's ``aggressive`` at μ = 0.3–0.45 the LMPC still slips in
+5–7 % of the steps (100 % without), mostly while probing above the true μ; on mecanum4
+the rolling model carries biases of about 0.2 m/s² in slip acceleration at full voltage,
+which sets the dead band.
 """
 
 from __future__ import annotations
