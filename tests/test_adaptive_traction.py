@@ -73,7 +73,7 @@ def test_nominal_floor_with_noise_changes_nothing(scenario):
     [
         # Measured (seed 1): 465 -> 4 of 482 steps, and 475 -> 21 of 475 steps.
         ("paper_step", 0.3, 400, 12),
-        ("aggressive", 0.45, 400, 40),
+        pytest.param("aggressive", 0.45, 400, 40, marks=pytest.mark.slow),
     ],
 )
 def test_far_fewer_slipping_steps_on_a_slippery_floor(scenario, mu, without_at_least, with_at_most):
@@ -91,6 +91,7 @@ def test_far_fewer_slipping_steps_on_a_slippery_floor(scenario, mu, without_at_l
     np.testing.assert_allclose(lowest[slipped], (1 - margin) * mu, rtol=0.05)
 
 
+@pytest.mark.slow
 def test_recovers_after_a_wet_patch():
     """A wet disc (μ = 0.3) where the robot starts, a dry floor (0.8) beyond: the bound drops
     to the wet μ, then grows once the robot is off the patch, never faster than the documented
@@ -112,6 +113,7 @@ def test_recovers_after_a_wet_patch():
     assert max(slip_after) < 0.15  # the issue's bound on the peak slip
 
 
+@pytest.mark.slow
 def test_offset_free_filter_stops_absorbing_slip():
     """Offset-free LMPC on μ = 0.45: the filter read slip as load (|M̂_w| up to 7 N·m, the
     1 N·m clamp hit in 79 steps); with the slipping wheels frozen it stays small."""
@@ -203,6 +205,7 @@ def test_survives_lost_samples_and_keeps_voltages_within_limits():
     assert metrics.steps_slipping < 50  # 465 of 482 without adaptation, no dropouts
 
 
+@pytest.mark.slow
 def test_four_wheels_nominal_quiet_and_slippery_floor_better():
     """mecanum4 (m_eff three times the paper robot's, internal forces, load transfer) on
     aggressive: no false slip at μ = 0.8; at μ = 0.45 measured 160 -> 27 slipping steps and
