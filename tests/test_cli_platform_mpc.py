@@ -24,19 +24,11 @@ from mecanum_mpc.platform_file import resolve_platform
 MECANUM4 = resolve_platform("mecanum4")
 
 
-def _not_yet(branch: str) -> pytest.MarkDecorator:
-    return pytest.mark.xfail(
-        raises=(RuntimeError, ValueError),  # from make_controller only: a missed goal fails
-        strict=True,
-        reason=f"the controller for n wheels arrives with {branch}; then remove this mark",
-    )
-
-
 @pytest.mark.parametrize(
     "controller",
     [
         ControllerKind.LMPC,
-        pytest.param(ControllerKind.NMPC_RTI, marks=_not_yet("issue-nmpc")),
+        ControllerKind.NMPC_RTI,
     ],
 )
 def test_mpc_on_mecanum4_keeps_traction_and_voltage(controller):

@@ -16,8 +16,9 @@ shifted solution being close to the optimum, as it is when the sample time is sh
 with the dynamics being controlled.
 
 Everything that changes from step to step — measured state, reference preview, previous
-voltages and the load torques M_w of ``NonlinearMPC.set_load_torque`` — is in the parameter
-vector p of the QP-data function, so it is built once and never rebuilt.
+voltages, the load torques M_w of ``NonlinearMPC.set_load_torque`` and the per-wheel μ of
+``NonlinearMPC.set_traction`` — is in the parameter vector p of the QP-data function, so it is
+built once and never rebuilt.
 
 How the QP data are computed (Radau shooting, see :func:`_qp_data_function`): the N implicit
 steps and their Jacobians by the implicit-function theorem as one block-diagonal Newton system
@@ -31,9 +32,10 @@ workspace (:class:`~mecanum_mpc.controllers.osqp_workspace.OSQPWorkspace`), so a
 allocates only its results. With ``jit`` the function is compiled (optionally once into a
 cache, :func:`compiled_function`).
 
-Cost per step, N = 25, dt = 10 ms, 2 Radau stages (QP 306 variables, 606 rows, 3756
-nonzeros), medians over the spin_translate and aggressive closed loops on the 2-core test
-machine (noisy, shared): QP data ≈ 240 µs (it was ≈ 900 µs differentiating the MX NLP: the
+Cost per step, paper robot, N = 25, dt = 10 ms, 2 Radau stages (QP 306 variables, 606 rows,
+3756 nonzeros; mecanum4 with load transfer: 382 variables, 982 rows, 6907 nonzeros), medians
+over the spin_translate and aggressive closed loops on the 2-core test machine (noisy,
+shared): QP data ≈ 240 µs (it was ≈ 900 µs differentiating the MX NLP: the
 derivative of the mapped implicit step re-entered the Newton solve and factorised per
 direction block, over ~5000 MX nodes), OSQP matrix update ≈ 130 µs (5 Ruiz passes; ≈ 200 µs
 with OSQP's default 10), OSQP solve ≈ 280 µs (≈ 20 ADMM iterations of ≈ 14 µs; median
@@ -63,7 +65,7 @@ from mecanum_mpc.controllers.discretization import (
     radau_steps_jacobian,
 )
 from mecanum_mpc.controllers.nmpc.jit_cache import compiled_function
-from mecanum_mpc.controllers.nmpc.transcription import N_LOAD, TrackingOCP
+from mecanum_mpc.controllers.nmpc.transcription import TrackingOCP
 from mecanum_mpc.controllers.osqp_workspace import STATUS_MAP, OSQPWorkspace
 
 FloatArray = NDArray[np.float64]
@@ -301,9 +303,9 @@ def _qp_data_function(
     w, p = ca.MX.sym("w", lay.n_w), ca.MX.sym("p", ocp.p.shape[0])
     x_scale, u_scale = ca.DM(np.diag(ocp.x_scale)), ca.DM(np.diag(ocp.u_scale))
     x = x_scale @ ca.reshape(w[lay.x_index[:n].ravel().tolist()], lay.n_states, n)
-    u = u_scale @ ca.reshape(w[lay.u_index.ravel().tolist()], 3, n)
+    u = u_scale @ ca.reshape(w[lay.u_index.ravel().tolist()], ocp.n_inputs, n)
     step = radau_steps_jacobian(ocp.model, ocp.tuning.sample_time_s, ocp.degree, n)
-    x_end, jac_xu, newton = step(x, u, ca.repmat(p[-N_LOAD:], 1, n))
+    x_end, jac_xu, newton = step(x, u, ca.repmat(p[ocp.load_slice], 1, n))
     data = ca.Function(
         "rti_qp_data",
         [w, p],
