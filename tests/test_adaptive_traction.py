@@ -229,3 +229,21 @@ def test_four_wheels_nominal_quiet_and_slippery_floor_better():
     assert plain.steps_slipping >= 120
     assert adaptive.steps_slipping <= 45
     assert adaptive.peak_slip_m_s < 0.1 * plain.peak_slip_m_s
+
+
+@pytest.mark.slow
+def test_rti_takes_the_bound_too():
+    """The NMPC's real-time iteration behind the same wrapper: paper_step on μ = 0.3,
+    measured 465 -> 5 slipping steps of 482 (seed 1)."""
+    reference = generate_reference(load_scenario("paper_step"), DT)
+    counts = {}
+    for adaptive in (False, True):
+        plant = Simulator(
+            PlantConfig(params=PAPER.replace(friction_coefficient=0.3), seed=1, **NOISY)
+        )
+        options = ControllerOptions(adaptive_traction=adaptive, step_budget_s=OFFLINE_STEP_BUDGET_S)
+        controller = make_controller("nmpc-rti", PAPER, options)
+        log = run_closed_loop(plant, controller, reference)
+        counts[adaptive] = compute_metrics(log, plant.params).steps_slipping
+    assert counts[False] >= 400
+    assert counts[True] <= 15
