@@ -69,12 +69,13 @@ from mecanum_mpc._plant_integrator import IntegratorSettings
 from mecanum_mpc._plant_interval import OutputLayout, build_interval_function
 from mecanum_mpc.faults import FaultInjector, FaultSpec
 from mecanum_mpc.floor import FloorMap
+from mecanum_mpc.imu import IMUConfig, IMUSensor
 from mecanum_mpc.localisation import LocalisationConfig, LocalisationSensor
 from mecanum_mpc.model import PlatformModel
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.plant_state import DEFAULT_SLIP_VELOCITY_SCALE_M_S, PlantState, vector
 from mecanum_mpc.platform import Platform
-from mecanum_mpc.signals import Measurement
+from mecanum_mpc.signals import IMUReading, Measurement
 
 __all__ = [
     "DEFAULT_SLIP_VELOCITY_SCALE_M_S",
@@ -139,6 +140,8 @@ class PlantConfig:
         (default) for the platform's own uniform μ. When set it replaces that μ.
     localisation : a localisation system's world-pose fixes (:mod:`mecanum_mpc.localisation`,
         in ``Measurement.pose``), or None (default) for none.
+    imu : an inertial sensor on the robot (:mod:`mecanum_mpc.imu`; its samples arrive in
+        ``Measurement.imu``), or None (default) for none.
     """
 
     params: PlatformParams | Platform = field(default_factory=PlatformParams)
@@ -154,6 +157,7 @@ class PlantConfig:
     faults: tuple[FaultSpec, ...] = ()
     floor: FloorMap | None = None
     localisation: LocalisationConfig | None = None
+    imu: IMUConfig | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, PlatformParams | Platform):
@@ -201,6 +205,8 @@ class PlantConfig:
             raise ValueError(
                 f"localisation must be a LocalisationConfig or None, got {self.localisation!r}"
             )
+        if self.imu is not None and not isinstance(self.imu, IMUConfig):
+            raise ValueError(f"imu must be an IMUConfig or None, got {self.imu!r}")
 
     @classmethod
     def from_platform(cls, platform: Platform | PlatformParams, **changes: object) -> PlantConfig:
@@ -394,6 +400,9 @@ class Simulator:
         self._faults = FaultInjector(self.config.faults, self.config.seed, n)
         fixes = self.config.localisation
         self._fixes = None if fixes is None else LocalisationSensor(fixes, self.config.seed)
+        imu = self.config.imu
+        self._imu = None if imu is None else IMUSensor(imu, self.config.seed)
+        self._applied = np.zeros(n)
         return self._measure()
 
     def step(self, voltages: NDArray, dt: float) -> Measurement:
@@ -452,6 +461,7 @@ class Simulator:
         )
         self._y = y_new
         self._state = None
+        self._applied = applied
         self._time += dt
         self._history.append(report)
         return self._measure()
@@ -529,7 +539,19 @@ class Simulator:
         if cfg.current_noise_std_a > 0.0:
             currents += self._rng.normal(0.0, cfg.current_noise_std_a, n)
         measurement = self._faults.measure(self._time, speeds, currents)
-        if self._fixes is None:
-            return measurement
-        fix = self._fixes.read(self._time, self._y[2 * n + 3 : 2 * n + 6])
-        return measurement if fix is None else dataclasses.replace(measurement, pose=fix)
+        if self._imu is not None:
+            measurement = dataclasses.replace(measurement, imu=self._imu_reading())
+        if self._fixes is not None:
+            fix = self._fixes.read(self._time, self._y[2 * n + 3 : 2 * n + 6])
+            if fix is not None:
+                measurement = dataclasses.replace(measurement, pose=fix)
+        return measurement
+
+    def _imu_reading(self) -> IMUReading:
+        """The IMU's sample now: the true ν and ν̇ (the plant ODE at the state reached)."""
+        if not self._imu.due(self._time):
+            return self._imu.hold()
+        n = self.n_wheels
+        y_dot = np.array(self.ode(self._y, self._applied, self._load)).ravel()
+        velocity = self._y[2 * n : 2 * n + 3]
+        return self._imu.sample(self._time, velocity, y_dot[2 * n : 2 * n + 3])

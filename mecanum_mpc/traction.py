@@ -1,0 +1,506 @@
+"""Traction estimation: which wheels slip, and how much friction each one has under it.
+
+The controllers are built for a floor of friction μ (the platform's); the true floor may give
+less, and differently under each wheel (:mod:`mecanum_mpc.floor`). The floor's μ shows only
+where the traction is used up: a wheel that rolls proves only that μ_i >= |F_i|/N_i, a wheel
+that slips carries F_i = ±μ_i·N_i and so measures μ_i. :class:`TractionEstimator` finds the
+slipping wheels each sample and turns what they carry into a per-wheel bound μ̂_i for the
+controller (:class:`~mecanum_mpc.controllers.adaptive_traction.AdaptiveTractionController`).
+
+Three sources of slip evidence (DESIGN.md section 5):
+
+1. **Motor dynamics** (every platform; the primary detector). Each wheel's torque balance is
+   J_u,i·φ̇_i = τ_i − a_i·F_i (the model's). While the wheels roll the model ties φ̇ to the
+   platform's inertia; a slipping wheel's contact force saturates at μ_i·N_i, and the rest of
+   its torque spins up its own small inertia J_u,i. Over the interval [t_{k−1}, t_k] the
+   estimator compares the measured wheel acceleration Δφ/dt with the model's φ̇ at the
+   interval's mean state, in force units:
+
+       D_i = J_u,i·(Δφ_i/dt − φ̇_model,i)/a_i = F_rigid,i − F̂_i   [N],
+
+   the force the rolling model says wheel i carries minus what its own torque balance says it
+   carried: the traction deficit. With the paper robot's J_u = 7.1·10⁻⁶ kg·m² and
+   a = 3.1 mm, an encoder noise of 0.3 rad/s gives D a noise of about 0.1 N, against
+   μN = 20–52 N, while a deficit of 1 N spins the wheel up by 4.3 rad/s (13 mm/s of slip) per
+   10 ms: the small inertia makes slip loud. The mean current over the interval is exact from
+   eq. (18), ī = (u − φ̄/k_n)/R_A − (L_A/R_A)·(i_k − i_{k−1})/dt (the model's quasi-steady
+   current of the held voltage at the mean speed, less the part the inductance stored).
+   A wheel slips when its deficit along the force's direction exceeds
+   ``TractionTuning.slip_acceleration_threshold_m_s2``·m_eff,i, or when its slip velocity
+   estimated from the deficits,
+
+       ŝ_i ← λ·ŝ_i + d(F_rigid,i − F̂_i)·dt/m_eff,i,   m_eff,i = J_u,i/a_i²,  λ = exp(−dt/τ),
+
+   read along the force's direction (d: a dead band of ``slip_deadband_m_s2``·m_eff,i), exceeds
+   ``slip_speed_threshold_m_s``: a deficit D over dt changes the slip velocity by D·dt/m_eff
+   (the wheel's torque balance at the contact), so ŝ follows a slip that grows slowly or
+   persists at the limit (the motor-dynamics test sees only changes). The dead band keeps
+   the noise and small model biases out (it applies only to deficits that drive ŝ away from
+   0: a regripping wheel's deficits bring it back in full); the leak τ forgets the rest.
+2. **Rigid motion** (n >= 4): wheel speeds that no rigid motion explains,
+   :func:`~mecanum_mpc.kinematics.rigid_motion_residual`. It sees a slip as a level (the
+   speed offset a spinning wheel keeps) rather than a change, but only in the n − 3
+   directions of the residual, so it rarely says which wheel: when its norm exceeds
+   ``rigid_threshold_rad_s`` it halves the motor-dynamics thresholds of every wheel
+   (corroboration), and if the motor dynamics then find no wheel, the residual accuses the
+   one wheel whose slip would explain it, along its force, and that uses most of its bound.
+3. **IMU** (when the measurement carries one): the wheels' claim of the sensor's acceleration
+   (their mean body acceleration over the interval, through
+   :func:`~mecanum_mpc.imu.rigid_point_acceleration`)
+   against the accelerometer (mean of the samples at both ends, less a bias estimate that
+   tracks slowly while nothing slips). A mismatch beyond ``imu_threshold_m_s2`` corroborates
+   like the rigid-motion test.
+
+The bound. Each wheel keeps μ̂_i (start: the platform's μ, the most it ever hands on):
+
+- on a slip step, μ̂_i = (1 − ``margin``)·|F̂_i|/N_i, the measured μ backed off so that the
+  controller, which rides its bound, stays below the true limit (N_i from the model's loads at
+  the interval's state, load transfer included); F̂_i here takes the slipping wheel's mean
+  speed from its own fast dynamics (a free wheel settles in a few ms, so the average of the
+  two samples would misjudge its back-EMF: by up to 80 % at 24 V), and within one slip the
+  least value holds;
+- while no slip is seen, cautious probing: after a hold without slip, μ̂_i grows by
+  ``probe_rate_per_s`` (a share of itself per second) while the wheel uses at least
+  ``probe_usage`` of its bound (the bound is being tested and holds), by ``idle_rate_per_s``
+  otherwise. The hold starts at ``probe_hold_s``; a slip found while probing that measures
+  the same μ as the wheel's previous slip (within ``same_floor_tolerance``) says the floor
+  has not changed and doubles it (up to ``probe_hold_max_s``), so that a uniformly slippery
+  floor is probed ever more rarely; a slip on a different μ resets it (a new floor). A
+  traction used without slipping is a proven lower bound, and μ̂_i is never below it (less
+  the same margin).
+
+Confidence: μ_tested,i / μ̂_i in [0, 1], where μ_tested is the traction the wheel has proven
+since its last slip (the slip's measured μ, then the largest |F̂|/N it carried without
+slipping): 1 when the whole bound has been tested, lower while it rests on probing.
+
+A sample with a lost channel (or the first after one) is not evaluated: the estimate is held
+and marked ``evaluated = False``.
+
+Limits (measured, see benchmarks/bench_floor.py). On three wheels without an IMU a slip that
+neither grows nor shrinks is invisible (the speeds fit a rigid motion, and the torques then
+fit the measured accelerations): ŝ forgets it at the leak's rate, so such a wheel counts as
+rolling once its bound has been cut. A slip that creeps (a deficit inside the dead band)
+is found late: on the paper robot's ``aggressive`` at μ = 0.3–0.45 the LMPC still slips in
+5–7 % of the steps (100 % without), mostly while probing above the true μ; on mecanum4
+the rolling model carries biases of about 0.2 m/s² in slip acceleration at full voltage,
+which sets the dead band.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from mecanum_mpc import kinematics
+from mecanum_mpc.casadi_lock import builds_casadi
+from mecanum_mpc.imu import rigid_point_acceleration
+from mecanum_mpc.model import Coordinates, PlatformModel
+from mecanum_mpc.signals import Measurement
+from mecanum_mpc.traction_bounds import FrictionBounds, TractionTuning
+
+__all__ = ["TractionEstimate", "TractionEstimator", "TractionTuning"]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class TractionEstimate:
+    """What the estimator concluded at one sample. Arrays shape (n,), one entry per wheel.
+
+    Attributes
+    ----------
+    time_s : the sample's time [s]
+    friction : μ̂, the friction coefficient to assume under each wheel [-]
+    confidence : the tested share of μ̂, in [0, 1] [-] (module docstring)
+    slipping : the wheels found slipping over the last interval
+    traction_deficit_n : D along each wheel's force direction [N] (> 0: carries less than the
+        rolling model says); NaN when not evaluated
+    contact_force_n : F̂, what each wheel carried by its own torque balance [N]; NaN likewise
+    slip_speed_m_s : ŝ along each wheel's force direction, the slip velocity estimated from
+        the deficits [m/s]
+    motor_evidence : wheels whose deficit alone exceeded the threshold
+    rigid_motion_evidence : the rigid-motion residual exceeded its threshold (n >= 4)
+    imu_evidence : the IMU disagreed with the wheels; None without an IMU sample pair
+    evaluated : False when the sample (or the one before) had lost channels: estimate held
+    """
+
+    time_s: float
+    friction: FloatArray
+    confidence: FloatArray
+    slipping: NDArray[np.bool_]
+    traction_deficit_n: FloatArray
+    contact_force_n: FloatArray
+    slip_speed_m_s: FloatArray
+    motor_evidence: NDArray[np.bool_]
+    rigid_motion_evidence: bool
+    imu_evidence: bool | None
+    evaluated: bool
+
+
+class TractionEstimator:
+    """Slip detection and per-wheel friction estimate from encoders, currents and an IMU.
+
+    Parameters
+    ----------
+    model : the controller's model (what it believes of the robot; its μ is the most the
+        estimator ever hands on)
+    sample_time_s : period between measurements [s]
+    tuning : thresholds and rates
+    imu_mounting_point_m : where the IMU sits in body axes, (p_x, p_y) [m] (as its
+        :class:`~mecanum_mpc.imu.IMUConfig` says)
+    """
+
+    @builds_casadi
+    def __init__(
+        self,
+        model: PlatformModel,
+        sample_time_s: float,
+        tuning: TractionTuning | None = None,
+        *,
+        imu_mounting_point_m: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
+        if not (isinstance(sample_time_s, int | float) and math.isfinite(sample_time_s)):
+            raise ValueError(f"sample_time_s must be a positive time in s, got {sample_time_s!r}")
+        if sample_time_s <= 0.0:
+            raise ValueError(f"sample_time_s must be > 0 s, got {sample_time_s!r}")
+        if tuning is not None and not isinstance(tuning, TractionTuning):
+            raise ValueError(f"tuning must be a TractionTuning, got {tuning!r}")
+        self.model = model
+        self.sample_time_s = float(sample_time_s)
+        self.tuning = tuning or TractionTuning()
+        self.n_wheels = n = model.n_wheels
+        self.nominal_friction = float(model.platform.friction_coefficient)
+        c = model.motor_constants
+        self._levers = np.asarray(model.contact_levers, dtype=float)
+        j_u = np.broadcast_to(c.drive_inertia_kgm2, (n,))
+        self._mass = j_u / self._levers**2  # m_eff = J_u/a² [kg]
+        self._j_u = np.asarray(j_u, dtype=float)
+        back_emf = np.asarray(c.torque_constant_nm_per_a) / (
+            np.asarray(c.speed_constant_rad_per_vs) * np.asarray(c.resistance_ohm)
+        )
+        self._spin_tau = self._j_u / (back_emf + np.asarray(c.damping_nms))
+        self._spin_decay = np.exp(-self.sample_time_s / self._spin_tau)
+        self._E = np.asarray(model.contact_matrix, dtype=float)
+        body = model.platform
+        m_b = np.diag([body.mass_kg, body.mass_kg, body.yaw_inertia_kgm2])
+        # The rolling platform's inertia in body coordinates, M_b + Σ m_j·E_jᵀ·E_j (= the
+        # model's M_b + Kᵀ·J_u·K, since E_j = a_j·K_j).
+        self._inertia = m_b + (self._E.T * self._mass) @ self._E
+        self._leak = math.exp(-self.sample_time_s / self.tuning.slip_memory_s)
+        self._pinv = np.linalg.pinv(model.speed_matrix)
+        # Diagonal of P = I − K·K⁺, the projector onto speeds no rigid motion explains.
+        self._projector = np.diag(np.eye(n) - model.speed_matrix @ self._pinv).copy()
+        self._residual = np.zeros(n)
+        point = np.asarray(imu_mounting_point_m, dtype=float)
+        if point.shape != (2,) or not np.all(np.isfinite(point)):
+            raise ValueError(f"imu_mounting_point_m must be 2 finite numbers, got {point!r}")
+        self._imu_point = point
+        self._balance = _BufferedCall(self._build_balance(model), n)
+        self.reset()
+
+    @staticmethod
+    def _build_balance(model: PlatformModel) -> ca.Function:
+        """(φ̄, u, Δi/dt, φ̇_meas, w) -> (F_rigid, F̂, N) over an interval: the mean current
+        ī = i_qs(φ̄, u) − (L_A/R_A)·Δi/dt (eq. 18, the model's quasi-steady current), then the
+        rolling model's force at the mean state (φ̄, ī), the force of each wheel's own torque
+        balance at the measured acceleration, and the loads."""
+        n = model.n_wheels
+        phi, u, di_dt = ca.SX.sym("phi", n), ca.SX.sym("u", n), ca.SX.sym("di_dt", n)
+        phi_dot, w = ca.SX.sym("phi_dot", n), ca.SX.sym("w", n)
+        c = model.motor_constants
+        tau_e = ca.DM(np.broadcast_to(c.inductance_h / np.asarray(c.resistance_ohm), (n,)).copy())
+        cur = model.quasi_steady_current(phi, u) - tau_e * di_dt
+        if model.coordinates is Coordinates.MOTOR_SPEEDS:
+            qdot = phi
+        else:
+            qdot = ca.DM(np.linalg.pinv(model.speed_matrix)) @ phi
+        x = ca.vertcat(qdot, cur)
+        torque = model.motor_torque(x, w)
+        j_u = ca.DM(np.broadcast_to(c.drive_inertia_kgm2, (n,)).copy())
+        measured = (torque - j_u * phi_dot) / ca.DM(model.contact_levers)
+        return ca.Function(
+            "traction_balance",
+            [phi, u, di_dt, phi_dot, w],
+            [model.contact_force(x, w), measured, model.normal_loads_of_state(x, w)],
+        )
+
+    def reset(self) -> None:
+        """Forget everything: the platform's μ under every wheel, untested."""
+        n = self.n_wheels
+        self._bounds = FrictionBounds(n, self.nominal_friction, self.tuning)
+        self._slip_speed = np.zeros(n)
+        self._previous: Measurement | None = None
+        self._imu_bias = np.zeros(2)
+        self._last = self._held_estimate(0.0, np.zeros(n, dtype=bool))
+
+    @property
+    def friction(self) -> FloatArray:
+        """The current μ̂ (n,) [-] (a copy)."""
+        return self._bounds.friction.copy()
+
+    @property
+    def last_estimate(self) -> TractionEstimate:
+        """The most recent estimate (a held one before the first evaluated sample)."""
+        return self._last
+
+    def update(
+        self,
+        time_s: float,
+        measurement: Measurement,
+        held_voltages: NDArray,
+        load_torque_nm: NDArray | None = None,
+    ) -> TractionEstimate:
+        """Evaluate the interval that ended at ``measurement``.
+
+        Parameters
+        ----------
+        time_s : the sample's time [s]
+        measurement : the new sample (its IMU reading is used when present)
+        held_voltages : shape (n,) [V], the voltages applied over the interval that just ended
+        load_torque_nm : shape (n,) [N·m], load torques believed at the wheels (e.g. an
+            offset-free filter's estimate); default zero. A load torque is indistinguishable
+            from contact force in a wheel's torque balance, so it is taken off F̂.
+        """
+        n = self.n_wheels
+        if not isinstance(measurement, Measurement) or measurement.n_wheels != n:
+            raise ValueError(
+                f"measurement must be a Measurement of {n} wheels, got {measurement!r}"
+            )
+        u = np.asarray(held_voltages, dtype=float)
+        if u.shape != (n,) or not np.all(np.isfinite(u)):
+            raise ValueError(f"held_voltages must be {n} finite numbers, got {held_voltages!r}")
+        w = np.zeros(n) if load_torque_nm is None else np.asarray(load_torque_nm, dtype=float)
+        if w.shape != (n,) or not np.all(np.isfinite(w)):
+            raise ValueError(f"load_torque_nm must be {n} finite numbers, got {load_torque_nm!r}")
+        previous, self._previous = self._previous, measurement
+        if previous is None or not (previous.complete and measurement.complete):
+            self._last = self._held_estimate(time_s, np.zeros(n, dtype=bool))
+            return self._last
+        self._last = self._evaluate(time_s, previous, measurement, u, w)
+        return self._last
+
+    # Internals --------------------------------------------------------------------------
+    def _evaluate(
+        self, time_s: float, before: Measurement, now: Measurement, u: FloatArray, w: FloatArray
+    ) -> TractionEstimate:
+        t, dt = self.tuning, self.sample_time_s
+        phi_mean = 0.5 * (before.motor_speeds + now.motor_speeds)
+        phi_dot = (now.motor_speeds - before.motor_speeds) / dt
+        di_dt = (now.currents - before.currents) / dt
+        rigid, carried, loads = self._balance(phi_mean, u, di_dt, phi_dot, w)
+        direction = np.sign(rigid)
+        used = np.abs(carried) / np.maximum(loads, 1e-9)
+        rigid_flag = self._rigid_evidence(now)
+        imu_flag = self._imu_evidence(before, now, phi_dot)
+        scale = 0.5 if rigid_flag or imu_flag else 1.0
+        slipping, signed = self._attribute(phi_dot, rigid - carried, direction, used, scale)
+        if rigid_flag and not slipping.any():
+            suspect = self._rigid_suspect(direction, used, used >= t.min_slip_friction)
+            if suspect is not None:
+                slipping[suspect] = True
+        # Signed, so that the encoder noise telescopes; read along the force's direction.
+        self._slip_speed = self._integrate(signed)
+        slip_speed = self._slip_speed * direction
+        deficit = signed * direction
+        onset = t.slip_acceleration_threshold_m_s2 * self._mass  # [N] per wheel
+        motor = (deficit > onset) | (slip_speed > t.slip_speed_threshold_m_s)
+        if slipping.any():
+            spun = self._slipping_force(before, now, u, w)
+            used = np.where(slipping, np.abs(spun) / np.maximum(loads, 1e-9), used)
+            carried = np.where(slipping, spun, carried)
+        self._bounds.update(slipping, used, dt)
+        if not slipping.any() and imu_flag is not None and now.imu is not None:
+            self._track_imu_bias(before, now, phi_dot)
+        return TractionEstimate(
+            time_s=float(time_s),
+            friction=self._bounds.friction.copy(),
+            confidence=self._bounds.confidence(),
+            slipping=slipping,
+            traction_deficit_n=deficit,
+            contact_force_n=carried,
+            slip_speed_m_s=slip_speed,
+            motor_evidence=motor,
+            rigid_motion_evidence=rigid_flag,
+            imu_evidence=imu_flag,
+            evaluated=True,
+        )
+
+    def _attribute(
+        self,
+        phi_dot: FloatArray,
+        deficit: FloatArray,
+        direction: FloatArray,
+        used: FloatArray,
+        scale: float,
+    ) -> tuple[NDArray[np.bool_], FloatArray]:
+        """Which wheels slip: the fewest that explain the deficits (module docstring).
+
+        Greedy: the wheel with the largest evidence joins the slipping set S, the body's
+        acceleration is recomputed with S's forces as measured (rather than rolling), and the
+        remaining wheels' deficits with it; until no wheel outside S shows evidence.
+        Returns (S as a mask, the signed deficits under S [N]).
+        """
+        t, n = self.tuning, self.n_wheels
+        slipping = np.zeros(n, dtype=bool)
+        signed = deficit
+        eligible = used >= t.min_slip_friction
+        nu_dot_rigid = self._pinv @ (phi_dot - deficit * self._levers / self._j_u)
+        for _ in range(n):
+            speed = self._integrate(signed) * direction
+            score = np.maximum(
+                signed * direction / (t.slip_acceleration_threshold_m_s2 * self._mass),
+                speed / t.slip_speed_threshold_m_s,
+            )
+            score[slipping | ~eligible] = -np.inf
+            k = int(np.argmax(score))
+            if score[k] <= scale:
+                break
+            slipping[k] = True
+            signed = self._deficits_given(slipping, nu_dot_rigid, phi_dot)
+        return slipping, signed
+
+    def _slipping_force(
+        self, before: Measurement, now: Measurement, u: FloatArray, w: FloatArray
+    ) -> FloatArray:
+        """F̂ of a wheel that slipped through the interval [N] (module docstring, the bound).
+
+        Its speed then follows its own first-order dynamics, J_u·φ̇ = k_m·(u − φ/k_n)/R_A −
+        b·φ − M_w/n_g − a·μN, of time constant τ_m = J_u/(k_m/(k_n·R_A) + b) (6.8 ms on the
+        paper robot, shorter than dt): its mean speed is that of the exponential through both
+        samples, not their average, and the mean current follows from it exactly (eq. 18).
+        """
+        dt = self.sample_time_s
+        phi0, phi1 = before.motor_speeds, now.motor_speeds
+        decay = self._spin_decay
+        settled = (phi1 - phi0 * decay) / (1.0 - decay)
+        mean = settled + (phi0 - settled) * self._spin_tau * (1.0 - decay) / dt
+        di_dt = (now.currents - before.currents) / dt
+        return self._balance(mean, u, di_dt, (phi1 - phi0) / dt, w)[1]
+
+    def _integrate(self, deficit: FloatArray) -> FloatArray:
+        """ŝ after this interval's deficits [m/s]; a regrip brings it back to 0, not past."""
+        previous = self._leak * self._slip_speed
+        speed = previous + self._beyond(deficit) * self.sample_time_s / self._mass
+        crossed = (previous != 0.0) & (np.sign(speed) != np.sign(previous))
+        return np.where(crossed, 0.0, speed)
+
+    def _beyond(self, deficit: FloatArray) -> FloatArray:
+        """The deficits that move ŝ [N]: all of one that brings ŝ back towards 0 (a wheel
+        regripping), only the part beyond the dead band of one that drives it away."""
+        band = self.tuning.slip_deadband_m_s2 * self._mass  # [N] per wheel
+        away = np.sign(deficit) * np.maximum(np.abs(deficit) - band, 0.0)
+        return np.where(deficit * self._slip_speed < 0.0, deficit, away)
+
+    def _deficits_given(
+        self, slipping: NDArray[np.bool_], nu_dot_rigid: FloatArray, phi_dot: FloatArray
+    ) -> FloatArray:
+        """Signed deficits when the wheels in ``slipping`` carry what they measured [N].
+
+        The body obeys (M_b + Σ_rolling m_j·E_jᵀE_j)·ν̇ = (what the rolling wheels' torques
+        give) + Σ_slipping E_iᵀ·F̂_i; relative to the all-rolling model's ν̇₀ this is
+        A_S·ν̇_S = A·ν̇₀ − Σ_S m_i·a_i·E_iᵀ·φ̇_i (F̂_i = τ_i/a_i − m_i·a_i·φ̇_i).
+        """
+        E, m, a = self._E, self._mass, self._levers
+        rows = np.flatnonzero(slipping)
+        drop = (E[rows].T * m[rows]) @ E[rows]
+        rhs = self._inertia @ nu_dot_rigid - (E[rows].T * (m[rows] * a[rows])) @ phi_dot[rows]
+        nu_dot = np.linalg.solve(self._inertia - drop, rhs)
+        rolling_phi_dot = (E @ nu_dot) / a
+        return m * a * (phi_dot - rolling_phi_dot)
+
+    def _rigid_evidence(self, now: Measurement) -> bool:
+        if self.n_wheels == 3:
+            return False
+        self._residual = kinematics.rigid_motion_residual(self.model.platform, now.motor_speeds)
+        return bool(np.linalg.norm(self._residual) > self.tuning.rigid_threshold_rad_s)
+
+    def _rigid_suspect(
+        self, direction: FloatArray, used: FloatArray, eligible: NDArray[np.bool_]
+    ) -> int | None:
+        """The one wheel the rigid-motion residual accuses (n >= 4), or None.
+
+        If only wheel i slips, by δ_i [rad/s], the residual is P·e_i·δ_i (P = I − K·K⁺), so
+        its least-squares δ_i = r_i/P_ii; the slip velocity a_i·δ_i must point along the
+        wheel's force and exceed the slip-speed threshold. On a symmetric platform several
+        wheels fit equally well; the one that uses most of its bound is taken, and only a wheel
+        that uses at least ``probe_usage`` of it (a slip that creeps while probing rides the
+        bound; a fast one the motor dynamics catch).
+        """
+        t = self.tuning
+        speed = self._levers * self._residual / self._projector * direction
+        at_bound = used >= t.probe_usage * self._bounds.friction  # a slow slip rides its bound
+        fits = eligible & at_bound & (speed > t.slip_speed_threshold_m_s)
+        if not fits.any():
+            return None
+        share = np.where(fits, used / self._bounds.friction, -np.inf)
+        return int(np.argmax(share))
+
+    def _wheel_claim(
+        self, before: Measurement, now: Measurement, phi_dot: FloatArray
+    ) -> FloatArray:
+        """The IMU point's mean acceleration over the interval if every wheel rolled [m/s²]."""
+        velocity = self._pinv @ (0.5 * (before.motor_speeds + now.motor_speeds))
+        return rigid_point_acceleration(velocity, self._pinv @ phi_dot, self._imu_point)
+
+    def _imu_residual(
+        self, before: Measurement, now: Measurement, phi_dot: FloatArray
+    ) -> FloatArray | None:
+        if before.imu is None or now.imu is None or not now.imu.new_sample:
+            return None
+        measured = 0.5 * (before.imu.specific_force_m_s2 + now.imu.specific_force_m_s2)
+        return self._wheel_claim(before, now, phi_dot) - measured
+
+    def _imu_evidence(
+        self, before: Measurement, now: Measurement, phi_dot: FloatArray
+    ) -> bool | None:
+        residual = self._imu_residual(before, now, phi_dot)
+        if residual is None:
+            return None
+        return bool(np.linalg.norm(residual - self._imu_bias) > self.tuning.imu_threshold_m_s2)
+
+    def _track_imu_bias(self, before: Measurement, now: Measurement, phi_dot: FloatArray) -> None:
+        residual = self._imu_residual(before, now, phi_dot)
+        if residual is not None:
+            self._imu_bias += self.tuning.imu_bias_gain * (residual - self._imu_bias)
+
+    def _held_estimate(self, time_s: float, slipping: NDArray[np.bool_]) -> TractionEstimate:
+        nan = np.full(self.n_wheels, np.nan)
+        none = np.zeros(self.n_wheels, dtype=bool)
+        return TractionEstimate(
+            time_s=float(time_s),
+            friction=self._bounds.friction.copy(),
+            confidence=self._bounds.confidence(),
+            slipping=slipping,
+            traction_deficit_n=nan,
+            contact_force_n=nan.copy(),
+            slip_speed_m_s=self._slip_speed.copy() if hasattr(self, "_slip_speed") else nan,
+            motor_evidence=none,
+            rigid_motion_evidence=False,
+            imu_evidence=None,
+            evaluated=False,
+        )
+
+
+class _BufferedCall:
+    """A CasADi Function of n-vectors called through preallocated buffers (no DM conversion:
+    about 10 times cheaper per call than ``Function.__call__`` for these small functions)."""
+
+    def __init__(self, function: ca.Function, n: int) -> None:
+        self.function = function
+        self._args = [np.zeros(n) for _ in range(function.n_in())]
+        self._res = [np.zeros(n) for _ in range(function.n_out())]
+        self._buffer, self._eval = function.buffer()
+        for k, arr in enumerate(self._args):
+            self._buffer.set_arg(k, memoryview(arr))
+        for k, arr in enumerate(self._res):
+            self._buffer.set_res(k, memoryview(arr))
+
+    def __call__(self, *args: NDArray) -> tuple[FloatArray, ...]:
+        for buffer, value in zip(self._args, args, strict=True):
+            buffer[:] = value
+        self._eval()
+        return tuple(r.copy() for r in self._res)
