@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
+from mecanum_mpc import imu
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.pose_estimator import PoseEstimator, PoseEstimatorConfig
 from mecanum_mpc.simulator import PlantConfig, Simulator
-
-imu = pytest.importorskip("mecanum_mpc.imu", reason="Measurement.imu comes with issue-traction")
 
 DT = 0.01
 
