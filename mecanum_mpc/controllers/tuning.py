@@ -25,6 +25,19 @@ results must not depend on how loaded the machine is: with the real-time budget 
 a busy machine slows down is stopped, and the run takes its checked fallback instead."""
 
 
+class TrackingMode(enum.Enum):
+    """What the MPC's cost tracks.
+
+    ``VELOCITY`` (the default, the paper's formulation): the body velocity, the pose only
+    through its integral, so position errors pile up. ``POSE``: the world pose (X, Y, θ) is
+    part of the prediction (exact planar kinematics) and its error, in the reference's path
+    frame, is priced beside the velocity error (``TrackingWeights.position``, ``heading``).
+    """
+
+    VELOCITY = "velocity"
+    POSE = "pose"
+
+
 class ConstraintMode(enum.Enum):
     """How the friction-effort bound |u_m| <= 1 − margin enters the optimisation."""
 
@@ -61,15 +74,27 @@ class TrackingWeights:
     voltage : weight on the voltages' deviation from the feed-forward  [1/V²]
     voltage_rate : weight on the voltage change between stages  [1/V²]
     terminal_riccati : add the discrete-Riccati (LQR) terminal cost on the state deviation
+    position : pose tracking only (:attr:`TrackingMode.POSE`): weights on the position error
+        along and across the reference's path (the world error rotated by −θ_ref)  [1/m²].
+        Default 10⁴ both: 1 cm of error costs as much as 0.1 m/s of velocity error, so the
+        velocity term still shapes the transient and the pose term removes the drift.
+        Equal weights are required by the RTI (its Gauss–Newton Hessian is built once and
+        R(θ_ref)ᵀ·diag(w)·R(θ_ref) depends on θ_ref unless the weights are equal)
+    heading : pose tracking only: weight on the heading error θ − θ_ref  [1/rad²]; default
+        10³ (0.03 rad cost as much as 1 cm)
     """
 
     velocity: tuple[float, float, float] = (100.0, 100.0, 10.0)
     voltage: float = 1e-4
     voltage_rate: float = 1e-3
     terminal_riccati: bool = True
+    position: tuple[float, float] = (1e4, 1e4)
+    heading: float = 1e3
 
     def __post_init__(self) -> None:
         _check_vector("velocity", tuple(self.velocity), 3, positive=True)
+        _check_vector("position", tuple(self.position), 2, positive=False)
+        _check_scalar("heading", self.heading, positive=False)
         _check_scalar("voltage", self.voltage, positive=False)
         _check_scalar("voltage_rate", self.voltage_rate, positive=False)
 

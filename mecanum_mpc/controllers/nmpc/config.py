@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mecanum_mpc.controllers.discretization import Discretization
-from mecanum_mpc.controllers.tuning import MPCTuning
+from mecanum_mpc.controllers.tuning import MPCTuning, TrackingMode
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform import Platform
 
@@ -186,6 +186,12 @@ class NMPCConfig:
         internal voltage components of a platform of n >= 4 wheels (torque combinations that
         move nothing; traction allocation, see :mod:`~mecanum_mpc.controllers.nmpc.friction`);
         no effect for n = 3  [-]
+    track : what the cost tracks. ``VELOCITY`` (default: the paper's formulation, every
+        published number) or ``POSE``: the world pose joins the OCP's state (exact planar
+        kinematics) and its path-frame error the cost (``tuning.weights.position``,
+        ``heading``); the controller then needs ``set_pose`` before each step
+        (:class:`~mecanum_mpc.controllers.pose_tracking.PoseTrackingController` does that).
+        Full-model discretisations only; the RTI needs equal along/cross position weights.
     """
 
     params: PlatformParams | Platform = field(default_factory=PlatformParams)
@@ -204,6 +210,7 @@ class NMPCConfig:
     brake_effort_bound: float = 0.8
     strict: bool = False
     internal_voltage_weight: float = 0.01
+    track: TrackingMode = TrackingMode.VELOCITY
 
     def __post_init__(self) -> None:
         checks = (
@@ -212,6 +219,7 @@ class NMPCConfig:
             ("solver", NMPCSolver),
             ("ipopt", IpoptSettings),
             ("rti", RTISettings),
+            ("track", TrackingMode),
         )
         for name, kind in checks:
             if not isinstance(getattr(self, name), kind):
@@ -234,9 +242,21 @@ class NMPCConfig:
             raise ValueError(
                 f"jit_cache_dir must be a non-empty path or None, got {self.jit_cache_dir!r}"
             )
+        if self.track is TrackingMode.POSE:
+            self._check_pose_mode()
         degree = self.collocation_degree
         if isinstance(degree, bool) or not isinstance(degree, int) or not 1 <= degree <= 9:
             raise ValueError(f"collocation_degree must be an integer in 1..9, got {degree!r}")
+
+    def _check_pose_mode(self) -> None:
+        if self.resolved_discretization is Discretization.REDUCED_RK4:
+            raise ValueError("track=POSE needs a full-model discretisation, not REDUCED_RK4")
+        along, cross = self.tuning.weights.position
+        if self.solver is NMPCSolver.RTI and along != cross:
+            raise ValueError(
+                "track=POSE with the RTI needs equal along/cross position weights (its "
+                f"Gauss–Newton Hessian is built once), got {self.tuning.weights.position!r}"
+            )
 
     @property
     def resolved_discretization(self) -> Discretization:

@@ -90,6 +90,7 @@ from mecanum_mpc.controllers.nmpc.config import (
     RTISettings,
 )
 from mecanum_mpc.controllers.nmpc.jit_cache import default_jit_cache_dir
+from mecanum_mpc.controllers.nmpc.pose_state import unwrap_onto, validate_pose
 from mecanum_mpc.controllers.nmpc.rti import RealTimeIteration
 from mecanum_mpc.controllers.nmpc.solvers import (
     _Solution,
@@ -99,6 +100,7 @@ from mecanum_mpc.controllers.nmpc.solvers import (
 )
 from mecanum_mpc.controllers.nmpc.transcription import TrackingOCP
 from mecanum_mpc.controllers.supervision import MeasurementSupervisor, supervised
+from mecanum_mpc.controllers.tuning import TrackingMode
 from mecanum_mpc.model import Coordinates, PlatformModel
 from mecanum_mpc.signals import Measurement, ReferencePreview
 
@@ -169,6 +171,7 @@ class NonlinearMPC:
             config.collocation_degree,
             terminal,
             config.internal_voltage_weight,
+            pose=config.track is TrackingMode.POSE,
         )
         self._mu_nominal = np.full(self.n_wheels, self.ocp.friction.mu_nominal)
         # Measured channels (φ, i) -> the model's state: (K⁺·φ, i) for n >= 4 (least squares;
@@ -233,7 +236,7 @@ class NonlinearMPC:
         (the RTI's first real QP would stop at 0 iterations), and the first IPOPT call and
         the first pass through the per-step code are slower than the later ones.
         """
-        n, zero, u0 = self.horizon, np.zeros(self.model.n_states), np.zeros(self.n_wheels)
+        n, zero, u0 = self.horizon, np.zeros(self.ocp.n_full), np.zeros(self.n_wheels)
         p = self.ocp.parameters(zero, np.zeros((n + 1, 3)), np.zeros((n, 3)), u0, u0)
         guess = self.ocp.initial_guess(zero, u0)
         if self._rti is not None:
@@ -269,6 +272,31 @@ class NonlinearMPC:
         self.status_counts: dict[SolverStatus, int] = dict.fromkeys(SolverStatus, 0)
         self.budget.reset()
         self.supervisor.reset()
+        self._pose: FloatArray | None = None
+        self._ref_heading: float | None = None
+
+    @property
+    def tracks_pose(self) -> bool:
+        """Whether the OCP tracks the pose (``config.track`` is POSE): needs ``set_pose``."""
+        return self.ocp.pose
+
+    def set_pose(self, pose: ArrayLike) -> None:
+        """Set the robot's current world pose (X, Y, θ) for the next step (pose tracking).
+
+        ``reset()`` forgets it; a pose-tracking step without one raises.
+
+        Parameters
+        ----------
+        pose : shape (3,)  [m, m, rad], any branch of θ
+
+        Raises
+        ------
+        ValueError : not 3 finite numbers, or the controller does not track the pose
+        """
+        value = validate_pose(pose)
+        if not self.ocp.pose:
+            raise ValueError(f"{self.name} tracks the velocity (config.track): set_pose is unused")
+        self._pose = value
 
     def set_load_torque(self, load_torque_nm: ArrayLike) -> None:
         """Set the load torques M_w the prediction uses, held constant over the horizon.
@@ -335,9 +363,16 @@ class NonlinearMPC:
         start = time.perf_counter()
         x0 = self._measured_state(measurement)
         v_ref, a_ref = self._reference(preview)
-        p = self.ocp.parameters(x0, v_ref, a_ref, self._u_prev, self._w, self._mu)
+        if self.ocp.pose:
+            x_nlp, pose_ref = self._with_pose(x0, preview)
+            p = self.ocp.parameters(x_nlp, v_ref, a_ref, self._u_prev, self._w, self._mu, pose_ref)
+        else:
+            x_nlp = x0
+            p = self.ocp.parameters(x0, v_ref, a_ref, self._u_prev, self._w, self._mu)
         guess = (
-            self._w_guess if self._w_guess is not None else self.ocp.initial_guess(x0, self._u_prev)
+            self._w_guess
+            if self._w_guess is not None
+            else self.ocp.initial_guess(x_nlp, self._u_prev)
         )
         sol = self._solve(guess, p, start)
         self.status_counts[sol.status] += 1
@@ -439,7 +474,7 @@ class NonlinearMPC:
             iterations=sol.iterations,
             fallback=kind,
             fallback_count=self.fallback_count,
-            predicted_states=ocp.states(sol.w, p[: self.model.n_states]),
+            predicted_states=ocp.states(sol.w, p[: self.model.n_states])[:, : self.model.n_states],
             predicted_inputs=plan,
             predicted_friction_effort=ocp.peak_efforts(sol.w, p),
             planned_voltages=plan[0].copy(),
@@ -528,6 +563,29 @@ class NonlinearMPC:
         if self._speeds_to_state is None:
             return x
         return np.concatenate([self._speeds_to_state @ x[:n], x[n:]])
+
+    def _with_pose(
+        self, x0: FloatArray, preview: ReferencePreview
+    ) -> tuple[FloatArray, FloatArray]:
+        """(x0 with the pose appended, reference poses of rows 0..N) for the pose OCP.
+
+        The reference headings are unwrapped along the preview and the robot's heading moved
+        onto their branch, so that θ − θ_ref is the wrapped heading error (pose_state module).
+        """
+        if self._pose is None:
+            raise ValueError(f"{self.name} tracks the pose: call set_pose before every step")
+        if preview.pose is None:
+            raise ValueError("pose tracking needs a reference with poses (ReferencePreview.pose)")
+        ref = preview.pose[: self.horizon + 1].copy()
+        ref[:, 2] = np.unwrap(ref[:, 2])
+        if self._ref_heading is not None:
+            # Stay on last step's branch: the warm start's headings are on it.
+            turns = np.round((self._ref_heading - ref[0, 2]) / (2.0 * np.pi))
+            ref[:, 2] += 2.0 * np.pi * turns
+        self._ref_heading = float(ref[0, 2])
+        pose = self._pose.copy()
+        pose[2] = unwrap_onto(pose[2], ref[0, 2])
+        return np.concatenate([x0, pose]), ref
 
     def _reference(self, preview: ReferencePreview) -> tuple[FloatArray, FloatArray]:
         if not isinstance(preview, ReferencePreview):

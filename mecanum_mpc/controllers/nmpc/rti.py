@@ -304,7 +304,7 @@ def _qp_data_function(
     x_scale, u_scale = ca.DM(np.diag(ocp.x_scale)), ca.DM(np.diag(ocp.u_scale))
     x = x_scale @ ca.reshape(w[lay.x_index[:n].ravel().tolist()], lay.n_states, n)
     u = u_scale @ ca.reshape(w[lay.u_index.ravel().tolist()], ocp.n_inputs, n)
-    step = radau_steps_jacobian(ocp.model, ocp.tuning.sample_time_s, ocp.degree, n)
+    step = radau_steps_jacobian(ocp.dynamics, ocp.tuning.sample_time_s, ocp.degree, n)
     x_end, jac_xu, newton = step(x, u, ca.repmat(p[ocp.load_slice], 1, n))
     data = ca.Function(
         "rti_qp_data",

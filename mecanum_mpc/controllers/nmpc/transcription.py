@@ -60,6 +60,12 @@ from mecanum_mpc.controllers.nmpc.ocp_layout import (
     stage_major_layout,
     variable_scales,
 )
+from mecanum_mpc.controllers.nmpc.pose_state import (
+    POSE_SCALE,
+    POSE_SIZE,
+    PoseAugmentedDynamics,
+    path_frame_error,
+)
 from mecanum_mpc.controllers.tuning import VOLTAGE_BOUND_BACKOFF, ConstraintMode, MPCTuning
 from mecanum_mpc.model import Coordinates, PlatformModel
 from mecanum_mpc.motor import quasi_steady_current
@@ -136,6 +142,10 @@ class TrackingOCP:
     degree : Radau IIA stages per interval
     terminal_weight : shape (nx, nx), P on the SI state deviation; ``None`` uses √W on v_N
     internal_voltage_weight : ε, the share of r on the internal voltage components (n >= 4)
+    pose : pose tracking (:mod:`~mecanum_mpc.controllers.nmpc.pose_state`): every node's state
+        is (x, X, Y, θ), x_0 in p includes the measured pose, p ends with the reference poses
+        of rows 0..N [3(N+1)], and the residual gains √W_p·(path-frame pose error) for
+        k = 1..N. Full-model discretisations only.
     """
 
     @builds_casadi
@@ -147,19 +157,28 @@ class TrackingOCP:
         degree: int,
         terminal_weight: FloatArray | None,
         internal_voltage_weight: float = INTERNAL_VOLTAGE_WEIGHT,
+        pose: bool = False,
     ) -> None:
         if not isinstance(discretization, Discretization):
             raise ValueError(f"discretization must be a Discretization, got {discretization!r}")
+        if pose and discretization is Discretization.REDUCED_RK4:
+            raise ValueError("pose tracking needs a full-model discretisation, not REDUCED_RK4")
         self.model = model
         self.tuning = tuning
         self.discretization = discretization
         self.degree = degree
         n = self.n_inputs = model.n_inputs
-        self.n_full = model.n_states
+        self.pose = bool(pose)
+        # What the discretisation integrates: the model, or the model with the pose appended.
+        self.dynamics = PoseAugmentedDynamics(model) if self.pose else model
+        self.n_model = model.n_states
+        self.n_full = self.dynamics.n_states
         self.x_scale, self.u_scale = variable_scales(model)
-        # States per node: the model's 3 + n, or q̇ alone for the reduced model.
+        if self.pose:
+            self.x_scale = np.r_[self.x_scale, POSE_SCALE]
+        # States per node: the model's 3 + n (+ 3 with the pose), or q̇ alone (reduced).
         reduced = discretization is Discretization.REDUCED_RK4
-        self.nx = 3 if reduced else model.n_states
+        self.nx = 3 if reduced else self.n_full
         self.friction = FrictionRows(model, tuning.constraints)
         self._voltage_root = voltage_weight_root(model, internal_voltage_weight)
         # Body velocity of a node's q̇: K⁻¹·φ for the paper's robot, ν itself for n >= 4.
@@ -171,6 +190,8 @@ class TrackingOCP:
         self.u_prev_slice = slice(off, off + n)
         self.load_slice = slice(off + n, off + 2 * n)
         self.traction_slice = slice(off + 2 * n, off + 3 * n)
+        end = self.traction_slice.stop
+        self.pose_ref_slice = slice(end, end + (POSE_SIZE * (tuning.horizon + 1) if pose else 0))
         self._build(terminal_weight)
 
     # Construction ------------------------------------------------------------------------
@@ -186,7 +207,7 @@ class TrackingOCP:
         n = self.tuning.horizon
         stage_size = self._stage_sizes()[0]
         w = sym.sym("w", n * stage_size + self.nx)
-        p = sym.sym("p", self.traction_slice.stop)
+        p = sym.sym("p", self.pose_ref_slice.stop)
         return w, p
 
     def _nodes(self, w: ca.SX | ca.MX) -> tuple[list, list, list]:
@@ -213,7 +234,9 @@ class TrackingOCP:
         if self.discretization is not Discretization.COLLOCATION:
             # One mapped call for all intervals: a compact graph (and one derivative of it)
             # instead of N copies of the step.
-            step_fn = reduced_rk4_step(self.model, dt) if reduced else radau_step(self.model, dt, d)
+            step_fn = (
+                reduced_rk4_step(self.model, dt) if reduced else radau_step(self.dynamics, dt, d)
+            )
 
             def ends(X: list, U: list, load: ca.SX | ca.MX) -> list:
                 x_ends = step_fn.map(n)(ca.horzcat(*X[:n]), ca.horzcat(*U), ca.repmat(load, 1, n))
@@ -319,7 +342,7 @@ class TrackingOCP:
                 ]
                 for r in range(1, d + 1):
                     slope = sum(C[j, r] * pts[j] for j in range(d + 1))
-                    rows.append((slope - dt * self.model.ode(pts[r], U[k], load)) / xs)
+                    rows.append((slope - dt * self.dynamics.ode(pts[r], U[k], load)) / xs)
                 x_end = sum(D[j] * pts[j] for j in range(d + 1))
             else:
                 x_end = x_ends[k]
@@ -347,6 +370,8 @@ class TrackingOCP:
             residuals.append(sqrt_w * (self._body_velocity(X[n]) - vref[:, n]))
         else:
             residuals.append(ca.DM(_square_root(terminal_weight)) @ (F[n] - x_ss_n))
+        if self.pose:
+            residuals += self._pose_residuals(X, p)
         r = ca.vertcat(*residuals)
         f = ca.sumsqr(r)
         if soft:
@@ -355,6 +380,17 @@ class TrackingOCP:
                 s_all
             )
         return f, ca.vertcat(*g), np.concatenate(lbg), np.concatenate(ubg), efforts, r
+
+    def _pose_residuals(self, X: list, p: ca.SX | ca.MX) -> list:
+        """√W_p·(along, cross, heading error) of nodes 1..N against the reference poses in p."""
+        wts = self.tuning.weights
+        root = ca.DM(np.sqrt(np.r_[np.asarray(wts.position, dtype=float), wts.heading]))
+        ref = ca.reshape(p[self.pose_ref_slice], POSE_SIZE, self.tuning.horizon + 1)
+        m = self.n_model
+        return [
+            root * path_frame_error(X[k][m : m + POSE_SIZE], ref[:, k])
+            for k in range(1, self.tuning.horizon + 1)
+        ]
 
     def _friction_rows(self, ends: tuple, u, load, traction, slack) -> tuple:
         """(efforts, rows, lower, upper) of one interval: at both ends at the quasi-steady
@@ -378,7 +414,7 @@ class TrackingOCP:
         model, lim = self.model, self.tuning.constraints.current_limit_a
         i_qs = [model.quasi_steady_current(self._motor_speeds(X[j][:3]), U[k]) for j in (k, k + 1)]
         # The reduced model's node current is i_qs itself.
-        node = [] if self.nx != self.n_full else [X[k + 1][3:]]
+        node = [] if self.nx != self.n_full else [X[k + 1][3 : self.n_model]]
         for i_val in (*node, *i_qs):
             rows.append(i_val / lim)
             lo.append(np.full(self.n_inputs, -1.0))
@@ -407,10 +443,10 @@ class TrackingOCP:
         return x, voltage
 
     def _full_state(self, x: ca.SX | ca.MX, u: ca.SX | ca.MX) -> ca.SX | ca.MX:
-        """(q̇, i) from a node: itself, or for the reduced model q̇ with i = i_qs(φ, u) (eq. 18
-        has no load torque, so neither has i_qs)."""
+        """(q̇, i) from a node: itself (without the pose), or for the reduced model q̇ with
+        i = i_qs(φ, u) (eq. 18 has no load torque, so neither has i_qs)."""
         if self.nx == self.n_full:
-            return x
+            return x[: self.n_model] if self.pose else x
         return ca.vertcat(x, self.model.quasi_steady_current(self._motor_speeds(x), u))
 
     def _variable_bounds(self, n_s: int, n_k: int) -> tuple[FloatArray, FloatArray]:
@@ -434,6 +470,7 @@ class TrackingOCP:
         u_prev: FloatArray,
         load_torque: FloatArray | None = None,
         traction: FloatArray | None = None,
+        pose_ref: FloatArray | None = None,
     ) -> FloatArray:
         """Pack p.
 
@@ -445,13 +482,20 @@ class TrackingOCP:
         u_prev : shape (n,)  last applied voltages  [V]
         load_torque : shape (n,)  M_w held over the horizon  [N·m], default zero
         traction : shape (n,)  μ assumed under each wheel  [-], default the platform's μ
+        pose_ref : shape (N + 1, 3)  reference world poses (X, Y, θ), rows k = 0..N, θ on the
+            branch of x0's heading  [m, m, rad]; pose tracking only (then x0 ends with the
+            pose, shape (3 + n + 3,)), default all zero
         """
         n = self.n_inputs
         load = np.zeros(n) if load_torque is None else np.ravel(load_torque)
         mu = np.full(n, self.friction.mu_nominal) if traction is None else np.ravel(traction)
-        return np.concatenate(
-            [np.ravel(x0), np.ravel(v_ref), np.ravel(a_ref), np.ravel(u_prev), load, mu]
-        )
+        parts = [np.ravel(x0), np.ravel(v_ref), np.ravel(a_ref), np.ravel(u_prev), load, mu]
+        if self.pose:
+            size = self.pose_ref_slice.stop - self.pose_ref_slice.start
+            parts.append(np.zeros(size) if pose_ref is None else np.ravel(pose_ref))
+        elif pose_ref is not None:
+            raise ValueError("pose_ref needs a pose-tracking OCP (pose=True)")
+        return np.concatenate(parts)
 
     def initial_guess(self, x0: FloatArray, u: FloatArray) -> FloatArray:
         """w with every state (and collocation state) at x0 and every input at u, no slack."""

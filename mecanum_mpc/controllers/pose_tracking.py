@@ -1,0 +1,117 @@
+"""Pose tracking: a pose-tracking MPC fed by the pose estimator, as one controller.
+
+:class:`PoseTrackingController` is itself a :class:`~mecanum_mpc.controllers.base.Controller`.
+Each step it updates a :class:`~mecanum_mpc.pose_estimator.PoseEstimator` with the raw
+measurement (wheel odometry, and the localisation fix when one arrived,
+``Measurement.pose``; with no localisation sensor, odometry alone), hands the estimated pose to
+the pose-tracking controller (``set_pose``), then lets the wrapped controller act.
+
+Composition. The wrapper is the outermost layer: the estimator needs the raw measurement, with
+its fixes, which the load-torque filter (:class:`~mecanum_mpc.controllers.offset_free.
+OffsetFreeController`) does not pass on. The controller that takes the pose is found along the
+wrapped chain (each wrapper's ``controller`` attribute): the first with ``set_pose``.
+
+Start. ``reset`` resets the wrapped controller, and the estimator on the next step at the
+reference's initial pose (``preview.pose[0]`` of the first step, at that step's time): the
+robot is taken to start where its task starts.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+from mecanum_mpc.controllers.base import Controller, ControlResult
+from mecanum_mpc.pose_estimator import PoseEstimate, PoseEstimator
+from mecanum_mpc.signals import Measurement, ReferencePreview
+
+__all__ = ["PoseTrackingController", "pose_taker"]
+
+
+def pose_taker(controller: Controller) -> Controller | None:
+    """The first controller along the ``controller`` chain of wrappers with ``set_pose``."""
+    current: object | None = controller
+    seen: set[int] = set()
+    while current is not None and id(current) not in seen:
+        seen.add(id(current))
+        if callable(getattr(current, "set_pose", None)):
+            return current  # type: ignore[return-value]
+        current = getattr(current, "controller", None)
+    return None
+
+
+class PoseTrackingController:
+    """``controller`` given the pose estimated by ``pose_estimator`` (module docstring).
+
+    Parameters
+    ----------
+    controller : a pose-tracking controller (``set_pose``), possibly behind wrappers
+    pose_estimator : the EKF of odometry and localisation fixes, on the controller's platform
+
+    Attributes
+    ----------
+    last_estimate : the pose estimate of the last step (None before the first)
+
+    Raises
+    ------
+    ValueError : nothing along ``controller``'s chain takes a pose, or the estimator has
+        another number of wheels
+    """
+
+    def __init__(self, controller: Controller, pose_estimator: PoseEstimator) -> None:
+        if not isinstance(pose_estimator, PoseEstimator):
+            raise ValueError(f"pose_estimator must be a PoseEstimator, got {pose_estimator!r}")
+        target = pose_taker(controller)
+        if target is None or not getattr(target, "tracks_pose", True):
+            name = getattr(controller, "name", type(controller).__name__)
+            raise ValueError(
+                f"{name} does not track the pose (no set_pose along its chain, or its "
+                "track is VELOCITY): build the NMPC with track=TrackingMode.POSE"
+            )
+        wheels = getattr(target, "n_wheels", pose_estimator.n_wheels)
+        if wheels != pose_estimator.n_wheels:
+            raise ValueError(
+                f"pose estimator has {pose_estimator.n_wheels} wheels, the controller {wheels}"
+            )
+        self.controller = controller
+        self.pose_estimator = pose_estimator
+        self._target = target
+        self.sample_time_s = controller.sample_time_s
+        self.horizon = controller.horizon
+        self.name = f"{getattr(controller, 'name', type(controller).__name__)}+pose"
+        self.reset()
+
+    def reset(self) -> None:
+        """Reset the wrapped controller; the estimator restarts at the next step's reference
+        pose (module docstring)."""
+        self.controller.reset()
+        self._started = False
+        self.last_estimate: PoseEstimate | None = None
+
+    @property
+    def fallback_count(self) -> int:
+        """The wrapped controller's fallbacks since ``reset``."""
+        return int(getattr(self.controller, "fallback_count", 0))
+
+    def step(
+        self, time_s: float, measurement: Measurement, preview: ReferencePreview
+    ) -> ControlResult:
+        """Estimate the pose, hand it on, then step the wrapped controller."""
+        start = time.perf_counter()
+        if not isinstance(measurement, Measurement):
+            raise ValueError(
+                f"measurement must be a Measurement (odometry and fixes), got {measurement!r}"
+            )
+        if not self._started:
+            if preview.pose is None:
+                raise ValueError(
+                    "pose tracking needs a reference with poses (ReferencePreview.pose)"
+                )
+            self.pose_estimator.reset(preview.pose[0], time_s=time_s)
+            self._started = True
+        estimate = self.pose_estimator.update(time_s, measurement)
+        self.last_estimate = estimate
+        self._target.set_pose(estimate.pose)
+        result = self.controller.step(time_s, measurement, preview)
+        # The step time includes the estimator's update.
+        return replace(result, step_time_s=max(result.step_time_s, time.perf_counter() - start))
