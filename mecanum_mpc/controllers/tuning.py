@@ -81,7 +81,10 @@ class TrackingWeights:
         Equal weights are required by the RTI (its Gauss–Newton Hessian is built once and
         R(θ_ref)ᵀ·diag(w)·R(θ_ref) depends on θ_ref unless the weights are equal)
     heading : pose tracking only: weight on the heading error θ − θ_ref  [1/rad²]; default
-        10³ (0.03 rad cost as much as 1 cm)
+        10⁴ (1 rad as much as 1 m). Without the load-torque filter a constant unknown load
+        leaves a steady offset ∝ load/weight (no integral action): on ``paper_step`` with
+        5 kg and 0.3 N·m per wheel (a yaw torque for three wheels) 7.1 mrad with 10³, 2.7
+        mrad with 10⁴, the position error 0.3–0.4 mm either way
     """
 
     velocity: tuple[float, float, float] = (100.0, 100.0, 10.0)
@@ -89,7 +92,7 @@ class TrackingWeights:
     voltage_rate: float = 1e-3
     terminal_riccati: bool = True
     position: tuple[float, float] = (1e4, 1e4)
-    heading: float = 1e3
+    heading: float = 1e4
 
     def __post_init__(self) -> None:
         _check_vector("velocity", tuple(self.velocity), 3, positive=True)
