@@ -21,11 +21,9 @@ from mecanum_mpc.controllers.nmpc.pose_state import (
     PoseAugmentedDynamics,
     path_frame_error,
     unwrap_onto,
-    validate_pose,
 )
 from mecanum_mpc.controllers.pose_tracking import PoseTrackingController
 from mecanum_mpc.controllers.tuning import (
-    OFFLINE_STEP_BUDGET_S,
     MPCTuning,
     TrackingMode,
     TrackingWeights,
@@ -36,8 +34,6 @@ from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform_file import resolve_platform
 from mecanum_mpc.pose_estimator import PoseEstimator
 from mecanum_mpc.signals import Measurement, ReferencePreview
-
-OFFLINE = MPCTuning(step_budget_s=OFFLINE_STEP_BUDGET_S)
 
 
 def _steady(model: PlatformModel, nu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

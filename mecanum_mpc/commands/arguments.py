@@ -16,6 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from mecanum_mpc.controllers.tuning import TrackingMode
 from mecanum_mpc.messages import plain
 
 if TYPE_CHECKING:
@@ -90,6 +91,15 @@ def comma_floats(element: Callable[[str], float]) -> Callable[[str], tuple[float
         return values
 
     return parse
+
+
+def track_mode(text: str) -> TrackingMode:
+    """argparse type for ``--track``: ``velocity`` or ``pose``."""
+    try:
+        return TrackingMode(text)
+    except ValueError:
+        choices = ", ".join(m.value for m in TrackingMode)
+        raise argparse.ArgumentTypeError(f"unknown --track {text!r}; choose {choices}") from None
 
 
 def writable_file(text: str) -> Path:

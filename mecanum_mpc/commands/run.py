@@ -21,9 +21,11 @@ from mecanum_mpc.commands.arguments import (
     platform_from_args,
     positive_float,
     positive_int,
+    track_mode,
     writable_file,
 )
 from mecanum_mpc.controllers.registry import ControllerKind
+from mecanum_mpc.controllers.tuning import TrackingMode
 from mecanum_mpc.faults import SOLVER_STALL_BUDGET_S, FaultKind
 
 if TYPE_CHECKING:
@@ -95,6 +97,14 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
         type=fraction_below_1,
         default=0.0,
         help="MPC friction bound is 1 - margin (default 0)",
+    )
+    parser.add_argument(
+        "--track",
+        type=track_mode,
+        default="velocity",
+        help="what the MPC tracks: velocity (default, the paper's formulation) or pose (the "
+        "world pose in the NMPC's state and cost, fed by odometry and --localisation fixes; "
+        "nmpc and nmpc-rti only, the lmpc has no pose mode yet)",
     )
 
 
@@ -238,6 +248,7 @@ def controller_options(args: argparse.Namespace) -> ControllerOptions:
         offset_free=getattr(args, "offset_free", False),
         adaptive_traction=getattr(args, "adaptive_traction", False),
         step_budget_s=step_budget(args),
+        track=getattr(args, "track", TrackingMode.VELOCITY),
     )
 
 

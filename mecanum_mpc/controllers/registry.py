@@ -13,7 +13,12 @@ from dataclasses import dataclass, field
 
 from mecanum_mpc.controllers.base import Controller
 from mecanum_mpc.controllers.supervision_settings import SupervisionSettings
-from mecanum_mpc.controllers.tuning import ConstraintSettings, MPCTuning, TrackingWeights
+from mecanum_mpc.controllers.tuning import (
+    ConstraintSettings,
+    MPCTuning,
+    TrackingMode,
+    TrackingWeights,
+)
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform import Platform
 
@@ -55,6 +60,10 @@ class ControllerOptions:
         (:attr:`MPCTuning.step_budget_s`; the ``solver-stall`` fault sets it far too small)
     supervision : lost samples and sensor faults, for every kind
         (:mod:`~mecanum_mpc.controllers.supervision`)
+    track : what the MPC tracks, VELOCITY (default) or POSE (``--track``). POSE is the NMPC's
+        (nmpc, nmpc-rti) behind a :class:`~mecanum_mpc.controllers.pose_tracking.
+        PoseTrackingController` (outermost, odometry and the plant's localisation fixes);
+        the LMPC has no pose mode yet and the PI baseline none: ValueError for them
     """
 
     sample_time_s: float = 0.01
@@ -65,8 +74,11 @@ class ControllerOptions:
     adaptive_traction: bool = False
     step_budget_s: float | None = None
     supervision: SupervisionSettings = field(default_factory=SupervisionSettings)
+    track: TrackingMode = TrackingMode.VELOCITY
 
     def __post_init__(self) -> None:
+        if not isinstance(self.track, TrackingMode):
+            raise ValueError(f"track must be a TrackingMode, got {self.track!r}")
         if not (math.isfinite(self.sample_time_s) and self.sample_time_s > 0.0):
             raise ValueError(f"sample_time_s must be > 0 s, got {self.sample_time_s!r}")
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
@@ -106,17 +118,27 @@ def make_controller(
             "adaptive traction needs an MPC (lmpc, nmpc, nmpc-rti): the pi baseline has no "
             "friction bound to adapt"
         )
+    if opts.track is TrackingMode.POSE and kind in (ControllerKind.PI, ControllerKind.LMPC):
+        raise ValueError(
+            f"--track pose is supported by nmpc and nmpc-rti, not {kind.value} (the lmpc has "
+            "no pose mode yet, the pi baseline none)"
+        )
     controller = _plain_controller(kind, params, opts)
     if opts.offset_free:
         controller = _offset_free(controller, params, opts)
-    if not opts.adaptive_traction:
-        return controller
-    from mecanum_mpc.controllers.adaptive_traction import AdaptiveTractionController
-    from mecanum_mpc.model import PlatformModel
-    from mecanum_mpc.traction import TractionEstimator
+    if opts.adaptive_traction:
+        from mecanum_mpc.controllers.adaptive_traction import AdaptiveTractionController
+        from mecanum_mpc.model import PlatformModel
+        from mecanum_mpc.traction import TractionEstimator
 
-    estimator = TractionEstimator(PlatformModel(params), opts.sample_time_s)
-    return AdaptiveTractionController(controller, estimator)
+        estimator = TractionEstimator(PlatformModel(params), opts.sample_time_s)
+        controller = AdaptiveTractionController(controller, estimator)
+    if opts.track is TrackingMode.POSE:
+        from mecanum_mpc.controllers.pose_tracking import PoseTrackingController
+        from mecanum_mpc.pose_estimator import PoseEstimator
+
+        controller = PoseTrackingController(controller, PoseEstimator(params))
+    return controller
 
 
 def _offset_free(
@@ -146,5 +168,6 @@ def _plain_controller(
         from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
 
         solver = NMPCSolver.IPOPT if kind is ControllerKind.NMPC else NMPCSolver.RTI
-        controller = NonlinearMPC(NMPCConfig(params=params, tuning=opts.tuning, solver=solver))
+        config = NMPCConfig(params=params, tuning=opts.tuning, solver=solver, track=opts.track)
+        controller = NonlinearMPC(config)
     return controller
