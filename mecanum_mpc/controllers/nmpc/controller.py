@@ -44,6 +44,15 @@ Solvers (:class:`NMPCSolver`):
   ``jit=True`` the QP-data function is compiled (≈ 0.65 ms median; ≈ 30–40 s to compile,
   once per machine with ``jit_cache``, then ≈ 0.4 s to load).
 
+Pose tracking (``NMPCConfig.track = TrackingMode.POSE``, issue 14). The world pose (X, Y, θ)
+joins every node's state with the exact planar kinematics of the body velocity, integrated by
+the same Radau IIA scheme (:mod:`~mecanum_mpc.controllers.nmpc.pose_state`), and the cost
+gains W_p on the pose error in the reference's path frame for k = 1..N
+(``TrackingWeights.position``, ``heading``). :meth:`NonlinearMPC.set_pose` gives the current
+pose before each step (:class:`~mecanum_mpc.controllers.pose_tracking.PoseTrackingController`
+does it from the pose estimator); the preview must carry the reference's poses. The velocity
+mode's NLP is unchanged (the paper robot's voltages are identical to the last bit).
+
 Disturbance and traction. :meth:`NonlinearMPC.set_load_torque` sets load torques M_w at the
 wheels (eq. 21), held over the horizon; :meth:`NonlinearMPC.set_traction` the friction
 coefficient μ_i assumed under each wheel. Both are NLP parameters (see
