@@ -10,8 +10,9 @@ It returns a :class:`ControlResult`. The closed loop never knows which controlle
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from collections.abc import Callable
+from dataclasses import MISSING, dataclass, field, fields
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -107,6 +108,58 @@ class ControlResult:
     mode: OperatingMode = OperatingMode.NORMAL
     detected_fault: SensorFault = SensorFault.NONE
     fault_wheel: int | None = None
+
+
+    @classmethod
+    def assemble(cls, **values: Any) -> ControlResult:
+        """A result from fields already checked by the controller, every other field at its
+        default: the same record as ``cls(**values)``, without the frozen ``__init__``'s
+        per-field ``object.__setattr__`` (~5 µs per step). A per-step path only."""
+        out = object.__new__(cls)
+        out.__dict__.update(_RESULT_DEFAULTS)
+        out.__dict__.update(values)
+        return out
+
+
+_RESULT_DEFAULTS = {f.name: f.default for f in fields(ControlResult) if f.default is not MISSING}
+_UNSET = object()
+
+
+class DeferredEffortResult(ControlResult):
+    """A :class:`ControlResult` whose ``predicted_friction_effort`` is computed on first access.
+
+    The effort of a plan is a diagnostic (~15–35 µs per step at N = 25): a caller that reads
+    it gets exactly what the eager record holds, computed then from a snapshot the controller
+    took at the step (:meth:`deferred`); a caller that does not never pays for it. Equality,
+    ``repr``, ``dataclasses.replace``/``asdict`` and pickling see the computed value.
+    """
+
+    @classmethod
+    def deferred(cls, effort: Callable[[], NDArray[np.float64]], **values: Any) -> ControlResult:
+        """A result with ``values`` and the effort ``effort()`` (evaluated once, on access)."""
+        out = cls.assemble(**values)
+        out.__dict__.pop("predicted_friction_effort", None)
+        out.__dict__["_effort_of"] = effort
+        return out
+
+    @property
+    def predicted_friction_effort(self) -> NDArray[np.float64] | None:  # type: ignore[override]
+        d = self.__dict__
+        value = d.get("_effort", _UNSET)
+        if value is _UNSET:
+            value = d["_effort"] = d.pop("_effort_of")()
+        return value
+
+    @predicted_friction_effort.setter
+    def predicted_friction_effort(self, value: NDArray[np.float64] | None) -> None:
+        # Only the dataclass __init__ (dataclasses.replace) sets it, via object.__setattr__.
+        self.__dict__["_effort"] = value
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_effort"] = self.predicted_friction_effort
+        state.pop("_effort_of", None)
+        return state
 
 
 @runtime_checkable

@@ -119,7 +119,12 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from mecanum_mpc.casadi_lock import builds_casadi
-from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
+from mecanum_mpc.controllers.base import (
+    ControlResult,
+    DeferredEffortResult,
+    FallbackKind,
+    SolverStatus,
+)
 from mecanum_mpc.controllers.budget import StepBudget
 from mecanum_mpc.controllers.disturbance import validate_load_torque, validate_traction
 from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck, SafeBrake
@@ -653,7 +658,9 @@ class LinearMPC:
             self.fallback_count += 1
         voltages = np.clip(u_pred[0], -self._u_max, self._u_max)
         self._u_prev = voltages
-        return ControlResult(
+        # The plan's friction effort is a diagnostic: computed when the record's field is read.
+        return DeferredEffortResult.deferred(
+            self._data.deferred_effort(x_pred, u_pred),
             voltages=voltages,
             status=status,
             solve_time_s=solve_time,
@@ -663,7 +670,6 @@ class LinearMPC:
             fallback_count=self.fallback_count,
             predicted_states=x_pred,
             predicted_inputs=u_pred,
-            predicted_friction_effort=self._data.predicted_effort(x_pred, u_pred),
             planned_voltages=u_pred[0].copy(),
         )
 

@@ -12,6 +12,8 @@ numpy slicing into views.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -332,18 +334,39 @@ class LMPCQPData:
     def predicted_effort(self, x_pred: FloatArray, u_pred: FloatArray) -> FloatArray:
         """The constrained effort of each stage, F/(μ_i·N_i) against the assumed μ_i of each
         wheel on the linearised rows: the end with the larger magnitude, (N, n)."""
-        parts = [self._part_values(k, x_pred, u_pred) for k in range(len(self.rows.parts))]
-        if self.rows.load_transfer or self._scaled_traction:
-            e = self.rows.efforts(parts, self.traction_ratio)
-        else:  # the model's own μ: the effort rows are the efforts
-            e = parts[0]
+        return self.deferred_effort(x_pred, u_pred)()
+
+    def deferred_effort(
+        self, x_pred: FloatArray, u_pred: FloatArray
+    ) -> Callable[[], FloatArray]:
+        """:meth:`predicted_effort` of a plan, evaluated when called, on the rows, load and
+        traction of now (later linearisations and setters replace those objects, they never
+        write into them), so that the result record can compute it only when it is read."""
+        snapshot = (self._fric_parts, self._part_w, self.traction_ratio, self._scaled_traction)
+        return lambda: self._effort(snapshot, x_pred, u_pred)
+
+    def _effort(self, snapshot: tuple, x_pred: FloatArray, u_pred: FloatArray) -> FloatArray:
+        fric_parts, part_w, ratio, scaled = snapshot
+        parts = [
+            self._part_values(D, const, part, w, x_pred, u_pred)
+            for (D, const), part, w in zip(fric_parts, self.rows.parts, part_w, strict=True)
+        ]
+        # With the model's own μ (and constant loads) the effort rows are the efforts.
+        e = self.rows.efforts(parts, ratio) if self.rows.load_transfer or scaled else parts[0]
         return e[0] if len(e) == 1 else _larger(e[0], e[1])
 
-    def _part_values(self, k: int, x_pred: FloatArray, u_pred: FloatArray) -> list[FloatArray]:
-        """Part k's linearised value at each constrained end of every stage: [(N, n)] per end."""
+    def _part_values(
+        self,
+        D: FloatArray,
+        const: FloatArray,
+        part: object,
+        w_share: FloatArray,
+        x_pred: FloatArray,
+        u_pred: FloatArray,
+    ) -> list[FloatArray]:
+        """A part's linearised value at each constrained end of every stage: [(N, n)] per end."""
         N, ends = self.horizon, self.layout.friction_ends
-        (D, const), part = self._fric_parts[k], self.rows.parts[k]
-        base = u_pred @ part.Eu.T + self._part_w[k]  # (N, n)
+        base = u_pred @ part.Eu.T + w_share  # (N, n)
         if D.shape[0] == 1 and D.shape[1] == 1:  # uniform: one product for all nodes
             xd = x_pred @ D[0, 0].T  # (N+1, n)
             base += const[0, 0]
