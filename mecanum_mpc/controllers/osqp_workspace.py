@@ -296,7 +296,17 @@ class OSQPWorkspace:
         else:
             self._raw.solve()
             info, sol = self._raw.info, self._raw.solution
+            # Each read of the compiled solution's x, y is a fresh float64 copy already.
             x, y = sol.x, sol.y
+            if x.dtype == np.float64 and y.dtype == np.float64:
+                return SolveOutcome(
+                    info.status_val,
+                    int(info.iter),
+                    float(info.solve_time),
+                    x,
+                    y,
+                    int(getattr(info, "status_polish", 0)) == 1,
+                )
         return SolveOutcome(
             status=info.status_val,
             iterations=int(info.iter),

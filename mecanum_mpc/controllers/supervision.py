@@ -193,6 +193,9 @@ class MeasurementSupervisor:
         self._ra = np.broadcast_to(c.resistance_ohm, (n,)).astype(float)
         u_max = model.supply_voltage_v
         self._plausible = np.r_[10.0 * u_max * self._kn, 20.0 * u_max / self._ra]
+        # Plain floats for the per-step dead-driver test (module docstring, Detection).
+        self._dead_scales = (1.0 / (self._kn * self._ra)).tolist()
+        self._ra_list = self._ra.tolist()
         self._dt = float(sample_time_s)
         self._linearizer = Linearizer(model)
         rest = discretize_zoh(
@@ -486,8 +489,7 @@ class MeasurementSupervisor:
             return
         s = self.settings
         n = self.n_wheels
-        scales = (1.0 / (self._kn * self._ra)).tolist()
-        resistances = self._ra.tolist()
+        scales, resistances = self._dead_scales, self._ra_list
         evidence = self._dead_evidence
         for j, u in enumerate(self._u.tolist()):
             if not ok[n + j] or abs(u) < s.dead_motor_min_voltage_v:

@@ -214,6 +214,8 @@ class LinearMPC:
             tuning.step_budget, _BUDGET_RESERVE * tuning.step_budget, "LinearMPC"
         )
         self._velocity_map = self.prediction.velocity_map  # ν = S·x, shape (3, nx)
+        self._speed_map = np.ascontiguousarray(self._velocity_map[:, :3])  # ν of q̇, (3, 3)
+        self._relin_threshold = config.relinearize_threshold
         # Channels (φ, i) -> state (q̇, i): identity for the paper's robot, (K⁺·φ, i) for
         # n >= 4 (the least-squares body velocity of the measured wheel speeds).
         self._to_state = (
@@ -546,7 +548,7 @@ class LinearMPC:
                     f"measurement state must have shape ({2 * n},) (motor speeds, then "
                     f"currents), got {x.shape}"
                 )
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             raise ValueError(f"measurement must be finite, got {x.tolist()}")
         if self._to_state is not None:
             x = np.concatenate([self._to_state @ x[:n], x[n:]])
@@ -586,8 +588,8 @@ class LinearMPC:
             self._linearize_all(points, exact=self.config.exact_discretization)
             return True
         if self._phi_lin is not None:
-            moved = self._velocity_map[:, :3] @ (x0[:3] - self._phi_lin)
-            if np.max(np.abs(moved)) <= self.config.relinearize_threshold:
+            moved = self._speed_map @ (x0[:3] - self._phi_lin)
+            if abs(moved).max() <= self._relin_threshold:
                 return False
         self._phi_lin = x0[:3].copy()
         points = np.zeros((N + 1, self.nx))

@@ -159,6 +159,16 @@ class LMPCQPData:
         x_rows[3:6] = 0.0
         self._q_terminal_map = x_rows @ self._q_t.T
         self._feats = np.zeros((N + 1, 15))
+        # Views the per-step writes go through (np.matmul/np.multiply with out=, no temporaries).
+        self._feats_outer = self._feats[:, 6:].reshape(N + 1, 3, 3)
+        self._q_mid = self.q[self._sl_x_mid].reshape(N - 1, nx)
+        self._q_u = self.q[self._sl_u].reshape(N, nu)
+        self._q_last = self.q[self._sl_x_last]
+        for view, base in ((self._feats_outer, self._feats), (self._q_mid, self.q)):
+            assert view.size == 0 or np.shares_memory(view, base)
+        assert np.shares_memory(self._q_u, self.q)
+        self._x_cols_prev = slice(nx * (N - 1), nx * N)
+        self._u_cols_last = slice(u0 + nu * (N - 1), u0 + nu * N)
         self._cd = np.zeros((N, nx))
         self._bwd = np.zeros((N * nx, nu))
         n_end = len(lay.friction_ends)
@@ -277,16 +287,19 @@ class LMPCQPData:
         v_ref, a_ref : shape (N+1, 3)  preview rows 0..N  [m/s, m/s, rad/s] and per second
         u_prev : shape (n,)  the last applied voltages u_{−1}  [V]
         """
-        N, q, f = self.horizon, self.q, self._feats
+        N, f = self.horizon, self._feats
         f[:, :3] = v_ref
         f[:, 3:6] = a_ref
-        f[:, 6:] = (v_ref[:, :, None] * v_ref[:, None, :]).reshape(N + 1, 9)
-        q[self._sl_x_mid] = (v_ref[1:N] @ self._q_velocity).ravel()
-        q_u = f[:N] @ self._q_ff_map + self._q_ff_const
+        np.multiply(v_ref[:, :, None], v_ref[:, None, :], out=self._feats_outer)
+        np.matmul(v_ref[1:N], self._q_velocity, out=self._q_mid)
+        q_u = self._q_u
+        np.matmul(f[:N], self._q_ff_map, out=q_u)
+        q_u += self._q_ff_const
         q_u[0] += self._q_rate * u_prev
-        q[self._sl_u] = q_u.ravel()
-        q[self._sl_x_last] = f[N] @ self._q_terminal_map + self._q_terminal_const
-        return q
+        q_last = self._q_last
+        np.matmul(f[N], self._q_terminal_map, out=q_last)
+        q_last += self._q_terminal_const
+        return self.q
 
     def bounds(self, x0: FloatArray, u_prev: FloatArray) -> tuple[FloatArray, FloatArray]:
         """l, u in OSQP's rows; only the initial state and the rate rows of u_0 change here."""
@@ -314,14 +327,15 @@ class LMPCQPData:
         (N = 25): mean 8.7 -> 5.1 ADMM iterations to convergence, median step iterations
         10 -> 5 (termination checked every 5).
         """
-        lay, N = self.layout, self.horizon
-        z = z_prev[lay.z_shift]
+        # The columns of x_{N-1}, u_{N-1} and x_N are contiguous (asserted in
+        # _build_index_maps): slices, not index arrays. (np.take into a buffer: slower.)
+        z = z_prev[self.layout.z_shift]
         sx, su = self._x_scale, self._u_scale
         z[: self.nx] = x0 / sx
-        x_prev = z[lay.x_cols[N - 1]] * sx
-        u_last = z[lay.u_cols[N - 1]] * su
+        x_prev = z[self._x_cols_prev] * sx
+        u_last = z[self._u_cols_last] * su
         x_n = self._ad_last @ x_prev + self._bd_last @ u_last - self._dyn_rhs_last
-        z[lay.x_cols[N]] = x_n / sx
+        z[self._sl_x_last] = x_n / sx
         return z
 
     def unpack(self, z_scaled: FloatArray) -> tuple[FloatArray, FloatArray]:
