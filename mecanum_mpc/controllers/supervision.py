@@ -283,15 +283,18 @@ class MeasurementSupervisor:
             else:
                 acting = Measurement(x[:n], x[n:])
             mode = OperatingMode.NORMAL if fault is SensorFault.NONE else OperatingMode.STOPPING
-            return SupervisedSample(
-                acting,
-                acting,
-                MeasurementStatus.VALID,
-                mode,
-                fault,
-                self._fault_wheel,
-                self._residual,
+            # The usual verdict, every step: without the frozen __init__'s setattr per field.
+            sample = object.__new__(SupervisedSample)
+            sample.__dict__.update(
+                measurement=acting,
+                observed=acting,
+                status=MeasurementStatus.VALID,
+                mode=mode,
+                fault=fault,
+                fault_wheel=self._fault_wheel,
+                rigid_motion_residual=self._residual,
             )
+            return sample
         return self._incomplete(x, valid)
 
     @property
@@ -386,8 +389,9 @@ class MeasurementSupervisor:
     # Pieces -----------------------------------------------------------------------------
     def _check_time(self, time_s: float) -> bool:
         """Validate ``time_s``; True when it is a new instant (later than the last step's)."""
-        if isinstance(time_s, bool) or not isinstance(
-            time_s, int | float | np.floating | np.integer
+        if type(time_s) is not float and (
+            isinstance(time_s, bool)
+            or not isinstance(time_s, int | float | np.floating | np.integer)
         ):
             raise ValueError(f"time_s must be a number of seconds, got {time_s!r}")
         t = float(time_s)
@@ -526,6 +530,8 @@ class MeasurementSupervisor:
 
 def _worse(a: Any, b: Any) -> Any:
     """The worse of two modes (or two measurement statuses): the later in its enum."""
+    if a is b:  # the usual case (NORMAL, VALID), without the enums' Python-level __hash__
+        return a
     return a if _RANK[a] >= _RANK[b] else b
 
 

@@ -658,7 +658,8 @@ class LinearMPC:
         self._plan, self._plan_age = u_pred, 0
         if kind is not FallbackKind.NONE:
             self.fallback_count += 1
-        voltages = np.clip(u_pred[0], -self._u_max, self._u_max)
+        # np.clip's Python wrappers cost ~5 µs here; the same values (NaN passes both).
+        voltages = np.minimum(np.maximum(u_pred[0], -self._u_max), self._u_max)
         self._u_prev = voltages
         # The plan's friction effort is a diagnostic: computed when the record's field is read.
         return DeferredEffortResult.deferred(
