@@ -109,7 +109,6 @@ class ControlResult:
     detected_fault: SensorFault = SensorFault.NONE
     fault_wheel: int | None = None
 
-
     @classmethod
     def assemble(cls, **values: Any) -> ControlResult:
         """A result from fields already checked by the controller, every other field at its

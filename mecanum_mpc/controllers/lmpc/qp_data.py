@@ -350,9 +350,7 @@ class LMPCQPData:
         wheel on the linearised rows: the end with the larger magnitude, (N, n)."""
         return self.deferred_effort(x_pred, u_pred)()
 
-    def deferred_effort(
-        self, x_pred: FloatArray, u_pred: FloatArray
-    ) -> Callable[[], FloatArray]:
+    def deferred_effort(self, x_pred: FloatArray, u_pred: FloatArray) -> Callable[[], FloatArray]:
         """:meth:`predicted_effort` of a plan, evaluated when called, on the rows, load and
         traction of now (later linearisations and setters replace those objects, they never
         write into them), so that the result record can compute it only when it is read."""
