@@ -296,7 +296,8 @@ class OSQPWorkspace:
         else:
             self._raw.solve()
             info, sol = self._raw.info, self._raw.solution
-            # Each read of the compiled solution's x, y is a fresh float64 copy already.
+            # Each read of the compiled solution's x, y returns a new array, a copy of the C
+            # solution that later solves leave alone (checked on osqp 1.1.3): no second copy.
             x, y = sol.x, sol.y
             if x.dtype == np.float64 and y.dtype == np.float64:
                 return SolveOutcome(
