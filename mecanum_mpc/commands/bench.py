@@ -12,7 +12,9 @@ from typing import TYPE_CHECKING
 from mecanum_mpc.commands.arguments import add_platform_argument, platform_from_args
 from mecanum_mpc.commands.run import (
     add_controller_arguments,
+    add_floor_arguments,
     add_plant_arguments,
+    check_adaptive,
     check_runs,
     comma_kinds,
     comma_names,
@@ -47,6 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_platform_argument(parser, closed_loop=True)
     add_controller_arguments(parser)
     add_plant_arguments(parser)
+    add_floor_arguments(parser)
     parser.epilog = (
         "The console table leaves out a few columns to fit the terminal; table.md has them all "
         "and table.csv every metric in SI units. Columns: see the legend printed under the "
@@ -71,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
     plant = plant_options(args, robot)
     options = controller_options(args)
     kinds = args.controllers or tuple(ControllerKind)
+    check_adaptive(args, kinds)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
