@@ -83,7 +83,8 @@ class ControlResult:
     fallback_count : fallbacks since ``reset`` (cumulative)
     predicted_states : shape (N+1, 6) or None  [rad/s, A]
     predicted_inputs : shape (N, 3) or None  [V]
-    predicted_friction_effort : shape (N, 3) or None  [-]  the constrained (peak) values
+    predicted_friction_effort : shape (N, 3) or None  [-]  the constrained (peak) values (the
+        LMPC's is computed when first read: :class:`DeferredEffortResult`)
     planned_voltages : shape (3,) or None  [V]  the controller's own output before any guard or
         clip: the solver's first input, or the fallback's raw value. Checks of the voltage limit
         look here, since ``voltages`` is clipped by construction. ``None``: same as ``voltages``.

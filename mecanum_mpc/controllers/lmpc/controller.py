@@ -100,10 +100,12 @@ it fails); otherwise the next input of the previous plan if it passes the same c
 :class:`~mecanum_mpc.controllers.fallback.SafeBrake`. The construction solves once at rest, so
 that OSQP's setup time is not counted against the first step's limit.
 
-Cost per step: BENCHMARKS.md (``python benchmarks/bench_lmpc.py``). OSQP: ~11–13 µs per ADMM
-iteration plus ~25 µs per solve, median 5 iterations from the shifted warm start; a
-re-linearisation (OPERATING_POINT: ~14 % of the steps) adds ~45 µs for the series ZOH and
-~85 µs for OSQP's matrix update; the p99 is set by runs of re-linearised steps with the
+Cost per step: BENCHMARKS.md (``python benchmarks/bench_lmpc.py``; two source trees side by
+side, per phase: ``benchmarks/compare_trees.py``). The plan's friction effort is computed when
+the result's field is read (:class:`~mecanum_mpc.controllers.base.DeferredEffortResult`). OSQP:
+~11–13 µs per ADMM iteration plus ~25 µs per solve, median 5 iterations from the shifted warm
+start; a re-linearisation (OPERATING_POINT: ~14 % of the steps) adds ~45 µs for the series ZOH
+and ~85 µs for OSQP's matrix update; the p99 is set by runs of re-linearised steps with the
 friction bound active in the plan (55–60 iterations each).
 """
 
