@@ -24,9 +24,11 @@ from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions, 
 from mecanum_mpc.faults import FaultKind, default_faults
 from mecanum_mpc.floor import FloorMap
 from mecanum_mpc.imu import IMUConfig
+from mecanum_mpc.localisation import LocalisationConfig
 from mecanum_mpc.metrics import ClosedLoopMetrics, compute_metrics
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform import Platform
+from mecanum_mpc.pose_estimator import PoseEstimator
 from mecanum_mpc.reference import EnvelopePolicy, generate_reference
 from mecanum_mpc.scenario import load_scenario
 from mecanum_mpc.simulator import PlantConfig, Simulator
@@ -59,6 +61,10 @@ class PlantOptions:
     faults : injected plant faults (:func:`mecanum_mpc.faults.default_faults`: wheel 0, the
         dropout from the start, the others from mid-run); ``solver-stall`` is a controller
         setting (ControllerOptions.step_budget_s) and is refused here
+    localisation : the robot's localisation sensor (``--localisation``:
+        :meth:`LocalisationConfig.typical`), None = none; with one, a
+        :class:`~mecanum_mpc.pose_estimator.PoseEstimator` runs beside the controller and its
+        error is reported
     floor : the true floor map (``--floor``), None = uniform
     imu : an IMU on the robot (``--imu``: :meth:`IMUConfig.typical`), None = none
     """
@@ -71,10 +77,15 @@ class PlantOptions:
     seed: int | None = 0
     current_limit_a: float | None = None
     faults: tuple[FaultKind, ...] = ()
+    localisation: LocalisationConfig | None = None
     floor: FloorMap | None = None
     imu: IMUConfig | None = None
 
     def __post_init__(self) -> None:
+        if self.localisation is not None and not isinstance(self.localisation, LocalisationConfig):
+            raise ValueError(
+                f"localisation must be a LocalisationConfig, got {self.localisation!r}"
+            )
         if self.floor is not None and not isinstance(self.floor, FloorMap):
             raise ValueError(f"floor must be a FloorMap or None, got {self.floor!r}")
         if not all(isinstance(f, FaultKind) and f.in_plant for f in self.faults):
@@ -112,6 +123,7 @@ class PlantOptions:
             seed=self.seed,
             current_limit_a=self.current_limit_a,
             faults=default_faults(self.faults, duration_s) if self.faults else (),
+            localisation=self.localisation,
             floor=floor,
             imu=self.imu,
         )
@@ -195,6 +207,8 @@ def _run_one(spec: RunSpec, progress: Callable[[float], None] | None) -> RunOutc
         duration_s=spec.duration_s,
         progress=progress,
         scenario=scenario.name,
+        # The estimate the pose-tracking controllers are to use, on the nominal model.
+        pose_estimator=None if plant_config.localisation is None else PoseEstimator(spec.params),
     )
     true = plant_config.params
     return RunOutcome(spec, log, compute_metrics(log, true), build, true)
@@ -255,6 +269,11 @@ class Column:
     short: tuple[str, str] | None = None
 
 
+def _mm_or_dash(metres: float) -> str:
+    """[mm] to one decimal, or "–" for a run without the quantity (NaN)."""
+    return "–" if math.isnan(metres) else f"{1e3 * metres:.1f}"
+
+
 def _ms(seconds: float) -> float:
     return 1e3 * seconds
 
@@ -291,6 +310,30 @@ SUMMARY_COLUMNS: tuple[Column, ...] = (
         lambda o: 1e3 * o.metrics.final_position_drift_m,
         "{:.1f}",
         ("drift", "final"),
+    ),
+    Column(
+        "peak heading error [mrad]",
+        lambda o: 1e3 * o.metrics.peak_heading_drift_rad,
+        "{:.1f}",
+        ("head", "mrad"),
+    ),
+    Column(
+        "peak path error [mm]",
+        lambda o: 1e3 * o.metrics.peak_path_error_m,
+        "{:.1f}",
+        ("path", "mm"),
+    ),
+    Column(
+        "peak estimate error [mm]",
+        lambda o: _mm_or_dash(o.metrics.peak_estimate_error_m),
+        "{}",
+        ("est.", "mm"),
+    ),
+    Column(
+        "RMS path error [mm]",
+        lambda o: 1e3 * o.metrics.rms_path_error_m,
+        "{:.1f}",
+        ("path", "RMS mm"),
     ),
     # The plan before any guard or clip: the applied voltage is clipped and cannot show it.
     Column(
@@ -336,6 +379,9 @@ SUMMARY_COLUMNS: tuple[Column, ...] = (
 
 CONSOLE_OMITTED = (
     "peak drift [mm]",
+    "peak heading error [mrad]",
+    "peak estimate error [mm]",
+    "RMS path error [mm]",
     "peak slip [mm/s]",
     "step median [ms]",
     "steps clipped",
@@ -349,7 +395,8 @@ CONSOLE_COLUMNS: tuple[Column, ...] = tuple(
 
 CONSOLE_LEGEND = (
     "e_vx, e_vy, e_ω: RMS of true minus reference body velocity; drift: distance of the robot\n"
-    "from the reference path at the end; plan |u|/U_max: peak planned voltage (before any\n"
+    "from the reference position at the end; path: its peak distance from the reference path\n"
+    "(anywhere along it); plan |u|/U_max: peak planned voltage (before any\n"
     "clip) over the supply; |u_m|: peak friction effort F/(μN) between samples (> 1: more\n"
     "traction asked than the floor gives); slip steps: intervals with a wheel slipping faster\n"
     "than 10 mm/s; solve: controller time per step; real-time x: simulated time / wall time.\n"

@@ -70,6 +70,7 @@ from mecanum_mpc._plant_interval import OutputLayout, build_interval_function
 from mecanum_mpc.faults import FaultInjector, FaultSpec
 from mecanum_mpc.floor import FloorMap
 from mecanum_mpc.imu import IMUConfig, IMUSensor
+from mecanum_mpc.localisation import LocalisationConfig, LocalisationSensor
 from mecanum_mpc.model import PlatformModel
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.plant_state import DEFAULT_SLIP_VELOCITY_SCALE_M_S, PlantState, vector
@@ -137,6 +138,8 @@ class PlantConfig:
         each fault's wheel must exist (index < n).
     floor : the true floor (μ per wheel from the pose, :mod:`mecanum_mpc.floor`), or None
         (default) for the platform's own uniform μ. When set it replaces that μ.
+    localisation : a localisation system's world-pose fixes (:mod:`mecanum_mpc.localisation`,
+        in ``Measurement.pose``), or None (default) for none.
     imu : an inertial sensor on the robot (:mod:`mecanum_mpc.imu`; its samples arrive in
         ``Measurement.imu``), or None (default) for none.
     """
@@ -153,6 +156,7 @@ class PlantConfig:
     integrator: IntegratorSettings = field(default_factory=IntegratorSettings)
     faults: tuple[FaultSpec, ...] = ()
     floor: FloorMap | None = None
+    localisation: LocalisationConfig | None = None
     imu: IMUConfig | None = None
 
     def __post_init__(self) -> None:
@@ -197,6 +201,10 @@ class PlantConfig:
                 raise ValueError(f"floor must be a FloorMap or None, got {self.floor!r}")
             positions = np.array([[w.x_m, w.y_m] for w in self.platform.wheels])
             self.floor.wheel_friction(np.zeros(3), positions)  # wheel overrides exist?
+        if self.localisation is not None and not isinstance(self.localisation, LocalisationConfig):
+            raise ValueError(
+                f"localisation must be a LocalisationConfig or None, got {self.localisation!r}"
+            )
         if self.imu is not None and not isinstance(self.imu, IMUConfig):
             raise ValueError(f"imu must be an IMUConfig or None, got {self.imu!r}")
 
@@ -390,6 +398,8 @@ class Simulator:
         self._pending = np.zeros(n)
         self._rng = np.random.default_rng(self.config.seed)
         self._faults = FaultInjector(self.config.faults, self.config.seed, n)
+        fixes = self.config.localisation
+        self._fixes = None if fixes is None else LocalisationSensor(fixes, self.config.seed)
         imu = self.config.imu
         self._imu = None if imu is None else IMUSensor(imu, self.config.seed)
         self._applied = np.zeros(n)
@@ -529,9 +539,13 @@ class Simulator:
         if cfg.current_noise_std_a > 0.0:
             currents += self._rng.normal(0.0, cfg.current_noise_std_a, n)
         measurement = self._faults.measure(self._time, speeds, currents)
-        if self._imu is None:
-            return measurement
-        return dataclasses.replace(measurement, imu=self._imu_reading())
+        if self._imu is not None:
+            measurement = dataclasses.replace(measurement, imu=self._imu_reading())
+        if self._fixes is not None:
+            fix = self._fixes.read(self._time, self._y[2 * n + 3 : 2 * n + 6])
+            if fix is not None:
+                measurement = dataclasses.replace(measurement, pose=fix)
+        return measurement
 
     def _imu_reading(self) -> IMUReading:
         """The IMU's sample now: the true ν and ν̇ (the plant ODE at the state reached)."""

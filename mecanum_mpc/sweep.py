@@ -38,6 +38,7 @@ from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S, ConstraintSett
 from mecanum_mpc.faults import FaultKind
 from mecanum_mpc.floor import FloorMap
 from mecanum_mpc.imu import IMUConfig
+from mecanum_mpc.localisation import LocalisationConfig
 from mecanum_mpc.metrics import VOLTAGE_RATIO_TOLERANCE
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform import Platform
@@ -74,6 +75,8 @@ class SweepGrid:
     horizon, sample_time_s : MPC horizon [-] and control period [s]
     duration_s : simulated time per run [s], None = each scenario's own
     faults : plant faults injected in every run (:class:`~mecanum_mpc.benchmark.PlantOptions`)
+    localisation : the robot's localisation sensor in every run (a pose estimator then runs
+        beside each controller), None = none
     step_budget_s : the MPCs' step budget [s], None = ``OFFLINE_STEP_BUDGET_S`` (a sweep is an
         offline study: its results must not depend on the machine's load; the
         ``solver-stall`` fault sets it far too small)
@@ -97,6 +100,7 @@ class SweepGrid:
     sample_time_s: float = 0.01
     duration_s: float | None = None
     faults: tuple[FaultKind, ...] = ()
+    localisation: LocalisationConfig | None = None
     step_budget_s: float | None = None
     params: PlatformParams | Platform = field(default_factory=PlatformParams)
 
@@ -152,6 +156,7 @@ class SweepGrid:
                     noise=self.noise,
                     seed=seed,
                     faults=self.faults,
+                    localisation=self.localisation,
                     floor=self.floor,
                     imu=self.imu,
                 ),
@@ -218,6 +223,8 @@ class CaseResult:
     fallback_count : steps whose voltages came from a fallback
     peak_planned_voltage_ratio : max |planned u_n|/U_max, before any guard or clip [-]
     steps_clipped : intervals in which the driver clipped some wheel
+    final_position_drift_m, peak_path_error_m : pose errors (ClosedLoopMetrics) [m]
+    peak_estimate_error_m : the pose estimator's peak position error [m], None without one
     """
 
     spec: RunSpec
@@ -230,6 +237,9 @@ class CaseResult:
     fallback_count: int
     peak_planned_voltage_ratio: float = 0.0
     steps_clipped: int = 0
+    final_position_drift_m: float = math.nan
+    peak_path_error_m: float = math.nan
+    peak_estimate_error_m: float | None = None
 
     @property
     def label(self) -> str:
@@ -288,6 +298,11 @@ def run_case(spec: RunSpec) -> CaseResult:
         fallback_count=int(m.fallback_count),
         peak_planned_voltage_ratio=float(m.peak_planned_voltage_ratio),
         steps_clipped=int(m.steps_clipped),
+        final_position_drift_m=float(m.final_position_drift_m),
+        peak_path_error_m=float(m.peak_path_error_m),
+        peak_estimate_error_m=(
+            None if math.isnan(m.peak_estimate_error_m) else float(m.peak_estimate_error_m)
+        ),
     )
 
 
@@ -529,6 +544,11 @@ def results_csv_rows(results: Iterable[CaseResult]) -> list[dict[str, object]]:
                 "peak_slip_m_s": r.peak_slip_m_s,
                 "steps_slipping": r.steps_slipping,
                 "fallback_count": r.fallback_count,
+                "final_position_drift_m": r.final_position_drift_m,
+                "peak_path_error_m": r.peak_path_error_m,
+                "peak_estimate_error_m": (
+                    "" if r.peak_estimate_error_m is None else r.peak_estimate_error_m
+                ),
             }
         )
     return rows

@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import argparse
+import math
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from mecanum_mpc.commands.arguments import (
+    add_localisation_argument,
     add_platform_argument,
     figure_path,
     finite_float,
     fraction_below_1,
+    localisation_from_args,
     nonnegative_float,
     nonnegative_int,
     npz_path,
@@ -146,6 +149,7 @@ def add_plant_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--delay", action="store_true", help="one-sample actuation delay")
     parser.add_argument("--seed", type=nonnegative_int, default=0, help="noise and fault seed (0)")
     add_fault_argument(parser)
+    add_localisation_argument(parser)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -257,6 +261,7 @@ def plant_options(args: argparse.Namespace, platform: PlatformLike) -> PlantOpti
         delay=args.delay,
         seed=args.seed,
         faults=plant_faults(args),
+        localisation=localisation_from_args(args),
         floor=getattr(args, "floor", None),
         imu=_imu(args),
     )
@@ -376,8 +381,11 @@ def _run_with_progress(spec: RunSpec, quiet: bool) -> RunOutcome:
 
 SUMMARY_EPILOG = """What the summary reports (all against the simulated, "true" robot):
 tracking error = true body velocity minus reference, RMS and peak over the run, per axis;
-position drift = distance of the robot's (X, Y) from the reference path's, peak over the run
-and at the end (the reference path starts at the robot's true initial pose);
+position drift = distance of the robot's (X, Y) from the reference position at the same
+instant, peak over the run
+and at the end (the reference path starts at the robot's true initial pose); heading error =
+robot's heading minus the reference's at the same instant; path error = distance of the
+robot's (X, Y) from the reference path anywhere along it (on the path but late: no path error);
 peak voltage / U_max = largest applied |motor voltage| over the supply voltage (the driver
 clips, so it never exceeds 1; the commanded peak may); friction effort = F/(mu*N), the share
 of the floor's traction a wheel uses, largest value between samples (above 1: more asked than
@@ -404,7 +412,21 @@ def summary(outcome: RunOutcome) -> str:
         f"                              v_x {rms[0]:.2f} / {peak[0]:.2f} mm/s, "
         f"v_y {rms[1]:.2f} / {peak[1]:.2f} mm/s, ω_R {rms[2]:.2f} / {peak[2]:.2f} mrad/s",
         f"  position drift, peak / final  {1e3 * m.peak_position_drift_m:.1f} / "
-        f"{1e3 * m.final_position_drift_m:.1f} mm   (from the reference path)",
+        f"{1e3 * m.final_position_drift_m:.1f} mm   (from the reference position)",
+        f"  heading error, peak / final   {1e3 * m.peak_heading_drift_rad:.1f} / "
+        f"{1e3 * abs(m.final_heading_drift_rad):.1f} mrad",
+        f"  path error, peak / RMS / final  {1e3 * m.peak_path_error_m:.1f} / "
+        f"{1e3 * m.rms_path_error_m:.1f} / {1e3 * m.final_path_error_m:.1f} mm   "
+        "(from the reference path)",
+        *(
+            [
+                f"  pose estimate error, peak / final  {1e3 * m.peak_estimate_error_m:.1f} / "
+                f"{1e3 * m.final_estimate_error_m:.1f} mm, heading peak "
+                f"{1e3 * m.peak_estimate_heading_error_rad:.1f} mrad   (odometry + fixes)"
+            ]
+            if math.isfinite(m.peak_estimate_error_m)
+            else []
+        ),
         f"  peak voltage / U_max        {m.peak_voltage_ratio:.3f}   (limit 1; steps above: "
         f"{m.steps_voltage_above_1}; commanded peak {m.peak_commanded_voltage_ratio:.3f}, "
         f"clipped by the driver in {m.steps_clipped} steps)",
