@@ -23,15 +23,15 @@ Run: ``python benchmarks/bench_lmpc.py [--horizons 10 25 50]
 from __future__ import annotations
 
 import argparse
-import time
 from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from mecanum_mpc.benchmark import CpuTimed
 from mecanum_mpc.closed_loop import ClosedLoopLog, run_closed_loop
-from mecanum_mpc.controllers.base import Controller, ControlResult
+from mecanum_mpc.controllers.base import Controller
 from mecanum_mpc.controllers.lmpc import LinearizationMode, LinearMPC, LMPCConfig, OSQPSettings
 from mecanum_mpc.controllers.pi import PIController
 from mecanum_mpc.controllers.tuning import ConstraintSettings, MPCTuning
@@ -39,7 +39,6 @@ from mecanum_mpc.metrics import compute_metrics
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.reference import EnvelopePolicy, generate_reference
 from mecanum_mpc.scenario import load_scenario
-from mecanum_mpc.signals import Measurement, ReferencePreview
 from mecanum_mpc.simulator import PlantConfig, Simulator
 
 DT = 0.01
@@ -73,32 +72,6 @@ def describe(ctrl: LinearMPC) -> str:
 def distribution(samples: np.ndarray, scale: float = 1e3, unit: str = "ms") -> str:
     s = np.asarray(samples, dtype=float) * scale
     return f"median {np.median(s):7.3f}  p99 {np.percentile(s, 99):7.3f}  max {s.max():7.3f} {unit}"
-
-
-class CpuTimed:
-    """Delegating controller that also records the thread CPU time of every ``step``.
-
-    On this shared 2-core machine the wall-clock p99 mostly measures preemption by other
-    processes; the CPU time of the calling thread does not count the time it was descheduled.
-    """
-
-    def __init__(self, inner: Controller) -> None:
-        self.inner = inner
-        self.sample_time_s = inner.sample_time_s
-        self.horizon = inner.horizon
-        self.name = type(inner).__name__
-        self.cpu_s: list[float] = []
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-    def step(
-        self, time_s: float, measurement: Measurement, preview: ReferencePreview
-    ) -> ControlResult:
-        start = time.thread_time()
-        result = self.inner.step(time_s, measurement, preview)
-        self.cpu_s.append(time.thread_time() - start)
-        return result
 
 
 def run(

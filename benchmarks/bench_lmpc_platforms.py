@@ -21,13 +21,12 @@ Run: ``python benchmarks/bench_lmpc_platforms.py [--scenarios ...] [--rounds 3]`
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from mecanum_mpc.benchmark import CpuTimed
 from mecanum_mpc.closed_loop import run_closed_loop
-from mecanum_mpc.controllers.base import ControlResult
 from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
 from mecanum_mpc.controllers.tuning import MPCTuning
 from mecanum_mpc.metrics import compute_metrics
@@ -35,32 +34,10 @@ from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform_file import resolve_platform
 from mecanum_mpc.reference import EnvelopePolicy, generate_reference
 from mecanum_mpc.scenario import load_scenario
-from mecanum_mpc.signals import Measurement, ReferencePreview
 from mecanum_mpc.simulator import PlantConfig, Simulator
 
 DT = 0.01
 HORIZON = 25
-
-
-class CpuTimed:
-    """Delegating controller that records the thread CPU time of every ``step``."""
-
-    def __init__(self, inner: LinearMPC) -> None:
-        self.inner = inner
-        self.sample_time_s = inner.sample_time_s
-        self.horizon = inner.horizon
-        self.cpu_s: list[float] = []
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-    def step(
-        self, time_s: float, measurement: Measurement, preview: ReferencePreview
-    ) -> ControlResult:
-        start = time.thread_time()
-        result = self.inner.step(time_s, measurement, preview)
-        self.cpu_s.append(time.thread_time() - start)
-        return result
 
 
 def describe(ctrl: LinearMPC) -> str:

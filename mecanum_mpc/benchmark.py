@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from threadpoolctl import threadpool_limits
 
 from mecanum_mpc.closed_loop import ClosedLoopLog, run_closed_loop
+from mecanum_mpc.controllers.base import Controller, ControlResult
 from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions, make_controller
 from mecanum_mpc.faults import FaultKind, default_faults
 from mecanum_mpc.floor import FloorMap
@@ -31,6 +32,7 @@ from mecanum_mpc.platform import Platform
 from mecanum_mpc.pose_estimator import PoseEstimator
 from mecanum_mpc.reference import EnvelopePolicy, generate_reference
 from mecanum_mpc.scenario import load_scenario
+from mecanum_mpc.signals import Measurement, ReferencePreview
 from mecanum_mpc.simulator import PlantConfig, Simulator
 
 PlatformLike = PlatformParams | Platform
@@ -458,3 +460,30 @@ def csv_table(outcomes: Iterable[RunOutcome]) -> str:
     writer.writeheader()
     writer.writerows(rows)
     return buffer.getvalue()
+
+
+class CpuTimed:
+    """Delegating controller that also records the thread CPU time of every ``step`` [s].
+
+    On a shared machine the wall-clock p99 mostly measures preemption by other processes; the
+    CPU time of the calling thread does not count the time it was descheduled. The benchmark
+    scripts wrap the controller they time in it.
+    """
+
+    def __init__(self, inner: Controller) -> None:
+        self.inner = inner
+        self.sample_time_s = inner.sample_time_s
+        self.horizon = inner.horizon
+        self.name = type(inner).__name__
+        self.cpu_s: list[float] = []
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def step(
+        self, time_s: float, measurement: Measurement, preview: ReferencePreview
+    ) -> ControlResult:
+        start = time.thread_time()
+        result = self.inner.step(time_s, measurement, preview)
+        self.cpu_s.append(time.thread_time() - start)
+        return result
