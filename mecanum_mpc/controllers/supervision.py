@@ -193,6 +193,9 @@ class MeasurementSupervisor:
         self._ra = np.broadcast_to(c.resistance_ohm, (n,)).astype(float)
         u_max = model.supply_voltage_v
         self._plausible = np.r_[10.0 * u_max * self._kn, 20.0 * u_max / self._ra]
+        # Plain floats for the per-step dead-driver test (module docstring, Detection).
+        self._dead_scales = (1.0 / (self._kn * self._ra)).tolist()
+        self._ra_list = self._ra.tolist()
         self._dt = float(sample_time_s)
         self._linearizer = Linearizer(model)
         rest = discretize_zoh(
@@ -280,15 +283,18 @@ class MeasurementSupervisor:
             else:
                 acting = Measurement(x[:n], x[n:])
             mode = OperatingMode.NORMAL if fault is SensorFault.NONE else OperatingMode.STOPPING
-            return SupervisedSample(
-                acting,
-                acting,
-                MeasurementStatus.VALID,
-                mode,
-                fault,
-                self._fault_wheel,
-                self._residual,
+            # The usual verdict, every step: without the frozen __init__'s setattr per field.
+            sample = object.__new__(SupervisedSample)
+            sample.__dict__.update(
+                measurement=acting,
+                observed=acting,
+                status=MeasurementStatus.VALID,
+                mode=mode,
+                fault=fault,
+                fault_wheel=self._fault_wheel,
+                rigid_motion_residual=self._residual,
             )
+            return sample
         return self._incomplete(x, valid)
 
     @property
@@ -383,8 +389,9 @@ class MeasurementSupervisor:
     # Pieces -----------------------------------------------------------------------------
     def _check_time(self, time_s: float) -> bool:
         """Validate ``time_s``; True when it is a new instant (later than the last step's)."""
-        if isinstance(time_s, bool) or not isinstance(
-            time_s, int | float | np.floating | np.integer
+        if type(time_s) is not float and (
+            isinstance(time_s, bool)
+            or not isinstance(time_s, int | float | np.floating | np.integer)
         ):
             raise ValueError(f"time_s must be a number of seconds, got {time_s!r}")
         t = float(time_s)
@@ -486,8 +493,7 @@ class MeasurementSupervisor:
             return
         s = self.settings
         n = self.n_wheels
-        scales = (1.0 / (self._kn * self._ra)).tolist()
-        resistances = self._ra.tolist()
+        scales, resistances = self._dead_scales, self._ra_list
         evidence = self._dead_evidence
         for j, u in enumerate(self._u.tolist()):
             if not ok[n + j] or abs(u) < s.dead_motor_min_voltage_v:
@@ -524,6 +530,8 @@ class MeasurementSupervisor:
 
 def _worse(a: Any, b: Any) -> Any:
     """The worse of two modes (or two measurement statuses): the later in its enum."""
+    if a is b:  # the usual case (NORMAL, VALID), without the enums' Python-level __hash__
+        return a
     return a if _RANK[a] >= _RANK[b] else b
 
 

@@ -100,10 +100,12 @@ it fails); otherwise the next input of the previous plan if it passes the same c
 :class:`~mecanum_mpc.controllers.fallback.SafeBrake`. The construction solves once at rest, so
 that OSQP's setup time is not counted against the first step's limit.
 
-Cost per step: BENCHMARKS.md (``python benchmarks/bench_lmpc.py``). OSQP: ~11–13 µs per ADMM
-iteration plus ~25 µs per solve, median 5 iterations from the shifted warm start; a
-re-linearisation (OPERATING_POINT: ~14 % of the steps) adds ~45 µs for the series ZOH and
-~85 µs for OSQP's matrix update; the p99 is set by runs of re-linearised steps with the
+Cost per step: BENCHMARKS.md (``python benchmarks/bench_lmpc.py``; two source trees side by
+side, per phase: ``benchmarks/compare_trees.py``). The plan's friction effort is computed when
+the result's field is read (:class:`~mecanum_mpc.controllers.base.DeferredEffortResult`). OSQP:
+~11–13 µs per ADMM iteration plus ~25 µs per solve, median 5 iterations from the shifted warm
+start; a re-linearisation (OPERATING_POINT: ~14 % of the steps) adds ~45 µs for the series ZOH
+and ~85 µs for OSQP's matrix update; the p99 is set by runs of re-linearised steps with the
 friction bound active in the plan (55–60 iterations each).
 """
 
@@ -119,7 +121,12 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from mecanum_mpc.casadi_lock import builds_casadi
-from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
+from mecanum_mpc.controllers.base import (
+    ControlResult,
+    DeferredEffortResult,
+    FallbackKind,
+    SolverStatus,
+)
 from mecanum_mpc.controllers.budget import StepBudget
 from mecanum_mpc.controllers.disturbance import validate_load_torque, validate_traction
 from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck, SafeBrake
@@ -209,6 +216,8 @@ class LinearMPC:
             tuning.step_budget, _BUDGET_RESERVE * tuning.step_budget, "LinearMPC"
         )
         self._velocity_map = self.prediction.velocity_map  # ν = S·x, shape (3, nx)
+        self._speed_map = np.ascontiguousarray(self._velocity_map[:, :3])  # ν of q̇, (3, 3)
+        self._relin_threshold = config.relinearize_threshold
         # Channels (φ, i) -> state (q̇, i): identity for the paper's robot, (K⁺·φ, i) for
         # n >= 4 (the least-squares body velocity of the measured wheel speeds).
         self._to_state = (
@@ -541,7 +550,7 @@ class LinearMPC:
                     f"measurement state must have shape ({2 * n},) (motor speeds, then "
                     f"currents), got {x.shape}"
                 )
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             raise ValueError(f"measurement must be finite, got {x.tolist()}")
         if self._to_state is not None:
             x = np.concatenate([self._to_state @ x[:n], x[n:]])
@@ -581,8 +590,8 @@ class LinearMPC:
             self._linearize_all(points, exact=self.config.exact_discretization)
             return True
         if self._phi_lin is not None:
-            moved = self._velocity_map[:, :3] @ (x0[:3] - self._phi_lin)
-            if np.max(np.abs(moved)) <= self.config.relinearize_threshold:
+            moved = self._speed_map @ (x0[:3] - self._phi_lin)
+            if abs(moved).max() <= self._relin_threshold:
                 return False
         self._phi_lin = x0[:3].copy()
         points = np.zeros((N + 1, self.nx))
@@ -651,9 +660,12 @@ class LinearMPC:
         self._plan, self._plan_age = u_pred, 0
         if kind is not FallbackKind.NONE:
             self.fallback_count += 1
-        voltages = np.clip(u_pred[0], -self._u_max, self._u_max)
+        # np.clip's Python wrappers cost ~5 µs here; the same values (NaN passes both).
+        voltages = np.minimum(np.maximum(u_pred[0], -self._u_max), self._u_max)
         self._u_prev = voltages
-        return ControlResult(
+        # The plan's friction effort is a diagnostic: computed when the record's field is read.
+        return DeferredEffortResult.deferred(
+            self._data.deferred_effort(x_pred, u_pred),
             voltages=voltages,
             status=status,
             solve_time_s=solve_time,
@@ -663,7 +675,6 @@ class LinearMPC:
             fallback_count=self.fallback_count,
             predicted_states=x_pred,
             predicted_inputs=u_pred,
-            predicted_friction_effort=self._data.predicted_effort(x_pred, u_pred),
             planned_voltages=u_pred[0].copy(),
         )
 

@@ -12,6 +12,8 @@ numpy slicing into views.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -157,6 +159,16 @@ class LMPCQPData:
         x_rows[3:6] = 0.0
         self._q_terminal_map = x_rows @ self._q_t.T
         self._feats = np.zeros((N + 1, 15))
+        # Views the per-step writes go through (np.matmul/np.multiply with out=, no temporaries).
+        self._feats_outer = self._feats[:, 6:].reshape(N + 1, 3, 3)
+        self._q_mid = self.q[self._sl_x_mid].reshape(N - 1, nx)
+        self._q_u = self.q[self._sl_u].reshape(N, nu)
+        self._q_last = self.q[self._sl_x_last]
+        for view, base in ((self._feats_outer, self._feats), (self._q_mid, self.q)):
+            assert view.size == 0 or np.shares_memory(view, base)
+        assert np.shares_memory(self._q_u, self.q)
+        self._x_cols_prev = slice(nx * (N - 1), nx * N)
+        self._u_cols_last = slice(u0 + nu * (N - 1), u0 + nu * N)
         self._cd = np.zeros((N, nx))
         self._bwd = np.zeros((N * nx, nu))
         n_end = len(lay.friction_ends)
@@ -275,16 +287,19 @@ class LMPCQPData:
         v_ref, a_ref : shape (N+1, 3)  preview rows 0..N  [m/s, m/s, rad/s] and per second
         u_prev : shape (n,)  the last applied voltages u_{−1}  [V]
         """
-        N, q, f = self.horizon, self.q, self._feats
+        N, f = self.horizon, self._feats
         f[:, :3] = v_ref
         f[:, 3:6] = a_ref
-        f[:, 6:] = (v_ref[:, :, None] * v_ref[:, None, :]).reshape(N + 1, 9)
-        q[self._sl_x_mid] = (v_ref[1:N] @ self._q_velocity).ravel()
-        q_u = f[:N] @ self._q_ff_map + self._q_ff_const
+        np.multiply(v_ref[:, :, None], v_ref[:, None, :], out=self._feats_outer)
+        np.matmul(v_ref[1:N], self._q_velocity, out=self._q_mid)
+        q_u = self._q_u
+        np.matmul(f[:N], self._q_ff_map, out=q_u)
+        q_u += self._q_ff_const
         q_u[0] += self._q_rate * u_prev
-        q[self._sl_u] = q_u.ravel()
-        q[self._sl_x_last] = f[N] @ self._q_terminal_map + self._q_terminal_const
-        return q
+        q_last = self._q_last
+        np.matmul(f[N], self._q_terminal_map, out=q_last)
+        q_last += self._q_terminal_const
+        return self.q
 
     def bounds(self, x0: FloatArray, u_prev: FloatArray) -> tuple[FloatArray, FloatArray]:
         """l, u in OSQP's rows; only the initial state and the rate rows of u_0 change here."""
@@ -312,14 +327,15 @@ class LMPCQPData:
         (N = 25): mean 8.7 -> 5.1 ADMM iterations to convergence, median step iterations
         10 -> 5 (termination checked every 5).
         """
-        lay, N = self.layout, self.horizon
-        z = z_prev[lay.z_shift]
+        # The columns of x_{N-1}, u_{N-1} and x_N are contiguous (asserted in
+        # _build_index_maps): slices, not index arrays. (np.take into a buffer: slower.)
+        z = z_prev[self.layout.z_shift]
         sx, su = self._x_scale, self._u_scale
         z[: self.nx] = x0 / sx
-        x_prev = z[lay.x_cols[N - 1]] * sx
-        u_last = z[lay.u_cols[N - 1]] * su
+        x_prev = z[self._x_cols_prev] * sx
+        u_last = z[self._u_cols_last] * su
         x_n = self._ad_last @ x_prev + self._bd_last @ u_last - self._dyn_rhs_last
-        z[lay.x_cols[N]] = x_n / sx
+        z[self._sl_x_last] = x_n / sx
         return z
 
     def unpack(self, z_scaled: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -332,18 +348,37 @@ class LMPCQPData:
     def predicted_effort(self, x_pred: FloatArray, u_pred: FloatArray) -> FloatArray:
         """The constrained effort of each stage, F/(μ_i·N_i) against the assumed μ_i of each
         wheel on the linearised rows: the end with the larger magnitude, (N, n)."""
-        parts = [self._part_values(k, x_pred, u_pred) for k in range(len(self.rows.parts))]
-        if self.rows.load_transfer or self._scaled_traction:
-            e = self.rows.efforts(parts, self.traction_ratio)
-        else:  # the model's own μ: the effort rows are the efforts
-            e = parts[0]
+        return self.deferred_effort(x_pred, u_pred)()
+
+    def deferred_effort(self, x_pred: FloatArray, u_pred: FloatArray) -> Callable[[], FloatArray]:
+        """:meth:`predicted_effort` of a plan, evaluated when called, on the rows, load and
+        traction of now (later linearisations and setters replace those objects, they never
+        write into them), so that the result record can compute it only when it is read."""
+        snapshot = (self._fric_parts, self._part_w, self.traction_ratio, self._scaled_traction)
+        return lambda: self._effort(snapshot, x_pred, u_pred)
+
+    def _effort(self, snapshot: tuple, x_pred: FloatArray, u_pred: FloatArray) -> FloatArray:
+        fric_parts, part_w, ratio, scaled = snapshot
+        parts = [
+            self._part_values(D, const, part, w, x_pred, u_pred)
+            for (D, const), part, w in zip(fric_parts, self.rows.parts, part_w, strict=True)
+        ]
+        # With the model's own μ (and constant loads) the effort rows are the efforts.
+        e = self.rows.efforts(parts, ratio) if self.rows.load_transfer or scaled else parts[0]
         return e[0] if len(e) == 1 else _larger(e[0], e[1])
 
-    def _part_values(self, k: int, x_pred: FloatArray, u_pred: FloatArray) -> list[FloatArray]:
-        """Part k's linearised value at each constrained end of every stage: [(N, n)] per end."""
+    def _part_values(
+        self,
+        D: FloatArray,
+        const: FloatArray,
+        part: object,
+        w_share: FloatArray,
+        x_pred: FloatArray,
+        u_pred: FloatArray,
+    ) -> list[FloatArray]:
+        """A part's linearised value at each constrained end of every stage: [(N, n)] per end."""
         N, ends = self.horizon, self.layout.friction_ends
-        (D, const), part = self._fric_parts[k], self.rows.parts[k]
-        base = u_pred @ part.Eu.T + self._part_w[k]  # (N, n)
+        base = u_pred @ part.Eu.T + w_share  # (N, n)
         if D.shape[0] == 1 and D.shape[1] == 1:  # uniform: one product for all nodes
             xd = x_pred @ D[0, 0].T  # (N+1, n)
             base += const[0, 0]
