@@ -44,7 +44,9 @@ def _loaded_paper_step():
     return params, ref, plant
 
 
-@pytest.mark.parametrize("solver", [NMPCSolver.RTI, NMPCSolver.IPOPT])
+@pytest.mark.parametrize(
+    "solver", [NMPCSolver.RTI, pytest.param(NMPCSolver.IPOPT, marks=pytest.mark.slow)]
+)
 def test_pose_tracking_removes_the_drift_of_velocity_tracking(solver):
     """paper_step, 5 kg payload, 0.3 N·m per wheel, odometry only (no localisation sensor).
 
@@ -66,12 +68,12 @@ def test_pose_tracking_removes_the_drift_of_velocity_tracking(solver):
     assert pose.peak_friction_effort <= 1.0 + 0.02
 
 
+@pytest.mark.filterwarnings("ignore:scenario .paper_step. .* clipped")
 def test_pose_tracking_on_four_wheels():
-    """mecanum4 (n = 4, state ν), spin_translate with 5 kg and 0.3 N·m per wheel."""
+    """mecanum4 (n = 4, state ν), paper_step (clipped to its envelope) with 5 kg and 0.3 N·m
+    per wheel."""
     params = resolve_platform("mecanum4")
-    ref = generate_reference(
-        load_scenario("spin_translate"), 0.01, params, policy=EnvelopePolicy.CLIP
-    )
+    ref = generate_reference(load_scenario("paper_step"), 0.01, params, policy=EnvelopePolicy.CLIP)
     plant = PlantOptions(payload_kg=5.0, load_torque_nm=(0.3,) * 4).plant_config(
         params, ref.duration_s
     )
