@@ -34,7 +34,7 @@ import numpy as np
 from mecanum_mpc.benchmark import PlantOptions, RunSpec, run_one, wheel_count
 from mecanum_mpc.casadi_lock import casadi_construction
 from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions
-from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S, ConstraintSettings
+from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S, ConstraintSettings, TrackingMode
 from mecanum_mpc.faults import FaultKind
 from mecanum_mpc.floor import FloorMap
 from mecanum_mpc.imu import IMUConfig
@@ -82,6 +82,8 @@ class SweepGrid:
         ``solver-stall`` fault sets it far too small)
     params : the platform of every run, nominal (controllers' model and plant; the mismatch
         comes on top): the paper's ``PlatformParams()`` by default, or any ``Platform``
+    track : what every MPC tracks (``--track``): VELOCITY (default) or POSE (nmpc and
+        nmpc-rti only: ValueError for a grid with other controllers)
     """
 
     scenarios: tuple[str, ...] = ("paper_step",)
@@ -103,8 +105,16 @@ class SweepGrid:
     localisation: LocalisationConfig | None = None
     step_budget_s: float | None = None
     params: PlatformParams | Platform = field(default_factory=PlatformParams)
+    track: TrackingMode = TrackingMode.VELOCITY
 
     def __post_init__(self) -> None:
+        pose_capable = (ControllerKind.NMPC, ControllerKind.NMPC_RTI)
+        if self.track is TrackingMode.POSE and any(k not in pose_capable for k in self.controllers):
+            others = ", ".join(k.value for k in self.controllers if k not in pose_capable)
+            raise ValueError(
+                f"--track pose is supported by nmpc and nmpc-rti, not {others} (the lmpc has "
+                "no pose mode yet, the pi baseline none)"
+            )
         for name in (f.name for f in dataclasses.fields(self)):
             value = getattr(self, name)
             if isinstance(value, tuple) and not value and name != "faults":
@@ -148,6 +158,7 @@ class SweepGrid:
                     step_budget_s=(
                         OFFLINE_STEP_BUDGET_S if self.step_budget_s is None else self.step_budget_s
                     ),
+                    track=self.track,
                 ),
                 plant=PlantOptions(
                     payload_kg=payload,
@@ -267,6 +278,7 @@ def controller_label(spec: RunSpec) -> str:
     """``kind`` or ``kind+offset-free`` for a run (what summaries and plots group by)."""
     suffix = "+offset-free" if spec.options.offset_free else ""
     suffix += "+traction" if spec.options.adaptive_traction else ""
+    suffix += "+pose" if spec.options.track is TrackingMode.POSE else ""
     return spec.controller.value + suffix
 
 

@@ -70,3 +70,26 @@ def test_run_track_pose_removes_the_drift(capsys):
     assert drift["velocity"] > 0.5
     assert drift["pose"] < 5e-3
     assert np.isfinite(list(drift.values())).all()
+
+
+def test_sweep_grid_track():
+    from mecanum_mpc.controllers.registry import ControllerKind
+    from mecanum_mpc.sweep import SweepGrid, controller_label
+
+    with pytest.raises(ValueError, match="not lmpc"):
+        SweepGrid(
+            controllers=(ControllerKind.NMPC_RTI, ControllerKind.LMPC), track=TrackingMode.POSE
+        )
+    grid = SweepGrid(controllers=(ControllerKind.NMPC_RTI,), track=TrackingMode.POSE)
+    (case,) = grid.cases()
+    assert case.options.track is TrackingMode.POSE
+    assert controller_label(case) == "nmpc-rti+pose"
+
+
+def test_bench_and_sweep_take_track(capsys):
+    from mecanum_mpc.cli import main
+
+    for command in ("bench", "sweep"):
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        assert "--track" in capsys.readouterr().out

@@ -19,6 +19,7 @@ from mecanum_mpc.commands.arguments import (
     platform_from_args,
     positive_float,
     positive_int,
+    track_mode,
 )
 from mecanum_mpc.commands.run import (
     add_fault_argument,
@@ -89,6 +90,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="off",
         help="MPCs with their fixed friction bound (off), with the traction estimator's (on), "
         "or both (off)",
+    )
+    parser.add_argument(
+        "--track",
+        type=track_mode,
+        default="velocity",
+        help="what the MPCs track: velocity (default) or pose (nmpc and nmpc-rti only; the "
+        "lmpc has no pose mode yet)",
     )
     parser.add_argument(
         "--floor",
@@ -183,6 +191,7 @@ def run(args: argparse.Namespace) -> int:
         localisation=localisation_from_args(args),
         step_budget_s=step_budget(args),
         params=robot,
+        track=args.track,
     )
     cases = grid.cases() if args.random is None else random_cases(grid, args.random)
     from mecanum_mpc.progress import Progress
