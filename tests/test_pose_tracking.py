@@ -133,3 +133,30 @@ def test_pose_mode_config_errors():
         TrackingWeights(position=(1.0, -1.0))
     with pytest.raises(ValueError, match="heading"):
         TrackingWeights(heading=math.nan)
+
+
+@pytest.mark.parametrize("solver", [NMPCSolver.RTI, NMPCSolver.IPOPT])
+def test_heading_branch_does_not_matter(solver):
+    """A pose given with θ + 2π·k (e.g. wrapped by a localisation system) is the same pose:
+    the same voltages, and a robot 0.02 m off the reference is pushed back (not the same
+    voltages as on it)."""
+    config = NMPCConfig(solver=solver, track=TrackingMode.POSE)
+    n = config.tuning.horizon
+    theta = 3.1 + 0.5 * 0.01 * np.arange(n + 1)  # turning at 0.5 rad/s through π
+    pose = np.column_stack([np.zeros(n + 1), np.zeros(n + 1), theta])
+    preview = ReferencePreview(
+        time_s=np.arange(n + 1) * 0.01,
+        body_velocity=np.tile([0.0, 0.0, 0.5], (n + 1, 1)),
+        body_acceleration=np.zeros((n + 1, 3)),
+        pose=pose,
+    )
+    model = PlatformModel(PlatformParams())
+    x_ss, _ = _steady(model, np.array([0.0, 0.0, 0.5]))
+    measurement = Measurement.from_readings(x_ss[:3], x_ss[3:])
+    volts = []
+    for start in ([0.0, 0.0, 3.1], [0.0, 0.0, 3.1 - 2 * math.pi], [0.02, 0.0, 3.1]):
+        ctl = NonlinearMPC(config)
+        ctl.set_pose(start)
+        volts.append(ctl.step(0.0, measurement, preview).voltages)
+    np.testing.assert_allclose(volts[1], volts[0], atol=1e-6)
+    assert np.max(np.abs(volts[2] - volts[0])) > 0.05

@@ -99,10 +99,17 @@ def _rotated(ref, start: np.ndarray) -> SampledReference:
 @pytest.mark.parametrize("solver", [NMPCSolver.RTI, NMPCSolver.IPOPT])
 def test_rotated_world_gives_the_same_voltages(solver):
     """Planar motion is invariant under rigid motions of the world: the robot started at a
-    turned and shifted pose on the same turned and shifted task applies the same voltages."""
-    params, ref, plant = _loaded_paper_step()
+    turned and shifted pose on the same turned and shifted task applies the same voltages
+    (spin_translate, 5 kg, 0.3 N·m per wheel)."""
+    params = PlatformParams()
+    ref = generate_reference(load_scenario("spin_translate"), 0.01, params)
+    plant = PlantOptions(payload_kg=5.0, load_torque_nm=(0.3, 0.3, 0.3)).plant_config(
+        params, ref.duration_s
+    )
     base = SampledReference(ref.dt, ref.body_velocity, ref.body_acceleration, ref.pose)
-    start = np.array([3.0, -2.0, 2.9])  # θ near π: the heading wraps on the way
+    # The reference turns by 0.79 rad in the first second: from θ = 2.9 it passes π, so the
+    # estimator's wrapped heading and the reference's unwrapped one part by 2π.
+    start = np.array([3.0, -2.0, 2.9])
     runs = []
     for reference, pose in ((base, np.zeros(3)), (_rotated(base, start), start)):
         ctl = _controller(params, solver, TrackingMode.POSE)
@@ -110,7 +117,7 @@ def test_rotated_world_gives_the_same_voltages(solver):
             Simulator(plant),
             ctl,
             reference,
-            duration_s=2.0,
+            duration_s=1.0,
             initial_state=PlantState.at_rest(pose),
         )
         runs.append(log.commanded_voltages)
