@@ -53,6 +53,7 @@ def test_make_controller_pose_wraps_outermost_and_reaches_the_nmpc():
     assert not velocity.tracks_pose
 
 
+@pytest.mark.slow
 def test_run_track_pose_removes_the_drift(capsys):
     """The CLI's pose-tracking run of the loaded paper_step ends within millimetres, the
     velocity-tracking one drifts (tests/test_pose_tracking_closed_loop.py: ~0.8 m)."""

@@ -96,7 +96,9 @@ def _rotated(ref, start: np.ndarray) -> SampledReference:
     return SampledReference(ref.dt, ref.body_velocity, ref.body_acceleration, moved)
 
 
-@pytest.mark.parametrize("solver", [NMPCSolver.RTI, NMPCSolver.IPOPT])
+@pytest.mark.parametrize(
+    "solver", [NMPCSolver.RTI, pytest.param(NMPCSolver.IPOPT, marks=pytest.mark.slow)]
+)
 def test_rotated_world_gives_the_same_voltages(solver):
     """Planar motion is invariant under rigid motions of the world: the robot started at a
     turned and shifted pose on the same turned and shifted task applies the same voltages
