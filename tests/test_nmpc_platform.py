@@ -172,10 +172,8 @@ CLOSED_LOOPS = [
 ]
 
 
-@pytest.mark.parametrize(("platform", "solver", "scenario"), CLOSED_LOOPS)
-def test_closed_loop_on_a_scenario_that_fits(platform, solver, scenario):
-    shipped = load_scenario(scenario)
-    assert capability_envelope(platform).fits(shipped)  # the premise: a request it can meet
+def _run_within_limits(platform, solver, shipped):
+    """Closed loop on the platform's own plant; asserts traction, fallbacks and voltages."""
     ctl = NonlinearMPC(untimed(params=platform, solver=solver))
     reference = generate_reference(shipped, DT, policy=EnvelopePolicy.PASS)
     log = run_closed_loop(Simulator(PlantConfig(params=platform)), ctl, reference)
@@ -184,6 +182,14 @@ def test_closed_loop_on_a_scenario_that_fits(platform, solver, scenario):
     assert ctl.fallback_count == 0
     assert np.max(np.abs(log.planned_voltages)) <= platform.supply_voltage_v * (1.0 + 1e-9)
     assert not np.any(log.clipped)
+    return log
+
+
+@pytest.mark.parametrize(("platform", "solver", "scenario"), CLOSED_LOOPS)
+def test_closed_loop_on_a_scenario_that_fits(platform, solver, scenario):
+    shipped = load_scenario(scenario)
+    assert capability_envelope(platform).fits(shipped)  # the premise: a request it can meet
+    log = _run_within_limits(platform, solver, shipped)
     # It tracks: a reference inside the envelope is followed to within a few cm/s.
     error = log.true_body_velocity - log.reference_body_velocity
     assert np.max(np.abs(error[:, :2])) < 0.05
@@ -199,13 +205,7 @@ def test_aggressive_stays_graceful(platform, solver):
     """Beyond both limits (friction and, on mecanum4, voltage): the plan stays within them."""
     shipped = load_scenario("aggressive")
     assert not capability_envelope(platform).fits(shipped)
-    ctl = NonlinearMPC(untimed(params=platform, solver=solver))
-    reference = generate_reference(shipped, DT, policy=EnvelopePolicy.PASS)
-    log = run_closed_loop(Simulator(PlantConfig(params=platform)), ctl, reference)
-    assert np.max(np.abs(log.friction_effort_peak)) <= 1.02
-    assert ctl.fallback_count == 0
-    assert np.max(np.abs(log.planned_voltages)) <= platform.supply_voltage_v * (1.0 + 1e-9)
-    assert not np.any(log.clipped)
+    _run_within_limits(platform, solver, shipped)
 
 
 # Symmetry and reduction ---------------------------------------------------------------------
