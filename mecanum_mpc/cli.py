@@ -20,7 +20,7 @@ from threadpoolctl import threadpool_limits
 from mecanum_mpc.messages import plain_message
 
 # The subcommands, each a module under mecanum_mpc.commands, in the order --help lists them.
-COMMANDS = ("step", "scenarios", "envelope", "run", "bench", "sweep", "platforms")
+COMMANDS = ("step", "scenarios", "envelope", "run", "bench", "sweep", "platforms", "export")
 
 
 def _commands() -> dict[str, object]:
