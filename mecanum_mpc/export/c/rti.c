@@ -1,0 +1,588 @@
+/*
+ * mm_rti.c -- the RTI step (see mm_rti.h), a line-by-line port of the Python controller:
+ * NonlinearMPC.step / _solve_rti / _conclude / _accept / _fall_back (controllers/nmpc/
+ * controller.py), RealTimeIteration.iterate (nmpc/rti.py), InputCheck and SafeBrake
+ * (controllers/fallback.py). The model's equations are not re-derived here: they are the
+ * CasADi functions of the controller, generated into mm_rti_casadi.c.
+ */
+#define _POSIX_C_SOURCE 199309L
+
+#include "mm_rti.h"
+
+#include <math.h>
+#include <string.h>
+#include <time.h>
+
+#include "mm_rti_casadi.h"
+#include "mm_rti_data.h"
+#include "osqp.h"
+#include "mm_rti_workspace.h"
+
+#define NU MM_RTI_N_WHEELS
+#define NX MM_RTI_N_STATES
+#define NW MM_RTI_N_W
+#define NP MM_RTI_N_P
+#define NG MM_RTI_N_G
+#define NM MM_RTI_N_ROWS
+#define NB MM_RTI_N_BOUNDED
+#define NNZ MM_RTI_NNZ_A
+#define HOR MM_RTI_HORIZON
+#define STAGE MM_RTI_STAGE_SIZE
+#define NSHARE (MM_RTI_BRAKE_GRID + 1)
+
+/* CasADi work arrays, shared by the generated functions (called one at a time). */
+static const casadi_real *cs_arg[MM_RTI_SZ_ARG];
+static casadi_real *cs_res[MM_RTI_SZ_RES];
+static casadi_int cs_iw[MM_RTI_SZ_IW > 0 ? MM_RTI_SZ_IW : 1];
+static casadi_real cs_w[MM_RTI_SZ_W > 0 ? MM_RTI_SZ_W : 1];
+static int mem_qp, mem_step, mem_eqs, mem_eff, mem_ends, mem_beff;
+
+/* One SQP iterate (RTIResult / _Solution). */
+typedef struct {
+    double w[NW];
+    double y[NM];
+    int has_y;
+    int status;
+    int iterations;
+    double solve_time_s;
+} iterate_t;
+
+static struct {
+    int initialised;
+    int have_reference;
+    double ref_v[(HOR + 1) * 3];
+    double ref_a[HOR * 3];
+    double load[NU];
+    double mu[NU];
+    double traction_scale[NU]; /* mu_nominal / mu, for the check and the brake */
+    double u_prev[NU];
+    double w_guess[NW];
+    int have_guess;
+    double lam[NM];
+    int have_lam;
+    double plan[HOR * NU];
+    int have_plan;
+    int plan_age;
+    long fallback_count;
+} S;
+
+/* Scratch of one step. */
+static double x0[NX], p[NP], grad[NW], a_nz[NNZ], residual[NM], l_qp[NM], u_qp[NM], newton;
+static double zero_w[NW], zero_y[NM];
+static iterate_t it_a, it_b;
+
+static double now_s(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+static int all_finite(const double *v, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i)
+        if (!isfinite(v[i])) return 0;
+    return 1;
+}
+
+/* Sequential sum: non-finite when any entry is NaN or +-inf (what the Python test does). */
+static double sum(const double *v, int n)
+{
+    double s = 0.0;
+    int i;
+    for (i = 0; i < n; ++i) s += v[i];
+    return s;
+}
+
+/* ---- the model check (fallback.InputCheck.__call__) ------------------------------------ */
+
+static int efforts_within(const double *e)
+{
+    int i;
+    double peak = 0.0;
+    if (!all_finite(e, NU)) return 0;
+    for (i = 0; i < NU; ++i) {
+        double a = fabs(e[i] * S.traction_scale[i]);
+        if (isnan(a)) return 0; /* np.max would be NaN: not within */
+        if (a > peak) peak = a;
+    }
+    return peak <= MM_RTI_CHECK_LIMIT;
+}
+
+static int check_input(const double *x, const double *u)
+{
+    double x1[NX], res, e[NU];
+    double peak = 0.0;
+    int i;
+    if (!all_finite(u, NU)) return 0;
+    for (i = 0; i < NU; ++i)
+        if (fabs(u[i]) > peak) peak = fabs(u[i]);
+    if (peak > MM_RTI_U_MAX * (1.0 + 1e-9)) return 0;
+    cs_arg[0] = x; cs_arg[1] = u; cs_arg[2] = S.load;
+    cs_res[0] = x1; cs_res[1] = &res;
+    if (mm_rti_check_step(cs_arg, cs_res, cs_iw, cs_w, mem_step)) return 0;
+    if (!(all_finite(x1, NX) && res <= MM_RTI_NEWTON_TOL)) return 0;
+    if (!MM_RTI_CHECK_FRICTION) return 1;
+#if MM_RTI_CHECK_BETWEEN
+    cs_arg[0] = x; cs_arg[1] = u; cs_arg[2] = S.load; cs_res[0] = e;
+    if (mm_rti_effort_qs(cs_arg, cs_res, cs_iw, cs_w, mem_eqs) || !efforts_within(e)) return 0;
+    cs_arg[0] = x1; cs_arg[1] = u; cs_arg[2] = S.load; cs_res[0] = e;
+    if (mm_rti_effort_qs(cs_arg, cs_res, cs_iw, cs_w, mem_eqs) || !efforts_within(e)) return 0;
+#else
+    cs_arg[0] = x1; cs_arg[1] = S.load; cs_res[0] = e;
+    if (mm_rti_effort(cs_arg, cs_res, cs_iw, cs_w, mem_eff) || !efforts_within(e)) return 0;
+#endif
+    return 1;
+}
+
+/* ---- the braking law (fallback.SafeBrake, braking_scale) ------------------------------- */
+
+static double braking_scale(const double *base, const double *delta, double bound)
+{
+    double low = 0.0, high = 1.0, lines[2 * NU][2], cand[2 + (2 * NU) * (2 * NU - 1) / 2];
+    double best = INFINITY, s_best = 0.0;
+    int i, j, n_cand = 2;
+    if (!all_finite(base, NU) || !all_finite(delta, NU)) return 0.0;
+    for (i = 0; i < NU; ++i) {
+        double b0 = base[i], d = delta[i], a, b;
+        if (d == 0.0) {
+            if (fabs(b0) > bound) { low = 1.0; high = 0.0; }
+            continue;
+        }
+        a = (-bound - b0) / d;
+        b = (bound - b0) / d;
+        if (b < a) { double t = a; a = b; b = t; }
+        if (a > low) low = a;
+        if (b < high) high = b;
+    }
+    if (low <= high) return high;
+    for (i = 0; i < NU; ++i) {
+        lines[i][0] = base[i]; lines[i][1] = delta[i];
+        lines[NU + i][0] = -base[i]; lines[NU + i][1] = -delta[i];
+    }
+    cand[0] = 0.0; cand[1] = 1.0;
+    for (i = 0; i < 2 * NU; ++i)
+        for (j = i + 1; j < 2 * NU; ++j) {
+            double slope = lines[i][1] - lines[j][1];
+            if (slope != 0.0) {
+                double s = (lines[j][0] - lines[i][0]) / slope;
+                if (0.0 < s && s < 1.0) cand[n_cand++] = s;
+            }
+        }
+    {
+        double peak[sizeof cand / sizeof cand[0]];
+        for (j = 0; j < n_cand; ++j) {
+            peak[j] = 0.0;
+            for (i = 0; i < NU; ++i) {
+                double e = fabs(base[i] + delta[i] * cand[j]);
+                if (e > peak[j]) peak[j] = e;
+            }
+            if (peak[j] < best) best = peak[j];
+        }
+        s_best = -INFINITY;
+        for (j = 0; j < n_cand; ++j)
+            if (peak[j] <= best * (1.0 + 1e-12) + 1e-15 && cand[j] > s_best) s_best = cand[j];
+    }
+    return s_best;
+}
+
+static void brake_plan(const double *x, double *out)
+{
+    static double hold[NU], brk[NU], e_hold[NU], e_brake[NU], delta[NU];
+    static double shares[NSHARE], cand[NSHARE * NU], eff[NSHARE * NU], peak[NSHARE];
+    double exact, lowest = INFINITY;
+    int i, j, k, pick = -1;
+    cs_arg[0] = x; cs_arg[1] = S.load;
+    cs_res[0] = hold; cs_res[1] = brk; cs_res[2] = e_hold; cs_res[3] = e_brake;
+    if (mm_rti_brake_ends(cs_arg, cs_res, cs_iw, cs_w, mem_ends)) goto zero;
+    for (i = 0; i < NU; ++i) {
+        e_hold[i] *= S.traction_scale[i];
+        e_brake[i] *= S.traction_scale[i];
+        delta[i] = e_brake[i] - e_hold[i];
+    }
+    exact = braking_scale(e_hold, delta, MM_RTI_BRAKE_BOUND);
+    /* np.sort(np.r_[grid, exact]): the grid is sorted, insert exact. */
+    for (j = 0, k = 0; j < NSHARE; ++j) {
+        if (!k && (j == MM_RTI_BRAKE_GRID || exact < mm_rti_brake_grid[j])) {
+            shares[j] = exact;
+            k = 1;
+        } else {
+            shares[j] = mm_rti_brake_grid[j - k];
+        }
+    }
+    for (j = 0; j < NSHARE; ++j)
+        for (i = 0; i < NU; ++i) {
+            double u = hold[i] + shares[j] * (brk[i] - hold[i]);
+            cand[j * NU + i] = u < -MM_RTI_U_MAX ? -MM_RTI_U_MAX : (u > MM_RTI_U_MAX ? MM_RTI_U_MAX : u);
+        }
+    cs_arg[0] = x; cs_arg[1] = cand; cs_arg[2] = S.load; cs_res[0] = eff;
+    if (mm_rti_brake_efforts(cs_arg, cs_res, cs_iw, cs_w, mem_beff)) goto zero;
+    for (j = 0; j < NSHARE; ++j) {
+        peak[j] = 0.0;
+        for (i = 0; i < NU; ++i) {
+            double e = fabs(eff[j * NU + i] * S.traction_scale[i]);
+            if (!isfinite(e)) goto zero; /* a non-physical state: 0 V */
+            if (e > peak[j]) peak[j] = e;
+        }
+        if (peak[j] <= MM_RTI_BRAKE_BOUND * (1.0 + 1e-12)) pick = j;
+        if (peak[j] < lowest) lowest = peak[j];
+    }
+    if (pick < 0)
+        for (j = 0; j < NSHARE; ++j)
+            if (peak[j] <= lowest * (1.0 + 1e-12)) pick = j;
+    memcpy(out, cand + pick * NU, sizeof(double) * NU);
+    if (all_finite(out, NU)) return;
+zero:
+    memset(out, 0, sizeof(double) * NU);
+}
+
+/* ---- the SQP iterate (RealTimeIteration.iterate) ---------------------------------------- */
+
+static int map_status(OSQPInt status)
+{
+    switch (status) {
+    case OSQP_SOLVED: return MM_RTI_SOLVED;
+    case OSQP_SOLVED_INACCURATE: return MM_RTI_SOLVED_INACCURATE;
+    case OSQP_MAX_ITER_REACHED: return MM_RTI_MAX_ITER;
+    case OSQP_PRIMAL_INFEASIBLE:
+    case OSQP_PRIMAL_INFEASIBLE_INACCURATE:
+    case OSQP_DUAL_INFEASIBLE:
+    case OSQP_DUAL_INFEASIBLE_INACCURATE: return MM_RTI_INFEASIBLE;
+    case OSQP_TIME_LIMIT_REACHED: return MM_RTI_TIME_LIMIT;
+    default: return MM_RTI_NUMERICAL_ERROR;
+    }
+}
+
+static void iterate(const double *w_lin, const double *y_warm, iterate_t *out)
+{
+    double start = now_s(), s;
+    const OSQPFloat *dw;
+    int i, finite;
+    cs_arg[0] = w_lin; cs_arg[1] = p;
+    cs_res[0] = grad; cs_res[1] = a_nz; cs_res[2] = residual; cs_res[3] = &newton;
+    finite = mm_rti_qp_data(cs_arg, cs_res, cs_iw, cs_w, mem_qp) == 0;
+    finite = finite && isfinite(sum(a_nz, NNZ) + sum(residual, NG));
+    out->has_y = 1;
+    if (!(finite && newton <= MM_RTI_NEWTON_TOL)) {
+        memcpy(out->w, w_lin, sizeof out->w);
+        memset(out->y, 0, sizeof out->y);
+        out->status = MM_RTI_NUMERICAL_ERROR;
+        out->iterations = 0;
+        out->solve_time_s = 0.0;
+        return;
+    }
+    for (i = 0; i < NB; ++i) residual[NG + i] = w_lin[mm_rti_bounded[i]];
+    for (i = 0; i < NM; ++i) {
+        l_qp[i] = mm_rti_lower[i] - residual[i];
+        u_qp[i] = mm_rti_upper[i] - residual[i];
+    }
+    if (osqp_update_data_vec(&mm_rti_solver, grad, l_qp, u_qp) ||
+        osqp_update_data_mat(&mm_rti_solver, OSQP_NULL, OSQP_NULL, 0, a_nz, OSQP_NULL, NNZ)) {
+        out->status = MM_RTI_NUMERICAL_ERROR; /* OSQP refused the data: not solved */
+        memcpy(out->w, w_lin, sizeof out->w);
+        memset(out->y, 0, sizeof out->y);
+        out->iterations = 0;
+        out->solve_time_s = now_s() - start;
+        return;
+    }
+    osqp_warm_start(&mm_rti_solver, zero_w, y_warm ? y_warm : zero_y);
+    osqp_solve(&mm_rti_solver);
+    out->status = map_status(mm_rti_solver.info->status_val);
+    out->iterations = (int)mm_rti_solver.info->iter;
+    dw = mm_rti_solver.solution->x;
+    s = 0.0;
+    for (i = 0; i < NW; ++i) s += dw[i];
+    finite = isfinite(s);
+    if ((out->status == MM_RTI_SOLVED || out->status == MM_RTI_SOLVED_INACCURATE) && !finite)
+        out->status = MM_RTI_NUMERICAL_ERROR;
+    for (i = 0; i < NW; ++i) out->w[i] = finite ? w_lin[i] + dw[i] : w_lin[i];
+    memcpy(out->y, mm_rti_solver.solution->y, sizeof out->y);
+    out->solve_time_s = now_s() - start;
+}
+
+/* ---- shifts (ocp_layout.shift_primal, RealTimeIteration.shift_duals) -------------------- */
+
+static void shift_primal(const double *w, double *out)
+{
+    double last[STAGE];
+    memcpy(last, w + (HOR - 1) * STAGE, sizeof last);
+    memcpy(last, w + NW - NX, sizeof(double) * NX);
+    memmove(out, w + STAGE, sizeof(double) * (HOR - 1) * STAGE);
+    memcpy(out + (HOR - 1) * STAGE, last, sizeof last);
+    if (out != w) memcpy(out + NW - NX, w + NW - NX, sizeof(double) * NX);
+}
+
+static void shift_duals(const double *y, double *out)
+{
+    static double tmp[NM];
+    int i;
+    for (i = 0; i < NM; ++i) tmp[i] = mm_rti_dual_zero[i] ? 0.0 : y[mm_rti_dual_source[i]];
+    memcpy(out, tmp, sizeof tmp);
+}
+
+/* ---- the controller step (NonlinearMPC) ------------------------------------------------ */
+
+static void pack_parameters(void)
+{
+    int k = 0;
+    memcpy(p + k, x0, sizeof(double) * MM_RTI_N_X0); k += MM_RTI_N_X0;
+    memcpy(p + k, S.ref_v, sizeof S.ref_v); k += (HOR + 1) * 3;
+    memcpy(p + k, S.ref_a, sizeof S.ref_a); k += HOR * 3;
+    memcpy(p + k, S.u_prev, sizeof S.u_prev); k += NU;
+    memcpy(p + k, S.load, sizeof S.load); k += NU;
+    memcpy(p + k, S.mu, sizeof S.mu);
+}
+
+/* TrackingOCP.initial_guess(x0, u_prev): every state at x0, every input at u_prev. */
+static void initial_guess(const double *x, const double *u, double *w)
+{
+    int k, i;
+    memset(w, 0, sizeof(double) * NW);
+    for (k = 0; k <= HOR; ++k)
+        for (i = 0; i < NX; ++i) w[k * STAGE + i] = x[i] / mm_rti_x_scale[i];
+    for (k = 0; k < HOR; ++k)
+        for (i = 0; i < NU; ++i) w[k * STAGE + NX + i] = u[i] / mm_rti_u_scale[i];
+}
+
+static void measured_state(const double *m)
+{
+#if MM_RTI_BODY_COORDINATES
+    int r, c;
+    for (r = 0; r < 3; ++r) {
+        double s = 0.0;
+        for (c = 0; c < NU; ++c) s += mm_rti_speeds_to_state[r * NU + c] * m[c];
+        x0[r] = s;
+    }
+    memcpy(x0 + 3, m + NU, sizeof(double) * NU);
+#else
+    memcpy(x0, m, sizeof(double) * NX);
+#endif
+}
+
+static int usable(int status)
+{
+    return status == MM_RTI_SOLVED || status == MM_RTI_SOLVED_INACCURATE ||
+           (MM_RTI_ACCEPT_CAPPED_QP && status == MM_RTI_MAX_ITER);
+}
+
+static int capped(int status) { return status == MM_RTI_MAX_ITER || status == MM_RTI_TIME_LIMIT; }
+
+/* _solve_rti: one sweep, or after a reset up to initial_iterations of them while the
+ * budget lasts. Returns the iterate that ends the sweeps. */
+static iterate_t *solve_rti(double start, int *sweeps_done)
+{
+    iterate_t *cur = &it_a, *next = &it_b, *tmp;
+    int sweeps = S.have_guess ? 1 : MM_RTI_INITIAL_ITERATIONS, sweep, i, status = MM_RTI_SOLVED;
+    int iterations = 0;
+    double longest = 0.0, solve_time = 0.0;
+    if (S.have_guess) memcpy(cur->w, S.w_guess, sizeof cur->w);
+    else initial_guess(x0, S.u_prev, cur->w);
+    cur->has_y = S.have_lam;
+    if (S.have_lam) memcpy(cur->y, S.lam, sizeof cur->y);
+    *sweeps_done = 0;
+    for (sweep = 0; sweep < sweeps; ++sweep) {
+        double left = MM_RTI_BUDGET_S - (now_s() - start) - MM_RTI_RESERVE_S, step = 0.0;
+        int converged;
+        if (left < MM_RTI_MIN_SOLVER_TIME_S) left = MM_RTI_MIN_SOLVER_TIME_S;
+        if (sweep > 0 && left < longest) break; /* another sweep would overrun */
+        iterate(cur->w, cur->has_y ? cur->y : NULL, next);
+        ++*sweeps_done;
+        iterations += next->iterations;
+        solve_time += next->solve_time_s;
+        if (next->solve_time_s > longest) longest = next->solve_time_s;
+        if (!usable(next->status)) {
+            next->has_y = capped(next->status);
+            next->iterations = iterations;
+            next->solve_time_s = solve_time;
+            return next;
+        }
+        if (next->status != MM_RTI_SOLVED && status != MM_RTI_MAX_ITER) status = next->status;
+        for (i = 0; i < NW; ++i) {
+            double d = fabs(next->w[i] - cur->w[i]);
+            if (d > step || isnan(d)) step = isnan(d) ? NAN : d;
+        }
+        converged = sweep > 0 && step <= MM_RTI_SQP_CONVERGED_STEP;
+        tmp = cur; cur = next; next = tmp;
+        if (converged) break;
+    }
+    cur->status = status;
+    cur->iterations = iterations;
+    cur->solve_time_s = solve_time;
+    return cur;
+}
+
+static void guard(const double *u, double *out)
+{
+    int i;
+    if (!all_finite(u, NU)) { memset(out, 0, sizeof(double) * NU); return; }
+    for (i = 0; i < NU; ++i) {
+        double v = u[i] > -MM_RTI_U_MAX ? u[i] : -MM_RTI_U_MAX;
+        out[i] = v < MM_RTI_U_MAX ? v : MM_RTI_U_MAX;
+    }
+}
+
+static void keep_warm_start(const iterate_t *sol)
+{
+    shift_primal(sol->w, S.w_guess);
+    S.have_guess = 1;
+    S.have_lam = sol->has_y;
+    if (sol->has_y) shift_duals(sol->y, S.lam);
+}
+
+static void accept(const iterate_t *sol, int status, int kind, mm_rti_result *r)
+{
+    int k, i;
+    for (k = 0; k < HOR; ++k)
+        for (i = 0; i < NU; ++i)
+            S.plan[k * NU + i] = sol->w[k * STAGE + NX + i] * mm_rti_u_scale[i];
+    memcpy(r->planned_voltages, S.plan, sizeof(double) * NU);
+    guard(S.plan, r->voltages);
+    S.have_plan = 1;
+    S.plan_age = 0;
+    keep_warm_start(sol);
+    if (kind != MM_RTI_FALLBACK_NONE) S.fallback_count++;
+    memcpy(S.u_prev, r->voltages, sizeof S.u_prev);
+    r->status = status;
+    r->fallback = kind;
+}
+
+static void fall_back(const iterate_t *sol, int keep_iterate, mm_rti_result *r)
+{
+    int shifted = 0;
+    S.fallback_count++;
+    if (S.have_plan && S.plan_age + 1 < HOR) {
+        const double *candidate = S.plan + (S.plan_age + 1) * NU;
+        if (check_input(x0, candidate)) {
+            memcpy(r->planned_voltages, candidate, sizeof(double) * NU);
+            shifted = 1;
+        }
+    }
+    if (!shifted) brake_plan(x0, r->planned_voltages);
+    if (shifted) S.plan_age++;
+    else S.have_plan = 0;
+    if (keep_iterate) {
+        keep_warm_start(sol);
+    } else if (shifted) {
+        if (S.have_guess) shift_primal(S.w_guess, S.w_guess);
+        if (S.have_lam) shift_duals(S.lam, S.lam);
+    } else {
+        S.have_guess = S.have_lam = 0;
+    }
+    guard(r->planned_voltages, r->voltages);
+    memcpy(S.u_prev, r->voltages, sizeof S.u_prev);
+    r->status = sol->status;
+    r->fallback = shifted ? MM_RTI_FALLBACK_SHIFTED_PLAN : MM_RTI_FALLBACK_SAFE_BRAKE;
+}
+
+int mm_rti_step(const double *measurement, mm_rti_result *result)
+{
+    double start = now_s();
+    iterate_t *sol;
+    int status, kind = MM_RTI_FALLBACK_NONE, ok = 0, finite, sweeps;
+    if (!S.initialised) return MM_RTI_ERR_NOT_INITIALISED;
+    if (!S.have_reference) return MM_RTI_ERR_NO_REFERENCE;
+    if (!measurement || !result || !all_finite(measurement, 2 * NU)) return MM_RTI_ERR_BAD_INPUT;
+    measured_state(measurement);
+    pack_parameters();
+    sol = solve_rti(start, &sweeps);
+    /* _conclude */
+    finite = isfinite(sum(sol->w, NW));
+    status = sol->status;
+    if (finite && status == MM_RTI_SOLVED) {
+        ok = 1;
+    } else if (finite && (status == MM_RTI_SOLVED_INACCURATE || capped(status)) &&
+               (status != MM_RTI_MAX_ITER || MM_RTI_ACCEPT_CAPPED_QP)) {
+        double u0[NU];
+        int i;
+        for (i = 0; i < NU; ++i) u0[i] = sol->w[NX + i] * mm_rti_u_scale[i];
+        ok = check_input(x0, u0);
+        if (ok && status == MM_RTI_MAX_ITER) status = MM_RTI_SOLVED_INACCURATE;
+        else if (ok && capped(status)) kind = MM_RTI_FALLBACK_CAPPED_SOLVE;
+    }
+    if (ok) accept(sol, status, kind, result);
+    else fall_back(sol, finite && capped(status), result);
+    result->iterations = sol->iterations;
+    result->sweeps = sweeps;
+    result->solve_time_s = sol->solve_time_s;
+    result->fallback_count = S.fallback_count;
+    result->step_time_s = now_s() - start;
+    return MM_RTI_OK;
+}
+
+/* ---- setup and inputs ------------------------------------------------------------------ */
+
+int mm_rti_reset(void)
+{
+    int i;
+    if (!S.initialised) return MM_RTI_ERR_NOT_INITIALISED;
+    S.have_guess = S.have_lam = S.have_plan = 0;
+    S.plan_age = 0;
+    S.fallback_count = 0;
+    for (i = 0; i < NU; ++i) {
+        S.u_prev[i] = 0.0;
+        S.load[i] = 0.0;
+        S.mu[i] = mm_rti_mu_nominal[i];
+        S.traction_scale[i] = mm_rti_mu_nominal[i] / S.mu[i];
+    }
+    return MM_RTI_OK;
+}
+
+int mm_rti_init(void)
+{
+    iterate_t *rest = &it_a;
+    if (S.initialised) return MM_RTI_OK;
+    mm_rti_qp_data_incref(); mem_qp = mm_rti_qp_data_checkout();
+    mm_rti_check_step_incref(); mem_step = mm_rti_check_step_checkout();
+    mm_rti_effort_qs_incref(); mem_eqs = mm_rti_effort_qs_checkout();
+    mm_rti_effort_incref(); mem_eff = mm_rti_effort_checkout();
+    mm_rti_brake_ends_incref(); mem_ends = mm_rti_brake_ends_checkout();
+    mm_rti_brake_efforts_incref(); mem_beff = mm_rti_brake_efforts_checkout();
+    if (mem_qp < 0 || mem_step < 0 || mem_eqs < 0 || mem_eff < 0 || mem_ends < 0 || mem_beff < 0)
+        return MM_RTI_ERR_SOLVER;
+    S.initialised = 1;
+    mm_rti_reset();
+    /* NonlinearMPC._prepare: one QP at rest, zero state, reference and voltages. */
+    memset(x0, 0, sizeof x0);
+    memset(S.ref_v, 0, sizeof S.ref_v);
+    memset(S.ref_a, 0, sizeof S.ref_a);
+    pack_parameters();
+    initial_guess(x0, S.u_prev, rest->w);
+    iterate(rest->w, NULL, &it_b);
+    return MM_RTI_OK;
+}
+
+int mm_rti_set_reference(const double *velocity, const double *acceleration)
+{
+    if (!S.initialised) return MM_RTI_ERR_NOT_INITIALISED;
+    if (!velocity || !acceleration || !all_finite(velocity, (HOR + 1) * 3) ||
+        !all_finite(acceleration, HOR * 3))
+        return MM_RTI_ERR_BAD_INPUT;
+    memcpy(S.ref_v, velocity, sizeof S.ref_v);
+    memcpy(S.ref_a, acceleration, sizeof S.ref_a);
+    S.have_reference = 1;
+    return MM_RTI_OK;
+}
+
+int mm_rti_set_load_torque(const double *load_torque)
+{
+    if (!S.initialised) return MM_RTI_ERR_NOT_INITIALISED;
+    if (!load_torque || !all_finite(load_torque, NU)) return MM_RTI_ERR_BAD_INPUT;
+    memcpy(S.load, load_torque, sizeof S.load);
+    return MM_RTI_OK;
+}
+
+int mm_rti_set_traction(const double *mu)
+{
+    int i;
+    if (!S.initialised) return MM_RTI_ERR_NOT_INITIALISED;
+    if (mu) {
+        for (i = 0; i < NU; ++i)
+            if (!(isfinite(mu[i]) && mu[i] > 0.0)) return MM_RTI_ERR_BAD_INPUT;
+    }
+    for (i = 0; i < NU; ++i) {
+        S.mu[i] = mu ? mu[i] : mm_rti_mu_nominal[i];
+        S.traction_scale[i] = mm_rti_mu_nominal[i] / S.mu[i];
+    }
+    return MM_RTI_OK;
+}
