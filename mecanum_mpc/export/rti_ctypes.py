@@ -74,7 +74,7 @@ class GeneratedRTI:
 
     Parameters
     ----------
-    library : the shared library (``ExportedProject.shared_library``)
+    library : the shared library (``ExportedProject.shared_library``), kept as ``library``
     n_wheels, horizon : the exported controller's n and N
     name : the API prefix the project was exported with
     """
@@ -83,6 +83,7 @@ class GeneratedRTI:
         self, library: str | Path, *, n_wheels: int, horizon: int, name: str = "mm_rti"
     ) -> None:
         self.n_wheels, self.horizon = int(n_wheels), int(horizon)
+        self.library = Path(library)
         self._lib = ctypes.CDLL(str(library))
         n = self.n_wheels
 

@@ -21,6 +21,7 @@ _EXAMPLE = r"""/* example.c -- the exported RTI in closed loop on its own model 
 
 #include "mm_rti.h"
 #include "mm_rti_casadi.h"
+#include "mm_rti_data.h"
 
 #define NU MM_RTI_N_WHEELS
 #define HOR MM_RTI_HORIZON
