@@ -224,7 +224,8 @@ def test_export_writes_a_self_contained_project(
     for path in library_sources:
         text = path.read_text()
         # No Python, no CasADi runtime (the heap: see the built library's symbols).
-        assert "Python.h" not in text and "casadi/" not in text, path
+        assert "Python.h" not in text, path
+        assert "casadi/" not in text, path
     config = (project.directory / "mm_rti_config.h").read_text()
     n_var, n_rows = rti_controller._rti.qp_size
     assert f"#define MM_RTI_N_W {n_var}\n" in config

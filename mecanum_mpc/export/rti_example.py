@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-_EXAMPLE = r"""/* example.c -- the exported RTI in closed loop on its own model (mecanum-mpc export).
+_EXAMPLE = r"""/* example.c -- the exported RTI in closed loop on its own model (mecanum-mpc).
  *
  * usage: ./example [steps] [vx m/s] [vy m/s] [omega rad/s]
  * The plant is the controller's model, one Radau IIA step per sample (the model check's
