@@ -254,15 +254,28 @@ static int map_status(OSQPInt status)
     }
 }
 
+#ifdef MM_RTI_PROFILE
+/* Time spent in the parts of iterate() since mm_rti_init  [s]: QP data, OSQP vector
+ * update, matrix update (re-scaling and refactorisation), solve; and the call count. */
+double mm_rti_profile[5];
+#define PROFILE(slot, t0) (mm_rti_profile[slot] += now_s() - (t0), (t0) = now_s())
+#define PROFILE_RESET(t0) ((t0) = now_s())
+#else
+#define PROFILE(slot, t0) ((void)0)
+#define PROFILE_RESET(t0) ((void)0)
+#endif
+
 static void iterate(const double *w_lin, const double *y_warm, iterate_t *out)
 {
-    double start = now_s(), s;
+    double start = now_s(), s, t0 = start;
+    (void)t0;
     const OSQPFloat *dw;
     int i, finite;
     cs_arg[0] = w_lin; cs_arg[1] = p;
     cs_res[0] = grad; cs_res[1] = a_nz; cs_res[2] = residual; cs_res[3] = &newton;
     finite = mm_rti_qp_data(cs_arg, cs_res, cs_iw, cs_w, mem_qp) == 0;
     finite = finite && isfinite(sum(a_nz, NNZ) + sum(residual, NG));
+    PROFILE(0, t0);
     out->has_y = 1;
     if (!(finite && newton <= MM_RTI_NEWTON_TOL)) {
         memcpy(out->w, w_lin, sizeof out->w);
@@ -277,7 +290,8 @@ static void iterate(const double *w_lin, const double *y_warm, iterate_t *out)
         l_qp[i] = mm_rti_lower[i] - residual[i];
         u_qp[i] = mm_rti_upper[i] - residual[i];
     }
-    if (osqp_update_data_vec(&mm_rti_solver, grad, l_qp, u_qp) ||
+    PROFILE_RESET(t0);
+    if (osqp_update_data_vec(&mm_rti_solver, grad, l_qp, u_qp) || (PROFILE(1, t0), 0) ||
         osqp_update_data_mat(&mm_rti_solver, OSQP_NULL, OSQP_NULL, 0, a_nz, OSQP_NULL, NNZ)) {
         out->status = MM_RTI_NUMERICAL_ERROR; /* OSQP refused the data: not solved */
         memcpy(out->w, w_lin, sizeof out->w);
@@ -286,8 +300,13 @@ static void iterate(const double *w_lin, const double *y_warm, iterate_t *out)
         out->solve_time_s = now_s() - start;
         return;
     }
+    PROFILE(2, t0);
     osqp_warm_start(&mm_rti_solver, zero_w, y_warm ? y_warm : zero_y);
     osqp_solve(&mm_rti_solver);
+    PROFILE(3, t0);
+#ifdef MM_RTI_PROFILE
+    mm_rti_profile[4] += 1.0;
+#endif
     out->status = map_status(mm_rti_solver.info->status_val);
     out->iterations = (int)mm_rti_solver.info->iter;
     dw = mm_rti_solver.solution->x;
@@ -349,10 +368,18 @@ static void measured_state(const double *m)
 {
 #if MM_RTI_BODY_COORDINATES
     int r, c;
+    /* Two accumulators, even and odd columns, then their sum: the order in which numpy's
+     * BLAS (OpenBLAS dgemv, two-lane SIMD) sums K+ phi for n = 4 here, checked bit for bit
+     * on random vectors. Sequential sums differ in the last bit in ~80 % of the steps, and a
+     * run of capped (inexact) QPs can amplify that to millivolts. */
     for (r = 0; r < 3; ++r) {
-        double s = 0.0;
-        for (c = 0; c < NU; ++c) s += mm_rti_speeds_to_state[r * NU + c] * m[c];
-        x0[r] = s;
+        double even = 0.0, odd = 0.0;
+        for (c = 0; c + 1 < NU; c += 2) {
+            even += mm_rti_speeds_to_state[r * NU + c] * m[c];
+            odd += mm_rti_speeds_to_state[r * NU + c + 1] * m[c + 1];
+        }
+        if (c < NU) even += mm_rti_speeds_to_state[r * NU + c] * m[c];
+        x0[r] = even + odd;
     }
     memcpy(x0 + 3, m + NU, sizeof(double) * NU);
 #else

@@ -1,0 +1,157 @@
+"""Per-step time of the generated C RTI beside the Python RTI, on the same steps.
+
+Problem: NonlinearMPC with the RTI solver, default settings (N = 25, dt = 10 ms, Radau
+shooting with 2 stages, |u| <= U_max hard, the soft friction-effort bound at both ends of
+every interval; QP sizes printed), on each platform of ``--platforms`` (default the paper
+robot kubela2008 and mecanum4). Both controllers get a 10 s step budget: the generated OSQP
+has no timer, and with the 8 ms default the Python controller's OSQP time limit stops some
+cold-start QPs on this shared machine, after which the two would no longer compute the same
+steps (see tests/test_export_rti.py).
+
+Method, in one process run: the Python RTI runs the closed loop against the full simulator
+(after a short warm-up run); at every step the C RTI (the exported project built with its
+Makefile's flags, -O2, loaded with ctypes) gets the same measurement and preview. The C time
+is measured inside ``mm_rti_step`` with ``clock_gettime(CLOCK_MONOTONIC)`` (the whole step:
+parameter vector, QP data, OSQP update and solve, shifts, checks; not ctypes), the Python
+time is ``ControlResult.step_time_s`` (the whole ``step`` call). Voltages must agree to
+1e-6 V (else the timing would be of other steps). Statistics drop each run's first
+``--warmup`` steps (step 0, the cold start with its SQP sweeps, is reported apart). Static
+memory: ``size`` on the static library (data + bss read-write; code and constants apart).
+
+Run: ``python benchmarks/bench_export_rti.py [--scenarios paper_step spin_translate
+aggressive] [--platforms kubela2008 mecanum4] [--keep DIR]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
+from mecanum_mpc.controllers.tuning import MPCTuning
+from mecanum_mpc.export import export_controller
+from mecanum_mpc.export.rti_ctypes import GeneratedRTI
+from mecanum_mpc.platform_file import resolve_platform
+from mecanum_mpc.reference import EnvelopePolicy, SampledReference, generate_reference
+from mecanum_mpc.scenario import load_scenario
+from mecanum_mpc.simulator import PlantConfig, Simulator
+
+DT = 0.01
+N = 25
+RAW_STEP = "raw_paper_step"
+
+
+def _reference(name: str, params: object) -> object:
+    if name == RAW_STEP:
+        return SampledReference.step((1.0, 0.2, 0.0), DT, 1.5)
+    return generate_reference(load_scenario(name), DT, params, EnvelopePolicy.PASS)
+
+
+def lockstep(ctrl: NonlinearMPC, gen: GeneratedRTI, reference: object, params: object) -> dict:
+    """Closed loop on the Python voltages, the C RTI on the same inputs; times of each."""
+    n = int(round(reference.duration_s / DT))
+    plant = Simulator(PlantConfig(params=params))
+    meas = plant.reset()
+    ctrl.reset()
+    gen.reset()
+    rec = {"py": [], "c": [], "gap": [], "same": [], "iter": []}
+    for k in range(n):
+        preview = reference.preview(k, N)
+        r = ctrl.step(k * DT, meas, preview)
+        gen.set_reference(preview)
+        c = gen.step(meas)
+        rec["py"].append(r.step_time_s)
+        rec["c"].append(c.step_time_s)
+        rec["gap"].append(float(np.max(np.abs(r.voltages - c.voltages))))
+        rec["same"].append((r.status, r.fallback) == (c.status, c.fallback))
+        rec["iter"].append(c.iterations)
+        meas = plant.step(r.voltages, DT)
+    return {k: np.asarray(v) for k, v in rec.items()}
+
+
+def distribution(samples: np.ndarray) -> str:
+    s = np.asarray(samples) * 1e3
+    return f"median {np.median(s):7.4f}  p99 {np.percentile(s, 99):7.4f}  max {s.max():7.4f} ms"
+
+
+def run_platform(name: str, args: argparse.Namespace, folder: Path) -> None:
+    params = resolve_platform(name)
+    config = NMPCConfig(
+        params=params,
+        solver=NMPCSolver.RTI,
+        tuning=MPCTuning(horizon=N, sample_time_s=DT, step_budget_s=10.0),
+    )
+    ctrl = NonlinearMPC(config)
+    n_var, n_rows = ctrl._rti.qp_size
+    print(
+        f"\n{name}: {ctrl.n_wheels} wheels, N = {N}, dt = {DT * 1e3:g} ms: QP {n_var} "
+        f"variables, {n_rows} rows, nnz(A) = {ctrl._rti.nnz_constraint_jacobian}"
+    )
+    t0 = time.perf_counter()
+    project = export_controller(ctrl, folder, force=True)
+    t1 = time.perf_counter()
+    project = project.build(shared=True)
+    t2 = time.perf_counter()
+    print(f"  export {t1 - t0:.1f} s, build (make, -O2) {t2 - t1:.1f} s")
+    mem = project.static_memory
+    if mem is not None:
+        print(
+            f"  static memory of lib{project.name}.a: {mem.ram} B read-write (data {mem.data} B:"
+            f" OSQP's workspace; bss {mem.bss} B: the controller's and CasADi's work arrays), "
+            f"{mem.text} B code and constants"
+        )
+    gen = GeneratedRTI(project.shared_library, n_wheels=ctrl.n_wheels, horizon=N)
+    lockstep(ctrl, gen, _reference(args.scenarios[0], params), params)  # warm-up run
+    py, c, first, iters = [], [], [], []
+    for scen in args.scenarios:
+        rec = lockstep(ctrl, gen, _reference(scen, params), params)
+        gap, same = float(rec["gap"].max()), bool(rec["same"].all())
+        print(
+            f"  {scen}: {rec['c'].size} steps, max |u_C - u_Python| = {gap:.2e} V, "
+            f"statuses and fallbacks {'equal' if same else 'DIFFER'}"
+        )
+        if gap > 1e-6 or not same:
+            raise RuntimeError(f"{scen}: the C steps are not the Python steps")
+        w = args.warmup
+        py.append(rec["py"][w:])
+        c.append(rec["c"][w:])
+        iters.append(rec["iter"][w:])
+        first.append((rec["py"][0], rec["c"][0]))
+    py_all, c_all, it = (np.concatenate(x) for x in (py, c, iters))
+    print(f"  per step after {args.warmup} warm-up steps per run ({c_all.size} steps):")
+    print(f"    C RTI (generated) {distribution(c_all)}")
+    print(f"    Python RTI        {distribution(py_all)}")
+    print(f"    ratio of medians Python/C: {np.median(py_all) / np.median(c_all):.1f}")
+    print(
+        f"    OSQP iterations: median {np.median(it):.0f}, p99 {np.percentile(it, 99):.0f}, "
+        f"max {it.max()}"
+    )
+    print(
+        "    step 0 (cold start, SQP sweeps), Python / C: "
+        + ", ".join(f"{1e3 * p:.3f} / {1e3 * q:.3f} ms" for p, q in first)
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--scenarios", nargs="+", default=["paper_step", "spin_translate", "aggressive", RAW_STEP]
+    )
+    parser.add_argument("--platforms", nargs="+", default=["kubela2008", "mecanum4"])
+    parser.add_argument("--warmup", type=int, default=10, help="steps dropped per run")
+    parser.add_argument("--keep", type=Path, default=None, help="keep the projects here")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        root = args.keep or Path(tmp)
+        for name in args.platforms:
+            run_platform(name, args, root / f"rti_{name}")
+
+
+if __name__ == "__main__":
+    with threadpool_limits(limits=1):
+        main()
