@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mecanum_mpc.controllers.registry import ControllerOptions, make_controller
+from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S
 from mecanum_mpc.faults import FaultKind, FaultSpec
 from mecanum_mpc.imu import IMUConfig, IMUSensor, rigid_point_acceleration
 from mecanum_mpc.params import PlatformParams
@@ -161,9 +162,9 @@ def test_controllers_and_supervision_ignore_the_imu(kind):
     runs = []
     for imu in (None, IMUConfig.typical()):
         sim = Simulator(PlantConfig(imu=imu, faults=faults, seed=2))
-        controller = make_controller(
-            name, PlatformParams(), ControllerOptions(offset_free=bool(ekf))
-        )
+        # The offline budget: a wall-clock one stops solves wherever the machine's load says.
+        options = ControllerOptions(offset_free=bool(ekf), step_budget_s=OFFLINE_STEP_BUDGET_S)
+        controller = make_controller(name, PlatformParams(), options)
         controller.reset()
         ref = generate_reference(load_scenario("paper_step"), DT)
         m = sim.reset()
