@@ -17,9 +17,9 @@ MPC horizon N = 25, dt = 10 ms, no measurement noise (so that the offset is the 
 the noise's). 108 closed loops; ≈ 1–2 min on 2 workers on this machine.
 
 Output: the per-controller summary (over both scenarios, then per scenario and mismatch) as
-Markdown tables (:func:`mecanum_mpc.sweep.summary_markdown`), the plots (slip rate and median
-tracking error against μ, :func:`mecanum_mpc.plots.plot_sweep`; all runs, and per scenario) and
-every run as CSV in ``--out``.
+Markdown tables (:func:`mecanum_mpc.sweep_summary.summary_markdown`), the plots
+(slip rate and median tracking error against μ, :func:`mecanum_mpc.plots.plot_sweep`; all runs,
+and per scenario) and every run as CSV in ``--out``.
 
 Run: ``python benchmarks/bench_sweep.py [--workers 2] [--out out/bench_sweep]``.
 """
@@ -33,14 +33,8 @@ from pathlib import Path
 
 from mecanum_mpc.controllers.registry import ControllerKind
 from mecanum_mpc.plots import plot_sweep
-from mecanum_mpc.sweep import (
-    SweepGrid,
-    by_controller_and_margin,
-    results_csv_rows,
-    run_sweep,
-    summarize,
-    summary_markdown,
-)
+from mecanum_mpc.sweep import SweepGrid, by_controller_and_margin, run_sweep
+from mecanum_mpc.sweep_summary import results_csv_rows, summarize, summary_markdown
 
 LOAD_NM = 0.3
 PAYLOAD_KG = 5.0

@@ -15,7 +15,8 @@ from mecanum_mpc.closed_loop import ClosedLoopLog
 from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform_file import PLATFORM_DIR, resolve_platform
-from mecanum_mpc.sweep import SweepGrid, results_csv_rows, run_case
+from mecanum_mpc.sweep import SweepGrid, run_case
+from mecanum_mpc.sweep_summary import results_csv_rows
 
 MECANUM4 = resolve_platform("mecanum4")
 

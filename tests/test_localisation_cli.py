@@ -91,7 +91,8 @@ def test_sweep_cases_carry_the_sensor():
 
 
 def test_a_sweep_case_keeps_the_pose_errors():
-    from mecanum_mpc.sweep import results_csv_rows, run_case
+    from mecanum_mpc.sweep import run_case
+    from mecanum_mpc.sweep_summary import results_csv_rows
 
     plain = RunSpec("paper_step", ControllerKind.PI, duration_s=1.0)
     fixed = RunSpec(

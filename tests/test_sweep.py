@@ -19,8 +19,8 @@ from mecanum_mpc.sweep import (
     random_cases,
     run_case,
     run_sweep,
-    summarize,
 )
+from mecanum_mpc.sweep_summary import summarize
 
 GRID = SweepGrid(
     scenarios=("paper_step",),

@@ -161,11 +161,9 @@ def run(args: argparse.Namespace) -> int:
         SweepGrid,
         SweepWorkerError,
         random_cases,
-        results_csv_rows,
         run_sweep,
-        summarize,
-        summary_markdown,
     )
+    from mecanum_mpc.sweep_summary import results_csv_rows, summarize, summary_markdown
 
     robot = platform_from_args(args)  # a bad platform file: exit 2 before anything runs
     from mecanum_mpc.benchmark import platform_label, wheel_count
