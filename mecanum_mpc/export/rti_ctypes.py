@@ -56,6 +56,7 @@ class CStepResult:
     iterations, sweeps : OSQP iterations and SQP sweeps of the step
     fallback_count : fallbacks since the last reset
     solve_time_s, step_time_s : QP data + OSQP, and the whole step, measured in C  [s]
+    step_cpu_time_s : the whole step in the calling thread's CPU time  [s]
     """
 
     voltages: FloatArray
@@ -67,6 +68,7 @@ class CStepResult:
     fallback_count: int
     solve_time_s: float
     step_time_s: float
+    step_cpu_time_s: float
 
 
 class GeneratedRTI:
@@ -98,6 +100,7 @@ class GeneratedRTI:
                 ("fallback_count", ctypes.c_long),
                 ("solve_time_s", ctypes.c_double),
                 ("step_time_s", ctypes.c_double),
+                ("step_cpu_time_s", ctypes.c_double),
             )
 
         self._result = _Result()
@@ -164,4 +167,5 @@ class GeneratedRTI:
             fallback_count=int(r.fallback_count),
             solve_time_s=float(r.solve_time_s),
             step_time_s=float(r.step_time_s),
+            step_cpu_time_s=float(r.step_cpu_time_s),
         )

@@ -78,6 +78,14 @@ static double now_s(void)
     return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
 }
 
+/* This thread's CPU time: the step's cost without the time the scheduler took away. */
+static double cpu_s(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
 static int all_finite(const double *v, int n)
 {
     int i;
@@ -504,7 +512,7 @@ static void fall_back(const iterate_t *sol, int keep_iterate, mm_rti_result *r)
 
 int mm_rti_step(const double *measurement, mm_rti_result *result)
 {
-    double start = now_s();
+    double start = now_s(), cpu_start = cpu_s();
     iterate_t *sol;
     int status, kind = MM_RTI_FALLBACK_NONE, ok = 0, finite, sweeps;
     if (!S.initialised) return MM_RTI_ERR_NOT_INITIALISED;
@@ -534,6 +542,7 @@ int mm_rti_step(const double *measurement, mm_rti_result *result)
     result->solve_time_s = sol->solve_time_s;
     result->fallback_count = S.fallback_count;
     result->step_time_s = now_s() - start;
+    result->step_cpu_time_s = cpu_s() - cpu_start;
     return MM_RTI_OK;
 }
 

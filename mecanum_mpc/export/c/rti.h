@@ -63,7 +63,8 @@ typedef struct {
     int sweeps;                               /* SQP iterations (1, more after a reset) */
     long fallback_count;                      /* fallbacks since the last reset */
     double solve_time_s;                      /* QP data + OSQP, all sweeps  [s] */
-    double step_time_s;                       /* the whole mm_rti_step  [s] */
+    double step_time_s;                       /* the whole mm_rti_step, wall clock  [s] */
+    double step_cpu_time_s;                   /* the same, this thread's CPU time  [s] */
 } mm_rti_result;
 
 /* Set up the solver and run one QP at rest (what the Python controller does at
