@@ -17,8 +17,10 @@ time is ``ControlResult.step_time_s`` (the whole ``step`` call); both also in th
 thread's CPU time (C: ``CLOCK_THREAD_CPUTIME_ID`` in the step, Python: ``time.thread_time``
 around it), which leaves out the time a busy machine's scheduler takes away. Voltages are
 compared step by step; the gap is printed per scenario (a long run of capped QPs, each
-solved only to ~0.1 V in u_0, can amplify rounding differences, see docs/export_rti.md),
-and a gap above 0.1 V aborts (the timing would be of other steps). Statistics drop each run's first
+solved only to ~0.1 V in u_0, can amplify rounding differences until one QP stops at
+another iteration; OSQP's adaptive ρ then differs in the two workspaces for the rest of the
+process, see docs/export_rti.md), and a gap above 1 V aborts (the timing would be of other
+steps). Statistics drop each run's first
 ``--warmup`` steps (step 0, the cold start with its SQP sweeps, is reported apart). Static
 memory: ``size`` on the static library (data + bss read-write; code and constants apart).
 
@@ -123,8 +125,8 @@ def run_platform(name: str, args: argparse.Namespace, folder: Path) -> None:
             f"  {scen}: {rec['c'].size} steps, max |u_C - u_Python| = {gap:.2e} V "
             f"({close} steps within 1e-6 V), status or fallback differs in {differ} steps"
         )
-        if gap > 0.1:
-            # Beyond the capped QPs' own inexactness (RTISettings): not the same steps.
+        if gap > 1.0:
+            # Far beyond the capped QPs' own inexactness (RTISettings): not the same steps.
             raise RuntimeError(f"{scen}: the C steps are not the Python steps ({gap} V)")
         w = args.warmup
         py.append(rec["py"][w:])
