@@ -132,13 +132,15 @@ def test_public_api_fallback_gives_the_same_solution(monkeypatch, how):
 def test_linear_mpc_on_the_public_path_gives_the_fast_paths_voltages(monkeypatch):
     from mecanum_mpc.closed_loop import run_closed_loop
     from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
-    from mecanum_mpc.controllers.tuning import MPCTuning
+    from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S, MPCTuning
     from mecanum_mpc.params import PlatformParams
     from mecanum_mpc.reference import SampledReference
     from mecanum_mpc.simulator import Simulator
 
     def run():
-        config = LMPCConfig(params=PlatformParams(), tuning=MPCTuning(horizon=8))
+        # The offline budget: a wall-clock one stops solves wherever the machine's load says.
+        tuning = MPCTuning(horizon=8, step_budget_s=OFFLINE_STEP_BUDGET_S)
+        config = LMPCConfig(params=PlatformParams(), tuning=tuning)
         reference = SampledReference.step(np.array([0.5, 0.1, 0.0]), 0.01, 0.1)
         return run_closed_loop(Simulator(), LinearMPC(config), reference)
 
