@@ -104,8 +104,11 @@ class ExportedProject:
         """Read-write static memory (data + bss) of the built library  [bytes], or None."""
         return None if self.static_memory is None else self.static_memory.ram
 
-    def build(self, compiler: str | None = None, *, shared: bool = False) -> ExportedProject:
-        """Run ``make`` in the project (``shared``: also the shared library for ctypes).
+    def build(
+        self, compiler: str | None = None, *, shared: bool = False, cflags: str | None = None
+    ) -> ExportedProject:
+        """Run ``make`` in the project (``shared``: also the shared library for ctypes;
+        ``cflags``: instead of the Makefile's, e.g. ``-O0`` for a quick test build).
 
         Returns the record with :attr:`static_memory` filled in. Raises
         :class:`CompilerNotFoundError` when there is no compiler, ``RuntimeError`` with the
@@ -121,7 +124,7 @@ class ExportedProject:
             raise CompilerNotFoundError(f"no make found: cannot build {self.directory}")
         targets = ["all", "shared"] if shared else ["all"]
         proc = subprocess.run(
-            ["make", f"CC={cc}", *targets],
+            ["make", f"CC={cc}", *([f"CFLAGS={cflags}"] if cflags else []), *targets],
             cwd=self.directory,
             capture_output=True,
             text=True,

@@ -1,0 +1,199 @@
+"""Export of the linearised MPC as a self-contained C99 project (``mecanum-mpc export
+--controller lmpc``; ``docs/export.md``).
+
+What is generated, and from what:
+
+- OSQP's solver, generated from a freshly constructed copy of the controller's own workspace
+  (``OSQP.codegen`` with ``parameters='matrices'``: A's values change at a re-linearisation),
+  so the C solver starts from the state a new :class:`~mecanum_mpc.controllers.lmpc.LinearMPC`
+  has: the same scaled data, factorisation, ρ and iterate;
+- the per-step numerics as CasADi functions (:mod:`.lmpc_numerics`) built from the same
+  identified model and QP numbers, generated as plain C;
+- hand-written glue (``c/lmpc.c.in``) for the control flow of ``LinearMPC.step``: the measured
+  state, the re-linearisation rule, the updates, the shifted warm start, the cold solve, the
+  model check of inaccurate and capped solves and the fallback chain (shifted plan, then
+  :class:`~mecanum_mpc.controllers.fallback.SafeBrake`), the voltage clip;
+- ``<name>_config.h``: the constants of the glue (sizes, scalings, shift maps, settings).
+
+Supported: the OPERATING_POINT linearisation with the series ZOH and the gyroscopic terms
+(the defaults), soft or hard friction rows, between samples or at the samples, rate and
+current limits, any platform of the toolkit (n >= 4 through K⁺, load transfer through the
+paired rows and traction in A). Refused with a ``ValueError`` naming the setting: LTV, the
+exact discretisation per step, a model without the gyroscopic terms, ``strict``, no warm start,
+an OSQP ``time_limit_s``, polishing. Not in the C code: the measurement supervision
+(:mod:`~mecanum_mpc.controllers.supervision`; the C step takes a complete finite
+measurement), OSQP's wall-clock limit (the generated solver has no timer), and the equality-QP
+cold start (``ColdStart.EQUALITY_QP``, the default; the C code starts the cold solve after
+``reset`` as ``ColdStart.PLAIN`` does, so that step differs from Python's to the cold
+tolerance).
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+from mecanum_mpc.controllers.discretization import NEWTON_RESIDUAL_TOLERANCE
+from mecanum_mpc.controllers.lmpc import ColdStart, LinearizationMode, LinearMPC
+from mecanum_mpc.export.lmpc_numerics import lmpc_functions
+from mecanum_mpc.export.project import (
+    ExportedProject,
+    c_array,
+    prepare_directory,
+    write_casadi_functions,
+    write_makefile,
+    write_osqp_solver,
+)
+
+__all__ = ["check_exportable", "export_lmpc"]
+
+
+def check_exportable(controller: LinearMPC) -> list[str]:
+    """Raise ``ValueError`` for a configuration the C export does not support; return the
+    notes on how the exported controller differs from the Python one."""
+    cfg = controller.config
+    refused = []
+    if cfg.linearization is not LinearizationMode.OPERATING_POINT:
+        refused.append("linearization LTV (only OPERATING_POINT is exported)")
+    if cfg.exact_discretization:
+        refused.append("exact_discretization=True (the series ZOH is exported)")
+    if not controller._varying:
+        refused.append("a model without the gyroscopic terms (gyroscopic=False)")
+    if cfg.strict:
+        refused.append("strict=True (the C step never raises)")
+    if not cfg.solver.warm_start:
+        refused.append("solver.warm_start=False")
+    if cfg.solver.time_limit_s is not None:
+        refused.append("solver.time_limit_s (the generated OSQP has no timer)")
+    if cfg.solver.polishing:
+        refused.append("solver.polishing (not in OSQP's generated code)")
+    if refused:
+        raise ValueError("the LMPC export does not support " + "; ".join(refused))
+    notes = [
+        "no wall-clock limit in the C step (OSQP's generated code has no timer); the "
+        "measurement supervision of Python's step is not in the C code",
+    ]
+    if cfg.solver.cold_start is ColdStart.EQUALITY_QP:
+        notes.append(
+            "the cold solve after reset starts as ColdStart.PLAIN (no equality-QP start, no "
+            "polishing in generated OSQP): that step equals Python's to the cold tolerance"
+        )
+    return notes
+
+
+def _template(name: str) -> str:
+    return (resources.files("mecanum_mpc.export") / "c" / name).read_text()
+
+
+def _fill(text: str, subs: dict[str, str]) -> str:
+    for key, value in subs.items():
+        text = text.replace(f"@{key}@", value)
+    return text
+
+
+def export_lmpc(
+    controller: LinearMPC, out_dir: str | Path, *, name: str = "mm_lmpc", force: bool = False
+) -> ExportedProject:
+    """Write ``controller`` (its configuration) as a C project; see the module docstring.
+
+    The generated controller starts where a newly constructed ``LinearMPC(controller.config)``
+    starts (the export builds one for its OSQP workspace), whatever ``controller`` has done.
+    """
+    if not name.isidentifier():
+        raise ValueError(f"name must be a C identifier, got {name!r}")
+    notes = check_exportable(controller)
+    fresh = LinearMPC(controller.config)
+    directory = prepare_directory(out_dir, force=force)
+    osqp_sources, includes = write_osqp_solver(
+        fresh._solver._osqp, directory, prefix=f"{name}_", parameters="matrices"
+    )
+    functions = lmpc_functions(fresh, name)
+    for f in functions:
+        for i in range(f.n_out()):
+            if not f.sparsity_out(i).is_dense():
+                raise RuntimeError(f"{f.name()} output {i} is not dense")
+    casadi_c, _ = write_casadi_functions(functions, directory, name=f"{name}_casadi")
+    (directory / f"{name}_config.h").write_text(_config_header(fresh, name, functions))
+    platform = getattr(controller.config.params, "name", "kubela2008 (PlatformParams)")
+    subs = {
+        "PFX": name,
+        "PFXU": name.upper(),
+        "N": str(fresh.horizon),
+        "NX": str(fresh.nx),
+        "NU": str(fresh.nu),
+        "DT": f"{fresh.sample_time_s:g}",
+        "PLATFORM": str(platform),
+    }
+    header = directory / f"{name}.h"
+    header.write_text(_fill(_template("lmpc.h.in"), subs))
+    (directory / f"{name}.c").write_text(_fill(_template("lmpc.c.in"), subs))
+    (directory / "example.c").write_text(_fill(_template("lmpc_example.c.in"), subs))
+    write_makefile(
+        directory,
+        name=name,
+        sources=[f"{name}.c", casadi_c, *osqp_sources],
+        includes=includes,
+        example="example.c",
+    )
+    return ExportedProject(
+        directory=directory,
+        name=name,
+        controller="lmpc",
+        header=header,
+        library=directory / f"lib{name}.a",
+        example=directory / "example",
+        notes=tuple(notes),
+    )
+
+
+def _config_header(ctrl: LinearMPC, name: str, functions: list) -> str:
+    """The glue's constants (``<name>_config.h``)."""
+    lay, cfg = ctrl.layout, ctrl.config
+    cons = cfg.tuning.constraints
+    solver = cfg.solver
+    nu = ctrl.nu
+    sizes = {
+        what: max(getattr(f, f"sz_{what}")() for f in functions)
+        for what in ("arg", "res", "iw", "w")
+    }
+    to_state = ctrl._to_state
+    check = ctrl.fallback.check
+    brake = ctrl.brake
+    cold_eps = -1.0 if solver.cold_start_eps is None else float(solver.cold_start_eps)
+    u_scale = lay.col_scale[lay.u_cols[0]]
+    lines = [
+        f"/* Constants of the generated LMPC {name} (mecanum-mpc export). */",
+        f"#ifndef {name.upper()}_CONFIG_H",
+        f"#define {name.upper()}_CONFIG_H",
+        f"#define C_NV {lay.n}",
+        f"#define C_NC {lay.m}",
+        f"#define C_NNZA {lay.perm.size}",
+        f"#define C_U0_COL {int(lay.u_cols[0, 0])}",
+        *(f"#define C_SZ_{k.upper()} {v}" for k, v in sizes.items()),
+        f"#define C_HAS_TO_STATE {0 if to_state is None else 1}",
+        f"#define C_LOAD_TRANSFER {1 if ctrl._rows.load_transfer else 0}",
+        f"#define C_CHECK_FRICTION {1 if cons.friction_limit else 0}",
+        f"#define C_BRAKE_GRID {brake._grid.size}",
+        f"#define C_U_MAX {float(ctrl._u_max)!r}",
+        f"#define C_MU_MODEL {float(ctrl._mu_model)!r}",
+        f"#define C_RELIN_THRESHOLD {float(cfg.relinearize_threshold)!r}",
+        f"#define C_NEWTON_TOL {float(NEWTON_RESIDUAL_TOLERANCE)!r}",
+        f"#define C_CHECK_LIMIT {float(check.limit)!r}",
+        f"#define C_BRAKE_BOUND {float(brake.effort_bound)!r}",
+        f"#define C_COLD_EPS {cold_eps!r}",
+        f"#define C_COLD_MAX_ITER {int(solver.cold_start_max_iter)}",
+        f"static const double C_U_SCALE[{nu}] = {{{c_array(u_scale)}}};",
+        f"static const double C_SPEED_MAP[9] = {{{c_array(ctrl._speed_map.ravel())}}};",
+        "static const double C_TO_STATE[] = {"
+        + (c_array(to_state.ravel()) if to_state is not None else "0.0")
+        + "};",
+        f"static const double C_BRAKE_GRID_VALUES[] = {{{c_array(brake._grid)}}};",
+        f"static const double C_A_INIT[{lay.perm.size}] = {{{c_array(ctrl._a_sent)}}};",
+        f"static const int C_Z_SHIFT[{lay.n}] = "
+        f"{{{c_array(lay.z_shift, integer=True, per_line=16)}}};",
+        f"static const int C_Y_SHIFT[{lay.m}] = "
+        f"{{{c_array(lay.y_shift, integer=True, per_line=16)}}};",
+        "#endif",
+        "",
+    ]
+    return "\n".join(lines)
