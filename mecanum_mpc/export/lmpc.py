@@ -182,6 +182,9 @@ def _config_header(ctrl: LinearMPC, name: str, functions: list) -> str:
         f"#define C_BRAKE_BOUND {float(brake.effort_bound)!r}",
         f"#define C_COLD_EPS {cold_eps!r}",
         f"#define C_COLD_MAX_ITER {int(solver.cold_start_max_iter)}",
+        f"#define C_MAX_ITER {int(solver.max_iter)}",
+        f"#define C_EPS_ABS {float(solver.eps_abs)!r}",
+        f"#define C_EPS_REL {float(solver.eps_rel)!r}",
         f"static const double C_U_SCALE[{nu}] = {{{c_array(u_scale)}}};",
         f"static const double C_SPEED_MAP[9] = {{{c_array(ctrl._speed_map.ravel())}}};",
         "static const double C_TO_STATE[] = {"

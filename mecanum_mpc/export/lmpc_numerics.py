@@ -58,7 +58,7 @@ class _Model:
         pred, rows = ctrl.prediction, ctrl._rows
         nx = ctrl.nx
         phi = x_lin[:3]
-        mono = ca.vertcat(phi, *[phi[j] * phi[l] for j in range(3) for l in range(3)])
+        mono = ca.vertcat(phi, *[phi[j] * phi[m] for j in range(3) for m in range(3)])
         flat = _dm(pred._series0).T + ca.mtimes(_dm(pred._series).T, mono)
         blocks = _rowmajor(flat, nx, 2 * nx)
         self.Ad, gamma = blocks[:, :nx], blocks[:, nx:]
@@ -109,7 +109,7 @@ def _matrix_function(ctrl: object, prefix: str) -> ca.Function:
     mod = _Model(ctrl, x_lin, ratio)
     vals = [ca.SX(float(v)) for v in lay.coo_values]
 
-    def put(sl: slice, shape: tuple[int, ...], value_of) -> None:  # noqa: ANN001
+    def put(sl: slice, shape: tuple[int, ...], value_of) -> None:
         for flat, idx in enumerate(np.ndindex(*shape)):
             vals[sl.start + flat] = value_of(idx)
 
@@ -144,7 +144,7 @@ def _vectors_function(ctrl: object, prefix: str) -> ca.Function:
 
     def feats(k: int) -> ca.SX:  # (1, 15): (v, a, v⊗v) of preview row k
         v = V[k, :]
-        return ca.horzcat(v, A[k, :], *[v[j] * v[l] for j in range(3) for l in range(3)])
+        return ca.horzcat(v, A[k, :], *[v[j] * v[m] for j in range(3) for m in range(3)])
 
     # Cost vector (LMPCQPData.cost_vector).
     q = [ca.SX(0.0) for _ in range(lay.n)]
@@ -190,7 +190,7 @@ def _vectors_function(ctrl: object, prefix: str) -> ca.Function:
     else:
         upper, lower = rows.bound * ratio, -rows.bound * ratio
     n_end = len(lay.friction_ends)
-    for flat, (k, e, i) in enumerate(np.ndindex(N, n_end, nu)):
+    for flat, (_k, _e, i) in enumerate(np.ndindex(N, n_end, nu)):
         r_up, r_lo = int(data._ir_fric_upper[flat]), int(data._ir_fric_lower[flat])
         hi[r_up] = (upper[i] - const[0][i]) * float(data._rs_fric_upper[flat])
         lo[r_lo] = (lower[i] - const[-1][i]) * float(data._rs_fric_lower[flat])
@@ -228,7 +228,11 @@ def _warm_functions(ctrl: object, prefix: str) -> list[ca.Function]:
     for j in range(nx):
         z[nx * N + j] = x_n[j] / float(sx[j])
     shift = ca.Function(
-        f"{prefix}_warm_shift", [z_prev, x0, x_lin, w], [ca.vertcat(*z)], ["z", "x0", "x_lin", "w"], ["z_next"]
+        f"{prefix}_warm_shift",
+        [z_prev, x0, x_lin, w],
+        [ca.vertcat(*z)],
+        ["z", "x0", "x_lin", "w"],
+        ["z_next"],
     )
     zp = [ca.SX(0.0) for _ in range(lay.n)]
     for k in range(N + 1):
@@ -253,7 +257,10 @@ def _fallback_functions(ctrl: object, prefix: str) -> list[ca.Function]:
     else:
         e0 = e1 = model.friction_effort(x1, w)
     check = ca.Function(
-        f"{prefix}_check_step", [x, u, w], [x1, residual, e0, e1], ["x0", "u", "w"],
+        f"{prefix}_check_step",
+        [x, u, w],
+        [x1, residual, e0, e1],
+        ["x0", "u", "w"],
         ["x1", "residual", "e0", "e1"],
     )
     ends = ctrl.brake._ends.function

@@ -1,0 +1,267 @@
+"""The generated C LMPC (``mecanum-mpc export --controller lmpc``) against the Python LMPC.
+
+Truth here is a second implementation: the C project computes the step from OSQP's
+generated solver, CasADi-generated numerics and hand-written glue; the Python
+:class:`LinearMPC` computes it from numpy, osqp-python and its own control flow. Fed the same
+measurements and previews (the plant driven by the Python voltages), the two must agree to
+1e-6 V with the same statuses, fallbacks and iteration counts: the solver is the same code,
+started from the same workspace, so only rounding separates them (measured ~1e-10 V).
+
+The comparison uses ``ColdStart.PLAIN``: with the default ``EQUALITY_QP`` the C cold solve
+after ``reset`` starts differently (no equality-QP start and no polishing in OSQP's
+generated code, docs/export.md), and the two agree only to the solver's tolerance. The
+controllers get a 60 s step budget: the generated OSQP has no timer, and the test checks the
+numbers, not timing (a loaded machine would otherwise stop a Python solve).
+
+Each test loads its own copy of the shared library (a library's controller state is static
+and one ``dlopen`` per file is one instance).
+"""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from mecanum_mpc.controllers.base import FallbackKind, SolverStatus
+from mecanum_mpc.controllers.lmpc import (
+    ColdStart,
+    LinearizationMode,
+    LinearMPC,
+    LMPCConfig,
+    OSQPSettings,
+)
+from mecanum_mpc.controllers.tuning import MPCTuning
+from mecanum_mpc.export import CompilerNotFoundError, ExportedProject, export_controller
+from mecanum_mpc.export.lmpc_ctypes import GeneratedLMPC
+from mecanum_mpc.export.lmpc_numerics import lmpc_functions
+from mecanum_mpc.export.project import find_c_compiler, prepare_directory
+from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.reference import EnvelopePolicy, generate_reference
+from mecanum_mpc.scenario import load_scenario
+from mecanum_mpc.simulator import PlantConfig, Simulator
+
+DT = 0.01
+N = 25
+VOLTAGE_TOL = 1e-6  # [V]: rounding only (module docstring)
+# A quick build for the tests: without -ffast-math the optimisation level does not change a
+# floating-point result, and -O0 compiles the generated numerics in a third of the time.
+TEST_CFLAGS = "-std=c99 -O0 -fPIC -w"
+
+
+def config(params=None) -> LMPCConfig:
+    return LMPCConfig(
+        params=PlatformParams() if params is None else params,
+        tuning=MPCTuning(horizon=N, sample_time_s=DT, step_budget_s=60.0),
+        solver=OSQPSettings(cold_start=ColdStart.PLAIN),
+    )
+
+
+def needs_compiler() -> None:
+    if find_c_compiler() is None or shutil.which("make") is None:
+        pytest.skip("no C compiler or make on this machine: the generated C cannot be built")
+
+
+def build(cfg: LMPCConfig, folder) -> ExportedProject:
+    project = export_controller(LinearMPC(cfg), folder)
+    return project.build(shared=True, cflags=TEST_CFLAGS)
+
+
+@pytest.fixture(scope="module")
+def paper_project(tmp_path_factory) -> ExportedProject:
+    needs_compiler()
+    return build(config(), tmp_path_factory.mktemp("lmpc") / "project")
+
+
+def instance(project: ExportedProject, tmp_path, n: int) -> GeneratedLMPC:
+    copy = tmp_path / f"lib{project.name}_{tmp_path.name}.so"
+    shutil.copy(project.shared_library, copy)
+    return GeneratedLMPC(copy, project.name, N, n)
+
+
+def twin_loop(py: LinearMPC, c: GeneratedLMPC, scenario: str, steps: int, events=None):
+    """Drive the plant with the Python voltages; step both controllers on the same data."""
+    params = py.config.params
+    ref = generate_reference(load_scenario(scenario), DT, params, EnvelopePolicy.PASS)
+    plant = Simulator(PlantConfig(params=params))
+    meas = plant.reset()
+    py.reset()
+    c.reset()
+    pairs = []
+    for k in range(steps):
+        if events and k in events:
+            events[k](py, c)
+        preview = ref.preview(k, N)
+        r = py.step(k * DT, meas, preview)
+        g = c.step(meas.state, preview.body_velocity, preview.body_acceleration)
+        assert g.code == 0
+        pairs.append((r, g))
+        meas = plant.step(r.voltages, DT)
+    return pairs
+
+
+def assert_same(pairs, u_max: float) -> None:
+    for k, (r, g) in enumerate(pairs):
+        assert g.status is r.status, f"step {k}"
+        assert g.fallback is r.fallback, f"step {k}"
+        assert g.iterations == r.iterations, f"step {k}"
+        assert g.fallback_count == r.fallback_count, f"step {k}"
+        np.testing.assert_allclose(g.voltages, r.voltages, rtol=0, atol=VOLTAGE_TOL)
+        assert np.all(np.abs(g.voltages) <= u_max)
+
+
+def test_generated_numerics_equal_the_python_qp_data():
+    """The CasADi functions (A's values, q, l, u, the shifted warm start) equal the Python
+    controller's buffers at a random state, load torque and traction."""
+    ctrl = LinearMPC(config())
+    f_matrix, f_vectors, f_shift, *_ = lmpc_functions(ctrl, "t")
+    rng = np.random.default_rng(3)
+    x = np.r_[rng.uniform(-150, 150, 3), rng.uniform(-2, 2, 3)]
+    x_lin = np.r_[x[:3], np.zeros(3)]
+    w, ratio = rng.uniform(-0.1, 0.1, 3), rng.uniform(0.5, 1.0, 3)
+    ctrl._set_load(w)
+    ctrl._data.set_traction(ratio)
+    ctrl._data.linearize(np.tile(x_lin, (N + 1, 1)), exact=False, uniform=True)
+    a = np.array(f_matrix(x_lin, ratio)).ravel()
+    np.testing.assert_allclose(a, ctrl.layout.a_data(), rtol=1e-12, atol=1e-14)
+    v, acc, u_prev = rng.normal(size=(N + 1, 3)), rng.normal(size=(N + 1, 3)), rng.normal(size=3)
+    q = ctrl._data.cost_vector(v, acc, u_prev).copy()
+    lo, hi = (b.copy() for b in ctrl._data.bounds(x, u_prev))
+    got = [
+        np.array(r).ravel() for r in f_vectors(x, v.ravel(), acc.ravel(), u_prev, w, ratio, x_lin)
+    ]
+    for mine, theirs in zip(got, (q, lo, hi), strict=True):
+        np.testing.assert_allclose(mine, theirs, rtol=1e-12, atol=1e-12)
+    z = rng.normal(size=ctrl.layout.n)
+    np.testing.assert_allclose(
+        np.array(f_shift(z, x, x_lin, w)).ravel(),
+        ctrl._data.shifted_primal(z, x),
+        rtol=1e-12,
+        atol=1e-12,
+    )
+
+
+def test_closed_loop_voltages_equal_python(paper_project, tmp_path):
+    """Aggressive scenario (friction bound active, re-linearisations), a load torque, a
+    traction change and a reset on the way: same voltages, statuses, iterations."""
+    py = LinearMPC(config())
+    c = instance(paper_project, tmp_path, 3)
+
+    def load(p, g):
+        w = np.full(3, 0.05)
+        p.set_load_torque(w)
+        g.set_load_torque(w)
+
+    def traction(p, g):
+        mu = np.array([0.3, 0.4, 0.5])
+        p.set_traction(mu)
+        g.set_traction(mu)
+
+    def reset(p, g):
+        p.reset()
+        g.reset()
+
+    pairs = twin_loop(py, c, "aggressive", 140, {40: load, 70: traction, 110: reset})
+    assert_same(pairs, py.model.supply_voltage_v)
+    assert sum(g.linearized for _, g in pairs) >= 5  # the re-linearisation path ran
+    assert any(r.iterations > 25 for r, _ in pairs)  # adaptive ρ (every 25) ran
+
+
+def test_forced_failures_take_the_same_fallbacks(paper_project, tmp_path):
+    """max_iter = 3 (below the termination check every 5): every warm solve is capped, so
+    the checked capped solve, the shifted plan and the brake all occur; C equals Python."""
+    py = LinearMPC(config())
+    c = instance(paper_project, tmp_path, 3)
+
+    def starve(p, g):
+        p.update_solver_budget(max_iter=3)
+        g.update_solver_budget(max_iter=3)
+
+    pairs = twin_loop(py, c, "aggressive", 60, {1: starve})
+    assert_same(pairs, py.model.supply_voltage_v)
+    kinds = {r.fallback for r, _ in pairs}
+    assert {FallbackKind.CAPPED_SOLVE, FallbackKind.SAFE_BRAKE} <= kinds
+    assert all(r.status is SolverStatus.MAX_ITER for r, _ in pairs[2:])
+
+
+@pytest.mark.slow
+def test_mecanum4_closed_loop_equals_python(tmp_path):
+    """Four wheels (K⁺ measurement, load-transfer rows, traction in A): same steps."""
+    needs_compiler()
+    from mecanum_mpc.platform_file import resolve_platform
+
+    cfg = config(resolve_platform("mecanum4"))
+    project = build(cfg, tmp_path / "m4")
+    py = LinearMPC(cfg)
+    c = instance(project, tmp_path, 4)
+
+    def traction(p, g):
+        mu = np.array([0.3, 0.35, 0.4, 0.45])
+        p.set_traction(mu)
+        g.set_traction(mu)
+
+    pairs = twin_loop(py, c, "aggressive", 250, {120: traction})
+    assert_same(pairs, py.model.supply_voltage_v)
+
+
+def test_bad_inputs_are_refused_without_changing_anything(paper_project, tmp_path):
+    c = instance(paper_project, tmp_path, 3)
+    assert c.set_traction(np.array([0.4, -1.0, 0.4])) == -1
+    assert c.set_load_torque(np.array([0.0, np.nan, 0.0])) == -1
+    zero = np.zeros((N + 1, 3))
+    bad = c.step(np.array([0.0, np.inf, 0, 0, 0, 0]), zero, zero)
+    assert bad.code == -1
+    assert np.all(bad.voltages == 0.0)
+    good = c.step(np.zeros(6), zero, zero)
+    assert good.code == 0
+    assert good.status is SolverStatus.SOLVED
+    np.testing.assert_allclose(good.voltages, 0.0, atol=1e-3)  # at rest, no reference: ~0 V
+
+
+def test_unsupported_configurations_are_refused(tmp_path):
+    ltv = LinearMPC(replace(config(), linearization=LinearizationMode.LTV, strict=True))
+    with pytest.raises(ValueError, match=r"LTV.*strict"):
+        export_controller(ltv, tmp_path / "x")
+    assert not (tmp_path / "x").exists()  # refused before anything was written
+
+
+def test_output_folder_rules(tmp_path):
+    full = tmp_path / "full"
+    full.mkdir()
+    (full / "keep.txt").write_text("mine")
+    with pytest.raises(ValueError, match=r"not empty.*--force"):
+        prepare_directory(full, force=False)
+    prepare_directory(full, force=True)
+    assert (full / "keep.txt").read_text() == "mine"  # force replaces, never deletes
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ValueError, match="is a file"):
+        prepare_directory(tmp_path / "file", force=True)
+
+
+def test_no_compiler_is_an_error_only_for_building(tmp_path, monkeypatch):
+    monkeypatch.setenv("PATH", str(tmp_path))
+    monkeypatch.delenv("CC", raising=False)
+    assert find_c_compiler() is None
+    record = ExportedProject(
+        directory=tmp_path,
+        name="p",
+        controller="lmpc",
+        header=tmp_path / "p.h",
+        library=tmp_path / "libp.a",
+        example=tmp_path / "example",
+    )
+    with pytest.raises(CompilerNotFoundError, match="no C compiler"):
+        record.build()
+
+
+def test_cli_refuses_a_non_empty_folder(tmp_path, capsys):
+    from mecanum_mpc.cli import main
+
+    (tmp_path / "old.c").write_text("")
+    assert main(["export", "--controller", "lmpc", "--out", str(tmp_path)]) == 2
+    assert "not empty" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:
+        main(["export", "--controller", "pi", "--out", str(tmp_path / "n")])
+    assert stop.value.code == 2
