@@ -1,0 +1,177 @@
+"""Per-step time of the generated C LMPC beside the Python LMPC, on the same steps.
+
+Problem: the paper's robot (6 states, 3 voltages), N = 25, dt = 10 ms; |u| <= 24 V on every
+stage, the soft friction-effort bound at both ends of every interval, one slack per stage (the
+QP size is printed). Both controllers have ``ColdStart.PLAIN`` (so the C project computes
+exactly the Python steps, docs/export.md) and a 60 s step budget (the generated OSQP has no
+timer).
+
+Method, in one process run: the Python LMPC runs the closed loop against the full simulator
+on each scenario (after a short warm-up run); every step's measurement and preview are
+recorded, with the Python ``ControlResult.step_time_s`` (the wall time of ``step``) and the
+thread CPU time of the call. The exported project, built with its Makefile's flags (-O2),
+replays the recorded steps in its example program, which times ``set_reference`` + ``step``
+with ``clock_gettime`` in C (wall: CLOCK_MONOTONIC; CPU: CLOCK_PROCESS_CPUTIME_ID, robust to
+preemption on the shared machine); its voltages are compared with Python's (they
+must agree to 1e-6 V, else the timing would be of other steps). Statistics drop each run's
+first ``--warmup`` steps (step 0 is the cold solve after reset, reported apart). Static memory:
+``size`` on the static library (data + bss; code and constants apart).
+
+Run: ``python benchmarks/bench_export.py [--scenarios figure_eight aggressive] [--keep DIR]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from mecanum_mpc.controllers.lmpc import ColdStart, LinearMPC, LMPCConfig, OSQPSettings
+from mecanum_mpc.controllers.tuning import MPCTuning
+from mecanum_mpc.export import export_controller
+from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.reference import EnvelopePolicy, generate_reference
+from mecanum_mpc.scenario import load_scenario
+from mecanum_mpc.simulator import PlantConfig, Simulator
+
+DT = 0.01
+N = 25
+PARAMS = PlatformParams()
+
+
+def config() -> LMPCConfig:
+    return LMPCConfig(
+        params=PARAMS,
+        tuning=MPCTuning(horizon=N, sample_time_s=DT, step_budget_s=60.0),
+        solver=OSQPSettings(cold_start=ColdStart.PLAIN),
+    )
+
+
+def python_run(ctrl: LinearMPC, scenario: str, steps: int | None) -> dict:
+    """Closed loop of the Python LMPC; the recorded inputs and times of every step."""
+    ref = generate_reference(load_scenario(scenario), DT, PARAMS, EnvelopePolicy.PASS)
+    n = round(ref.duration_s / DT) if steps is None else steps
+    plant = Simulator(PlantConfig(params=PARAMS))
+    meas = plant.reset()
+    ctrl.reset()
+    rec = {"meas": [], "v": [], "a": [], "u": [], "wall": [], "cpu": [], "iter": []}
+    for k in range(n):
+        preview = ref.preview(k, N)
+        cpu0 = time.thread_time()
+        r = ctrl.step(k * DT, meas, preview)
+        rec["cpu"].append(time.thread_time() - cpu0)
+        rec["wall"].append(r.step_time_s)
+        rec["meas"].append(meas.state.copy())
+        rec["v"].append(preview.body_velocity[: N + 1].copy())
+        rec["a"].append(preview.body_acceleration[: N + 1].copy())
+        rec["u"].append(r.voltages.copy())
+        rec["iter"].append(r.iterations)
+        meas = plant.step(r.voltages, DT)
+    return {k: np.asarray(v) for k, v in rec.items()}
+
+
+def c_replay(example: Path, runs: list[dict], folder: Path) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Replay the recorded runs, in order and each after a reset, in the C example (whose
+    solver then goes through the same states as Python's): per run (voltages (K, n), wall and
+    CPU times of the steps (K,) each [s])."""
+    path = folder / "replay.txt"
+    with path.open("w") as f:
+        f.write(f"{sum(len(rec['meas']) for rec in runs)}\n")
+        for rec in runs:
+            for k, (m, v, a) in enumerate(zip(rec["meas"], rec["v"], rec["a"], strict=True)):
+                values = " ".join(f"{x:.17g}" for x in np.r_[m, v.ravel(), a.ravel()])
+                f.write(f"{int(k == 0)} {values}\n")
+    out = subprocess.run([str(example), str(path)], capture_output=True, text=True, check=True)
+    rows = np.array([[float(x) for x in line.split()] for line in out.stdout.splitlines()])
+    n = runs[0]["u"].shape[1]
+    result, start = [], 0
+    for rec in runs:
+        part = rows[start : start + len(rec["meas"])]
+        start += len(rec["meas"])
+        result.append((part[:, :n], part[:, -2] * 1e-9, part[:, -1] * 1e-9))
+    return result
+
+
+def distribution(samples: np.ndarray) -> str:
+    s = np.asarray(samples) * 1e3
+    return f"median {np.median(s):7.4f}  p99 {np.percentile(s, 99):7.4f}  max {s.max():7.4f} ms"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenarios", nargs="+", default=["figure_eight", "aggressive"])
+    parser.add_argument("--warmup", type=int, default=5, help="steps dropped per run")
+    parser.add_argument("--steps", type=int, default=None, help="steps per run (default all)")
+    parser.add_argument("--keep", type=Path, default=None, help="keep the project here")
+    args = parser.parse_args()
+
+    ctrl = LinearMPC(config())
+    lay = ctrl.layout
+    print(
+        f"paper robot, N = {N}, dt = {DT * 1e3:g} ms: {lay.n} variables, {lay.m} rows, "
+        f"nnz(A) = {lay.a_indices.size}"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = args.keep or Path(tmp) / "lmpc"
+        t0 = time.perf_counter()
+        project = export_controller(ctrl, folder, force=True)
+        t1 = time.perf_counter()
+        project = project.build()
+        t2 = time.perf_counter()
+        print(f"export {t1 - t0:.1f} s, build (make, -O2) {t2 - t1:.1f} s")
+        mem = project.static_memory
+        if mem is not None:
+            print(
+                f"static memory of lib{project.name}.a: {mem.ram} B read-write (data {mem.data}"
+                f" B: OSQP's workspace; bss {mem.bss} B: the controller's buffers), "
+                f"{mem.text} B code and constants"
+            )
+        runs = [python_run(ctrl, args.scenarios[0], 30)]  # warm-up run
+        runs += [python_run(ctrl, name, args.steps) for name in args.scenarios]
+        replayed = c_replay(project.example, runs, Path(folder))
+        py_wall, py_cpu, c_time, c_cpu, first, iters = [], [], [], [], [], []
+        for name, rec, (u_c, t_c, cpu_c) in zip(
+            args.scenarios, runs[1:], replayed[1:], strict=True
+        ):
+            gap = float(np.max(np.abs(u_c - rec["u"])))
+            print(f"  {name}: {len(t_c)} steps, max |u_C − u_Python| = {gap:.2e} V")
+            if gap > 1e-6:
+                raise RuntimeError(f"{name}: the C steps are not the Python steps ({gap} V)")
+            w = args.warmup
+            py_wall.append(rec["wall"][w:])
+            py_cpu.append(rec["cpu"][w:])
+            c_time.append(t_c[w:])
+            c_cpu.append(cpu_c[w:])
+            iters.append(rec["iter"][w:])
+            first.append((rec["wall"][0], t_c[0]))
+        py_wall, py_cpu, c_time, c_cpu = (
+            np.concatenate(x) for x in (py_wall, py_cpu, c_time, c_cpu)
+        )
+        it = np.concatenate(iters)
+        print(f"\nper step after {args.warmup} warm-up steps per run ({c_time.size} steps):")
+        print(f"  C (generated)    {distribution(c_time)}")
+        print(f"  C cpu            {distribution(c_cpu)}")
+        print(f"  Python LMPC wall {distribution(py_wall)}")
+        print(f"  Python LMPC cpu  {distribution(py_cpu)}")
+        print(
+            f"  ratio of medians Python/C: wall {np.median(py_wall) / np.median(c_time):.2f}, "
+            f"cpu {np.median(py_cpu) / np.median(c_cpu):.2f}"
+        )
+        print(
+            f"  OSQP iterations: median {np.median(it):.0f}, p99 {np.percentile(it, 99):.0f}, "
+            f"max {it.max()}"
+        )
+        print(
+            "  step 0 (cold solve after reset), Python / C: "
+            + ", ".join(f"{1e3 * p:.3f} / {1e3 * c:.3f} ms" for p, c in first)
+        )
+
+
+if __name__ == "__main__":
+    with threadpool_limits(limits=1):
+        main()
