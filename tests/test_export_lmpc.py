@@ -2,16 +2,20 @@
 
 Truth here is a second implementation: the C project computes the step from OSQP's
 generated solver, CasADi-generated numerics and hand-written glue; the Python
-:class:`LinearMPC` computes it from numpy, osqp-python and its own control flow. Fed the same
-measurements and previews (the plant driven by the Python voltages), the two must agree to
-1e-6 V with the same statuses, fallbacks and iteration counts: the solver is the same code,
-started from the same workspace, so only rounding separates them (measured ~1e-10 V).
+:class:`LinearMPC` computes it from numpy, SciPy's SuperLU, osqp-python and its own control
+flow. Fed the same measurements and previews (the plant driven by the Python voltages), the
+two must agree to 1e-6 V with the same statuses, fallbacks and iteration counts: the solver is
+the same code, started from the same workspace, so only rounding separates them (measured
+~1e-11 V).
 
-The comparison uses ``ColdStart.PLAIN``: with the default ``EQUALITY_QP`` the C cold solve
-after ``reset`` starts differently (no equality-QP start and no polishing in OSQP's
-generated code, docs/export.md), and the two agree only to the solver's tolerance. The
-controllers get a 60 s step budget: the generated OSQP has no timer, and the test checks the
-numbers, not timing (a loaded machine would otherwise stop a Python solve).
+One exception (docs/export.md): a cold solve after ``reset`` whose equality-QP start is not the
+QP's optimum (a bound active at the first step, as on the aggressive scenario) is polished by
+Python's OSQP; the generated OSQP has no polishing, so the C solve goes on to the cold
+tolerance instead, and from there the two agree to the solver's tolerance only. The default
+tests use scenarios whose cold starts are optimal (figure_eight); the aggressive scenario is
+compared at the solver tolerance with the default configuration, and exactly with
+``ColdStart.PLAIN`` (slow). The controllers get a 60 s step budget: the generated OSQP has no
+timer, and the test checks the numbers, not timing.
 
 Each test loads its own copy of the shared library (a library's controller state is static
 and one ``dlopen`` per file is one instance).
@@ -51,11 +55,11 @@ VOLTAGE_TOL = 1e-6  # [V]: rounding only (module docstring)
 TEST_CFLAGS = "-std=c99 -O0 -fPIC -w"
 
 
-def config(params=None) -> LMPCConfig:
+def config(params=None, cold_start: ColdStart = ColdStart.EQUALITY_QP) -> LMPCConfig:
     return LMPCConfig(
         params=PlatformParams() if params is None else params,
         tuning=MPCTuning(horizon=N, sample_time_s=DT, step_budget_s=60.0),
-        solver=OSQPSettings(cold_start=ColdStart.PLAIN),
+        solver=OSQPSettings(cold_start=cold_start),
     )
 
 
@@ -66,7 +70,7 @@ def needs_compiler() -> None:
 
 def build(cfg: LMPCConfig, folder) -> ExportedProject:
     project = export_controller(LinearMPC(cfg), folder)
-    return project.build(shared=True, cflags=TEST_CFLAGS)
+    return project.build(shared=True, cflags=TEST_CFLAGS, jobs=2)
 
 
 @pytest.fixture(scope="module")
@@ -143,19 +147,14 @@ def test_generated_numerics_equal_the_python_qp_data():
     )
 
 
-def test_closed_loop_voltages_equal_python(paper_project, tmp_path):
-    """Aggressive scenario (friction bound active, re-linearisations), a load torque, a
-    traction change and a reset on the way: same voltages, statuses, iterations."""
-    py = LinearMPC(config())
-    c = instance(paper_project, tmp_path, 3)
-
+def _events(n: int) -> dict:
     def load(p, g):
-        w = np.full(3, 0.05)
+        w = np.full(n, 0.05)
         p.set_load_torque(w)
         g.set_load_torque(w)
 
     def traction(p, g):
-        mu = np.array([0.3, 0.4, 0.5])
+        mu = np.linspace(0.3, 0.5, n)
         p.set_traction(mu)
         g.set_traction(mu)
 
@@ -163,15 +162,26 @@ def test_closed_loop_voltages_equal_python(paper_project, tmp_path):
         p.reset()
         g.reset()
 
-    pairs = twin_loop(py, c, "aggressive", 140, {40: load, 70: traction, 110: reset})
+    return {"load": load, "traction": traction, "reset": reset}
+
+
+def test_closed_loop_voltages_equal_python(paper_project, tmp_path):
+    """The default configuration on figure_eight, a load torque, a traction change and a
+    reset while moving (a cold start away from rest: the refined equality start) on the way:
+    the same voltages, statuses and iterations."""
+    py = LinearMPC(config())
+    c = instance(paper_project, tmp_path, 3)
+    ev = _events(3)
+    pairs = twin_loop(
+        py, c, "figure_eight", 150, {40: ev["load"], 70: ev["traction"], 110: ev["reset"]}
+    )
     assert_same(pairs, py.model.supply_voltage_v)
     assert sum(g.linearized for _, g in pairs) >= 5  # the re-linearisation path ran
-    assert any(r.iterations > 25 for r, _ in pairs)  # adaptive ρ (every 25) ran
 
 
 def test_forced_failures_take_the_same_fallbacks(paper_project, tmp_path):
     """max_iter = 3 (below the termination check every 5): every warm solve is capped, so
-    the checked capped solve, the shifted plan and the brake all occur; C equals Python."""
+    the checked capped solve and the brake occur; C equals Python."""
     py = LinearMPC(config())
     c = instance(paper_project, tmp_path, 3)
 
@@ -179,11 +189,42 @@ def test_forced_failures_take_the_same_fallbacks(paper_project, tmp_path):
         p.update_solver_budget(max_iter=3)
         g.update_solver_budget(max_iter=3)
 
-    pairs = twin_loop(py, c, "aggressive", 60, {1: starve})
+    pairs = twin_loop(py, c, "figure_eight", 60, {1: starve})
     assert_same(pairs, py.model.supply_voltage_v)
     kinds = {r.fallback for r, _ in pairs}
     assert {FallbackKind.CAPPED_SOLVE, FallbackKind.SAFE_BRAKE} <= kinds
     assert all(r.status is SolverStatus.MAX_ITER for r, _ in pairs[2:])
+
+
+def test_polished_cold_start_agrees_to_the_solver_tolerance(paper_project, tmp_path):
+    """Aggressive scenario, default configuration: Python polishes the first solve (a bound
+    is active), C runs it on to cold_start_eps = 1e-6; the statuses and fallbacks are the
+    same and the voltages within the solver's tolerance (eps_rel 1e-3 of ~10 V: 1e-2 V)."""
+    py = LinearMPC(config())
+    c = instance(paper_project, tmp_path, 3)
+    pairs = twin_loop(py, c, "aggressive", 80)
+    assert pairs[0][1].iterations != pairs[0][0].iterations  # a different path, as stated
+    for r, g in pairs:
+        assert g.status is r.status
+        assert g.fallback is r.fallback
+        np.testing.assert_allclose(g.voltages, r.voltages, rtol=0, atol=1e-2)
+
+
+@pytest.mark.slow
+def test_plain_cold_start_aggressive_equals_python(tmp_path):
+    """ColdStart.PLAIN on the aggressive scenario (friction bound active, adaptive ρ), with
+    the events on the way: the same steps throughout."""
+    needs_compiler()
+    cfg = config(cold_start=ColdStart.PLAIN)
+    project = build(cfg, tmp_path / "plain")
+    py = LinearMPC(cfg)
+    c = instance(project, tmp_path, 3)
+    ev = _events(3)
+    pairs = twin_loop(
+        py, c, "aggressive", 300, {100: ev["load"], 150: ev["traction"], 220: ev["reset"]}
+    )
+    assert_same(pairs, py.model.supply_voltage_v)
+    assert any(r.iterations > 25 for r, _ in pairs)  # adaptive ρ (every 25) ran
 
 
 @pytest.mark.slow
@@ -192,17 +233,12 @@ def test_mecanum4_closed_loop_equals_python(tmp_path):
     needs_compiler()
     from mecanum_mpc.platform_file import resolve_platform
 
-    cfg = config(resolve_platform("mecanum4"))
+    cfg = config(resolve_platform("mecanum4"), cold_start=ColdStart.PLAIN)
     project = build(cfg, tmp_path / "m4")
     py = LinearMPC(cfg)
     c = instance(project, tmp_path, 4)
-
-    def traction(p, g):
-        mu = np.array([0.3, 0.35, 0.4, 0.45])
-        p.set_traction(mu)
-        g.set_traction(mu)
-
-    pairs = twin_loop(py, c, "aggressive", 250, {120: traction})
+    ev = _events(4)
+    pairs = twin_loop(py, c, "aggressive", 250, {80: ev["load"], 120: ev["traction"]})
     assert_same(pairs, py.model.supply_voltage_v)
 
 

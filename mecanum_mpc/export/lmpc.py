@@ -22,10 +22,13 @@ paired rows and traction in A). Refused with a ``ValueError`` naming the setting
 exact discretisation per step, a model without the gyroscopic terms, ``strict``, no warm start,
 an OSQP ``time_limit_s``, polishing. Not in the C code: the measurement supervision
 (:mod:`~mecanum_mpc.controllers.supervision`; the C step takes a complete finite
-measurement), OSQP's wall-clock limit (the generated solver has no timer), and the equality-QP
-cold start (``ColdStart.EQUALITY_QP``, the default; the C code starts the cold solve after
-``reset`` as ``ColdStart.PLAIN`` does, so that step differs from Python's to the cold
-tolerance).
+measurement), OSQP's wall-clock limit (the generated solver has no timer), and OSQP's
+polishing: the equality-QP cold start (``ColdStart.EQUALITY_QP``, the default) is generated
+(the SuperLU factors of its KKT matrix at rest, with the same refinement), but when that start
+is not the QP's optimum Python polishes the first solve and the C code, without polishing,
+runs it on to ``cold_start_eps`` instead (that step and its successors then agree to the
+solver tolerance). When the refinement does not converge (Python refactorises) the C code
+takes the plain start.
 """
 
 from __future__ import annotations
@@ -33,8 +36,16 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
+import scipy.sparse as sp
+
 from mecanum_mpc.controllers.discretization import NEWTON_RESIDUAL_TOLERANCE
 from mecanum_mpc.controllers.lmpc import ColdStart, LinearizationMode, LinearMPC
+from mecanum_mpc.controllers.lmpc.eqp_start import (
+    _FEASIBLE_TOL,
+    _REFINE_STEPS,
+    _REFINE_TOL,
+    same_values,
+)
 from mecanum_mpc.export.lmpc_numerics import lmpc_functions
 from mecanum_mpc.export.project import (
     ExportedProject,
@@ -75,8 +86,9 @@ def check_exportable(controller: LinearMPC) -> list[str]:
     ]
     if cfg.solver.cold_start is ColdStart.EQUALITY_QP:
         notes.append(
-            "the cold solve after reset starts as ColdStart.PLAIN (no equality-QP start, no "
-            "polishing in generated OSQP): that step equals Python's to the cold tolerance"
+            "a cold solve after reset whose equality-QP start is not optimal is not polished "
+            "(no polishing in OSQP's generated code): it runs on to cold_start_eps, and that "
+            "step equals Python's to the solver tolerance only"
         )
     return notes
 
@@ -196,7 +208,53 @@ def _config_header(ctrl: LinearMPC, name: str, functions: list) -> str:
         f"{{{c_array(lay.z_shift, integer=True, per_line=16)}}};",
         f"static const int C_Y_SHIFT[{lay.m}] = "
         f"{{{c_array(lay.y_shift, integer=True, per_line=16)}}};",
+        *_eqp_constants(ctrl),
         "#endif",
         "",
     ]
     return "\n".join(lines)
+
+
+def _csc(name: str, m: sp.spmatrix) -> list[str]:
+    m = sp.csc_matrix(m)
+    m.sort_indices()
+    return [
+        f"static const int {name}_P[] = {{{c_array(m.indptr, integer=True, per_line=16)}}};",
+        f"static const int {name}_I[] = {{{c_array(m.indices, integer=True, per_line=16)}}};",
+        f"static const double {name}_X[] = {{{c_array(m.data)}}};",
+    ]
+
+
+def _eqp_constants(ctrl: LinearMPC) -> list[str]:
+    """The equality-QP cold start (:mod:`~mecanum_mpc.controllers.lmpc.eqp_start`): its
+    index sets, P_ff, A's pattern and the SuperLU factors of the KKT matrix at rest."""
+    eqp, lay = ctrl._eqp, ctrl.layout
+    if eqp is None or eqp._lu is None:
+        return ["#define C_EQP 0"]
+    if not same_values(eqp._a_key, ctrl._a_sent):
+        raise RuntimeError("the equality start was not factorised at the construction's A")
+    lu = eqp._lu
+    slack_rows = [] if lay.rows_slack is None else lay.rows_slack.tolist()
+    s_cols = [] if lay.s_cols is None else lay.s_cols.tolist()
+    coef = [] if eqp._slack_coef is None else eqp._slack_coef.tolist()
+    return [
+        "#define C_EQP 1",
+        f"#define C_NF {eqp._nf}",
+        f"#define C_NK {lu.shape[0]}",
+        f"#define C_NS {len(slack_rows)}",
+        f"#define C_REFINE_STEPS {_REFINE_STEPS}",
+        f"#define C_REFINE_TOL {_REFINE_TOL!r}",
+        f"#define C_FEASIBLE_TOL {_FEASIBLE_TOL!r}",
+        f"static const int C_FREE[] = {{{c_array(eqp._free, integer=True, per_line=16)}}};",
+        f"static const int C_EQ[] = {{{c_array(eqp._eq, integer=True, per_line=16)}}};",
+        f"static const int C_PERM_R[] = {{{c_array(lu.perm_r, integer=True, per_line=16)}}};",
+        f"static const int C_PERM_C[] = {{{c_array(lu.perm_c, integer=True, per_line=16)}}};",
+        f"static const int C_SLACK_ROWS[] = {{{c_array(slack_rows or [0], integer=True)}}};",
+        f"static const int C_S_COLS[] = {{{c_array(s_cols or [0], integer=True)}}};",
+        f"static const double C_SLACK_COEF[] = {{{c_array(coef or [1.0])}}};",
+        f"static const int C_A_P[] = {{{c_array(lay.a_indptr, integer=True, per_line=16)}}};",
+        f"static const int C_A_I[] = {{{c_array(lay.a_indices, integer=True, per_line=16)}}};",
+        *_csc("C_PFF", eqp._p_ff),
+        *_csc("C_LF", lu.L),
+        *_csc("C_UF", lu.U),
+    ]

@@ -105,10 +105,16 @@ class ExportedProject:
         return None if self.static_memory is None else self.static_memory.ram
 
     def build(
-        self, compiler: str | None = None, *, shared: bool = False, cflags: str | None = None
+        self,
+        compiler: str | None = None,
+        *,
+        shared: bool = False,
+        cflags: str | None = None,
+        jobs: int = 1,
     ) -> ExportedProject:
         """Run ``make`` in the project (``shared``: also the shared library for ctypes;
-        ``cflags``: instead of the Makefile's, e.g. ``-O0`` for a quick test build).
+        ``cflags``: instead of the Makefile's, e.g. ``-O0`` for a quick test build; ``jobs``:
+        parallel compilations).
 
         Returns the record with :attr:`static_memory` filled in. Raises
         :class:`CompilerNotFoundError` when there is no compiler, ``RuntimeError`` with the
@@ -124,7 +130,13 @@ class ExportedProject:
             raise CompilerNotFoundError(f"no make found: cannot build {self.directory}")
         targets = ["all", "shared"] if shared else ["all"]
         proc = subprocess.run(
-            ["make", f"CC={cc}", *([f"CFLAGS={cflags}"] if cflags else []), *targets],
+            [
+                "make",
+                f"-j{int(jobs)}",
+                f"CC={cc}",
+                *([f"CFLAGS={cflags}"] if cflags else []),
+                *targets,
+            ],
             cwd=self.directory,
             capture_output=True,
             text=True,
