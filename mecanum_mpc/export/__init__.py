@@ -67,7 +67,14 @@ def export_controller(
                 "export supports the real-time-iteration NMPC (nmpc-rti), not the IPOPT NMPC: "
                 "IPOPT is not code-generated"
             )
-        from mecanum_mpc.export.rti import export_rti
+        try:
+            from mecanum_mpc.export.rti import export_rti
+        except ModuleNotFoundError as exc:
+            if exc.name != "mecanum_mpc.export.rti":
+                raise
+            raise ValueError(
+                "the nmpc-rti export (mecanum_mpc.export.rti) is not in this installation"
+            ) from None
 
         return export_rti(controller, out_dir, name=name or "mm_rti", force=force)
     raise ValueError(
