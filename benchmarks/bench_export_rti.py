@@ -19,7 +19,7 @@ around it), which leaves out the time a busy machine's scheduler takes away. Vol
 compared step by step; the gap is printed per scenario (a long run of capped QPs, each
 solved only to ~0.1 V in u_0, can amplify rounding differences until one QP stops at
 another iteration; OSQP's adaptive ρ then differs in the two workspaces for the rest of the
-process, see docs/export_rti.md), and a gap above 1 V aborts (the timing would be of other
+process, see docs/export.md), and a gap above 1 V aborts (the timing would be of other
 steps). Statistics drop each run's first
 ``--warmup`` steps (step 0, the cold start with its SQP sweeps, is reported apart). Static
 memory: ``size`` on the static library (data + bss read-write; code and constants apart).
