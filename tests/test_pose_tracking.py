@@ -24,6 +24,7 @@ from mecanum_mpc.controllers.nmpc.pose_state import (
 )
 from mecanum_mpc.controllers.pose_tracking import PoseTrackingController
 from mecanum_mpc.controllers.tuning import (
+    OFFLINE_STEP_BUDGET_S,
     MPCTuning,
     TrackingMode,
     TrackingWeights,
@@ -140,7 +141,9 @@ def test_heading_branch_does_not_matter(solver):
     """A pose given with θ + 2π·k (e.g. wrapped by a localisation system) is the same pose:
     the same voltages, and a robot 0.02 m off the reference is pushed back (not the same
     voltages as on it)."""
-    config = NMPCConfig(solver=solver, track=TrackingMode.POSE)
+    # The offline budget: a wall-clock one cuts the initial sweeps wherever the load says.
+    tuning = MPCTuning(step_budget_s=OFFLINE_STEP_BUDGET_S)
+    config = NMPCConfig(solver=solver, track=TrackingMode.POSE, tuning=tuning)
     n = config.tuning.horizon
     theta = 3.1 + 0.5 * 0.01 * np.arange(n + 1)  # turning at 0.5 rad/s through π
     pose = np.column_stack([np.zeros(n + 1), np.zeros(n + 1), theta])
