@@ -9,18 +9,29 @@ A setting that cannot run in real time (a horizon of thousands of steps, a perio
 fraction of a millisecond) is not silent: when most of the warm-up steps after construction or
 ``reset`` (steps 1..``WARMUP_STEPS``; step 0 carries the cold start) overran the budget or were
 stopped by it, the controller issues one :class:`RealTimeWarning`.
+
+Preparation. A controller's ``prepare`` (the solve of step 0's problem before the clock
+starts, after construction or ``reset``) runs inside :meth:`StepBudget.offline`: its solver
+gets :data:`PREPARE_LIMIT_S` instead of the step's budget, and it is not counted as a step.
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
 import warnings
+from collections.abc import Iterator
 
 WARMUP_STEPS = 5
 """Steps after step 0 that decide whether a setting runs in real time [-]."""
 
 MIN_SOLVER_TIME_S = 1e-5
 """The smallest time limit handed to a solver [s]: a limit ≤ 0 would mean "no limit"."""
+
+
+PREPARE_LIMIT_S = 10.0
+"""The solver's time limit while a controller prepares step 0 before the clock starts [s]: no
+step budget applies there, but a setting that cannot converge must not hang the caller."""
 
 
 class RealTimeWarning(RuntimeWarning):
@@ -47,6 +58,7 @@ class StepBudget:
         self.reserve_s = reserve_s
         self.label = label
         self.warned = False
+        self._offline = False
         self.reset()
 
     def reset(self) -> None:
@@ -57,11 +69,25 @@ class StepBudget:
     def solver_limit(self, start: float) -> float:
         """What the solver may use when it starts now, for a step that began at ``start``
         (``time.perf_counter()``) [s]."""
+        if self._offline:
+            return PREPARE_LIMIT_S
         left = self.budget_s - (time.perf_counter() - start) - self.reserve_s
         return max(left, MIN_SOLVER_TIME_S)
 
+    @contextlib.contextmanager
+    def offline(self) -> Iterator[None]:
+        """Within it, solves are not held to the step budget (:data:`PREPARE_LIMIT_S`) and
+        :meth:`record` counts nothing: the preparation of step 0 before the clock starts."""
+        self._offline = True
+        try:
+            yield
+        finally:
+            self._offline = False
+
     def record(self, step_time_s: float, *, stopped: bool) -> None:
         """Count one step; ``stopped``: the budget stopped its solver."""
+        if self._offline:
+            return
         k = self._steps
         self._steps += 1
         if k == 0 or k > WARMUP_STEPS:

@@ -344,11 +344,62 @@ class LinearMPC:
         self._z_ws: FloatArray | None = None
         self._cold_start: StartPoint | None = None
         self._y_ws: FloatArray | None = None
+        # The warm start is step 0's own prepared plan (prepare), not last step's to shift.
+        self._ws_current = False
         self._phi_lin: FloatArray | None = None
         self._set_load(np.zeros(self.nu))
         self.set_traction(None)
         self.budget.reset()
         self.supervisor.reset()
+
+    def prepare(
+        self, preview: ReferencePreview, measurement: Measurement | NDArray | None = None
+    ) -> ControlResult:
+        """Solve step 0's QP before the clock starts, so that step 0 is a warm step.
+
+        For a caller that knows the reference before the first step (the closed loop calls it
+        after ``reset``): the QP of step 0 for the expected measurement (default: at rest, no
+        current) and ``preview``, solved as step 0 would be without preparation (the cold
+        start to ``cold_start_eps``), but not held to the step budget
+        (:meth:`~mecanum_mpc.controllers.budget.StepBudget.offline`). Its plan is kept,
+        unshifted, as step 0's warm start: step 0 then costs a warm step (5 ADMM iterations
+        when the measurement is the expected one; a start with the right reference and
+        consistent dynamics when it is not). Nothing is applied: the last voltage, the
+        fallback count and the budget's warm-up stay as they were; the load torques and the
+        traction set before are used. A solve that is not accurate (any status but SOLVED) is
+        dropped, and step 0 then starts cold as without preparation.
+
+        Parameters
+        ----------
+        preview : the reference rows 0..N of step 0
+        measurement : the expected step-0 measurement, a :class:`Measurement` or its channels
+            (φ, i), shape (2n,)  [rad/s, A]; None: at rest
+
+        Returns
+        -------
+        The prepared step's ControlResult (its status, iterations and solve time)
+
+        Raises
+        ------
+        ValueError : as :meth:`step`, for a malformed preview or measurement
+        """
+        x = np.zeros(2 * self.nu) if measurement is None else measurement
+        # Always from a cold start: the accuracy of step 0 without preparation.
+        self._z_ws = self._y_ws = self._plan = self._x_pred = None
+        self._plan_age, self._ws_current = 0, False
+        u_prev, fallbacks = self._u_prev, self.fallback_count
+        with self.budget.offline():
+            t0 = float(preview.time_s[0]) if isinstance(preview, ReferencePreview) else 0.0
+            result = LinearMPC.step.__wrapped__(self, t0, x, preview)
+        self._u_prev, self.fallback_count = u_prev, fallbacks
+        if result.status is SolverStatus.SOLVED and result.fallback is FallbackKind.NONE:
+            # The plan starts at step 0: a fallback there takes its input 0 (age −1 + 1). No
+            # stored trajectory for LTV: step 0 linearises at the measurement, as unprepared.
+            self._ws_current, self._plan_age, self._x_pred = True, -1, None
+        else:
+            self._z_ws = self._y_ws = self._plan = self._x_pred = None
+            self._plan_age = 0
+        return result
 
     def set_load_torque(self, load_torque_nm: ArrayLike) -> None:
         """Set the load torques M_w the prediction uses, held constant over the horizon.
@@ -629,6 +680,12 @@ class LinearMPC:
         if not self.config.solver.warm_start:
             return
         lay = self.layout
+        if self._ws_current:
+            # Step 0's prepared plan: this step's own, unshifted; x_0 the measurement.
+            z = self._z_ws.copy()
+            z[: self.nx] = x0 / lay.col_scale[: self.nx]
+            self._solver.warm_start(z, self._y_ws)
+            return
         if self._z_ws is None:
             start = None if self._eqp is None else self._eqp.start(lay.a_data(), q, lo, hi)
             self._cold_start = start
@@ -655,7 +712,7 @@ class LinearMPC:
         """Apply the first input of a solve (accurate, or checked: ``kind`` CAPPED_SOLVE for
         an iterate stopped by a cap, which counts as a fallback)."""
         x_pred, u_pred = self._data.unpack(res.x)
-        self._z_ws, self._y_ws = res.x, res.y
+        self._z_ws, self._y_ws, self._ws_current = res.x, res.y, False
         self._x_pred = x_pred
         self._plan, self._plan_age = u_pred, 0
         if kind is not FallbackKind.NONE:
@@ -697,9 +754,10 @@ class LinearMPC:
         choice = self.fallback.choose(x0, self._w, candidate)
         if choice.kind is FallbackKind.SAFE_BRAKE:
             self._plan = None  # a plan that failed its check is not tried again
-        if self._z_ws is not None:
+        if self._z_ws is not None and not self._ws_current:
             # Keep the warm start moving with time so a later solve starts from the plan.
             self._z_ws, self._y_ws = self._z_ws[lay.z_shift], self._y_ws[lay.y_shift]
+        self._ws_current = False  # a prepared plan is now the last step's
         if self._x_pred is not None:
             self._x_pred = np.vstack([self._x_pred[1:], self._x_pred[-1:]])
         voltages = np.clip(np.nan_to_num(choice.planned), -self._u_max, self._u_max)
