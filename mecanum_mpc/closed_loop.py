@@ -332,9 +332,9 @@ def run_closed_loop(
         pose_estimator.reset(plant.state.pose)
     prepare = getattr(controller, "prepare", None)
     if prepare is not None:
-        # Step 0 solved before the clock starts, so that it is a warm step: for the robot at
-        # rest, or for the measurement of a given initial state.
-        known = initial_state is not None and bool(np.isfinite(measurement.state).all())
+        # Step 0's problem solved before the clock starts, from the measurement the robot
+        # stands at (at rest if a channel is lost): step 0 is then a warm step.
+        known = bool(np.isfinite(measurement.state).all())
         prepare(reference.preview(0, horizon), measurement if known else None)
     report_every = max(1, n // 100)
     loop_start = time.perf_counter()

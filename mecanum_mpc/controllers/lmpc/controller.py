@@ -113,6 +113,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import casadi as ca
 import control
@@ -171,6 +172,11 @@ _CHECKED = (SolverStatus.SOLVED_INACCURATE, SolverStatus.MAX_ITER, SolverStatus.
 _CAPPED = (SolverStatus.MAX_ITER, SolverStatus.TIME_LIMIT)
 # Share of the step budget kept back from OSQP for the model check and the result [-].
 _BUDGET_RESERVE = 0.1
+
+
+def _same_data(a: tuple[FloatArray, ...], b: tuple[FloatArray, ...]) -> bool:
+    """Whether two steps' QP data (q, l, u, A's values) are identical, bit for bit."""
+    return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
 
 
 class LinearMPC:
@@ -346,6 +352,10 @@ class LinearMPC:
         self._y_ws: FloatArray | None = None
         # The warm start is step 0's own prepared plan (prepare), not last step's to shift.
         self._ws_current = False
+        self._preparing = False
+        # prepare's QP data (q, l, u, A's values) and solve, and the solve step 0 reuses.
+        self._prepared: tuple[tuple[FloatArray, ...], SolveOutcome] | None = None
+        self._reuse: SolveOutcome | None = None
         self._phi_lin: FloatArray | None = None
         self._set_load(np.zeros(self.nu))
         self.set_traction(None)
@@ -386,18 +396,22 @@ class LinearMPC:
         x = np.zeros(2 * self.nu) if measurement is None else measurement
         # Always from a cold start: the accuracy of step 0 without preparation.
         self._z_ws = self._y_ws = self._plan = self._x_pred = None
-        self._plan_age, self._ws_current = 0, False
+        self._plan_age, self._ws_current, self._prepared = 0, False, None
         u_prev, fallbacks = self._u_prev, self.fallback_count
-        with self.budget.offline():
-            t0 = float(preview.time_s[0]) if isinstance(preview, ReferencePreview) else 0.0
-            result = LinearMPC.step.__wrapped__(self, t0, x, preview)
+        self._preparing = True
+        try:
+            with self.budget.offline():
+                t0 = float(preview.time_s[0]) if isinstance(preview, ReferencePreview) else 0.0
+                result = LinearMPC.step.__wrapped__(self, t0, x, preview)
+        finally:
+            self._preparing = False
         self._u_prev, self.fallback_count = u_prev, fallbacks
         if result.status is SolverStatus.SOLVED and result.fallback is FallbackKind.NONE:
             # The plan starts at step 0: a fallback there takes its input 0 (age −1 + 1). No
             # stored trajectory for LTV: step 0 linearises at the measurement, as unprepared.
             self._ws_current, self._plan_age, self._x_pred = True, -1, None
         else:
-            self._z_ws = self._y_ws = self._plan = self._x_pred = None
+            self._z_ws = self._y_ws = self._plan = self._x_pred = self._prepared = None
             self._plan_age = 0
         return result
 
@@ -662,25 +676,41 @@ class LinearMPC:
     def _solve(self, *, cold: bool, start: float) -> SolveOutcome:
         """Solve; without a warm start, on to the accuracy of ``cold_start_eps`` from the
         equality-constrained QP's optimum (:func:`.eqp_start.cold_solve`), within what the step
-        budget has left. The cold-start budget is spent once per ``reset``."""
+        budget has left. The cold-start budget is spent once per ``reset``. Step 0 after
+        :meth:`prepare` with the prepared QP's very data takes the prepared solve (0
+        iterations, no solve time: it is the same deterministic computation, done before)."""
+        if self._reuse is not None:
+            res, self._reuse = self._reuse, None
+            return replace(res, iterations=0, solve_time_s=0.0)
         cfg = self.config.solver
         if not cold or cfg.cold_start_eps is None:
-            return self._solver.solve()
-        return cold_solve(
-            self._solver,
-            cfg,
-            self._cold_start,
-            lambda: self._time_limit(self.budget.solver_limit(start)),
-        )
+            res = self._solver.solve()
+        else:
+            res = cold_solve(
+                self._solver,
+                cfg,
+                self._cold_start,
+                lambda: self._time_limit(self.budget.solver_limit(start)),
+            )
+        if self._preparing:
+            self._prepared = (self._prepared[0], res) if self._prepared is not None else None
+        return res
 
     def _warm_start(self, x0: FloatArray, q: FloatArray, lo: FloatArray, hi: FloatArray) -> None:
         """Shifted previous plan; without one, the equality-constrained QP's optimum
         (:mod:`.eqp_start`) or, with ``ColdStart.PLAIN``, x0 and u_prev held."""
         self._cold_start = None
+        if self._preparing:
+            self._prepared = ((q.copy(), lo.copy(), hi.copy(), self._a_sent.copy()), None)
         if not self.config.solver.warm_start:
             return
         lay = self.layout
         if self._ws_current:
+            prepared, self._prepared = self._prepared, None
+            if prepared is not None and _same_data(prepared[0], (q, lo, hi, self._a_sent)):
+                # Step 0 with prepare's very QP: its solve, which OSQP still holds, is reused.
+                self._reuse = prepared[1]
+                return
             # Step 0's prepared plan: this step's own, unshifted; x_0 the measurement.
             z = self._z_ws.copy()
             z[: self.nx] = x0 / lay.col_scale[: self.nx]

@@ -82,6 +82,7 @@ from __future__ import annotations
 import math
 import tempfile
 import time
+from dataclasses import replace
 
 import casadi as ca
 import numpy as np
@@ -283,6 +284,8 @@ class NonlinearMPC:
         self.supervisor.reset()
         self._pose: FloatArray | None = None
         self._ref_heading: float | None = None
+        # prepare's NLP parameters and solution, for step 0 if its parameters are the same.
+        self._prepared: tuple[FloatArray, _Solution] | None = None
 
     @property
     def tracks_pose(self) -> bool:
@@ -370,6 +373,17 @@ class NonlinearMPC:
         preview : reference with at least N + 1 rows at the controller's sample time
         """
         start = time.perf_counter()
+        x0, p, guess = self._problem(measurement, preview)
+        sol = self._solve(guess, p, start)
+        self.status_counts[sol.status] += 1
+        result = self._conclude(time_s, sol, x0, p, start)
+        self.budget.record(result.step_time_s, stopped=sol.status is SolverStatus.TIME_LIMIT)
+        return result
+
+    def _problem(
+        self, measurement: Measurement, preview: ReferencePreview
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(measured state x0, NLP parameters p, primal start) of a step."""
         x0 = self._measured_state(measurement)
         v_ref, a_ref = self._reference(preview)
         if self.ocp.pose:
@@ -383,11 +397,74 @@ class NonlinearMPC:
             if self._w_guess is not None
             else self.ocp.initial_guess(x_nlp, self._u_prev)
         )
-        sol = self._solve(guess, p, start)
-        self.status_counts[sol.status] += 1
-        result = self._conclude(time_s, sol, x0, p, start)
-        self.budget.record(result.step_time_s, stopped=sol.status is SolverStatus.TIME_LIMIT)
-        return result
+        return x0, p, guess
+
+    def prepare(
+        self, preview: ReferencePreview, measurement: Measurement | NDArray | None = None
+    ) -> ControlResult:
+        """Solve step 0's NLP before the clock starts, so that step 0 is a warm step.
+
+        For a caller that knows the reference before the first step (the closed loop calls it
+        after ``reset``): step 0's problem for the expected measurement (default: at rest, no
+        current) and ``preview``, solved as step 0 would be without preparation (IPOPT from
+        the initial guess; the RTI's initial sweeps), but not held to the step budget
+        (:meth:`~mecanum_mpc.controllers.budget.StepBudget.offline`; IPOPT keeps its fixed
+        ``max_wall_time``). Its primal-dual solution is step 0's warm start, unshifted: the
+        RTI's step 0 is then one sweep, IPOPT's a warm-started solve. Nothing is applied: the
+        last voltage, the counters and the budget's warm-up stay as they were; the load torques
+        and traction set before are used. In pose tracking the pose set by :meth:`set_pose`
+        is used, else the preview's first pose. An iterate that is inexact or capped (the RTI's
+        capped QPs, an IPOPT wall-time stop) is still kept as the warm start: step 0 solves
+        and checks anew. A failed solve (not finite, infeasible, a numerical error) is
+        dropped, and step 0 then starts cold as without preparation.
+
+        Parameters
+        ----------
+        preview : the reference rows 0..N of step 0
+        measurement : the expected step-0 measurement, a :class:`Measurement` or its channels
+            (φ, i), shape (2n,)  [rad/s, A]; None: at rest
+
+        Returns
+        -------
+        The prepared solve as a ControlResult (status, iterations, solve time, plan)
+
+        Raises
+        ------
+        ValueError : as :meth:`step`, for a malformed preview or measurement
+        """
+        start = time.perf_counter()
+        x = np.zeros(2 * self.n_wheels) if measurement is None else measurement
+        self._w_guess = self._lam_w = self._lam_g = self._plan = self._prepared = None
+        self._plan_age = 0
+        pose, heading = self._pose, self._ref_heading
+        expected = getattr(preview, "pose", None)  # the reference's start pose
+        if self.ocp.pose and pose is None and expected is not None:
+            self._pose = np.asarray(expected[0], dtype=float)
+        try:
+            with self.budget.offline():
+                _, p, guess = self._problem(x, preview)
+                sol = self._solve(guess, p, start)
+        finally:
+            self._pose, self._ref_heading = pose, heading
+        plan = self.ocp.inputs(sol.w)
+        if (sol.status is SolverStatus.SOLVED or sol.status in _CHECKED) and math.isfinite(
+            sol.w.sum()
+        ):
+            # Step 0's own iterate: its warm start as it is (step 0 solves and checks anew);
+            # a fallback there takes input 0 of the plan, after the model check.
+            self._w_guess, self._lam_w, self._lam_g = sol.w, sol.lam_w, sol.lam_g
+            self._plan, self._plan_age = plan, -1
+            self._prepared = (p.copy(), sol)
+        return ControlResult(
+            voltages=self._guard(plan[0]),
+            status=sol.status,
+            solve_time_s=sol.solve_time_s,
+            step_time_s=time.perf_counter() - start,
+            iterations=sol.iterations,
+            fallback_count=self.fallback_count,
+            predicted_inputs=plan,
+            planned_voltages=plan[0].copy(),
+        )
 
     def _conclude(
         self, time_s: float, sol: _Solution, x0: FloatArray, p: FloatArray, start: float
@@ -422,6 +499,12 @@ class NonlinearMPC:
 
     # Solving -----------------------------------------------------------------------------
     def _solve(self, guess: FloatArray, p: FloatArray, start: float) -> _Solution:
+        """The step's solve; step 0 after :meth:`prepare` with the prepared parameters takes
+        the prepared solution (0 iterations, no solve time: the same computation, done
+        before the clock started)."""
+        prepared, self._prepared = self._prepared, None
+        if prepared is not None and np.array_equal(prepared[0], p):
+            return replace(prepared[1], iterations=0, solve_time_s=0.0)
         if self._ipopt is not None:
             return self._solve_ipopt(guess, p)
         return self._solve_rti(guess, p, start)
