@@ -7,9 +7,11 @@ N. Plant: the 12-state simulator with wheel slip. The per-step time is ``Control
 step_time_s``, the wall time of the whole ``step`` call (linearise + update + solve + result),
 pooled over the scenarios after dropping each run's first ``--warmup`` steps (and after a short
 warm-up run), and the max over every step including step 0 (the first after ``reset``, which
-the closed loop calls at the start of each run) with the steps the budget stopped; beside it
+the closed loop calls at the start of each run, then ``prepare`` from the measurement the robot
+stands at: step 0 takes the prepared solve) with the steps the budget stopped; beside it
 the thread CPU time of the same calls (robust to preemption on a shared machine), OSQP's own
-solve time and the iteration count.
+solve time and the iteration count; and step 0 when the measurement differs from the prepared
+one (``step0_probe.py``: prepared at rest, measured with sensor noise, so step 0 solves).
 
 Controllers, in one process: LMPC linearised at the operating point (re-linearised when the
 body velocity moved > 0.05), LMPC along the previous trajectory (LTV, OSQP scaling off: it
@@ -27,6 +29,7 @@ from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
+from step0_probe import probe_step0
 from threadpoolctl import threadpool_limits
 
 from mecanum_mpc.benchmark import CpuTimed
@@ -76,17 +79,20 @@ def distribution(samples: np.ndarray, scale: float = 1e3, unit: str = "ms") -> s
 
 def run(
     make: Callable[[], Controller], references: dict, warmup: int
-) -> tuple[list[ClosedLoopLog], np.ndarray]:
+) -> tuple[list[ClosedLoopLog], np.ndarray, np.ndarray, CpuTimed]:
+    """The closed loops of one controller: logs, thread CPU time of the steps after warm-up
+    and of every step (step 0 included) [s], and the timed controller."""
     ctrl = CpuTimed(make())
     first = next(iter(references.values()))
     run_closed_loop(Simulator(PlantConfig(params=PARAMS)), ctrl, first, duration_s=0.3)
-    logs, cpu = [], []
+    logs, cpu, every = [], [], []
     for name, ref in references.items():
         ctrl.cpu_s = []
         log = run_closed_loop(Simulator(PlantConfig(params=PARAMS)), ctrl, ref, scenario=name)
         logs.append(log)
         cpu.append(np.asarray(ctrl.cpu_s)[warmup:])
-    return logs, np.concatenate(cpu)
+        every.append(np.asarray(ctrl.cpu_s))
+    return logs, np.concatenate(cpu), np.concatenate(every), ctrl
 
 
 def main() -> None:
@@ -105,7 +111,7 @@ def main() -> None:
     for horizon in args.horizons:
         print("\n" + describe(LinearMPC(LMPCConfig(tuning=MPCTuning(horizon=horizon)))))
         for label, make in lmpc_variants(horizon).items():
-            logs, cpu = run(make, references, args.warmup)
+            logs, cpu, cpu_every, timed = run(make, references, args.warmup)
             step = np.concatenate([log.step_time_s[args.warmup :] for log in logs])
             every = np.concatenate([log.step_time_s for log in logs])
             first = np.array([log.step_time_s[0] for log in logs])
@@ -118,12 +124,17 @@ def main() -> None:
                 f"reset {', '.join(f'{1e3 * t:.3f}' for t in first)} ms; "
                 f"{stopped} of {every.size} steps stopped by the budget"
             )
-            print(f"  {'':18s} cpu   {distribution(cpu)}")
+            print(
+                f"  {'':18s} cpu   {distribution(cpu)}; max incl. step 0 "
+                f"{1e3 * cpu_every.max():.3f} ms"
+            )
             print(f"  {'':18s} OSQP  {distribution(solve)}")
             print(
                 f"  {'':18s} iter  median {np.median(iters):5.0f}  p99 "
                 f"{np.percentile(iters, 99):5.0f}  max {iters.max():5d}"
             )
+            probe = probe_step0(timed.inner, references.values())
+            print(f"  {'':18s} {probe.summary(float(np.median(step)))}")
             rows += [(f"{label} N={horizon}", log) for log in logs]
     rows += [("pi", log) for log in run(lambda: PIController(PARAMS), references, args.warmup)[0]]
 

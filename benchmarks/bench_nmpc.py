@@ -11,10 +11,13 @@ raw, unfiltered paper step (1, 0.2, 0) m/s from rest (friction bound active for 
 
 Per controller and scenario: step-time distribution after a warm-up of ``--warmup`` steps
 (median / p99 / max, the controller's whole ``step`` call), the max over every step including
-step 0 and step 0 itself (the first after ``reset``), the steps the budget stopped, solver
+step 0 and step 0 itself (the first after ``reset`` and ``prepare``, which the closed loop calls
+with the measurement the robot stands at, so that step 0 takes the prepared solve), the thread
+CPU time of the same calls (p99, max incl. step 0), the steps the budget stopped, solver
 iterations, fallbacks, tracking (RMS and peak body-velocity error) and constraint metrics (peak
 planned |u|/U_max before any clip, driver clips, peak demanded friction effort between samples,
-intervals above 1).
+intervals above 1). Per controller, step 0 when the measurement differs from the prepared one
+(``step0_probe.py``: prepared at rest, measured with sensor noise, so step 0 solves).
 
 Platforms (``--platforms``, presets or platform files; default ``kubela2008 mecanum4``): every
 controller and scenario runs on each, the controller's model and the plant both that platform,
@@ -35,8 +38,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from step0_probe import probe_step0
 from threadpoolctl import threadpool_limits
 
+from mecanum_mpc.benchmark import CpuTimed
 from mecanum_mpc.closed_loop import run_closed_loop
 from mecanum_mpc.controllers.base import Controller
 from mecanum_mpc.controllers.discretization import Discretization
@@ -157,7 +162,8 @@ def main() -> None:
     header = (
         f"{'platform':10s} {'controller':17s} {'scenario':16s} {'fits':>4s} "
         f"{'med ms':>7s} {'p99 ms':>7s} "
-        f"{'max ms':>7s} {'max0 ms':>7s} {'st0 ms':>7s} {'TL':>3s} {'it med':>6s} {'fb':>3s} "
+        f"{'max ms':>7s} {'max0 ms':>7s} {'st0 ms':>7s} {'cpu99':>7s} {'cpumax0':>7s} "
+        f"{'TL':>3s} {'it med':>6s} {'fb':>3s} "
         f"{'rms vx':>8s} {'rms vy':>8s} {'rms wz':>8s} "
         f"{'peak |e|':>8s} {'plan/Umax':>9s} {'clip':>4s} {'peak um':>7s} {'>1':>3s}"
     )
@@ -182,7 +188,8 @@ def main() -> None:
         print(row)
     print(
         "\nmed/p99/max: controller step wall time after warm-up; max0: max over every step "
-        "including step 0; st0: step 0 (the first after reset); TL: steps the budget "
+        "including step 0; st0: step 0 (the first after reset and prepare); cpu99, cpumax0: "
+        "thread CPU time, p99 after warm-up and max including step 0; TL: steps the budget "
         "stopped (counted fallbacks); plan/Umax: peak planned |u|/U_max before any clip; "
         "clip: steps the driver clipped; it med: median solver "
         "iterations (IPOPT iterations, or OSQP iterations of the one RTI QP); fb: fallbacks; "
@@ -205,18 +212,24 @@ def _rows(
 ) -> list[str]:
     rows = []
     start = time.perf_counter()
-    controller = entry.build()
+    inner = entry.build()
     build_s = time.perf_counter() - start
-    print(f"{platform_name} {entry.name}: built in {build_s:.2f} s; {_size(controller)}")
+    print(f"{platform_name} {entry.name}: built in {build_s:.2f} s; {_size(inner)}")
+    controller = CpuTimed(inner)
     plant = PlantConfig(params=params)
+    warm = []
     for scen, (reference, fits) in references.items():
+        controller.cpu_s = []
         log = run_closed_loop(Simulator(plant), controller, reference, scenario=scen)
+        cpu = np.asarray(controller.cpu_s) * 1e3
         met = compute_metrics(log, params)
         steps = log.step_time_s[warmup:] * 1e3
+        warm.append(np.median(steps) / 1e3)
         rows.append(
             f"{platform_name:10s} {entry.name:17s} {scen:16s} {'yes' if fits else 'no':>4s} "
             f"{np.median(steps):7.3f} {np.percentile(steps, 99):7.3f} {steps.max():7.3f} "
             f"{1e3 * log.step_time_s.max():7.3f} {1e3 * log.step_time_s[0]:7.3f} "
+            f"{np.percentile(cpu[warmup:], 99):7.3f} {cpu.max():7.3f} "
             f"{int(np.sum(log.status == 'time_limit')):3d} "
             f"{int(np.median(log.iterations)):6d} {met.fallback_count:3d} "
             f"{met.rms_velocity_error[0]:8.2e} {met.rms_velocity_error[1]:8.2e} "
@@ -225,6 +238,9 @@ def _rows(
             f"{met.peak_friction_effort:7.4f} "
             f"{met.steps_friction_effort_above_1:3d}"
         )
+    if callable(getattr(inner, "prepare", None)):
+        probe = probe_step0(inner, [ref for ref, _ in references.values()])
+        print(f"{platform_name} {entry.name}: {probe.summary(float(np.median(warm)))}")
     return rows
 
 

@@ -480,6 +480,12 @@ class CpuTimed:
     def reset(self) -> None:
         self.inner.reset()
 
+    def prepare(self, preview: ReferencePreview, measurement: Measurement | None = None) -> None:
+        """The inner controller's ``prepare`` (before the clock starts: not recorded)."""
+        prepare = getattr(self.inner, "prepare", None)
+        if prepare is not None:
+            prepare(preview, measurement)
+
     def step(
         self, time_s: float, measurement: Measurement, preview: ReferencePreview
     ) -> ControlResult:

@@ -200,6 +200,9 @@ def _raw_solver(solver: object, version: tuple[int, ...]) -> object | None:
 
 check_osqp()
 
+_OSQP_DEFAULT_RHO = 0.1
+"""OSQP's ρ when the settings give none (the osqp documentation's default)."""
+
 STATUS_MAP: dict[osqp.SolverStatus, SolverStatus] = {
     # Statuses not listed (non-convex, interrupted, unsolved) map to NUMERICAL_ERROR.
     osqp.SolverStatus.OSQP_SOLVED: SolverStatus.SOLVED,
@@ -244,6 +247,20 @@ class OSQPWorkspace:
         has_settings = self._raw is not None and hasattr(self._raw, "get_settings")
         self._settings = self._raw.get_settings() if has_settings else None
         self.infinity = float(self._osqp.constant("OSQP_INFTY"))
+        self._rho = float(settings.get("rho", _OSQP_DEFAULT_RHO))
+
+    def reset_rho(self) -> None:
+        """Set the ADMM penalty ρ back to its value at setup (one refactorisation, ~0.1 ms).
+
+        With ``adaptive_rho`` OSQP keeps the ρ its last solves adapted to, across data
+        updates and warm starts; a controller's ``reset`` calls this so that what it solves
+        after the reset does not depend on what it solved before (measured on the RTI: a step
+        after reset differed by ~1e-5 V with the ρ of an earlier run, ~1e-14 V with this).
+        """
+        if self._raw is not None:
+            self._raw.update_rho(self._rho)
+        else:
+            self._osqp.update_settings(rho=self._rho)
 
     def update(self, q: FloatArray, l: FloatArray, u: FloatArray, ax: FloatArray | None) -> None:  # noqa: E741
         if self._raw is None:

@@ -361,6 +361,7 @@ class LinearMPC:
         self.set_traction(None)
         self.budget.reset()
         self.supervisor.reset()
+        self._solver.reset_rho()  # OSQP's adapted ρ: a run does not depend on the one before
 
     def prepare(
         self, preview: ReferencePreview, measurement: Measurement | NDArray | None = None

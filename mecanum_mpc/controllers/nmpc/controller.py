@@ -282,6 +282,8 @@ class NonlinearMPC:
         self.status_counts: dict[SolverStatus, int] = dict.fromkeys(SolverStatus, 0)
         self.budget.reset()
         self.supervisor.reset()
+        if self._rti is not None:
+            self._rti.reset()  # OSQP's adapted ρ: a run does not depend on the one before
         self._pose: FloatArray | None = None
         self._ref_heading: float | None = None
         # prepare's NLP parameters and solution, for step 0 if its parameters are the same.

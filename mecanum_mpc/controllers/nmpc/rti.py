@@ -173,6 +173,11 @@ class RealTimeIteration:
         self._buffers(n_w, p.shape[0])
         self._dual_shift_map()
 
+    def reset(self) -> None:
+        """Forget the QP solver's adapted ρ (:meth:`OSQPWorkspace.reset_rho`): the controller's
+        ``reset`` calls it, so that a run does not depend on the one before."""
+        self._solver.reset_rho()
+
     @property
     def nnz_constraint_jacobian(self) -> int:
         """Nonzeros of the QP constraint matrix (fixed at construction)."""
