@@ -98,7 +98,10 @@ cap or the time limit, only if its first input passes the model check from the m
 (a capped one then counts as a fallback, ``CAPPED_SOLVE``, and is still the next warm start if
 it fails); otherwise the next input of the previous plan if it passes the same check, else
 :class:`~mecanum_mpc.controllers.fallback.SafeBrake`. The construction solves once at rest, so
-that OSQP's setup time is not counted against the first step's limit.
+that OSQP's setup time is not counted against the first step's limit. Step 0 itself is
+prepared before the clock starts (:meth:`LinearMPC.prepare`, called by the closed loop after
+``reset``): its cold solve is done there, and step 0 reuses it or warm-starts from its plan.
+``reset`` also sets OSQP's adapted ρ back, so a run does not depend on the one before.
 
 Cost per step: BENCHMARKS.md (``python benchmarks/bench_lmpc.py``; two source trees side by
 side, per phase: ``benchmarks/compare_trees.py``). The plan's friction effort is computed when
@@ -372,10 +375,11 @@ class LinearMPC:
         after ``reset``): the QP of step 0 for the expected measurement (default: at rest, no
         current) and ``preview``, solved as step 0 would be without preparation (the cold
         start to ``cold_start_eps``), but not held to the step budget
-        (:meth:`~mecanum_mpc.controllers.budget.StepBudget.offline`). Its plan is kept,
-        unshifted, as step 0's warm start: step 0 then costs a warm step (5 ADMM iterations
-        when the measurement is the expected one; a start with the right reference and
-        consistent dynamics when it is not). Nothing is applied: the last voltage, the
+        (:meth:`~mecanum_mpc.controllers.budget.StepBudget.offline`). When step 0 then meets
+        the very same QP data (the expected measurement), it takes this solve (the same
+        deterministic computation: the same voltages as without preparation, to the bit);
+        otherwise the plan, unshifted, is its warm start, and step 0 costs a warm solve.
+        Nothing is applied: the last voltage, the
         fallback count and the budget's warm-up stay as they were; the load torques and the
         traction set before are used. A solve that is not accurate (any status but SOLVED) is
         dropped, and step 0 then starts cold as without preparation.

@@ -71,7 +71,14 @@ step). Otherwise the next input of the last accepted plan, if it passes the same
 :class:`~mecanum_mpc.controllers.fallback.SafeBrake`. A capped iterate that fails its check
 is still the next warm start (so a budget that stops IPOPT's cold start does not stop every
 step after it). The RTI's initial sweeps after ``reset`` stop when another would overrun the
-budget. The voltages are clipped to ±U_max as the last guard; ``planned_voltages`` is the
+budget. Step 0 is prepared before the clock starts (:meth:`NonlinearMPC.prepare`, called by
+the closed loop after ``reset``): IPOPT's cold solve and the RTI's initial sweeps are done
+there, and step 0 reuses them (the same parameters) or warm-starts from them. IPOPT checks its
+wall time only between iterations, and the part of a call before its first iteration check
+(CasADi's call, IPOPT's initialisation, the first evaluations and factorisation) cannot be
+stopped at all: its budget is not a hard bound; a stopped solve is a counted fallback
+(``TIME_LIMIT``). ``reset`` also sets the RTI's OSQP ρ back, so a run does not depend on the
+one before. The voltages are clipped to ±U_max as the last guard; ``planned_voltages`` is the
 output before it. Fallbacks and statuses are counted; with ``strict=True`` a failure raises
 :class:`NMPCSolveError` instead. A setting whose warm-up steps overrun the budget warns
 (:class:`~mecanum_mpc.controllers.budget.RealTimeWarning`).
