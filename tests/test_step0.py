@@ -19,7 +19,7 @@ import pytest
 from mecanum_mpc.closed_loop import run_closed_loop
 from mecanum_mpc.controllers.base import FallbackKind, SolverStatus
 from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
-from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
+from mecanum_mpc.controllers.nmpc import IpoptSettings, NMPCConfig, NMPCSolver, NonlinearMPC
 from mecanum_mpc.controllers.osqp_workspace import SolveOutcome
 from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S, MPCTuning
 from mecanum_mpc.reference import EnvelopePolicy, generate_reference
@@ -208,3 +208,27 @@ def test_rti_reset_forgets_what_it_solved_before(rti):
     rti.reset()
     again = rti.step(0.0, x, preview)
     np.testing.assert_allclose(again.voltages, fresh.voltages, rtol=0, atol=1e-9)
+
+
+def test_ipopt_prepare_is_not_held_to_the_wall_time_cap():
+    """IPOPT's wall-time cap is fixed when it is built: prepare solves without it, so step 0
+    starts from IPOPT's optimum, the one an uncapped IPOPT computes (tolerance 1e-3 V:
+    IPOPT's tol 1e-6 on the scaled NLP), and is not a capped solve (a fallback)."""
+    preview, x = _preview(AGGRESSIVE), np.zeros(6)
+    uncapped = NonlinearMPC(NMPCConfig(solver=NMPCSolver.IPOPT, tuning=TUNING))
+    exact = uncapped.step(0.0, x, preview)
+    assert exact.status is SolverStatus.SOLVED
+    capped = NonlinearMPC(
+        NMPCConfig(
+            solver=NMPCSolver.IPOPT, tuning=TUNING, ipopt=IpoptSettings(max_wall_time_s=1e-3)
+        )
+    )
+    # The cold solve takes ~10 iterations and several ms: stopped at least once.
+    assert capped.step(0.0, x, preview).status is SolverStatus.TIME_LIMIT
+    capped.reset()
+    prepared = capped.prepare(preview, x)
+    assert prepared.status is SolverStatus.SOLVED
+    first = capped.step(0.0, x, preview)
+    assert first.status is SolverStatus.SOLVED
+    assert first.fallback is FallbackKind.NONE
+    np.testing.assert_allclose(first.voltages, exact.voltages, atol=1e-3)

@@ -97,7 +97,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mecanum_mpc.casadi_lock import builds_casadi
 from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
-from mecanum_mpc.controllers.budget import StepBudget
+from mecanum_mpc.controllers.budget import PREPARE_LIMIT_S, StepBudget
 from mecanum_mpc.controllers.disturbance import validate_load_torque, validate_traction
 from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck, SafeBrake
 from mecanum_mpc.controllers.nmpc.config import (
@@ -201,6 +201,7 @@ class NonlinearMPC:
         )
         self._jit_dir = None if self._jit_tmp is None else self._jit_tmp.name
         self._ipopt: ca.Function | None = None
+        self._ipopt_prepare: ca.Function | None = None  # prepare's, without the step's cap
         self._rti: RealTimeIteration | None = None
         budget = config.tuning.step_budget
         reserve = _IPOPT_RESERVE if config.solver is NMPCSolver.IPOPT else _RTI_RESERVE
@@ -417,8 +418,9 @@ class NonlinearMPC:
         after ``reset``): step 0's problem for the expected measurement (default: at rest, no
         current) and ``preview``, solved as step 0 would be without preparation (IPOPT from
         the initial guess; the RTI's initial sweeps), but not held to the step budget
-        (:meth:`~mecanum_mpc.controllers.budget.StepBudget.offline`; IPOPT keeps its fixed
-        ``max_wall_time``). Its primal-dual solution is step 0's warm start, unshifted: the
+        (:meth:`~mecanum_mpc.controllers.budget.StepBudget.offline`; IPOPT: a second solver
+        without the step's wall-time cap, see :meth:`_prepare_ipopt`).
+        Its primal-dual solution is step 0's warm start, unshifted: the
         RTI's step 0 is then one sweep, IPOPT's a warm-started solve. Nothing is applied: the
         last voltage, the counters and the budget's warm-up stay as they were; the load torques
         and traction set before are used. In pose tracking the pose set by :meth:`set_pose`
@@ -452,7 +454,10 @@ class NonlinearMPC:
         try:
             with self.budget.offline():
                 _, p, guess = self._problem(x, preview)
-                sol = self._solve(guess, p, start)
+                if self._ipopt is not None:
+                    sol = self._prepare_ipopt(guess, p, start)
+                else:
+                    sol = self._solve(guess, p, start)
         finally:
             self._pose, self._ref_heading = pose, heading
         plan = self.ocp.inputs(sol.w)
@@ -474,6 +479,37 @@ class NonlinearMPC:
             predicted_inputs=plan,
             planned_voltages=plan[0].copy(),
         )
+
+    def _prepare_ipopt(self, guess: FloatArray, p: FloatArray, start: float) -> _Solution:
+        """IPOPT's solve in :meth:`prepare`. Its ``max_wall_time`` is fixed when it is built
+        (the step budget), so prepare uses a second IPOPT on the same NLP capped at
+        :data:`~mecanum_mpc.controllers.budget.PREPARE_LIMIT_S` only (built at the first
+        prepare, ≈ 0.3 s, then kept; the same iterates as the capped one until its cap). With
+        ``jit`` (a second compilation would take 10–60 s) the capped solver is called again
+        from its iterate until it converges, a call makes no iteration, or the limit passes;
+        iterations and solve times then add up."""
+        if not self.config.jit:
+            if self._ipopt_prepare is None:
+                self._ipopt_prepare = self._build_prepare_ipopt()
+            return solve_ipopt(self._ipopt_prepare, self.ocp, guess, p, None, None)
+        sol = self._solve_ipopt(guess, p)
+        iterations, solve_time = sol.iterations, sol.solve_time_s
+        while (
+            sol.status is SolverStatus.TIME_LIMIT
+            and math.isfinite(sol.w.sum())
+            and time.perf_counter() - start < PREPARE_LIMIT_S
+        ):
+            sol = solve_ipopt(self._ipopt, self.ocp, sol.w, p, sol.lam_w, sol.lam_g)
+            iterations += sol.iterations
+            solve_time += sol.solve_time_s
+            if sol.iterations == 0:
+                break  # a cap below IPOPT's cost per call: no progress to go on with
+        return replace(sol, iterations=iterations, solve_time_s=solve_time)
+
+    @builds_casadi
+    def _build_prepare_ipopt(self) -> ca.Function:
+        config = replace(self.config, ipopt=replace(self.config.ipopt, max_wall_time_s=None))
+        return build_ipopt(self.ocp, config, PREPARE_LIMIT_S, self._jit_dir)
 
     def _conclude(
         self, time_s: float, sol: _Solution, x0: FloatArray, p: FloatArray, start: float
