@@ -289,7 +289,8 @@ def run_closed_loop(
     Parameters
     ----------
     plant : the simulator (reset here to ``initial_state``)
-    controller : any Controller (reset here); its sample time must equal ``reference.dt``
+    controller : any Controller (reset here, then ``prepare(preview, measurement)`` called
+        before the clock starts if it has one); its sample time must equal ``reference.dt``
     reference : sampled reference with ``dt``, ``duration_s``, ``body_velocity`` and
         ``preview(k, horizon)``; its ``pose`` and ``scenario.name`` are logged when present
     duration_s : simulated time [s], default ``reference.duration_s``; K = ceil(duration/dt)
