@@ -289,7 +289,8 @@ def run_closed_loop(
     Parameters
     ----------
     plant : the simulator (reset here to ``initial_state``)
-    controller : any Controller (reset here); its sample time must equal ``reference.dt``
+    controller : any Controller (reset here, then ``prepare(preview, measurement)`` called
+        before the clock starts if it has one); its sample time must equal ``reference.dt``
     reference : sampled reference with ``dt``, ``duration_s``, ``body_velocity`` and
         ``preview(k, horizon)``; its ``pose`` and ``scenario.name`` are logged when present
     duration_s : simulated time [s], default ``reference.duration_s``; K = ceil(duration/dt)
@@ -330,6 +331,12 @@ def run_closed_loop(
     controller.reset()
     if pose_estimator is not None:
         pose_estimator.reset(plant.state.pose)
+    prepare = getattr(controller, "prepare", None)
+    if prepare is not None:
+        # Step 0's problem solved before the clock starts, from the measurement the robot
+        # stands at (at rest if a channel is lost): step 0 is then a warm step.
+        known = bool(np.isfinite(measurement.state).all())
+        prepare(reference.preview(0, horizon), measurement if known else None)
     report_every = max(1, n // 100)
     loop_start = time.perf_counter()
     for k in range(n):

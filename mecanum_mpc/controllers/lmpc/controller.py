@@ -98,7 +98,10 @@ cap or the time limit, only if its first input passes the model check from the m
 (a capped one then counts as a fallback, ``CAPPED_SOLVE``, and is still the next warm start if
 it fails); otherwise the next input of the previous plan if it passes the same check, else
 :class:`~mecanum_mpc.controllers.fallback.SafeBrake`. The construction solves once at rest, so
-that OSQP's setup time is not counted against the first step's limit.
+that OSQP's setup time is not counted against the first step's limit. Step 0 itself is
+prepared before the clock starts (:meth:`LinearMPC.prepare`, called by the closed loop after
+``reset``): its cold solve is done there, and step 0 reuses it or warm-starts from its plan.
+``reset`` also sets OSQP's adapted ρ back, so a run does not depend on the one before.
 
 Cost per step: BENCHMARKS.md (``python benchmarks/bench_lmpc.py``; two source trees side by
 side, per phase: ``benchmarks/compare_trees.py``). The plan's friction effort is computed when
@@ -113,6 +116,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import casadi as ca
 import control
@@ -171,6 +175,11 @@ _CHECKED = (SolverStatus.SOLVED_INACCURATE, SolverStatus.MAX_ITER, SolverStatus.
 _CAPPED = (SolverStatus.MAX_ITER, SolverStatus.TIME_LIMIT)
 # Share of the step budget kept back from OSQP for the model check and the result [-].
 _BUDGET_RESERVE = 0.1
+
+
+def _same_data(a: tuple[FloatArray, ...], b: tuple[FloatArray, ...]) -> bool:
+    """Whether two steps' QP data (q, l, u, A's values) are identical, bit for bit."""
+    return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
 
 
 class LinearMPC:
@@ -344,11 +353,72 @@ class LinearMPC:
         self._z_ws: FloatArray | None = None
         self._cold_start: StartPoint | None = None
         self._y_ws: FloatArray | None = None
+        # The warm start is step 0's own prepared plan (prepare), not last step's to shift.
+        self._ws_current = False
+        self._preparing = False
+        # prepare's QP data (q, l, u, A's values) and solve, and the solve step 0 reuses.
+        self._prepared: tuple[tuple[FloatArray, ...], SolveOutcome] | None = None
+        self._reuse: SolveOutcome | None = None
         self._phi_lin: FloatArray | None = None
         self._set_load(np.zeros(self.nu))
         self.set_traction(None)
         self.budget.reset()
         self.supervisor.reset()
+        self._solver.reset_rho()  # OSQP's adapted ρ: a run does not depend on the one before
+
+    def prepare(
+        self, preview: ReferencePreview, measurement: Measurement | NDArray | None = None
+    ) -> ControlResult:
+        """Solve step 0's QP before the clock starts, so that step 0 is a warm step.
+
+        For a caller that knows the reference before the first step (the closed loop calls it
+        after ``reset``): the QP of step 0 for the expected measurement (default: at rest, no
+        current) and ``preview``, solved as step 0 would be without preparation (the cold
+        start to ``cold_start_eps``), but not held to the step budget
+        (:meth:`~mecanum_mpc.controllers.budget.StepBudget.offline`). When step 0 then meets
+        the very same QP data (the expected measurement), it takes this solve (the same
+        deterministic computation: the same voltages as without preparation, to the bit);
+        otherwise the plan, unshifted, is its warm start, and step 0 costs a warm solve.
+        Nothing is applied: the last voltage, the
+        fallback count and the budget's warm-up stay as they were; the load torques and the
+        traction set before are used. A solve that is not accurate (any status but SOLVED) is
+        dropped, and step 0 then starts cold as without preparation.
+
+        Parameters
+        ----------
+        preview : the reference rows 0..N of step 0
+        measurement : the expected step-0 measurement, a :class:`Measurement` or its channels
+            (φ, i), shape (2n,)  [rad/s, A]; None: at rest
+
+        Returns
+        -------
+        The prepared step's ControlResult (its status, iterations and solve time)
+
+        Raises
+        ------
+        ValueError : as :meth:`step`, for a malformed preview or measurement
+        """
+        x = np.zeros(2 * self.nu) if measurement is None else measurement
+        # Always from a cold start: the accuracy of step 0 without preparation.
+        self._z_ws = self._y_ws = self._plan = self._x_pred = None
+        self._plan_age, self._ws_current, self._prepared = 0, False, None
+        u_prev, fallbacks = self._u_prev, self.fallback_count
+        self._preparing = True
+        try:
+            with self.budget.offline():
+                t0 = float(preview.time_s[0]) if isinstance(preview, ReferencePreview) else 0.0
+                result = LinearMPC.step.__wrapped__(self, t0, x, preview)
+        finally:
+            self._preparing = False
+        self._u_prev, self.fallback_count = u_prev, fallbacks
+        if result.status is SolverStatus.SOLVED and result.fallback is FallbackKind.NONE:
+            # The plan starts at step 0: a fallback there takes its input 0 (age −1 + 1). No
+            # stored trajectory for LTV: step 0 linearises at the measurement, as unprepared.
+            self._ws_current, self._plan_age, self._x_pred = True, -1, None
+        else:
+            self._z_ws = self._y_ws = self._plan = self._x_pred = self._prepared = None
+            self._plan_age = 0
+        return result
 
     def set_load_torque(self, load_torque_nm: ArrayLike) -> None:
         """Set the load torques M_w the prediction uses, held constant over the horizon.
@@ -611,24 +681,46 @@ class LinearMPC:
     def _solve(self, *, cold: bool, start: float) -> SolveOutcome:
         """Solve; without a warm start, on to the accuracy of ``cold_start_eps`` from the
         equality-constrained QP's optimum (:func:`.eqp_start.cold_solve`), within what the step
-        budget has left. The cold-start budget is spent once per ``reset``."""
+        budget has left. The cold-start budget is spent once per ``reset``. Step 0 after
+        :meth:`prepare` with the prepared QP's very data takes the prepared solve (0
+        iterations, no solve time: it is the same deterministic computation, done before)."""
+        if self._reuse is not None:
+            res, self._reuse = self._reuse, None
+            return replace(res, iterations=0, solve_time_s=0.0)
         cfg = self.config.solver
         if not cold or cfg.cold_start_eps is None:
-            return self._solver.solve()
-        return cold_solve(
-            self._solver,
-            cfg,
-            self._cold_start,
-            lambda: self._time_limit(self.budget.solver_limit(start)),
-        )
+            res = self._solver.solve()
+        else:
+            res = cold_solve(
+                self._solver,
+                cfg,
+                self._cold_start,
+                lambda: self._time_limit(self.budget.solver_limit(start)),
+            )
+        if self._preparing:
+            self._prepared = (self._prepared[0], res) if self._prepared is not None else None
+        return res
 
     def _warm_start(self, x0: FloatArray, q: FloatArray, lo: FloatArray, hi: FloatArray) -> None:
         """Shifted previous plan; without one, the equality-constrained QP's optimum
         (:mod:`.eqp_start`) or, with ``ColdStart.PLAIN``, x0 and u_prev held."""
         self._cold_start = None
+        if self._preparing:
+            self._prepared = ((q.copy(), lo.copy(), hi.copy(), self._a_sent.copy()), None)
         if not self.config.solver.warm_start:
             return
         lay = self.layout
+        if self._ws_current:
+            prepared, self._prepared = self._prepared, None
+            if prepared is not None and _same_data(prepared[0], (q, lo, hi, self._a_sent)):
+                # Step 0 with prepare's very QP: its solve, which OSQP still holds, is reused.
+                self._reuse = prepared[1]
+                return
+            # Step 0's prepared plan: this step's own, unshifted; x_0 the measurement.
+            z = self._z_ws.copy()
+            z[: self.nx] = x0 / lay.col_scale[: self.nx]
+            self._solver.warm_start(z, self._y_ws)
+            return
         if self._z_ws is None:
             start = None if self._eqp is None else self._eqp.start(lay.a_data(), q, lo, hi)
             self._cold_start = start
@@ -655,7 +747,7 @@ class LinearMPC:
         """Apply the first input of a solve (accurate, or checked: ``kind`` CAPPED_SOLVE for
         an iterate stopped by a cap, which counts as a fallback)."""
         x_pred, u_pred = self._data.unpack(res.x)
-        self._z_ws, self._y_ws = res.x, res.y
+        self._z_ws, self._y_ws, self._ws_current = res.x, res.y, False
         self._x_pred = x_pred
         self._plan, self._plan_age = u_pred, 0
         if kind is not FallbackKind.NONE:
@@ -697,9 +789,10 @@ class LinearMPC:
         choice = self.fallback.choose(x0, self._w, candidate)
         if choice.kind is FallbackKind.SAFE_BRAKE:
             self._plan = None  # a plan that failed its check is not tried again
-        if self._z_ws is not None:
+        if self._z_ws is not None and not self._ws_current:
             # Keep the warm start moving with time so a later solve starts from the plan.
             self._z_ws, self._y_ws = self._z_ws[lay.z_shift], self._y_ws[lay.y_shift]
+        self._ws_current = False  # a prepared plan is now the last step's
         if self._x_pred is not None:
             self._x_pred = np.vstack([self._x_pred[1:], self._x_pred[-1:]])
         voltages = np.clip(np.nan_to_num(choice.planned), -self._u_max, self._u_max)
