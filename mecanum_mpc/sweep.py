@@ -108,12 +108,12 @@ class SweepGrid:
     track: TrackingMode = TrackingMode.VELOCITY
 
     def __post_init__(self) -> None:
-        pose_capable = (ControllerKind.NMPC, ControllerKind.NMPC_RTI)
+        pose_capable = (ControllerKind.LMPC, ControllerKind.NMPC, ControllerKind.NMPC_RTI)
         if self.track is TrackingMode.POSE and any(k not in pose_capable for k in self.controllers):
             others = ", ".join(k.value for k in self.controllers if k not in pose_capable)
             raise ValueError(
-                f"--track pose is supported by nmpc and nmpc-rti, not {others} (the lmpc has "
-                "no pose mode yet, the pi baseline none)"
+                f"--track pose is supported by lmpc, nmpc and nmpc-rti, not {others} (the pi "
+                "baseline has no pose mode)"
             )
         for name in (f.name for f in dataclasses.fields(self)):
             value = getattr(self, name)

@@ -14,7 +14,7 @@ from mecanum_mpc.controllers.tuning import TrackingMode
 from mecanum_mpc.params import PlatformParams
 
 
-@pytest.mark.parametrize("kind", ["lmpc", "pi"])
+@pytest.mark.parametrize("kind", ["pi"])
 def test_track_pose_refused_for_controllers_without_a_pose_mode(kind, capsys):
     from mecanum_mpc.cli import main
 
@@ -77,10 +77,8 @@ def test_sweep_grid_track():
     from mecanum_mpc.controllers.registry import ControllerKind
     from mecanum_mpc.sweep import SweepGrid, controller_label
 
-    with pytest.raises(ValueError, match="not lmpc"):
-        SweepGrid(
-            controllers=(ControllerKind.NMPC_RTI, ControllerKind.LMPC), track=TrackingMode.POSE
-        )
+    with pytest.raises(ValueError, match="not pi"):
+        SweepGrid(controllers=(ControllerKind.NMPC_RTI, ControllerKind.PI), track=TrackingMode.POSE)
     grid = SweepGrid(controllers=(ControllerKind.NMPC_RTI,), track=TrackingMode.POSE)
     (case,) = grid.cases()
     assert case.options.track is TrackingMode.POSE

@@ -103,8 +103,8 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
         type=track_mode,
         default="velocity",
         help="what the MPC tracks: velocity (default, the paper's formulation) or pose (the "
-        "world pose in the NMPC's state and cost, fed by odometry and --localisation fixes; "
-        "nmpc and nmpc-rti only, the lmpc has no pose mode yet)",
+        "world pose in the MPC's cost, fed by odometry and --localisation fixes; lmpc, nmpc "
+        "and nmpc-rti only)",
     )
 
 

@@ -95,8 +95,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--track",
         type=track_mode,
         default="velocity",
-        help="what the MPCs track: velocity (default) or pose (nmpc and nmpc-rti only; the "
-        "lmpc has no pose mode yet)",
+        help="what the MPCs track: velocity (default) or pose (lmpc, nmpc and nmpc-rti only)",
     )
     parser.add_argument(
         "--floor",

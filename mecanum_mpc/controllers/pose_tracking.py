@@ -19,7 +19,6 @@ robot is taken to start where its task starts.
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 
 from mecanum_mpc.controllers.base import Controller, ControlResult
 from mecanum_mpc.pose_estimator import PoseEstimate, PoseEstimator
@@ -114,4 +113,17 @@ class PoseTrackingController:
         self._target.set_pose(estimate.pose)
         result = self.controller.step(time_s, measurement, preview)
         # The step time includes the estimator's update.
-        return replace(result, step_time_s=max(result.step_time_s, time.perf_counter() - start))
+        return _with_step_time(result, max(result.step_time_s, time.perf_counter() - start))
+
+
+def _with_step_time(result: ControlResult, step_time_s: float) -> ControlResult:
+    """``result`` with another step time, its other fields shared as they are.
+
+    Not ``dataclasses.replace``: that reads every field, so it would evaluate a
+    :class:`~mecanum_mpc.controllers.base.DeferredEffortResult`'s friction effort (a
+    diagnostic, 15–35 µs) inside the timed step. The copy keeps it deferred.
+    """
+    out = object.__new__(type(result))
+    out.__dict__.update(result.__dict__)
+    out.__dict__["step_time_s"] = float(step_time_s)
+    return out

@@ -60,10 +60,10 @@ class ControllerOptions:
         (:attr:`MPCTuning.step_budget_s`; the ``solver-stall`` fault sets it far too small)
     supervision : lost samples and sensor faults, for every kind
         (:mod:`~mecanum_mpc.controllers.supervision`)
-    track : what the MPC tracks, VELOCITY (default) or POSE (``--track``). POSE is the NMPC's
-        (nmpc, nmpc-rti) behind a :class:`~mecanum_mpc.controllers.pose_tracking.
+    track : what the MPC tracks, VELOCITY (default) or POSE (``--track``). POSE is the MPCs'
+        (lmpc, nmpc, nmpc-rti) behind a :class:`~mecanum_mpc.controllers.pose_tracking.
         PoseTrackingController` (outermost, odometry and the plant's localisation fixes);
-        the LMPC has no pose mode yet and the PI baseline none: ValueError for them
+        the PI baseline has none: ValueError for it
     """
 
     sample_time_s: float = 0.01
@@ -118,10 +118,10 @@ def make_controller(
             "adaptive traction needs an MPC (lmpc, nmpc, nmpc-rti): the pi baseline has no "
             "friction bound to adapt"
         )
-    if opts.track is TrackingMode.POSE and kind in (ControllerKind.PI, ControllerKind.LMPC):
+    if opts.track is TrackingMode.POSE and kind is ControllerKind.PI:
         raise ValueError(
-            f"--track pose is supported by nmpc and nmpc-rti, not {kind.value} (the lmpc has "
-            "no pose mode yet, the pi baseline none)"
+            f"--track pose is supported by lmpc, nmpc and nmpc-rti, not {kind.value} (the pi "
+            "baseline has no pose mode)"
         )
     controller = _plain_controller(kind, params, opts)
     if opts.offset_free:
@@ -163,7 +163,8 @@ def _plain_controller(
     if kind is ControllerKind.LMPC:
         from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
 
-        controller: Controller = LinearMPC(LMPCConfig(params=params, tuning=opts.tuning))
+        config = LMPCConfig(params=params, tuning=opts.tuning, track=opts.track)
+        controller: Controller = LinearMPC(config)
     else:
         from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
 

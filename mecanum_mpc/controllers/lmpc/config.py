@@ -9,7 +9,7 @@ import numpy as np
 
 from mecanum_mpc.controllers.lmpc.qp_layout import VariableScaling
 from mecanum_mpc.controllers.osqp_workspace import OSQPSettings
-from mecanum_mpc.controllers.tuning import MPCTuning
+from mecanum_mpc.controllers.tuning import MPCTuning, TrackingMode
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform import Platform
 
@@ -44,6 +44,15 @@ class LMPCConfig:
         the per-step path)
     scaling : fixed variable scaling of the QP
     strict : raise :class:`LMPCSolveError` instead of falling back
+    track : what the cost tracks. ``VELOCITY`` (default: the paper's formulation, every
+        published number) or ``POSE``: the path-frame pose error, linearised along the
+        reference (:mod:`~mecanum_mpc.controllers.lmpc.pose_error`), joins the QP and its cost
+        (``TrackingWeights.position``, ``heading``); the controller then needs ``set_pose``
+        before each step (:class:`~mecanum_mpc.controllers.pose_tracking.
+        PoseTrackingController` does that)
+    pose_relinearize_threshold : POSE only: rewrite the pose-error blocks of A (an OSQP
+        refactorisation) when a stage's mean reference velocity moved more than this since
+        they were written  [m/s, m/s, rad/s]; 0 rewrites them whenever it changes
     """
 
     params: PlatformParams | Platform = field(default_factory=PlatformParams)
@@ -55,8 +64,17 @@ class LMPCConfig:
     exact_discretization: bool = False
     scaling: VariableScaling = field(default_factory=VariableScaling)
     strict: bool = False
+    track: TrackingMode = TrackingMode.VELOCITY
+    pose_relinearize_threshold: float = 0.05
 
     def __post_init__(self) -> None:
+        if not isinstance(self.track, TrackingMode):
+            raise ValueError(f"track must be a TrackingMode, got {self.track!r}")
+        threshold = self.pose_relinearize_threshold
+        if isinstance(threshold, bool) or not (np.isfinite(threshold) and threshold >= 0.0):
+            raise ValueError(
+                f"pose_relinearize_threshold must be finite and >= 0, got {threshold!r}"
+            )
         if not isinstance(self.linearization, LinearizationMode):
             raise ValueError(
                 f"linearization must be a LinearizationMode, got {self.linearization!r}"

@@ -72,6 +72,15 @@ wheel (a traction estimator's bound), from the next step: the bounds become |e_i
 their fixed pattern and OSQP refactorises once); the fallback check and the braking law use
 the same μ_i. ``reset()`` restores the platform's μ.
 
+Pose tracking (``LMPCConfig.track = TrackingMode.POSE``, issue 14). The path-frame pose error
+(along, cross, heading) of nodes 0..N joins the QP as variables, with its dynamics linearised
+along the reference preview and integrated by the trapezoidal rule on the velocity nodes
+(:mod:`~mecanum_mpc.controllers.lmpc.pose_error`, derivation and error there), and the cost
+gains Σ_{k=1}^{N} e_kᵀ·W_p·e_k (``TrackingWeights.position``, ``heading``).
+:meth:`LinearMPC.set_pose` gives the current pose before each step; the preview must carry the
+reference's poses. The velocity mode's QP is unchanged (the pose variables and rows come after
+all others and exist only in pose mode).
+
 Soft constraint: one slack per stage covers all wheels and both ends, with an exact L1 penalty
 and a small quadratic term, so the QP stays feasible; ``ConstraintMode.HARD`` drops the slacks.
 With OPERATING_POINT the whole horizon uses the model linearised at the current speed, so the
@@ -137,9 +146,11 @@ from mecanum_mpc.controllers.lmpc.eqp_start import (
     cold_solve,
     same_values,
 )
+from mecanum_mpc.controllers.lmpc.pose_error import PoseErrorRows
 from mecanum_mpc.controllers.lmpc.prediction import PredictionModel
 from mecanum_mpc.controllers.lmpc.qp_data import LMPCQPData
 from mecanum_mpc.controllers.lmpc.qp_layout import QPLayout, VariableScaling
+from mecanum_mpc.controllers.nmpc.pose_state import validate_pose
 from mecanum_mpc.controllers.osqp_workspace import (
     STATUS_MAP,
     ColdStart,
@@ -148,7 +159,7 @@ from mecanum_mpc.controllers.osqp_workspace import (
     SolveOutcome,
 )
 from mecanum_mpc.controllers.supervision import MeasurementSupervisor, supervised
-from mecanum_mpc.controllers.tuning import ConstraintMode
+from mecanum_mpc.controllers.tuning import ConstraintMode, TrackingMode
 from mecanum_mpc.model import Coordinates, PlatformModel
 from mecanum_mpc.signals import Measurement, ReferencePreview
 
@@ -253,6 +264,17 @@ class LinearMPC:
             n_inputs=self.nu,
             motor_speeds=self.model.coordinates is Coordinates.MOTOR_SPEEDS,
             paired_rows=self._rows.load_transfer,
+            pose_velocity_map=self._velocity_map if self.tracks_pose else None,
+        )
+        self._pose_rows = (
+            PoseErrorRows(
+                self.layout,
+                self._velocity_map,
+                self.sample_time_s,
+                config.pose_relinearize_threshold,
+            )
+            if self.tracks_pose
+            else None
         )
         self._terminal = self._terminal_weight()
         # The per-step numbers (A's varying values, q, l, u, warm start) live in LMPCQPData's
@@ -267,6 +289,8 @@ class LinearMPC:
             self.sample_time_s,
             self._u_max,
         )
+        if self._pose_rows is not None:
+            self._pose_rows.rest(self._data.lo, self._data.hi)
         self.linearization_count = 0
         self._linearize_all(np.zeros((self.horizon + 1, self.nx)), exact=True)
         P = self.layout.scale_p(self._cost_matrix())
@@ -330,6 +354,7 @@ class LinearMPC:
             voltage_rate=w.voltage_rate,
             # A tiny floor keeps the slack's curvature positive even with l2 = 0.
             slack=max(cons.friction_l2_penalty, 1e-9),
+            pose=np.diag([*w.position, w.heading]) if self.tracks_pose else None,
         )
 
     # Public API -----------------------------------------------------------------------------
@@ -345,6 +370,7 @@ class LinearMPC:
         self._cold_start: StartPoint | None = None
         self._y_ws: FloatArray | None = None
         self._phi_lin: FloatArray | None = None
+        self._pose: FloatArray | None = None
         self._set_load(np.zeros(self.nu))
         self.set_traction(None)
         self.budget.reset()
@@ -398,6 +424,42 @@ class LinearMPC:
         self.supervisor.set_traction_scale(1.0 / ratio)
 
     @property
+    def tracks_pose(self) -> bool:
+        """Whether the QP tracks the pose (``config.track`` is POSE): needs ``set_pose``."""
+        return self.config.track is TrackingMode.POSE
+
+    @property
+    def n_wheels(self) -> int:
+        """n, the number of wheels (and voltages)."""
+        return self.nu
+
+    def set_pose(self, pose: ArrayLike) -> None:
+        """Set the robot's current world pose (X, Y, θ) for the next step (pose tracking).
+
+        ``reset()`` forgets it; a pose-tracking step without one raises.
+
+        Parameters
+        ----------
+        pose : shape (3,)  [m, m, rad], any branch of θ
+
+        Raises
+        ------
+        ValueError : not 3 finite numbers, or the controller does not track the pose
+        """
+        value = validate_pose(pose)
+        if not self.tracks_pose:
+            raise ValueError("LinearMPC tracks the velocity (config.track): set_pose is unused")
+        self._pose = value
+
+    @property
+    def predicted_pose_error(self) -> FloatArray | None:
+        """The last accepted plan's pose errors e_0..e_N (N+1, 3) [m, m, rad] in the
+        reference's path frame (pose tracking; None otherwise or before a plan)."""
+        if self._pose_rows is None or self._z_ws is None:
+            return None
+        return self._pose_rows.unpack(self._z_ws)
+
+    @property
     def traction(self) -> FloatArray:
         """The friction coefficients μ_i the controller assumes, shape (n,)  [-]."""
         return self._mu.copy()
@@ -434,6 +496,8 @@ class LinearMPC:
                 a_changed, self._data.a_dirty = True, False
             q = self._data.cost_vector(v_ref, a_ref, self._u_prev)
             lo, hi = self._data.bounds(x0, self._u_prev)
+            if self._pose_rows is not None:
+                a_changed = self._pose_update(preview, v_ref, lo, hi, a_changed)
             a_data = lay.a_data() if a_changed else None
             # One reduction: any NaN/inf (or an overflow, treated the same) makes it non-finite;
             # the rows refreshed at a linearisation are summed then (LMPCQPData.refresh).
@@ -465,6 +529,23 @@ class LinearMPC:
         result = self._conclude(time_s, x0, res, status, solve_time, iterations, start)
         self.budget.record(result.step_time_s, stopped=status is SolverStatus.TIME_LIMIT)
         return result
+
+    def _pose_update(
+        self,
+        preview: ReferencePreview,
+        v_ref: FloatArray,
+        lo: FloatArray,
+        hi: FloatArray,
+        a_changed: bool,
+    ) -> bool:
+        """This step's pose rows (:meth:`PoseErrorRows.update`); True when A changed."""
+        if self._pose is None:
+            raise ValueError("LinearMPC tracks the pose: call set_pose before every step")
+        if preview.pose is None:
+            raise ValueError("pose tracking needs a reference with poses (ReferencePreview.pose)")
+        return self._pose_rows.update(
+            v_ref, self._pose, preview.pose[0], lo, hi, a_changed=a_changed
+        )
 
     def _time_limit(self, budget_left: float) -> float:
         """OSQP's time limit: what the budget has left, or the configured one if tighter."""
@@ -641,6 +722,8 @@ class LinearMPC:
             return
         # Shifted plan made consistent with this step's data (LMPCQPData.shifted_primal).
         z = self._data.shifted_primal(self._z_ws, x0)
+        if self._pose_rows is not None:
+            self._pose_rows.warm_start(z)
         self._solver.warm_start(z, self._y_ws[lay.y_shift])
 
     def _accept(

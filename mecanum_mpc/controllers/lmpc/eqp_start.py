@@ -98,9 +98,9 @@ class EqualityStart:
         lay = layout
         p = sp.csc_matrix(p_upper)
         p_full = (p + sp.triu(p, k=1).T).tocsc()
-        # Free columns: states and voltages; slacks are fixed at zero.
-        self._free = np.concatenate([lay.x_cols.ravel(), lay.u_cols.ravel()])
-        self._eq = np.concatenate([lay.rows_init.ravel(), lay.rows_dyn.ravel()])
+        # Free columns: states and voltages (and pose errors); slacks are fixed at zero.
+        self._free = lay.free_columns
+        self._eq = lay.equality_rows
         self._p_ff = p_full[self._free][:, self._free].tocsc()
         self._nf = self._free.size
         self._a_key: FloatArray | None = None

@@ -2,7 +2,11 @@
 
 Decision vector (physical units; OSQP sees it scaled, see below)::
 
-    z = (x_0, …, x_N, u_0, …, u_{N−1}, s_0, …, s_{N−1})      x_k (nx,), u_k (n,), s_k scalar (soft)
+    z = (x_0, …, x_N, u_0, …, u_{N−1}, s_0, …, s_{N−1}[, e_0, …, e_N])
+                                              x_k (nx,), u_k (n,), s_k scalar (soft), e_k (3,)
+
+(e_k the path-frame pose error of pose tracking, last so that the velocity-tracking QP is the
+same with or without the pose mode.)
 
 (nx = 3 + n states of the model, n wheels: 6 and 3 for the paper's robot.)
 
@@ -17,6 +21,8 @@ Constraint rows, in this order (l <= A·z <= u)::
     slack     s_k >= 0  (soft only)                                               N
     rate      −r·dt <= u_k − u_{k−1} <= r·dt,  k = 1..N−1  (optional)              n·(N−1)
     current   quasi-steady current at both ends within ±I_max (optional)           2n·N
+    pose      e_0 = e_measured, then the pose-error dynamics of stage k (pose tracking
+              only: :mod:`~mecanum_mpc.controllers.lmpc.pose_error`)                3 + 3·N
 
 (The friction rows g⁺, g⁻ and bounds β⁺, β⁻: :mod:`~mecanum_mpc.controllers.lmpc.structure`.)
 
@@ -129,6 +135,10 @@ class QPLayout:
     motor_speeds : the state's q̇ is φ (the paper's robot) rather than ν (scaling)
     paired_rows : the friction rows' upper and lower coefficients differ (load transfer):
         two rows per wheel and end even when hard
+    pose_velocity_map : pose tracking only: S (3, nx), the body velocity ν = S·x, which
+        drives the pose error; None (default): no pose-error variables or rows
+    pose_scale : column scale of the pose error [m, m, rad] (its rows are scaled by the
+        inverse)
     """
 
     def __init__(
@@ -148,6 +158,8 @@ class QPLayout:
         n_inputs: int = 3,
         motor_speeds: bool = True,
         paired_rows: bool = False,
+        pose_velocity_map: FloatArray | None = None,
+        pose_scale: float = 0.01,
     ) -> None:
         N = horizon
         NX, NU = n_states, n_inputs
@@ -166,6 +178,9 @@ class QPLayout:
         # (any wheel, either end) and the QP stays small.
         self.s_cols = off + np.arange(N) if soft else None
         off += N if soft else 0
+        pose = pose_velocity_map is not None
+        self.e_cols = off + np.arange(3 * (N + 1)).reshape(N + 1, 3) if pose else None
+        off += 3 * (N + 1) if pose else 0
         self.n = off
 
         col_scale = np.ones(self.n)
@@ -173,6 +188,8 @@ class QPLayout:
         col_scale[self.u_cols] = scaling.voltage_v
         if self.s_cols is not None:
             col_scale[self.s_cols] = slack_scale
+        if self.e_cols is not None:
+            col_scale[self.e_cols] = pose_scale
         self.col_scale = col_scale
 
         # Rows ------------------------------------------------------------------------------
@@ -199,6 +216,8 @@ class QPLayout:
         self.rows_slack = take((N,)) if soft else None
         self.rows_rate = take((N - 1, NU)) if rate_limit else None
         self.rows_current = take((N, 2, NU)) if current_limit else None
+        self.rows_pose_init = take((3,)) if pose else None
+        self.rows_pose_dyn = take((N, 3)) if pose else None
         self.m = row
 
         row_scale = np.ones(self.m)
@@ -210,6 +229,8 @@ class QPLayout:
             row_scale[self.rows_rate] = 1.0 / scaling.voltage_v
         if self.rows_current is not None:
             row_scale[self.rows_current] = 1.0 / scaling.current_a
+        if pose:
+            row_scale[self.rows_pose_init] = row_scale[self.rows_pose_dyn] = 1.0 / pose_scale
         self.row_scale = row_scale
 
         # Entries of A ---------------------------------------------------------------------
@@ -265,6 +286,9 @@ class QPLayout:
                 np.broadcast_to(d_u, rc.shape),
             )
 
+        if pose:
+            self._pose_entries(t, np.asarray(pose_velocity_map, dtype=float))
+
         rows, cols, vals = t.arrays()
         # Column-major order with sorted rows is CSC's data order; no duplicates by construction.
         self.perm = np.lexsort((rows, cols))
@@ -280,6 +304,44 @@ class QPLayout:
 
         self.z_shift = self._primal_shift()
         self.y_shift = self._dual_shift()
+
+    def _pose_entries(self, t: _Triplets, velocity_map: FloatArray) -> None:
+        """A's entries of the pose rows (:mod:`~mecanum_mpc.controllers.lmpc.pose_error`):
+        e_0 = e_measured, and per stage k the full 3×3 blocks on e_k (``slot_pose_now``) and
+        e_{k+1} (``slot_pose_next``), written by the pose-error model (identity until then),
+        and the constant −(dt/2)·S on x_k and x_{k+1} (``slot_pose_velocity``, scaled by dt
+        when the pose-error model writes the blocks)."""
+        N = self.horizon
+        k = np.arange(N)
+        t.add(self.rows_pose_init, self.e_cols[0], 1.0)
+        rows = self.rows_pose_dyn[:, :, None]  # (N, 3, 1)
+        eye = np.broadcast_to(np.eye(3), (N, 3, 3))
+        self.slot_pose_now = t.add(rows, self.e_cols[k][:, None, :], -eye)
+        self.slot_pose_next = t.add(rows, self.e_cols[k + 1][:, None, :], eye)
+        # Only the state columns ν depends on get slots (the speeds q̇).
+        used = np.flatnonzero(np.any(velocity_map != 0.0, axis=0))
+        s_used = np.broadcast_to(velocity_map[:, used], (N, 3, used.size))
+        self.slot_pose_velocity = (
+            t.add(rows, self.x_cols[k][:, None, used], np.zeros_like(s_used)),
+            t.add(rows, self.x_cols[k + 1][:, None, used], np.zeros_like(s_used)),
+        )
+        self.pose_velocity_columns = tuple(int(c) for c in used)
+
+    @property
+    def free_columns(self) -> IntArray:
+        """Variables of the equality-constrained start: states, voltages (and pose errors)."""
+        parts = [self.x_cols.ravel(), self.u_cols.ravel()]
+        if self.e_cols is not None:
+            parts.append(self.e_cols.ravel())
+        return np.concatenate(parts)
+
+    @property
+    def equality_rows(self) -> IntArray:
+        """The equality rows: initial state and dynamics (and the pose rows)."""
+        parts = [self.rows_init.ravel(), self.rows_dyn.ravel()]
+        if self.rows_pose_init is not None:
+            parts += [self.rows_pose_init, self.rows_pose_dyn.ravel()]
+        return np.concatenate(parts)
 
     # Matrices -----------------------------------------------------------------------------
     def a_data(self) -> FloatArray:
@@ -298,11 +360,13 @@ class QPLayout:
         voltage: float,
         voltage_rate: float,
         slack: float,
+        pose: FloatArray | None = None,
     ) -> sp.csc_matrix:
         """Hessian P of ½·zᵀPz (physical units) for the cost of the module docstring.
 
         Σ_{k=1}^{N−1} x_kᵀ·W·x_k + x_Nᵀ·W_N·x_N + Σ_k [r·|u_k|² + ρ·|u_k − u_{k−1}|²] + l2·Σ s_k²;
-        the terms linear in z (references, u_{−1}, the L1 penalty) go into q.
+        the terms linear in z (references, u_{−1}, the L1 penalty) go into q. ``pose``
+        (3, 3), pose tracking only: + Σ_{k=1}^{N} e_kᵀ·W_p·e_k on the pose error.
         """
         N = self.horizon
         rows: list[IntArray] = []
@@ -330,6 +394,11 @@ class QPLayout:
             rows.append(self.s_cols)
             cols.append(self.s_cols)
             vals.append(np.full(self.s_cols.size, 2.0 * slack))
+        if self.e_cols is not None:
+            if pose is None:
+                raise ValueError("a layout with pose-error variables needs their weight")
+            for k in range(1, N + 1):
+                block(self.e_cols[k], self.e_cols[k], pose)
         return sp.csc_matrix(
             (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
             shape=(self.n, self.n),
@@ -351,6 +420,8 @@ class QPLayout:
         idx[self.u_cols] = self.u_cols[src_u]
         if self.s_cols is not None:
             idx[self.s_cols] = self.s_cols[src_u]
+        if self.e_cols is not None:
+            idx[self.e_cols] = self.e_cols[src]
         return idx
 
     def _dual_shift(self) -> IntArray:
@@ -364,6 +435,7 @@ class QPLayout:
             self.rows_slack,
             self.rows_rate,
             self.rows_current,
+            self.rows_pose_dyn,
         ):
             if block is None or block.shape[0] == 0:
                 continue

@@ -1,0 +1,194 @@
+"""Pose tracking in the linearised MPC: the path-frame pose error, linearised along the reference.
+
+Error coordinates. With the robot's world pose (p, θ), p = (X, Y), and the reference's
+(p_r, θ_r), the error is expressed in the reference's path frame (as the NMPC's cost,
+:func:`~mecanum_mpc.controllers.nmpc.pose_state.path_frame_error`)::
+
+    e_p = R(−θ_r)·(p − p_r)        (along-track, cross-track)  [m]
+    e_θ = θ − θ_r                   (wrapped to (−π, π])         [rad]
+
+Exact error dynamics. The planar kinematics ṗ = R(θ)·v, θ̇ = ω of the body velocity
+ν = (v, ω) = S·x (the model's ``body_velocity``, linear in the state) and the same for the
+reference, ν_r = (v_r, ω_r), give, with J = [[0, −1], [1, 0]] (d/dθ R(θ) = J·R(θ)) and
+d/dt R(−θ_r) = −ω_r·J·R(−θ_r)::
+
+    ė_p = −ω_r·J·e_p + R(e_θ)·v − v_r,     ė_θ = ω − ω_r.
+
+θ_r itself has dropped out: the error dynamics are invariant under rigid motions of the world,
+so the controller applies the same voltages on a turned and shifted task.
+
+Linearisation along the reference (about e = 0, v = v_r): R(e_θ)·v ≈ v + e_θ·J·v_r, so
+
+    ė = A_e(ν_r)·e + S·x − ν_r,    A_e = [[0, ω_r, −v_r,y], [−ω_r, 0, v_r,x], [0, 0, 0]].
+
+The terms dropped are second order in the errors: e_θ·J·(v − v_r) and (R(e_θ) − I − e_θ·J)·v
+≈ −½·e_θ²·v, i.e. |Δe| ≲ dt·(|e_θ|·|v − v_r| + ½·e_θ²·|v|) per step.
+
+Discretisation. The velocity state x_k is the exact ZOH sample of the model at the nodes; the
+pose error integrates S·x over the interval. The trapezoidal rule on the nodes (both are QP
+variables) with A_e at the interval's mean reference velocity ν̄_r,k = ½·(ν_r,k + ν_r,k+1)::
+
+    (I − h·A_e,k)·e_{k+1} − (I + h·A_e,k)·e_k − h·S·(x_k + x_{k+1}) = −dt·ν̄_r,k,    h = dt/2,
+
+is second-order accurate: local error dt³/12·|ë'''| from the velocity's curvature within the
+interval (after a voltage step the current settles in ~0.2 ms and the velocity then moves
+nearly linearly: at 10 ms the measured error is ~1e-6 m per step, see the tests) and the
+Cayley approximation of exp(A_e·dt), O((dt·|A_e|)³) with dt·|A_e| <= 0.03 at 3 rad/s. With
+the reference velocity constant over an interval, e = 0 stays 0 on the reference: the rows are
+consistent with the preview's own motion, whatever integrator produced its poses (only the
+first preview pose enters, through e_0).
+
+QP. The errors e_0..e_N are extra variables after the velocity-tracking QP's (the layout of
+:mod:`~mecanum_mpc.controllers.lmpc.qp_layout`), with the rows e_0 = e_measured and the stage
+rows above; the cost adds Σ_{k=1}^{N} e_kᵀ·W_p·e_k, W_p = diag(position, heading) of
+:class:`~mecanum_mpc.controllers.tuning.TrackingWeights`. The blocks I ∓ h·A_e,k are values in
+a fixed pattern; they are rewritten (an OSQP refactorisation) only when a stage's mean
+reference velocity has moved more than ``threshold`` since they were last written. A stale
+A_e multiplies the errors only: its effect is dt·|Δν̄_r|·|e| per step (0.05 m/s on 5 mm: 2.5
+µm per 10 ms step), while the reference's motion is exact in the vector −dt·ν̄_r,k every step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mecanum_mpc.controllers.lmpc.qp_layout import QPLayout
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["PoseErrorRows", "error_blocks", "measured_error"]
+
+
+def measured_error(pose: FloatArray, reference_pose: FloatArray) -> FloatArray:
+    """e_0 = (R(−θ_r)·(p − p_r), wrap(θ − θ_r)) of a pose (3,) against a reference pose (3,)
+    [m, m, rad]; the heading error in [−π, π)."""
+    c, s = np.cos(reference_pose[2]), np.sin(reference_pose[2])
+    dx, dy = pose[0] - reference_pose[0], pose[1] - reference_pose[1]
+    heading = float(np.remainder(pose[2] - reference_pose[2] + np.pi, 2.0 * np.pi)) - np.pi
+    return np.array([c * dx + s * dy, -s * dx + c * dy, heading])
+
+
+def error_blocks(mean_reference: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
+    """The stage blocks (−(I + h·A_e,k), I − h·A_e,k) on (e_k, e_{k+1}) of the module's rows.
+
+    Parameters
+    ----------
+    mean_reference : shape (N, 3)  ν̄_r,k = (v_x, v_y, ω) per stage  [m/s, m/s, rad/s]
+    dt : control period  [s]
+
+    Returns
+    -------
+    now, next : shape (N, 3, 3) each
+    """
+    h = 0.5 * dt
+    n = mean_reference.shape[0]
+    a = np.zeros((n, 3, 3))
+    a[:, 0, 1] = mean_reference[:, 2]
+    a[:, 1, 0] = -mean_reference[:, 2]
+    a[:, 0, 2] = -mean_reference[:, 1]
+    a[:, 1, 2] = mean_reference[:, 0]
+    eye = np.eye(3)
+    return -(eye + h * a), eye - h * a
+
+
+class PoseErrorRows:
+    """The pose rows of the LMPC's QP and their per-step numbers (module docstring).
+
+    Parameters
+    ----------
+    layout : a layout built with ``pose_velocity_map`` (its pose slots are written here)
+    velocity_map : S, shape (3, nx): ν = S·x
+    dt : control period  [s]
+    threshold : rewrite the blocks when a stage's mean reference velocity moved more than this
+        [m/s, m/s, rad/s] since they were written; 0: every time it changes
+
+    Attributes
+    ----------
+    write_count : times the blocks were written into A (construction included)
+    """
+
+    def __init__(
+        self, layout: QPLayout, velocity_map: FloatArray, dt: float, threshold: float
+    ) -> None:
+        if layout.e_cols is None:
+            raise ValueError("the QP layout has no pose-error variables (pose_velocity_map)")
+        self.layout = layout
+        self.dt = float(dt)
+        self.threshold = float(threshold)
+        N = layout.horizon
+        cols = list(layout.pose_velocity_columns)
+        coupling = np.broadcast_to(-0.5 * self.dt * velocity_map[:, cols], (N, 3, len(cols)))
+        for slot in layout.slot_pose_velocity:
+            layout.coo_values[slot] = coupling.ravel()
+        self._rs_init = layout.row_scale[layout.rows_pose_init]
+        self._rs_dyn = layout.row_scale[layout.rows_pose_dyn.ravel()]
+        self._scale = layout.col_scale[layout.e_cols[0]].copy()
+        self._rows_init = layout.rows_pose_init
+        self._sl_dyn = slice(int(layout.rows_pose_dyn[0, 0]), int(layout.rows_pose_dyn[-1, -1]) + 1)
+        self._sl_e = slice(int(layout.e_cols[0, 0]), int(layout.e_cols[-1, -1]) + 1)
+        # The per-step writes are slices: the rows and columns are contiguous blocks.
+        assert np.array_equal(layout.rows_pose_dyn.ravel(), np.arange(N * 3) + self._sl_dyn.start)
+        assert np.array_equal(layout.e_cols.ravel(), np.arange((N + 1) * 3) + self._sl_e.start)
+        self._e0 = np.zeros(3)
+        self.write_count = 0
+        self._written: FloatArray | None = None
+        self._write_blocks(np.zeros((N, 3)))
+
+    def _write_blocks(self, mean_reference: FloatArray) -> None:
+        now, nxt = error_blocks(mean_reference, self.dt)
+        vals = self.layout.coo_values
+        vals[self.layout.slot_pose_now] = now.ravel()
+        vals[self.layout.slot_pose_next] = nxt.ravel()
+        self._written = mean_reference.copy()
+        self.write_count += 1
+
+    def update(
+        self,
+        reference_velocity: FloatArray,
+        pose: FloatArray,
+        reference_pose: FloatArray,
+        lo: FloatArray,
+        hi: FloatArray,
+        *,
+        a_changed: bool = False,
+    ) -> bool:
+        """Write this step's pose rows: e_0 and the reference's motion into ``lo``/``hi`` (in
+        place, OSQP's scaled rows), the blocks into A when the reference moved past the
+        threshold, or whenever ``a_changed`` (A goes to OSQP anyway: a re-linearisation).
+
+        Parameters
+        ----------
+        reference_velocity : shape (N+1, 3)  preview body velocity, rows 0..N
+        pose : shape (3,)  the robot's world pose (X, Y, θ)  [m, m, rad]
+        reference_pose : shape (3,)  the reference's world pose now (preview row 0)
+        lo, hi : the QP's bound vectors (written in place)
+        a_changed : A's values change this step anyway
+
+        Returns
+        -------
+        True when A's values changed (OSQP must be given them)
+        """
+        mean = 0.5 * (reference_velocity[:-1] + reference_velocity[1:])
+        e0 = measured_error(pose, reference_pose)
+        lo[self._rows_init] = hi[self._rows_init] = e0 * self._rs_init
+        lo[self._sl_dyn] = hi[self._sl_dyn] = (-self.dt * mean).ravel() * self._rs_dyn
+        self._e0 = e0
+        moved = np.abs(mean - self._written).max()
+        if moved > self.threshold or (a_changed and moved > 0.0):
+            self._write_blocks(mean)
+            return True
+        return a_changed
+
+    def warm_start(self, z_scaled: FloatArray) -> None:
+        """Put this step's e_0 into a shifted scaled primal (in place), as x_0 is."""
+        z_scaled[self._sl_e.start : self._sl_e.start + 3] = self._e0 / self._scale
+
+    def rest(self, lo: FloatArray, hi: FloatArray) -> None:
+        """The rows of a robot at rest on a reference at rest (e = 0): zero bounds."""
+        lo[self._rows_init] = hi[self._rows_init] = 0.0
+        lo[self._sl_dyn] = hi[self._sl_dyn] = 0.0
+
+    def unpack(self, z_scaled: FloatArray) -> FloatArray:
+        """The planned pose errors e_0..e_N, shape (N+1, 3)  [m, m, rad], of a scaled solution."""
+        return z_scaled[self._sl_e].reshape(-1, 3) * self._scale
