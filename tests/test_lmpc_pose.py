@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
-from mecanum_mpc.controllers.lmpc.pose_error import measured_error
+from mecanum_mpc.controllers.lmpc.pose_error import limited, measured_error
 from mecanum_mpc.controllers.pose_tracking import PoseTrackingController
 from mecanum_mpc.controllers.tuning import MPCTuning, TrackingMode, TrackingWeights
 from mecanum_mpc.kinematics import body_to_world, planar_pose_step
@@ -166,6 +166,26 @@ def test_planned_pose_error_starts_at_the_measured_one():
     np.testing.assert_allclose(plan[0], measured_error(pose, preview.pose[0]), atol=1e-6)
     # The plan brings the error back: the last node is closer than the first.
     assert np.linalg.norm(plan[-1]) < 0.5 * np.linalg.norm(plan[0])
+
+
+def test_large_errors_are_limited_along_their_direction():
+    """The QP is given at most 50 mm and 0.1 rad (LMPCConfig.pose_error_limit): a 0.3 m,
+    0.5 rad error enters as 50 mm in the same direction and 0.1 rad; small ones unchanged."""
+    e = np.array([0.18, -0.24, -0.5])
+    np.testing.assert_allclose(limited(e, (0.05, 0.1)), [0.03, -0.04, -0.1], atol=1e-15)
+    small = np.array([0.01, 0.02, 0.05])
+    np.testing.assert_array_equal(limited(small, (0.05, 0.1)), small)
+    np.testing.assert_array_equal(limited(e, None), e)
+    params = PlatformParams()
+    measurement, preview, _ = _case(params, on_reference=True)
+    pose = preview.pose[0] + body_to_world(preview.pose[0, 2], e)
+    ctl = LinearMPC(LMPCConfig(params=params, track=TrackingMode.POSE))
+    ctl.set_pose(pose)
+    ctl.step(0.0, measurement, preview)
+    np.testing.assert_allclose(ctl.predicted_pose_error[0], [0.03, -0.04, -0.1], atol=1e-6)
+    for bad in ((0.05,), (0.0, 0.1), (0.05, math.nan)):
+        with pytest.raises(ValueError, match="pose_error_limit"):
+            LMPCConfig(pose_error_limit=bad)
 
 
 def test_rigid_motion_of_the_world_and_heading_branch_change_nothing():

@@ -64,7 +64,6 @@ def test_pose_lmpc_ends_on_the_loaded_paper_step():
     _check_pose_run(compute_metrics(log, plant.params))
 
 
-@pytest.mark.slow
 def test_velocity_lmpc_drifts_where_the_pose_lmpc_does_not():
     """The same run with velocity tracking drifts by ~0.8 m (issue 14: 0.81 m)."""
     params, ref, plant = _loaded_paper_step()
@@ -85,6 +84,34 @@ def test_pose_lmpc_on_four_wheels_within_limits():
     m = compute_metrics(log, plant.params)
     _check_pose_run(m)
     assert np.abs(log.applied_voltages).max() <= params.supply_voltage_v + 1e-12
+
+
+@pytest.mark.slow
+def test_aggressive_is_recovered_after_the_stop():
+    """``aggressive`` (beyond the envelope) with issue 14's plant: 5 kg, 0.3 N·m per wheel,
+    true μ = 0.6, noise and the 20 Hz localisation (odometry alone drifts when the wheels
+    slip). The slip makes the error large on the way (bounded: under 0.3 m); the robot is back
+    within 20 mm at the end, without a fallback and within the voltage limit."""
+    from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions, make_controller
+    from mecanum_mpc.localisation import LocalisationConfig
+
+    params = PlatformParams()
+    ref = generate_reference(load_scenario("aggressive"), 0.01, params, EnvelopePolicy.PASS)
+    plant = PlantOptions(
+        payload_kg=5.0,
+        friction_coefficient=0.6,
+        load_torque_nm=(0.3, 0.3, 0.3),
+        noise=True,
+        localisation=LocalisationConfig.typical(),
+    ).plant_config(params, ref.duration_s)
+    options = ControllerOptions(track=TrackingMode.POSE, step_budget_s=OFFLINE_STEP_BUDGET_S)
+    ctl = make_controller(ControllerKind.LMPC, params, options)
+    log = run_closed_loop(Simulator(plant), ctl, ref, scenario="aggressive")
+    m = compute_metrics(log, plant.params)
+    assert m.peak_position_drift_m < 0.3
+    assert m.final_position_drift_m < 0.02
+    assert m.fallback_count == 0
+    assert m.peak_voltage_ratio <= 1.0 + 1e-9
 
 
 def _moved(ref, start: np.ndarray) -> SampledReference:

@@ -53,6 +53,11 @@ class LMPCConfig:
     pose_relinearize_threshold : POSE only: rewrite the pose-error blocks of A (an OSQP
         refactorisation) when a stage's mean reference velocity moved more than this since
         they were written  [m/s, m/s, rad/s]; 0 rewrites them whenever it changes
+    pose_error_limit : POSE only: (position [m], heading [rad]), the largest pose error the QP
+        is given (the position error shortened, the heading clipped); beyond it the robot is
+        brought back as from the limit, at a bounded pace. Default (0.05 m, 0.1 rad): larger
+        errors made the pose cost outweigh the friction slack's exact price (see
+        :mod:`~mecanum_mpc.controllers.lmpc.pose_error`, "Large errors"). None: no limit
     """
 
     params: PlatformParams | Platform = field(default_factory=PlatformParams)
@@ -66,6 +71,7 @@ class LMPCConfig:
     strict: bool = False
     track: TrackingMode = TrackingMode.VELOCITY
     pose_relinearize_threshold: float = 0.05
+    pose_error_limit: tuple[float, float] | None = (0.05, 0.1)
 
     def __post_init__(self) -> None:
         if not isinstance(self.track, TrackingMode):
@@ -74,6 +80,13 @@ class LMPCConfig:
         if isinstance(threshold, bool) or not (np.isfinite(threshold) and threshold >= 0.0):
             raise ValueError(
                 f"pose_relinearize_threshold must be finite and >= 0, got {threshold!r}"
+            )
+        limit = self.pose_error_limit
+        if limit is not None and (
+            len(limit) != 2 or not all(np.isfinite(v) and v > 0.0 for v in limit)
+        ):
+            raise ValueError(
+                f"pose_error_limit must be None or 2 finite numbers > 0 (m, rad), got {limit!r}"
             )
         if not isinstance(self.linearization, LinearizationMode):
             raise ValueError(

@@ -272,6 +272,7 @@ class LinearMPC:
                 self._velocity_map,
                 self.sample_time_s,
                 config.pose_relinearize_threshold,
+                config.pose_error_limit,
             )
             if self.tracks_pose
             else None

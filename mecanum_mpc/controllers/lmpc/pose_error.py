@@ -46,6 +46,17 @@ a fixed pattern; they are rewritten (an OSQP refactorisation) only when a stage'
 reference velocity has moved more than ``threshold`` since they were last written. A stale
 A_e multiplies the errors only: its effect is dt·|Δν̄_r|·|e| per step (0.05 m/s on 5 mm: 2.5
 µm per 10 ms step), while the reference's motion is exact in the vector −dt·ν̄_r,k every step.
+
+Large errors. The e_0 handed to the QP is limited (``LMPCConfig.pose_error_limit``, default
+50 mm and 0.1 rad: the position error shortened along its direction, the heading clipped).
+The pose cost's gradient grows with the error, 2·W_p·e (2·10⁴·0.2 m = 4·10³ per stage), and
+outgrows the friction slack's L1 price (10³, exact only while it exceeds the constraint's
+multiplier): the QP then plans beyond the friction bound. Measured on ``aggressive`` with 5
+kg at a true μ = 0.6 without the limit: planned effort 1.013 at 0.18 m of slip-induced error,
+then OSQP stopped at its iteration cap (solved inaccurate), the plans failed the model check
+and the SafeBrake fallback took 187 of 475 steps (final error 625 mm); with the limit, 0
+fallbacks and 1.8 mm. The limit also keeps e_θ where R(e_θ) ≈ I + e_θ·J holds. Beyond it the
+robot is brought back as from the limit: at a bounded pace, on the same path.
 """
 
 from __future__ import annotations
@@ -67,6 +78,19 @@ def measured_error(pose: FloatArray, reference_pose: FloatArray) -> FloatArray:
     dx, dy = pose[0] - reference_pose[0], pose[1] - reference_pose[1]
     heading = float(np.remainder(pose[2] - reference_pose[2] + np.pi, 2.0 * np.pi)) - np.pi
     return np.array([c * dx + s * dy, -s * dx + c * dy, heading])
+
+
+def limited(error: FloatArray, limit: tuple[float, float] | None) -> FloatArray:
+    """``error`` (3,) with its position part shortened to at most ``limit[0]`` [m] (direction
+    kept) and its heading clipped to ±``limit[1]`` [rad]; unchanged when ``limit`` is None."""
+    if limit is None:
+        return error
+    distance = float(np.hypot(error[0], error[1]))
+    out = error.copy()
+    if distance > limit[0]:
+        out[:2] *= limit[0] / distance
+    out[2] = min(max(out[2], -limit[1]), limit[1])
+    return out
 
 
 def error_blocks(mean_reference: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
@@ -102,6 +126,8 @@ class PoseErrorRows:
     dt : control period  [s]
     threshold : rewrite the blocks when a stage's mean reference velocity moved more than this
         [m/s, m/s, rad/s] since they were written; 0: every time it changes
+    error_limit : (position [m], heading [rad]) largest error the QP is given (module
+        docstring, "Large errors"); None: no limit
 
     Attributes
     ----------
@@ -109,13 +135,19 @@ class PoseErrorRows:
     """
 
     def __init__(
-        self, layout: QPLayout, velocity_map: FloatArray, dt: float, threshold: float
+        self,
+        layout: QPLayout,
+        velocity_map: FloatArray,
+        dt: float,
+        threshold: float,
+        error_limit: tuple[float, float] | None = None,
     ) -> None:
         if layout.e_cols is None:
             raise ValueError("the QP layout has no pose-error variables (pose_velocity_map)")
         self.layout = layout
         self.dt = float(dt)
         self.threshold = float(threshold)
+        self.error_limit = error_limit
         N = layout.horizon
         cols = list(layout.pose_velocity_columns)
         coupling = np.broadcast_to(-0.5 * self.dt * velocity_map[:, cols], (N, 3, len(cols)))
@@ -170,7 +202,7 @@ class PoseErrorRows:
         True when A's values changed (OSQP must be given them)
         """
         mean = 0.5 * (reference_velocity[:-1] + reference_velocity[1:])
-        e0 = measured_error(pose, reference_pose)
+        e0 = limited(measured_error(pose, reference_pose), self.error_limit)
         lo[self._rows_init] = hi[self._rows_init] = e0 * self._rs_init
         lo[self._sl_dyn] = hi[self._sl_dyn] = (-self.dt * mean).ravel() * self._rs_dyn
         self._e0 = e0
