@@ -17,7 +17,12 @@ import pytest
 from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
 from mecanum_mpc.controllers.lmpc.pose_error import limited, measured_error
 from mecanum_mpc.controllers.pose_tracking import PoseTrackingController
-from mecanum_mpc.controllers.tuning import MPCTuning, TrackingMode, TrackingWeights
+from mecanum_mpc.controllers.tuning import (
+    OFFLINE_STEP_BUDGET_S,
+    MPCTuning,
+    TrackingMode,
+    TrackingWeights,
+)
 from mecanum_mpc.kinematics import body_to_world, planar_pose_step
 from mecanum_mpc.model import PlatformModel
 from mecanum_mpc.params import PlatformParams
@@ -26,6 +31,8 @@ from mecanum_mpc.pose_estimator import PoseEstimator
 from mecanum_mpc.signals import Measurement, ReferencePreview
 
 DT = 0.01
+# Offline budget: no first (cold) solve is cut short by a busy machine's clock.
+OFFLINE = MPCTuning(step_budget_s=OFFLINE_STEP_BUDGET_S)
 
 
 def _preview(velocity: np.ndarray, start_pose: np.ndarray | None = None) -> ReferencePreview:
@@ -76,7 +83,7 @@ def _pose_defect(params, delta: float) -> tuple[np.ndarray, np.ndarray]:
             params=params,
             track=TrackingMode.POSE,
             pose_relinearize_threshold=0.0,
-            tuning=MPCTuning(horizon=n),
+            tuning=MPCTuning(horizon=n, step_budget_s=OFFLINE_STEP_BUDGET_S),
         )
     )
     t = np.arange(n + 1) * DT
@@ -140,17 +147,21 @@ def test_nil_pose_weights_give_the_velocity_modes_input():
     OSQP's cold-start accuracy, 1e-6)."""
     params = PlatformParams()
     measurement, preview, pose = _case(params, on_reference=False)
-    velocity = LinearMPC(LMPCConfig(params=params))
+    velocity = LinearMPC(LMPCConfig(params=params, tuning=OFFLINE))
     nil = TrackingWeights(position=(0.0, 0.0), heading=0.0)
     pose_ctl = LinearMPC(
-        LMPCConfig(params=params, track=TrackingMode.POSE, tuning=MPCTuning(weights=nil))
+        LMPCConfig(
+            params=params,
+            track=TrackingMode.POSE,
+            tuning=MPCTuning(weights=nil, step_budget_s=OFFLINE_STEP_BUDGET_S),
+        )
     )
     pose_ctl.set_pose(pose)
     u_velocity = velocity.step(0.0, measurement, preview).voltages
     u_pose = pose_ctl.step(0.0, measurement, preview).voltages
     np.testing.assert_allclose(u_pose, u_velocity, rtol=0.0, atol=2e-3)
     # ... and with the default weights the same pose error does change the input.
-    weighted = LinearMPC(LMPCConfig(params=params, track=TrackingMode.POSE))
+    weighted = LinearMPC(LMPCConfig(params=params, track=TrackingMode.POSE, tuning=OFFLINE))
     weighted.set_pose(pose)
     assert np.abs(weighted.step(0.0, measurement, preview).voltages - u_velocity).max() > 0.1
 
@@ -158,7 +169,7 @@ def test_nil_pose_weights_give_the_velocity_modes_input():
 def test_planned_pose_error_starts_at_the_measured_one():
     params = PlatformParams()
     measurement, preview, pose = _case(params, on_reference=False)
-    ctl = LinearMPC(LMPCConfig(params=params, track=TrackingMode.POSE))
+    ctl = LinearMPC(LMPCConfig(params=params, track=TrackingMode.POSE, tuning=OFFLINE))
     ctl.set_pose(pose)
     ctl.step(0.0, measurement, preview)
     plan = ctl.predicted_pose_error
@@ -179,7 +190,7 @@ def test_large_errors_are_limited_along_their_direction():
     params = PlatformParams()
     measurement, preview, _ = _case(params, on_reference=True)
     pose = preview.pose[0] + body_to_world(preview.pose[0, 2], e)
-    ctl = LinearMPC(LMPCConfig(params=params, track=TrackingMode.POSE))
+    ctl = LinearMPC(LMPCConfig(params=params, track=TrackingMode.POSE, tuning=OFFLINE))
     ctl.set_pose(pose)
     ctl.step(0.0, measurement, preview)
     np.testing.assert_allclose(ctl.predicted_pose_error[0], [0.03, -0.04, -0.1], atol=1e-6)
@@ -210,7 +221,7 @@ def test_rigid_motion_of_the_world_and_heading_branch_change_nothing():
         (rotated, moved(pose)),
         (preview, pose + np.array([0, 0, 2 * math.pi])),
     ):
-        ctl = LinearMPC(LMPCConfig(params=params, track=TrackingMode.POSE))
+        ctl = LinearMPC(LMPCConfig(params=params, track=TrackingMode.POSE, tuning=OFFLINE))
         ctl.set_pose(p)
         volts.append(ctl.step(0.0, measurement, ref).voltages)
     np.testing.assert_allclose(volts[1], volts[0], rtol=0.0, atol=1e-6)
@@ -238,7 +249,12 @@ def test_pattern_is_fixed_and_the_workspace_built_once():
     params = PlatformParams()
     measurement, preview, pose = _case(params, on_reference=False)
     ctl = LinearMPC(
-        LMPCConfig(params=params, track=TrackingMode.POSE, pose_relinearize_threshold=0.0)
+        LMPCConfig(
+            params=params,
+            track=TrackingMode.POSE,
+            pose_relinearize_threshold=0.0,
+            tuning=OFFLINE,
+        )
     )
     indices, indptr = ctl.layout.a_indices.copy(), ctl.layout.a_indptr.copy()
     writes = ctl._pose_rows.write_count

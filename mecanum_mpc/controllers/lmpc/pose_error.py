@@ -61,6 +61,8 @@ robot is brought back as from the limit: at a bounded pace, on the same path.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -74,9 +76,11 @@ __all__ = ["PoseErrorRows", "error_blocks", "measured_error"]
 def measured_error(pose: FloatArray, reference_pose: FloatArray) -> FloatArray:
     """e_0 = (R(−θ_r)·(p − p_r), wrap(θ − θ_r)) of a pose (3,) against a reference pose (3,)
     [m, m, rad]; the heading error in [−π, π)."""
-    c, s = np.cos(reference_pose[2]), np.sin(reference_pose[2])
-    dx, dy = pose[0] - reference_pose[0], pose[1] - reference_pose[1]
-    heading = float(np.remainder(pose[2] - reference_pose[2] + np.pi, 2.0 * np.pi)) - np.pi
+    x, y, theta = (float(v) for v in pose)
+    xr, yr, theta_r = (float(v) for v in reference_pose)
+    c, s = math.cos(theta_r), math.sin(theta_r)
+    dx, dy = x - xr, y - yr
+    heading = (theta - theta_r + math.pi) % (2.0 * math.pi) - math.pi
     return np.array([c * dx + s * dy, -s * dx + c * dy, heading])
 
 
@@ -85,12 +89,11 @@ def limited(error: FloatArray, limit: tuple[float, float] | None) -> FloatArray:
     kept) and its heading clipped to ±``limit[1]`` [rad]; unchanged when ``limit`` is None."""
     if limit is None:
         return error
-    distance = float(np.hypot(error[0], error[1]))
-    out = error.copy()
+    ex, ey, et = (float(v) for v in error)
+    distance = math.hypot(ex, ey)
     if distance > limit[0]:
-        out[:2] *= limit[0] / distance
-    out[2] = min(max(out[2], -limit[1]), limit[1])
-    return out
+        ex, ey = ex * limit[0] / distance, ey * limit[0] / distance
+    return np.array([ex, ey, min(max(et, -limit[1]), limit[1])])
 
 
 def error_blocks(mean_reference: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
@@ -156,13 +159,17 @@ class PoseErrorRows:
         self._rs_init = layout.row_scale[layout.rows_pose_init]
         self._rs_dyn = layout.row_scale[layout.rows_pose_dyn.ravel()]
         self._scale = layout.col_scale[layout.e_cols[0]].copy()
-        self._rows_init = layout.rows_pose_init
+        self._sl_init = slice(int(layout.rows_pose_init[0]), int(layout.rows_pose_init[-1]) + 1)
         self._sl_dyn = slice(int(layout.rows_pose_dyn[0, 0]), int(layout.rows_pose_dyn[-1, -1]) + 1)
         self._sl_e = slice(int(layout.e_cols[0, 0]), int(layout.e_cols[-1, -1]) + 1)
         # The per-step writes are slices: the rows and columns are contiguous blocks.
         assert np.array_equal(layout.rows_pose_dyn.ravel(), np.arange(N * 3) + self._sl_dyn.start)
         assert np.array_equal(layout.e_cols.ravel(), np.arange((N + 1) * 3) + self._sl_e.start)
+        assert np.array_equal(layout.rows_pose_init, np.arange(3) + self._sl_init.start)
         self._e0 = np.zeros(3)
+        self._rhs_factor = -self.dt * self._rs_dyn
+        self._mean, self._diff = np.zeros((N, 3)), np.zeros((N, 3))
+        self._rhs = np.zeros(3 * N)
         self.write_count = 0
         self._written: FloatArray | None = None
         self._write_blocks(np.zeros((N, 3)))
@@ -201,12 +208,17 @@ class PoseErrorRows:
         -------
         True when A's values changed (OSQP must be given them)
         """
-        mean = 0.5 * (reference_velocity[:-1] + reference_velocity[1:])
+        mean, rhs, diff = self._mean, self._rhs, self._diff
+        np.add(reference_velocity[:-1], reference_velocity[1:], out=mean)
+        mean *= 0.5
         e0 = limited(measured_error(pose, reference_pose), self.error_limit)
-        lo[self._rows_init] = hi[self._rows_init] = e0 * self._rs_init
-        lo[self._sl_dyn] = hi[self._sl_dyn] = (-self.dt * mean).ravel() * self._rs_dyn
+        lo[self._sl_init] = hi[self._sl_init] = e0 * self._rs_init
+        # −dt·ν̄_r,k in the rows' scale (−dt folded into the row-scale factor).
+        np.multiply(mean.ravel(), self._rhs_factor, out=rhs)
+        lo[self._sl_dyn] = hi[self._sl_dyn] = rhs
         self._e0 = e0
-        moved = np.abs(mean - self._written).max()
+        np.subtract(mean, self._written, out=diff)
+        moved = float(np.abs(diff, out=diff).max())
         if moved > self.threshold or (a_changed and moved > 0.0):
             self._write_blocks(mean)
             return True
@@ -218,7 +230,7 @@ class PoseErrorRows:
 
     def rest(self, lo: FloatArray, hi: FloatArray) -> None:
         """The rows of a robot at rest on a reference at rest (e = 0): zero bounds."""
-        lo[self._rows_init] = hi[self._rows_init] = 0.0
+        lo[self._sl_init] = hi[self._sl_init] = 0.0
         lo[self._sl_dyn] = hi[self._sl_dyn] = 0.0
 
     def unpack(self, z_scaled: FloatArray) -> FloatArray:
