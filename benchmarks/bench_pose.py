@@ -1,7 +1,7 @@
 """Pose tracking beside velocity tracking (issue 14's goals), one process, one table.
 
 Run: python benchmarks/bench_pose.py [--scenarios a,b] [--controllers lmpc,rti,ipopt]
-[--offset-free] (``--solver rti|ipopt`` is the older spelling of ``--controllers rti`` or
+[--offset-free] [--repeat R] (``--solver rti|ipopt`` is the older spelling of ``--controllers rti`` or
 ``ipopt``)
 
 The paper robot, the LMPC and the NMPC (N = 25, dt = 10 ms; default the LMPC and the NMPC-RTI)
@@ -17,10 +17,13 @@ Columns: final and peak position error (true minus reference pose, metrics.py), 
 heading error, peak path error (distance to the reference path), peak applied voltage / U_max,
 peak friction effort F/(μN) against the TRUE μ, fallbacks, and the controller's step time
 (median and p99 over all steps of the run, wrapper and estimator included; the first step, the
-RTI's cold start, is in it). The offline step budget keeps the outcome independent of the
-machine's load; the timing is the machine's and noisy (2 shared cores): compare the ratio
-printed at the end, pose over velocity median, per controller within one run (issue 14's
-speed goal: the pose LMPC's median at most 1.5× the velocity LMPC's).
+RTI's cold start, is in it), and the median of the MPC's own step (the pose tracker's inner
+controller timed apart: without the estimator). The offline step budget keeps the outcome
+independent of the machine's load; the timing is the machine's and noisy (2 shared cores):
+``--repeat R`` runs every case R times, velocity and pose tracking interleaved, and keeps the
+fastest run's medians (the closed loops are identical, only the clock differs). Compare the
+ratios printed at the end, pose over velocity median, per controller within one run (issue
+14's speed goal: the pose LMPC's median at most 1.5× the velocity LMPC's).
 """
 
 from __future__ import annotations
@@ -54,7 +57,7 @@ def _fits(name: str) -> bool:
 CONTROLLERS = {"lmpc": "lmpc", "rti": "nmpc-rti", "ipopt": "nmpc"}
 
 
-def main(scenarios: list[str], controllers: list[str], offset_free: bool) -> None:
+def main(scenarios: list[str], controllers: list[str], offset_free: bool, repeat: int) -> None:
     from mecanum_mpc.benchmark import PlantOptions
     from mecanum_mpc.controllers.registry import ControllerKind
     from mecanum_mpc.controllers.tuning import TrackingMode
@@ -70,49 +73,111 @@ def main(scenarios: list[str], controllers: list[str], offset_free: bool) -> Non
     )
     print(
         f"{', '.join(k.value for k in kinds)}{' + offset-free' if offset_free else ''}: 5 kg, "
-        "0.3 N·m per wheel, μ = 0.6, noise, 20 Hz localisation\n"
+        f"0.3 N·m per wheel, μ = 0.6, noise, 20 Hz localisation; {repeat} interleaved "
+        "repeat(s), the fastest median\n"
     )
     print(
         "| scenario | controller | track | final pos [mm] | peak pos [mm] | final heading [mrad] "
         "| peak heading [mrad] | peak path [mm] | peak U/U_max | peak F/(μN) | fallbacks "
-        "| step median / p99 [ms] |"
+        "| step median / p99 [ms] | MPC alone median [ms] |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     medians = {(k, m): [] for k in kinds for m in TrackingMode}
     for name in scenarios:
         fits = _fits(name)
         if not fits and name != "aggressive":
-            print(f"| {name} | (exceeds the envelope: skipped) ||||||||||")
+            print(f"| {name} | (exceeds the envelope: skipped) |||||||||||")
             continue
+        label = name if fits else f"{name} (beyond envelope)"
         for kind in kinds:
-            for track in (TrackingMode.VELOCITY, TrackingMode.POSE):
-                m = _run(name, kind, track, offset_free, plant)
-                medians[kind, track].append(m.step_time_median_s)
-                _row(name if fits else f"{name} (beyond envelope)", kind, track, m)
+            runs: dict[TrackingMode, list] = {m: [] for m in TrackingMode}
+            for _ in range(repeat):  # interleaved: both modes see the same machine load
+                for track in TrackingMode:
+                    runs[track].append(_run(name, kind, track, offset_free, plant))
+            for track in TrackingMode:
+                metrics = [r[0] for r in runs[track]]
+                # Each repeat is the same closed loop (offline budget, fixed seeds); only the
+                # clock differs: the fastest run's medians are the least disturbed ones.
+                best = min(metrics, key=lambda m: m.step_time_median_s)
+                alone = min(float(np.median(r[1])) for r in runs[track])
+                medians[kind, track].append((best.step_time_median_s, alone))
+                _row(label, kind, track, best, alone)
     for kind in kinds:
-        ratios = np.array(medians[kind, TrackingMode.POSE]) / np.array(
-            medians[kind, TrackingMode.VELOCITY]
-        )
-        print(
-            f"\n{kind.value}: step median, pose / velocity: {np.median(ratios):.2f} "
-            f"(range {ratios.min():.2f}–{ratios.max():.2f} over {len(ratios)} scenarios)"
-        )
+        pose = np.array(medians[kind, TrackingMode.POSE])
+        velocity = np.array(medians[kind, TrackingMode.VELOCITY])
+        for col, what in ((0, "with the pose estimator"), (1, "MPC alone")):
+            ratios = pose[:, col] / velocity[:, col]
+            print(
+                f"\n{kind.value}: step median, pose / velocity ({what}): "
+                f"{np.median(ratios):.2f} (range {ratios.min():.2f}–{ratios.max():.2f} over "
+                f"{len(ratios)} scenarios)",
+                end="",
+            )
+    print()
+
+
+class _Timed:
+    """Passes every call on to ``controller`` and keeps the step times it reports (its own,
+    without the wrappers outside it: the pose tracker's estimator)."""
+
+    def __init__(self, controller) -> None:
+        self.controller = controller
+        self.sample_time_s = controller.sample_time_s
+        self.horizon = controller.horizon
+        self.name = getattr(controller, "name", type(controller).__name__)
+        self.times: list[float] = []
+
+    def reset(self) -> None:
+        self.controller.reset()
+
+    @property
+    def fallback_count(self) -> int:
+        return int(getattr(self.controller, "fallback_count", 0))
+
+    def step(self, time_s, measurement, preview):
+        result = self.controller.step(time_s, measurement, preview)
+        self.times.append(result.step_time_s)
+        return result
 
 
 def _run(name, kind, track, offset_free: bool, plant):
-    """One closed loop's metrics (offline step budget, EnvelopePolicy.PASS)."""
-    from mecanum_mpc.benchmark import RunSpec, run_one
-    from mecanum_mpc.controllers.registry import ControllerOptions
+    """One closed loop (offline step budget, EnvelopePolicy.PASS): its metrics and the MPC's
+    own step times (the pose tracker's inner controller timed apart, :class:`_Timed`)."""
+    from mecanum_mpc.closed_loop import run_closed_loop
+    from mecanum_mpc.controllers.pose_tracking import PoseTrackingController
+    from mecanum_mpc.controllers.registry import ControllerOptions, make_controller
     from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S
-    from mecanum_mpc.reference import EnvelopePolicy
+    from mecanum_mpc.metrics import compute_metrics
+    from mecanum_mpc.params import PlatformParams
+    from mecanum_mpc.pose_estimator import PoseEstimator
+    from mecanum_mpc.reference import EnvelopePolicy, generate_reference
+    from mecanum_mpc.scenario import load_scenario
+    from mecanum_mpc.simulator import Simulator
 
+    params = PlatformParams()
     options = ControllerOptions(
         track=track, offset_free=offset_free, step_budget_s=OFFLINE_STEP_BUDGET_S
     )
-    return run_one(RunSpec(name, kind, options, plant, policy=EnvelopePolicy.PASS)).metrics
+    reference = generate_reference(
+        load_scenario(name), options.sample_time_s, params, EnvelopePolicy.PASS
+    )
+    config = plant.plant_config(params, reference.duration_s)
+    controller = make_controller(kind, params, options)
+    if isinstance(controller, PoseTrackingController):
+        timed = controller.controller = _Timed(controller.controller)
+    else:
+        controller = timed = _Timed(controller)
+    log = run_closed_loop(
+        Simulator(config),
+        controller,
+        reference,
+        scenario=name,
+        pose_estimator=PoseEstimator(params),  # the log's estimate column, as run_one
+    )
+    return compute_metrics(log, config.params), np.array(timed.times)
 
 
-def _row(label: str, kind, track, m) -> None:
+def _row(label: str, kind, track, m, alone: float) -> None:
     print(
         f"| {label} | {kind.value} | {track.value} | {1e3 * m.final_position_drift_m:.1f} "
         f"| {1e3 * m.peak_position_drift_m:.1f} "
@@ -120,7 +185,8 @@ def _row(label: str, kind, track, m) -> None:
         f"| {1e3 * m.peak_heading_drift_rad:.1f} | {1e3 * m.peak_path_error_m:.1f} "
         f"| {m.peak_voltage_ratio:.3f} | {m.peak_friction_effort:.3f} "
         f"| {m.fallback_count} "
-        f"| {1e3 * m.step_time_median_s:.2f} / {1e3 * m.step_time_p99_s:.2f} |",
+        f"| {1e3 * m.step_time_median_s:.2f} / {1e3 * m.step_time_p99_s:.2f} "
+        f"| {1e3 * alone:.2f} |",
         flush=True,
     )
 
@@ -135,10 +201,15 @@ if __name__ == "__main__":
     )
     parser.add_argument("--solver", choices=("rti", "ipopt"), default=None)
     parser.add_argument("--offset-free", action="store_true")
+    parser.add_argument(
+        "--repeat", type=int, default=1, help="interleaved repeats per case (timing noise)"
+    )
     args = parser.parse_args()
+    if args.repeat < 1:
+        parser.error("--repeat must be >= 1")
     chosen = [args.solver] if args.solver else args.controllers.split(",")
     unknown = [c for c in chosen if c not in CONTROLLERS]
     if unknown:
         parser.error(f"unknown controller(s) {unknown}; choose from {', '.join(CONTROLLERS)}")
     with threadpool_limits(limits=1):
-        main(args.scenarios.split(","), chosen, args.offset_free)
+        main(args.scenarios.split(","), chosen, args.offset_free, args.repeat)
