@@ -1,8 +1,8 @@
 """Pose tracking beside velocity tracking (issue 14's goals), one process, one table.
 
 Run: python benchmarks/bench_pose.py [--scenarios a,b] [--controllers lmpc,rti,ipopt]
-[--offset-free] [--repeat R] (``--solver rti|ipopt`` is the older spelling of ``--controllers rti`` or
-``ipopt``)
+[--offset-free] [--repeat R] (``--solver rti|ipopt`` is the older spelling of
+``--controllers rti`` or ``ipopt``)
 
 The paper robot, the LMPC and the NMPC (N = 25, dt = 10 ms; default the LMPC and the NMPC-RTI)
 in both tracking modes (``--track velocity`` and ``--track pose``), on every shipped scenario
