@@ -302,3 +302,36 @@ def test_interface_errors():
         PoseTrackingController(velocity, PoseEstimator(PlatformParams()))
     wrapped = PoseTrackingController(ctl, PoseEstimator(PlatformParams()))
     assert wrapped.name.endswith("+pose")
+
+
+def test_make_controller_builds_the_pose_lmpc_behind_its_wrappers():
+    """--track pose with lmpc (and the load-torque filter): the pose tracker outermost, the
+    pose-tracking LMPC found along the chain; velocity tracking stays the plain LMPC."""
+    from mecanum_mpc.controllers.pose_tracking import pose_taker
+    from mecanum_mpc.controllers.registry import ControllerOptions, make_controller
+
+    options = ControllerOptions(track=TrackingMode.POSE, offset_free=True)
+    ctl = make_controller("lmpc", PlatformParams(), options)
+    assert isinstance(ctl, PoseTrackingController)
+    inner = pose_taker(ctl)
+    assert isinstance(inner, LinearMPC)
+    assert inner.tracks_pose
+    velocity = make_controller("lmpc", PlatformParams(), ControllerOptions())
+    assert isinstance(velocity, LinearMPC)
+    assert not velocity.tracks_pose
+
+
+@pytest.mark.slow
+def test_cli_run_track_pose_with_the_lmpc(capsys):
+    """``run --controller lmpc --track pose`` on the loaded paper_step ends within millimetres
+    (the velocity-tracking LMPC drifts ~0.8 m on it: test_lmpc_pose_closed_loop)."""
+    import re
+
+    from mecanum_mpc.cli import main
+
+    args = ["run", "--controller", "lmpc", "--track", "pose", "--payload", "5"]
+    assert main([*args, "--load-torque", "0.3", "0.3", "0.3", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    found = re.search(r"position drift, peak / final\s+[\d.]+ / ([\d.]+) (mm|m)\b", out)
+    assert found, out
+    assert float(found[1]) * (1e-3 if found[2] == "mm" else 1.0) < 5e-3

@@ -65,7 +65,8 @@ class PoseTrackingController:
             name = getattr(controller, "name", type(controller).__name__)
             raise ValueError(
                 f"{name} does not track the pose (no set_pose along its chain, or its "
-                "track is VELOCITY): build the NMPC with track=TrackingMode.POSE"
+                "track is VELOCITY): build the MPC with track=TrackingMode.POSE (LMPCConfig, "
+                "NMPCConfig)"
             )
         wheels = getattr(target, "n_wheels", pose_estimator.n_wheels)
         if wheels != pose_estimator.n_wheels:

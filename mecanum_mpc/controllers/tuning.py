@@ -30,8 +30,10 @@ class TrackingMode(enum.Enum):
 
     ``VELOCITY`` (the default, the paper's formulation): the body velocity, the pose only
     through its integral, so position errors pile up. ``POSE``: the world pose (X, Y, θ) is
-    part of the prediction (exact planar kinematics) and its error, in the reference's path
-    frame, is priced beside the velocity error (``TrackingWeights.position``, ``heading``).
+    part of the prediction (the NMPC: exact planar kinematics; the LMPC: the path-frame error
+    linearised along the reference, :mod:`~mecanum_mpc.controllers.lmpc.pose_error`) and its
+    error, in the reference's path frame, is priced beside the velocity error
+    (``TrackingWeights.position``, ``heading``).
     """
 
     VELOCITY = "velocity"
