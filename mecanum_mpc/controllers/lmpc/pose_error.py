@@ -66,7 +66,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from mecanum_mpc.controllers.lmpc.qp_layout import QPLayout
+from mecanum_mpc.controllers.lmpc.qp_layout import POSE_BLOCK_COLS, POSE_BLOCK_ROWS, QPLayout
 
 FloatArray = NDArray[np.float64]
 
@@ -177,8 +177,9 @@ class PoseErrorRows:
     def _write_blocks(self, mean_reference: FloatArray) -> None:
         now, nxt = error_blocks(mean_reference, self.dt)
         vals = self.layout.coo_values
-        vals[self.layout.slot_pose_now] = now.ravel()
-        vals[self.layout.slot_pose_next] = nxt.ravel()
+        r, c = POSE_BLOCK_ROWS, POSE_BLOCK_COLS
+        vals[self.layout.slot_pose_now] = now[:, r, c].ravel()
+        vals[self.layout.slot_pose_next] = nxt[:, r, c].ravel()
         self._written = mean_reference.copy()
         self.write_count += 1
 

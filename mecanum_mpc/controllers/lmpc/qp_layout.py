@@ -54,6 +54,11 @@ from numpy.typing import NDArray
 IntArray = NDArray[np.int64]
 FloatArray = NDArray[np.float64]
 
+POSE_BLOCK_ROWS = np.array([0, 0, 0, 1, 1, 1, 2])
+POSE_BLOCK_COLS = np.array([0, 1, 2, 0, 1, 2, 2])
+"""The entries of the pose rows' blocks I ± h·A_e that can be non-zero (row, column): the
+heading error's row depends on e_θ alone (:mod:`~mecanum_mpc.controllers.lmpc.pose_error`)."""
+
 
 @dataclass(frozen=True)
 class VariableScaling:
@@ -307,17 +312,20 @@ class QPLayout:
 
     def _pose_entries(self, t: _Triplets, velocity_map: FloatArray) -> None:
         """A's entries of the pose rows (:mod:`~mecanum_mpc.controllers.lmpc.pose_error`):
-        e_0 = e_measured, and per stage k the full 3×3 blocks on e_k (``slot_pose_now``) and
-        e_{k+1} (``slot_pose_next``), written by the pose-error model (identity until then),
+        e_0 = e_measured, and per stage k the blocks on e_k (``slot_pose_now``) and e_{k+1}
+        (``slot_pose_next``), their :data:`POSE_BLOCK_ROWS`/``COLS`` entries, written by the
+        pose-error model (identity until then),
         and the constant −(dt/2)·S on x_k and x_{k+1} (``slot_pose_velocity``, scaled by dt
         when the pose-error model writes the blocks)."""
         N = self.horizon
         k = np.arange(N)
         t.add(self.rows_pose_init, self.e_cols[0], 1.0)
         rows = self.rows_pose_dyn[:, :, None]  # (N, 3, 1)
-        eye = np.broadcast_to(np.eye(3), (N, 3, 3))
-        self.slot_pose_now = t.add(rows, self.e_cols[k][:, None, :], -eye)
-        self.slot_pose_next = t.add(rows, self.e_cols[k + 1][:, None, :], eye)
+        r, c = POSE_BLOCK_ROWS, POSE_BLOCK_COLS
+        eye = np.broadcast_to(np.eye(3)[r, c], (N, r.size))
+        block_rows = self.rows_pose_dyn[:, r]
+        self.slot_pose_now = t.add(block_rows, self.e_cols[k][:, c], -eye)
+        self.slot_pose_next = t.add(block_rows, self.e_cols[k + 1][:, c], eye)
         # Only the state columns ν depends on get slots (the speeds q̇).
         used = np.flatnonzero(np.any(velocity_map != 0.0, axis=0))
         s_used = np.broadcast_to(velocity_map[:, used], (N, 3, used.size))
