@@ -5,7 +5,7 @@ Error coordinates. With the robot's world pose (p, θ), p = (X, Y), and the refe
 :func:`~mecanum_mpc.controllers.nmpc.pose_state.path_frame_error`)::
 
     e_p = R(−θ_r)·(p − p_r)        (along-track, cross-track)  [m]
-    e_θ = θ − θ_r                   (wrapped to (−π, π])         [rad]
+    e_θ = θ − θ_r                   (wrapped to [−π, π))         [rad]
 
 Exact error dynamics. The planar kinematics ṗ = R(θ)·v, θ̇ = ω of the body velocity
 ν = (v, ω) = S·x (the model's ``body_velocity``, linear in the state) and the same for the
@@ -30,20 +30,23 @@ variables) with A_e at the interval's mean reference velocity ν̄_r,k = ½·(ν
 
     (I − h·A_e,k)·e_{k+1} − (I + h·A_e,k)·e_k − h·S·(x_k + x_{k+1}) = −dt·ν̄_r,k,    h = dt/2,
 
-is second-order accurate: local error dt³/12·|ë'''| from the velocity's curvature within the
-interval (after a voltage step the current settles in ~0.2 ms and the velocity then moves
-nearly linearly: at 10 ms the measured error is ~1e-6 m per step, see the tests) and the
-Cayley approximation of exp(A_e·dt), O((dt·|A_e|)³) with dt·|A_e| <= 0.03 at 3 rad/s. With
-the reference velocity constant over an interval, e = 0 stays 0 on the reference: the rows are
-consistent with the preview's own motion, whatever integrator produced its poses (only the
-first preview pose enters, through e_0).
+is second-order accurate: local error dt³/12·|d²ν/dt²| from the velocity's curvature within
+the interval (after a voltage step the current settles in ~0.2 ms and the velocity then moves
+nearly linearly) and the Cayley approximation of exp(A_e·dt), O((dt·|A_e|)³) with
+dt·|A_e| <= 0.03 at 3 rad/s. Measured on the exact motion of a robot δ off a reference that
+accelerates while it turns (tests/test_lmpc_pose.py), the largest row defect is 1.0e-5 m at
+δ = 20 mm (and 20 mrad, and velocity offsets of the same order), 2.5e-6 m at δ/2, 6.4e-7 m at
+δ/4: second order, 1.3 % of the error's own change per step. A robot on the reference (e = 0,
+S·x_k = ν_r,k) satisfies the rows exactly: they carry the preview's own motion, whatever
+integrator produced its poses (only the first preview pose enters, through e_0).
 
 QP. The errors e_0..e_N are extra variables after the velocity-tracking QP's (the layout of
 :mod:`~mecanum_mpc.controllers.lmpc.qp_layout`), with the rows e_0 = e_measured and the stage
 rows above; the cost adds Σ_{k=1}^{N} e_kᵀ·W_p·e_k, W_p = diag(position, heading) of
 :class:`~mecanum_mpc.controllers.tuning.TrackingWeights`. The blocks I ∓ h·A_e,k are values in
-a fixed pattern; they are rewritten (an OSQP refactorisation) only when a stage's mean
-reference velocity has moved more than ``threshold`` since they were last written. A stale
+a fixed pattern; they are rewritten (an OSQP refactorisation) when a stage's mean reference
+velocity has moved more than ``threshold`` since they were last written, or when A goes to
+OSQP anyway (a re-linearisation of the velocity model). A stale
 A_e multiplies the errors only: its effect is dt·|Δν̄_r|·|e| per step (0.05 m/s on 5 mm: 2.5
 µm per 10 ms step), while the reference's motion is exact in the vector −dt·ν̄_r,k every step.
 
