@@ -335,3 +335,12 @@ def test_cli_run_track_pose_with_the_lmpc(capsys):
     found = re.search(r"position drift, peak / final\s+[\d.]+ / ([\d.]+) (mm|m)\b", out)
     assert found, out
     assert float(found[1]) * (1e-3 if found[2] == "mm" else 1.0) < 5e-3
+
+
+def test_the_c_export_refuses_the_pose_mode():
+    """The generated C LMPC has no pose rows: a pose-tracking LMPC is refused by name."""
+    from mecanum_mpc.export.lmpc import check_exportable
+
+    with pytest.raises(ValueError, match="track POSE"):
+        check_exportable(LinearMPC(LMPCConfig(track=TrackingMode.POSE)))
+    check_exportable(LinearMPC(LMPCConfig()))  # velocity tracking: exportable

@@ -20,9 +20,9 @@ Supported: the OPERATING_POINT linearisation with the series ZOH and the gyrosco
 current limits, any platform of the toolkit (n >= 4 through K⁺, load transfer through the
 paired rows and traction in A). Refused with a ``ValueError`` naming the setting: LTV, the
 exact discretisation per step, a model without the gyroscopic terms, ``strict``, no warm start,
-an OSQP ``time_limit_s``, polishing. Not in the C code: the measurement supervision
-(:mod:`~mecanum_mpc.controllers.supervision`; the C step takes a complete finite
-measurement), OSQP's wall-clock limit (the generated solver has no timer), and OSQP's
+an OSQP ``time_limit_s``, polishing, pose tracking (``track=POSE``). Not in the C code: the
+measurement supervision (:mod:`~mecanum_mpc.controllers.supervision`; the C step takes a
+complete finite measurement), OSQP's wall-clock limit (the generated solver has no timer), and OSQP's
 polishing: the equality-QP cold start (``ColdStart.EQUALITY_QP``, the default) is generated
 (the SuperLU factors of its KKT matrix at rest, with the same refinement), but when that start
 is not the QP's optimum Python polishes the first solve and the C code, without polishing,
@@ -46,6 +46,7 @@ from mecanum_mpc.controllers.lmpc.eqp_start import (
     _REFINE_TOL,
     same_values,
 )
+from mecanum_mpc.controllers.tuning import TrackingMode
 from mecanum_mpc.export.lmpc_numerics import lmpc_functions
 from mecanum_mpc.export.project import (
     ExportedProject,
@@ -78,6 +79,8 @@ def check_exportable(controller: LinearMPC) -> list[str]:
         refused.append("solver.time_limit_s (the generated OSQP has no timer)")
     if cfg.solver.polishing:
         refused.append("solver.polishing (not in OSQP's generated code)")
+    if cfg.track is not TrackingMode.VELOCITY:
+        refused.append("track POSE (the pose-error rows are not exported)")
     if refused:
         raise ValueError("the LMPC export does not support " + "; ".join(refused))
     notes = [
