@@ -22,8 +22,8 @@ paired rows and traction in A). Refused with a ``ValueError`` naming the setting
 exact discretisation per step, a model without the gyroscopic terms, ``strict``, no warm start,
 an OSQP ``time_limit_s``, polishing, pose tracking (``track=POSE``). Not in the C code: the
 measurement supervision (:mod:`~mecanum_mpc.controllers.supervision`; the C step takes a
-complete finite measurement), OSQP's wall-clock limit (the generated solver has no timer), and OSQP's
-polishing: the equality-QP cold start (``ColdStart.EQUALITY_QP``, the default) is generated
+complete finite measurement), OSQP's wall-clock limit (the generated solver has no timer), and
+OSQP's polishing: the equality-QP cold start (``ColdStart.EQUALITY_QP``, the default) is generated
 (the SuperLU factors of its KKT matrix at rest, with the same refinement), but when that start
 is not the QP's optimum Python polishes the first solve and the C code, without polishing,
 runs it on to ``cold_start_eps`` instead (that step and its successors then agree to the
