@@ -72,6 +72,15 @@ wheel (a traction estimator's bound), from the next step: the bounds become |e_i
 their fixed pattern and OSQP refactorises once); the fallback check and the braking law use
 the same μ_i. ``reset()`` restores the platform's μ.
 
+Pose tracking (``LMPCConfig.track = TrackingMode.POSE``, issue 14). The path-frame pose error
+(along, cross, heading) of nodes 0..N joins the QP as variables, with its dynamics linearised
+along the reference preview and integrated by the trapezoidal rule on the velocity nodes
+(:mod:`~mecanum_mpc.controllers.lmpc.pose_error`, derivation and error there), and the cost
+gains Σ_{k=1}^{N} e_kᵀ·W_p·e_k (``TrackingWeights.position``, ``heading``).
+:meth:`LinearMPC.set_pose` gives the current pose before each step; the preview must carry the
+reference's poses. The velocity mode's QP is unchanged (the pose variables and rows come after
+all others and exist only in pose mode).
+
 Soft constraint: one slack per stage covers all wheels and both ends, with an exact L1 penalty
 and a small quadratic term, so the QP stays feasible; ``ConstraintMode.HARD`` drops the slacks.
 With OPERATING_POINT the whole horizon uses the model linearised at the current speed, so the
@@ -98,7 +107,10 @@ cap or the time limit, only if its first input passes the model check from the m
 (a capped one then counts as a fallback, ``CAPPED_SOLVE``, and is still the next warm start if
 it fails); otherwise the next input of the previous plan if it passes the same check, else
 :class:`~mecanum_mpc.controllers.fallback.SafeBrake`. The construction solves once at rest, so
-that OSQP's setup time is not counted against the first step's limit.
+that OSQP's setup time is not counted against the first step's limit. Step 0 itself is
+prepared before the clock starts (:meth:`LinearMPC.prepare`, called by the closed loop after
+``reset``): its cold solve is done there, and step 0 reuses it or warm-starts from its plan.
+``reset`` also sets OSQP's adapted ρ back, so a run does not depend on the one before.
 
 Cost per step: BENCHMARKS.md (``python benchmarks/bench_lmpc.py``; two source trees side by
 side, per phase: ``benchmarks/compare_trees.py``). The plan's friction effort is computed when
@@ -113,6 +125,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import casadi as ca
 import control
@@ -137,9 +150,11 @@ from mecanum_mpc.controllers.lmpc.eqp_start import (
     cold_solve,
     same_values,
 )
+from mecanum_mpc.controllers.lmpc.pose_error import PoseErrorRows
 from mecanum_mpc.controllers.lmpc.prediction import PredictionModel
 from mecanum_mpc.controllers.lmpc.qp_data import LMPCQPData
 from mecanum_mpc.controllers.lmpc.qp_layout import QPLayout, VariableScaling
+from mecanum_mpc.controllers.nmpc.pose_state import validate_pose
 from mecanum_mpc.controllers.osqp_workspace import (
     STATUS_MAP,
     ColdStart,
@@ -148,7 +163,7 @@ from mecanum_mpc.controllers.osqp_workspace import (
     SolveOutcome,
 )
 from mecanum_mpc.controllers.supervision import MeasurementSupervisor, supervised
-from mecanum_mpc.controllers.tuning import ConstraintMode
+from mecanum_mpc.controllers.tuning import ConstraintMode, TrackingMode
 from mecanum_mpc.model import Coordinates, PlatformModel
 from mecanum_mpc.signals import Measurement, ReferencePreview
 
@@ -171,6 +186,11 @@ _CHECKED = (SolverStatus.SOLVED_INACCURATE, SolverStatus.MAX_ITER, SolverStatus.
 _CAPPED = (SolverStatus.MAX_ITER, SolverStatus.TIME_LIMIT)
 # Share of the step budget kept back from OSQP for the model check and the result [-].
 _BUDGET_RESERVE = 0.1
+
+
+def _same_data(a: tuple[FloatArray, ...], b: tuple[FloatArray, ...]) -> bool:
+    """Whether two steps' QP data (q, l, u, A's values) are identical, bit for bit."""
+    return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
 
 
 class LinearMPC:
@@ -253,6 +273,18 @@ class LinearMPC:
             n_inputs=self.nu,
             motor_speeds=self.model.coordinates is Coordinates.MOTOR_SPEEDS,
             paired_rows=self._rows.load_transfer,
+            pose_velocity_map=self._velocity_map if self.tracks_pose else None,
+        )
+        self._pose_rows = (
+            PoseErrorRows(
+                self.layout,
+                self._velocity_map,
+                self.sample_time_s,
+                config.pose_relinearize_threshold,
+                config.pose_error_limit,
+            )
+            if self.tracks_pose
+            else None
         )
         self._terminal = self._terminal_weight()
         # The per-step numbers (A's varying values, q, l, u, warm start) live in LMPCQPData's
@@ -267,6 +299,8 @@ class LinearMPC:
             self.sample_time_s,
             self._u_max,
         )
+        if self._pose_rows is not None:
+            self._pose_rows.rest(self._data.lo, self._data.hi)
         self.linearization_count = 0
         self._linearize_all(np.zeros((self.horizon + 1, self.nx)), exact=True)
         P = self.layout.scale_p(self._cost_matrix())
@@ -330,6 +364,7 @@ class LinearMPC:
             voltage_rate=w.voltage_rate,
             # A tiny floor keeps the slack's curvature positive even with l2 = 0.
             slack=max(cons.friction_l2_penalty, 1e-9),
+            pose=np.diag([*w.position, w.heading]) if self.tracks_pose else None,
         )
 
     # Public API -----------------------------------------------------------------------------
@@ -344,11 +379,73 @@ class LinearMPC:
         self._z_ws: FloatArray | None = None
         self._cold_start: StartPoint | None = None
         self._y_ws: FloatArray | None = None
+        # The warm start is step 0's own prepared plan (prepare), not last step's to shift.
+        self._ws_current = False
+        self._preparing = False
+        # prepare's QP data (q, l, u, A's values) and solve, and the solve step 0 reuses.
+        self._prepared: tuple[tuple[FloatArray, ...], SolveOutcome] | None = None
+        self._reuse: SolveOutcome | None = None
         self._phi_lin: FloatArray | None = None
+        self._pose: FloatArray | None = None
         self._set_load(np.zeros(self.nu))
         self.set_traction(None)
         self.budget.reset()
         self.supervisor.reset()
+        self._solver.reset_rho()  # OSQP's adapted ρ: a run does not depend on the one before
+
+    def prepare(
+        self, preview: ReferencePreview, measurement: Measurement | NDArray | None = None
+    ) -> ControlResult:
+        """Solve step 0's QP before the clock starts, so that step 0 is a warm step.
+
+        For a caller that knows the reference before the first step (the closed loop calls it
+        after ``reset``): the QP of step 0 for the expected measurement (default: at rest, no
+        current) and ``preview``, solved as step 0 would be without preparation (the cold
+        start to ``cold_start_eps``), but not held to the step budget
+        (:meth:`~mecanum_mpc.controllers.budget.StepBudget.offline`). When step 0 then meets
+        the very same QP data (the expected measurement), it takes this solve (the same
+        deterministic computation: the same voltages as without preparation, to the bit);
+        otherwise the plan, unshifted, is its warm start, and step 0 costs a warm solve.
+        Nothing is applied: the last voltage, the
+        fallback count and the budget's warm-up stay as they were; the load torques and the
+        traction set before are used. A solve that is not accurate (any status but SOLVED) is
+        dropped, and step 0 then starts cold as without preparation.
+
+        Parameters
+        ----------
+        preview : the reference rows 0..N of step 0
+        measurement : the expected step-0 measurement, a :class:`Measurement` or its channels
+            (φ, i), shape (2n,)  [rad/s, A]; None: at rest
+
+        Returns
+        -------
+        The prepared step's ControlResult (its status, iterations and solve time)
+
+        Raises
+        ------
+        ValueError : as :meth:`step`, for a malformed preview or measurement
+        """
+        x = np.zeros(2 * self.nu) if measurement is None else measurement
+        # Always from a cold start: the accuracy of step 0 without preparation.
+        self._z_ws = self._y_ws = self._plan = self._x_pred = None
+        self._plan_age, self._ws_current, self._prepared = 0, False, None
+        u_prev, fallbacks = self._u_prev, self.fallback_count
+        self._preparing = True
+        try:
+            with self.budget.offline():
+                t0 = float(preview.time_s[0]) if isinstance(preview, ReferencePreview) else 0.0
+                result = LinearMPC.step.__wrapped__(self, t0, x, preview)
+        finally:
+            self._preparing = False
+        self._u_prev, self.fallback_count = u_prev, fallbacks
+        if result.status is SolverStatus.SOLVED and result.fallback is FallbackKind.NONE:
+            # The plan starts at step 0: a fallback there takes its input 0 (age −1 + 1). No
+            # stored trajectory for LTV: step 0 linearises at the measurement, as unprepared.
+            self._ws_current, self._plan_age, self._x_pred = True, -1, None
+        else:
+            self._z_ws = self._y_ws = self._plan = self._x_pred = self._prepared = None
+            self._plan_age = 0
+        return result
 
     def set_load_torque(self, load_torque_nm: ArrayLike) -> None:
         """Set the load torques M_w the prediction uses, held constant over the horizon.
@@ -398,6 +495,42 @@ class LinearMPC:
         self.supervisor.set_traction_scale(1.0 / ratio)
 
     @property
+    def tracks_pose(self) -> bool:
+        """Whether the QP tracks the pose (``config.track`` is POSE): needs ``set_pose``."""
+        return self.config.track is TrackingMode.POSE
+
+    @property
+    def n_wheels(self) -> int:
+        """n, the number of wheels (and voltages)."""
+        return self.nu
+
+    def set_pose(self, pose: ArrayLike) -> None:
+        """Set the robot's current world pose (X, Y, θ) for the next step (pose tracking).
+
+        ``reset()`` forgets it; a pose-tracking step without one raises.
+
+        Parameters
+        ----------
+        pose : shape (3,)  [m, m, rad], any branch of θ
+
+        Raises
+        ------
+        ValueError : not 3 finite numbers, or the controller does not track the pose
+        """
+        value = validate_pose(pose)
+        if not self.tracks_pose:
+            raise ValueError("LinearMPC tracks the velocity (config.track): set_pose is unused")
+        self._pose = value
+
+    @property
+    def predicted_pose_error(self) -> FloatArray | None:
+        """The last accepted plan's pose errors e_0..e_N (N+1, 3) [m, m, rad] in the
+        reference's path frame (pose tracking; None otherwise or before a plan)."""
+        if self._pose_rows is None or self._z_ws is None:
+            return None
+        return self._pose_rows.unpack(self._z_ws)
+
+    @property
     def traction(self) -> FloatArray:
         """The friction coefficients μ_i the controller assumes, shape (n,)  [-]."""
         return self._mu.copy()
@@ -434,6 +567,8 @@ class LinearMPC:
                 a_changed, self._data.a_dirty = True, False
             q = self._data.cost_vector(v_ref, a_ref, self._u_prev)
             lo, hi = self._data.bounds(x0, self._u_prev)
+            if self._pose_rows is not None:
+                a_changed = self._pose_update(preview, v_ref, lo, hi, a_changed)
             a_data = lay.a_data() if a_changed else None
             # One reduction: any NaN/inf (or an overflow, treated the same) makes it non-finite;
             # the rows refreshed at a linearisation are summed then (LMPCQPData.refresh).
@@ -465,6 +600,23 @@ class LinearMPC:
         result = self._conclude(time_s, x0, res, status, solve_time, iterations, start)
         self.budget.record(result.step_time_s, stopped=status is SolverStatus.TIME_LIMIT)
         return result
+
+    def _pose_update(
+        self,
+        preview: ReferencePreview,
+        v_ref: FloatArray,
+        lo: FloatArray,
+        hi: FloatArray,
+        a_changed: bool,
+    ) -> bool:
+        """This step's pose rows (:meth:`PoseErrorRows.update`); True when A changed."""
+        if self._pose is None:
+            raise ValueError("LinearMPC tracks the pose: call set_pose before every step")
+        if preview.pose is None:
+            raise ValueError("pose tracking needs a reference with poses (ReferencePreview.pose)")
+        return self._pose_rows.update(
+            v_ref, self._pose, preview.pose[0], lo, hi, a_changed=a_changed
+        )
 
     def _time_limit(self, budget_left: float) -> float:
         """OSQP's time limit: what the budget has left, or the configured one if tighter."""
@@ -611,24 +763,46 @@ class LinearMPC:
     def _solve(self, *, cold: bool, start: float) -> SolveOutcome:
         """Solve; without a warm start, on to the accuracy of ``cold_start_eps`` from the
         equality-constrained QP's optimum (:func:`.eqp_start.cold_solve`), within what the step
-        budget has left. The cold-start budget is spent once per ``reset``."""
+        budget has left. The cold-start budget is spent once per ``reset``. Step 0 after
+        :meth:`prepare` with the prepared QP's very data takes the prepared solve (0
+        iterations, no solve time: it is the same deterministic computation, done before)."""
+        if self._reuse is not None:
+            res, self._reuse = self._reuse, None
+            return replace(res, iterations=0, solve_time_s=0.0)
         cfg = self.config.solver
         if not cold or cfg.cold_start_eps is None:
-            return self._solver.solve()
-        return cold_solve(
-            self._solver,
-            cfg,
-            self._cold_start,
-            lambda: self._time_limit(self.budget.solver_limit(start)),
-        )
+            res = self._solver.solve()
+        else:
+            res = cold_solve(
+                self._solver,
+                cfg,
+                self._cold_start,
+                lambda: self._time_limit(self.budget.solver_limit(start)),
+            )
+        if self._preparing:
+            self._prepared = (self._prepared[0], res) if self._prepared is not None else None
+        return res
 
     def _warm_start(self, x0: FloatArray, q: FloatArray, lo: FloatArray, hi: FloatArray) -> None:
         """Shifted previous plan; without one, the equality-constrained QP's optimum
         (:mod:`.eqp_start`) or, with ``ColdStart.PLAIN``, x0 and u_prev held."""
         self._cold_start = None
+        if self._preparing:
+            self._prepared = ((q.copy(), lo.copy(), hi.copy(), self._a_sent.copy()), None)
         if not self.config.solver.warm_start:
             return
         lay = self.layout
+        if self._ws_current:
+            prepared, self._prepared = self._prepared, None
+            if prepared is not None and _same_data(prepared[0], (q, lo, hi, self._a_sent)):
+                # Step 0 with prepare's very QP: its solve, which OSQP still holds, is reused.
+                self._reuse = prepared[1]
+                return
+            # Step 0's prepared plan: this step's own, unshifted; x_0 the measurement.
+            z = self._z_ws.copy()
+            z[: self.nx] = x0 / lay.col_scale[: self.nx]
+            self._solver.warm_start(z, self._y_ws)
+            return
         if self._z_ws is None:
             start = None if self._eqp is None else self._eqp.start(lay.a_data(), q, lo, hi)
             self._cold_start = start
@@ -641,6 +815,8 @@ class LinearMPC:
             return
         # Shifted plan made consistent with this step's data (LMPCQPData.shifted_primal).
         z = self._data.shifted_primal(self._z_ws, x0)
+        if self._pose_rows is not None:
+            self._pose_rows.warm_start(z)
         self._solver.warm_start(z, self._y_ws[lay.y_shift])
 
     def _accept(
@@ -655,7 +831,7 @@ class LinearMPC:
         """Apply the first input of a solve (accurate, or checked: ``kind`` CAPPED_SOLVE for
         an iterate stopped by a cap, which counts as a fallback)."""
         x_pred, u_pred = self._data.unpack(res.x)
-        self._z_ws, self._y_ws = res.x, res.y
+        self._z_ws, self._y_ws, self._ws_current = res.x, res.y, False
         self._x_pred = x_pred
         self._plan, self._plan_age = u_pred, 0
         if kind is not FallbackKind.NONE:
@@ -697,9 +873,10 @@ class LinearMPC:
         choice = self.fallback.choose(x0, self._w, candidate)
         if choice.kind is FallbackKind.SAFE_BRAKE:
             self._plan = None  # a plan that failed its check is not tried again
-        if self._z_ws is not None:
+        if self._z_ws is not None and not self._ws_current:
             # Keep the warm start moving with time so a later solve starts from the plan.
             self._z_ws, self._y_ws = self._z_ws[lay.z_shift], self._y_ws[lay.y_shift]
+        self._ws_current = False  # a prepared plan is now the last step's
         if self._x_pred is not None:
             self._x_pred = np.vstack([self._x_pred[1:], self._x_pred[-1:]])
         voltages = np.clip(np.nan_to_num(choice.planned), -self._u_max, self._u_max)
