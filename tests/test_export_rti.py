@@ -77,16 +77,28 @@ def _lockstep(
     reference: object,
     steps: int,
     events: dict[int, tuple[str, object]] | None = None,
+    *,
+    prepare: bool = False,
 ) -> list[tuple[object, object]]:
-    """Python simulator on the Python voltages; both controllers get the same inputs."""
+    """Python simulator on the Python voltages; both controllers get the same inputs.
+
+    ``prepare``: step 0 prepared before the loop, as ``run_closed_loop`` does."""
     plant = Simulator(PlantConfig(params=controller.config.params))
     measurement = plant.reset()
     controller.reset()
     generated.reset()
+    if prepare:
+        first = reference.preview(0, controller.horizon)
+        py, c = controller.prepare(first), generated.prepare(first)
+        assert np.max(np.abs(py.voltages - c.voltages)) <= VOLTAGE_TOLERANCE
+        assert (py.status, py.iterations) == (c.status, c.iterations)
     pairs = []
     for k in range(steps):
         what, value = (events or {}).get(k, (None, None))
-        if what is not None:
+        if what == "reset":
+            controller.reset()
+            generated.reset()
+        elif what is not None:
             getattr(controller, what)(value)
             getattr(generated, what)(value)
         preview = reference.preview(k, controller.horizon)
@@ -145,18 +157,22 @@ def test_generated_rti_matches_python_on_raw_step(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_generated_rti_matches_python_with_load_and_traction(tmp_path: Path) -> None:
-    """The aggressive scenario with a load torque and a slippery wheel set mid-run, a reset
-    in the middle (the sweeps again), 400 steps."""
+    """The aggressive scenario, step 0 prepared, with a load torque and a slippery wheel set
+    mid-run, a reset (OSQP's ρ back, the sweeps again) and the traction restored, 400 steps."""
     controller = _controller()
     generated = _build(controller, tmp_path / "rti")
     reference = generate_reference(load_scenario("aggressive"), DT, policy=EnvelopePolicy.PASS)
     events = {
         80: ("set_load_torque", np.array([0.05, -0.02, 0.03])),
         150: ("set_traction", np.array([0.3, 0.5, 0.5])),
-        260: ("set_traction", None),
+        220: ("reset", None),
+        240: ("set_traction", np.array([0.4, 0.4, 0.6])),
+        300: ("set_traction", None),
     }
-    pairs = _lockstep(controller, generated, reference, 400, events)
+    pairs = _lockstep(controller, generated, reference, 400, events, prepare=True)
     _assert_same(pairs, controller.model.supply_voltage_v)
+    assert pairs[0][1].iterations == 0  # step 0 took the prepared solution
+    assert pairs[220][1].sweeps > 1  # the reset's cold start
 
 
 @pytest.mark.slow
@@ -182,7 +198,7 @@ def test_generated_rti_matches_python_on_mecanum4(tmp_path: Path) -> None:
     controller = _controller(params=resolve_platform("mecanum4"))
     generated = _build(controller, tmp_path / "rti")
     reference = generate_reference(load_scenario("aggressive"), DT, policy=EnvelopePolicy.PASS)
-    pairs = _lockstep(controller, generated, reference, 300)
+    pairs = _lockstep(controller, generated, reference, 300, prepare=True)
     _assert_same(pairs, controller.model.supply_voltage_v)
 
 

@@ -33,7 +33,7 @@ import casadi as ca
 import numpy as np
 import osqp
 
-from mecanum_mpc.controllers.budget import MIN_SOLVER_TIME_S
+from mecanum_mpc.controllers.budget import MIN_SOLVER_TIME_S, PREPARE_LIMIT_S
 from mecanum_mpc.controllers.discretization import NEWTON_RESIDUAL_TOLERANCE, Discretization
 from mecanum_mpc.controllers.nmpc import NMPCSolver, NonlinearMPC
 from mecanum_mpc.controllers.nmpc.controller import _SQP_CONVERGED_STEP
@@ -52,7 +52,8 @@ __all__ = ["RTI_NOTES", "check_exportable", "export_rti", "rti_osqp_settings"]
 
 RTI_NOTES = (
     "matches a freshly constructed NonlinearMPC (solver RTI): mm_rti_init runs the same QP "
-    "at rest as the Python constructor, so both OSQP workspaces start alike",
+    "at rest as the Python constructor, so both OSQP workspaces start alike; mm_rti_reset "
+    "sets OSQP's rho back as reset() does, mm_rti_prepare is NonlinearMPC.prepare",
     "the measurement supervisor (lost samples, sensor faults, supervisor braking) is not "
     "exported: the C step expects a complete, finite measurement (else MM_RTI_ERR_BAD_INPUT)",
     "OSQP's generated solver has no wall-time limit: the QPs stop at qp_max_iter, never with "
@@ -192,6 +193,8 @@ def _config_header(controller: NonlinearMPC, name: str, functions: list[ca.Funct
         "BUDGET_S": controller.budget.budget_s,
         "RESERVE_S": controller.budget.reserve_s,
         "MIN_SOLVER_TIME_S": MIN_SOLVER_TIME_S,
+        "PREPARE_LIMIT_S": PREPARE_LIMIT_S,
+        "OSQP_RHO": rti._solver._rho,
         "INITIAL_ITERATIONS": controller.config.rti.initial_iterations,
         "ACCEPT_CAPPED_QP": int(controller.config.rti.accept_capped_qp),
         "SQP_CONVERGED_STEP": _SQP_CONVERGED_STEP,

@@ -113,6 +113,7 @@ class GeneratedRTI:
             ("set_load_torque", [ptr]),
             ("set_traction", [ptr]),
             ("step", [ptr, ctypes.POINTER(_Result)]),
+            ("prepare", [ptr, ctypes.POINTER(_Result)]),
         ):
             fn = getattr(self._lib, f"{name}_{what}")
             fn.argtypes, fn.restype = args, ctypes.c_int
@@ -151,12 +152,28 @@ class GeneratedRTI:
         arg = None if mu is None else self._array(mu, self.n_wheels, "mu")
         self._call("set_traction", arg)
 
+    def prepare(
+        self, preview: ReferencePreview, measurement: Measurement | ArrayLike | None = None
+    ) -> CStepResult:
+        """``<name>_prepare`` (as ``NonlinearMPC.prepare``): step 0's problem solved ahead,
+        for ``preview`` and the expected measurement (None: at rest)."""
+        self.set_reference(preview)
+        m = None
+        if measurement is not None:
+            state = measurement.state if isinstance(measurement, Measurement) else measurement
+            m = self._array(state, 2 * self.n_wheels, "measurement")
+        self._call("prepare", m, ctypes.byref(self._result))
+        return self._record()
+
     def step(self, measurement: Measurement | ArrayLike) -> CStepResult:
         """One step from the measured (φ, i), shape (2n,)."""
         state = measurement.state if isinstance(measurement, Measurement) else measurement
         m = self._array(state, 2 * self.n_wheels, "measurement")
+        self._call("step", m, ctypes.byref(self._result))
+        return self._record()
+
+    def _record(self) -> CStepResult:
         r = self._result
-        self._call("step", m, ctypes.byref(r))
         return CStepResult(
             voltages=np.array(r.voltages[:], dtype=float),
             planned_voltages=np.array(r.planned_voltages[:], dtype=float),

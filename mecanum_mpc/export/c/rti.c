@@ -64,6 +64,10 @@ static struct {
     int have_plan;
     int plan_age;
     long fallback_count;
+    int offline;              /* inside mm_rti_prepare: no step budget */
+    int have_prepared;        /* mm_rti_prepare's solution is step 0's (w_guess, lam) */
+    int prepared_status;
+    double prepared_p[NP];
 } S;
 
 /* Scratch of one step. */
@@ -420,6 +424,7 @@ static iterate_t *solve_rti(double start, int *sweeps_done)
         double left = MM_RTI_BUDGET_S - (now_s() - start) - MM_RTI_RESERVE_S, step = 0.0;
         int converged;
         if (left < MM_RTI_MIN_SOLVER_TIME_S) left = MM_RTI_MIN_SOLVER_TIME_S;
+        if (S.offline) left = MM_RTI_PREPARE_LIMIT_S; /* StepBudget.offline */
         if (sweep > 0 && left < longest) break; /* another sweep would overrun */
         iterate(cur->w, cur->has_y ? cur->y : NULL, next);
         ++*sweeps_done;
@@ -445,6 +450,28 @@ static iterate_t *solve_rti(double start, int *sweeps_done)
     cur->iterations = iterations;
     cur->solve_time_s = solve_time;
     return cur;
+}
+
+/* NonlinearMPC._solve: step 0 after mm_rti_prepare with the prepared parameters takes the
+ * prepared solution (0 iterations: the same computation, done before the clock started). */
+static iterate_t *prepared_or_solve(double start, int *sweeps_done)
+{
+    int prepared = S.have_prepared;
+    S.have_prepared = 0;
+    int same = prepared, i;
+    for (i = 0; same && i < NP; ++i) same = S.prepared_p[i] == p[i]; /* np.array_equal */
+    if (same) {
+        iterate_t *sol = &it_a;
+        memcpy(sol->w, S.w_guess, sizeof sol->w);
+        sol->has_y = S.have_lam;
+        if (S.have_lam) memcpy(sol->y, S.lam, sizeof sol->y);
+        sol->status = S.prepared_status;
+        sol->iterations = 0;
+        sol->solve_time_s = 0.0;
+        *sweeps_done = 0;
+        return sol;
+    }
+    return solve_rti(start, sweeps_done);
 }
 
 static void guard(const double *u, double *out)
@@ -520,7 +547,7 @@ int mm_rti_step(const double *measurement, mm_rti_result *result)
     if (!measurement || !result || !all_finite(measurement, 2 * NU)) return MM_RTI_ERR_BAD_INPUT;
     measured_state(measurement);
     pack_parameters();
-    sol = solve_rti(start, &sweeps);
+    sol = prepared_or_solve(start, &sweeps);
     /* _conclude */
     finite = isfinite(sum(sol->w, NW));
     status = sol->status;
@@ -552,9 +579,11 @@ int mm_rti_reset(void)
 {
     int i;
     if (!S.initialised) return MM_RTI_ERR_NOT_INITIALISED;
-    S.have_guess = S.have_lam = S.have_plan = 0;
+    S.have_guess = S.have_lam = S.have_plan = S.have_prepared = 0;
     S.plan_age = 0;
     S.fallback_count = 0;
+    /* RealTimeIteration.reset: OSQP's adapted rho back to its setup value. */
+    if (osqp_update_rho(&mm_rti_solver, MM_RTI_OSQP_RHO)) return MM_RTI_ERR_SOLVER;
     for (i = 0; i < NU; ++i) {
         S.u_prev[i] = 0.0;
         S.load[i] = 0.0;
@@ -620,5 +649,53 @@ int mm_rti_set_traction(const double *mu)
         S.mu[i] = mu ? mu[i] : mm_rti_mu_nominal[i];
         S.traction_scale[i] = mm_rti_mu_nominal[i] / S.mu[i];
     }
+    return MM_RTI_OK;
+}
+
+int mm_rti_prepare(const double *measurement, mm_rti_result *result)
+{
+    static const double rest[2 * NU];
+    double start = now_s(), cpu_start = cpu_s();
+    iterate_t *sol;
+    int sweeps, i, finite;
+    if (!S.initialised) return MM_RTI_ERR_NOT_INITIALISED;
+    if (!S.have_reference) return MM_RTI_ERR_NO_REFERENCE;
+    if (!result || (measurement && !all_finite(measurement, 2 * NU))) return MM_RTI_ERR_BAD_INPUT;
+    S.have_guess = S.have_lam = S.have_plan = S.have_prepared = 0;
+    S.plan_age = 0;
+    measured_state(measurement ? measurement : rest);
+    pack_parameters();
+    S.offline = 1;
+    sol = solve_rti(start, &sweeps);
+    S.offline = 0;
+    for (i = 0; i < NU; ++i) result->planned_voltages[i] = sol->w[NX + i] * mm_rti_u_scale[i];
+    guard(result->planned_voltages, result->voltages);
+    finite = isfinite(sum(sol->w, NW));
+    if (finite && (sol->status == MM_RTI_SOLVED || sol->status == MM_RTI_SOLVED_INACCURATE ||
+                   capped(sol->status))) {
+        /* Step 0's own iterate, unshifted, is its warm start; a fallback there takes
+         * input 0 of this plan (plan_age -1). */
+        int k;
+        memcpy(S.w_guess, sol->w, sizeof S.w_guess);
+        S.have_guess = 1;
+        S.have_lam = sol->has_y;
+        if (sol->has_y) memcpy(S.lam, sol->y, sizeof S.lam);
+        for (k = 0; k < HOR; ++k)
+            for (i = 0; i < NU; ++i)
+                S.plan[k * NU + i] = sol->w[k * STAGE + NX + i] * mm_rti_u_scale[i];
+        S.have_plan = 1;
+        S.plan_age = -1;
+        S.have_prepared = 1;
+        S.prepared_status = sol->status;
+        memcpy(S.prepared_p, p, sizeof p);
+    }
+    result->status = sol->status;
+    result->fallback = MM_RTI_FALLBACK_NONE;
+    result->iterations = sol->iterations;
+    result->sweeps = sweeps;
+    result->fallback_count = S.fallback_count;
+    result->solve_time_s = sol->solve_time_s;
+    result->step_time_s = now_s() - start;
+    result->step_cpu_time_s = cpu_s() - cpu_start;
     return MM_RTI_OK;
 }

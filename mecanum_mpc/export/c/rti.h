@@ -87,6 +87,13 @@ int mm_rti_set_load_torque(const double *load_torque);
 /* Friction coefficient assumed under each wheel [N_WHEELS], > 0; NULL: the platform's. */
 int mm_rti_set_traction(const double *mu);
 
+/* Solve step 0's problem before the clock starts (NonlinearMPC.prepare): for the expected
+ * measurement [2 * N_WHEELS] (NULL: at rest) and the reference set last, the initial SQP
+ * sweeps without the step budget. Its solution becomes step 0's warm start, and step 0
+ * reuses it outright when its parameters are the same (0 iterations). Nothing is applied:
+ * the previous voltages and the counters stay. result: the prepared solve. */
+int mm_rti_prepare(const double *measurement, mm_rti_result *result);
+
 /* One control step from the measured motor speeds and currents
  * measurement [2 * N_WHEELS] = (phi_1..phi_n [rad/s], i_1..i_n [A]). */
 int mm_rti_step(const double *measurement, mm_rti_result *result);
