@@ -81,6 +81,10 @@ _COLUMNS: tuple[tuple[str, tuple[int | str, ...], str], ...] = (
     ("mode", (), "U16"),
     ("detected_fault", (), "U16"),
     ("estimated_pose", (3,), "f8"),
+    ("estimated_friction", ("n",), "f8"),
+    ("traction_confidence", ("n",), "f8"),
+    ("traction_bound_n", ("n",), "f8"),
+    ("traction_slipping", ("n",), "?"),
 )
 
 
@@ -104,7 +108,22 @@ _V2_DEFAULTS = {
     "normal_loads_end_n": np.nan,
     "friction_coefficient_end": np.nan,
     "estimated_pose": np.nan,  # added with the pose estimator (NaN: none ran)
+    # Added with the traction log (NaN/False: no adaptive traction ran).
+    "estimated_friction": np.nan,
+    "traction_confidence": np.nan,
+    "traction_bound_n": np.nan,
+    "traction_slipping": False,
 }
+# The optional columns, listed last in the record: filled with their defaults when absent.
+_OPTIONAL = (
+    "normal_loads_end_n",
+    "friction_coefficient_end",
+    "estimated_pose",
+    "estimated_friction",
+    "traction_confidence",
+    "traction_bound_n",
+    "traction_slipping",
+)
 _META = ("controller_name", "dt_s", "scenario", "seed", "loop_wall_time_s")
 
 
@@ -139,6 +158,13 @@ class ClosedLoopLog:
     friction_coefficient_end : (K, 3) [-]  the floor's true μ under each wheel at t_k + dt
     estimated_pose : (K, 3) [m, m, rad]  the pose estimator's (X, Y, θ) at time_s, NaN when
         none ran (``run_closed_loop(pose_estimator=...)``)
+    estimated_friction : (K, 3) [-]  μ̂, the friction bound the controller applied in step k
+        (the traction estimate from the interval that ended at time_s,
+        ``ControlResult.traction``; held over a lost sample); NaN without adaptive traction
+    traction_confidence : (K, 3) [-]  the estimate's confidence in [0, 1] (tested share of μ̂)
+    traction_bound_n : (K, 3) [N]  μ̂_i·N_i, the force bound at the interval's model loads; NaN
+        when the sample was not evaluated
+    traction_slipping : (K, 3) bool  wheels the estimator found slipping over the interval
     electrical_energy_j, friction_dissipation_j : (K,) [J]  per interval
     solve_time_s, step_time_s : (K,) [s]  as reported by the controller
     plant_time_s : (K,) [s]  wall time of plant.step
@@ -195,15 +221,19 @@ class ClosedLoopLog:
     normal_loads_end_n: FloatArray | None = None
     friction_coefficient_end: FloatArray | None = None
     estimated_pose: FloatArray | None = None
+    estimated_friction: FloatArray | None = None
+    traction_confidence: FloatArray | None = None
+    traction_bound_n: FloatArray | None = None
+    traction_slipping: NDArray[np.bool_] | None = None
 
     def __post_init__(self) -> None:
         n = np.shape(self.time_s)[0] if np.ndim(self.time_s) == 1 else -1
         speeds = np.shape(self.measured_motor_speeds)
         wheels = speeds[1] if len(speeds) == 2 and speeds[1] >= 3 else 3
-        for name in ("normal_loads_end_n", "friction_coefficient_end", "estimated_pose"):
-            if getattr(self, name) is None:  # optional: NaN when not recorded
+        for name in _OPTIONAL:
+            if getattr(self, name) is None:  # optional: its default when not recorded
                 size = 3 if name == "estimated_pose" else wheels
-                object.__setattr__(self, name, np.full((max(n, 0), size), np.nan))
+                object.__setattr__(self, name, np.full((max(n, 0), size), _V2_DEFAULTS[name]))
         for name, spec, dtype in _COLUMNS:
             shape = _shape(spec, wheels)
             arr = np.asarray(getattr(self, name), dtype=dtype)
@@ -408,3 +438,17 @@ def _record(rows: dict[str, Any], k: int, result: ControlResult, plant: Simulato
     rows["measurement_status"][k] = result.measurement_status.value
     rows["mode"][k] = result.mode.value
     rows["detected_fault"][k] = result.detected_fault.value
+    _record_traction(rows, k, result)
+
+
+def _record_traction(rows: dict[str, Any], k: int, result: ControlResult) -> None:
+    """The traction estimate behind step k's bound (NaN/False without one)."""
+    estimate = result.traction
+    if estimate is None:
+        rows["estimated_friction"][k] = rows["traction_confidence"][k] = np.nan
+        rows["traction_bound_n"][k] = np.nan
+        return
+    rows["estimated_friction"][k] = estimate.friction
+    rows["traction_confidence"][k] = estimate.confidence
+    rows["traction_bound_n"][k] = estimate.friction * estimate.normal_loads_n
+    rows["traction_slipping"][k] = estimate.slipping

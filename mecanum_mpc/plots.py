@@ -256,6 +256,36 @@ def _solve_time_panel(ax: Axes, log: ClosedLoopLog) -> None:
     _legend_above(ax, ncols=3)
 
 
+def _adapted(log: ClosedLoopLog) -> bool:
+    """Whether an adaptive traction estimator ran (μ̂ > 0 logged; NaN or 0 when none did)."""
+    mu = log.estimated_friction
+    return bool(np.any(np.isfinite(mu) & (mu > 0.0)))
+
+
+def _traction_panels(ax_mu: Axes, ax_conf: Axes, log: ClosedLoopLog) -> None:
+    """μ̂ (the bound applied) beside the floor's true μ under each wheel, the steps flagged
+    as slipping; and the estimate's confidence."""
+    for i in range(log.n_wheels):
+        colour = _wheel_colour(i)
+        ax_mu.plot(log.time_s, log.estimated_friction[:, i], color=colour, label=f"μ̂ wheel {i + 1}")
+        true = log.friction_coefficient_end[:, i]
+        if np.isfinite(true).any():
+            ax_mu.plot(log.time_s, true, color=colour, ls=":", lw=1.0)
+        flagged = log.traction_slipping[:, i]
+        ax_mu.plot(log.time_s[flagged], log.estimated_friction[flagged, i], "v", color=colour, ms=4)
+        ax_conf.plot(
+            log.time_s, log.traction_confidence[:, i], color=colour, label=f"wheel {i + 1}"
+        )
+    ax_mu.plot([], [], color="0.3", ls=":", lw=1.0, label="true μ under the wheel")
+    ax_mu.plot([], [], "v", color="0.3", ms=4, label="flagged: wheel slipped")
+    ax_mu.set_ylim(bottom=0.0)
+    ax_mu.set_ylabel("friction bound μ̂ [-]\n(applied in each step)")
+    ax_conf.set_ylim(-0.05, 1.05)
+    ax_conf.set_ylabel("confidence of μ̂ [-]\n(tested share of the bound)")
+    _legend_above(ax_mu)
+    _legend_above(ax_conf)
+
+
 def plot_closed_loop(
     log: ClosedLoopLog,
     params: PlatformParams,
@@ -282,13 +312,16 @@ def closed_loop_figure(
     applied voltages with ±U_max; the between-sample peak friction effort with its limit 1.
     Right: slip velocity with the threshold above which a step counts as slipping; position
     drift from the reference (peak and final marked); the world path beside the reference;
-    the controller's solve times against the control period.
+    the controller's solve times against the control period. With adaptive traction (μ̂ in
+    the log) a fifth row adds the friction bound μ̂ per wheel beside the floor's true μ, the
+    steps flagged as slipping, and the estimate's confidence.
 
     ``log`` is a :class:`mecanum_mpc.closed_loop.ClosedLoopLog`, ``params`` the plant's
     parameters (for U_max), ``slip_threshold_m_s`` the metrics' slip threshold [m/s].
     """
-    fig = Figure(figsize=(13.0, 10.0), layout="constrained")
-    grid = fig.add_gridspec(4, 2)
+    adapted = _adapted(log)
+    fig = Figure(figsize=(13.0, 12.5 if adapted else 10.0), layout="constrained")
+    grid = fig.add_gridspec(5 if adapted else 4, 2)
     left = [fig.add_subplot(grid[0, 0])]
     left += [fig.add_subplot(grid[r, 0], sharex=left[0]) for r in (1, 2, 3)]
     ax_slip = fig.add_subplot(grid[0, 1], sharex=left[0])
@@ -299,7 +332,12 @@ def closed_loop_figure(
     slipping = int(np.any(np.abs(log.slip_velocity_peak) > slip_threshold_m_s, axis=1).sum())
     _slip_panel(ax_slip, log, slip_threshold_m_s, slipping)
     _drift_panel(ax_drift, log)
-    for ax in (*left, ax_slip, ax_drift):
+    timed = [*left, ax_slip, ax_drift]
+    if adapted:
+        traction = [fig.add_subplot(grid[4, c], sharex=left[0]) for c in (0, 1)]
+        _traction_panels(*traction, log)
+        timed += traction
+    for ax in timed:
         _time_axis(ax)
     _path_panel(fig.add_subplot(grid[2, 1]), log)
     _solve_time_panel(fig.add_subplot(grid[3, 1]), log)

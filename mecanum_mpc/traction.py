@@ -120,6 +120,8 @@ class TractionEstimate:
     traction_deficit_n : D along each wheel's force direction [N] (> 0: carries less than the
         rolling model says); NaN when not evaluated
     contact_force_n : F̂, what each wheel carried by its own torque balance [N]; NaN likewise
+    normal_loads_n : N_i, the model's normal loads at the interval's mean state (load transfer
+        included) [N]; μ̂_i·N_i is the force bound handed on at that state; NaN likewise
     slip_speed_m_s : ŝ along each wheel's force direction, the slip velocity estimated from
         the deficits [m/s]
     motor_evidence : wheels whose deficit alone exceeded the threshold
@@ -134,6 +136,7 @@ class TractionEstimate:
     slipping: NDArray[np.bool_]
     traction_deficit_n: FloatArray
     contact_force_n: FloatArray
+    normal_loads_n: FloatArray
     slip_speed_m_s: FloatArray
     motor_evidence: NDArray[np.bool_]
     rigid_motion_evidence: bool
@@ -322,6 +325,7 @@ class TractionEstimator:
             slipping=slipping,
             traction_deficit_n=deficit,
             contact_force_n=carried,
+            normal_loads_n=loads,
             slip_speed_m_s=slip_speed,
             motor_evidence=motor,
             rigid_motion_evidence=rigid_flag,
@@ -477,6 +481,7 @@ class TractionEstimator:
             slipping=slipping,
             traction_deficit_n=nan,
             contact_force_n=nan.copy(),
+            normal_loads_n=nan.copy(),
             slip_speed_m_s=self._slip_speed.copy() if hasattr(self, "_slip_speed") else nan,
             motor_evidence=none,
             rigid_motion_evidence=False,

@@ -11,7 +11,8 @@ step it
    the filter stops reading slip as load (:meth:`LoadTorqueEstimator.set_slipping`), and takes
    that filter's load estimate off the wheels' measured contact forces;
 3. calls the MPC's ``set_traction(μ̂)`` (effective for this step's solve) and steps the inner
-   controller.
+   controller; the result carries the estimate (``ControlResult.traction``), which the closed
+   loop logs (μ̂, confidence, slip flags and the force bound μ̂·N per wheel).
 
 The inner controller is the MPC itself or an :class:`OffsetFreeController` around one (the
 wrapper reaches the MPC through it). A controller without ``set_traction`` (the PI baseline
@@ -114,10 +115,13 @@ class AdaptiveTractionController:
             self._handed = estimate.friction
         result = self.controller.step(time_s, measurement, preview)
         self._held = np.asarray(result.voltages, dtype=float)
-        return _with_step_time(result, time.perf_counter() - start)
+        return _with_traction(result, time.perf_counter() - start, estimate)
 
 
-def _with_step_time(result: ControlResult, step_time_s: float) -> ControlResult:
+def _with_traction(
+    result: ControlResult, step_time_s: float, estimate: TractionEstimate
+) -> ControlResult:
+    """``result`` with the whole step's time and the estimate behind its bound (logged)."""
     import dataclasses
 
-    return dataclasses.replace(result, step_time_s=step_time_s)
+    return dataclasses.replace(result, step_time_s=step_time_s, traction=estimate)

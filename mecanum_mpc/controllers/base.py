@@ -12,12 +12,15 @@ from __future__ import annotations
 import enum
 from collections.abc import Callable
 from dataclasses import MISSING, dataclass, field, fields
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from mecanum_mpc.signals import Measurement, ReferencePreview
+
+if TYPE_CHECKING:
+    from mecanum_mpc.traction import TractionEstimate
 
 
 class SolverStatus(enum.Enum):
@@ -92,6 +95,8 @@ class ControlResult:
     mode : how the controller operated this step
     detected_fault : the latched fault the supervisor detected (NONE if none)
     fault_wheel : its wheel, 0..2, or None
+    traction : the traction estimate behind this step's friction bound (μ̂, confidence, slip
+        flags; :class:`~mecanum_mpc.traction.TractionEstimate`), None without adaptive traction
     """
 
     voltages: NDArray[np.float64]
@@ -109,6 +114,7 @@ class ControlResult:
     mode: OperatingMode = OperatingMode.NORMAL
     detected_fault: SensorFault = SensorFault.NONE
     fault_wheel: int | None = None
+    traction: TractionEstimate | None = None
 
     @classmethod
     def assemble(cls, **values: Any) -> ControlResult:
