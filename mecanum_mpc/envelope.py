@@ -456,7 +456,9 @@ class CapabilityEnvelope:
         cap = np.maximum(self.friction_usage, effort * (1.0 + 1e-9))
         plain_ok = np.max(np.abs(self.friction_effort(v, a)), axis=-1) <= cap
         upper = np.where(plain_ok, np.max(np.abs(self.voltage(v, a)), axis=-1), np.inf)
-        candidates = np.flatnonzero(upper >= np.max(lower))
+        # Where no internal force is needed the two bounds are equal, up to rounding (the
+        # peak's own sample could otherwise drop out and leave no candidate at all).
+        candidates = np.flatnonzero(upper >= np.max(lower) * (1.0 - 1e-9))
         limits = self._limits(inertial_acceleration(v, a)[candidates])
         volts = self.allocation.least_peak_voltage(
             body_force[candidates], u0[candidates], cap[candidates], limits
