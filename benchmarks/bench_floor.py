@@ -3,6 +3,9 @@ not know (issue 13's sweep grid), with and without adaptive traction.
 
 Run: python benchmarks/bench_floor.py [--calls N]            (lookup timing)
      python benchmarks/bench_floor.py --closed-loop [--scenarios a,b] [--mu 0.8,0.6] [--seeds N]
+     python benchmarks/bench_floor.py --grid [--jobs 2] [--scenarios ..] [--mu ..]
+         [--controllers lmpc,nmpc-rti] [--cg cg0,cg10] [--imu] [--csv FILE]
+                                                    (issue 13's full grid: floor_grid.py)
 
 Lookup. For each shipped floor and each preset platform it times, after 500 warm-up calls, N
 single-pose lookups ``FloorMap.wheel_friction(pose, wheel_positions)`` at random poses in a
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -100,18 +104,67 @@ def _row(scenario: str, mu: float, floor: str, adaptive: bool, rows: list) -> No
     )
 
 
+def grid(args: argparse.Namespace) -> None:
+    """Issue 13's full grid (floor_grid.py's docstring): the table, then the goals."""
+    import csv
+    import dataclasses
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import floor_grid as fg
+
+    cases = fg.grid_cases(
+        mus=tuple(float(v) for v in args.mu.split(",")) if args.mu else fg.MUS,
+        scenarios=tuple(args.scenarios.split(",")) if args.scenarios else fg.SCENARIOS,
+        controllers=tuple(args.controllers.split(",")),
+        platforms=tuple(args.cg.split(",")),
+        seed=args.seed,
+    )
+    if args.imu:
+        cases = [dataclasses.replace(c, imu=True) for c in cases]
+    if args.jobs > 2:
+        raise SystemExit("--jobs: at most 2 processes on this shared machine")
+    print(f"{len(cases)} runs in {args.jobs} process(es)", file=sys.stderr, flush=True)
+    start = time.perf_counter()
+    print(fg.HEADER, flush=True)
+    outcomes = fg.run_grid(cases, args.jobs, progress=lambda o: print(fg.row(o), flush=True))
+    print(f"\nwall time {time.perf_counter() - start:.0f} s for {len(cases)} runs")
+    for line in fg.summary(outcomes):
+        print("- " + line)
+    if args.csv:
+        with open(args.csv, "w", newline="") as f:
+            out = csv.writer(f)
+            names = [f.name for f in dataclasses.fields(fg.Case)]
+            values = [f.name for f in dataclasses.fields(fg.Outcome) if f.name != "case"]
+            out.writerow(names + values)
+            for o in outcomes:
+                c = dataclasses.astuple(o.case)
+                out.writerow([*c, *(getattr(o, v) for v in values)])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--calls", type=int, default=5000)
     parser.add_argument("--closed-loop", action="store_true", help="the closed-loop grid")
-    parser.add_argument("--scenarios", default="aggressive,paper_step")
-    parser.add_argument("--mu", default="0.8,0.6,0.45,0.3")
+    parser.add_argument("--grid", action="store_true", help="issue 13's full grid")
+    parser.add_argument("--scenarios", default=None)
+    parser.add_argument("--mu", default=None)
     parser.add_argument("--seeds", type=int, default=1)
     parser.add_argument("--platform", default="kubela2008", help="a preset (closed loop)")
+    parser.add_argument("--jobs", type=int, default=1, help="grid processes (at most 2)")
+    parser.add_argument("--controllers", default="lmpc,nmpc-rti", help="grid controllers")
+    parser.add_argument("--cg", default="cg0,cg10", help="grid platforms: cg0, cg10")
+    parser.add_argument("--seed", type=int, default=0, help="grid plant seed")
+    parser.add_argument("--imu", action="store_true", help="grid: an IMU on the robot")
+    parser.add_argument("--csv", default=None, help="grid: also write the rows to this CSV")
     args = parser.parse_args()
+    if args.grid:
+        grid(args)
+        return
     if args.closed_loop:
-        mus = [float(v) for v in args.mu.split(",")]
-        closed_loop(args.scenarios.split(","), mus, args.seeds, args.platform)
+        mus = [float(v) for v in (args.mu or "0.8,0.6,0.45,0.3").split(",")]
+        scenarios = (args.scenarios or "aggressive,paper_step").split(",")
+        closed_loop(scenarios, mus, args.seeds, args.platform)
         return
     rng = np.random.default_rng(0)
     poses = rng.uniform([-3.0, -3.0, -np.pi], [3.0, 3.0, np.pi], (args.calls, 3))
