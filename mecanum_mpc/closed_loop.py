@@ -83,6 +83,7 @@ _COLUMNS: tuple[tuple[str, tuple[int | str, ...], str], ...] = (
     ("estimated_pose", (3,), "f8"),
     ("estimated_friction", ("n",), "f8"),
     ("traction_confidence", ("n",), "f8"),
+    ("friction_bound", ("n",), "f8"),
     ("traction_bound_n", ("n",), "f8"),
     ("traction_slipping", ("n",), "?"),
 )
@@ -111,6 +112,7 @@ _V2_DEFAULTS = {
     # Added with the traction log (NaN/False: no adaptive traction ran).
     "estimated_friction": np.nan,
     "traction_confidence": np.nan,
+    "friction_bound": np.nan,
     "traction_bound_n": np.nan,
     "traction_slipping": False,
 }
@@ -121,6 +123,7 @@ _OPTIONAL = (
     "estimated_pose",
     "estimated_friction",
     "traction_confidence",
+    "friction_bound",
     "traction_bound_n",
     "traction_slipping",
 )
@@ -158,12 +161,14 @@ class ClosedLoopLog:
     friction_coefficient_end : (K, 3) [-]  the floor's true μ under each wheel at t_k + dt
     estimated_pose : (K, 3) [m, m, rad]  the pose estimator's (X, Y, θ) at time_s, NaN when
         none ran (``run_closed_loop(pose_estimator=...)``)
-    estimated_friction : (K, 3) [-]  μ̂, the friction bound the controller applied in step k
-        (the traction estimate from the interval that ended at time_s,
-        ``ControlResult.traction``; held over a lost sample); NaN without adaptive traction
+    estimated_friction : (K, 3) [-]  μ̂, the traction estimator's friction under each wheel
+        behind step k (from the interval that ended at time_s, ``ControlResult.traction``;
+        held over a lost sample); NaN without adaptive traction
     traction_confidence : (K, 3) [-]  the estimate's confidence in [0, 1] (tested share of μ̂)
-    traction_bound_n : (K, 3) [N]  μ̂_i·N_i, the force bound at the interval's model loads; NaN
-        when the sample was not evaluated
+    friction_bound : (K, 3) [-]  the μ the controller applied in step k: μ̂, or the lower
+        regrip bound under a wheel found slipping (TractionTuning.regrip_margin)
+    traction_bound_n : (K, 3) [N]  friction_bound_i·N_i, the force bound at the interval's
+        model loads; NaN when the sample was not evaluated
     traction_slipping : (K, 3) bool  wheels the estimator found slipping over the interval
     electrical_energy_j, friction_dissipation_j : (K,) [J]  per interval
     solve_time_s, step_time_s : (K,) [s]  as reported by the controller
@@ -223,6 +228,7 @@ class ClosedLoopLog:
     estimated_pose: FloatArray | None = None
     estimated_friction: FloatArray | None = None
     traction_confidence: FloatArray | None = None
+    friction_bound: FloatArray | None = None
     traction_bound_n: FloatArray | None = None
     traction_slipping: NDArray[np.bool_] | None = None
 
@@ -446,9 +452,10 @@ def _record_traction(rows: dict[str, Any], k: int, result: ControlResult) -> Non
     estimate = result.traction
     if estimate is None:
         rows["estimated_friction"][k] = rows["traction_confidence"][k] = np.nan
-        rows["traction_bound_n"][k] = np.nan
+        rows["friction_bound"][k] = rows["traction_bound_n"][k] = np.nan
         return
     rows["estimated_friction"][k] = estimate.friction
     rows["traction_confidence"][k] = estimate.confidence
-    rows["traction_bound_n"][k] = estimate.friction * estimate.normal_loads_n
+    rows["friction_bound"][k] = estimate.bound
+    rows["traction_bound_n"][k] = estimate.bound * estimate.normal_loads_n
     rows["traction_slipping"][k] = estimate.slipping

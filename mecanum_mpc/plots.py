@@ -263,11 +263,13 @@ def _adapted(log: ClosedLoopLog) -> bool:
 
 
 def _traction_panels(ax_mu: Axes, ax_conf: Axes, log: ClosedLoopLog) -> None:
-    """μ̂ (the bound applied) beside the floor's true μ under each wheel, the steps flagged
-    as slipping; and the estimate's confidence."""
+    """The friction bound applied and μ̂ beside the floor's true μ under each wheel, the steps
+    flagged as slipping; and the estimate's confidence."""
     for i in range(log.n_wheels):
         colour = _wheel_colour(i)
-        ax_mu.plot(log.time_s, log.estimated_friction[:, i], color=colour, label=f"μ̂ wheel {i + 1}")
+        bound = log.friction_bound[:, i]
+        ax_mu.plot(log.time_s, bound, color=colour, label=f"bound wheel {i + 1}")
+        ax_mu.plot(log.time_s, log.estimated_friction[:, i], color=colour, lw=0.8, alpha=0.5)
         true = log.friction_coefficient_end[:, i]
         if np.isfinite(true).any():
             ax_mu.plot(log.time_s, true, color=colour, ls=":", lw=1.0)
@@ -276,10 +278,11 @@ def _traction_panels(ax_mu: Axes, ax_conf: Axes, log: ClosedLoopLog) -> None:
         ax_conf.plot(
             log.time_s, log.traction_confidence[:, i], color=colour, label=f"wheel {i + 1}"
         )
+    ax_mu.plot([], [], color="0.3", lw=0.8, alpha=0.5, label="μ̂ (estimate)")
     ax_mu.plot([], [], color="0.3", ls=":", lw=1.0, label="true μ under the wheel")
     ax_mu.plot([], [], "v", color="0.3", ms=4, label="flagged: wheel slipped")
     ax_mu.set_ylim(bottom=0.0)
-    ax_mu.set_ylabel("friction bound μ̂ [-]\n(applied in each step)")
+    ax_mu.set_ylabel("friction bound μ̂ [-]\n(applied in each step, and μ̂)")
     ax_conf.set_ylim(-0.05, 1.05)
     ax_conf.set_ylabel("confidence of μ̂ [-]\n(tested share of the bound)")
     _legend_above(ax_mu)

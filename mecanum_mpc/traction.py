@@ -114,7 +114,9 @@ class TractionEstimate:
     Attributes
     ----------
     time_s : the sample's time [s]
-    friction : μ̂, the friction coefficient to assume under each wheel [-]
+    friction : μ̂, the friction coefficient estimated under each wheel [-]
+    bound : the friction coefficient the controller is to assume under each wheel [-]: μ̂,
+        or the regrip bound (1 − regrip_margin)·measured μ under a wheel found slipping
     confidence : the tested share of μ̂, in [0, 1] [-] (module docstring)
     slipping : the wheels found slipping over the last interval
     traction_deficit_n : D along each wheel's force direction [N] (> 0: carries less than the
@@ -132,6 +134,7 @@ class TractionEstimate:
 
     time_s: float
     friction: FloatArray
+    bound: FloatArray
     confidence: FloatArray
     slipping: NDArray[np.bool_]
     traction_deficit_n: FloatArray
@@ -321,6 +324,7 @@ class TractionEstimator:
         return TractionEstimate(
             time_s=float(time_s),
             friction=self._bounds.friction.copy(),
+            bound=self._bounds.bound(),
             confidence=self._bounds.confidence(),
             slipping=slipping,
             traction_deficit_n=deficit,
@@ -477,6 +481,7 @@ class TractionEstimator:
         return TractionEstimate(
             time_s=float(time_s),
             friction=self._bounds.friction.copy(),
+            bound=self._bounds.bound(),
             confidence=self._bounds.confidence(),
             slipping=slipping,
             traction_deficit_n=nan,

@@ -43,6 +43,12 @@ class TractionTuning:
         less cannot be at a friction limit unless the floor is ice (μ < 0.1, out of scope),
         so such a flag is noise
     margin : the bound handed on after a slip is (1 − margin)·measured μ [-]
+    regrip_margin : while a wheel is found slipping, the bound handed on is (1 −
+        regrip_margin)·measured μ instead [-]. A spinning wheel regrips only when the floor's
+        μN exceeds what its torque asks: its slip velocity falls by (μN − F)/m_eff per second.
+        Riding (1 − margin)·μ that is margin·μN/m_eff, 0.2 m/s per s on the paper robot at
+        μ = 0.3 (a slip of 0.2 m/s lasts 1 s: 10 % of an aggressive run); at
+        (1 − regrip_margin)·μ it is 6 times faster. 0 = no regrip bound (margin only).
     probe_hold_s : no probing for this long after a wheel's slip, at first [s]
     probe_hold_max_s : the longest hold, reached by doubling on the same floor [s]
     same_floor_tolerance : relative difference of two slips' μ within which the floor counts
@@ -51,6 +57,17 @@ class TractionTuning:
         ``probe_usage`` of its bound without slipping [1/s]: 0.3/s brings a bound from 0.29
         back to 0.8 in 3.4 s of use
     idle_rate_per_s : relative growth of μ̂ per second otherwise [1/s]
+    probe_step : the bound handed on follows μ̂'s probing growth in steps of this relative
+        size [-] (μ̂ itself grows at the rates above; a cut is handed on at once; 0: the
+        ramp itself). Why steps: on three wheels a steady slip is invisible (the
+        speeds fit a rigid motion), and a slipping wheel settles within τ_m = J_u/(k_m/(k_n·R_A)
+        + b) = 6.6 ms at a slip of a²·ΔF/(k_m/(k_n·R_A) + b) = 9 mm/s per newton ΔF it is asked
+        beyond μN (paper robot). A bound that ramps past μ at 0.3 %/step asks ever more without a
+        change the motor dynamics can see (deficit ≈ m_eff·ṡ ≈ 0), so the slip creeps up past
+        10 mm/s unseen. A raise of 8 % asks up to 0.08·μN = 1.6–4.2 N at once (μ = 0.3–0.8):
+        the slip's onset in that interval shows a deficit of about half of it, which the
+        slip-speed test flags (≥ 1.3 N overshoot, 11 mm/s of settled slip), and an overshoot
+        too small to flag settles below 10 mm/s.
     probe_usage : share of the bound above which the bound counts as tested [-]
     rigid_threshold_rad_s : norm of the rigid-motion residual that corroborates a slip (n >= 4)
         [rad/s]; 2 rad/s is 6 mm/s of slip at the paper robot's wheel
@@ -64,11 +81,13 @@ class TractionTuning:
     slip_deadband_m_s2: float = 0.25
     min_slip_friction: float = 0.1
     margin: float = 0.05
+    regrip_margin: float = 0.2
     probe_hold_s: float = 0.5
     probe_hold_max_s: float = 8.0
     same_floor_tolerance: float = 0.1
     probe_rate_per_s: float = 0.3
     idle_rate_per_s: float = 0.15
+    probe_step: float = 0.16
     probe_usage: float = 0.8
     rigid_threshold_rad_s: float = 2.0
     imu_threshold_m_s2: float = 1.5
@@ -89,7 +108,13 @@ class TractionTuning:
         for name in positive:
             if getattr(self, name) == 0.0:
                 raise ValueError(f"TractionTuning.{name} must be > 0")
-        for name in ("margin", "probe_usage", "imu_bias_gain", "min_slip_friction"):
+        for name in (
+            "margin",
+            "regrip_margin",
+            "probe_usage",
+            "imu_bias_gain",
+            "min_slip_friction",
+        ):
             if getattr(self, name) >= 1.0:
                 raise ValueError(f"TractionTuning.{name} must be < 1, got {getattr(self, name)!r}")
 
@@ -102,6 +127,14 @@ class FrictionBounds:
     friction : μ̂, shape (n,) [-]
     """
 
+    def bound(self) -> FloatArray:
+        """The friction coefficient to hand on, shape (n,) [-]: μ̂ as last released by a
+        probing step (``TractionTuning.probe_step``); less under a wheel that slipped in the
+        last sample (``regrip_margin``) until it regrips."""
+        t = self.tuning
+        regrip = self.friction * (1.0 - max(t.regrip_margin, t.margin)) / (1.0 - t.margin)
+        return np.where(self._slipped, regrip, self._released)
+
     def __init__(self, n: int, nominal: float, tuning: TractionTuning) -> None:
         self.nominal = float(nominal)
         self.tuning = tuning
@@ -111,6 +144,7 @@ class FrictionBounds:
         self._hold = np.full(n, tuning.probe_hold_s)
         self._slip_friction = np.full(n, np.nan)  # μ measured at each wheel's last slip
         self._slipped = np.zeros(n, dtype=bool)
+        self._released = np.full(n, self.nominal)  # μ̂ as last handed on in a probing step
 
     def update(self, slipping: NDArray[np.bool_], used: FloatArray, dt: float) -> None:
         """One sample: ``slipping`` wheels measured μ = ``used`` (|F̂|/N); the others carried
@@ -131,7 +165,8 @@ class FrictionBounds:
         self._update_hold(slipping & ~continuing, used)
         self._since_slip = np.where(slipping, 0.0, self._since_slip + dt)
         probing = (~slipping) & (self._since_slip >= self._hold)
-        tested = used >= t.probe_usage * self.friction
+        # The wheel tests the bound it was handed (the released step, below μ̂ while probing).
+        tested = used >= t.probe_usage * np.minimum(self.friction, self._released)
         rate = np.where(tested, t.probe_rate_per_s, t.idle_rate_per_s)
         raised = self.friction * (1.0 + np.where(probing, rate * dt, 0.0))
         # A traction carried without slipping is proven (to the estimate's accuracy, so less
@@ -139,6 +174,10 @@ class FrictionBounds:
         floor = (1.0 - t.margin) * self._tested
         raised = np.where(slipping, raised, np.maximum(raised, floor))
         self.friction = np.minimum(raised, self.nominal)
+        # Probing is handed on in steps (TractionTuning.probe_step): a cut passes at once.
+        step = self.friction >= self._released * (1.0 + t.probe_step)
+        release = (self.friction < self._released) | step | (self.friction == self.nominal)
+        self._released = np.where(release, self.friction, self._released)
 
     def _update_hold(self, onset: NDArray[np.bool_], used: FloatArray) -> None:
         """At a slip's first step: double the hold on the same floor, reset it on a new one."""

@@ -19,7 +19,13 @@ from mecanum_mpc.simulator import PlantConfig, Simulator
 PAPER = PlatformParams()
 TRUE_MU = 0.3
 NOISY = {"speed_noise_std_rad_s": 0.3, "speed_quantum_rad_s": 0.15, "current_noise_std_a": 0.02}
-_TRACTION = ("estimated_friction", "traction_confidence", "traction_bound_n", "traction_slipping")
+_TRACTION = (
+    "estimated_friction",
+    "traction_confidence",
+    "friction_bound",
+    "traction_bound_n",
+    "traction_slipping",
+)
 
 
 def _run(adaptive: bool, duration_s: float = 1.0) -> ClosedLoopLog:
@@ -54,11 +60,11 @@ def test_the_bound_starts_at_the_belief_and_lands_below_the_true_floor(adaptive_
 
 
 def test_force_bound_is_mu_times_the_static_loads(adaptive_log):
-    """CG at floor height: N_i = m·g/3 on every wheel, so μ̂_i·N_i / μ̂_i sums to m·g."""
+    """CG at floor height: N_i = m·g/3 on every wheel, whatever the bound."""
     log = adaptive_log
     evaluated = np.isfinite(log.traction_bound_n).all(axis=1)
     assert evaluated[1:].mean() > 0.95  # all but the first sample (no interval before it)
-    loads = log.traction_bound_n[evaluated] / log.estimated_friction[evaluated]
+    loads = log.traction_bound_n[evaluated] / log.friction_bound[evaluated]
     np.testing.assert_allclose(loads, PAPER.mass_kg * PAPER.gravity_m_per_s2 / 3, rtol=1e-3)
     confidence = log.traction_confidence
     assert np.all((confidence >= 0.0) & (confidence <= 1.0))

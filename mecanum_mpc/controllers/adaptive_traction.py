@@ -110,9 +110,9 @@ class AdaptiveTractionController:
         self.slip_steps += int(estimate.slipping.any())
         if self._filter is not None:
             self._filter.set_slipping(estimate.slipping)
-        if self._handed is None or not np.array_equal(estimate.friction, self._handed):
-            self._set_traction(estimate.friction)  # only on a change: it rewrites the QP's rows
-            self._handed = estimate.friction
+        if self._handed is None or not np.array_equal(estimate.bound, self._handed):
+            self._set_traction(estimate.bound)  # only on a change: it rewrites the QP's rows
+            self._handed = estimate.bound
         result = self.controller.step(time_s, measurement, preview)
         self._held = np.asarray(result.voltages, dtype=float)
         return _with_traction(result, time.perf_counter() - start, estimate)
