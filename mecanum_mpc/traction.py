@@ -69,6 +69,17 @@ The bound. Each wheel keeps μ̂_i (start: the platform's μ, the most it ever h
   traction used without slipping is a proven lower bound, and μ̂_i is never below it (less
   the same margin).
 
+What the controller is handed (``TractionEstimate.bound``) is μ̂ with two changes, both for
+the slips the motor dynamics cannot see or stop quickly:
+
+- probing is handed on in steps of ``probe_step`` (16 %): μ̂ ramps, the bound stays until μ̂
+  is a step above it, then jumps to μ̂ (a cut passes at once). On three wheels a slip that
+  settles is invisible, and a bound that ramps past μ lets a slip creep up past 10 mm/s
+  without a change to see; a step asks its whole overshoot at once, and the onset shows;
+- while a wheel is found slipping, the bound under it is (1 − ``regrip_margin``)·measured μ,
+  so that the floor's μN exceeds what the wheel asks by a fifth and the spinning wheel
+  regrips within a few samples rather than riding its slip at the margin.
+
 Confidence: μ_tested,i / μ̂_i in [0, 1], where μ_tested is the traction the wheel has proven
 since its last slip (the slip's measured μ, then the largest |F̂|/N it carried without
 slipping): 1 when the whole bound has been tested, lower while it rests on probing.
@@ -76,14 +87,15 @@ slipping): 1 when the whole bound has been tested, lower while it rests on probi
 A sample with a lost channel (or the first after one) is not evaluated: the estimate is held
 and marked ``evaluated = False``.
 
-Limits (measured, see benchmarks/bench_floor.py). On three wheels without an IMU a slip that
-neither grows nor shrinks is invisible (the speeds fit a rigid motion, and the torques then
-fit the measured accelerations): ŝ forgets it at the leak's rate, so such a wheel counts as
-rolling once its bound has been cut. A slip that creeps (a deficit inside the dead band)
-is found late: on the paper robot's ``aggressive`` at μ = 0.3–0.45 the LMPC still slips in
-5–7 % of the steps (100 % without), mostly while probing above the true μ; on mecanum4
-the rolling model carries biases of about 0.2 m/s² in slip acceleration at full voltage,
-which sets the dead band.
+Limits (measured, see benchmarks/bench_floor.py --grid). On three wheels without an IMU a
+slip that neither grows nor shrinks is invisible (the speeds fit a rigid motion, and the
+torques then fit the measured accelerations): ŝ forgets it at the leak's rate, so such a wheel
+counts as rolling once its bound has been cut. A slip that creeps (a deficit inside the dead
+band, as when the demand itself rises slowly through μ below an untested bound) is found
+late or not at all. The first interval on an unknown floor slips before any sample can show
+it: on the paper robot's ``aggressive`` launch at μ = 0.3 the slip reaches 0.25 m/s within
+those 10 ms. On mecanum4 the rolling model carries biases of about 0.2 m/s² in slip
+acceleration at full voltage, which sets the dead band.
 """
 
 from __future__ import annotations

@@ -4,7 +4,8 @@
 :class:`FrictionBounds` is the bound's policy (the module docstring of
 :mod:`mecanum_mpc.traction`, "The bound"): the measured μ less a margin after a slip, the
 least value within one slip, the proven traction as a floor, and cautious probing with a hold
-that doubles while the floor stays the same.
+that doubles while the floor stays the same; what is handed on (:meth:`FrictionBounds.bound`)
+follows the probing in steps and drops to a regrip bound under a slipping wheel.
 """
 
 from __future__ import annotations
