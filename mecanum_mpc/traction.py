@@ -76,9 +76,9 @@ the slips the motor dynamics cannot see or stop quickly:
   is a step above it, then jumps to μ̂ (a cut passes at once). On three wheels a slip that
   settles is invisible, and a bound that ramps past μ lets a slip creep up past 10 mm/s
   without a change to see; a step asks its whole overshoot at once, and the onset shows;
-- while a wheel is found slipping, the bound under it is (1 − ``regrip_margin``)·measured μ,
-  so that the floor's μN exceeds what the wheel asks by a fifth and the spinning wheel
-  regrips within a few samples rather than riding its slip at the margin.
+- optionally (``regrip_margin`` > 0; off by default, see its entry for why), while a wheel
+  is found slipping the bound under it is (1 − ``regrip_margin``)·measured μ, so that the
+  spinning wheel regrips faster than at the margin.
 
 Confidence: μ_tested,i / μ̂_i in [0, 1], where μ_tested is the traction the wheel has proven
 since its last slip (the slip's measured μ, then the largest |F̂|/N it carried without

@@ -49,7 +49,11 @@ class TractionTuning:
         μN exceeds what its torque asks: its slip velocity falls by (μN − F)/m_eff per second.
         Riding (1 − margin)·μ that is margin·μN/m_eff, 0.2 m/s per s on the paper robot at
         μ = 0.3 (a slip of 0.2 m/s lasts 1 s: 10 % of an aggressive run); at
-        (1 − regrip_margin)·μ it is 6 times faster. 0 = no regrip bound (margin only).
+        (1 − regrip_margin)·μ it is regrip_margin/margin times faster. 0 (the default) = no
+        regrip bound. Measured (bench_floor.py): 0.2–0.3 shortens the launch slip on a uniform
+        low floor (14 → 6 slipping steps at μ = 0.3) but the sudden cut can make the
+        attribution accuse rolling wheels: on ``aggressive`` at μ = 0.35 on the wet strip two
+        wheels were handed μ ≈ 0.1 for seconds and the robot ended 2 m off (0.2 m without).
     probe_hold_s : no probing for this long after a wheel's slip, at first [s]
     probe_hold_max_s : the longest hold, reached by doubling on the same floor [s]
     same_floor_tolerance : relative difference of two slips' μ within which the floor counts
@@ -82,7 +86,7 @@ class TractionTuning:
     slip_deadband_m_s2: float = 0.25
     min_slip_friction: float = 0.1
     margin: float = 0.05
-    regrip_margin: float = 0.2
+    regrip_margin: float = 0.0
     probe_hold_s: float = 0.5
     probe_hold_max_s: float = 8.0
     same_floor_tolerance: float = 0.1
