@@ -71,7 +71,14 @@ step). Otherwise the next input of the last accepted plan, if it passes the same
 :class:`~mecanum_mpc.controllers.fallback.SafeBrake`. A capped iterate that fails its check
 is still the next warm start (so a budget that stops IPOPT's cold start does not stop every
 step after it). The RTI's initial sweeps after ``reset`` stop when another would overrun the
-budget. The voltages are clipped to ±U_max as the last guard; ``planned_voltages`` is the
+budget. Step 0 is prepared before the clock starts (:meth:`NonlinearMPC.prepare`, called by
+the closed loop after ``reset``): IPOPT's cold solve and the RTI's initial sweeps are done
+there, and step 0 reuses them (the same parameters) or warm-starts from them. IPOPT checks its
+wall time only between iterations, and the part of a call before its first iteration check
+(CasADi's call, IPOPT's initialisation, the first evaluations and factorisation) cannot be
+stopped at all: its budget is not a hard bound; a stopped solve is a counted fallback
+(``TIME_LIMIT``). ``reset`` also sets the RTI's OSQP ρ back, so a run does not depend on the
+one before. The voltages are clipped to ±U_max as the last guard; ``planned_voltages`` is the
 output before it. Fallbacks and statuses are counted; with ``strict=True`` a failure raises
 :class:`NMPCSolveError` instead. A setting whose warm-up steps overrun the budget warns
 (:class:`~mecanum_mpc.controllers.budget.RealTimeWarning`).
@@ -82,6 +89,7 @@ from __future__ import annotations
 import math
 import tempfile
 import time
+from dataclasses import replace
 
 import casadi as ca
 import numpy as np
@@ -89,7 +97,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mecanum_mpc.casadi_lock import builds_casadi
 from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
-from mecanum_mpc.controllers.budget import StepBudget
+from mecanum_mpc.controllers.budget import PREPARE_LIMIT_S, StepBudget
 from mecanum_mpc.controllers.disturbance import validate_load_torque, validate_traction
 from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck, SafeBrake
 from mecanum_mpc.controllers.nmpc.config import (
@@ -193,6 +201,7 @@ class NonlinearMPC:
         )
         self._jit_dir = None if self._jit_tmp is None else self._jit_tmp.name
         self._ipopt: ca.Function | None = None
+        self._ipopt_prepare: ca.Function | None = None  # prepare's, without the step's cap
         self._rti: RealTimeIteration | None = None
         budget = config.tuning.step_budget
         reserve = _IPOPT_RESERVE if config.solver is NMPCSolver.IPOPT else _RTI_RESERVE
@@ -281,8 +290,12 @@ class NonlinearMPC:
         self.status_counts: dict[SolverStatus, int] = dict.fromkeys(SolverStatus, 0)
         self.budget.reset()
         self.supervisor.reset()
+        if self._rti is not None:
+            self._rti.reset()  # OSQP's adapted ρ: a run does not depend on the one before
         self._pose: FloatArray | None = None
         self._ref_heading: float | None = None
+        # prepare's NLP parameters and solution, for step 0 if its parameters are the same.
+        self._prepared: tuple[FloatArray, _Solution] | None = None
 
     @property
     def tracks_pose(self) -> bool:
@@ -370,6 +383,17 @@ class NonlinearMPC:
         preview : reference with at least N + 1 rows at the controller's sample time
         """
         start = time.perf_counter()
+        x0, p, guess = self._problem(measurement, preview)
+        sol = self._solve(guess, p, start)
+        self.status_counts[sol.status] += 1
+        result = self._conclude(time_s, sol, x0, p, start)
+        self.budget.record(result.step_time_s, stopped=sol.status is SolverStatus.TIME_LIMIT)
+        return result
+
+    def _problem(
+        self, measurement: Measurement, preview: ReferencePreview
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(measured state x0, NLP parameters p, primal start) of a step."""
         x0 = self._measured_state(measurement)
         v_ref, a_ref = self._reference(preview)
         if self.ocp.pose:
@@ -383,11 +407,109 @@ class NonlinearMPC:
             if self._w_guess is not None
             else self.ocp.initial_guess(x_nlp, self._u_prev)
         )
-        sol = self._solve(guess, p, start)
-        self.status_counts[sol.status] += 1
-        result = self._conclude(time_s, sol, x0, p, start)
-        self.budget.record(result.step_time_s, stopped=sol.status is SolverStatus.TIME_LIMIT)
-        return result
+        return x0, p, guess
+
+    def prepare(
+        self, preview: ReferencePreview, measurement: Measurement | NDArray | None = None
+    ) -> ControlResult:
+        """Solve step 0's NLP before the clock starts, so that step 0 is a warm step.
+
+        For a caller that knows the reference before the first step (the closed loop calls it
+        after ``reset``): step 0's problem for the expected measurement (default: at rest, no
+        current) and ``preview``, solved as step 0 would be without preparation (IPOPT from
+        the initial guess; the RTI's initial sweeps), but not held to the step budget
+        (:meth:`~mecanum_mpc.controllers.budget.StepBudget.offline`; IPOPT: a second solver
+        without the step's wall-time cap, see :meth:`_prepare_ipopt`).
+        Its primal-dual solution is step 0's warm start, unshifted: the
+        RTI's step 0 is then one sweep, IPOPT's a warm-started solve. Nothing is applied: the
+        last voltage, the counters and the budget's warm-up stay as they were; the load torques
+        and traction set before are used. In pose tracking the pose set by :meth:`set_pose`
+        is used, else the preview's first pose. An iterate that is inexact or capped (the RTI's
+        capped QPs, an IPOPT wall-time stop) is still kept as the warm start: step 0 solves
+        and checks anew. A failed solve (not finite, infeasible, a numerical error) is
+        dropped, and step 0 then starts cold as without preparation.
+
+        Parameters
+        ----------
+        preview : the reference rows 0..N of step 0
+        measurement : the expected step-0 measurement, a :class:`Measurement` or its channels
+            (φ, i), shape (2n,)  [rad/s, A]; None: at rest
+
+        Returns
+        -------
+        The prepared solve as a ControlResult (status, iterations, solve time, plan)
+
+        Raises
+        ------
+        ValueError : as :meth:`step`, for a malformed preview or measurement
+        """
+        start = time.perf_counter()
+        x = np.zeros(2 * self.n_wheels) if measurement is None else measurement
+        self._w_guess = self._lam_w = self._lam_g = self._plan = self._prepared = None
+        self._plan_age = 0
+        pose, heading = self._pose, self._ref_heading
+        expected = getattr(preview, "pose", None)  # the reference's start pose
+        if self.ocp.pose and pose is None and expected is not None:
+            self._pose = np.asarray(expected[0], dtype=float)
+        try:
+            with self.budget.offline():
+                _, p, guess = self._problem(x, preview)
+                if self._ipopt is not None:
+                    sol = self._prepare_ipopt(guess, p, start)
+                else:
+                    sol = self._solve(guess, p, start)
+        finally:
+            self._pose, self._ref_heading = pose, heading
+        plan = self.ocp.inputs(sol.w)
+        if (sol.status is SolverStatus.SOLVED or sol.status in _CHECKED) and math.isfinite(
+            sol.w.sum()
+        ):
+            # Step 0's own iterate: its warm start as it is (step 0 solves and checks anew);
+            # a fallback there takes input 0 of the plan, after the model check.
+            self._w_guess, self._lam_w, self._lam_g = sol.w, sol.lam_w, sol.lam_g
+            self._plan, self._plan_age = plan, -1
+            self._prepared = (p.copy(), sol)
+        return ControlResult(
+            voltages=self._guard(plan[0]),
+            status=sol.status,
+            solve_time_s=sol.solve_time_s,
+            step_time_s=time.perf_counter() - start,
+            iterations=sol.iterations,
+            fallback_count=self.fallback_count,
+            predicted_inputs=plan,
+            planned_voltages=plan[0].copy(),
+        )
+
+    def _prepare_ipopt(self, guess: FloatArray, p: FloatArray, start: float) -> _Solution:
+        """IPOPT's solve in :meth:`prepare`. Its ``max_wall_time`` is fixed when it is built
+        (the step budget), so prepare uses a second IPOPT on the same NLP capped at
+        :data:`~mecanum_mpc.controllers.budget.PREPARE_LIMIT_S` only (built at the first
+        prepare, ≈ 0.3 s, then kept; the same iterates as the capped one until its cap). With
+        ``jit`` (a second compilation would take 10–60 s) the capped solver is called again
+        from its iterate until it converges, a call makes no iteration, or the limit passes;
+        iterations and solve times then add up."""
+        if not self.config.jit:
+            if self._ipopt_prepare is None:
+                self._ipopt_prepare = self._build_prepare_ipopt()
+            return solve_ipopt(self._ipopt_prepare, self.ocp, guess, p, None, None)
+        sol = self._solve_ipopt(guess, p)
+        iterations, solve_time = sol.iterations, sol.solve_time_s
+        while (
+            sol.status is SolverStatus.TIME_LIMIT
+            and math.isfinite(sol.w.sum())
+            and time.perf_counter() - start < PREPARE_LIMIT_S
+        ):
+            sol = solve_ipopt(self._ipopt, self.ocp, sol.w, p, sol.lam_w, sol.lam_g)
+            iterations += sol.iterations
+            solve_time += sol.solve_time_s
+            if sol.iterations == 0:
+                break  # a cap below IPOPT's cost per call: no progress to go on with
+        return replace(sol, iterations=iterations, solve_time_s=solve_time)
+
+    @builds_casadi
+    def _build_prepare_ipopt(self) -> ca.Function:
+        config = replace(self.config, ipopt=replace(self.config.ipopt, max_wall_time_s=None))
+        return build_ipopt(self.ocp, config, PREPARE_LIMIT_S, self._jit_dir)
 
     def _conclude(
         self, time_s: float, sol: _Solution, x0: FloatArray, p: FloatArray, start: float
@@ -422,6 +544,12 @@ class NonlinearMPC:
 
     # Solving -----------------------------------------------------------------------------
     def _solve(self, guess: FloatArray, p: FloatArray, start: float) -> _Solution:
+        """The step's solve; step 0 after :meth:`prepare` with the prepared parameters takes
+        the prepared solution (0 iterations, no solve time: the same computation, done
+        before the clock started)."""
+        prepared, self._prepared = self._prepared, None
+        if prepared is not None and np.array_equal(prepared[0], p):
+            return replace(prepared[1], iterations=0, solve_time_s=0.0)
         if self._ipopt is not None:
             return self._solve_ipopt(guess, p)
         return self._solve_rti(guess, p, start)
