@@ -16,9 +16,9 @@ position drift, RMS planar velocity error (tracking), steps the traction estimat
 (on the nominal floor every flag is a false slip detection), and the flags not backed by a
 true slip (flagged at t_k while no wheel slipped faster than 5 mm/s over [t_{k−1}, t_k]).
 The cases run in ``jobs`` processes (at most 2 on the shared machine), each with a controller
-built for it: a controller reset and reused gives other voltages (up to 0.07 V over a run, for
-the LMPC and the RTI alike: some solver state outlives ``reset``), so reuse would make a row
-depend on the runs before it.
+built for it, so that no row depends on the runs before it (a controller reset and reused gave
+other voltages, up to 0.07 V over a run, before the step-0 work on the reset path; since then
+1e-11 V).
 """
 
 from __future__ import annotations
