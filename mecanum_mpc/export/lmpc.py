@@ -200,6 +200,7 @@ def _config_header(ctrl: LinearMPC, name: str, functions: list) -> str:
         f"#define C_MAX_ITER {int(solver.max_iter)}",
         f"#define C_EPS_ABS {float(solver.eps_abs)!r}",
         f"#define C_EPS_REL {float(solver.eps_rel)!r}",
+        f"#define C_RHO {float(ctrl._solver._rho)!r}",
         f"static const double C_U_SCALE[{nu}] = {{{c_array(u_scale)}}};",
         f"static const double C_SPEED_MAP[9] = {{{c_array(ctrl._speed_map.ravel())}}};",
         "static const double C_TO_STATE[] = {"
