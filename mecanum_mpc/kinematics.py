@@ -250,13 +250,21 @@ def planar_displacement(body_velocity: NDArray, duration_s: float | NDArray) -> 
 
 def _planar_displacement_one(v: FloatArray, h: float) -> FloatArray:
     """:func:`planar_displacement` for one velocity and one duration (same formulas)."""
-    vx, vy, w = float(v[0]), float(v[1]), float(v[2])
+    return np.array(planar_displacement_scalars(float(v[0]), float(v[1]), float(v[2]), h))
+
+
+def planar_displacement_scalars(
+    vx: float, vy: float, w: float, h: float
+) -> tuple[float, float, float]:
+    """:func:`planar_displacement` of one body velocity (v_x, v_y, ω) [m/s, m/s, rad/s] over
+    ``h`` [s], in Python floats: (Δx, Δy, Δθ) [m, m, rad] (for per-step paths such as the pose
+    estimator's, where a small array costs more than the arithmetic)."""
     phi = w * h
     if abs(phi) < 1e-4:
         s, c = 1.0 - phi * phi / 6.0, 0.5 * phi - phi**3 / 24.0
     else:
         s, c = math.sin(phi) / phi, (1.0 - math.cos(phi)) / phi
-    return np.array([h * (s * vx - c * vy), h * (c * vx + s * vy), phi])
+    return h * (s * vx - c * vy), h * (c * vx + s * vy), phi
 
 
 def planar_pose_step(pose: NDArray, body_velocity: NDArray, duration_s: float) -> FloatArray:

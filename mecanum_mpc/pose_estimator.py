@@ -33,19 +33,25 @@ had the fix at time s. R is the fix's stated noise unless the configuration give
 whose Mahalanobis distance (z − p)ᵀ·S⁻¹·(z − p) exceeds :attr:`~PoseEstimatorConfig.gate` is
 rejected as an outlier. With ``latency_compensation`` False the filter applies every fix as if
 it described the pose now (the delay ignored): a baseline to measure the buffer against.
+
+Implementation. The per-step path works on Python floats, not 3 × 3 arrays (whose construction
+and small products cost more than the arithmetic): a pose is a tuple (X, Y, θ), a covariance
+the tuple of its upper triangle (P_xx, P_xy, P_xθ, P_yy, P_yθ, P_θθ); arrays are made only for
+the :class:`PoseEstimate` handed out. The buffer's instants are updated in place by a replay.
 """
 
 from __future__ import annotations
 
 import enum
 import math
+import operator
 from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from mecanum_mpc.kinematics import planar_pose_step, speed_matrix
+from mecanum_mpc.kinematics import planar_displacement_scalars, speed_matrix
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform import Platform
 from mecanum_mpc.signals import Measurement, PoseMeasurement
@@ -166,14 +172,36 @@ class PoseEstimate:
     fix: FixOutcome
 
 
-@dataclass
+Vec3 = tuple[float, float, float]
+Sym3 = tuple[float, float, float, float, float, float]  # upper triangle: xx, xy, xθ, yy, yθ, θθ
+
+
+def _sym(matrix: NDArray) -> Sym3:
+    """The upper triangle of the symmetric part of a 3 × 3 matrix."""
+    m = 0.5 * (np.asarray(matrix, dtype=float) + np.asarray(matrix, dtype=float).T)
+    return (m[0, 0], m[0, 1], m[0, 2], m[1, 1], m[1, 2], m[2, 2])
+
+
+def _full(c: Sym3) -> FloatArray:
+    a, b, d, e, f, g = c
+    return np.array([[a, b, d], [b, e, f], [d, f, g]])
+
+
 class _Instant:
-    time_s: float
-    pose: FloatArray
-    cov: FloatArray
-    velocity: FloatArray  # ν over the interval that ends here
-    velocity_cov: FloatArray
-    h: float
+    """One instant of the buffer: its time, pose and covariance, and the ν (with Σ_ν) over the
+    interval of length h that ends here."""
+
+    __slots__ = ("cov", "h", "pose", "time_s", "velocity", "velocity_cov")
+
+    def __init__(
+        self, time_s: float, pose: Vec3, cov: Sym3, velocity: Vec3, velocity_cov: Sym3, h: float
+    ) -> None:
+        self.time_s = time_s
+        self.pose = pose
+        self.cov = cov
+        self.velocity = velocity
+        self.velocity_cov = velocity_cov
+        self.h = h
 
 
 class PoseEstimator:
@@ -196,18 +224,26 @@ class PoseEstimator:
             raise ValueError(f"config must be a PoseEstimatorConfig, got {config!r}")
         if not isinstance(platform, PlatformParams | Platform):
             raise ValueError(f"platform must be a PlatformParams or a Platform, got {platform!r}")
+        cfg = self.config
         self._K = speed_matrix(platform)
         self.n_wheels = self._K.shape[0]
         self._K_pinv = np.linalg.pinv(self._K)
-        sigma = self.config.speed_noise_std_rad_s
-        self._speed_cov = sigma**2 * self._K_pinv @ self._K_pinv.T
+        self._pinv_rows = [tuple(row) for row in self._K_pinv.tolist()]
+        sigma = cfg.speed_noise_std_rad_s
+        self._speed_cov = _sym(sigma**2 * self._K_pinv @ self._K_pinv.T)
+        lost = cfg.lost_velocity_std**2
+        a, b, d, e, f, g = self._speed_cov
+        self._lost_cov = (a + lost, b, d, e + lost, f, g + lost)
+        self._yaw_var = cfg.yaw_rate_noise_std_rad_s**2
+        self._drift = cfg.relative_drift_std
         self.reset()
 
     def reset(
         self, pose: NDArray | None = None, covariance: NDArray | None = None, time_s: float = 0.0
     ) -> None:
         """Start at ``pose`` (default the origin) with ``covariance`` (default from the
-        configuration's initial σ); the first ``update`` is taken to be at ``time_s``."""
+        configuration's initial σ; its symmetric part is used); the first ``update`` is taken
+        to be at ``time_s``."""
         cfg = self.config
         p = np.zeros(3) if pose is None else np.array(pose, dtype=float)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
@@ -218,9 +254,9 @@ class PoseEstimator:
             cov = np.array(covariance, dtype=float)
             if cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
                 raise ValueError(f"covariance must be a finite 3 × 3 matrix, got {cov!r}")
-        self._start = (float(time_s), p, cov)
+        self._start = (float(time_s), tuple(p.tolist()), _sym(cov))
         self._buffer: deque[_Instant] = deque()
-        self._own: tuple[FloatArray, FloatArray] | None = None  # the last instant's ν, Σ_ν
+        self._own: tuple[Vec3, Sym3] | None = None  # the last instant's ν, Σ_ν
         self.fixes_applied = 0
         self.fixes_rejected = 0
         self._rejected_in_row = 0
@@ -228,12 +264,12 @@ class PoseEstimator:
     @property
     def pose(self) -> FloatArray:
         """The estimate now, shape (3,) [m, m, rad] (the reset pose before any update)."""
-        return self._buffer[-1].pose.copy() if self._buffer else self._start[1].copy()
+        return np.array(self._buffer[-1].pose if self._buffer else self._start[1])
 
     @property
     def covariance(self) -> FloatArray:
         """Its covariance now, shape (3, 3)."""
-        return self._buffer[-1].cov.copy() if self._buffer else self._start[2].copy()
+        return _full(self._buffer[-1].cov if self._buffer else self._start[2])
 
     def update(self, time_s: float, measurement: Measurement) -> PoseEstimate:
         """Propagate to ``time_s`` [s] with this sample's odometry, then apply its fix, if any.
@@ -244,66 +280,117 @@ class PoseEstimator:
             raise ValueError(
                 f"measurement must be a Measurement of {self.n_wheels} wheels, got {measurement!r}"
             )
+        time_s = float(time_s)
         velocity, velocity_cov = self._odometry(measurement)
-        if not self._buffer:
+        buf = self._buffer
+        if not buf:
             t0, p0, c0 = self._start
             if not math.isclose(time_s, t0, abs_tol=_EPS_S):
                 raise ValueError(f"the first update must be at the reset time {t0} s, got {time_s}")
-            self._buffer.append(_Instant(t0, p0, c0, velocity, velocity_cov, 0.0))
+            buf.append(_Instant(t0, p0, c0, velocity, velocity_cov, 0.0))
         else:
-            last = self._buffer[-1]
-            h = float(time_s) - last.time_s
+            last = buf[-1]
+            h = time_s - last.time_s
             if h < -_EPS_S:
                 raise ValueError(f"time_s {time_s} s is before the last update {last.time_s} s")
-            prev_velocity, prev_cov = self._own
-            mean = 0.5 * (prev_velocity + velocity)
-            mean_cov = 0.5 * (prev_cov + velocity_cov)
-            pose, cov = self._propagate(last.pose, last.cov, mean, mean_cov, max(h, 0.0))
-            self._buffer.append(_Instant(float(time_s), pose, cov, mean, mean_cov, max(h, 0.0)))
+            h = max(h, 0.0)
+            (pv0, pv1, pv2), pc = self._own  # type: ignore[misc]
+            mean = (0.5 * (pv0 + velocity[0]), 0.5 * (pv1 + velocity[1]), 0.5 * (pv2 + velocity[2]))
+            c0, c1, c2, c3, c4, c5 = velocity_cov
+            mean_cov = (
+                0.5 * (pc[0] + c0),
+                0.5 * (pc[1] + c1),
+                0.5 * (pc[2] + c2),
+                0.5 * (pc[3] + c3),
+                0.5 * (pc[4] + c4),
+                0.5 * (pc[5] + c5),
+            )
+            pose, cov = self._propagate(last.pose, last.cov, mean, mean_cov, h)  # type: ignore[arg-type]
+            buf.append(_Instant(time_s, pose, cov, mean, mean_cov, h))  # type: ignore[arg-type]
         self._own = (velocity, velocity_cov)
-        self._trim(float(time_s))
-        outcome = self._correct(measurement.pose, float(time_s))
-        now = self._buffer[-1]
-        return PoseEstimate(now.time_s, now.pose.copy(), now.cov.copy(), velocity, outcome)
+        self._trim(time_s)
+        outcome = self._correct(measurement.pose, time_s)
+        now = buf[-1]
+        return PoseEstimate(
+            now.time_s, np.array(now.pose), _full(now.cov), np.array(velocity), outcome
+        )
 
     # Odometry ---------------------------------------------------------------------------
-    def _odometry(self, measurement: Measurement) -> tuple[FloatArray, FloatArray]:
+    def _odometry(self, measurement: Measurement) -> tuple[Vec3, Sym3]:
         n = self.n_wheels
         read = measurement.valid[:n]
         speeds = measurement.motor_speeds
-        if read.all():
-            velocity, cov = self._K_pinv @ speeds, self._speed_cov.copy()
+        if all(read.tolist()):  # K⁺·φ in floats (a 3 × n product costs less than its array)
+            phi = speeds.tolist()
+            velocity, cov = (
+                [sum(map(operator.mul, row, phi)) for row in self._pinv_rows],
+                (self._speed_cov),
+            )
         elif read.sum() >= 3 and np.linalg.matrix_rank(self._K[read]) == 3:
             pinv = np.linalg.pinv(self._K[read])
-            velocity = pinv @ speeds[read]
-            cov = self.config.speed_noise_std_rad_s**2 * pinv @ pinv.T
+            velocity = (pinv @ speeds[read]).tolist()
+            cov = _sym(self.config.speed_noise_std_rad_s**2 * pinv @ pinv.T)
         else:
-            velocity = np.zeros(3) if self._own is None else self._own[0].copy()
-            cov = self._speed_cov + self.config.lost_velocity_std**2 * np.eye(3)
+            velocity = [0.0, 0.0, 0.0] if self._own is None else list(self._own[0])
+            cov = self._lost_cov
         imu = getattr(measurement, "imu", None)  # Measurement.imu, where the robot has one
         if self.config.use_imu and imu is not None:
             velocity[2] = float(imu.yaw_rate_rad_s)
-            cov[2, :] = cov[:, 2] = 0.0
-            cov[2, 2] = self.config.yaw_rate_noise_std_rad_s**2
-        return velocity, cov
+            cov = (cov[0], cov[1], 0.0, cov[3], 0.0, self._yaw_var)
+        return (velocity[0], velocity[1], velocity[2]), cov
 
     def _propagate(
-        self, pose: FloatArray, cov: FloatArray, v: FloatArray, v_cov: FloatArray, h: float
-    ) -> tuple[FloatArray, FloatArray]:
+        self, pose: Vec3, cov: Sym3, v: Vec3, v_cov: Sym3, h: float
+    ) -> tuple[Vec3, Sym3]:
+        """One odometry interval: the exact pose step and P ← F·P·Fᵀ + G·(Σ_ν + drift)·Gᵀ
+        (module docstring), written out on the upper triangles."""
         if h <= 0.0:
-            return pose.copy(), cov.copy()
-        new = planar_pose_step(pose, v, h)
-        dx, dy = new[0] - pose[0], new[1] - pose[1]
-        F = np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]])
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        turn = 0.5 * v[2] * h
-        local = h * np.array([[1.0, -turn, -0.5 * h * v[1]], [turn, 1.0, 0.5 * h * v[0]]])
-        G = np.zeros((3, 3))
-        G[0:2] = np.array([[c, -s], [s, c]]) @ local
-        G[2, 2] = h
-        drift = (self.config.relative_drift_std * v) ** 2 * (_DRIFT_TIME_S / h)
-        Q = G @ (v_cov + np.diag(drift)) @ G.T
-        return new, F @ cov @ F.T + Q
+            return pose, cov
+        x, y, th = pose
+        vx, vy, w = v
+        bx, by, dth = planar_displacement_scalars(vx, vy, w, h)
+        c, s = math.cos(th), math.sin(th)
+        dx, dy = c * bx - s * by, s * bx + c * by  # the body step rotated into the world
+        new = (x + dx, y + dy, th + dth)
+        # F·P·Fᵀ, F = [[1, 0, −Δy], [0, 1, Δx], [0, 0, 1]]
+        a, b, d, e, f, g = cov
+        r02, r12 = d - dy * g, f + dx * g
+        fp = (a - dy * d - dy * r02, b - dy * f + dx * r02, r02, e + dx * f + dx * r12, r12, g)
+        # G = [[g00, g01, g02], [g10, g11, g12], [0, 0, h]]: Rot(θ)·h·[[1, −ω·h/2, −h·v_y/2],
+        # [ω·h/2, 1, h·v_x/2]] above, h·Δθ/Δω below (first order in ω·h)
+        turn = 0.5 * w * h
+        l01, l02, l10, l12 = -h * turn, -h * 0.5 * h * vy, h * turn, h * 0.5 * h * vx
+        g00, g01, g02 = c * h - s * l10, c * l01 - s * h, c * l02 - s * l12
+        g10, g11, g12 = s * h + c * l10, s * l01 + c * h, s * l02 + c * l12
+        # M = Σ_ν + diag(r·ν)²·(1 s)/h
+        scale = _DRIFT_TIME_S / h
+        r = self._drift
+        m00, m01, m02, m11, m12, m22 = v_cov
+        m00 += (r * vx) ** 2 * scale
+        m11 += (r * vy) ** 2 * scale
+        m22 += (r * w) ** 2 * scale
+        u00 = g00 * m00 + g01 * m01 + g02 * m02  # rows of G·M
+        u01 = g00 * m01 + g01 * m11 + g02 * m12
+        u02 = g00 * m02 + g01 * m12 + g02 * m22
+        u10 = g10 * m00 + g11 * m01 + g12 * m02
+        u11 = g10 * m01 + g11 * m11 + g12 * m12
+        u12 = g10 * m02 + g11 * m12 + g12 * m22
+        q = (
+            u00 * g00 + u01 * g01 + u02 * g02,
+            u00 * g10 + u01 * g11 + u02 * g12,
+            u02 * h,
+            u10 * g10 + u11 * g11 + u12 * g12,
+            u12 * h,
+            m22 * h * h,
+        )
+        return new, (
+            fp[0] + q[0],
+            fp[1] + q[1],
+            fp[2] + q[2],
+            fp[3] + q[3],
+            fp[4] + q[4],
+            fp[5] + q[5],
+        )
 
     # Fixes ------------------------------------------------------------------------------
     def _correct(self, fix: PoseMeasurement | None, now: float) -> FixOutcome:
@@ -316,7 +403,9 @@ class PoseEstimator:
         if stamp < buf[0].time_s - _EPS_S:
             self.fixes_rejected += 1
             return FixOutcome.TOO_OLD
-        i = max(j for j, e in enumerate(buf) if e.time_s <= stamp + _EPS_S)
+        i = len(buf) - 1  # the last instant at or before the stamp (fixes are recent)
+        while buf[i].time_s > stamp + _EPS_S:
+            i -= 1
         base = buf[i]
         split = stamp - base.time_s > _EPS_S and i + 1 < len(buf)
         if split:  # the stamp falls inside interval i+1: go forward to it at that velocity
@@ -341,38 +430,101 @@ class PoseEstimator:
         else:
             base.pose, base.cov = pose, cov
             start = i + 1
+        propagate = self._propagate
+        prev = buf[start - 1]
         for j in range(start, len(buf)):  # the stored odometry, again, from the fix to now
-            prev, e = buf[j - 1], buf[j]
-            e.pose, e.cov = self._propagate(prev.pose, prev.cov, e.velocity, e.velocity_cov, e.h)
+            e = buf[j]
+            e.pose, e.cov = propagate(prev.pose, prev.cov, e.velocity, e.velocity_cov, e.h)
+            prev = e
         return FixOutcome.APPLIED
 
-    def _update(
-        self, pose: FloatArray, cov: FloatArray, fix: PoseMeasurement
-    ) -> tuple[FloatArray, FloatArray] | None:
+    def _update(self, pose: Vec3, cov: Sym3, fix: PoseMeasurement) -> tuple[Vec3, Sym3] | None:
+        """The Kalman update at the fix (module docstring; the Joseph form of the covariance),
+        None if the gate rejects it."""
         cfg = self.config
         sp = fix.position_std_m if cfg.fix_position_std_m is None else cfg.fix_position_std_m
         sh = fix.heading_std_rad if cfg.fix_heading_std_rad is None else cfg.fix_heading_std_rad
-        R = np.diag([sp**2, sp**2, sh**2])
-        innovation = fix.pose - pose
-        innovation[2] = math.remainder(innovation[2], math.tau)
-        S = cov + R
-        S_inv = _inverse(S)
-        if cfg.gate is not None and float(innovation @ S_inv @ innovation) > cfg.gate:
+        rp, rh = sp * sp, sh * sh
+        zx, zy, zt = fix.pose.tolist()
+        d = (zx - pose[0], zy - pose[1], math.remainder(zt - pose[2], math.tau))
+        a, b, c, e, f, g = cov
+        S_inv = _inverse_sym(a + rp, b, c, e + rp, f, g + rh)
+        if cfg.gate is not None and _quadratic(S_inv, d) > cfg.gate:
             if self._rejected_in_row < cfg.max_rejections:
                 self._rejected_in_row += 1
                 return None
             # Taken after a run of rejections: the odometry is the suspect, so the observed
             # discrepancy becomes uncertainty first and the fix is followed.
-            cov = cov + np.diag(innovation**2)
-            S_inv = _inverse(cov + R)
+            a, e, g = a + d[0] ** 2, e + d[1] ** 2, g + d[2] ** 2
+            S_inv = _inverse_sym(a + rp, b, c, e + rp, f, g + rh)
         self._rejected_in_row = 0
-        gain = cov @ S_inv
-        new_cov = (np.eye(3) - gain) @ cov @ (np.eye(3) - gain).T + gain @ R @ gain.T  # Joseph
-        return pose + gain @ innovation, 0.5 * (new_cov + new_cov.T)
+        P = (a, b, c, b, e, f, c, f, g)
+        k = _product(P, S_inv)  # the gain P·S⁻¹, row-major
+        i_k = (1.0 - k[0], -k[1], -k[2], -k[3], 1.0 - k[4], -k[5], -k[6], -k[7], 1.0 - k[8])
+        ikp = _product(i_k, P)
+        new_cov = tuple(
+            # ((I − K)·P·(I − K)ᵀ + K·R·Kᵀ)_ij, R = diag(r_p, r_p, r_h)
+            ikp[3 * i] * i_k[3 * j]
+            + ikp[3 * i + 1] * i_k[3 * j + 1]
+            + ikp[3 * i + 2] * i_k[3 * j + 2]
+            + (k[3 * i] * k[3 * j] + k[3 * i + 1] * k[3 * j + 1]) * rp
+            + k[3 * i + 2] * k[3 * j + 2] * rh
+            for i, j in _UPPER
+        )
+        new_pose = (
+            pose[0] + k[0] * d[0] + k[1] * d[1] + k[2] * d[2],
+            pose[1] + k[3] * d[0] + k[4] * d[1] + k[5] * d[2],
+            pose[2] + k[6] * d[0] + k[7] * d[1] + k[8] * d[2],
+        )
+        return new_pose, new_cov  # type: ignore[return-value]
 
     def _trim(self, now: float) -> None:
         while len(self._buffer) > 1 and self._buffer[1].time_s < now - self.config.history_s:
             self._buffer.popleft()
+
+
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # the order of a Sym3
+_WELL_CONDITIONED = 1e-6  # det S / (S_xx·S_yy·S_θθ) above which the cofactors invert S
+
+
+def _inverse_sym(a: float, b: float, c: float, e: float, f: float, g: float) -> tuple[float, ...]:
+    """S⁻¹, row-major, of the symmetric 3 × 3 innovation covariance S = [[a, b, c], [b, e, f],
+    [c, f, g]]: by cofactors where S is well conditioned (always, for fixes of nonzero noise),
+    else by LAPACK (:func:`_inverse`, with its pseudo-inverse of a singular S)."""
+    ca, cb, cc = e * g - f * f, c * f - b * g, b * f - c * e
+    det = a * ca + b * cb + c * cc
+    if det > 0.0 and det > _WELL_CONDITIONED * a * e * g:
+        ce, cf, cg = a * g - c * c, b * c - a * f, a * e - b * b
+        return (
+            ca / det,
+            cb / det,
+            cc / det,
+            cb / det,
+            ce / det,
+            cf / det,
+            cc / det,
+            cf / det,
+            cg / det,
+        )
+    return tuple(_inverse(np.array([[a, b, c], [b, e, f], [c, f, g]])).ravel().tolist())
+
+
+def _product(x: tuple[float, ...], y: tuple[float, ...]) -> tuple[float, ...]:
+    """x·y of two 3 × 3 matrices, row-major."""
+    return tuple(
+        x[i] * y[j] + x[i + 1] * y[j + 3] + x[i + 2] * y[j + 6]
+        for i in (0, 3, 6)
+        for j in (0, 1, 2)
+    )
+
+
+def _quadratic(m: tuple[float, ...], d: Vec3) -> float:
+    """dᵀ·M·d for a 3 × 3 M, row-major."""
+    return (
+        d[0] * (m[0] * d[0] + m[1] * d[1] + m[2] * d[2])
+        + d[1] * (m[3] * d[0] + m[4] * d[1] + m[5] * d[2])
+        + d[2] * (m[6] * d[0] + m[7] * d[1] + m[8] * d[2])
+    )
 
 
 def _inverse(S: FloatArray) -> FloatArray:
