@@ -184,7 +184,7 @@ def _sym(matrix: NDArray) -> Sym3:
 
 def _full(c: Sym3) -> FloatArray:
     a, b, d, e, f, g = c
-    return np.array([[a, b, d], [b, e, f], [d, f, g]])
+    return np.array((a, b, d, b, e, f, d, f, g)).reshape(3, 3)
 
 
 class _Instant:
