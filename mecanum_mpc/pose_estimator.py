@@ -182,6 +182,17 @@ def _sym(matrix: NDArray) -> Sym3:
     return (m[0, 0], m[0, 1], m[0, 2], m[1, 1], m[1, 2], m[2, 2])
 
 
+def _estimate(
+    time_s: float, pose: FloatArray, cov: FloatArray, velocity: FloatArray, fix: FixOutcome
+) -> PoseEstimate:
+    """A :class:`PoseEstimate` of these fields, made without the frozen dataclass's
+    ``__init__`` (its five ``object.__setattr__`` calls cost more, per step, than the rest of
+    the record; the fields are the same)."""
+    out = object.__new__(PoseEstimate)
+    out.__dict__.update(time_s=time_s, pose=pose, covariance=cov, body_velocity=velocity, fix=fix)
+    return out
+
+
 def _full(c: Sym3) -> FloatArray:
     a, b, d, e, f, g = c
     return np.array((a, b, d, b, e, f, d, f, g)).reshape(3, 3)
@@ -311,7 +322,7 @@ class PoseEstimator:
         self._trim(time_s)
         outcome = self._correct(measurement.pose, time_s)
         now = buf[-1]
-        return PoseEstimate(
+        return _estimate(
             now.time_s, np.array(now.pose), _full(now.cov), np.array(velocity), outcome
         )
 

@@ -4,6 +4,8 @@ plain matrix form (a second implementation: F, G, Q, the Kalman gain and the Jos
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -11,7 +13,12 @@ from hypothesis import strategies as st
 from mecanum_mpc.kinematics import planar_pose_step, speed_matrix
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform_file import resolve_platform
-from mecanum_mpc.pose_estimator import FixOutcome, PoseEstimator, PoseEstimatorConfig
+from mecanum_mpc.pose_estimator import (
+    FixOutcome,
+    PoseEstimate,
+    PoseEstimator,
+    PoseEstimatorConfig,
+)
 from mecanum_mpc.signals import IMUReading, Measurement, PoseMeasurement
 
 PLATFORMS = {"paper": PlatformParams(), "mecanum4": resolve_platform("mecanum4")}
@@ -88,6 +95,7 @@ def test_predict_and_late_fix_match_the_matrix_equations(name, pose, speeds, imu
 
     est.update(0.0, ms[0])
     got1 = est.update(h, ms[1])
+    assert set(vars(got1)) == {f.name for f in dataclasses.fields(PoseEstimate)}
     np.testing.assert_allclose(got1.pose, p1, rtol=0, atol=1e-12)
     np.testing.assert_allclose(got1.covariance, c1, rtol=1e-9, atol=1e-12 * np.abs(c1).max())
     fix = PoseMeasurement(z, 1.5 * h, True, std[1], std[1])
