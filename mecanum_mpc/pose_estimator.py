@@ -198,14 +198,47 @@ def _full(c: Sym3) -> FloatArray:
     return np.array((a, b, d, b, e, f, d, f, g)).reshape(3, 3)
 
 
+_BodyStep = tuple[float, float, float, float, float, float, float, float, float]
+
+
+def _advance(pose: Vec3, cov: Sym3, step: _BodyStep) -> tuple[Vec3, Sym3]:
+    """The pose and P ← F·P·Fᵀ + Rot(θ)·Q_body·Rot(θ)ᵀ after an interval whose body-frame
+    step and noise are ``step`` (:meth:`PoseEstimator._body_step`), from ``pose`` at heading θ;
+    F = [[1, 0, −Δy], [0, 1, Δx], [0, 0, 1]] for the world step (Δx, Δy)."""
+    x, y, th = pose
+    bx, by, dth, q00, q01, q02, q11, q12, q22 = step
+    c, s = math.cos(th), math.sin(th)
+    dx, dy = c * bx - s * by, s * bx + c * by  # the body step rotated into the world
+    a, b, d, e, f, g = cov
+    r02, r12 = d - dy * g, f + dx * g
+    w00, w01 = c * q00 - s * q01, c * q01 - s * q11  # Rot·Q_body, first two rows
+    w10, w11 = s * q00 + c * q01, s * q01 + c * q11
+    return (x + dx, y + dy, th + dth), (
+        a - dy * d - dy * r02 + (w00 * c - w01 * s),
+        b - dy * f + dx * r02 + (w00 * s + w01 * c),
+        r02 + (c * q02 - s * q12),
+        e + dx * f + dx * r12 + (w10 * s + w11 * c),
+        r12 + (s * q02 + c * q12),
+        g + q22,
+    )
+
+
 class _Instant:
     """One instant of the buffer: its time, pose and covariance, and the ν (with Σ_ν) over the
-    interval of length h that ends here."""
+    interval of length h that ends here, with that interval's body-frame step (None for
+    h = 0: no motion)."""
 
-    __slots__ = ("cov", "h", "pose", "time_s", "velocity", "velocity_cov")
+    __slots__ = ("cov", "h", "pose", "step", "time_s", "velocity", "velocity_cov")
 
     def __init__(
-        self, time_s: float, pose: Vec3, cov: Sym3, velocity: Vec3, velocity_cov: Sym3, h: float
+        self,
+        time_s: float,
+        pose: Vec3,
+        cov: Sym3,
+        velocity: Vec3,
+        velocity_cov: Sym3,
+        h: float,
+        step: _BodyStep | None,
     ) -> None:
         self.time_s = time_s
         self.pose = pose
@@ -213,6 +246,7 @@ class _Instant:
         self.velocity = velocity
         self.velocity_cov = velocity_cov
         self.h = h
+        self.step = step
 
 
 class PoseEstimator:
@@ -298,7 +332,7 @@ class PoseEstimator:
             t0, p0, c0 = self._start
             if not math.isclose(time_s, t0, abs_tol=_EPS_S):
                 raise ValueError(f"the first update must be at the reset time {t0} s, got {time_s}")
-            buf.append(_Instant(t0, p0, c0, velocity, velocity_cov, 0.0))
+            buf.append(_Instant(t0, p0, c0, velocity, velocity_cov, 0.0, None))
         else:
             last = buf[-1]
             h = time_s - last.time_s
@@ -316,8 +350,11 @@ class PoseEstimator:
                 0.5 * (pc[4] + c4),
                 0.5 * (pc[5] + c5),
             )
-            pose, cov = self._propagate(last.pose, last.cov, mean, mean_cov, h)  # type: ignore[arg-type]
-            buf.append(_Instant(time_s, pose, cov, mean, mean_cov, h))  # type: ignore[arg-type]
+            step = self._body_step(mean, mean_cov, h) if h > 0.0 else None  # type: ignore[arg-type]
+            pose, cov = (
+                (last.pose, last.cov) if step is None else _advance(last.pose, last.cov, step)
+            )
+            buf.append(_Instant(time_s, pose, cov, mean, mean_cov, h, step))  # type: ignore[arg-type]
         self._own = (velocity, velocity_cov)
         self._trim(time_s)
         outcome = self._correct(measurement.pose, time_s)
@@ -353,54 +390,42 @@ class PoseEstimator:
     def _propagate(
         self, pose: Vec3, cov: Sym3, v: Vec3, v_cov: Sym3, h: float
     ) -> tuple[Vec3, Sym3]:
-        """One odometry interval: the exact pose step and P ← F·P·Fᵀ + G·(Σ_ν + drift)·Gᵀ
-        (module docstring), written out on the upper triangles."""
+        """One odometry interval of length ``h`` [s] at ν ``v`` (module docstring)."""
         if h <= 0.0:
             return pose, cov
-        x, y, th = pose
+        return _advance(pose, cov, self._body_step(v, v_cov, h))
+
+    def _body_step(self, v: Vec3, v_cov: Sym3, h: float) -> _BodyStep:
+        """What an interval adds in the frame of its starting heading: the exact pose step
+        (Δx, Δy, Δθ) and the process noise L·(Σ_ν + diag(r·ν)²·(1 s)/h)·Lᵀ, where
+        G = Rot(θ)·L, L = h·[[1, −ω·h/2, −h·v_y/2], [ω·h/2, 1, h·v_x/2], [0, 0, 1]] (first
+        order in ω·h). Independent of the pose, so a replay reuses it."""
         vx, vy, w = v
         bx, by, dth = planar_displacement_scalars(vx, vy, w, h)
-        c, s = math.cos(th), math.sin(th)
-        dx, dy = c * bx - s * by, s * bx + c * by  # the body step rotated into the world
-        new = (x + dx, y + dy, th + dth)
-        # F·P·Fᵀ, F = [[1, 0, −Δy], [0, 1, Δx], [0, 0, 1]]
-        a, b, d, e, f, g = cov
-        r02, r12 = d - dy * g, f + dx * g
-        fp = (a - dy * d - dy * r02, b - dy * f + dx * r02, r02, e + dx * f + dx * r12, r12, g)
-        # G = [[g00, g01, g02], [g10, g11, g12], [0, 0, h]]: Rot(θ)·h·[[1, −ω·h/2, −h·v_y/2],
-        # [ω·h/2, 1, h·v_x/2]] above, h·Δθ/Δω below (first order in ω·h)
-        turn = 0.5 * w * h
-        l01, l02, l10, l12 = -h * turn, -h * 0.5 * h * vy, h * turn, h * 0.5 * h * vx
-        g00, g01, g02 = c * h - s * l10, c * l01 - s * h, c * l02 - s * l12
-        g10, g11, g12 = s * h + c * l10, s * l01 + c * h, s * l02 + c * l12
-        # M = Σ_ν + diag(r·ν)²·(1 s)/h
+        turn = h * 0.5 * w * h
+        l02, l12 = -h * 0.5 * h * vy, h * 0.5 * h * vx  # L = [[h, −turn, l02], [turn, h, l12], …]
         scale = _DRIFT_TIME_S / h
         r = self._drift
         m00, m01, m02, m11, m12, m22 = v_cov
         m00 += (r * vx) ** 2 * scale
         m11 += (r * vy) ** 2 * scale
         m22 += (r * w) ** 2 * scale
-        u00 = g00 * m00 + g01 * m01 + g02 * m02  # rows of G·M
-        u01 = g00 * m01 + g01 * m11 + g02 * m12
-        u02 = g00 * m02 + g01 * m12 + g02 * m22
-        u10 = g10 * m00 + g11 * m01 + g12 * m02
-        u11 = g10 * m01 + g11 * m11 + g12 * m12
-        u12 = g10 * m02 + g11 * m12 + g12 * m22
-        q = (
-            u00 * g00 + u01 * g01 + u02 * g02,
-            u00 * g10 + u01 * g11 + u02 * g12,
+        u00 = h * m00 - turn * m01 + l02 * m02  # rows of L·M
+        u01 = h * m01 - turn * m11 + l02 * m12
+        u02 = h * m02 - turn * m12 + l02 * m22
+        u10 = turn * m00 + h * m01 + l12 * m02
+        u11 = turn * m01 + h * m11 + l12 * m12
+        u12 = turn * m02 + h * m12 + l12 * m22
+        return (
+            bx,
+            by,
+            dth,
+            u00 * h - u01 * turn + u02 * l02,
+            u00 * turn + u01 * h + u02 * l12,
             u02 * h,
-            u10 * g10 + u11 * g11 + u12 * g12,
+            u10 * turn + u11 * h + u12 * l12,
             u12 * h,
             m22 * h * h,
-        )
-        return new, (
-            fp[0] + q[0],
-            fp[1] + q[1],
-            fp[2] + q[2],
-            fp[3] + q[3],
-            fp[4] + q[4],
-            fp[5] + q[5],
         )
 
     # Fixes ------------------------------------------------------------------------------
@@ -441,11 +466,12 @@ class PoseEstimator:
         else:
             base.pose, base.cov = pose, cov
             start = i + 1
-        propagate = self._propagate
         prev = buf[start - 1]
         for j in range(start, len(buf)):  # the stored odometry, again, from the fix to now
             e = buf[j]
-            e.pose, e.cov = propagate(prev.pose, prev.cov, e.velocity, e.velocity_cov, e.h)
+            e.pose, e.cov = (
+                (prev.pose, prev.cov) if e.step is None else _advance(prev.pose, prev.cov, e.step)
+            )
             prev = e
         return FixOutcome.APPLIED
 
