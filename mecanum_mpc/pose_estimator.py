@@ -51,9 +51,22 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from mecanum_mpc.kinematics import planar_displacement_scalars, speed_matrix
+from mecanum_mpc.kinematics import speed_matrix
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform import Platform
+from mecanum_mpc.pose_algebra import (
+    UPPER,
+    BodyStep,
+    Sym3,
+    Vec3,
+    advance,
+    body_step,
+    full,
+    inverse_sym,
+    product,
+    quadratic,
+    sym_upper,
+)
 from mecanum_mpc.signals import Measurement, PoseMeasurement
 
 __all__ = ["FixOutcome", "PoseEstimate", "PoseEstimator", "PoseEstimatorConfig"]
@@ -62,7 +75,6 @@ FloatArray = NDArray[np.float64]
 CHI2_3DOF_999 = 16.266
 """The 99.9 % quantile of χ² with 3 degrees of freedom: the default outlier gate."""
 _EPS_S = 1e-9
-_DRIFT_TIME_S = 1.0  # the random walk's time unit (module docstring)
 
 
 def _nonnegative(name: str, value: object) -> float:
@@ -172,16 +184,6 @@ class PoseEstimate:
     fix: FixOutcome
 
 
-Vec3 = tuple[float, float, float]
-Sym3 = tuple[float, float, float, float, float, float]  # upper triangle: xx, xy, xθ, yy, yθ, θθ
-
-
-def _sym(matrix: NDArray) -> Sym3:
-    """The upper triangle of the symmetric part of a 3 × 3 matrix."""
-    m = 0.5 * (np.asarray(matrix, dtype=float) + np.asarray(matrix, dtype=float).T)
-    return (m[0, 0], m[0, 1], m[0, 2], m[1, 1], m[1, 2], m[2, 2])
-
-
 def _estimate(
     time_s: float, pose: FloatArray, cov: FloatArray, velocity: FloatArray, fix: FixOutcome
 ) -> PoseEstimate:
@@ -191,36 +193,6 @@ def _estimate(
     out = object.__new__(PoseEstimate)
     out.__dict__.update(time_s=time_s, pose=pose, covariance=cov, body_velocity=velocity, fix=fix)
     return out
-
-
-def _full(c: Sym3) -> FloatArray:
-    a, b, d, e, f, g = c
-    return np.array((a, b, d, b, e, f, d, f, g)).reshape(3, 3)
-
-
-_BodyStep = tuple[float, float, float, float, float, float, float, float, float]
-
-
-def _advance(pose: Vec3, cov: Sym3, step: _BodyStep) -> tuple[Vec3, Sym3]:
-    """The pose and P ← F·P·Fᵀ + Rot(θ)·Q_body·Rot(θ)ᵀ after an interval whose body-frame
-    step and noise are ``step`` (:meth:`PoseEstimator._body_step`), from ``pose`` at heading θ;
-    F = [[1, 0, −Δy], [0, 1, Δx], [0, 0, 1]] for the world step (Δx, Δy)."""
-    x, y, th = pose
-    bx, by, dth, q00, q01, q02, q11, q12, q22 = step
-    c, s = math.cos(th), math.sin(th)
-    dx, dy = c * bx - s * by, s * bx + c * by  # the body step rotated into the world
-    a, b, d, e, f, g = cov
-    r02, r12 = d - dy * g, f + dx * g
-    w00, w01 = c * q00 - s * q01, c * q01 - s * q11  # Rot·Q_body, first two rows
-    w10, w11 = s * q00 + c * q01, s * q01 + c * q11
-    return (x + dx, y + dy, th + dth), (
-        a - dy * d - dy * r02 + (w00 * c - w01 * s),
-        b - dy * f + dx * r02 + (w00 * s + w01 * c),
-        r02 + (c * q02 - s * q12),
-        e + dx * f + dx * r12 + (w10 * s + w11 * c),
-        r12 + (s * q02 + c * q12),
-        g + q22,
-    )
 
 
 class _Instant:
@@ -238,7 +210,7 @@ class _Instant:
         velocity: Vec3,
         velocity_cov: Sym3,
         h: float,
-        step: _BodyStep | None,
+        step: BodyStep | None,
     ) -> None:
         self.time_s = time_s
         self.pose = pose
@@ -275,7 +247,7 @@ class PoseEstimator:
         self._K_pinv = np.linalg.pinv(self._K)
         self._pinv_rows = [tuple(row) for row in self._K_pinv.tolist()]
         sigma = cfg.speed_noise_std_rad_s
-        self._speed_cov = _sym(sigma**2 * self._K_pinv @ self._K_pinv.T)
+        self._speed_cov = sym_upper(sigma**2 * self._K_pinv @ self._K_pinv.T)
         lost = cfg.lost_velocity_std**2
         a, b, d, e, f, g = self._speed_cov
         self._lost_cov = (a + lost, b, d, e + lost, f, g + lost)
@@ -299,7 +271,7 @@ class PoseEstimator:
             cov = np.array(covariance, dtype=float)
             if cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
                 raise ValueError(f"covariance must be a finite 3 × 3 matrix, got {cov!r}")
-        self._start = (float(time_s), tuple(p.tolist()), _sym(cov))
+        self._start = (float(time_s), tuple(p.tolist()), sym_upper(cov))
         self._buffer: deque[_Instant] = deque()
         self._own: tuple[Vec3, Sym3] | None = None  # the last instant's ν, Σ_ν
         self.fixes_applied = 0
@@ -314,7 +286,7 @@ class PoseEstimator:
     @property
     def covariance(self) -> FloatArray:
         """Its covariance now, shape (3, 3)."""
-        return _full(self._buffer[-1].cov if self._buffer else self._start[2])
+        return full(self._buffer[-1].cov if self._buffer else self._start[2])
 
     def update(self, time_s: float, measurement: Measurement) -> PoseEstimate:
         """Propagate to ``time_s`` [s] with this sample's odometry, then apply its fix, if any.
@@ -350,18 +322,16 @@ class PoseEstimator:
                 0.5 * (pc[4] + c4),
                 0.5 * (pc[5] + c5),
             )
-            step = self._body_step(mean, mean_cov, h) if h > 0.0 else None  # type: ignore[arg-type]
+            step = body_step(mean, mean_cov, h, self._drift) if h > 0.0 else None  # type: ignore[arg-type]
             pose, cov = (
-                (last.pose, last.cov) if step is None else _advance(last.pose, last.cov, step)
+                (last.pose, last.cov) if step is None else advance(last.pose, last.cov, step)
             )
             buf.append(_Instant(time_s, pose, cov, mean, mean_cov, h, step))  # type: ignore[arg-type]
         self._own = (velocity, velocity_cov)
         self._trim(time_s)
         outcome = self._correct(measurement.pose, time_s)
         now = buf[-1]
-        return _estimate(
-            now.time_s, np.array(now.pose), _full(now.cov), np.array(velocity), outcome
-        )
+        return _estimate(now.time_s, np.array(now.pose), full(now.cov), np.array(velocity), outcome)
 
     # Odometry ---------------------------------------------------------------------------
     def _odometry(self, measurement: Measurement) -> tuple[Vec3, Sym3]:
@@ -370,14 +340,12 @@ class PoseEstimator:
         speeds = measurement.motor_speeds
         if all(read.tolist()):  # K⁺·φ in floats (a 3 × n product costs less than its array)
             phi = speeds.tolist()
-            velocity, cov = (
-                [sum(map(operator.mul, row, phi)) for row in self._pinv_rows],
-                (self._speed_cov),
-            )
+            velocity = [sum(map(operator.mul, row, phi)) for row in self._pinv_rows]
+            cov = self._speed_cov
         elif read.sum() >= 3 and np.linalg.matrix_rank(self._K[read]) == 3:
             pinv = np.linalg.pinv(self._K[read])
             velocity = (pinv @ speeds[read]).tolist()
-            cov = _sym(self.config.speed_noise_std_rad_s**2 * pinv @ pinv.T)
+            cov = sym_upper(self.config.speed_noise_std_rad_s**2 * pinv @ pinv.T)
         else:
             velocity = [0.0, 0.0, 0.0] if self._own is None else list(self._own[0])
             cov = self._lost_cov
@@ -393,40 +361,7 @@ class PoseEstimator:
         """One odometry interval of length ``h`` [s] at ν ``v`` (module docstring)."""
         if h <= 0.0:
             return pose, cov
-        return _advance(pose, cov, self._body_step(v, v_cov, h))
-
-    def _body_step(self, v: Vec3, v_cov: Sym3, h: float) -> _BodyStep:
-        """What an interval adds in the frame of its starting heading: the exact pose step
-        (Δx, Δy, Δθ) and the process noise L·(Σ_ν + diag(r·ν)²·(1 s)/h)·Lᵀ, where
-        G = Rot(θ)·L, L = h·[[1, −ω·h/2, −h·v_y/2], [ω·h/2, 1, h·v_x/2], [0, 0, 1]] (first
-        order in ω·h). Independent of the pose, so a replay reuses it."""
-        vx, vy, w = v
-        bx, by, dth = planar_displacement_scalars(vx, vy, w, h)
-        turn = h * 0.5 * w * h
-        l02, l12 = -h * 0.5 * h * vy, h * 0.5 * h * vx  # L = [[h, −turn, l02], [turn, h, l12], …]
-        scale = _DRIFT_TIME_S / h
-        r = self._drift
-        m00, m01, m02, m11, m12, m22 = v_cov
-        m00 += (r * vx) ** 2 * scale
-        m11 += (r * vy) ** 2 * scale
-        m22 += (r * w) ** 2 * scale
-        u00 = h * m00 - turn * m01 + l02 * m02  # rows of L·M
-        u01 = h * m01 - turn * m11 + l02 * m12
-        u02 = h * m02 - turn * m12 + l02 * m22
-        u10 = turn * m00 + h * m01 + l12 * m02
-        u11 = turn * m01 + h * m11 + l12 * m12
-        u12 = turn * m02 + h * m12 + l12 * m22
-        return (
-            bx,
-            by,
-            dth,
-            u00 * h - u01 * turn + u02 * l02,
-            u00 * turn + u01 * h + u02 * l12,
-            u02 * h,
-            u10 * turn + u11 * h + u12 * l12,
-            u12 * h,
-            m22 * h * h,
-        )
+        return advance(pose, cov, body_step(v, v_cov, h, self._drift))
 
     # Fixes ------------------------------------------------------------------------------
     def _correct(self, fix: PoseMeasurement | None, now: float) -> FixOutcome:
@@ -470,7 +405,7 @@ class PoseEstimator:
         for j in range(start, len(buf)):  # the stored odometry, again, from the fix to now
             e = buf[j]
             e.pose, e.cov = (
-                (prev.pose, prev.cov) if e.step is None else _advance(prev.pose, prev.cov, e.step)
+                (prev.pose, prev.cov) if e.step is None else advance(prev.pose, prev.cov, e.step)
             )
             prev = e
         return FixOutcome.APPLIED
@@ -485,20 +420,20 @@ class PoseEstimator:
         zx, zy, zt = fix.pose.tolist()
         d = (zx - pose[0], zy - pose[1], math.remainder(zt - pose[2], math.tau))
         a, b, c, e, f, g = cov
-        S_inv = _inverse_sym(a + rp, b, c, e + rp, f, g + rh)
-        if cfg.gate is not None and _quadratic(S_inv, d) > cfg.gate:
+        S_inv = inverse_sym(a + rp, b, c, e + rp, f, g + rh)
+        if cfg.gate is not None and quadratic(S_inv, d) > cfg.gate:
             if self._rejected_in_row < cfg.max_rejections:
                 self._rejected_in_row += 1
                 return None
             # Taken after a run of rejections: the odometry is the suspect, so the observed
             # discrepancy becomes uncertainty first and the fix is followed.
             a, e, g = a + d[0] ** 2, e + d[1] ** 2, g + d[2] ** 2
-            S_inv = _inverse_sym(a + rp, b, c, e + rp, f, g + rh)
+            S_inv = inverse_sym(a + rp, b, c, e + rp, f, g + rh)
         self._rejected_in_row = 0
         P = (a, b, c, b, e, f, c, f, g)
-        k = _product(P, S_inv)  # the gain P·S⁻¹, row-major
+        k = product(P, S_inv)  # the gain P·S⁻¹, row-major
         i_k = (1.0 - k[0], -k[1], -k[2], -k[3], 1.0 - k[4], -k[5], -k[6], -k[7], 1.0 - k[8])
-        ikp = _product(i_k, P)
+        ikp = product(i_k, P)
         new_cov = tuple(
             # ((I − K)·P·(I − K)ᵀ + K·R·Kᵀ)_ij, R = diag(r_p, r_p, r_h)
             ikp[3 * i] * i_k[3 * j]
@@ -506,7 +441,7 @@ class PoseEstimator:
             + ikp[3 * i + 2] * i_k[3 * j + 2]
             + (k[3 * i] * k[3 * j] + k[3 * i + 1] * k[3 * j + 1]) * rp
             + k[3 * i + 2] * k[3 * j + 2] * rh
-            for i, j in _UPPER
+            for i, j in UPPER
         )
         new_pose = (
             pose[0] + k[0] * d[0] + k[1] * d[1] + k[2] * d[2],
@@ -518,56 +453,3 @@ class PoseEstimator:
     def _trim(self, now: float) -> None:
         while len(self._buffer) > 1 and self._buffer[1].time_s < now - self.config.history_s:
             self._buffer.popleft()
-
-
-_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # the order of a Sym3
-_WELL_CONDITIONED = 1e-6  # det S / (S_xx·S_yy·S_θθ) above which the cofactors invert S
-
-
-def _inverse_sym(a: float, b: float, c: float, e: float, f: float, g: float) -> tuple[float, ...]:
-    """S⁻¹, row-major, of the symmetric 3 × 3 innovation covariance S = [[a, b, c], [b, e, f],
-    [c, f, g]]: by cofactors where S is well conditioned (always, for fixes of nonzero noise),
-    else by LAPACK (:func:`_inverse`, with its pseudo-inverse of a singular S)."""
-    ca, cb, cc = e * g - f * f, c * f - b * g, b * f - c * e
-    det = a * ca + b * cb + c * cc
-    if det > 0.0 and det > _WELL_CONDITIONED * a * e * g:
-        ce, cf, cg = a * g - c * c, b * c - a * f, a * e - b * b
-        return (
-            ca / det,
-            cb / det,
-            cc / det,
-            cb / det,
-            ce / det,
-            cf / det,
-            cc / det,
-            cf / det,
-            cg / det,
-        )
-    return tuple(_inverse(np.array([[a, b, c], [b, e, f], [c, f, g]])).ravel().tolist())
-
-
-def _product(x: tuple[float, ...], y: tuple[float, ...]) -> tuple[float, ...]:
-    """x·y of two 3 × 3 matrices, row-major."""
-    return tuple(
-        x[i] * y[j] + x[i + 1] * y[j + 3] + x[i + 2] * y[j + 6]
-        for i in (0, 3, 6)
-        for j in (0, 1, 2)
-    )
-
-
-def _quadratic(m: tuple[float, ...], d: Vec3) -> float:
-    """dᵀ·M·d for a 3 × 3 M, row-major."""
-    return (
-        d[0] * (m[0] * d[0] + m[1] * d[1] + m[2] * d[2])
-        + d[1] * (m[3] * d[0] + m[4] * d[1] + m[5] * d[2])
-        + d[2] * (m[6] * d[0] + m[7] * d[1] + m[8] * d[2])
-    )
-
-
-def _inverse(S: FloatArray) -> FloatArray:
-    """S⁻¹ of the 3 × 3 innovation covariance; its pseudo-inverse where S is singular (an
-    ideal fix, R = 0, on a covariance that is still 0)."""
-    try:
-        return np.linalg.inv(S)
-    except np.linalg.LinAlgError:
-        return np.linalg.pinv(S, hermitian=True)
