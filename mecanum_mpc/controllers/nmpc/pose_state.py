@@ -18,6 +18,8 @@ heading error is the wrapped difference and the residual stays linear in the NLP
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
@@ -95,6 +97,6 @@ def validate_pose(pose: object) -> FloatArray:
     except (TypeError, ValueError) as err:
         message = f"pose must be 3 finite numbers (X [m], Y [m], θ [rad]), got {pose!r}"
         raise ValueError(message) from err
-    if p.shape != (POSE_SIZE,) or not np.all(np.isfinite(p)):
+    if p.shape != (POSE_SIZE,) or not all(map(math.isfinite, p.tolist())):  # per step: no ufunc
         raise ValueError(f"pose must be 3 finite numbers (X [m], Y [m], θ [rad]), got {pose!r}")
     return p
