@@ -69,6 +69,17 @@ The bound. Each wheel keeps μ̂_i (start: the platform's μ, the most it ever h
   traction used without slipping is a proven lower bound, and μ̂_i is never below it (less
   the same margin).
 
+What the controller is handed (``TractionEstimate.bound``) is μ̂ with two changes, both for
+the slips the motor dynamics cannot see or stop quickly:
+
+- probing is handed on in steps of ``probe_step`` (16 %): μ̂ ramps, the bound stays until μ̂
+  is a step above it, then jumps to μ̂ (a cut passes at once). On three wheels a slip that
+  settles is invisible, and a bound that ramps past μ lets a slip creep up past 10 mm/s
+  without a change to see; a step asks its whole overshoot at once, and the onset shows;
+- optionally (``regrip_margin`` > 0; off by default, see its entry for why), while a wheel
+  is found slipping the bound under it is (1 − ``regrip_margin``)·measured μ, so that the
+  spinning wheel regrips faster than at the margin.
+
 Confidence: μ_tested,i / μ̂_i in [0, 1], where μ_tested is the traction the wheel has proven
 since its last slip (the slip's measured μ, then the largest |F̂|/N it carried without
 slipping): 1 when the whole bound has been tested, lower while it rests on probing.
@@ -76,14 +87,15 @@ slipping): 1 when the whole bound has been tested, lower while it rests on probi
 A sample with a lost channel (or the first after one) is not evaluated: the estimate is held
 and marked ``evaluated = False``.
 
-Limits (measured, see benchmarks/bench_floor.py). On three wheels without an IMU a slip that
-neither grows nor shrinks is invisible (the speeds fit a rigid motion, and the torques then
-fit the measured accelerations): ŝ forgets it at the leak's rate, so such a wheel counts as
-rolling once its bound has been cut. A slip that creeps (a deficit inside the dead band)
-is found late: on the paper robot's ``aggressive`` at μ = 0.3–0.45 the LMPC still slips in
-5–7 % of the steps (100 % without), mostly while probing above the true μ; on mecanum4
-the rolling model carries biases of about 0.2 m/s² in slip acceleration at full voltage,
-which sets the dead band.
+Limits (measured, see benchmarks/bench_floor.py --grid). On three wheels without an IMU a
+slip that neither grows nor shrinks is invisible (the speeds fit a rigid motion, and the
+torques then fit the measured accelerations): ŝ forgets it at the leak's rate, so such a wheel
+counts as rolling once its bound has been cut. A slip that creeps (a deficit inside the dead
+band, as when the demand itself rises slowly through μ below an untested bound) is found
+late or not at all. The first interval on an unknown floor slips before any sample can show
+it: on the paper robot's ``aggressive`` launch at μ = 0.3 the slip reaches 0.25 m/s within
+those 10 ms. On mecanum4 the rolling model carries biases of about 0.2 m/s² in slip
+acceleration at full voltage, which sets the dead band.
 """
 
 from __future__ import annotations
@@ -114,12 +126,16 @@ class TractionEstimate:
     Attributes
     ----------
     time_s : the sample's time [s]
-    friction : μ̂, the friction coefficient to assume under each wheel [-]
+    friction : μ̂, the friction coefficient estimated under each wheel [-]
+    bound : the friction coefficient the controller is to assume under each wheel [-]: μ̂,
+        or the regrip bound (1 − regrip_margin)·measured μ under a wheel found slipping
     confidence : the tested share of μ̂, in [0, 1] [-] (module docstring)
     slipping : the wheels found slipping over the last interval
     traction_deficit_n : D along each wheel's force direction [N] (> 0: carries less than the
         rolling model says); NaN when not evaluated
     contact_force_n : F̂, what each wheel carried by its own torque balance [N]; NaN likewise
+    normal_loads_n : N_i, the model's normal loads at the interval's mean state (load transfer
+        included) [N]; μ̂_i·N_i is the force bound handed on at that state; NaN likewise
     slip_speed_m_s : ŝ along each wheel's force direction, the slip velocity estimated from
         the deficits [m/s]
     motor_evidence : wheels whose deficit alone exceeded the threshold
@@ -130,10 +146,12 @@ class TractionEstimate:
 
     time_s: float
     friction: FloatArray
+    bound: FloatArray
     confidence: FloatArray
     slipping: NDArray[np.bool_]
     traction_deficit_n: FloatArray
     contact_force_n: FloatArray
+    normal_loads_n: FloatArray
     slip_speed_m_s: FloatArray
     motor_evidence: NDArray[np.bool_]
     rigid_motion_evidence: bool
@@ -318,10 +336,12 @@ class TractionEstimator:
         return TractionEstimate(
             time_s=float(time_s),
             friction=self._bounds.friction.copy(),
+            bound=self._bounds.bound(),
             confidence=self._bounds.confidence(),
             slipping=slipping,
             traction_deficit_n=deficit,
             contact_force_n=carried,
+            normal_loads_n=loads,
             slip_speed_m_s=slip_speed,
             motor_evidence=motor,
             rigid_motion_evidence=rigid_flag,
@@ -473,10 +493,12 @@ class TractionEstimator:
         return TractionEstimate(
             time_s=float(time_s),
             friction=self._bounds.friction.copy(),
+            bound=self._bounds.bound(),
             confidence=self._bounds.confidence(),
             slipping=slipping,
             traction_deficit_n=nan,
             contact_force_n=nan.copy(),
+            normal_loads_n=nan.copy(),
             slip_speed_m_s=self._slip_speed.copy() if hasattr(self, "_slip_speed") else nan,
             motor_evidence=none,
             rigid_motion_evidence=False,
