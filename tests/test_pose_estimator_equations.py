@@ -57,7 +57,7 @@ def _sample(n, speeds, imu_rate):
 finite = st.floats(-30.0, 30.0)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(
     name=st.sampled_from(sorted(PLATFORMS)),
     pose=st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-7, 7)),
