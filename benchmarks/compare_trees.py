@@ -12,7 +12,8 @@ two trees are compared as well (the inputs are recorded, so a tree's output cann
 the step budget is the offline one, so no solve is stopped by the clock).
 
 ``--phases`` adds, per tree, the median time of each phase of the step (wrappers around the
-controller's methods; each adds ~0.3 µs; phases a tree does not have are left out).
+controller's methods; each adds ~0.3 µs; phases a tree does not have are left out; a
+phase listed under two classes is the same code before and after a move).
 
 Run: ``python benchmarks/compare_trees.py /work/main . [--rounds 4] [--horizon 25]``.
 """
@@ -44,10 +45,12 @@ PHASES = (
     ("mecanum_mpc.controllers.osqp_workspace:OSQPWorkspace", "set_time_limit", "time limit"),
     ("mecanum_mpc.controllers.osqp_workspace:OSQPWorkspace", "update", "OSQP update"),
     ("mecanum_mpc.controllers.lmpc.controller:LinearMPC", "_warm_start", "warm start"),
+    ("mecanum_mpc.controllers.lmpc.solve_chain:SolveChain", "_warm_start", "warm start"),
     ("mecanum_mpc.controllers.osqp_workspace:OSQPWorkspace", "solve", "OSQP solve call"),
     ("mecanum_mpc.controllers.lmpc.qp_data:LMPCQPData", "unpack", "unpack"),
     ("mecanum_mpc.controllers.lmpc.qp_data:LMPCQPData", "predicted_effort", "predicted effort"),
     ("mecanum_mpc.controllers.lmpc.controller:LinearMPC", "_accept", "accept + result"),
+    ("mecanum_mpc.controllers.lmpc.solve_chain:SolveChain", "_accept", "accept + result"),
     ("mecanum_mpc.controllers.supervision:MeasurementSupervisor", "finish", "supervision.finish"),
 )
 
@@ -88,7 +91,10 @@ def _wrap_phases(acc: dict[str, float]) -> None:
 
     for where, name, label in PHASES:
         module, cls_name = where.split(":")
-        cls = getattr(importlib.import_module(module), cls_name)
+        try:
+            cls = getattr(importlib.import_module(module), cls_name)
+        except ModuleNotFoundError:  # a module the other tree does not have
+            continue
         if not hasattr(cls, name):
             continue
         inner = getattr(cls, name)

@@ -30,7 +30,7 @@ class OSQPSettings:
     eps 1e-4 absolute / 1e-3 relative (~0.1 % of the velocity and friction-effort scales; the
     loosest setting tried, 2e-3/3e-3, saved < 1 iteration) converges in 5–55 iterations from the
     shifted warm start (median 5, mean 7, p99 30–45; median 10 before the warm start got the
-    measured x_0 and a model-consistent tail, see ``LinearMPC._warm_start``); the iteration cap
+    measured x_0 and a model-consistent tail, see ``SolveChain._warm_start``); the iteration cap
     bounds the worst case (a capped solve falls back, it does not stall); polishing is off (a
     second factorisation, not needed at this accuracy); adaptive ρ every 25 iterations (a fixed
     interval, so runs are deterministic; a ρ update refactorises; ρ 0.03/0.3, intervals 15/50,

@@ -117,6 +117,7 @@ from mecanum_mpc.controllers.disturbance import validate_load_torque, validate_t
 from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck, SafeBrake
 from mecanum_mpc.controllers.lmpc.config import LinearizationMode, LMPCConfig, LMPCSolveError
 from mecanum_mpc.controllers.lmpc.eqp_start import EqualityStart
+from mecanum_mpc.controllers.lmpc.linearization import Linearizer
 from mecanum_mpc.controllers.lmpc.prediction import PredictionModel
 from mecanum_mpc.controllers.lmpc.qp_build import build_qp, cost_matrix
 from mecanum_mpc.controllers.lmpc.qp_layout import VariableScaling
@@ -190,7 +191,6 @@ class LinearMPC:
         )
         self._velocity_map = self.prediction.velocity_map  # ν = S·x, shape (3, nx)
         self._speed_map = np.ascontiguousarray(self._velocity_map[:, :3])  # ν of q̇, (3, 3)
-        self._relin_threshold = config.relinearize_threshold
         # Channels (φ, i) -> state (q̇, i): identity for the paper's robot, (K⁺·φ, i) for
         # n >= 4 (the least-squares body velocity of the measured wheel speeds).
         self._to_state = (
@@ -209,7 +209,14 @@ class LinearMPC:
         qp = build_qp(config, self.model, self.prediction, self._rows)
         self.layout, self._pose_rows, self._terminal = qp.layout, qp.pose_rows, qp.terminal
         self._data = qp.data
-        self.linearization_points = np.zeros((self.horizon + 1, self.nx))  # built at rest
+        self._linearizer = Linearizer(
+            qp.data,
+            config.linearization,
+            self._speed_map,
+            config.relinearize_threshold,
+            exact=config.exact_discretization,
+            varying=self._varying,
+        )
         self.setup_count = 1
         # Warm start, solve, accept / check / fall back, and what a step leaves for the next.
         self._chain = SolveChain(
@@ -249,6 +256,16 @@ class LinearMPC:
         """Steps since ``reset`` that fell back (or applied a capped solve)."""
         return self._chain.fallback_count
 
+    @property
+    def linearization_count(self) -> int:
+        """Linearisations since ``reset``."""
+        return self._linearizer.count
+
+    @property
+    def linearization_points(self) -> FloatArray:
+        """(N+1, nx) states the current QP's stages were linearised at."""
+        return self._linearizer.points
+
     def _cost_matrix(self) -> sp.csc_matrix:
         """The QP's cost matrix P in SI variables (:func:`.qp_build.cost_matrix`)."""
         return cost_matrix(self.layout, self.config, self._velocity_map, self._terminal)
@@ -257,9 +274,9 @@ class LinearMPC:
     def reset(self) -> None:
         """Forget warm starts, the stored plan, counters and the last applied voltage."""
         self._chain.reset()
-        self.linearization_count = 0
-        self._phi_lin: FloatArray | None = None
-        self._pose: FloatArray | None = None
+        self._linearizer.reset()
+        if self._pose_rows is not None:
+            self._pose_rows.pose = None
         self._set_load(np.zeros(self.nu))
         self.set_traction(None)
         self.budget.reset()
@@ -383,7 +400,7 @@ class LinearMPC:
         value = validate_pose(pose)
         if not self.tracks_pose:
             raise ValueError("LinearMPC tracks the velocity (config.track): set_pose is unused")
-        self._pose = value
+        self._pose_rows.pose = value
 
     @property
     def predicted_pose_error(self) -> FloatArray | None:
@@ -431,7 +448,7 @@ class LinearMPC:
             q = self._data.cost_vector(v_ref, a_ref, u_prev)
             lo, hi = self._data.bounds(x0, u_prev)
             if self._pose_rows is not None:
-                a_changed = self._pose_update(preview, v_ref, lo, hi, a_changed)
+                a_changed = self._pose_rows.update_step(preview, v_ref, lo, hi, a_changed)
             a_data = self.layout.a_data() if a_changed else None
             # One reduction: any NaN/inf (or an overflow, treated the same) makes it non-finite;
             # the rows refreshed at a linearisation are summed then (LMPCQPData.refresh).
@@ -441,25 +458,8 @@ class LinearMPC:
         if math.isfinite(total):
             return self._chain.run(time_s, x0, self._w, (q, lo, hi, a_data), start)
         # Data the solver must not see; force a fresh linearisation next step.
-        self._phi_lin = None
+        self._linearizer.invalidate()
         return self._chain.run(time_s, x0, self._w, None, start)
-
-    def _pose_update(
-        self,
-        preview: ReferencePreview,
-        v_ref: FloatArray,
-        lo: FloatArray,
-        hi: FloatArray,
-        a_changed: bool,
-    ) -> bool:
-        """This step's pose rows (:meth:`PoseErrorRows.update`); True when A changed."""
-        if self._pose is None:
-            raise ValueError("LinearMPC tracks the pose: call set_pose before every step")
-        if preview.pose is None:
-            raise ValueError("pose tracking needs a reference with poses (ReferencePreview.pose)")
-        return self._pose_rows.update(
-            v_ref, self._pose, preview.pose[0], lo, hi, a_changed=a_changed
-        )
 
     def update_solver_budget(
         self,
@@ -474,19 +474,9 @@ class LinearMPC:
         ``time_limit_s`` caps OSQP's time per solve below what the step budget leaves (each
         step sets the smaller of the two). Raises ``ValueError`` for a non-positive value.
         """
-        changes: dict[str, float | int] = {}
-        for name, value in (
-            ("max_iter", max_iter),
-            ("eps_abs", eps_abs),
-            ("eps_rel", eps_rel),
-            ("time_limit", time_limit_s),
-        ):
-            if value is None:
-                continue
-            if isinstance(value, bool) or not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be > 0, got {value!r}")
-            changes[name] = int(value) if name == "max_iter" else float(value)
-        self._chain.update_budget(changes)
+        self._chain.update_budget(
+            max_iter=max_iter, eps_abs=eps_abs, eps_rel=eps_rel, time_limit_s=time_limit_s
+        )
 
     # Per-step pieces ----------------------------------------------------------------------------
     def _measured_state(self, measurement: Measurement | NDArray) -> FloatArray:
@@ -524,35 +514,6 @@ class LinearMPC:
         return preview.body_velocity[:n], preview.body_acceleration[:n]
 
     def _linearize(self, x0: FloatArray) -> bool:
-        """Refresh the prediction matrices in A; True when A's values changed."""
-        if not self._varying:
-            if self._phi_lin is None:
-                self._phi_lin = x0[:3].copy()
-            return False
-        N = self.horizon
-        if self.config.linearization is LinearizationMode.LTV and self._chain.x_pred is not None:
-            points = np.empty((N + 1, self.nx))
-            x_pred = self._chain.x_pred
-            points[:N] = x_pred[1:]
-            points[N] = x_pred[N]
-            points[0] = x0
-            self._linearize_all(points, exact=self.config.exact_discretization)
-            return True
-        if self._phi_lin is not None:
-            moved = self._speed_map @ (x0[:3] - self._phi_lin)
-            if abs(moved).max() <= self._relin_threshold:
-                return False
-        self._phi_lin = x0[:3].copy()
-        points = np.zeros((N + 1, self.nx))
-        points[:, :3] = x0[:3]
-        self._linearize_all(points, exact=self.config.exact_discretization, uniform=True)
-        return True
-
-    def _linearize_all(
-        self, points: FloatArray, *, exact: bool, uniform: bool | None = None
-    ) -> None:
-        """Write the QP data linearised at ``points`` (N+1, 6) (:meth:`LMPCQPData.linearize`);
-        ``uniform``: all rows equal (checked when None)."""
-        self.linearization_points = points  # diagnostics: where the current QP was built
-        self._data.linearize(points, exact=exact, uniform=uniform)
-        self.linearization_count += 1
+        """Refresh the prediction matrices in A (:meth:`Linearizer.update`); True when A's
+        values changed."""
+        return self._linearizer.update(x0, self._chain.x_pred)

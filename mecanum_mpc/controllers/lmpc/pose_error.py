@@ -65,11 +65,15 @@ robot is brought back as from the limit: at a bounded pace, on the same path.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from mecanum_mpc.controllers.lmpc.qp_layout import POSE_BLOCK_COLS, POSE_BLOCK_ROWS, QPLayout
+
+if TYPE_CHECKING:
+    from mecanum_mpc.signals import ReferencePreview
 
 FloatArray = NDArray[np.float64]
 
@@ -138,6 +142,8 @@ class PoseErrorRows:
     Attributes
     ----------
     write_count : times the blocks were written into A (construction included)
+    pose : shape (3,)  the robot's world pose (X, Y, θ) for the next step  [m, m, rad], set
+        by ``LinearMPC.set_pose``; None before one (a step then raises)
     """
 
     def __init__(
@@ -174,6 +180,7 @@ class PoseErrorRows:
         self._mean, self._diff = np.zeros((N, 3)), np.zeros((N, 3))
         self._rhs = np.zeros(3 * N)
         self.write_count = 0
+        self.pose: FloatArray | None = None
         self._written: FloatArray | None = None
         self._write_blocks(np.zeros((N, 3)))
 
@@ -227,6 +234,24 @@ class PoseErrorRows:
             self._write_blocks(mean)
             return True
         return a_changed
+
+    def update_step(
+        self,
+        preview: ReferencePreview,
+        reference_velocity: FloatArray,
+        lo: FloatArray,
+        hi: FloatArray,
+        a_changed: bool,
+    ) -> bool:
+        """:meth:`update` with the held :attr:`pose` and the preview's pose now; True when A
+        changed. Raises ``ValueError`` without a pose or without the reference's poses."""
+        if self.pose is None:
+            raise ValueError("LinearMPC tracks the pose: call set_pose before every step")
+        if preview.pose is None:
+            raise ValueError("pose tracking needs a reference with poses (ReferencePreview.pose)")
+        return self.update(
+            reference_velocity, self.pose, preview.pose[0], lo, hi, a_changed=a_changed
+        )
 
     def warm_start(self, z_scaled: FloatArray) -> None:
         """Put this step's e_0 into a shifted scaled primal (in place), as x_0 is."""

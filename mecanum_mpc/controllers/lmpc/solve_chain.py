@@ -230,9 +230,29 @@ class SolveChain:
         self.budget.record(result.step_time_s, stopped=status is SolverStatus.TIME_LIMIT)
         return result
 
-    def update_budget(self, changes: dict[str, float | int]) -> None:
-        """Validated solver settings (``max_iter``, ``eps_abs``, ``eps_rel``, ``time_limit``);
-        ``time_limit`` caps OSQP's time below what the step budget leaves."""
+    def update_budget(
+        self,
+        *,
+        max_iter: int | None = None,
+        eps_abs: float | None = None,
+        eps_rel: float | None = None,
+        time_limit_s: float | None = None,
+    ) -> None:
+        """Change OSQP's settings between steps (``LinearMPC.update_solver_budget``): all are
+        checked before any is set. ``time_limit_s`` caps OSQP's time below what the step
+        budget leaves. Raises ``ValueError`` for a non-positive value."""
+        changes: dict[str, float | int] = {}
+        for name, value in (
+            ("max_iter", max_iter),
+            ("eps_abs", eps_abs),
+            ("eps_rel", eps_rel),
+            ("time_limit", time_limit_s),
+        ):
+            if value is None:
+                continue
+            if isinstance(value, bool) or not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be > 0, got {value!r}")
+            changes[name] = int(value) if name == "max_iter" else float(value)
         if "time_limit" in changes:
             self._time_cap = changes.pop("time_limit")
         self.solver.update_settings(**changes)
