@@ -59,45 +59,24 @@ coefficient μ_i assumed under each wheel. Both are NLP parameters (see
 :class:`~mecanum_mpc.controllers.nmpc.transcription.TrackingOCP`), so the NLP and the RTI's
 QP-data function are built once and a new value only changes the parameter vector.
 
-Failures and the step budget (one implementation with the LMPC,
-:mod:`~mecanum_mpc.controllers.fallback`). An accurate solve is applied. An inaccurate one
-(IPOPT's acceptable level), a capped one (iteration cap, or the step budget: IPOPT's
-``max_wall_time`` and the RTI's QP time limit are what the budget
-(:attr:`MPCTuning.step_budget`) leaves, less a reserve) is applied only if its first input
-passes the model check from the measured state (|u| <= U_max, a converged Radau step, the
-friction bound + 0.02 where the problem constrains it); a capped one then counts as a fallback
-(``CAPPED_SOLVE``), except a capped RTI QP with ``accept_capped_qp`` (the RTI's own inexact
-step). Otherwise the next input of the last accepted plan, if it passes the same check; else
-:class:`~mecanum_mpc.controllers.fallback.SafeBrake`. A capped iterate that fails its check
-is still the next warm start (so a budget that stops IPOPT's cold start does not stop every
-step after it). The RTI's initial sweeps after ``reset`` stop when another would overrun the
-budget. Step 0 is prepared before the clock starts (:meth:`NonlinearMPC.prepare`, called by
-the closed loop after ``reset``): IPOPT's cold solve and the RTI's initial sweeps are done
-there, and step 0 reuses them (the same parameters) or warm-starts from them. IPOPT checks its
-wall time only between iterations, and the part of a call before its first iteration check
-(CasADi's call, IPOPT's initialisation, the first evaluations and factorisation) cannot be
-stopped at all: its budget is not a hard bound; a stopped solve is a counted fallback
-(``TIME_LIMIT``). ``reset`` also sets the RTI's OSQP ρ back, so a run does not depend on the
-one before. The voltages are clipped to ±U_max as the last guard; ``planned_voltages`` is the
-output before it. Fallbacks and statuses are counted; with ``strict=True`` a failure raises
-:class:`NMPCSolveError` instead. A setting whose warm-up steps overrun the budget warns
-(:class:`~mecanum_mpc.controllers.budget.RealTimeWarning`).
+Failures and the step budget (one implementation with the LMPC): the accept / check /
+fallback chain, the warm start, the RTI's initial sweeps and step 0 prepared before the clock
+(:meth:`NonlinearMPC.prepare`) are documented with the class that runs them,
+:class:`~mecanum_mpc.controllers.nmpc.solve_chain.NMPCSolveChain`.
 """
 
 from __future__ import annotations
 
-import math
 import tempfile
 import time
-from dataclasses import replace
 
 import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mecanum_mpc.casadi_lock import builds_casadi
-from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
-from mecanum_mpc.controllers.budget import PREPARE_LIMIT_S, StepBudget
+from mecanum_mpc.controllers.base import ControlResult, SolverStatus
+from mecanum_mpc.controllers.budget import StepBudget
 from mecanum_mpc.controllers.disturbance import validate_load_torque, validate_traction
 from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck, SafeBrake
 from mecanum_mpc.controllers.nmpc.config import (
@@ -109,10 +88,10 @@ from mecanum_mpc.controllers.nmpc.config import (
 from mecanum_mpc.controllers.nmpc.jit_cache import default_jit_cache_dir
 from mecanum_mpc.controllers.nmpc.pose_state import unwrap_onto, validate_pose
 from mecanum_mpc.controllers.nmpc.rti import RealTimeIteration
+from mecanum_mpc.controllers.nmpc.solve_chain import NMPCSolveChain, NMPCSolveError
 from mecanum_mpc.controllers.nmpc.solvers import (
     _Solution,
     build_ipopt,
-    solve_ipopt,
     terminal_riccati_weight,
 )
 from mecanum_mpc.controllers.nmpc.transcription import TrackingOCP
@@ -133,23 +112,11 @@ __all__ = [
     "terminal_riccati_weight",
 ]
 
-# Statuses whose iterate is used only after the model check: low accuracy, or stopped by a cap.
-_CHECKED = (SolverStatus.SOLVED_INACCURATE, SolverStatus.MAX_ITER, SolverStatus.TIME_LIMIT)
-_CAPPED = (SolverStatus.MAX_ITER, SolverStatus.TIME_LIMIT)
 # Share of the step budget kept back from the solver [-]: IPOPT checks its wall time once per
 # iteration (≈ 0.5–2 ms here), so its reserve covers one iteration and CasADi's return; the
 # RTI's covers the model check and the result after the QP.
 _IPOPT_RESERVE = 0.3
 _RTI_RESERVE = 0.15
-# An SQP step this small (∞-norm in the scaled variables: voltages/U_max, states/scale) ends
-# the initial sweeps after ``reset``: ≈ 24 mV. The sweeps contract by ≈ 3.5 each (their QPs
-# are inexact ADMM solves warm-started at Δ = 0), so this is reached after ≈ 4 instead of 10,
-# and every later RTI step refines the plan further anyway.
-_SQP_CONVERGED_STEP = 1e-3
-
-
-class NMPCSolveError(RuntimeError):
-    """Raised by a ``strict`` controller when the solver returns no acceptable plan."""
 
 
 class NonlinearMPC:
@@ -201,7 +168,6 @@ class NonlinearMPC:
         )
         self._jit_dir = None if self._jit_tmp is None else self._jit_tmp.name
         self._ipopt: ca.Function | None = None
-        self._ipopt_prepare: ca.Function | None = None  # prepare's, without the step's cap
         self._rti: RealTimeIteration | None = None
         budget = config.tuning.step_budget
         reserve = _IPOPT_RESERVE if config.solver is NMPCSolver.IPOPT else _RTI_RESERVE
@@ -241,6 +207,17 @@ class NonlinearMPC:
             ),
             self._brake,
         )
+        # Solve, accept / check / fall back, and what a step leaves for the next.
+        self._chain = NMPCSolveChain(
+            self.ocp,
+            config,
+            self._ipopt,
+            self._rti,
+            self._fallback,
+            self.budget,
+            u_max=self._u_max,
+            jit_dir=self._jit_dir,
+        )
         # Lost samples and sensor faults are handled before the NLP sees them (supervision).
         tuning = config.tuning
         self.supervisor = MeasurementSupervisor(self.model, self.sample_time_s, tuning.supervision)
@@ -260,7 +237,7 @@ class NonlinearMPC:
         if self._rti is not None:
             self._rti.iterate(guess, p, None, time_limit_s=60.0)
         else:
-            self._solve_ipopt(guess, p)
+            self._chain.solve_ipopt(guess, p)
 
     def _build_ipopt(self) -> ca.Function:
         # The step budget caps IPOPT's wall time (a fixed option: the work before the solve
@@ -278,24 +255,23 @@ class NonlinearMPC:
     def reset(self) -> None:
         """Forget warm starts, the stored plan, the previous voltages and all counters; the load
         torques back to zero and the traction back to the platform's μ."""
-        self._w_guess: FloatArray | None = None
-        self._lam_w: FloatArray | None = None
-        self._lam_g: FloatArray | None = None
-        self._plan: FloatArray | None = None
-        self._plan_age = 0
-        self._u_prev = np.zeros(self.n_wheels)
         self._w = np.zeros(self.n_wheels)
         self.set_traction(None)
-        self.fallback_count = 0
-        self.status_counts: dict[SolverStatus, int] = dict.fromkeys(SolverStatus, 0)
+        self._chain.reset()
         self.budget.reset()
         self.supervisor.reset()
-        if self._rti is not None:
-            self._rti.reset()  # OSQP's adapted ρ: a run does not depend on the one before
         self._pose: FloatArray | None = None
         self._ref_heading: float | None = None
-        # prepare's NLP parameters and solution, for step 0 if its parameters are the same.
-        self._prepared: tuple[FloatArray, _Solution] | None = None
+
+    @property
+    def fallback_count(self) -> int:
+        """Steps since ``reset`` that fell back (or applied a capped solve)."""
+        return self._chain.fallback_count
+
+    @property
+    def status_counts(self) -> dict[SolverStatus, int]:
+        """Solver statuses since ``reset``."""
+        return self._chain.status_counts
 
     @property
     def tracks_pose(self) -> bool:
@@ -385,8 +361,8 @@ class NonlinearMPC:
         start = time.perf_counter()
         x0, p, guess = self._problem(measurement, preview)
         sol = self._solve(guess, p, start)
-        self.status_counts[sol.status] += 1
-        result = self._conclude(time_s, sol, x0, p, start)
+        self._chain.status_counts[sol.status] += 1
+        result = self._chain.conclude(time_s, sol, x0, self._w, p, start)
         self.budget.record(result.step_time_s, stopped=sol.status is SolverStatus.TIME_LIMIT)
         return result
 
@@ -396,17 +372,14 @@ class NonlinearMPC:
         """(measured state x0, NLP parameters p, primal start) of a step."""
         x0 = self._measured_state(measurement)
         v_ref, a_ref = self._reference(preview)
+        u_prev, w_guess = self._chain.u_prev, self._chain.w_guess
         if self.ocp.pose:
             x_nlp, pose_ref = self._with_pose(x0, preview)
-            p = self.ocp.parameters(x_nlp, v_ref, a_ref, self._u_prev, self._w, self._mu, pose_ref)
+            p = self.ocp.parameters(x_nlp, v_ref, a_ref, u_prev, self._w, self._mu, pose_ref)
         else:
             x_nlp = x0
-            p = self.ocp.parameters(x0, v_ref, a_ref, self._u_prev, self._w, self._mu)
-        guess = (
-            self._w_guess
-            if self._w_guess is not None
-            else self.ocp.initial_guess(x_nlp, self._u_prev)
-        )
+            p = self.ocp.parameters(x0, v_ref, a_ref, u_prev, self._w, self._mu)
+        guess = w_guess if w_guess is not None else self.ocp.initial_guess(x_nlp, u_prev)
         return x0, p, guess
 
     def prepare(
@@ -419,7 +392,7 @@ class NonlinearMPC:
         current) and ``preview``, solved as step 0 would be without preparation (IPOPT from
         the initial guess; the RTI's initial sweeps), but not held to the step budget
         (:meth:`~mecanum_mpc.controllers.budget.StepBudget.offline`; IPOPT: a second solver
-        without the step's wall-time cap, see :meth:`_prepare_ipopt`).
+        without the step's wall-time cap, see :meth:`NMPCSolveChain.prepare_ipopt`).
         Its primal-dual solution is step 0's warm start, unshifted: the
         RTI's step 0 is then one sweep, IPOPT's a warm-started solve. Nothing is applied: the
         last voltage, the counters and the budget's warm-up stay as they were; the load torques
@@ -445,8 +418,7 @@ class NonlinearMPC:
         """
         start = time.perf_counter()
         x = np.zeros(2 * self.n_wheels) if measurement is None else measurement
-        self._w_guess = self._lam_w = self._lam_g = self._plan = self._prepared = None
-        self._plan_age = 0
+        self._chain.begin_prepare()
         pose, heading = self._pose, self._ref_heading
         expected = getattr(preview, "pose", None)  # the reference's start pose
         if self.ocp.pose and pose is None and expected is not None:
@@ -455,22 +427,15 @@ class NonlinearMPC:
             with self.budget.offline():
                 _, p, guess = self._problem(x, preview)
                 if self._ipopt is not None:
-                    sol = self._prepare_ipopt(guess, p, start)
+                    sol = self._chain.prepare_ipopt(guess, p, start)
                 else:
                     sol = self._solve(guess, p, start)
         finally:
             self._pose, self._ref_heading = pose, heading
         plan = self.ocp.inputs(sol.w)
-        if (sol.status is SolverStatus.SOLVED or sol.status in _CHECKED) and math.isfinite(
-            sol.w.sum()
-        ):
-            # Step 0's own iterate: its warm start as it is (step 0 solves and checks anew);
-            # a fallback there takes input 0 of the plan, after the model check.
-            self._w_guess, self._lam_w, self._lam_g = sol.w, sol.lam_w, sol.lam_g
-            self._plan, self._plan_age = plan, -1
-            self._prepared = (p.copy(), sol)
+        self._chain.keep_prepared(sol, plan, p)
         return ControlResult(
-            voltages=self._guard(plan[0]),
+            voltages=self._chain.guard(plan[0]),
             status=sol.status,
             solve_time_s=sol.solve_time_s,
             step_time_s=time.perf_counter() - start,
@@ -480,209 +445,9 @@ class NonlinearMPC:
             planned_voltages=plan[0].copy(),
         )
 
-    def _prepare_ipopt(self, guess: FloatArray, p: FloatArray, start: float) -> _Solution:
-        """IPOPT's solve in :meth:`prepare`. Its ``max_wall_time`` is fixed when it is built
-        (the step budget), so prepare uses a second IPOPT on the same NLP capped at
-        :data:`~mecanum_mpc.controllers.budget.PREPARE_LIMIT_S` only (built at the first
-        prepare, ≈ 0.3 s, then kept; the same iterates as the capped one until its cap). With
-        ``jit`` (a second compilation would take 10–60 s) the capped solver is called again
-        from its iterate until it converges, a call makes no iteration, or the limit passes;
-        iterations and solve times then add up."""
-        if not self.config.jit:
-            if self._ipopt_prepare is None:
-                self._ipopt_prepare = self._build_prepare_ipopt()
-            return solve_ipopt(self._ipopt_prepare, self.ocp, guess, p, None, None)
-        sol = self._solve_ipopt(guess, p)
-        iterations, solve_time = sol.iterations, sol.solve_time_s
-        while (
-            sol.status is SolverStatus.TIME_LIMIT
-            and math.isfinite(sol.w.sum())
-            and time.perf_counter() - start < PREPARE_LIMIT_S
-        ):
-            sol = solve_ipopt(self._ipopt, self.ocp, sol.w, p, sol.lam_w, sol.lam_g)
-            iterations += sol.iterations
-            solve_time += sol.solve_time_s
-            if sol.iterations == 0:
-                break  # a cap below IPOPT's cost per call: no progress to go on with
-        return replace(sol, iterations=iterations, solve_time_s=solve_time)
-
-    @builds_casadi
-    def _build_prepare_ipopt(self) -> ca.Function:
-        config = replace(self.config, ipopt=replace(self.config.ipopt, max_wall_time_s=None))
-        return build_ipopt(self.ocp, config, PREPARE_LIMIT_S, self._jit_dir)
-
-    def _conclude(
-        self, time_s: float, sol: _Solution, x0: FloatArray, p: FloatArray, start: float
-    ) -> ControlResult:
-        """Accept an accurate solve; an inaccurate or capped one only after the model check
-        from the measured state (a capped one then counts as a fallback, except a capped RTI
-        QP with ``accept_capped_qp``, the RTI's own inexact step); otherwise the fallback
-        chain. A capped iterate that fails the check is still the next warm start."""
-        # A NaN or ±inf anywhere in w makes its sum non-finite (one reduction, no temporary).
-        finite = math.isfinite(sol.w.sum())
-        status, kind, accept = sol.status, FallbackKind.NONE, False
-        if finite and status is SolverStatus.SOLVED:
-            accept = True
-        elif finite and status in _CHECKED and self._usable(status):
-            accept = self._fallback.check(x0, self.ocp.inputs(sol.w)[0], self._w)
-            if accept and status is SolverStatus.MAX_ITER and self._rti is not None:
-                status = SolverStatus.SOLVED_INACCURATE
-            elif accept and status in _CAPPED:
-                kind = FallbackKind.CAPPED_SOLVE
-        if self.config.strict and not (accept and kind is FallbackKind.NONE):
-            raise NMPCSolveError(f"NMPC solve failed at t = {time_s:.4f} s: {sol.status.value}")
-        if accept:
-            return self._accept(sol, status, kind, p, start)
-        keep = finite and status in _CAPPED
-        return self._fall_back(sol, x0, start, keep_iterate=keep)
-
-    def _usable(self, status: SolverStatus) -> bool:
-        """Whether an iterate with this status may be applied after a passing check."""
-        if status is SolverStatus.MAX_ITER and self._rti is not None:
-            return self.config.rti.accept_capped_qp
-        return True
-
-    # Solving -----------------------------------------------------------------------------
     def _solve(self, guess: FloatArray, p: FloatArray, start: float) -> _Solution:
-        """The step's solve; step 0 after :meth:`prepare` with the prepared parameters takes
-        the prepared solution (0 iterations, no solve time: the same computation, done
-        before the clock started)."""
-        prepared, self._prepared = self._prepared, None
-        if prepared is not None and np.array_equal(prepared[0], p):
-            return replace(prepared[1], iterations=0, solve_time_s=0.0)
-        if self._ipopt is not None:
-            return self._solve_ipopt(guess, p)
-        return self._solve_rti(guess, p, start)
-
-    def _solve_ipopt(self, guess: FloatArray, p: FloatArray) -> _Solution:
-        return solve_ipopt(self._ipopt, self.ocp, guess, p, self._lam_w, self._lam_g)
-
-    def _solve_rti(self, guess: FloatArray, p: FloatArray, start: float) -> _Solution:
-        """One SQP sweep, or after ``reset`` up to ``initial_iterations`` of them while the
-        step budget lasts (each QP gets what is left as its time limit). A capped QP ends the
-        sweeps with status MAX_ITER or TIME_LIMIT; the caller checks its iterate."""
-        rti = self._rti
-        cold = self._w_guess is None
-        sweeps = self.config.rti.initial_iterations if cold else 1
-        w, y = guess, self._lam_g
-        iterations, solve_time, longest = 0, 0.0, 0.0
-        status = SolverStatus.SOLVED
-        usable = [SolverStatus.SOLVED, SolverStatus.SOLVED_INACCURATE]
-        if self.config.rti.accept_capped_qp:
-            usable.append(SolverStatus.MAX_ITER)  # its iterate is checked by the caller
-        for sweep in range(sweeps):
-            left = self.budget.solver_limit(start)
-            if sweep > 0 and left < longest:
-                break  # another sweep would overrun: the iterate so far is an RTI iterate
-            res = rti.iterate(w, p, y, time_limit_s=left)
-            iterations += res.iterations
-            solve_time += res.solve_time_s
-            longest = max(longest, res.solve_time_s)
-            if res.status not in usable:
-                # A QP stopped by the budget ends the sweeps, its iterate goes on to the
-                # check; a failed one is not used.
-                lam = res.lam_g if res.status in _CAPPED else None
-                return _Solution(res.w, None, lam, res.status, iterations, solve_time)
-            if res.status is not SolverStatus.SOLVED and status is not SolverStatus.MAX_ITER:
-                status = res.status  # MAX_ITER (to be checked) over SOLVED_INACCURATE
-            converged = sweep > 0 and np.max(np.abs(res.w - w)) <= _SQP_CONVERGED_STEP
-            w, y = res.w, res.lam_g
-            if converged:
-                break  # the SQP has converged: more sweeps would not change the plan
-        return _Solution(w, None, y, status, iterations, solve_time)
-
-    # Results -----------------------------------------------------------------------------
-    def _accept(
-        self, sol: _Solution, status: SolverStatus, kind: FallbackKind, p: FloatArray, start: float
-    ) -> ControlResult:
-        ocp = self.ocp
-        plan = ocp.inputs(sol.w)
-        voltages = self._guard(plan[0])
-        self._plan, self._plan_age = plan, 0
-        self._keep_warm_start(sol)
-        if kind is not FallbackKind.NONE:
-            self.fallback_count += 1
-        self._u_prev = voltages
-        return ControlResult(
-            voltages=voltages,
-            status=status,
-            solve_time_s=sol.solve_time_s,
-            step_time_s=time.perf_counter() - start,
-            iterations=sol.iterations,
-            fallback=kind,
-            fallback_count=self.fallback_count,
-            predicted_states=ocp.states(sol.w, p[: self.model.n_states])[:, : self.model.n_states],
-            predicted_inputs=plan,
-            predicted_friction_effort=ocp.peak_efforts(sol.w, p),
-            planned_voltages=plan[0].copy(),
-        )
-
-    def _keep_warm_start(self, sol: _Solution) -> None:
-        """The shifted primal-dual iterate of ``sol`` is the next step's warm start."""
-        ocp = self.ocp
-        self._w_guess = ocp.shift_primal(sol.w)
-        if self._rti is not None:
-            self._lam_g = None if sol.lam_g is None else self._rti.shift_duals(sol.lam_g)
-        elif sol.lam_w is None or sol.lam_g is None:
-            self._lam_w = self._lam_g = None
-        else:
-            self._lam_w = ocp.shift_variables_dual(sol.lam_w)
-            self._lam_g = ocp.shift_constraints_dual(sol.lam_g)
-
-    def _fall_back(
-        self, sol: _Solution, x0: FloatArray, start: float, *, keep_iterate: bool
-    ) -> ControlResult:
-        """The next input of the stored plan if it passes the model check, else the brake.
-
-        ``keep_iterate``: a capped solve's iterate (finite, failed its check) is the next warm
-        start; otherwise braking leaves the old plan behind and the solver restarts cold from
-        the measured state (the RTI then runs its initial iterations again).
-        """
-        self.fallback_count += 1
-        candidate = None
-        if self._plan is not None and self._plan_age + 1 < self.horizon:
-            candidate = self._plan[self._plan_age + 1]
-        choice = self._fallback.choose(x0, self._w, candidate)
-        if choice.kind is FallbackKind.SHIFTED_PLAN:
-            self._plan_age += 1
-        else:
-            self._plan = None
-        if keep_iterate:
-            self._keep_warm_start(sol)
-        elif choice.kind is FallbackKind.SHIFTED_PLAN:
-            self._shift_warm_start()
-        else:
-            self._w_guess = self._lam_w = self._lam_g = None
-        voltages = self._guard(choice.planned)
-        self._u_prev = voltages
-        return ControlResult(
-            voltages=voltages,
-            status=sol.status,
-            solve_time_s=sol.solve_time_s,
-            step_time_s=time.perf_counter() - start,
-            iterations=sol.iterations,
-            fallback=choice.kind,
-            fallback_count=self.fallback_count,
-            planned_voltages=choice.planned,
-        )
-
-    def _shift_warm_start(self) -> None:
-        """Move the stored primal-dual guess one stage on, as after an accepted solve."""
-        ocp = self.ocp
-        if self._w_guess is not None:
-            self._w_guess = ocp.shift_primal(self._w_guess)
-        if self._lam_w is not None:
-            self._lam_w = ocp.shift_variables_dual(self._lam_w)
-        if self._lam_g is not None:
-            shift = self._rti.shift_duals if self._rti is not None else ocp.shift_constraints_dual
-            self._lam_g = shift(self._lam_g)
-
-    def _guard(self, voltages: FloatArray) -> FloatArray:
-        """Last line of defence: finite and within ±U_max, whatever produced it."""
-        u = np.asarray(voltages, dtype=float).ravel()
-        if u.shape != (self.n_wheels,) or not np.isfinite(u).all():
-            u = np.zeros(self.n_wheels)
-        return np.minimum(np.maximum(u, -self._u_max), self._u_max)
+        """The step's solve (:meth:`NMPCSolveChain.solve`)."""
+        return self._chain.solve(guess, p, start)
 
     # Inputs ------------------------------------------------------------------------------
     def _measured_state(self, measurement: Measurement) -> FloatArray:
