@@ -2,8 +2,10 @@
 
 Modules: :mod:`.config` (the frozen description), :mod:`.prediction` (the model's identified
 polynomial structure and its discretisation), :mod:`.qp_layout` (the fixed sparse QP),
-:mod:`.qp_data` (the per-step numbers), :mod:`.eqp_start` (the cold start) and
-:mod:`.controller` (:class:`LinearMPC`).
+:mod:`.qp_data` (the per-step numbers), :mod:`.qp_build` (their construction, once),
+:mod:`.linearization` (when and where to re-linearise), :mod:`.eqp_start` (the cold start),
+:mod:`.solve_chain` (warm start, solve, accept / check, fallback), :mod:`.pose_error` (the
+pose rows) and :mod:`.controller` (:class:`LinearMPC`).
 """
 
 from mecanum_mpc.controllers.lmpc.config import LinearizationMode, LMPCConfig, LMPCSolveError

@@ -13,6 +13,10 @@ the method):
 - :mod:`~mecanum_mpc.controllers.nmpc.solvers`: IPOPT's construction and call, the terminal
   Riccati weight;
 - :mod:`~mecanum_mpc.controllers.nmpc.jit_cache`: the per-user cache of compiled functions;
+- :mod:`~mecanum_mpc.controllers.nmpc.solve_chain`: solve, accept / check, fallback and the
+  warm start between steps (:class:`NMPCSolveChain`);
+- :mod:`~mecanum_mpc.controllers.nmpc.pose_input`: the pose held for the next step (pose
+  tracking);
 - :mod:`~mecanum_mpc.controllers.nmpc.controller`: :class:`NonlinearMPC` itself.
 
 The shared discretisations and the OSQP workspace stay in

@@ -86,7 +86,8 @@ from mecanum_mpc.controllers.nmpc.config import (
     RTISettings,
 )
 from mecanum_mpc.controllers.nmpc.jit_cache import default_jit_cache_dir
-from mecanum_mpc.controllers.nmpc.pose_state import unwrap_onto, validate_pose
+from mecanum_mpc.controllers.nmpc.pose_input import PoseInput
+from mecanum_mpc.controllers.nmpc.pose_state import validate_pose
 from mecanum_mpc.controllers.nmpc.rti import RealTimeIteration
 from mecanum_mpc.controllers.nmpc.solve_chain import NMPCSolveChain, NMPCSolveError
 from mecanum_mpc.controllers.nmpc.solvers import (
@@ -218,6 +219,7 @@ class NonlinearMPC:
             u_max=self._u_max,
             jit_dir=self._jit_dir,
         )
+        self._pose_input = PoseInput(self.horizon, self.name)
         # Lost samples and sensor faults are handled before the NLP sees them (supervision).
         tuning = config.tuning
         self.supervisor = MeasurementSupervisor(self.model, self.sample_time_s, tuning.supervision)
@@ -260,8 +262,7 @@ class NonlinearMPC:
         self._chain.reset()
         self.budget.reset()
         self.supervisor.reset()
-        self._pose: FloatArray | None = None
-        self._ref_heading: float | None = None
+        self._pose_input.reset()
 
     @property
     def fallback_count(self) -> int:
@@ -294,7 +295,7 @@ class NonlinearMPC:
         value = validate_pose(pose)
         if not self.ocp.pose:
             raise ValueError(f"{self.name} tracks the velocity (config.track): set_pose is unused")
-        self._pose = value
+        self._pose_input.pose = value
 
     def set_load_torque(self, load_torque_nm: ArrayLike) -> None:
         """Set the load torques M_w the prediction uses, held constant over the horizon.
@@ -374,7 +375,7 @@ class NonlinearMPC:
         v_ref, a_ref = self._reference(preview)
         u_prev, w_guess = self._chain.u_prev, self._chain.w_guess
         if self.ocp.pose:
-            x_nlp, pose_ref = self._with_pose(x0, preview)
+            x_nlp, pose_ref = self._pose_input.augment(x0, preview)
             p = self.ocp.parameters(x_nlp, v_ref, a_ref, u_prev, self._w, self._mu, pose_ref)
         else:
             x_nlp = x0
@@ -419,10 +420,11 @@ class NonlinearMPC:
         start = time.perf_counter()
         x = np.zeros(2 * self.n_wheels) if measurement is None else measurement
         self._chain.begin_prepare()
-        pose, heading = self._pose, self._ref_heading
+        held = self._pose_input
+        pose, heading = held.pose, held.ref_heading
         expected = getattr(preview, "pose", None)  # the reference's start pose
         if self.ocp.pose and pose is None and expected is not None:
-            self._pose = np.asarray(expected[0], dtype=float)
+            held.pose = np.asarray(expected[0], dtype=float)
         try:
             with self.budget.offline():
                 _, p, guess = self._problem(x, preview)
@@ -431,7 +433,7 @@ class NonlinearMPC:
                 else:
                     sol = self._solve(guess, p, start)
         finally:
-            self._pose, self._ref_heading = pose, heading
+            held.pose, held.ref_heading = pose, heading
         plan = self.ocp.inputs(sol.w)
         self._chain.keep_prepared(sol, plan, p)
         return ControlResult(
@@ -465,29 +467,6 @@ class NonlinearMPC:
         if self._speeds_to_state is None:
             return x
         return np.concatenate([self._speeds_to_state @ x[:n], x[n:]])
-
-    def _with_pose(
-        self, x0: FloatArray, preview: ReferencePreview
-    ) -> tuple[FloatArray, FloatArray]:
-        """(x0 with the pose appended, reference poses of rows 0..N) for the pose OCP.
-
-        The reference headings are unwrapped along the preview and the robot's heading moved
-        onto their branch, so that θ − θ_ref is the wrapped heading error (pose_state module).
-        """
-        if self._pose is None:
-            raise ValueError(f"{self.name} tracks the pose: call set_pose before every step")
-        if preview.pose is None:
-            raise ValueError("pose tracking needs a reference with poses (ReferencePreview.pose)")
-        ref = preview.pose[: self.horizon + 1].copy()
-        ref[:, 2] = np.unwrap(ref[:, 2])
-        if self._ref_heading is not None:
-            # Stay on last step's branch: the warm start's headings are on it.
-            turns = np.round((self._ref_heading - ref[0, 2]) / (2.0 * np.pi))
-            ref[:, 2] += 2.0 * np.pi * turns
-        self._ref_heading = float(ref[0, 2])
-        pose = self._pose.copy()
-        pose[2] = unwrap_onto(pose[2], ref[0, 2])
-        return np.concatenate([x0, pose]), ref
 
     def _reference(self, preview: ReferencePreview) -> tuple[FloatArray, FloatArray]:
         if not isinstance(preview, ReferencePreview):
