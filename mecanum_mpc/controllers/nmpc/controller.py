@@ -89,7 +89,11 @@ from mecanum_mpc.controllers.nmpc.jit_cache import default_jit_cache_dir
 from mecanum_mpc.controllers.nmpc.pose_input import PoseInput
 from mecanum_mpc.controllers.nmpc.pose_state import validate_pose
 from mecanum_mpc.controllers.nmpc.rti import RealTimeIteration
-from mecanum_mpc.controllers.nmpc.solve_chain import NMPCSolveChain, NMPCSolveError
+from mecanum_mpc.controllers.nmpc.solve_chain import (  # re-exported: export/rti.py imports it
+    _SQP_CONVERGED_STEP,  # noqa: F401
+    NMPCSolveChain,
+    NMPCSolveError,
+)
 from mecanum_mpc.controllers.nmpc.solvers import (
     _Solution,
     build_ipopt,
