@@ -85,21 +85,25 @@ class _Model:
 
     def input_matrix(self, rows: object, ratio: ca.SX) -> list[ca.SX]:
         """∂row/∂u per sign (:meth:`FrictionRows.input_matrix`)."""
-        if not rows.load_transfer:
-            return [_dm(rows.parts[0].Eu)]
-        f, ell = rows.parts
-        k = rows.bound * ratio
-        n = ratio.numel()
-        return [_dm(f.Eu) + ca.repmat(s * k, 1, n) * _dm(ell.Eu) for s in (-1.0, 1.0)]
+        return _signed_matrices(rows, ratio, "Eu")
 
     def load_matrix(self, rows: object, ratio: ca.SX) -> list[ca.SX]:
         """∂row/∂w per sign (:meth:`FrictionRows.load_matrix`)."""
-        if not rows.load_transfer:
-            return [_dm(rows.parts[0].Ew)]
-        f, ell = rows.parts
-        k = rows.bound * ratio
-        n = ratio.numel()
-        return [_dm(f.Ew) + ca.repmat(s * k, 1, n) * _dm(ell.Ew) for s in (-1.0, 1.0)]
+        return _signed_matrices(rows, ratio, "Ew")
+
+
+def _signed_matrices(rows: object, ratio: ca.SX, name: str) -> list[ca.SX]:
+    """The rows' matrix ``name`` (Eu or Ew): as it is at constant loads; with load transfer,
+    one per row of the pair F − b·μ_i·N_i(a) and F + b·μ_i·N_i(a)."""
+    if not rows.load_transfer:
+        return [_dm(getattr(rows.parts[0], name))]
+    f, ell = rows.parts
+    k = rows.bound * ratio
+    n = ratio.numel()
+    return [
+        _dm(getattr(f, name)) + ca.repmat(s * k, 1, n) * _dm(getattr(ell, name))
+        for s in (-1.0, 1.0)
+    ]
 
 
 def _matrix_function(ctrl: object, prefix: str) -> ca.Function:
