@@ -57,20 +57,26 @@ def _fits(name: str) -> bool:
 CONTROLLERS = {"lmpc": "lmpc", "rti": "nmpc-rti", "ipopt": "nmpc"}
 
 
-def main(scenarios: list[str], controllers: list[str], offset_free: bool, repeat: int) -> None:
+def issue14_plant():
+    """Issue 14's plant: 5 kg payload, 0.3 N·m per wheel, μ = 0.6, noise, 20 Hz localisation."""
     from mecanum_mpc.benchmark import PlantOptions
-    from mecanum_mpc.controllers.registry import ControllerKind
-    from mecanum_mpc.controllers.tuning import TrackingMode
     from mecanum_mpc.localisation import LocalisationConfig
 
-    kinds = [ControllerKind(CONTROLLERS[c]) for c in controllers]
-    plant = PlantOptions(
+    return PlantOptions(
         payload_kg=5.0,
         friction_coefficient=0.6,
         load_torque_nm=(0.3, 0.3, 0.3),
         noise=True,
         localisation=LocalisationConfig.typical(),
     )
+
+
+def main(scenarios: list[str], controllers: list[str], offset_free: bool, repeat: int) -> None:
+    from mecanum_mpc.controllers.registry import ControllerKind
+    from mecanum_mpc.controllers.tuning import TrackingMode
+
+    kinds = [ControllerKind(CONTROLLERS[c]) for c in controllers]
+    plant = issue14_plant()
     print(
         f"{', '.join(k.value for k in kinds)}{' + offset-free' if offset_free else ''}: 5 kg, "
         f"0.3 N·m per wheel, μ = 0.6, noise, 20 Hz localisation; {repeat} interleaved "

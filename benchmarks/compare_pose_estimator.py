@@ -28,37 +28,22 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_pose import SCENARIOS, issue14_plant
 
-SCENARIOS = (
-    "paper_step",
-    "spin_translate",
-    "square_world",
-    "figure_eight",
-    "warehouse_aisle",
-    "aggressive",
-)
 WARMUP = 50
 
 
 def record(path: Path, scenarios: list[str]) -> None:
     """Run the closed loops with this tree; pickle each scenario's estimator inputs."""
-    from mecanum_mpc.benchmark import PlantOptions
     from mecanum_mpc.closed_loop import run_closed_loop
     from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions, make_controller
     from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S, TrackingMode
-    from mecanum_mpc.localisation import LocalisationConfig
     from mecanum_mpc.params import PlatformParams
     from mecanum_mpc.reference import EnvelopePolicy, generate_reference
     from mecanum_mpc.scenario import load_scenario
     from mecanum_mpc.simulator import Simulator
 
-    plant = PlantOptions(
-        payload_kg=5.0,
-        friction_coefficient=0.6,
-        load_torque_nm=(0.3, 0.3, 0.3),
-        noise=True,
-        localisation=LocalisationConfig.typical(),
-    )
+    plant = issue14_plant()
     params = PlatformParams()
     options = ControllerOptions(track=TrackingMode.POSE, step_budget_s=OFFLINE_STEP_BUDGET_S)
     runs = {}
