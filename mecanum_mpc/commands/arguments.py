@@ -25,6 +25,7 @@ if TYPE_CHECKING:
     from mecanum_mpc.platform import Platform
 
 __all__ = [
+    "add_design_arguments",
     "add_localisation_argument",
     "add_platform_argument",
     "comma_floats",
@@ -224,3 +225,18 @@ def localisation_from_args(args: argparse.Namespace) -> LocalisationConfig | Non
     from mecanum_mpc.localisation import LocalisationConfig
 
     return LocalisationConfig.typical()
+
+
+def add_design_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--dt``, ``--horizon`` and ``--friction-margin``: the MPC's design, shared by ``run``,
+    ``bench``, ``sweep`` and ``export``."""
+    parser.add_argument("--dt", type=positive_float, default=0.01, help="control period [s] (0.01)")
+    parser.add_argument(
+        "--horizon", type=positive_int, default=25, help="MPC horizon N [steps] (25)"
+    )
+    parser.add_argument(
+        "--friction-margin",
+        type=fraction_below_1,
+        default=0.0,
+        help="MPC friction bound is 1 - margin (default 0)",
+    )

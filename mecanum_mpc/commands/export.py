@@ -6,11 +6,9 @@ import argparse
 from pathlib import Path
 
 from mecanum_mpc.commands.arguments import (
+    add_design_arguments,
     add_platform_argument,
-    fraction_below_1,
     platform_from_args,
-    positive_float,
-    positive_int,
 )
 
 HELP = "write a controller as a self-contained C99 project (static library, example program)"
@@ -28,17 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "nmpc-rti (real-time iteration)",
     )
     add_platform_argument(parser)
-    # The same definitions as run's (commands/run.py add_controller_arguments).
-    parser.add_argument("--dt", type=positive_float, default=0.01, help="control period [s] (0.01)")
-    parser.add_argument(
-        "--horizon", type=positive_int, default=25, help="MPC horizon N [steps] (25)"
-    )
-    parser.add_argument(
-        "--friction-margin",
-        type=fraction_below_1,
-        default=0.0,
-        help="MPC friction bound is 1 - margin (default 0)",
-    )
+    add_design_arguments(parser)
     parser.add_argument(
         "--out", required=True, metavar="DIR", type=Path, help="folder of the C project"
     )

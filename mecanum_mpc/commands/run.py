@@ -9,18 +9,17 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from mecanum_mpc.commands.arguments import (
+    add_design_arguments,
     add_localisation_argument,
     add_platform_argument,
     figure_path,
     finite_float,
-    fraction_below_1,
     localisation_from_args,
     nonnegative_float,
     nonnegative_int,
     npz_path,
     platform_from_args,
     positive_float,
-    positive_int,
     track_mode,
     writable_file,
 )
@@ -87,17 +86,8 @@ def step_budget(args: argparse.Namespace) -> float | None:
 
 def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
     """Options shared by ``run``, ``bench`` and ``sweep``."""
-    parser.add_argument("--dt", type=positive_float, default=0.01, help="control period [s] (0.01)")
-    parser.add_argument(
-        "--horizon", type=positive_int, default=25, help="MPC horizon N [steps] (25)"
-    )
+    add_design_arguments(parser)
     parser.add_argument("--duration", type=positive_float, default=None, help="simulated time [s]")
-    parser.add_argument(
-        "--friction-margin",
-        type=fraction_below_1,
-        default=0.0,
-        help="MPC friction bound is 1 - margin (default 0)",
-    )
     parser.add_argument(
         "--track",
         type=track_mode,
