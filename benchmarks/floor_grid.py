@@ -140,7 +140,7 @@ def run_case(case: Case) -> tuple[Outcome, ClosedLoopLog]:
         true, floor = params, _wet_floor(case.scenario, case.mu)
     else:
         true, floor = params.replace(friction_coefficient=case.mu), None
-    imu = IMUConfig() if case.imu else None
+    imu = IMUConfig.typical() if case.imu else None
     plant = Simulator(PlantConfig(params=true, floor=floor, seed=case.seed, imu=imu, **NOISE))
     controller = _controller(case, params)
     log = run_closed_loop(plant, controller, reference)

@@ -109,10 +109,10 @@ from numpy.typing import NDArray
 
 from mecanum_mpc import kinematics
 from mecanum_mpc.casadi_lock import builds_casadi
-from mecanum_mpc.imu import rigid_point_acceleration
 from mecanum_mpc.model import Coordinates, PlatformModel
 from mecanum_mpc.signals import Measurement
 from mecanum_mpc.traction_bounds import FrictionBounds, TractionTuning
+from mecanum_mpc.traction_imu import ImuCheck, ImuSlipTest
 
 __all__ = ["TractionEstimate", "TractionEstimator", "TractionTuning"]
 
@@ -216,7 +216,7 @@ class TractionEstimator:
         point = np.asarray(imu_mounting_point_m, dtype=float)
         if point.shape != (2,) or not np.all(np.isfinite(point)):
             raise ValueError(f"imu_mounting_point_m must be 2 finite numbers, got {point!r}")
-        self._imu_point = point
+        self._imu = ImuSlipTest(self._pinv, self._levers, point, self.tuning)
         self._balance = _BufferedCall(self._build_balance(model), n)
         self.reset()
 
@@ -251,8 +251,9 @@ class TractionEstimator:
         n = self.n_wheels
         self._bounds = FrictionBounds(n, self.nominal_friction, self.tuning)
         self._slip_speed = np.zeros(n)
+        self._creep = np.zeros(n)
         self._previous: Measurement | None = None
-        self._imu_bias = np.zeros(2)
+        self._imu.reset()
         self._last = self._held_estimate(0.0, np.zeros(n, dtype=bool))
 
     @property
@@ -313,15 +314,18 @@ class TractionEstimator:
         direction = np.sign(rigid)
         used = np.abs(carried) / np.maximum(loads, 1e-9)
         rigid_flag = self._rigid_evidence(now)
-        imu_flag = self._imu_evidence(before, now, phi_dot)
+        imu = self._imu.check(before, now, phi_dot)
+        imu_flag = None if imu is None else imu.evidence
         scale = 0.5 if rigid_flag or imu_flag else 1.0
-        slipping, signed = self._attribute(phi_dot, rigid - carried, direction, used, scale)
-        if rigid_flag and not slipping.any():
-            suspect = self._rigid_suspect(direction, used, used >= t.min_slip_friction)
+        riding = used >= t.probe_usage * self._bounds.bound()
+        slipping, signed = self._attribute(phi_dot, rigid - carried, direction, used, scale, riding)
+        if not slipping.any():
+            suspect = self._suspect(imu, rigid_flag, direction, used)
             if suspect is not None:
                 slipping[suspect] = True
         # Signed, so that the encoder noise telescopes; read along the force's direction.
         self._slip_speed = self._integrate(signed)
+        self._creep = self._integrate(signed, deadband=False)
         slip_speed = self._slip_speed * direction
         deficit = signed * direction
         onset = t.slip_acceleration_threshold_m_s2 * self._mass  # [N] per wheel
@@ -331,8 +335,8 @@ class TractionEstimator:
             used = np.where(slipping, np.abs(spun) / np.maximum(loads, 1e-9), used)
             carried = np.where(slipping, spun, carried)
         self._bounds.update(slipping, used, dt)
-        if not slipping.any() and imu_flag is not None and now.imu is not None:
-            self._track_imu_bias(before, now, phi_dot)
+        if not slipping.any() and imu is not None:
+            self._imu.track_biases(before, now, imu)
         return TractionEstimate(
             time_s=float(time_s),
             friction=self._bounds.friction.copy(),
@@ -356,12 +360,15 @@ class TractionEstimator:
         direction: FloatArray,
         used: FloatArray,
         scale: float,
+        riding: NDArray[np.bool_],
     ) -> tuple[NDArray[np.bool_], FloatArray]:
         """Which wheels slip: the fewest that explain the deficits (module docstring).
 
         Greedy: the wheel with the largest evidence joins the slipping set S, the body's
         acceleration is recomputed with S's forces as measured (rather than rolling), and the
-        remaining wheels' deficits with it; until no wheel outside S shows evidence.
+        remaining wheels' deficits with it; until no wheel outside S shows evidence. Evidence:
+        the deficit, the dead-banded slip speed ŝ, and for a wheel that rides its bound
+        (``riding``) the creep speed (ŝ without the dead band).
         Returns (S as a mask, the signed deficits under S [N]).
         """
         t, n = self.tuning, self.n_wheels
@@ -375,6 +382,11 @@ class TractionEstimator:
                 signed * direction / (t.slip_acceleration_threshold_m_s2 * self._mass),
                 speed / t.slip_speed_threshold_m_s,
             )
+            if t.creep_speed_threshold_m_s > 0.0:
+                creep = self._integrate(signed, deadband=False) * direction
+                score = np.maximum(
+                    score, np.where(riding, creep / t.creep_speed_threshold_m_s, -np.inf)
+                )
             score[slipping | ~eligible] = -np.inf
             k = int(np.argmax(score))
             if score[k] <= scale:
@@ -401,10 +413,14 @@ class TractionEstimator:
         di_dt = (now.currents - before.currents) / dt
         return self._balance(mean, u, di_dt, (phi1 - phi0) / dt, w)[1]
 
-    def _integrate(self, deficit: FloatArray) -> FloatArray:
-        """ŝ after this interval's deficits [m/s]; a regrip brings it back to 0, not past."""
-        previous = self._leak * self._slip_speed
-        speed = previous + self._beyond(deficit) * self.sample_time_s / self._mass
+    def _integrate(self, deficit: FloatArray, *, deadband: bool = True) -> FloatArray:
+        """ŝ after this interval's deficits [m/s]; a regrip brings it back to 0, not past.
+
+        ``deadband=False``: the creep speed instead (its own state, every deficit counted).
+        """
+        previous = self._leak * (self._slip_speed if deadband else self._creep)
+        drive = self._beyond(deficit) if deadband else deficit
+        speed = previous + drive * self.sample_time_s / self._mass
         crossed = (previous != 0.0) & (np.sign(speed) != np.sign(previous))
         return np.where(crossed, 0.0, speed)
 
@@ -438,54 +454,41 @@ class TractionEstimator:
         self._residual = kinematics.rigid_motion_residual(self.model.platform, now.motor_speeds)
         return bool(np.linalg.norm(self._residual) > self.tuning.rigid_threshold_rad_s)
 
-    def _rigid_suspect(
-        self, direction: FloatArray, used: FloatArray, eligible: NDArray[np.bool_]
+    def _suspect(
+        self, imu: ImuCheck | None, rigid_flag: bool, direction: FloatArray, used: FloatArray
     ) -> int | None:
-        """The one wheel the rigid-motion residual accuses (n >= 4), or None.
+        """The one wheel a velocity-level residual accuses when the motor dynamics found none:
+        the rigid-motion residual (n >= 4), else the gyroscope's (:mod:`traction_imu`)."""
+        eligible = used >= self.tuning.min_slip_friction
+        suspect = None
+        if rigid_flag:
+            speed = self._levers * self._residual / self._projector
+            suspect = self._accused(speed * direction, used, eligible)
+        if suspect is None and imu is not None and imu.gyro_evidence:
+            speed = self._imu.gyro_slip_speeds(imu)
+            suspect = self._accused(np.nan_to_num(speed, nan=0.0) * direction, used, eligible)
+        return suspect
 
-        If only wheel i slips, by δ_i [rad/s], the residual is P·e_i·δ_i (P = I − K·K⁺), so
-        its least-squares δ_i = r_i/P_ii; the slip velocity a_i·δ_i must point along the
-        wheel's force and exceed the slip-speed threshold. On a symmetric platform several
-        wheels fit equally well; the one that uses most of its bound is taken, and only a wheel
-        that uses at least ``probe_usage`` of it (a slip that creeps while probing rides the
-        bound; a fast one the motor dynamics catch).
+    def _accused(
+        self, speed: FloatArray, used: FloatArray, eligible: NDArray[np.bool_]
+    ) -> int | None:
+        """The one wheel whose slip alone explains a residual, or None.
+
+        ``speed`` [m/s] is each wheel's single-wheel explanation read along its force. If only
+        wheel i slips, by δ_i [rad/s], the rigid-motion residual is P·e_i·δ_i (P = I − K·K⁺),
+        so its least-squares δ_i = r_i/P_ii; the gyroscope's residual is (K⁺)_{ω,i}·δ_i. The
+        slip velocity a_i·δ_i must point along the wheel's force and exceed the slip-speed
+        threshold. On a symmetric platform several wheels fit equally well; the one that uses
+        most of its bound is taken, and only a wheel that uses at least ``probe_usage`` of it
+        (a slip that creeps while probing rides the bound; a fast one the motor dynamics catch).
         """
         t = self.tuning
-        speed = self._levers * self._residual / self._projector * direction
         at_bound = used >= t.probe_usage * self._bounds.friction  # a slow slip rides its bound
         fits = eligible & at_bound & (speed > t.slip_speed_threshold_m_s)
         if not fits.any():
             return None
         share = np.where(fits, used / self._bounds.friction, -np.inf)
         return int(np.argmax(share))
-
-    def _wheel_claim(
-        self, before: Measurement, now: Measurement, phi_dot: FloatArray
-    ) -> FloatArray:
-        """The IMU point's mean acceleration over the interval if every wheel rolled [m/s²]."""
-        velocity = self._pinv @ (0.5 * (before.motor_speeds + now.motor_speeds))
-        return rigid_point_acceleration(velocity, self._pinv @ phi_dot, self._imu_point)
-
-    def _imu_residual(
-        self, before: Measurement, now: Measurement, phi_dot: FloatArray
-    ) -> FloatArray | None:
-        if before.imu is None or now.imu is None or not now.imu.new_sample:
-            return None
-        measured = 0.5 * (before.imu.specific_force_m_s2 + now.imu.specific_force_m_s2)
-        return self._wheel_claim(before, now, phi_dot) - measured
-
-    def _imu_evidence(
-        self, before: Measurement, now: Measurement, phi_dot: FloatArray
-    ) -> bool | None:
-        residual = self._imu_residual(before, now, phi_dot)
-        if residual is None:
-            return None
-        return bool(np.linalg.norm(residual - self._imu_bias) > self.tuning.imu_threshold_m_s2)
-
-    def _track_imu_bias(self, before: Measurement, now: Measurement, phi_dot: FloatArray) -> None:
-        residual = self._imu_residual(before, now, phi_dot)
-        if residual is not None:
-            self._imu_bias += self.tuning.imu_bias_gain * (residual - self._imu_bias)
 
     def _held_estimate(self, time_s: float, slipping: NDArray[np.bool_]) -> TractionEstimate:
         nan = np.full(self.n_wheels, np.nan)

@@ -77,7 +77,21 @@ class TractionTuning:
     rigid_threshold_rad_s : norm of the rigid-motion residual that corroborates a slip (n >= 4)
         [rad/s]; 2 rad/s is 6 mm/s of slip at the paper robot's wheel
     imu_threshold_m_s2 : wheels-vs-IMU acceleration mismatch that corroborates a slip [m/s²]
-    imu_bias_gain : per-sample gain of the accelerometer-bias tracker while no slip [-]
+    imu_bias_gain : per-sample gain of the IMU's bias trackers while the robot moves and no
+        wheel slips [-] (:mod:`mecanum_mpc.traction_imu`)
+    gyro_threshold_rad_s : wheels-vs-gyroscope yaw-rate mismatch that corroborates a slip
+        [rad/s]; 0.012 rad/s is 8 mm/s of slip on one of the paper robot's wheels, 5 times the
+        residual's noise from 0.3 rad/s of encoder noise (:mod:`mecanum_mpc.traction_imu`)
+    imu_rest_bias_gain : per-sample gain of the bias trackers while the robot stands still [-]
+    rest_speed_rad_s : every motor slower than this at both ends of an interval: at rest [rad/s]
+        (3 mm/s at the paper robot's wheel, over 3 σ of 0.3 rad/s encoder noise)
+    creep_speed_threshold_m_s : the creep test's threshold [m/s] (0: off): the slip velocity
+        integrated from the deficits WITHOUT the dead band (so that a slip creeping up by less
+        than ``slip_deadband_m_s2`` adds up), counted only for a wheel that rides its bound
+        (uses at least ``probe_usage`` of the bound handed on: a creep happens at the friction
+        limit under a bound that is too high). Measured on issue 13's grid at μ = 0.8 (noise
+        on, no slip): at most 7 mm/s on a riding wheel (bench_floor.py --grid); a creep of
+        0.28 m/s² (the RTI at μ 0.45 with the raised CG) reaches 12 mm/s within 70 ms
     """
 
     slip_acceleration_threshold_m_s2: float = 1.34
@@ -97,6 +111,10 @@ class TractionTuning:
     rigid_threshold_rad_s: float = 2.0
     imu_threshold_m_s2: float = 1.5
     imu_bias_gain: float = 0.01
+    gyro_threshold_rad_s: float = 0.012
+    imu_rest_bias_gain: float = 0.1
+    rest_speed_rad_s: float = 1.0
+    creep_speed_threshold_m_s: float = 0.012
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -109,6 +127,7 @@ class TractionTuning:
             "slip_acceleration_threshold_m_s2",
             "rigid_threshold_rad_s",
             "imu_threshold_m_s2",
+            "gyro_threshold_rad_s",
         )
         for name in positive:
             if getattr(self, name) == 0.0:
@@ -118,6 +137,7 @@ class TractionTuning:
             "regrip_margin",
             "probe_usage",
             "imu_bias_gain",
+            "imu_rest_bias_gain",
             "min_slip_friction",
         ):
             if getattr(self, name) >= 1.0:
