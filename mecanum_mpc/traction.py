@@ -209,6 +209,10 @@ class TractionEstimator:
         # model's M_b + Kᵀ·J_u·K, since E_j = a_j·K_j).
         self._inertia = m_b + (self._E.T * self._mass) @ self._E
         self._leak = math.exp(-self.sample_time_s / self.tuning.slip_memory_s)
+        # The creep test is for three wheels: with more, the rigid-motion residual sees a slip
+        # at the velocity level, and the rolling model's biases (≈ 0.2 m/s² on mecanum4) would
+        # add up in an integrator without the dead band.
+        self._creep_test = n == 3 and self.tuning.creep_speed_threshold_m_s > 0.0
         self._pinv = np.linalg.pinv(model.speed_matrix)
         # Diagonal of P = I − K·K⁺, the projector onto speeds no rigid motion explains.
         self._projector = np.diag(np.eye(n) - model.speed_matrix @ self._pinv).copy()
@@ -218,7 +222,24 @@ class TractionEstimator:
             raise ValueError(f"imu_mounting_point_m must be 2 finite numbers, got {point!r}")
         self._imu = ImuSlipTest(self._pinv, self._levers, point, self.tuning)
         self._balance = _BufferedCall(self._build_balance(model), n)
+        self._launch = self._launch_bounds()
         self.reset()
+
+    def _launch_bounds(self) -> FloatArray | None:
+        """μ_0 per wheel for the cautious launch (TractionTuning.launch_slip_m_s), or None.
+
+        The slip a wheel reaches in the first interval per newton it is asked beyond μN, from
+        rest: a²/c·(1 − exp(−dt/τ_m)) [m/s per N] (its own first-order dynamics), at the
+        loads at rest N_i.
+        """
+        t, n = self.tuning, self.n_wheels
+        if t.launch_slip_m_s <= 0.0:
+            return None
+        zero = np.zeros(n)
+        loads_at_rest = self._balance(zero, zero, zero, zero, zero)[2]
+        damping = self._j_u / self._spin_tau  # c = k_m/(k_n·R_A) + b [N·m·s]
+        per_newton = self._levers**2 / damping * (1.0 - self._spin_decay)
+        return t.launch_floor_friction + t.launch_slip_m_s / (per_newton * loads_at_rest)
 
     @staticmethod
     def _build_balance(model: PlatformModel) -> ca.Function:
@@ -249,7 +270,7 @@ class TractionEstimator:
     def reset(self) -> None:
         """Forget everything: the platform's μ under every wheel, untested."""
         n = self.n_wheels
-        self._bounds = FrictionBounds(n, self.nominal_friction, self.tuning)
+        self._bounds = FrictionBounds(n, self.nominal_friction, self.tuning, self._launch)
         self._slip_speed = np.zeros(n)
         self._creep = np.zeros(n)
         self._previous: Measurement | None = None
@@ -382,7 +403,7 @@ class TractionEstimator:
                 signed * direction / (t.slip_acceleration_threshold_m_s2 * self._mass),
                 speed / t.slip_speed_threshold_m_s,
             )
-            if t.creep_speed_threshold_m_s > 0.0:
+            if self._creep_test:
                 creep = self._integrate(signed, deadband=False) * direction
                 score = np.maximum(
                     score, np.where(riding, creep / t.creep_speed_threshold_m_s, -np.inf)

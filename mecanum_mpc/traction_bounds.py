@@ -85,6 +85,19 @@ class TractionTuning:
     imu_rest_bias_gain : per-sample gain of the bias trackers while the robot stands still [-]
     rest_speed_rad_s : every motor slower than this at both ends of an interval: at rest [rad/s]
         (3 mm/s at the paper robot's wheel, over 3 σ of 0.3 rad/s encoder noise)
+    launch_slip_m_s : the cautious launch's design slip [m/s] (0: no cautious launch). The first
+        interval on an unknown floor slips before any sample can show it: a wheel asked ΔF
+        beyond μN from rest spins up with its own time constant τ_m = J_u/c (c = k_m/(k_n·R_A)
+        + b) to a slip of a²·ΔF/c·(1 − exp(−dt/τ_m)) by the first sample (6.9 mm/s per newton
+        on the paper robot, 1.9 on mecanum4). Each wheel therefore starts from the bound
+        μ_0,i = ``launch_floor_friction`` + launch_slip/(that slip per newton·N_i at rest)
+        (0.52 on the paper robot; above the platform's μ, so no cautious launch, on mecanum4),
+        and probes it up quickly (``launch_step``) while no slip is seen
+    launch_floor_friction : the least floor μ the cautious launch is designed for [-]
+    launch_step : while a wheel is still on its launch bound, each sample in which it carries
+        at least ``probe_usage`` of it without slipping raises it by this share at once [-],
+        until the platform's μ (0.52 → 0.63 → 0.75 → 0.8: three samples of a launch at the
+        limit); a slip ends the launch (the measured μ and the usual probing take over)
     creep_speed_threshold_m_s : the creep test's threshold [m/s] (0: off): the slip velocity
         integrated from the deficits WITHOUT the dead band (so that a slip creeping up by less
         than ``slip_deadband_m_s2`` adds up), counted only for a wheel that rides its bound
@@ -115,6 +128,9 @@ class TractionTuning:
     imu_rest_bias_gain: float = 0.1
     rest_speed_rad_s: float = 1.0
     creep_speed_threshold_m_s: float = 0.012
+    launch_slip_m_s: float = 0.1
+    launch_floor_friction: float = 0.3
+    launch_step: float = 0.2
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -160,16 +176,21 @@ class FrictionBounds:
         regrip = self.friction * (1.0 - max(t.regrip_margin, t.margin)) / (1.0 - t.margin)
         return np.where(self._slipped, regrip, self._released)
 
-    def __init__(self, n: int, nominal: float, tuning: TractionTuning) -> None:
+    def __init__(
+        self, n: int, nominal: float, tuning: TractionTuning, launch: FloatArray | None = None
+    ) -> None:
         self.nominal = float(nominal)
         self.tuning = tuning
-        self.friction = np.full(n, self.nominal)
+        # The cautious launch bound per wheel (TractionTuning.launch_slip_m_s), or none.
+        start = np.full(n, self.nominal) if launch is None else np.asarray(launch, dtype=float)
+        self.friction = np.minimum(start, self.nominal)
+        self._launch = self.friction < self.nominal  # still on the cautious launch bound
         self._tested = np.zeros(n)  # traction proven since the last slip [-]
         self._since_slip = np.full(n, math.inf)
         self._hold = np.full(n, tuning.probe_hold_s)
         self._slip_friction = np.full(n, np.nan)  # μ measured at each wheel's last slip
         self._slipped = np.zeros(n, dtype=bool)
-        self._released = np.full(n, self.nominal)  # μ̂ as last handed on in a probing step
+        self._released = self.friction.copy()  # μ̂ as last handed on in a probing step
 
     def update(self, slipping: NDArray[np.bool_], used: FloatArray, dt: float) -> None:
         """One sample: ``slipping`` wheels measured μ = ``used`` (|F̂|/N); the others carried
@@ -203,6 +224,21 @@ class FrictionBounds:
         step = self.friction >= self._released * (1.0 + t.probe_step)
         release = (self.friction < self._released) | step | (self.friction == self.nominal)
         self._released = np.where(release, self.friction, self._released)
+        self._update_launch(slipping, tested)
+
+    def _update_launch(self, slipping: NDArray[np.bool_], tested: NDArray[np.bool_]) -> None:
+        """The cautious launch (``TractionTuning.launch_slip_m_s``): a wheel that carried its
+        launch bound without slipping gets ``launch_step`` more at once; a slip ends it."""
+        t = self.tuning
+        self._launch &= ~slipping
+        # The probing above grew μ̂ a little; the launch bound is its own (last released).
+        base = np.where(self._launch, self._released, self.friction)
+        raised = np.minimum(base * (1.0 + t.launch_step), self.nominal)
+        launch_raise = self._launch & tested
+        grown = np.where(launch_raise, raised, base)
+        self.friction = np.where(self._launch, grown, self.friction)
+        self._released = np.where(self._launch, grown, self._released)
+        self._launch &= self.friction < self.nominal
 
     def _update_hold(self, onset: NDArray[np.bool_], used: FloatArray) -> None:
         """At a slip's first step: double the hold on the same floor, reset it on a new one."""
