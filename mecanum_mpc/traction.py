@@ -355,7 +355,7 @@ class TractionEstimator:
             spun = self._slipping_force(before, now, u, w)
             used = np.where(slipping, np.abs(spun) / np.maximum(loads, 1e-9), used)
             carried = np.where(slipping, spun, carried)
-        self._bounds.update(slipping, used, dt)
+        self._bounds.update(slipping, used, dt, slip_speed)
         if not slipping.any() and imu is not None:
             self._imu.track_biases(before, now, imu)
         return TractionEstimate(

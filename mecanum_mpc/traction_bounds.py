@@ -45,7 +45,8 @@ class TractionTuning:
         so such a flag is noise
     margin : the bound handed on after a slip is (1 − margin)·measured μ [-]
     regrip_margin : while a wheel is found slipping, the bound handed on is (1 −
-        regrip_margin)·measured μ instead [-]. A spinning wheel regrips only when the floor's
+        regrip_margin)·measured μ instead [-] (only while its estimated slip speed exceeds
+        ``regrip_speed_m_s``). A spinning wheel regrips only when the floor's
         μN exceeds what its torque asks: its slip velocity falls by (μN − F)/m_eff per second.
         Riding (1 − margin)·μ that is margin·μN/m_eff, 0.2 m/s per s on the paper robot at
         μ = 0.3 (a slip of 0.2 m/s lasts 1 s: 10 % of an aggressive run); at
@@ -54,6 +55,9 @@ class TractionTuning:
         low floor (14 → 6 slipping steps at μ = 0.3) but the sudden cut can make the
         attribution accuse rolling wheels: on ``aggressive`` at μ = 0.35 on the wet strip two
         wheels were handed μ ≈ 0.1 for seconds and the robot ended 2 m off (0.2 m without).
+    regrip_speed_m_s : the regrip bound applies only while the wheel's estimated slip speed ŝ
+        exceeds this [m/s] (0: under every slipping wheel): a fast slip is unambiguous, while a
+        small one is where the attribution can be wrong
     probe_hold_s : no probing for this long after a wheel's slip, at first [s]
     probe_hold_max_s : the longest hold, reached by doubling on the same floor [s]
     same_floor_tolerance : relative difference of two slips' μ within which the floor counts
@@ -80,8 +84,8 @@ class TractionTuning:
     imu_bias_gain : per-sample gain of the IMU's bias trackers while the robot moves and no
         wheel slips [-] (:mod:`mecanum_mpc.traction_imu`)
     gyro_threshold_rad_s : wheels-vs-gyroscope yaw-rate mismatch that corroborates a slip
-        [rad/s]; 0.012 rad/s is 8 mm/s of slip on one of the paper robot's wheels, 5 times the
-        residual's noise from 0.3 rad/s of encoder noise (:mod:`mecanum_mpc.traction_imu`)
+        [rad/s]; 0.012 rad/s is 8 mm/s of slip on one of the paper robot's wheels, 7 times
+        the residual's noise from 0.3 rad/s of encoder noise (:mod:`mecanum_mpc.traction_imu`)
     imu_rest_bias_gain : per-sample gain of the bias trackers while the robot stands still [-]
     rest_speed_rad_s : every motor slower than this at both ends of an interval: at rest [rad/s]
         (3 mm/s at the paper robot's wheel, over 3 σ of 0.3 rad/s encoder noise)
@@ -114,6 +118,7 @@ class TractionTuning:
     min_slip_friction: float = 0.1
     margin: float = 0.05
     regrip_margin: float = 0.0
+    regrip_speed_m_s: float = 0.0
     probe_hold_s: float = 0.5
     probe_hold_max_s: float = 8.0
     same_floor_tolerance: float = 0.1
@@ -174,7 +179,7 @@ class FrictionBounds:
         last sample (``regrip_margin``) until it regrips."""
         t = self.tuning
         regrip = self.friction * (1.0 - max(t.regrip_margin, t.margin)) / (1.0 - t.margin)
-        return np.where(self._slipped, regrip, self._released)
+        return np.where(self._regripping, regrip, self._released)
 
     def __init__(
         self, n: int, nominal: float, tuning: TractionTuning, launch: FloatArray | None = None
@@ -190,11 +195,19 @@ class FrictionBounds:
         self._hold = np.full(n, tuning.probe_hold_s)
         self._slip_friction = np.full(n, np.nan)  # μ measured at each wheel's last slip
         self._slipped = np.zeros(n, dtype=bool)
+        self._regripping = np.zeros(n, dtype=bool)
         self._released = self.friction.copy()  # μ̂ as last handed on in a probing step
 
-    def update(self, slipping: NDArray[np.bool_], used: FloatArray, dt: float) -> None:
+    def update(
+        self,
+        slipping: NDArray[np.bool_],
+        used: FloatArray,
+        dt: float,
+        slip_speed: FloatArray | None = None,
+    ) -> None:
         """One sample: ``slipping`` wheels measured μ = ``used`` (|F̂|/N); the others carried
-        ``used`` without slipping, over ``dt`` [s]."""
+        ``used`` without slipping, over ``dt`` [s]. ``slip_speed``: ŝ along each wheel's force
+        [m/s], for the regrip bound's gate (None: every slipping wheel is fast)."""
         t = self.tuning
         measured = np.minimum((1.0 - t.margin) * used, self.nominal)
         # Within one slip (consecutive slip steps) the least measured value holds: a step in
@@ -208,6 +221,8 @@ class FrictionBounds:
         self._tested = np.where(slipping, np.minimum(used, self.nominal), self._tested)
         self._tested = np.where(slipping, self._tested, np.maximum(self._tested, used))
         self._slipped = slipping.copy()
+        fast = True if slip_speed is None else slip_speed > t.regrip_speed_m_s
+        self._regripping = slipping & fast
         self._update_hold(slipping & ~continuing, used)
         self._since_slip = np.where(slipping, 0.0, self._since_slip + dt)
         probing = (~slipping) & (self._since_slip >= self._hold)

@@ -14,15 +14,16 @@ every wheel rolls. Their disagreement is slip evidence (:mod:`mecanum_mpc.tracti
 
       r = ω_w − (gyro − b_g) = Σ_i (K⁺)_{ω,i}·s_i/a_i   (+ noise),
 
-  at the same instant: a slip that neither grows nor shrinks, which the motor dynamics
-  cannot see on three wheels, shows at its full size. One wheel alone would explain r with
-  s_i = a_i·r/(K⁺)_{ω,i} (:meth:`ImuSlipTest.gyro_slip_speeds`). On the paper robot
-  (K⁺)_{ω,i} = −4.56·10⁻³ for every wheel and a = 3.08 mm: 10 mm/s of slip on one wheel is
-  a yaw-rate residual of 0.0148 rad/s, against a noise of 0.0024 rad/s from 0.3 rad/s of
-  encoder noise (‖(K⁺)_ω‖·σ) and 6·10⁻⁴ rad/s of a consumer gyroscope. A residual beyond
-  ``TractionTuning.gyro_threshold_rad_s`` corroborates, and the estimator accuses the one
-  wheel whose single-wheel slip is along its force and rides its bound (as for the
-  rigid-motion residual).
+  both as the mean of the interval's two ends: a slip that neither grows nor shrinks,
+  which the motor dynamics cannot see on three wheels, shows at its full size. One wheel
+  alone would explain r with s_i = a_i·r/(K⁺)_{ω,i} (:meth:`ImuSlipTest.gyro_slip_speeds`).
+  On the paper robot (K⁺)_{ω,i} = −4.56·10⁻³ for every wheel and a = 3.08 mm: 10 mm/s of
+  slip on one wheel is a yaw-rate residual of 0.0148 rad/s (0.013 measured in the closed
+  loop, where the slip between samples peaks above its value at the samples), against a
+  noise of 0.0017 rad/s from 0.3 rad/s of encoder noise (‖(K⁺)_ω‖·σ/√2) and 6·10⁻⁴ rad/s of
+  a consumer gyroscope. A residual beyond ``TractionTuning.gyro_threshold_rad_s``
+  corroborates, and the estimator accuses the one wheel whose single-wheel slip is along
+  its force and rides its bound (as for the rigid-motion residual).
 
 Biases. Both sensors carry a turn-on bias and a slow walk. Each bias estimate follows its
 residual while no wheel is found slipping and the residual is inside its threshold (a slip
@@ -117,7 +118,10 @@ class ImuSlipTest:
         claim = rigid_point_acceleration(velocity, self._pinv @ phi_dot, self._point)
         measured = 0.5 * (before.imu.specific_force_m_s2 + now.imu.specific_force_m_s2)
         accel = claim - measured - self.accel_bias
-        yaw = float(self._pinv[2] @ now.motor_speeds) - (now.imu.yaw_rate_rad_s - self.gyro_bias)
+        # Mean of both ends, as for the accelerometer: √2 less noise, half a sample of lag.
+        wheels = float(self._pinv[2] @ (0.5 * (before.motor_speeds + now.motor_speeds)))
+        gyro = 0.5 * (before.imu.yaw_rate_rad_s + now.imu.yaw_rate_rad_s)
+        yaw = wheels - (gyro - self.gyro_bias)
         t = self.tuning
         return ImuCheck(
             accel_residual_m_s2=accel,
