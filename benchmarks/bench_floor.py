@@ -4,7 +4,8 @@ not know (issue 13's sweep grid), with and without adaptive traction.
 Run: python benchmarks/bench_floor.py [--calls N]            (lookup timing)
      python benchmarks/bench_floor.py --closed-loop [--scenarios a,b] [--mu 0.8,0.6] [--seeds N]
      python benchmarks/bench_floor.py --grid [--jobs 2] [--scenarios ..] [--mu ..]
-         [--controllers lmpc,nmpc-rti] [--cg cg0,cg10] [--imu] [--csv FILE]
+         [--controllers lmpc,nmpc-rti] [--cg cg0,cg10] [--imu] [--cautious-launch]
+         [--adaptive-only] [--csv FILE]
                                                     (issue 13's full grid: floor_grid.py)
 
 Lookup. For each shipped floor and each preset platform it times, after 500 warm-up calls, N
@@ -122,6 +123,10 @@ def grid(args: argparse.Namespace) -> None:
     )
     if args.imu:
         cases = [dataclasses.replace(c, imu=True) for c in cases]
+    if args.cautious_launch:
+        cases = [dataclasses.replace(c, launch=c.adaptive) for c in cases]
+    if args.adaptive_only:
+        cases = [c for c in cases if c.adaptive]
     if args.jobs > 2:
         raise SystemExit("--jobs: at most 2 processes on this shared machine")
     print(f"{len(cases)} runs in {args.jobs} process(es)", file=sys.stderr, flush=True)
@@ -155,7 +160,19 @@ def main() -> None:
     parser.add_argument("--controllers", default="lmpc,nmpc-rti", help="grid controllers")
     parser.add_argument("--cg", default="cg0,cg10", help="grid platforms: cg0, cg10")
     parser.add_argument("--seed", type=int, default=0, help="grid plant seed")
-    parser.add_argument("--imu", action="store_true", help="grid: an IMU on the robot")
+    parser.add_argument(
+        "--imu", action="store_true", help="grid: a consumer IMU on the robot (IMUConfig.typical)"
+    )
+    parser.add_argument(
+        "--cautious-launch",
+        action="store_true",
+        help="grid: adaptive runs start from the cautious launch bound (launch_slip_m_s 0.1)",
+    )
+    parser.add_argument(
+        "--adaptive-only",
+        action="store_true",
+        help="grid: only the adaptive runs (the plain controllers ignore the IMU)",
+    )
     parser.add_argument("--csv", default=None, help="grid: also write the rows to this CSV")
     args = parser.parse_args()
     if args.grid:

@@ -46,6 +46,7 @@ PLATFORMS = {"cg0": "kubela2008", "cg10": str(RAISED_CG)}
 NOISE = {"speed_noise_std_rad_s": 0.3, "speed_quantum_rad_s": 0.15, "current_noise_std_a": 0.02}
 SLIP_THRESHOLD_M_S = 0.01
 UNBACKED_FLAG_M_S = 0.005
+LAUNCH_SLIP_M_S = 0.1  # the cautious launch's design slip when a case turns it on
 
 
 @dataclass(frozen=True)
@@ -60,6 +61,7 @@ class Case:
     adaptive: bool
     seed: int = 0
     imu: bool = False
+    launch: bool = False  # the cautious launch (TractionTuning.launch_slip_m_s = LAUNCH_SLIP)
 
 
 @dataclass(frozen=True)
@@ -110,13 +112,21 @@ def _wet_floor(scenario: str, mu: float):
 
 
 def _controller(case: Case, params):
+    """The case's controller; adaptive by composition (as the registry builds it), with the
+    cautious launch when the case asks for it."""
+    from mecanum_mpc.controllers.adaptive_traction import AdaptiveTractionController
     from mecanum_mpc.controllers.registry import ControllerOptions, make_controller
     from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S
+    from mecanum_mpc.model import PlatformModel
+    from mecanum_mpc.traction import TractionEstimator, TractionTuning
 
-    options = ControllerOptions(
-        adaptive_traction=case.adaptive, step_budget_s=OFFLINE_STEP_BUDGET_S
-    )
-    return make_controller(case.controller, params, options)
+    options = ControllerOptions(step_budget_s=OFFLINE_STEP_BUDGET_S)
+    controller = make_controller(case.controller, params, options)
+    if not case.adaptive:
+        return controller
+    tuning = TractionTuning(launch_slip_m_s=LAUNCH_SLIP_M_S if case.launch else 0.0)
+    estimator = TractionEstimator(PlatformModel(params), options.sample_time_s, tuning)
+    return AdaptiveTractionController(controller, estimator)
 
 
 def run_case(case: Case) -> tuple[Outcome, ClosedLoopLog]:
@@ -204,7 +214,8 @@ HEADER = (
 def row(o: Outcome) -> str:
     """One markdown row."""
     c = o.case
-    name = c.controller + ("+traction" if c.adaptive else "")
+    name = c.controller + ("+traction" if c.adaptive else "") + ("+launch" if c.launch else "")
+    name += "+imu" if c.imu and c.adaptive else ""
     cg = "0" if c.platform == "cg0" else "0.10 m"
     flags = f"{o.flagged_steps}" if c.adaptive else "–"
     unbacked = f"{o.unbacked_flags}" if c.adaptive else "–"

@@ -89,13 +89,16 @@ class TractionTuning:
     imu_rest_bias_gain : per-sample gain of the bias trackers while the robot stands still [-]
     rest_speed_rad_s : every motor slower than this at both ends of an interval: at rest [rad/s]
         (3 mm/s at the paper robot's wheel, over 3 σ of 0.3 rad/s encoder noise)
-    launch_slip_m_s : the cautious launch's design slip [m/s] (0: no cautious launch). The first
+    launch_slip_m_s : the cautious launch's design slip [m/s] (0, the default: no cautious
+        launch, so that on the nominal floor adaptation changes no voltage; 0.1 is the value
+        measured in BENCHMARKS.md, issue 13's section). The first
         interval on an unknown floor slips before any sample can show it: a wheel asked ΔF
         beyond μN from rest spins up with its own time constant τ_m = J_u/c (c = k_m/(k_n·R_A)
         + b) to a slip of a²·ΔF/c·(1 − exp(−dt/τ_m)) by the first sample (6.9 mm/s per newton
         on the paper robot, 1.9 on mecanum4). Each wheel therefore starts from the bound
         μ_0,i = ``launch_floor_friction`` + launch_slip/(that slip per newton·N_i at rest)
-        (0.52 on the paper robot; above the platform's μ, so no cautious launch, on mecanum4),
+        (at 0.1 m/s: 0.52 on the paper robot; above the platform's μ, so no cautious launch,
+        on mecanum4),
         and probes it up quickly (``launch_step``) while no slip is seen
     launch_floor_friction : the least floor μ the cautious launch is designed for [-]
     launch_step : while a wheel is still on its launch bound, each sample in which it carries
@@ -133,7 +136,7 @@ class TractionTuning:
     imu_rest_bias_gain: float = 0.1
     rest_speed_rad_s: float = 1.0
     creep_speed_threshold_m_s: float = 0.012
-    launch_slip_m_s: float = 0.1
+    launch_slip_m_s: float = 0.0
     launch_floor_friction: float = 0.3
     launch_step: float = 0.2
 
