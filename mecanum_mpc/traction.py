@@ -37,6 +37,15 @@ Three sources of slip evidence (DESIGN.md section 5):
    persists at the limit (the motor-dynamics test sees only changes). The dead band keeps
    the noise and small model biases out (it applies only to deficits that drive ŝ away from
    0: a regripping wheel's deficits bring it back in full); the leak τ forgets the rest.
+   **Creep** (three wheels only): the same integral without the dead band, the creep speed,
+   flags a wheel that rides its bound (uses at least ``probe_usage`` of the bound handed
+   on) once it exceeds ``creep_speed_threshold_m_s``. A demand that rises slowly through μ
+   under a bound that is too high makes a slip that creeps up by less than the dead band
+   per sample (0.2–0.3 m/s² was measured: the RTI on ``aggressive`` at μ 0.45 with the
+   raised CG crept to 0.14 m/s unseen); only a wheel at its limit can slip, and a wheel far
+   from its bound is left out, which keeps the model's small biases out (at most 7 mm/s of
+   creep speed on a riding wheel on the nominal floor of issue 13's grid). With n >= 4 the
+   rigid-motion test sees a creep, and the rolling model's biases would add up here.
 2. **Rigid motion** (n >= 4): wheel speeds that no rigid motion explains,
    :func:`~mecanum_mpc.kinematics.rigid_motion_residual`. It sees a slip as a level (the
    speed offset a spinning wheel keeps) rather than a change, but only in the n − 3
@@ -44,14 +53,18 @@ Three sources of slip evidence (DESIGN.md section 5):
    ``rigid_threshold_rad_s`` it halves the motor-dynamics thresholds of every wheel
    (corroboration), and if the motor dynamics then find no wheel, the residual accuses the
    one wheel whose slip would explain it, along its force, and that uses most of its bound.
-3. **IMU** (when the measurement carries one): the wheels' claim of the sensor's acceleration
-   (their mean body acceleration over the interval, through
-   :func:`~mecanum_mpc.imu.rigid_point_acceleration`)
-   against the accelerometer (mean of the samples at both ends, less a bias estimate that
-   tracks slowly while nothing slips). A mismatch beyond ``imu_threshold_m_s2`` corroborates
-   like the rigid-motion test.
+3. **IMU** (when the measurement carries one; :mod:`mecanum_mpc.traction_imu`): the wheels'
+   claim of the sensor's acceleration against the accelerometer, and the wheels' yaw rate
+   against the gyroscope, each less a bias estimate (learnt fast at rest, slowly while
+   nothing slips). A mismatch beyond ``imu_threshold_m_s2`` or ``gyro_threshold_rad_s``
+   corroborates like the rigid-motion test, and the gyroscope's residual, a velocity-level
+   signal, accuses the one wheel whose slip alone explains it (along its force, riding its
+   bound) when the motor dynamics found none: on three wheels the only test that sees a
+   slip that neither grows nor shrinks.
 
-The bound. Each wheel keeps μ̂_i (start: the platform's μ, the most it ever hands on):
+The bound. Each wheel keeps μ̂_i (start: the platform's μ, the most it ever hands on, or
+with ``launch_slip_m_s`` > 0 a cautious launch bound derived from the first interval's slip
+physics and probed up by ``launch_step`` per sample that tests it without slipping):
 
 - on a slip step, μ̂_i = (1 − ``margin``)·|F̂_i|/N_i, the measured μ backed off so that the
   controller, which rides its bound, stays below the true limit (N_i from the model's loads at
@@ -92,10 +105,12 @@ slip that neither grows nor shrinks is invisible (the speeds fit a rigid motion,
 torques then fit the measured accelerations): ŝ forgets it at the leak's rate, so such a wheel
 counts as rolling once its bound has been cut. A slip that creeps (a deficit inside the dead
 band, as when the demand itself rises slowly through μ below an untested bound) is found
-late or not at all. The first interval on an unknown floor slips before any sample can show
-it: on the paper robot's ``aggressive`` launch at μ = 0.3 the slip reaches 0.25 m/s within
-those 10 ms. On mecanum4 the rolling model carries biases of about 0.2 m/s² in slip
-acceleration at full voltage, which sets the dead band.
+late or not at all by the creep test (the gyroscope sees it at its full size). The first
+interval on an unknown floor slips before any sample can show it: on the paper robot's
+``aggressive`` launch at μ = 0.3 the slip reaches 0.25 m/s within those 10 ms (0.10 m/s from
+the cautious launch bound, ``launch_slip_m_s`` = 0.1). On mecanum4 the rolling model
+carries biases of about 0.2 m/s² in slip acceleration at full voltage, which sets the dead
+band.
 """
 
 from __future__ import annotations
