@@ -361,7 +361,11 @@ class TractionEstimator:
                 slipping[suspect] = True
         # Signed, so that the encoder noise telescopes; read along the force's direction.
         self._slip_speed = self._integrate(signed)
-        self._creep = self._integrate(signed, deadband=False)
+        # A flag consumes the creep evidence: the bound is cut on it, and a creep that goes on
+        # under the new bound must add up again (otherwise the memory of one slip would flag
+        # the wheel again at each sample, and each cut to what it carries would ratchet its
+        # bound down).
+        self._creep = np.where(slipping, 0.0, self._integrate(signed, deadband=False))
         slip_speed = self._slip_speed * direction
         deficit = signed * direction
         onset = t.slip_acceleration_threshold_m_s2 * self._mass  # [N] per wheel
