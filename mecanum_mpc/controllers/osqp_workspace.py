@@ -5,6 +5,7 @@ from __future__ import annotations
 import enum
 import itertools
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import osqp
@@ -216,10 +217,12 @@ STATUS_MAP: dict[osqp.SolverStatus, SolverStatus] = {
 }
 
 
-@dataclass(frozen=True)
-class SolveOutcome:
+class SolveOutcome(NamedTuple):
     """One OSQP solve: raw status, iterations, OSQP's own solve time [s], primal and dual;
-    ``polished``: OSQP's solution polishing ran and succeeded (x, y are the polished ones)."""
+    ``polished``: OSQP's solution polishing ran and succeeded (x, y are the polished ones).
+
+    An immutable record built every step (a named tuple: ~1 µs less than a frozen dataclass).
+    """
 
     status: osqp.SolverStatus
     iterations: int

@@ -193,6 +193,7 @@ class MeasurementSupervisor:
         self._ra = np.broadcast_to(c.resistance_ohm, (n,)).astype(float)
         u_max = model.supply_voltage_v
         self._plausible = np.r_[10.0 * u_max * self._kn, 20.0 * u_max / self._ra]
+        self._plausible_list = self._plausible.tolist()
         # Plain floats for the per-step dead-driver test (module docstring, Detection).
         self._dead_scales = (1.0 / (self._kn * self._ra)).tolist()
         self._ra_list = self._ra.tolist()
@@ -235,6 +236,11 @@ class MeasurementSupervisor:
         # No last good state after reset: a channel lost at once cannot be predicted.
         self._lost = np.full(nc, s.max_prediction_steps, dtype=np.int64)
         self._repeats = np.zeros(n, dtype=np.int64)
+        # Whether _lost, _repeats may hold nonzero counts (the usual step then skips zeroing).
+        self._any_lost = self._any_repeats = True
+        # The last sample the controller acts on and its channels (finite, read-only).
+        self.acting: Measurement | None = None
+        self.acting_state: FloatArray | None = None
         self._response = np.zeros((n, nc))  # row j: model response during j's run
         self._u_run = np.zeros((n, n))  # row j: the voltages held when j's run began
         self._residual = np.zeros(n)
@@ -252,13 +258,19 @@ class MeasurementSupervisor:
         never for the values it carries.
         """
         advanced = self._check_time(time_s)
-        x, valid = read_channels(measurement, self.n_wheels)
         n = self.n_wheels
-        valid &= np.abs(x) <= self._plausible  # NaN compares False: lost as well
+        if type(measurement) is Measurement and measurement.n_wheels == n:
+            # The usual sample: its channels once, its mask as floats (no copy needed).
+            x, marked = measurement.state, measurement.valid.tolist()
+        else:
+            x, valid_array = read_channels(measurement, n)
+            marked = valid_array.tolist()
         if load_torque is not None:
             self._w = np.asarray(load_torque, dtype=float)
         # 2n channels: plain floats are several times faster than numpy's small-array calls.
-        xs, ok = x.tolist(), valid.tolist()
+        xs = x.tolist()
+        # Implausible channels count as lost; NaN compares False: lost as well.
+        ok = [m and abs(a) <= b for m, a, b in zip(marked, xs, self._plausible_list, strict=True)]
         tol = self.settings.stuck_tolerance_rad_s
         same = [o and abs(a - b) <= tol for o, a, b in zip(ok, xs, self._prev, strict=True)]
         complete = all(ok)
@@ -266,22 +278,28 @@ class MeasurementSupervisor:
         # is evidence of nothing: the detectors skip it.
         held = complete and all(same)
         fault = self._fault
-        self._residual = self._rigid_residual(x, valid)
+        self._residual = self._rigid_residual(x, ok)
         if advanced and not held and fault is SensorFault.NONE:
             if any(same[:n]):
-                self._detect_stuck(np.array(same[:n]), valid[:n])
-            else:
+                self._detect_stuck(np.array(same[:n]), np.array(ok[:n]))
+            elif self._any_repeats:
                 self._repeats[:] = 0
+                self._any_repeats = False
             self._detect_dead(xs, ok)
             fault = self._fault
         self._prev = xs
         if complete and fault is not SensorFault.STUCK_ENCODER:
-            self._lost[:] = 0
+            if self._any_lost:
+                self._lost[:] = 0
+                self._any_lost = False
             self._x = x
             if isinstance(measurement, Measurement):
                 acting = measurement
             else:
                 acting = Measurement(x[:n], x[n:])
+            # The controller may take the checked channels from here (acting_state).
+            x.setflags(write=False)
+            self.acting, self.acting_state = acting, x
             mode = OperatingMode.NORMAL if fault is SensorFault.NONE else OperatingMode.STOPPING
             # The usual verdict, every step: without the frozen __init__'s setattr per field.
             sample = object.__new__(SupervisedSample)
@@ -295,18 +313,18 @@ class MeasurementSupervisor:
                 rigid_motion_residual=self._residual,
             )
             return sample
-        return self._incomplete(x, valid)
+        return self._incomplete(x, np.array(ok))
 
     @property
     def rigid_motion_residual(self) -> FloatArray:
         """The last sample's rigid-motion residual, shape (n,) [rad/s] (module docstring)."""
         return self._residual.copy()
 
-    def _rigid_residual(self, x: FloatArray, valid: NDArray[np.bool_]) -> FloatArray:
+    def _rigid_residual(self, x: FloatArray, valid: list[bool]) -> FloatArray:
         n = self.n_wheels
         if n == 3:
             return np.zeros(3)
-        if not valid[:n].all():
+        if not all(valid[:n]):
             return np.full(n, np.nan)
         return self._residual_map @ x[:n]
 
@@ -318,11 +336,14 @@ class MeasurementSupervisor:
         x_pred = self._predict() if self._x is not None else None
         estimate = self._estimate(x, use, x_pred)
         self._lost = np.where(use, 0, self._lost + 1)
+        self._any_lost = True
+        estimate.setflags(write=False)
         self._x = estimate
         complete = bool(use.all())
         n = self.n_wheels
         observed = Measurement(x[:n], x[n:], use)
         acting = Measurement(estimate[:n], estimate[n:])
+        self.acting, self.acting_state = acting, estimate
         status = (
             MeasurementStatus.VALID
             if complete
@@ -357,6 +378,7 @@ class MeasurementSupervisor:
     ) -> ControlResult:
         """Remember the voltages to be held and report the verdict in ``result``."""
         self._u = np.array(result.voltages, dtype=float)
+        self.acting = None  # used up: a later direct call (prepare) reads its own channels
         # A wrapped controller (offset-free) may carry a verdict of its own: keep the worse.
         fault, wheel = sample.fault, sample.fault_wheel
         if fault is SensorFault.NONE:
@@ -464,6 +486,7 @@ class MeasurementSupervisor:
         self._response[first] = 0.0
         self._u_run[first] = self._u
         self._repeats = np.where(repeated, self._repeats + 1, 0)
+        self._any_repeats = True
         n = self.n_wheels
         moved = np.abs(self._response[np.arange(n), np.arange(n)])
         # Only while another encoder moves: all readings frozen together are what a robot at

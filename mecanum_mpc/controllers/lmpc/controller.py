@@ -484,7 +484,11 @@ class LinearMPC:
         shape (2n,): the same for the paper's robot, (K⁺·φ, i) for n >= 4 (the least-squares
         body velocity of the measured wheel speeds)."""
         n = self.nu
-        if isinstance(measurement, Measurement):
+        supervisor = self.supervisor
+        if measurement is supervisor.acting:
+            # The supervisor's sample: its channels are read, shape-checked and finite.
+            x = supervisor.acting_state
+        elif isinstance(measurement, Measurement):
             x = measurement.state
             if x.shape != (2 * n,):
                 raise ValueError(
@@ -497,7 +501,7 @@ class LinearMPC:
                     f"measurement state must have shape ({2 * n},) (motor speeds, then "
                     f"currents), got {x.shape}"
                 )
-        if not np.isfinite(x).all():
+        if not (measurement is supervisor.acting or np.isfinite(x).all()):
             raise ValueError(f"measurement must be finite, got {x.tolist()}")
         if self._to_state is not None:
             x = np.concatenate([self._to_state @ x[:n], x[n:]])

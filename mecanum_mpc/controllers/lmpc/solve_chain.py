@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -303,7 +302,7 @@ class SolveChain:
         solve time: it is the same deterministic computation, done before)."""
         if self._reuse is not None:
             res, self._reuse = self._reuse, None
-            return replace(res, iterations=0, solve_time_s=0.0)
+            return res._replace(iterations=0, solve_time_s=0.0)
         cfg = self.settings
         if not cold or cfg.cold_start_eps is None:
             res = self.solver.solve()

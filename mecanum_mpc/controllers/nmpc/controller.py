@@ -459,11 +459,17 @@ class NonlinearMPC:
     def _measured_state(self, measurement: Measurement) -> FloatArray:
         """The model's state from the 2n channels (φ, i): (K⁺·φ, i) for n >= 4."""
         n = self.n_wheels
-        if isinstance(measurement, Measurement):
+        supervisor = self.supervisor
+        if measurement is supervisor.acting:
+            # The supervisor's sample: its channels are read, shape-checked and finite.
+            x = supervisor.acting_state
+        elif isinstance(measurement, Measurement):
             x = measurement.state
         else:
             x = np.asarray(measurement, dtype=float)
-        if x.shape != (2 * n,) or not np.all(np.isfinite(x)):
+        if measurement is not supervisor.acting and (
+            x.shape != (2 * n,) or not np.isfinite(x).all()
+        ):
             raise ValueError(
                 f"measurement must be a Measurement of {n} wheels or {2 * n} finite numbers "
                 f"(motor speeds, currents), got {x!r}"
