@@ -15,7 +15,12 @@ the step budget is the offline one, so no solve is stopped by the clock).
 controller's methods; each adds ~0.3 µs; phases a tree does not have are left out; a
 phase listed under two classes is the same code before and after a move).
 
-Run: ``python benchmarks/compare_trees.py /work/main . [--rounds 4] [--horizon 25]``.
+``--controller rti`` does the same for the NMPC's real-time iteration (default settings, paper
+robot, the spin_translate and aggressive closed loops), with its own phases (the RTI sweep, of
+which the QP data are the part outside OSQP's update and solve; the parameters; the conclusion).
+
+Run: ``python benchmarks/compare_trees.py /work/main . [--rounds 4] [--horizon 25]
+[--controller lmpc|rti]``.
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 DT = 0.01
-SCENARIOS = ("figure_eight", "aggressive")
+SCENARIOS = {"lmpc": ("figure_eight", "aggressive"), "rti": ("spin_translate", "aggressive")}
 
 # (class path, method, label): the phases of LinearMPC.step that --phases times.
 PHASES = (
@@ -53,23 +58,48 @@ PHASES = (
     ("mecanum_mpc.controllers.lmpc.solve_chain:SolveChain", "_accept", "accept + result"),
     ("mecanum_mpc.controllers.supervision:MeasurementSupervisor", "finish", "supervision.finish"),
 )
+# The same for the RTI (--controller rti).
+RTI_PHASES = (
+    ("mecanum_mpc.controllers.supervision:MeasurementSupervisor", "begin", "supervision.begin"),
+    ("mecanum_mpc.controllers.nmpc.controller:NonlinearMPC", "_problem", "parameters p"),
+    ("mecanum_mpc.controllers.nmpc.rti:RealTimeIteration", "iterate", "RTI sweep (all)"),
+    ("mecanum_mpc.controllers.osqp_workspace:OSQPWorkspace", "update", "OSQP update (A too)"),
+    ("mecanum_mpc.controllers.osqp_workspace:OSQPWorkspace", "warm_start", "OSQP warm start"),
+    ("mecanum_mpc.controllers.osqp_workspace:OSQPWorkspace", "solve", "OSQP solve call"),
+    ("mecanum_mpc.controllers.nmpc.solve_chain:NMPCSolveChain", "conclude", "conclude + result"),
+    ("mecanum_mpc.controllers.supervision:MeasurementSupervisor", "finish", "supervision.finish"),
+)
 
 
-def record(path: Path, horizon: int) -> None:
-    """Closed loops of this tree's LMPC; their step inputs as arrays in ``path`` (.npz)."""
-    from mecanum_mpc.closed_loop import run_closed_loop
-    from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
+def _controller(kind: str, horizon: int):
+    """The controller the comparison steps (offline budget: no solve stopped by the clock)."""
     from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S, MPCTuning
+    from mecanum_mpc.params import PlatformParams
+
+    tuning = MPCTuning(horizon=horizon, sample_time_s=DT, step_budget_s=OFFLINE_STEP_BUDGET_S)
+    if kind == "rti":
+        from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
+
+        return NonlinearMPC(
+            NMPCConfig(params=PlatformParams(), tuning=tuning, solver=NMPCSolver.RTI)
+        )
+    from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
+
+    return LinearMPC(LMPCConfig(params=PlatformParams(), tuning=tuning))
+
+
+def record(path: Path, horizon: int, kind: str = "lmpc") -> None:
+    """Closed loops of this tree's controller; their step inputs as arrays in ``path`` (.npz)."""
+    from mecanum_mpc.closed_loop import run_closed_loop
     from mecanum_mpc.params import PlatformParams
     from mecanum_mpc.reference import EnvelopePolicy, generate_reference
     from mecanum_mpc.scenario import load_scenario
     from mecanum_mpc.simulator import PlantConfig, Simulator
 
     params = PlatformParams()
-    tuning = MPCTuning(horizon=horizon, sample_time_s=DT, step_budget_s=OFFLINE_STEP_BUDGET_S)
-    ctrl = LinearMPC(LMPCConfig(params=params, tuning=tuning))
+    ctrl = _controller(kind, horizon)
     arrays: dict[str, np.ndarray] = {}
-    for run, name in enumerate(SCENARIOS):
+    for run, name in enumerate(SCENARIOS[kind]):
         rows: list[tuple] = []
         inner = ctrl.step
 
@@ -83,13 +113,13 @@ def record(path: Path, horizon: int) -> None:
         ctrl.step = inner
         for j, key in enumerate(("t", "x", "pt", "pv", "pa")):
             arrays[f"{run}/{key}"] = np.array([r[j] for r in rows])
-    np.savez(path, n_runs=len(SCENARIOS), **arrays)
+    np.savez(path, n_runs=len(SCENARIOS[kind]), **arrays)
 
 
-def _wrap_phases(acc: dict[str, float]) -> None:
+def _wrap_phases(acc: dict[str, float], phases: tuple[tuple[str, str, str], ...]) -> None:
     import importlib
 
-    for where, name, label in PHASES:
+    for where, name, label in phases:
         module, cls_name = where.split(":")
         try:
             cls = getattr(importlib.import_module(module), cls_name)
@@ -108,12 +138,12 @@ def _wrap_phases(acc: dict[str, float]) -> None:
         setattr(cls, name, timed)
 
 
-def worker(inputs: Path, out: Path, reps: int, warmup: int, phases: bool) -> None:
+def worker(
+    inputs: Path, out: Path, reps: int, warmup: int, phases: bool, kind: str = "lmpc"
+) -> None:
     """Replay the recorded inputs into this process's tree (its PYTHONPATH)."""
     from threadpoolctl import threadpool_limits
 
-    from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
-    from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S, MPCTuning
     from mecanum_mpc.signals import Measurement, ReferencePreview
 
     data = np.load(inputs)
@@ -131,12 +161,11 @@ def worker(inputs: Path, out: Path, reps: int, warmup: int, phases: bool) -> Non
                 for k in range(t.shape[0])
             ]
         )
-    horizon = runs[0][0][2].horizon
-    tuning = MPCTuning(horizon=horizon, sample_time_s=DT, step_budget_s=OFFLINE_STEP_BUDGET_S)
-    ctrl = LinearMPC(LMPCConfig(tuning=tuning))
+    ctrl = _controller(kind, runs[0][0][2].horizon)
+    table = RTI_PHASES if kind == "rti" else PHASES
     acc: dict[str, float] = {}
     if phases:
-        _wrap_phases(acc)
+        _wrap_phases(acc, table)
     wall, cpu, osqp, per_phase, volts = [], [], [], [], []
     with threadpool_limits(limits=1):
         for rep in range(reps + 1):
@@ -154,7 +183,7 @@ def worker(inputs: Path, out: Path, reps: int, warmup: int, phases: bool) -> Non
                         cpu.append(c1 - c0)
                         osqp.append(res.solve_time_s)
                         per_phase.append(dict(acc))
-    labels = [label for _, _, label in PHASES if any(label in d for d in per_phase)]
+    labels = [label for _, _, label in table if any(label in d for d in per_phase)]
     summary = {
         "wall": wall,
         "cpu": cpu,
@@ -168,7 +197,7 @@ def worker(inputs: Path, out: Path, reps: int, warmup: int, phases: bool) -> Non
 def _run_tree(tree: Path, args: argparse.Namespace, inputs: Path, out: Path) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1")
     cmd = [sys.executable, str(Path(__file__).resolve()), "_worker", str(inputs), str(out)]
-    cmd += ["--reps", str(args.reps), "--warmup", str(args.warmup)]
+    cmd += ["--reps", str(args.reps), "--warmup", str(args.warmup), "--controller", args.controller]
     cmd += ["--phases"] if args.phases else []
     subprocess.run(cmd, env=env, cwd=tree, check=True)
     return json.loads(out.read_text())
@@ -182,11 +211,12 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=10, help="steps dropped per run")
     parser.add_argument("--horizon", type=int, default=25)
     parser.add_argument("--phases", action="store_true", help="median per phase")
+    parser.add_argument("--controller", choices=("lmpc", "rti"), default="lmpc")
     args = parser.parse_args()
     trees = [t.resolve() for t in args.trees]
     with tempfile.TemporaryDirectory() as tmp:
         inputs = Path(tmp) / "inputs.npz"
-        record(inputs, args.horizon)
+        record(inputs, args.horizon, args.controller)
         pooled = {tree: {"wall": [], "cpu": [], "osqp": []} for tree in trees}
         ratios, phases = [], {}
         for r in range(args.rounds):
@@ -200,14 +230,19 @@ def main() -> None:
             ratios.append(medians[1] / medians[0])
             print(f"round {r}: median step {medians[0] * 1e6:.1f} -> {medians[1] * 1e6:.1f} µs")
         volts = [np.load(Path(tmp) / f"{i}.npy") for i in range(2)]
-    print(f"\nN = {args.horizon}, {len(volts[0])} recorded steps, paper robot, dt = 10 ms")
+    print(
+        f"\n{args.controller}, N = {args.horizon}, {len(volts[0])} recorded steps, paper robot, "
+        "dt = 10 ms"
+    )
+    # ControlResult.solve_time_s: OSQP's own time (LMPC), the whole sweep (RTI: QP data and OSQP).
+    solver = "RTI sweep" if args.controller == "rti" else "OSQP's own"
     for tree in trees:
         p = {k: np.asarray(v) * 1e6 for k, v in pooled[tree].items()}
         print(
             f"{tree}\n  step median {np.median(p['wall']):7.1f}  p99 "
             f"{np.percentile(p['wall'], 99):7.1f}  max {p['wall'].max():7.0f} µs ({p['wall'].size}"
-            f" steps); cpu median {np.median(p['cpu']):7.1f} µs; OSQP's own median "
-            f"{np.median(p['osqp']):7.1f} µs; step − OSQP median "
+            f" steps); cpu median {np.median(p['cpu']):7.1f} µs; {solver} median "
+            f"{np.median(p['osqp']):7.1f} µs; step − that median "
             f"{np.median(p['wall'] - p['osqp']):7.1f} µs"
         )
         if args.phases:
@@ -234,7 +269,8 @@ if __name__ == "__main__":
         w.add_argument("--reps", type=int, default=2)
         w.add_argument("--warmup", type=int, default=10)
         w.add_argument("--phases", action="store_true")
+        w.add_argument("--controller", default="lmpc")
         a = w.parse_args()
-        worker(a.inputs, a.out, a.reps, a.warmup, a.phases)
+        worker(a.inputs, a.out, a.reps, a.warmup, a.phases, a.controller)
     else:
         main()
