@@ -171,6 +171,10 @@ class MeasurementSupervisor:
     Attributes
     ----------
     brake_steps : steps since ``reset`` in which it braked instead of the controller
+    acting, acting_state : the sample the controller is to act on (the verdict's
+        ``measurement``) and its channels (φ, i), shape (2n,), finite and read-only, from
+        :meth:`begin` until :meth:`finish`: the supervised step reads the state from here
+        instead of reading and checking the sample a second time
     """
 
     @builds_casadi
