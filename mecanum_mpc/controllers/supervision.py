@@ -264,7 +264,7 @@ class MeasurementSupervisor:
         advanced = self._check_time(time_s)
         n = self.n_wheels
         if type(measurement) is Measurement and measurement.n_wheels == n:
-            # The usual sample: its channels once, its mask as floats (no copy needed).
+            # The usual sample: its channels once, its mask as a list (no copy needed).
             x, marked = measurement.state, measurement.valid.tolist()
         else:
             x, valid_array = read_channels(measurement, n)
