@@ -142,6 +142,9 @@ __all__ = [
 ]
 
 
+# ndarray.sum without its Python-level wrapper (~1 µs a call): the step's finiteness test.
+_sum = np.add.reduce
+
 # Share of the step budget kept back from OSQP for the model check and the result [-].
 _BUDGET_RESERVE = 0.1
 
@@ -452,9 +455,9 @@ class LinearMPC:
             a_data = self.layout.a_data() if a_changed else None
             # One reduction: any NaN/inf (or an overflow, treated the same) makes it non-finite;
             # the rows refreshed at a linearisation are summed then (LMPCQPData.refresh).
-            total = q.sum() + self._data.vector_total
+            total = _sum(q) + self._data.vector_total
             if a_data is not None:
-                total += a_data.sum()
+                total += _sum(a_data)
         if math.isfinite(total):
             return self._chain.run(time_s, x0, self._w, (q, lo, hi, a_data), start)
         # Data the solver must not see; force a fresh linearisation next step.

@@ -221,7 +221,7 @@ class SolveChain:
             res = self._solve(cold=self.z_ws is None, start=start)
             status = STATUS_MAP.get(res.status, SolverStatus.NUMERICAL_ERROR)
             solve_time, iterations = res.solve_time_s, res.iterations
-            if not math.isfinite(res.x.sum()):
+            if not math.isfinite(np.add.reduce(res.x)):  # ndarray.sum without its wrapper
                 status, res = SolverStatus.NUMERICAL_ERROR, None
         else:
             status, solve_time, iterations = SolverStatus.NUMERICAL_ERROR, 0.0, 0
