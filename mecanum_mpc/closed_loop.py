@@ -319,6 +319,7 @@ def run_closed_loop(
     progress: Callable[[float], None] | None = None,
     scenario: str | None = None,
     pose_estimator: PoseEstimator | None = None,
+    advance: bool = False,
 ) -> ClosedLoopLog:
     """Run ``controller`` against ``plant`` along ``reference`` and log every step.
 
@@ -337,6 +338,10 @@ def run_closed_loop(
     pose_estimator : a :class:`~mecanum_mpc.pose_estimator.PoseEstimator` run beside the
         controller on every measurement (reset at the true initial pose, which the robot is
         taken to know), its estimate logged in ``estimated_pose``; None = none
+    advance : after each step's voltage is applied, call the controller's
+        ``prepare_next(result, next preview)`` if it has one (the preparation phase of a
+        feedback/preparation split: the next step's QP solved at the predicted state,
+        :mod:`~mecanum_mpc.controllers.lmpc.advance`); off by default
 
     Returns
     -------
@@ -373,6 +378,7 @@ def run_closed_loop(
         # stands at (at rest if a channel is lost): step 0 is then a warm step.
         known = bool(np.isfinite(measurement.state).all())
         prepare(reference.preview(0, horizon), measurement if known else None)
+    prepare_next = getattr(controller, "prepare_next", None) if advance else None
     report_every = max(1, n // 100)
     loop_start = time.perf_counter()
     for k in range(n):
@@ -405,6 +411,8 @@ def run_closed_loop(
         measurement = plant.step(result.voltages, dt)
         rows["plant_time_s"][k] = time.perf_counter() - plant_start
         _record(rows, k, result, plant)
+        if prepare_next is not None and k + 1 < n:
+            prepare_next(result, reference.preview(k + 1, horizon))
         if progress is not None and ((k + 1) % report_every == 0 or k + 1 == n):
             progress((k + 1) / n)
     wall = time.perf_counter() - loop_start

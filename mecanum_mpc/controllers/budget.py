@@ -59,6 +59,7 @@ class StepBudget:
         self.label = label
         self.warned = False
         self._offline = False
+        self._offline_limited = False
         self.reset()
 
     def reset(self) -> None:
@@ -69,20 +70,24 @@ class StepBudget:
     def solver_limit(self, start: float) -> float:
         """What the solver may use when it starts now, for a step that began at ``start``
         (``time.perf_counter()``) [s]."""
-        if self._offline:
+        if self._offline and not self._offline_limited:
             return PREPARE_LIMIT_S
         left = self.budget_s - (time.perf_counter() - start) - self.reserve_s
         return max(left, MIN_SOLVER_TIME_S)
 
     @contextlib.contextmanager
-    def offline(self) -> Iterator[None]:
-        """Within it, solves are not held to the step budget (:data:`PREPARE_LIMIT_S`) and
-        :meth:`record` counts nothing: the preparation of step 0 before the clock starts."""
-        self._offline = True
+    def offline(self, *, limited: bool = False) -> Iterator[None]:
+        """Within it, :meth:`record` counts nothing and solves are not held to the step budget
+        (:data:`PREPARE_LIMIT_S`): the preparation of step 0 before the clock starts.
+
+        ``limited``: solves keep the step budget (a preparation phase inside the period, such
+        as ``LinearMPC.prepare_next`` after the voltage was applied), still not counted.
+        """
+        self._offline, self._offline_limited = True, limited
         try:
             yield
         finally:
-            self._offline = False
+            self._offline = self._offline_limited = False
 
     def record(self, step_time_s: float, *, stopped: bool) -> None:
         """Count one step; ``stopped``: the budget stopped its solver."""

@@ -115,6 +115,7 @@ from mecanum_mpc.controllers.base import ControlResult
 from mecanum_mpc.controllers.budget import StepBudget
 from mecanum_mpc.controllers.disturbance import validate_load_torque, validate_traction
 from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck, SafeBrake
+from mecanum_mpc.controllers.lmpc.advance import prepare_next
 from mecanum_mpc.controllers.lmpc.config import LinearizationMode, LMPCConfig, LMPCSolveError
 from mecanum_mpc.controllers.lmpc.eqp_start import EqualityStart
 from mecanum_mpc.controllers.lmpc.linearization import Linearizer
@@ -326,6 +327,18 @@ class LinearMPC:
             raise
         self._chain.end_prepare(result, kept)
         return result
+
+    def prepare_next(
+        self, result: ControlResult, preview: ReferencePreview
+    ) -> ControlResult | None:
+        """After ``result`` was applied, solve the next step's QP at the state it predicts, so
+        that the next ``step`` only corrects for the measurement (feedback/preparation split,
+        :mod:`~mecanum_mpc.controllers.lmpc.advance`; ``run_closed_loop(advance=True)``).
+
+        Returns the preparation's ControlResult (its time in ``step_time_s``), or None when
+        nothing was prepared (after a fallback, with pose tracking, or an inaccurate solve).
+        """
+        return prepare_next(self, result, preview)
 
     def set_load_torque(self, load_torque_nm: ArrayLike) -> None:
         """Set the load torques M_w the prediction uses, held constant over the horizon.

@@ -66,14 +66,29 @@ class Linearizer:
         """Forget the last operating point (the next step linearises) and the count."""
         self.count = 0
         self._phi_lin: FloatArray | None = None
+        self._held = False
+
+    def hold(self) -> None:
+        """Keep the rows the QP holds at the next :meth:`update` (once): they were written for
+        that step in advance, by ``LinearMPC.prepare_next`` at the state it predicted."""
+        self._held = True
+
+    def release(self) -> None:
+        """Undo :meth:`hold` (the advance it was for is void)."""
+        self._held = False
 
     def invalidate(self) -> None:
         """Force a fresh linearisation next step (this step's data were not finite)."""
         self._phi_lin = None
+        self._held = False
 
     def update(self, x0: FloatArray, x_pred: FloatArray | None) -> bool:
         """Refresh the prediction rows in A for the measured state ``x0`` (nx,) and the last
-        plan's states ``x_pred`` (N+1, nx) or None; True when A's values changed."""
+        plan's states ``x_pred`` (N+1, nx) or None; True when A's values changed. After
+        :meth:`hold` the rows are kept once (False), whatever ``x0``."""
+        if self._held:
+            self._held = False
+            return False
         if not self.varying:
             if self._phi_lin is None:
                 self._phi_lin = x0[:3].copy()

@@ -185,6 +185,54 @@ class SolveChain:
         """The preparation raised: no longer preparing."""
         self._preparing = False
 
+    # The next step prepared after the voltage is applied (LinearMPC.prepare_next) ------------
+    def begin_advance(self) -> tuple:
+        """Start solving the next step's QP at the predicted state, warm-started as a step
+        would be; returns what must be restored if the advance is dropped (:meth:`end_advance`).
+        """
+        kept = (
+            self.u_prev,
+            self.fallback_count,
+            self.z_ws,
+            self.y_ws,
+            self._plan,
+            self._plan_age,
+            self.x_pred,
+        )
+        self._prepared, self._preparing = None, True
+        return kept
+
+    def end_advance(self, result: ControlResult, kept: tuple) -> bool:
+        """Keep an accurate advance as the next step's own warm start (as a prepared step 0:
+        unshifted, its x_0 the measurement); otherwise restore what it replaced. True if kept.
+        """
+        self._preparing = False
+        self.u_prev, self.fallback_count = kept[0], kept[1]
+        if result.status is SolverStatus.SOLVED and result.fallback is FallbackKind.NONE:
+            self._ws_current, self._plan_age, self.x_pred = True, -1, None
+            return True
+        self.abort_advance(kept)
+        return False
+
+    def abort_advance(self, kept: tuple) -> None:
+        """Drop an advance: the warm start, plan and stored trajectory it replaced come back."""
+        self._preparing, self._prepared, self._ws_current = False, None, False
+        (
+            self.u_prev,
+            self.fallback_count,
+            self.z_ws,
+            self.y_ws,
+            self._plan,
+            self._plan_age,
+            self.x_pred,
+        ) = kept
+
+    def cancel_advance(self) -> None:
+        """A prepared plan that no step used (the supervisor braked instead): it is now the
+        last step's plan, shifted like any other."""
+        if self._ws_current:
+            self._ws_current, self._plan_age, self._prepared = False, 0, None
+
     # One step -----------------------------------------------------------------------------------
     def run(
         self,

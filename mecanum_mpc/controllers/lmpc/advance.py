@@ -1,0 +1,95 @@
+"""The next step prepared after the voltage is applied: a feedback/preparation split.
+
+A step of the linearised MPC spends its time on work that needs the new measurement (the
+initial-state rows, the solve from there) and on work that does not: the re-linearisation of
+the prediction rows with OSQP's matrix update and refactorisation, and most of the ADMM
+iterations, which move the plan to the new reference preview and the new linearisation.
+:func:`prepare_next` does the second part in the idle time after ``step`` returned its
+voltage, as the preparation phase of acados' real-time iteration does and as the
+advanced-step MPC of Zavala and Biegler (2009) does for a full NLP: it solves the next
+step's QP at the state the plan predicts for the next sample, x̂_1 (the model the QP itself
+uses), with the next preview and the voltage just applied (the rate terms), and keeps that
+solve as the next step's warm start. The next ``step`` then re-linearises nothing (the rows
+are those written at x̂_1, whose trigger decided as a measurement would have) and only the
+initial-state rows differ from the prepared QP: its solve starts from the prepared optimum,
+unshifted, with x_0 the measurement, and needs the iterations of a prediction error, not of
+a new reference and a new model.
+
+Why the feedback phase is what the latency goal is judged on: the time from a measurement to
+its voltage is the feedback ``step`` only; the preparation runs while the plant integrates the
+applied voltage. Both have to fit in one period together; the benchmarks report both and their
+sum (``benchmarks/bench_lmpc.py --advance``).
+
+What changes against the plain step: the rows of a re-linearised step are linearised at x̂_1
+instead of the measured x_0 (the operating-point mode's threshold is 0.05 on the body velocity;
+x̂_1 − x_0 is the one-step prediction error, far smaller), and the solve starts from another
+point, so it stops elsewhere within OSQP's tolerance. The default closed loop does not call
+this (``run_closed_loop(..., advance=False)``): its voltages are those of the plain step.
+
+Not prepared (the function returns None and the next step is a plain one): a step that fell
+back or was braked by the supervisor (no accepted plan to predict from), pose tracking (the
+pose of the next sample is not predicted here), and an advance whose solve is not accurate
+(it is dropped and the warm start it replaced restored).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from mecanum_mpc.controllers.base import ControlResult, FallbackKind
+from mecanum_mpc.signals import ReferencePreview
+
+if TYPE_CHECKING:
+    from mecanum_mpc.controllers.lmpc.controller import LinearMPC
+
+__all__ = ["prepare_next"]
+
+
+def prepare_next(
+    ctrl: LinearMPC, result: ControlResult, preview: ReferencePreview
+) -> ControlResult | None:
+    """Solve the next step's QP at the predicted state (module docstring).
+
+    Parameters
+    ----------
+    ctrl : the controller, right after ``result = ctrl.step(...)`` was applied
+    result : that step's result
+    preview : the next step's reference rows 0..N
+
+    Returns
+    -------
+    The advance's ControlResult (its status, iterations and ``step_time_s``, the time the
+    preparation took), or None when nothing was prepared.
+    """
+    chain = ctrl._chain
+    x_pred = result.predicted_states
+    if (
+        ctrl.tracks_pose
+        or result.fallback is not FallbackKind.NONE
+        or x_pred is None
+        or x_pred is not chain.x_pred  # not the plan the chain holds: not the last QP step
+    ):
+        chain.cancel_advance()
+        ctrl._linearizer.release()
+        return None
+    if not isinstance(preview, ReferencePreview):
+        raise ValueError(f"preview must be a ReferencePreview, got {type(preview).__name__}")
+    x1 = x_pred[1]
+    # The measurement channels (φ, i) of the predicted state: φ = K·ν for n >= 4 (K⁺·K = I).
+    channels = (
+        x1 if ctrl._to_state is None else np.concatenate([ctrl.model.speed_matrix @ x1[:3], x1[3:]])
+    )
+    kept = chain.begin_advance()
+    try:
+        with ctrl.budget.offline(limited=True):
+            step = type(ctrl).step.__wrapped__  # the QP step, without the supervisor
+            advance = step(ctrl, float(preview.time_s[0]), channels, preview)
+    except BaseException:
+        chain.abort_advance(kept)
+        raise
+    if chain.end_advance(advance, kept):
+        ctrl._linearizer.hold()
+        return advance
+    return None
