@@ -14,9 +14,15 @@ solve time and the iteration count; and step 0 when the measurement differs from
 one (``step0_probe.py``: prepared at rest, measured with sensor noise, so step 0 solves).
 
 Controllers, in one process: LMPC linearised at the operating point (re-linearised when the
-body velocity moved > 0.05), LMPC along the previous trajectory (LTV, OSQP scaling off: it
-updates A every step), the same LMPC with the effort bounded only at the sample instants (the
-"straightforward" formulation), and the PI baseline for the closed-loop metrics.
+body velocity moved > 0.05), the same with the feedback/preparation split (``lmpc-op+advance``:
+the closed loop calls ``prepare_next`` after each voltage, which solves the next step's QP at
+the predicted state; its "step" rows are the feedback phase, and the script prints the
+preparation phase and the sum of both per period beside them,
+:mod:`mecanum_mpc.controllers.lmpc.advance`), LMPC along the previous trajectory (LTV, OSQP
+scaling off: it updates A every step), the same LMPC with the effort bounded only at the sample
+instants (the "straightforward" formulation), and the PI baseline for the closed-loop metrics.
+Per variant, issue 11's goal (max over every step including step 0 <= 1 ms) in wall and thread
+CPU time.
 
 Run: ``python benchmarks/bench_lmpc.py [--horizons 10 25 50]
 [--scenarios figure_eight aggressive]``.
@@ -29,10 +35,10 @@ from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
+from phase_timing import GOAL_S, PhaseTimed, PhaseTimes, collect, verdict
 from step0_probe import probe_step0
 from threadpoolctl import threadpool_limits
 
-from mecanum_mpc.benchmark import CpuTimed
 from mecanum_mpc.closed_loop import ClosedLoopLog, run_closed_loop
 from mecanum_mpc.controllers.base import Controller
 from mecanum_mpc.controllers.lmpc import LinearizationMode, LinearMPC, LMPCConfig, OSQPSettings
@@ -48,7 +54,8 @@ DT = 0.01
 PARAMS = PlatformParams()
 
 
-def lmpc_variants(horizon: int) -> dict[str, Callable[[], Controller]]:
+def lmpc_variants(horizon: int) -> dict[str, tuple[Callable[[], Controller], bool]]:
+    """label -> (builder, advance: run the closed loop with the feedback/preparation split)."""
     base = LMPCConfig(params=PARAMS, tuning=MPCTuning(horizon=horizon, sample_time_s=DT))
     samples = replace(
         base,
@@ -58,9 +65,10 @@ def lmpc_variants(horizon: int) -> dict[str, Callable[[], Controller]]:
     # column needs OSQP's equilibration to keep the tolerance meaningful.
     ltv = replace(base, linearization=LinearizationMode.LTV, solver=OSQPSettings())
     return {
-        "lmpc-op": lambda: LinearMPC(base),
-        "lmpc-ltv": lambda: LinearMPC(ltv),
-        "lmpc-samples-only": lambda: LinearMPC(samples),
+        "lmpc-op": (lambda: LinearMPC(base), False),
+        "lmpc-op+advance": (lambda: LinearMPC(base), True),
+        "lmpc-ltv": (lambda: LinearMPC(ltv), False),
+        "lmpc-samples-only": (lambda: LinearMPC(samples), False),
     }
 
 
@@ -78,21 +86,55 @@ def distribution(samples: np.ndarray, scale: float = 1e3, unit: str = "ms") -> s
 
 
 def run(
-    make: Callable[[], Controller], references: dict, warmup: int
-) -> tuple[list[ClosedLoopLog], np.ndarray, np.ndarray, CpuTimed]:
-    """The closed loops of one controller: logs, thread CPU time of the steps after warm-up
-    and of every step (step 0 included) [s], and the timed controller."""
-    ctrl = CpuTimed(make())
+    make: Callable[[], Controller], references: dict, warmup: int, *, advance: bool = False
+) -> tuple[list[ClosedLoopLog], list[PhaseTimes], PhaseTimed]:
+    """The closed loops of one controller: logs, the phase times of every step (step 0
+    included; the feedback step and, with ``advance``, the preparation after it) and the
+    timed controller."""
+    ctrl = PhaseTimed(make())
     first = next(iter(references.values()))
-    run_closed_loop(Simulator(PlantConfig(params=PARAMS)), ctrl, first, duration_s=0.3)
-    logs, cpu, every = [], [], []
+    plant = Simulator(PlantConfig(params=PARAMS))
+    run_closed_loop(plant, ctrl, first, duration_s=0.3, advance=advance)
+    logs, phases = [], []
     for name, ref in references.items():
-        ctrl.cpu_s = []
-        log = run_closed_loop(Simulator(PlantConfig(params=PARAMS)), ctrl, ref, scenario=name)
+        ctrl.clear()
+        plant = Simulator(PlantConfig(params=PARAMS))
+        log = run_closed_loop(plant, ctrl, ref, scenario=name, advance=advance)
         logs.append(log)
-        cpu.append(np.asarray(ctrl.cpu_s)[warmup:])
-        every.append(np.asarray(ctrl.cpu_s))
-    return logs, np.concatenate(cpu), np.concatenate(every), ctrl
+        phases.append(collect(ctrl, log.step_time_s))
+    return logs, phases, ctrl
+
+
+def slowest(logs: list[ClosedLoopLog], phases: list[PhaseTimes], count: int = 5) -> str:
+    """The slowest steps by thread CPU time: scenario, step, CPU [ms] and iterations."""
+    rows = [
+        (float(t), log.scenario, k, int(log.iterations[k]))
+        for log, p in zip(logs, phases, strict=True)
+        for k, t in enumerate(p.feedback_cpu)
+    ]
+    rows.sort(reverse=True)
+    return "slowest (cpu): " + ", ".join(
+        f"{name}[{k}] {1e3 * t:.2f} ms {it} it." for t, name, k, it in rows[:count]
+    )
+
+
+def report_phases(label: str, phases: list[PhaseTimes], warmup: int) -> None:
+    """Print the preparation phase and the per-period sum of a split variant."""
+    prep = np.concatenate([p.prepare_cpu[warmup:] for p in phases])
+    prep_wall = np.concatenate([p.prepare_wall for p in phases])
+    its = np.concatenate([p.prepare_iterations for p in phases])
+    period_wall = np.concatenate([p.period_wall for p in phases])
+    period_cpu = np.concatenate([p.period_cpu for p in phases])
+    print(
+        f"  {'':18s} prep  cpu {distribution(prep)}; wall max {1e3 * prep_wall.max():.3f} ms; "
+        f"iterations median {np.median(its[its >= 0]):.0f} max {its.max()}; "
+        f"{int(np.sum(its < 0))} steps not prepared"
+    )
+    print(
+        f"  {'':18s} sum   feedback + preparation per period, max incl. step 0: wall "
+        f"{1e3 * period_wall.max():.3f} ms, cpu {1e3 * period_cpu.max():.3f} ms "
+        f"(period {1e3 * DT:g} ms)"
+    )
 
 
 def main() -> None:
@@ -110,8 +152,10 @@ def main() -> None:
     rows = []
     for horizon in args.horizons:
         print("\n" + describe(LinearMPC(LMPCConfig(tuning=MPCTuning(horizon=horizon)))))
-        for label, make in lmpc_variants(horizon).items():
-            logs, cpu, cpu_every, timed = run(make, references, args.warmup)
+        for label, (make, advance) in lmpc_variants(horizon).items():
+            logs, phases, timed = run(make, references, args.warmup, advance=advance)
+            cpu = np.concatenate([p.feedback_cpu[args.warmup :] for p in phases])
+            cpu_every = np.concatenate([p.feedback_cpu for p in phases])
             step = np.concatenate([log.step_time_s[args.warmup :] for log in logs])
             every = np.concatenate([log.step_time_s for log in logs])
             first = np.array([log.step_time_s[0] for log in logs])
@@ -133,6 +177,10 @@ def main() -> None:
                 f"  {'':18s} iter  median {np.median(iters):5.0f}  p99 "
                 f"{np.percentile(iters, 99):5.0f}  max {iters.max():5d}"
             )
+            if advance:
+                report_phases(label, phases, args.warmup)
+            print(f"  {'':18s} {slowest(logs, phases)}")
+            print(f"  {'':18s} {verdict('LMPC', GOAL_S['LMPC'], every.max(), cpu_every.max())}")
             probe = probe_step0(timed.inner, references.values())
             print(f"  {'':18s} {probe.summary(float(np.median(step)))}")
             rows += [(f"{label} N={horizon}", log) for log in logs]

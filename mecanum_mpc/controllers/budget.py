@@ -60,6 +60,7 @@ class StepBudget:
         self.warned = False
         self._offline = False
         self._offline_limited = False
+        self._offline_spent = 0.0
         self.reset()
 
     def reset(self) -> None:
@@ -67,27 +68,32 @@ class StepBudget:
         self._steps = 0
         self._overruns = 0
 
-    def solver_limit(self, start: float) -> float:
+    def solver_limit(self, start: float, spent_s: float = 0.0) -> float:
         """What the solver may use when it starts now, for a step that began at ``start``
-        (``time.perf_counter()``) [s]."""
+        (``time.perf_counter()``) [s]; ``spent_s``: time of the period already used before
+        ``start`` (a preparation phase after the feedback step) [s]."""
         if self._offline and not self._offline_limited:
             return PREPARE_LIMIT_S
-        left = self.budget_s - (time.perf_counter() - start) - self.reserve_s
+        spent = spent_s + self._offline_spent
+        left = self.budget_s - spent - (time.perf_counter() - start) - self.reserve_s
         return max(left, MIN_SOLVER_TIME_S)
 
     @contextlib.contextmanager
-    def offline(self, *, limited: bool = False) -> Iterator[None]:
+    def offline(self, *, limited: bool = False, spent_s: float = 0.0) -> Iterator[None]:
         """Within it, :meth:`record` counts nothing and solves are not held to the step budget
         (:data:`PREPARE_LIMIT_S`): the preparation of step 0 before the clock starts.
 
-        ``limited``: solves keep the step budget (a preparation phase inside the period, such
-        as ``LinearMPC.prepare_next`` after the voltage was applied), still not counted.
+        ``limited``: solves get what the step budget leaves after ``spent_s`` [s] (a
+        preparation phase inside the period after a feedback step of ``spent_s``, such as
+        ``LinearMPC.prepare_next``), still not counted as steps.
         """
         self._offline, self._offline_limited = True, limited
+        self._offline_spent = spent_s if limited else 0.0
         try:
             yield
         finally:
             self._offline = self._offline_limited = False
+            self._offline_spent = 0.0
 
     def record(self, step_time_s: float, *, stopped: bool) -> None:
         """Count one step; ``stopped``: the budget stopped its solver."""

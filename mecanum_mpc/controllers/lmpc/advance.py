@@ -83,7 +83,7 @@ def prepare_next(
     )
     kept = chain.begin_advance()
     try:
-        with ctrl.budget.offline(limited=True):
+        with ctrl.budget.offline(limited=True, spent_s=result.step_time_s):
             step = type(ctrl).step.__wrapped__  # the QP step, without the supervisor
             advance = step(ctrl, float(preview.time_s[0]), channels, preview)
     except BaseException:

@@ -79,6 +79,7 @@ from mecanum_mpc.controllers.base import ControlResult, SolverStatus
 from mecanum_mpc.controllers.budget import StepBudget
 from mecanum_mpc.controllers.disturbance import validate_load_torque, validate_traction
 from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck, SafeBrake
+from mecanum_mpc.controllers.nmpc.advance import prepare_next
 from mecanum_mpc.controllers.nmpc.config import (
     IpoptSettings,
     NMPCConfig,
@@ -386,6 +387,16 @@ class NonlinearMPC:
             p = self.ocp.parameters(x0, v_ref, a_ref, u_prev, self._w, self._mu)
         guess = w_guess if w_guess is not None else self.ocp.initial_guess(x_nlp, u_prev)
         return x0, p, guess
+
+    def prepare_next(
+        self, result: ControlResult, preview: ReferencePreview
+    ) -> ControlResult | None:
+        """After ``result`` was applied, prepare the next RTI step: its QP at the shifted plan,
+        solved at the predicted state, so that the next ``step`` only writes the measurement
+        in and corrects (feedback/preparation split, :mod:`~mecanum_mpc.controllers.nmpc.
+        advance`; ``run_closed_loop(advance=True)``). None when nothing was prepared (IPOPT,
+        pose tracking, after a fallback, or a prepared QP that did not solve)."""
+        return prepare_next(self, result, preview)
 
     def prepare(
         self, preview: ReferencePreview, measurement: Measurement | NDArray | None = None

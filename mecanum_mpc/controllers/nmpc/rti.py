@@ -66,9 +66,12 @@ from mecanum_mpc.controllers.discretization import (
 )
 from mecanum_mpc.controllers.nmpc.jit_cache import compiled_function
 from mecanum_mpc.controllers.nmpc.transcription import TrackingOCP
-from mecanum_mpc.controllers.osqp_workspace import STATUS_MAP, OSQPWorkspace
+from mecanum_mpc.controllers.osqp_workspace import STATUS_MAP, OSQPWorkspace, SolveOutcome
 
 FloatArray = NDArray[np.float64]
+
+PREPARE_ITERATION_FACTOR = 4
+"""The preparation phase's QP may take this many times the per-QP iteration cap [-]."""
 
 
 @dataclass(frozen=True)
@@ -81,6 +84,19 @@ class RTIResult:
     iterations: int
     solve_time_s: float
     qp_time_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class _Advance:
+    """A QP prepared by :meth:`RealTimeIteration.prepare`: its linearisation point and
+    parameters, its solution Δ and duals, and its data (gradient, residual g(w̄, p))."""
+
+    w_lin: FloatArray
+    p: FloatArray
+    dw: FloatArray
+    lam_g: FloatArray
+    grad: FloatArray
+    g: FloatArray
 
 
 class RealTimeIteration:
@@ -172,11 +188,124 @@ class RealTimeIteration:
         self._zero_y = np.zeros(self._l.shape[0])
         self._buffers(n_w, p.shape[0])
         self._dual_shift_map()
+        self._advanced: _Advance | None = None
+        self._max_iter = max_iter
+        self._identify_initial_rows(ocp.n_full)
 
     def reset(self) -> None:
         """Forget the QP solver's adapted ρ (:meth:`OSQPWorkspace.reset_rho`): the controller's
-        ``reset`` calls it, so that a run does not depend on the one before."""
+        ``reset`` calls it, so that a run does not depend on the one before. A prepared QP
+        (:meth:`prepare`) is dropped."""
         self._solver.reset_rho()
+        self._advanced = None
+
+    # Feedback/preparation split ------------------------------------------------------------
+    def _identify_initial_rows(self, nx: int) -> None:
+        """Where the measured state x0 = p[:nx] enters the QP data, checked once.
+
+        The initial-value embedding puts x0 only into the residual of the initial-state rows,
+        affinely (g_init = x_0(w) − x0 in the OCP's scaling); the gradient, the constraint
+        Jacobian and every other residual are those of w̄ alone. Identified by evaluating the
+        QP data at x0 = 0 and at unit steps, then checked at a random (w, p): if the data do
+        not have that structure (a future OCP), :attr:`can_advance` is False and
+        :meth:`prepare` refuses.
+        """
+        n_w, n_p = self._w_in.size, self._p_in.size
+        rng = np.random.default_rng(0)
+        w, p = rng.standard_normal(n_w) * 0.1, rng.standard_normal(n_p) * 0.1
+
+        def data(x0: FloatArray) -> tuple[FloatArray, ...]:
+            self._w_in[:] = w
+            self._p_in[:] = p
+            self._p_in[:nx] = x0
+            self._eval()
+            return self._grad.copy(), self._a_nz.copy(), self._g.copy()
+
+        grad0, a0, g0 = data(np.zeros(nx))
+        cols = np.stack([data(np.eye(nx)[j])[2] - g0 for j in range(nx)], axis=1)
+        rows = np.flatnonzero(np.any(cols != 0.0, axis=1))
+        x_test = rng.standard_normal(nx) * 10.0
+        grad1, a1, g1 = data(x_test)
+        expect = g0 + cols @ x_test
+        self.can_advance = bool(
+            np.array_equal(grad0, grad1)
+            and np.array_equal(a0, a1)
+            and np.allclose(g1, expect, rtol=1e-12, atol=1e-12 * (1.0 + np.abs(g1).max()))
+        )
+        self._x0_rows, self._x0_map, self._nx0 = rows, cols[rows], nx
+
+    def prepare(
+        self,
+        w_lin: FloatArray,
+        p: FloatArray,
+        lam_g_warm: FloatArray | None,
+        *,
+        time_limit_s: float | None = None,
+        iteration_factor: int = PREPARE_ITERATION_FACTOR,
+    ) -> RTIResult:
+        """The preparation phase: the next step's QP at ``w_lin`` with the predicted state in
+        ``p`` (linearisation, matrix update, refactorisation, and its solve), kept for
+        :meth:`iterate`. When the next :meth:`iterate` has the same ``w_lin`` and the same
+        ``p`` but for the measured x0 (p[:nx]), it only rewrites the initial-state rows'
+        bounds (the QP then is the one :meth:`iterate` would build, up to rounding) and solves
+        from this QP's solution instead of Δ = 0 and the shifted duals.
+
+        The solve may run ``iteration_factor`` times the per-QP cap (the preparation has the
+        period's idle time; a QP the cap stops in the feedback phase is what it is there to
+        avoid). Its iterate is only a warm start (the feedback QP is solved to tolerance), so
+        a capped one is kept too; a failed or non-finite one is not. Raises ``ValueError``
+        when :attr:`can_advance` is False.
+        """
+        if not self.can_advance:
+            raise ValueError("this OCP's QP data depend on x0 beyond the initial rows")
+        self._advanced = None
+        solver = self._solver
+        solver.update_settings(max_iter=self._max_iter * iteration_factor)
+        try:
+            res = self.iterate(w_lin, p, lam_g_warm, time_limit_s=time_limit_s)
+        finally:
+            solver.update_settings(max_iter=self._max_iter)
+        usable = (
+            SolverStatus.SOLVED,
+            SolverStatus.SOLVED_INACCURATE,
+            SolverStatus.MAX_ITER,
+            SolverStatus.TIME_LIMIT,
+        )
+        if res.status in usable and math.isfinite(res.w.sum() + res.lam_g.sum()):
+            self._advanced = _Advance(
+                w_lin.copy(), p.copy(), res.w - w_lin, res.lam_g, self._grad.copy(), self._g.copy()
+            )
+        return res
+
+    def drop_advance(self) -> None:
+        """Forget a prepared QP (the step it was for did not come)."""
+        self._advanced = None
+
+    def _feedback(self, adv: _Advance, w_lin: FloatArray, p: FloatArray) -> RTIResult:
+        """The feedback phase of a prepared QP: the measured x0 into the initial rows' bounds,
+        then the solve warm-started from the prepared solution (OSQP holds the rest)."""
+        start = time.perf_counter()
+        nx = self._nx0
+        rows, n_g = self._x0_rows, self._n_g
+        self._residual[:n_g] = adv.g
+        self._residual[rows] += self._x0_map @ (p[:nx] - adv.p[:nx])
+        np.take(w_lin, self._bounded, out=self._residual[n_g:])
+        np.subtract(self._l, self._residual, out=self._l_qp)
+        np.subtract(self._u, self._residual, out=self._u_qp)
+        solver = self._solver
+        solver.update(adv.grad, self._l_qp, self._u_qp, None)
+        solver.warm_start(adv.dw, adv.lam_g)
+        return self._result(w_lin, solver.solve(), start)
+
+    def _uses_advance(self, w_lin: FloatArray, p: FloatArray) -> _Advance | None:
+        """The prepared QP if this iterate is the one it was prepared for (else dropped)."""
+        adv, self._advanced = self._advanced, None
+        nx = self._nx0
+        if adv is None or not np.array_equal(adv.w_lin, w_lin):
+            return None
+        if not np.array_equal(adv.p[nx:], p[nx:]):
+            return None
+        return adv
 
     @property
     def nnz_constraint_jacobian(self) -> int:
@@ -228,9 +357,12 @@ class RealTimeIteration:
         :data:`~mecanum_mpc.controllers.discretization.NEWTON_RESIDUAL_TOLERANCE`): the
         linearisation would then describe a step the model does not take.
         """
-        start = time.perf_counter()
         if time_limit_s is not None:
             self._solver.set_time_limit(time_limit_s)
+        adv = self._uses_advance(w_lin, p)
+        if adv is not None:
+            return self._feedback(adv, w_lin, p)
+        start = time.perf_counter()
         self._w_in[:] = w_lin
         self._p_in[:] = p
         self._eval()
@@ -245,7 +377,10 @@ class RealTimeIteration:
         solver = self._solver
         solver.update(self._grad, self._l_qp, self._u_qp, self._a_nz)
         solver.warm_start(self._zero_w, self._zero_y if lam_g_warm is None else lam_g_warm)
-        out = solver.solve()
+        return self._result(w_lin, solver.solve(), start)
+
+    def _result(self, w_lin: FloatArray, out: SolveOutcome, start: float) -> RTIResult:
+        """The new iterate w̄ + Δ of a QP solve (not finite: w̄, NUMERICAL_ERROR)."""
         status = STATUS_MAP.get(out.status, SolverStatus.NUMERICAL_ERROR)
         dw = out.x
         finite = math.isfinite(dw.sum())
