@@ -19,6 +19,12 @@ planned |u|/U_max before any clip, driver clips, peak demanded friction effort b
 intervals above 1). Per controller, step 0 when the measurement differs from the prepared one
 (``step0_probe.py``: prepared at rest, measured with sensor noise, so step 0 solves).
 
+Variants ``LMPC+advance`` and ``NMPC-RTI+advance``: the same controllers with the
+feedback/preparation split (the closed loop calls ``prepare_next`` after each voltage); their
+step columns are the feedback phase, and a line per controller gives the preparation phase
+and the sum of both per period. Per LMPC and RTI variant, issue 11's goal (max over every step
+including step 0, every scenario: LMPC <= 1 ms, RTI <= 2.5 ms) in wall and thread CPU time.
+
 Platforms (``--platforms``, presets or platform files; default ``kubela2008 mecanum4``): every
 controller and scenario runs on each, the controller's model and the plant both that platform,
 in one process so that the platforms' step times compare (mecanum4: 4 wheels, state (ν, i) of
@@ -38,10 +44,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from phase_timing import GOAL_S, PhaseTimed, collect, verdict
 from step0_probe import probe_step0
 from threadpoolctl import threadpool_limits
 
-from mecanum_mpc.benchmark import CpuTimed
 from mecanum_mpc.closed_loop import run_closed_loop
 from mecanum_mpc.controllers.base import Controller
 from mecanum_mpc.controllers.discretization import Discretization
@@ -65,6 +71,7 @@ class Entry:
 
     name: str
     build: Callable[[], Controller]
+    advance: bool = False  # closed loop with the feedback/preparation split (prepare_next)
 
 
 def _controllers(jit: bool, params: PlatformParams | Platform) -> list[Entry]:
@@ -75,6 +82,7 @@ def _controllers(jit: bool, params: PlatformParams | Platform) -> list[Entry]:
             from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
 
             entries.append(Entry("LMPC (OSQP)", lambda: LinearMPC(LMPCConfig())))
+            entries.append(Entry("LMPC+advance", lambda: LinearMPC(LMPCConfig()), True))
         except ImportError:  # pragma: no cover - the LMPC is part of the package
             print("LMPC not available; skipped")
     entries += [
@@ -83,6 +91,11 @@ def _controllers(jit: bool, params: PlatformParams | Platform) -> list[Entry]:
             lambda: NonlinearMPC(NMPCConfig(params=params, solver=NMPCSolver.IPOPT)),
         ),
         Entry("NMPC-RTI", lambda: NonlinearMPC(NMPCConfig(params=params, solver=NMPCSolver.RTI))),
+        Entry(
+            "NMPC-RTI+advance",
+            lambda: NonlinearMPC(NMPCConfig(params=params, solver=NMPCSolver.RTI)),
+            True,
+        ),
         Entry(
             "NMPC-RTI-REDUCED",
             lambda: NonlinearMPC(
@@ -198,6 +211,29 @@ def main() -> None:
     )
 
 
+def _summary(label: str, entry: Entry, phases: list) -> None:
+    """Issue 11's goal over every scenario (max incl. step 0, wall and thread CPU) and, for a
+    split, the preparation phase and the sum of both per period."""
+    wall = max(float(p.feedback_wall.max()) for p in phases)
+    cpu = max(float(p.feedback_cpu.max()) for p in phases)
+    goal = next((g for key, g in GOAL_S.items() if entry.name.startswith(key)), None)
+    if goal is not None:
+        phase = "feedback phase " if entry.advance else ""
+        print(f"{label}: {phase}{verdict(entry.name, goal, wall, cpu)}")
+    if entry.advance:
+        prep_cpu = max(float(p.prepare_cpu.max(initial=0.0)) for p in phases)
+        prep_wall = max(float(p.prepare_wall.max(initial=0.0)) for p in phases)
+        its = np.concatenate([p.prepare_iterations for p in phases])
+        sum_wall = max(float(p.period_wall.max()) for p in phases)
+        sum_cpu = max(float(p.period_cpu.max()) for p in phases)
+        print(
+            f"{label}: preparation max wall {1e3 * prep_wall:.3f} ms, cpu {1e3 * prep_cpu:.3f} "
+            f"ms, iterations max {its.max(initial=0)}, {int(np.sum(its < 0))} steps not "
+            f"prepared; feedback + preparation per period max wall {1e3 * sum_wall:.3f} ms, "
+            f"cpu {1e3 * sum_cpu:.3f} ms (period {1e3 * DT:g} ms)"
+        )
+
+
 def _platform(name: str) -> PlatformParams | Platform:
     """The paper's PlatformParams for kubela2008 (its published code path), else the preset."""
     return PlatformParams() if name == "kubela2008" else resolve_platform(name)
@@ -215,12 +251,15 @@ def _rows(
     inner = entry.build()
     build_s = time.perf_counter() - start
     print(f"{platform_name} {entry.name}: built in {build_s:.2f} s; {_size(inner)}")
-    controller = CpuTimed(inner)
+    controller = PhaseTimed(inner)
     plant = PlantConfig(params=params)
-    warm = []
+    warm, phases = [], []
     for scen, (reference, fits) in references.items():
-        controller.cpu_s = []
-        log = run_closed_loop(Simulator(plant), controller, reference, scenario=scen)
+        controller.clear()
+        log = run_closed_loop(
+            Simulator(plant), controller, reference, scenario=scen, advance=entry.advance
+        )
+        phases.append(collect(controller, log.step_time_s))
         cpu = np.asarray(controller.cpu_s) * 1e3
         met = compute_metrics(log, params)
         steps = log.step_time_s[warmup:] * 1e3
@@ -238,6 +277,7 @@ def _rows(
             f"{met.peak_friction_effort:7.4f} "
             f"{met.steps_friction_effort_above_1:3d}"
         )
+    _summary(f"{platform_name} {entry.name}", entry, phases)
     if callable(getattr(inner, "prepare", None)):
         probe = probe_step0(inner, [ref for ref, _ in references.values()])
         print(f"{platform_name} {entry.name}: {probe.summary(float(np.median(warm)))}")

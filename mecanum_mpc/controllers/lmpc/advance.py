@@ -15,6 +15,10 @@ initial-state rows differ from the prepared QP: its solve starts from the prepar
 unshifted, with x_0 the measurement, and needs the iterations of a prediction error, not of
 a new reference and a new model.
 
+The preparation's solve gets what the step budget leaves after the feedback step that came
+before it (:meth:`~mecanum_mpc.controllers.budget.StepBudget.offline` with ``limited``), so
+feedback and preparation together stay within the budget, like one plain step.
+
 Why the feedback phase is what the latency goal is judged on: the time from a measurement to
 its voltage is the feedback ``step`` only; the preparation runs while the plant integrates the
 applied voltage. Both have to fit in one period together; the benchmarks report both and their

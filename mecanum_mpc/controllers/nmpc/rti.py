@@ -32,6 +32,13 @@ workspace (:class:`~mecanum_mpc.controllers.osqp_workspace.OSQPWorkspace`), so a
 allocates only its results. With ``jit`` the function is compiled (optionally once into a
 cache, :func:`compiled_function`).
 
+Feedback/preparation split (:mod:`~mecanum_mpc.controllers.nmpc.advance`, issue 11): x0
+enters the QP only through the initial rows' residual (checked at construction,
+:attr:`RealTimeIteration.can_advance`), so :meth:`RealTimeIteration.prepare` builds and solves
+the next step's QP before the measurement (at the predicted state) and the next
+:meth:`RealTimeIteration.iterate` only rewrites those rows' bounds and solves from the prepared
+solution. Without a prepared QP ``iterate`` is unchanged.
+
 Cost per step, paper robot, N = 25, dt = 10 ms, 2 Radau stages (QP 306 variables, 606 rows,
 3756 nonzeros; mecanum4 with load transfer: 382 variables, 982 rows, 6907 nonzeros), medians
 over the spin_translate and aggressive closed loops on the 2-core test machine (noisy,
@@ -64,6 +71,7 @@ from mecanum_mpc.controllers.discretization import (
     Discretization,
     radau_steps_jacobian,
 )
+from mecanum_mpc.controllers.nmpc.advance import initial_rows
 from mecanum_mpc.controllers.nmpc.jit_cache import compiled_function
 from mecanum_mpc.controllers.nmpc.transcription import TrackingOCP
 from mecanum_mpc.controllers.osqp_workspace import STATUS_MAP, OSQPWorkspace, SolveOutcome
@@ -201,38 +209,21 @@ class RealTimeIteration:
 
     # Feedback/preparation split ------------------------------------------------------------
     def _identify_initial_rows(self, nx: int) -> None:
-        """Where the measured state x0 = p[:nx] enters the QP data, checked once.
-
-        The initial-value embedding puts x0 only into the residual of the initial-state rows,
-        affinely (g_init = x_0(w) − x0 in the OCP's scaling); the gradient, the constraint
-        Jacobian and every other residual are those of w̄ alone. Identified by evaluating the
-        QP data at x0 = 0 and at unit steps, then checked at a random (w, p): if the data do
-        not have that structure (a future OCP), :attr:`can_advance` is False and
-        :meth:`prepare` refuses.
-        """
-        n_w, n_p = self._w_in.size, self._p_in.size
+        """Where x0 = p[:nx] enters the QP data (:func:`.advance.initial_rows`), checked once
+        at a random (w, p); :attr:`can_advance` False if only there, affinely, is not so."""
         rng = np.random.default_rng(0)
-        w, p = rng.standard_normal(n_w) * 0.1, rng.standard_normal(n_p) * 0.1
+        w = rng.standard_normal(self._w_in.size) * 0.1
+        p = rng.standard_normal(self._p_in.size) * 0.1
 
-        def data(x0: FloatArray) -> tuple[FloatArray, ...]:
+        def data(x0: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
             self._w_in[:] = w
             self._p_in[:] = p
             self._p_in[:nx] = x0
             self._eval()
             return self._grad.copy(), self._a_nz.copy(), self._g.copy()
 
-        grad0, a0, g0 = data(np.zeros(nx))
-        cols = np.stack([data(np.eye(nx)[j])[2] - g0 for j in range(nx)], axis=1)
-        rows = np.flatnonzero(np.any(cols != 0.0, axis=1))
-        x_test = rng.standard_normal(nx) * 10.0
-        grad1, a1, g1 = data(x_test)
-        expect = g0 + cols @ x_test
-        self.can_advance = bool(
-            np.array_equal(grad0, grad1)
-            and np.array_equal(a0, a1)
-            and np.allclose(g1, expect, rtol=1e-12, atol=1e-12 * (1.0 + np.abs(g1).max()))
-        )
-        self._x0_rows, self._x0_map, self._nx0 = rows, cols[rows], nx
+        self.can_advance, self._x0_rows, self._x0_map = initial_rows(data, nx, rng)
+        self._nx0 = nx
 
     def prepare(
         self,
