@@ -43,7 +43,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mecanum_mpc.casadi_lock import builds_casadi
-from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
+from mecanum_mpc.controllers.base import (
+    ControlResult,
+    DeferredEffortResult,
+    FallbackKind,
+    SolverStatus,
+)
 from mecanum_mpc.controllers.budget import PREPARE_LIMIT_S, StepBudget
 from mecanum_mpc.controllers.fallback import CheckedFallback
 from mecanum_mpc.controllers.nmpc.config import NMPCConfig
@@ -274,7 +279,11 @@ class NMPCSolveChain:
         if kind is not FallbackKind.NONE:
             self.fallback_count += 1
         self.u_prev = voltages
-        return ControlResult(
+        w_sol = sol.w
+        # The plan's friction effort is a diagnostic (a CasADi call, ~50 µs): computed when
+        # the record's field is read, not between the measurement and the voltage.
+        return DeferredEffortResult.deferred(
+            lambda: ocp.peak_efforts(w_sol, p),
             voltages=voltages,
             status=status,
             solve_time_s=sol.solve_time_s,
@@ -284,7 +293,6 @@ class NMPCSolveChain:
             fallback_count=self.fallback_count,
             predicted_states=ocp.states(sol.w, p[: self.n_states])[:, : self.n_states],
             predicted_inputs=plan,
-            predicted_friction_effort=ocp.peak_efforts(sol.w, p),
             planned_voltages=plan[0].copy(),
         )
 
