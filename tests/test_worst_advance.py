@@ -215,3 +215,21 @@ def test_aggressive_feedback_step_needs_fewer_iterations():
     e_plain = compute_metrics(plain, params).rms_velocity_error
     e_split = compute_metrics(split, params).rms_velocity_error
     np.testing.assert_allclose(e_split, e_plain, rtol=0.05, atol=1e-3)
+
+
+def test_four_wheels_prepare_at_the_predicted_body_velocity():
+    """mecanum4 (state ν, measured as wheel speeds φ = K·ν): measured exactly at the predicted
+    state, the step meets the prepared QP (0 iterations), which needs the channels of the
+    prediction to map back onto it (K⁺·K = I)."""
+    from mecanum_mpc.platform_file import resolve_platform
+
+    platform = resolve_platform("mecanum4")
+    ctrl = LinearMPC(LMPCConfig(params=platform, tuning=TUNING))
+    n = ctrl.n_wheels
+    first = ctrl.step(0.0, np.zeros(2 * n), _preview(0, (0.5, 0.2, 0.3)))
+    assert ctrl.prepare_next(first, _preview(1, (0.5, 0.2, 0.3))) is not None
+    x1 = first.predicted_states[1]
+    channels = np.concatenate([ctrl.model.speed_matrix @ x1[:3], x1[3:]])
+    second = ctrl.step(DT, channels, _preview(1, (0.5, 0.2, 0.3)))
+    assert second.status is SolverStatus.SOLVED
+    assert second.iterations == 0

@@ -26,9 +26,11 @@ QPs on ``aggressive`` still hit the cap, with four none did), within what the st
 leaves after the feedback step before it, so that both phases together stay within the budget.
 
 Not prepared (returns None; the next step is the plain one): IPOPT, pose tracking, a step that
-fell back or was braked by the supervisor, an OCP whose data depend on x0 elsewhere, and a
-prepared QP that is not SOLVED (dropped). A prepared QP is used only by the very next iterate
-with the same w̄ and the same parameters but x0 (same preview, last voltage, load and μ).
+fell back or was braked by the supervisor, an OCP whose data depend on x0 elsewhere. A prepared
+QP that failed (not finite, infeasible, a numerical error) is dropped; a capped or
+time-limited one is kept, as only a warm start: the feedback QP is solved anew. A prepared QP
+is used only by the very next iterate with the same w̄ and the same parameters but x0 (same
+preview, last voltage, load and μ).
 """
 
 from __future__ import annotations

@@ -395,7 +395,7 @@ class NonlinearMPC:
         solved at the predicted state, so that the next ``step`` only writes the measurement
         in and corrects (feedback/preparation split, :mod:`~mecanum_mpc.controllers.nmpc.
         advance`; ``run_closed_loop(advance=True)``). None when nothing was prepared (IPOPT,
-        pose tracking, after a fallback, or a prepared QP that did not solve)."""
+        pose tracking, after a fallback or a braked step)."""
         return prepare_next(self, result, preview)
 
     def prepare(
