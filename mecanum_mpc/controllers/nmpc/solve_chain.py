@@ -279,9 +279,9 @@ class NMPCSolveChain:
         if kind is not FallbackKind.NONE:
             self.fallback_count += 1
         self.u_prev = voltages
-        # The plan's friction effort (a CasADi evaluation) is a diagnostic: computed when the
-        # record's field is read, from this step's w and p (neither is written again).
         w_sol = sol.w
+        # The plan's friction effort is a diagnostic (a CasADi call, ~50 µs): computed when
+        # the record's field is read, not between the measurement and the voltage.
         return DeferredEffortResult.deferred(
             lambda: ocp.peak_efforts(w_sol, p),
             voltages=voltages,
