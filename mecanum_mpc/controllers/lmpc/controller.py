@@ -143,6 +143,9 @@ __all__ = [
 ]
 
 
+# ndarray.sum without its Python-level wrapper (~1 µs a call): the step's finiteness test.
+_sum = np.add.reduce
+
 # Share of the step budget kept back from OSQP for the model check and the result [-].
 _BUDGET_RESERVE = 0.1
 
@@ -465,9 +468,9 @@ class LinearMPC:
             a_data = self.layout.a_data() if a_changed else None
             # One reduction: any NaN/inf (or an overflow, treated the same) makes it non-finite;
             # the rows refreshed at a linearisation are summed then (LMPCQPData.refresh).
-            total = q.sum() + self._data.vector_total
+            total = _sum(q) + self._data.vector_total
             if a_data is not None:
-                total += a_data.sum()
+                total += _sum(a_data)
         if math.isfinite(total):
             return self._chain.run(time_s, x0, self._w, (q, lo, hi, a_data), start)
         # Data the solver must not see; force a fresh linearisation next step.
@@ -497,7 +500,11 @@ class LinearMPC:
         shape (2n,): the same for the paper's robot, (K⁺·φ, i) for n >= 4 (the least-squares
         body velocity of the measured wheel speeds)."""
         n = self.nu
-        if isinstance(measurement, Measurement):
+        supervisor = self.supervisor
+        if measurement is supervisor.acting:
+            # The supervisor's sample: its channels are read, shape-checked and finite.
+            x = supervisor.acting_state
+        elif isinstance(measurement, Measurement):
             x = measurement.state
             if x.shape != (2 * n,):
                 raise ValueError(
@@ -510,7 +517,7 @@ class LinearMPC:
                     f"measurement state must have shape ({2 * n},) (motor speeds, then "
                     f"currents), got {x.shape}"
                 )
-        if not np.isfinite(x).all():
+        if not (measurement is supervisor.acting or np.isfinite(x).all()):
             raise ValueError(f"measurement must be finite, got {x.tolist()}")
         if self._to_state is not None:
             x = np.concatenate([self._to_state @ x[:n], x[n:]])
