@@ -115,6 +115,7 @@ from mecanum_mpc.controllers.base import ControlResult
 from mecanum_mpc.controllers.budget import StepBudget
 from mecanum_mpc.controllers.disturbance import validate_load_torque, validate_traction
 from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck, SafeBrake
+from mecanum_mpc.controllers.lmpc.advance import prepare_next
 from mecanum_mpc.controllers.lmpc.config import LinearizationMode, LMPCConfig, LMPCSolveError
 from mecanum_mpc.controllers.lmpc.eqp_start import EqualityStart
 from mecanum_mpc.controllers.lmpc.linearization import Linearizer
@@ -141,6 +142,9 @@ __all__ = [
     "VariableScaling",
 ]
 
+
+# ndarray.sum without its Python-level wrapper (~1 µs a call): the step's finiteness test.
+_sum = np.add.reduce
 
 # Share of the step budget kept back from OSQP for the model check and the result [-].
 _BUDGET_RESERVE = 0.1
@@ -327,6 +331,18 @@ class LinearMPC:
         self._chain.end_prepare(result, kept)
         return result
 
+    def prepare_next(
+        self, result: ControlResult, preview: ReferencePreview
+    ) -> ControlResult | None:
+        """After ``result`` was applied, solve the next step's QP at the state it predicts, so
+        that the next ``step`` only corrects for the measurement (feedback/preparation split,
+        :mod:`~mecanum_mpc.controllers.lmpc.advance`; ``run_closed_loop(advance=True)``).
+
+        Returns the preparation's ControlResult (its time in ``step_time_s``), or None when
+        nothing was prepared (after a fallback, with pose tracking, or an inaccurate solve).
+        """
+        return prepare_next(self, result, preview)
+
     def set_load_torque(self, load_torque_nm: ArrayLike) -> None:
         """Set the load torques M_w the prediction uses, held constant over the horizon.
 
@@ -452,9 +468,9 @@ class LinearMPC:
             a_data = self.layout.a_data() if a_changed else None
             # One reduction: any NaN/inf (or an overflow, treated the same) makes it non-finite;
             # the rows refreshed at a linearisation are summed then (LMPCQPData.refresh).
-            total = q.sum() + self._data.vector_total
+            total = _sum(q) + self._data.vector_total
             if a_data is not None:
-                total += a_data.sum()
+                total += _sum(a_data)
         if math.isfinite(total):
             return self._chain.run(time_s, x0, self._w, (q, lo, hi, a_data), start)
         # Data the solver must not see; force a fresh linearisation next step.
@@ -484,7 +500,11 @@ class LinearMPC:
         shape (2n,): the same for the paper's robot, (K⁺·φ, i) for n >= 4 (the least-squares
         body velocity of the measured wheel speeds)."""
         n = self.nu
-        if isinstance(measurement, Measurement):
+        supervisor = self.supervisor
+        if measurement is supervisor.acting:
+            # The supervisor's sample: its channels are read, shape-checked and finite.
+            x = supervisor.acting_state
+        elif isinstance(measurement, Measurement):
             x = measurement.state
             if x.shape != (2 * n,):
                 raise ValueError(
@@ -497,7 +517,7 @@ class LinearMPC:
                     f"measurement state must have shape ({2 * n},) (motor speeds, then "
                     f"currents), got {x.shape}"
                 )
-        if not np.isfinite(x).all():
+        if not (measurement is supervisor.acting or np.isfinite(x).all()):
             raise ValueError(f"measurement must be finite, got {x.tolist()}")
         if self._to_state is not None:
             x = np.concatenate([self._to_state @ x[:n], x[n:]])

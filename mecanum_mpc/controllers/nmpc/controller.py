@@ -79,6 +79,7 @@ from mecanum_mpc.controllers.base import ControlResult, SolverStatus
 from mecanum_mpc.controllers.budget import StepBudget
 from mecanum_mpc.controllers.disturbance import validate_load_torque, validate_traction
 from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck, SafeBrake
+from mecanum_mpc.controllers.nmpc.advance import prepare_next
 from mecanum_mpc.controllers.nmpc.config import (
     IpoptSettings,
     NMPCConfig,
@@ -387,6 +388,16 @@ class NonlinearMPC:
         guess = w_guess if w_guess is not None else self.ocp.initial_guess(x_nlp, u_prev)
         return x0, p, guess
 
+    def prepare_next(
+        self, result: ControlResult, preview: ReferencePreview
+    ) -> ControlResult | None:
+        """After ``result`` was applied, prepare the next RTI step: its QP at the shifted plan,
+        solved at the predicted state, so that the next ``step`` only writes the measurement
+        in and corrects (feedback/preparation split, :mod:`~mecanum_mpc.controllers.nmpc.
+        advance`; ``run_closed_loop(advance=True)``). None when nothing was prepared (IPOPT,
+        pose tracking, after a fallback or a braked step)."""
+        return prepare_next(self, result, preview)
+
     def prepare(
         self, preview: ReferencePreview, measurement: Measurement | NDArray | None = None
     ) -> ControlResult:
@@ -459,11 +470,17 @@ class NonlinearMPC:
     def _measured_state(self, measurement: Measurement) -> FloatArray:
         """The model's state from the 2n channels (φ, i): (K⁺·φ, i) for n >= 4."""
         n = self.n_wheels
-        if isinstance(measurement, Measurement):
+        supervisor = self.supervisor
+        if measurement is supervisor.acting:
+            # The supervisor's sample: its channels are read, shape-checked and finite.
+            x = supervisor.acting_state
+        elif isinstance(measurement, Measurement):
             x = measurement.state
         else:
             x = np.asarray(measurement, dtype=float)
-        if x.shape != (2 * n,) or not np.all(np.isfinite(x)):
+        if measurement is not supervisor.acting and (
+            x.shape != (2 * n,) or not np.isfinite(x).all()
+        ):
             raise ValueError(
                 f"measurement must be a Measurement of {n} wheels or {2 * n} finite numbers "
                 f"(motor speeds, currents), got {x!r}"
