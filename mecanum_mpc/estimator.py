@@ -268,6 +268,19 @@ class LoadTorqueEstimator:
             channels=None if self._T is None else self._T @ x,
         )
 
+    def peek_update(self, measurement: Measurement, held_voltages: NDArray) -> StateEstimate:
+        """What :meth:`update` would return now, leaving the filter as it was.
+
+        For a controller that prepares its next solve before the sample arrives (an
+        offset-free wrapper's ``prepare``): the estimate, and so the load handed on, is the
+        one the real update computes from the same sample, to the bit.
+        """
+        kept = self._z.copy(), self._P.copy(), self._started
+        try:
+            return self.update(measurement, held_voltages)
+        finally:
+            self._z, self._P, self._started = kept
+
     def _take_first(self, y: NDArray, seen: NDArray[np.bool_]) -> None:
         """Without a prior, the first sample's channels are the state (speeds by least
         squares for n >= 4, from the speeds that arrived when they still fix ν)."""

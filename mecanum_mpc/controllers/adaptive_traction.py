@@ -17,6 +17,19 @@ step it
 The inner controller is the MPC itself or an :class:`OffsetFreeController` around one (the
 wrapper reaches the MPC through it). A controller without ``set_traction`` (the PI baseline
 has no friction constraint) is refused at construction with a ``ValueError``.
+
+Preparation (issue 11). :meth:`AdaptiveTractionController.prepare`, called after ``reset``
+before the clock starts (``run_closed_loop``), hands on the bound step 0 will hand on, then
+forwards the inner ``prepare``: the estimator's first update after ``reset`` has no interval
+to evaluate and returns its held estimate (the platform's μ, or the cautious-launch bounds,
+no wheel slipping), which is :attr:`TractionEstimator.last_estimate` already; so the bound is
+set and the offset-free filter told that no wheel slips before the inner controller prepares,
+and step 0 meets the prepared problem (the bound unchanged: no rows rewritten).
+``prepare_next`` is *not* forwarded: the next step's estimator update may change the bound
+(a slip found, a μ̂ moved), and so the QP's friction rows, after the inner controller prepared
+the next step with the old ones; and around an offset-free controller the load input changes
+as well (:mod:`~mecanum_mpc.controllers.offset_free`). The wrapper has no ``prepare_next``;
+with ``advance=True`` its steps are plain ones.
 """
 
 from __future__ import annotations
@@ -25,6 +38,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+from numpy.typing import NDArray
 
 from mecanum_mpc.controllers.base import Controller, ControlResult
 from mecanum_mpc.controllers.offset_free import OffsetFreeController
@@ -110,12 +124,44 @@ class AdaptiveTractionController:
         self.slip_steps += int(estimate.slipping.any())
         if self._filter is not None:
             self._filter.set_slipping(estimate.slipping)
-        if self._handed is None or not np.array_equal(estimate.bound, self._handed):
-            self._set_traction(estimate.bound)  # only on a change: it rewrites the QP's rows
-            self._handed = estimate.bound
+        self._hand_bound(estimate)
         result = self.controller.step(time_s, measurement, preview)
         self._held = np.asarray(result.voltages, dtype=float)
         return _with_traction(result, time.perf_counter() - start, estimate)
+
+    def prepare(
+        self, preview: ReferencePreview, measurement: Measurement | NDArray | None = None
+    ) -> ControlResult | None:
+        """Prepare the inner controller's step 0 under the bound step 0 will set.
+
+        For the step right after ``reset`` (module docstring): the estimator's held estimate
+        (what its first update returns) gives the bound and the slip flags, handed on as
+        :meth:`step` does; then the inner ``prepare`` runs. The estimator is not updated.
+
+        Parameters
+        ----------
+        preview : the reference rows 0..N of step 0
+        measurement : the expected step-0 sample, a :class:`Measurement` or its channels
+            (φ, i), shape (2n,)  [rad/s, A]; None: at rest
+
+        Returns
+        -------
+        The inner ``prepare``'s result, or None when the inner controller has no ``prepare``
+        """
+        inner = getattr(self.controller, "prepare", None)
+        if inner is None:
+            return None
+        estimate = self.estimator.last_estimate
+        if self._filter is not None:
+            self._filter.set_slipping(estimate.slipping)
+        self._hand_bound(estimate)
+        return inner(preview, measurement)
+
+    def _hand_bound(self, estimate: TractionEstimate) -> None:
+        """Set the estimate's bound on the MPC, only on a change: it rewrites the QP's rows."""
+        if self._handed is None or not np.array_equal(estimate.bound, self._handed):
+            self._set_traction(estimate.bound)
+            self._handed = estimate.bound
 
 
 def _with_traction(

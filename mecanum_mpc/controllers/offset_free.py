@@ -22,6 +22,18 @@ Any n. The filter's per-wheel loads for n >= 4 are the minimum-norm ones of the 
 generalised load (:mod:`~mecanum_mpc.estimator`): the inner controller predicts the same body
 motion with them as with the true loads. The state handed on is the estimate's channels
 (φ̂ = K·ν̂, î), the shape of a measurement of that platform.
+
+Preparation (issue 11). :meth:`OffsetFreeController.prepare` forwards the inner controller's
+``prepare`` after handing it the load step 0 will hand it: the filter's update with the
+expected sample is computed without changing the filter
+(:meth:`~mecanum_mpc.estimator.LoadTorqueEstimator.peek_update`), its bounded M̂_w set with
+``set_load_torque``, and its estimated channels are the expected measurement. Step 0 then meets
+the prepared problem itself (for the LMPC: the same QP data, its solve reused).
+``prepare_next`` (the feedback/preparation split, ``run_closed_loop(advance=True)``) is *not*
+forwarded: the inner controller would prepare the next step with this step's M̂_w, but the
+next step's filter update changes M̂_w, the QP's load input (the affine term, the feed-forward
+and the terminal steady state), so the prepared problem is not the one the next step solves.
+The wrapper has no ``prepare_next``; with ``advance=True`` its steps are plain ones.
 """
 
 from __future__ import annotations
@@ -29,6 +41,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from numpy.typing import NDArray
 
 from mecanum_mpc.controllers.base import Controller, ControlResult
 from mecanum_mpc.controllers.supervision import MeasurementSupervisor
@@ -110,12 +123,64 @@ class OffsetFreeController:
             self._held = np.asarray(result.voltages, dtype=float)
             return self.supervisor.finish(result, sample, start)
         if self._takes_load:
-            load = estimate.load_torque
-            if self.max_load_torque_nm is not None:
-                bound = self.max_load_torque_nm
-                self.clamped_steps += int(np.any(np.abs(load) > bound))
-                load = np.clip(load, -bound, bound)
-            self.controller.set_load_torque(load)
+            self.clamped_steps += int(self._hand_load(estimate.load_torque))
         result = self.controller.step(time_s, estimate.measurement, preview)
         self._held = np.asarray(result.voltages, dtype=float)
         return self.supervisor.finish(result, sample, start)
+
+    def prepare(
+        self, preview: ReferencePreview, measurement: Measurement | NDArray | None = None
+    ) -> ControlResult | None:
+        """Prepare the inner controller's step 0 for the estimate step 0 will hand it.
+
+        Called after ``reset`` before the clock starts (``run_closed_loop``). The filter's
+        update with ``measurement`` and the voltages held so far is computed without changing
+        the filter; its bounded load torques are set on the inner controller and its estimated
+        channels passed to the inner ``prepare`` as the expected measurement (module
+        docstring). Nothing else changes: the filter, the supervisor and the counters stay as
+        they were, and step 0 repeats the same update.
+
+        Parameters
+        ----------
+        preview : the reference rows 0..N of step 0
+        measurement : the expected step-0 sample, a :class:`Measurement` or its channels
+            (φ, i), shape (2n,)  [rad/s, A]; None: at rest
+
+        Returns
+        -------
+        The inner ``prepare``'s result, or None when the inner controller has no ``prepare``
+
+        Raises
+        ------
+        ValueError : a measurement of the wrong type or shape
+        """
+        inner = getattr(self.controller, "prepare", None)
+        if inner is None:
+            return None
+        sample = self._expected_sample(measurement)
+        estimate = self.estimator.peek_update(sample, self._held)
+        if self._takes_load:
+            self._hand_load(estimate.load_torque)
+        return inner(preview, estimate.measurement)
+
+    def _hand_load(self, load: NDArray) -> bool:
+        """Set the load torques on the inner controller, bounded; True if the bound cut them."""
+        clamped = False
+        if self.max_load_torque_nm is not None:
+            bound = self.max_load_torque_nm
+            clamped = bool(np.any(np.abs(load) > bound))
+            load = np.clip(load, -bound, bound)
+        self.controller.set_load_torque(load)
+        return clamped
+
+    def _expected_sample(self, measurement: Measurement | NDArray | None) -> Measurement:
+        """``measurement`` as a Measurement of the filter's platform (None: at rest)."""
+        n = self.estimator.model.n_wheels
+        if isinstance(measurement, Measurement):
+            return measurement
+        x = np.zeros(2 * n) if measurement is None else np.asarray(measurement, dtype=float)
+        if x.shape != (2 * n,):
+            raise ValueError(
+                f"measurement must be a Measurement or {2 * n} channels (φ, i), got shape {x.shape}"
+            )
+        return Measurement(motor_speeds=x[:n], currents=x[n:])
