@@ -146,6 +146,8 @@ class RunSpec:
     params : the platform, nominal: what the controller believes and what the plant is built
         around (``plant`` adds the mismatch); the paper's ``PlatformParams()`` by default, or
         any :class:`~mecanum_mpc.platform.Platform` (it pickles, for pools and Dask)
+    advance : the closed loop's ``advance`` (``--advance``): prepare each next step after its
+        voltage is applied (:func:`~mecanum_mpc.closed_loop.run_closed_loop`); off by default
     """
 
     scenario: str
@@ -155,6 +157,7 @@ class RunSpec:
     duration_s: float | None = None
     policy: EnvelopePolicy = EnvelopePolicy.PASS
     params: PlatformParams | Platform = field(default_factory=PlatformParams)
+    advance: bool = False
 
 
 def wheel_count(params: PlatformParams | Platform) -> int:
@@ -211,6 +214,7 @@ def _run_one(spec: RunSpec, progress: Callable[[float], None] | None) -> RunOutc
         scenario=scenario.name,
         # The estimate the pose-tracking controllers are to use, on the nominal model.
         pose_estimator=None if plant_config.localisation is None else PoseEstimator(spec.params),
+        advance=spec.advance,
     )
     true = plant_config.params
     return RunOutcome(spec, log, compute_metrics(log, true), build, true)
@@ -224,12 +228,14 @@ def run_matrix(
     plant: PlantOptions | None = None,
     duration_s: float | None = None,
     params: PlatformParams | Platform | None = None,
+    advance: bool = False,
     on_start: Callable[[RunSpec, int, int], None] | None = None,
     progress: Callable[[float], None] | None = None,
     on_done: Callable[[RunOutcome], None] | None = None,
 ) -> list[RunOutcome]:
     """Every scenario with every controller, in this process (timings comparable), on the
-    platform ``params`` (default: the paper's ``PlatformParams()``).
+    platform ``params`` (default: the paper's ``PlatformParams()``); ``advance`` is the
+    closed loop's (:attr:`RunSpec.advance`).
 
     ``on_start(spec, k, total)`` is called before run k (0-based) of ``total``;
     ``progress(runs_done)`` with the runs finished so far, fractions of the current one
@@ -243,6 +249,7 @@ def run_matrix(
             plant=plant or PlantOptions(),
             duration_s=duration_s,
             params=PlatformParams() if params is None else params,
+            advance=advance,
         )
         for name in scenarios
         for kind in controllers

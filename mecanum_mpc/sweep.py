@@ -82,6 +82,8 @@ class SweepGrid:
         comes on top): the paper's ``PlatformParams()`` by default, or any ``Platform``
     track : what every MPC tracks (``--track``): VELOCITY (default) or POSE (nmpc and
         nmpc-rti only: ValueError for a grid with other controllers)
+    advance : every run's closed loop prepares each next step after its voltage is applied
+        (``--advance``, :attr:`~mecanum_mpc.benchmark.RunSpec.advance`); off by default
     """
 
     scenarios: tuple[str, ...] = ("paper_step",)
@@ -104,6 +106,7 @@ class SweepGrid:
     step_budget_s: float | None = None
     params: PlatformParams | Platform = field(default_factory=PlatformParams)
     track: TrackingMode = TrackingMode.VELOCITY
+    advance: bool = False
 
     def __post_init__(self) -> None:
         pose_capable = (ControllerKind.LMPC, ControllerKind.NMPC, ControllerKind.NMPC_RTI)
@@ -171,6 +174,7 @@ class SweepGrid:
                 ),
                 duration_s=self.duration_s,
                 params=self.params,
+                advance=self.advance,
             )
             for scenario, kind, payload, mu, load, margin, free, adapt, seed in combos
             # The PI baseline has no friction constraint and no disturbance input: run it once.

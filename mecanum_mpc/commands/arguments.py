@@ -25,6 +25,7 @@ if TYPE_CHECKING:
     from mecanum_mpc.platform import Platform
 
 __all__ = [
+    "add_advance_argument",
     "add_design_arguments",
     "add_localisation_argument",
     "add_platform_argument",
@@ -225,6 +226,18 @@ def localisation_from_args(args: argparse.Namespace) -> LocalisationConfig | Non
     from mecanum_mpc.localisation import LocalisationConfig
 
     return LocalisationConfig.typical()
+
+
+def add_advance_argument(parser: argparse.ArgumentParser) -> None:
+    """``--advance``, one definition for ``run``, ``bench`` and ``sweep``: the closed loop's
+    ``advance`` (:func:`~mecanum_mpc.closed_loop.run_closed_loop`)."""
+    parser.add_argument(
+        "--advance",
+        action="store_true",
+        help="prepare each next step after its voltage is applied (the feedback/preparation "
+        "split: the LMPC's and the RTI's prepare_next; IPOPT, pose tracking and the "
+        "offset-free and adaptive-traction wrappers run plain steps); off by default",
+    )
 
 
 def add_design_arguments(parser: argparse.ArgumentParser) -> None:

@@ -101,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
             plant=plant,
             duration_s=args.duration,
             params=robot,
+            advance=args.advance,
             on_start=starting,
             progress=progress.update,
             on_done=report,
@@ -111,9 +112,10 @@ def run(args: argparse.Namespace) -> int:
     )
     label = platform_label(robot)
     on = "" if label is None else f"platform {label}, "
+    split = ", next step prepared after each voltage (--advance)" if args.advance else ""
     header = (
-        f"Closed-loop benchmark: {on}dt = {args.dt * 1e3:g} ms, horizon N = {args.horizon}, "
-        f"machine: {machine}\n\n"
+        f"Closed-loop benchmark: {on}dt = {args.dt * 1e3:g} ms, horizon N = {args.horizon}"
+        f"{split}, machine: {machine}\n\n"
     )
     (out / "table.md").write_text(header + markdown_table(outcomes))
     (out / "table.csv").write_text(csv_table(outcomes))

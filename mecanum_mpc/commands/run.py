@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from mecanum_mpc.commands.arguments import (
+    add_advance_argument,
     add_design_arguments,
     add_localisation_argument,
     add_platform_argument,
@@ -87,6 +88,7 @@ def step_budget(args: argparse.Namespace) -> float | None:
 def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
     """Options shared by ``run``, ``bench`` and ``sweep``."""
     add_design_arguments(parser)
+    add_advance_argument(parser)
     parser.add_argument("--duration", type=positive_float, default=None, help="simulated time [s]")
     parser.add_argument(
         "--track",
@@ -300,6 +302,7 @@ def run(args: argparse.Namespace) -> int:
         plant=plant_options(args, platform),
         duration_s=args.duration,
         params=platform,
+        advance=args.advance,
     )
     problems = capability_envelope(spec.params).check(scenario)
     if problems:

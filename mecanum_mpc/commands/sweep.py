@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from mecanum_mpc.commands.arguments import (
+    add_advance_argument,
     add_localisation_argument,
     add_platform_argument,
     comma_floats,
@@ -118,6 +119,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--dt", type=positive_float, default=0.01, help="control period [s]")
     parser.add_argument("--horizon", type=positive_int, default=25, help="MPC horizon N")
+    add_advance_argument(parser)
     parser.add_argument(
         "--duration", type=positive_float, default=None, help="simulated time per run [s]"
     )
@@ -189,6 +191,7 @@ def run(args: argparse.Namespace) -> int:
         step_budget_s=step_budget(args),
         params=robot,
         track=args.track,
+        advance=args.advance,
     )
     cases = grid.cases() if args.random is None else random_cases(grid, args.random)
     from mecanum_mpc.progress import Progress
