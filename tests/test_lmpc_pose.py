@@ -70,12 +70,14 @@ def _measurement(model: PlatformModel, nu: np.ndarray) -> Measurement:
     return Measurement.from_readings(model.speed_matrix @ nu, np.full(model.n_wheels, 0.3))
 
 
-def _pose_defect(params, delta: float) -> tuple[np.ndarray, np.ndarray]:
+def _pose_defect(params, delta: float, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """The QP's pose rows evaluated on an exact trajectory: a robot started off the reference
     by δ·(1, −0.6, 0.8) [m, m, rad] and moving at the reference velocity plus δ·(…) [m/s, rad/s].
+    ``stride``: the pose error kept every ``stride`` nodes (LMPCConfig.pose_node_stride), a
+    stage row then spans up to ``stride`` intervals.
 
-    Returns (defect of every stage row (N, 3) [m, m, rad], change of the exact error over each
-    stage (N, 3)).
+    Returns (defect of every stage row (M, 3) [m, m, rad], change of the exact error over each
+    stage (M, 3)).
     """
     n = 10
     ctl = LinearMPC(
@@ -83,6 +85,7 @@ def _pose_defect(params, delta: float) -> tuple[np.ndarray, np.ndarray]:
             params=params,
             track=TrackingMode.POSE,
             pose_relinearize_threshold=0.0,
+            pose_node_stride=stride,
             tuning=MPCTuning(horizon=n, step_budget_s=OFFLINE_STEP_BUDGET_S),
         )
     )
@@ -100,34 +103,41 @@ def _pose_defect(params, delta: float) -> tuple[np.ndarray, np.ndarray]:
     ctl.step(0.0, _measurement(model, v_robot[0]), preview)
     lay = ctl.layout
     z = np.zeros(lay.n)
+    nodes = lay.pose_nodes
     for k in range(n + 1):
         z[lay.x_cols[k]] = _state_of(model, v_robot[k])
-        z[lay.e_cols[k]] = exact[k]
+    for j, k in enumerate(nodes):
+        z[lay.e_cols[j]] = exact[k]
     residual = (lay.a_matrix() @ (z / lay.col_scale) - ctl._data.lo) / lay.row_scale
     assert residual[lay.rows_pose_init] == pytest.approx(np.zeros(3), abs=1e-15)
-    return residual[lay.rows_pose_dyn], np.diff(exact, axis=0)
+    return residual[lay.rows_pose_dyn], np.diff(exact[nodes], axis=0)
 
 
+@pytest.mark.parametrize("stride", [1, 2, 3])
 @pytest.mark.parametrize("platform", ["paper", "mecanum4"])
-def test_pose_rows_match_the_exact_planar_kinematics_to_second_order(platform):
+def test_pose_rows_match_the_exact_planar_kinematics_to_second_order(platform, stride):
     """The linearised, trapezoidal pose-error rows hold on the exact motion up to terms of
     second order in the perturbation: the defect shrinks ~4× when the perturbation is
     halved (a wrong first-order term, e.g. a sign of A_e, would leave a defect ∝ δ·dt that
-    halves), and it is a small fraction of the error's own change per stage."""
+    halves), and it is a small fraction of the error's own change per stage. On a coarser
+    grid (stride 2: e_{k+2} from e_k and ν_k..ν_{k+2}; stride 3 at N = 10: a first stage of
+    one interval, then three) the same holds stage by stage, the bound growing with the
+    stage's length."""
     params = PlatformParams() if platform == "paper" else resolve_platform("mecanum4")
-    big, change = _pose_defect(params, 0.02)
-    small, _ = _pose_defect(params, 0.01)
+    big, change = _pose_defect(params, 0.02, stride)
+    small, _ = _pose_defect(params, 0.01, stride)
     worst_big, worst_small = np.abs(big).max(), np.abs(small).max()
     assert 3.3 < worst_big / worst_small < 4.7
     assert worst_big < 0.03 * np.abs(change).max()
-    # Second-order size: dt·(|e_θ|·|v − v_r| + ½·e_θ²·|v|) with e_θ, |v − v_r| ~ δ.
-    assert worst_big < 5 * DT * 0.02**2 * (1 + 2.0)
+    # Second-order size: dt·(|e_θ|·|v − v_r| + ½·e_θ²·|v|) with e_θ, |v − v_r| ~ δ, per interval.
+    assert worst_big < 5 * stride * DT * 0.02**2 * (1 + 2.0)
 
 
-def test_pose_rows_are_exact_on_the_reference():
+@pytest.mark.parametrize("stride", [1, 2, 3])
+def test_pose_rows_are_exact_on_the_reference(stride):
     """A robot on the reference (zero error, the reference's velocity) satisfies the rows
     exactly, whatever the reference does: the rows carry the reference's own motion."""
-    defect, _ = _pose_defect(PlatformParams(), 0.0)
+    defect, _ = _pose_defect(PlatformParams(), 0.0, stride)
     assert np.abs(defect).max() < 1e-12
 
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mecanum_mpc.controllers.lmpc.pose_grid import pose_nodes
 from mecanum_mpc.controllers.lmpc.qp_layout import VariableScaling
 from mecanum_mpc.controllers.osqp_workspace import OSQPSettings
 from mecanum_mpc.controllers.tuning import MPCTuning, TrackingMode
@@ -58,6 +59,10 @@ class LMPCConfig:
         brought back as from the limit, at a bounded pace. Default (0.05 m, 0.1 rad): larger
         errors made the pose cost outweigh the friction slack's exact price (see
         :mod:`~mecanum_mpc.controllers.lmpc.pose_error`, "Large errors"). None: no limit
+    pose_node_stride : POSE only: the QP keeps the pose error every this many nodes, counted
+        back from N, the inner nodes eliminated from the same trapezoidal rows
+        (:mod:`~mecanum_mpc.controllers.lmpc.pose_grid`); 1: at every node. Default 2: the
+        pose part of the QP halved, the same accuracy goals met (BENCHMARKS.md, issue 14)
     """
 
     params: PlatformParams | Platform = field(default_factory=PlatformParams)
@@ -72,6 +77,7 @@ class LMPCConfig:
     track: TrackingMode = TrackingMode.VELOCITY
     pose_relinearize_threshold: float = 0.05
     pose_error_limit: tuple[float, float] | None = (0.05, 0.1)
+    pose_node_stride: int = 2
 
     def __post_init__(self) -> None:
         if not isinstance(self.track, TrackingMode):
@@ -81,6 +87,7 @@ class LMPCConfig:
             raise ValueError(
                 f"pose_relinearize_threshold must be finite and >= 0, got {threshold!r}"
             )
+        pose_nodes(1, self.pose_node_stride)  # validates (ValueError naming the field)
         limit = self.pose_error_limit
         if limit is not None and (
             len(limit) != 2 or not all(np.isfinite(v) and v > 0.0 for v in limit)

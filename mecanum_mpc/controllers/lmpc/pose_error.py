@@ -70,6 +70,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
+from mecanum_mpc.controllers.lmpc.pose_grid import StageGrid, stage_maps, stage_nodes
 from mecanum_mpc.controllers.lmpc.qp_layout import POSE_BLOCK_COLS, POSE_BLOCK_ROWS, QPLayout
 
 if TYPE_CHECKING:
@@ -126,12 +127,18 @@ def error_blocks(mean_reference: FloatArray, dt: float) -> tuple[FloatArray, Flo
     return -(eye + h * a), eye - h * a
 
 
+def _interpolation(at: FloatArray, nodes: FloatArray) -> FloatArray:
+    """(len(at), len(nodes)): values at ``at`` linearly interpolated between ``nodes``."""
+    return np.column_stack([np.interp(at, nodes, np.eye(len(nodes))[i]) for i in range(len(nodes))])
+
+
 class PoseErrorRows:
     """The pose rows of the LMPC's QP and their per-step numbers (module docstring).
 
     Parameters
     ----------
-    layout : a layout built with ``pose_velocity_map`` (its pose slots are written here)
+    layout : a layout built with ``pose_velocity_map`` (its pose slots are written here); its
+        ``pose_nodes`` are the nodes that keep a pose error (:mod:`.pose_grid`)
     velocity_map : S, shape (3, nx): ν = S·x
     dt : control period  [s]
     threshold : rewrite the blocks when a stage's mean reference velocity moved more than this
@@ -160,36 +167,81 @@ class PoseErrorRows:
         self.dt = float(dt)
         self.threshold = float(threshold)
         self.error_limit = error_limit
+        self._limit = (math.inf, math.inf) if error_limit is None else error_limit
         N = layout.horizon
-        cols = list(layout.pose_velocity_columns)
-        coupling = np.broadcast_to(-0.5 * self.dt * velocity_map[:, cols], (N, 3, len(cols)))
-        for slot in layout.slot_pose_velocity:
-            layout.coo_values[slot] = coupling.ravel()
+        self.nodes = layout.pose_nodes
+        self._fine = len(self.nodes) == N + 1  # every node kept: no elimination
+        M = len(self.nodes) - 1
+        self._velocity_map = velocity_map
+        self._s_used = np.ascontiguousarray(velocity_map[:, list(layout.pose_velocity_columns)])
+        self._pairs = layout.pose_velocity_pairs
         self._rs_init = layout.row_scale[layout.rows_pose_init]
-        self._rs_dyn = layout.row_scale[layout.rows_pose_dyn.ravel()]
+        rs_dyn = layout.row_scale[layout.rows_pose_dyn.ravel()]
         self._scale = layout.col_scale[layout.e_cols[0]].copy()
         self._sl_init = slice(int(layout.rows_pose_init[0]), int(layout.rows_pose_init[-1]) + 1)
         self._sl_dyn = slice(int(layout.rows_pose_dyn[0, 0]), int(layout.rows_pose_dyn[-1, -1]) + 1)
         self._sl_e = slice(int(layout.e_cols[0, 0]), int(layout.e_cols[-1, -1]) + 1)
         # The per-step writes are slices: the rows and columns are contiguous blocks.
-        assert np.array_equal(layout.rows_pose_dyn.ravel(), np.arange(N * 3) + self._sl_dyn.start)
-        assert np.array_equal(layout.e_cols.ravel(), np.arange((N + 1) * 3) + self._sl_e.start)
+        assert np.array_equal(layout.rows_pose_dyn.ravel(), np.arange(M * 3) + self._sl_dyn.start)
+        assert np.array_equal(layout.e_cols.ravel(), np.arange((M + 1) * 3) + self._sl_e.start)
         assert np.array_equal(layout.rows_pose_init, np.arange(3) + self._sl_init.start)
         self._e0 = np.zeros(3)
-        self._rhs_factor = -self.dt * self._rs_dyn
-        self._mean, self._diff = np.zeros((N, 3)), np.zeros((N, 3))
-        self._rhs = np.zeros(3 * N)
+        # The right-hand sides: (3M, 3N) of ν̄_r, −dt·G_i of stage j's interval i in its
+        # POSE_BLOCK entries (flat indices and row scales of the valid ones, row-major).
+        index, valid = stage_nodes(self.nodes)
+        self._valid = valid[:, :-1]
+        stage_of, interval = np.nonzero(self._valid)
+        rows = 3 * stage_of[:, None] + POSE_BLOCK_ROWS[None, :]
+        cols = 3 * index[stage_of, interval][:, None] + POSE_BLOCK_COLS[None, :]
+        self._rhs_index = (rows * 3 * N + cols).ravel()
+        self._rhs_scale = -self.dt * rs_dyn[rows].ravel()
+        self._rhs_map = np.zeros((3 * M, 3 * N))
+        self._grid = StageGrid(self.nodes)
+        stage, pos = self._pairs
+        self._pair_flat = stage * (self._grid.stride + 1) + pos
+        self._gain_ext = np.zeros((2, M, self._grid.stride + 2), dtype=complex)
+        self._gain_ext_d = np.zeros((M, self._grid.stride + 2))
+        self._s_top = self._s_used[0] + 1j * self._s_used[1]
+        self._s_heading = self._s_used[2].copy()
+        self._coupling = np.zeros((stage.size, 3, self._s_used.shape[1]))
+        # Warm start on the grid: node g_j of the next step is time g_j + 1 of this one, a stage
+        # row's dual sits at its stage's end node (linear interpolation; the shift for s = 1).
+        nodes = self.nodes.astype(float)
+        self._shift_e = _interpolation(np.minimum(nodes + 1, N), nodes)[1:]
+        self._shift_y = _interpolation(np.minimum(nodes[1:] + 1, N), nodes[1:])
+        self._mean = np.zeros((N, 3))
+        self._diff = np.zeros((N, 3))
         self.write_count = 0
         self.pose: FloatArray | None = None
         self._written: FloatArray | None = None
         self._write_blocks(np.zeros((N, 3)))
 
     def _write_blocks(self, mean_reference: FloatArray) -> None:
-        now, nxt = error_blocks(mean_reference, self.dt)
-        vals = self.layout.coo_values
-        r, c = POSE_BLOCK_ROWS, POSE_BLOCK_COLS
-        vals[self.layout.slot_pose_now] = now[:, r, c].ravel()
-        vals[self.layout.slot_pose_next] = nxt[:, r, c].ravel()
+        """The stage rows' values in A for ``mean_reference`` (N, 3), and the matrix that maps
+        this mean to the rows' right-hand sides through the same blocks (:mod:`.pose_grid`)."""
+        maps = stage_maps(mean_reference, self.dt, self._grid)
+        lay, vals = self.layout, self.layout.coo_values
+        vals[lay.slot_pose_now] = maps.now.entries().ravel()
+        vals[lay.slot_pose_next] = maps.next.entries().ravel()
+        # The velocity nodes: −h·(G_{i−1} + G_i)·S at the stage's fine nodes i = 0..s.
+        gain, ext, pairs = maps.gain, self._gain_ext, self._pair_flat
+        coupling = self._coupling
+        for part, out in ((gain.z, 0), (gain.c, 1)):
+            ext[out][:, 1:-1] = part
+        ext_d = self._gain_ext_d
+        ext_d[:, 1:-1] = gain.d
+        h = 0.5 * self.dt
+        cz = (ext[0][:, :-1] + ext[0][:, 1:]).ravel()[pairs]
+        cc = (ext[1][:, :-1] + ext[1][:, 1:]).ravel()[pairs]
+        cd = (ext_d[:, :-1] + ext_d[:, 1:]).ravel()[pairs]
+        top = cz[:, None] * self._s_top + cc[:, None] * self._s_heading
+        coupling[:, 0], coupling[:, 1] = top.real, top.imag
+        coupling[:, 2] = cd[:, None] * self._s_heading
+        coupling *= -h
+        vals[lay.slot_pose_velocity] = coupling.ravel()
+        # rhs_j = −dt·Σ_i G_i·ν̄_r at the stage's intervals, in the rows' scale.
+        self._rhs_map.flat[self._rhs_index] = gain.entries()[self._valid].ravel() * self._rhs_scale
+        self._maps = maps
         self._written = mean_reference.copy()
         self.write_count += 1
 
@@ -219,21 +271,37 @@ class PoseErrorRows:
         -------
         True when A's values changed (OSQP must be given them)
         """
-        mean, rhs, diff = self._mean, self._rhs, self._diff
+        mean, diff = self._mean, self._diff
         np.add(reference_velocity[:-1], reference_velocity[1:], out=mean)
         mean *= 0.5
-        e0 = limited(measured_error(pose, reference_pose), self.error_limit)
+        e0 = self._initial_error(pose, reference_pose)
         lo[self._sl_init] = hi[self._sl_init] = e0 * self._rs_init
-        # −dt·ν̄_r,k in the rows' scale (−dt folded into the row-scale factor).
-        np.multiply(mean.ravel(), self._rhs_factor, out=rhs)
-        lo[self._sl_dyn] = hi[self._sl_dyn] = rhs
         self._e0 = e0
         np.subtract(mean, self._written, out=diff)
         moved = float(np.abs(diff, out=diff).max())
+        changed = a_changed
         if moved > self.threshold or (a_changed and moved > 0.0):
             self._write_blocks(mean)
-            return True
-        return a_changed
+            changed = True
+        # The reference's motion through the blocks A holds (stale or not: on the reference
+        # the rows hold exactly with any blocks, pose_grid).
+        lo[self._sl_dyn] = hi[self._sl_dyn] = self._rhs_map @ mean.ravel()
+        return changed
+
+    def _initial_error(self, pose: FloatArray, reference_pose: FloatArray) -> FloatArray:
+        """:func:`limited` (:func:`measured_error` (pose, reference_pose), the error limit),
+        in Python floats (the per-step path: a tenth of the numpy version's time)."""
+        x, y, theta = pose.tolist()
+        xr, yr, theta_r = reference_pose.tolist()
+        c, s = math.cos(theta_r), math.sin(theta_r)
+        dx, dy = x - xr, y - yr
+        ex, ey = c * dx + s * dy, -s * dx + c * dy
+        heading = (theta - theta_r + math.pi) % (2.0 * math.pi) - math.pi
+        limit_p, limit_h = self._limit
+        distance = math.hypot(ex, ey)
+        if distance > limit_p:
+            ex, ey = ex * limit_p / distance, ey * limit_p / distance
+        return np.array([ex, ey, min(max(heading, -limit_h), limit_h)])
 
     def update_step(
         self,
@@ -253,9 +321,24 @@ class PoseErrorRows:
             reference_velocity, self.pose, preview.pose[0], lo, hi, a_changed=a_changed
         )
 
-    def warm_start(self, z_scaled: FloatArray) -> None:
-        """Put this step's e_0 into a shifted scaled primal (in place), as x_0 is."""
-        z_scaled[self._sl_e.start : self._sl_e.start + 3] = self._e0 / self._scale
+    def warm_start(
+        self,
+        z_scaled: FloatArray,
+        y_scaled: FloatArray | None = None,
+        z_prev: FloatArray | None = None,
+        y_prev: FloatArray | None = None,
+    ) -> None:
+        """Put this step's e_0 into a shifted scaled primal (in place), as x_0 is; on a coarser
+        grid also the previous plan's errors and the pose rows' duals, shifted by one interval
+        (linear interpolation between the kept nodes), when ``z_prev``/``y_prev`` are given."""
+        e = self._sl_e
+        if not self._fine and z_prev is not None:
+            old = z_prev[e].reshape(-1, 3)
+            z_scaled[e.start + 3 : e.stop] = (self._shift_e @ old).ravel()
+        if not self._fine and y_scaled is not None and y_prev is not None:
+            d = self._sl_dyn
+            y_scaled[d] = (self._shift_y @ y_prev[d].reshape(-1, 3)).ravel()
+        z_scaled[e.start : e.start + 3] = self._e0 / self._scale
 
     def rest(self, lo: FloatArray, hi: FloatArray) -> None:
         """The rows of a robot at rest on a reference at rest (e = 0): zero bounds."""
@@ -263,5 +346,27 @@ class PoseErrorRows:
         lo[self._sl_dyn] = hi[self._sl_dyn] = 0.0
 
     def unpack(self, z_scaled: FloatArray) -> FloatArray:
-        """The planned pose errors e_0..e_N, shape (N+1, 3)  [m, m, rad], of a scaled solution."""
-        return z_scaled[self._sl_e].reshape(-1, 3) * self._scale
+        """The planned pose errors e_0..e_N, shape (N+1, 3)  [m, m, rad], of a scaled solution
+        of this step's QP: on a coarser grid the eliminated nodes are rebuilt from their fine
+        rows (the plan's velocities, the blocks and reference of this step; :mod:`.pose_grid`)."""
+        coarse = z_scaled[self._sl_e].reshape(-1, 3) * self._scale
+        if self._fine:
+            return coarse
+        lay = self.layout
+        x = z_scaled[: lay.x_cols.size].reshape(lay.x_cols.shape) * lay.col_scale[lay.x_cols]
+        nu = x @ self._velocity_map.T  # (N+1, 3)
+        h, maps = 0.5 * self.dt, self._maps
+        e = np.zeros((lay.horizon + 1, 3))
+        e[self.nodes] = coarse
+        kept = set(self.nodes.tolist())
+        right, inverse = maps.right, maps.inverse_next
+        for k in range(lay.horizon):
+            if k + 1 in kept:
+                continue
+            # L_k·e_{k+1} = R_k·e_k + h·(ν_k + ν_{k+1}) − dt·ν̄_r,k, with the Affine algebra.
+            u = h * (nu[k] + nu[k + 1]) - self.dt * self._mean[k]
+            theta = e[k, 2] + u[2]
+            w = right.z[k] * (e[k, 0] + 1j * e[k, 1]) + right.c[k] * e[k, 2] + (u[0] + 1j * u[1])
+            w = inverse.z[k] * w + inverse.c[k] * theta
+            e[k + 1] = (w.real, w.imag, theta)
+        return e

@@ -125,6 +125,7 @@ def _layout(
         motor_speeds=model.coordinates is Coordinates.MOTOR_SPEEDS,
         paired_rows=rows.load_transfer,
         pose_velocity_map=velocity_map if config.track is TrackingMode.POSE else None,
+        pose_stride=config.pose_node_stride,
     )
 
 

@@ -21,8 +21,9 @@ Constraint rows, in this order (l <= A·z <= u)::
     slack     s_k >= 0  (soft only)                                               N
     rate      −r·dt <= u_k − u_{k−1} <= r·dt,  k = 1..N−1  (optional)              n·(N−1)
     current   quasi-steady current at both ends within ±I_max (optional)           2n·N
-    pose      e_0 = e_measured, then the pose-error dynamics of stage k (pose tracking
-              only: :mod:`~mecanum_mpc.controllers.lmpc.pose_error`)                3 + 3·N
+    pose      e_0 = e_measured, then the pose-error dynamics of stage j (pose tracking
+              only: :mod:`~mecanum_mpc.controllers.lmpc.pose_error`; M = N stages, or
+              fewer on a coarser grid, :mod:`~mecanum_mpc.controllers.lmpc.pose_grid`)   3 + 3·M
 
 (The friction rows g⁺, g⁻ and bounds β⁺, β⁻: :mod:`~mecanum_mpc.controllers.lmpc.structure`.)
 
@@ -50,6 +51,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
+
+from mecanum_mpc.controllers.lmpc.pose_grid import pose_nodes, stage_nodes
 
 IntArray = NDArray[np.int64]
 FloatArray = NDArray[np.float64]
@@ -144,6 +147,8 @@ class QPLayout:
         drives the pose error; None (default): no pose-error variables or rows
     pose_scale : column scale of the pose error [m, m, rad] (its rows are scaled by the
         inverse)
+    pose_stride : the pose error is kept every this many nodes, counted back from N
+        (:mod:`~mecanum_mpc.controllers.lmpc.pose_grid`); 1: at every node
     """
 
     def __init__(
@@ -165,6 +170,7 @@ class QPLayout:
         paired_rows: bool = False,
         pose_velocity_map: FloatArray | None = None,
         pose_scale: float = 0.01,
+        pose_stride: int = 1,
     ) -> None:
         N = horizon
         NX, NU = n_states, n_inputs
@@ -184,8 +190,11 @@ class QPLayout:
         self.s_cols = off + np.arange(N) if soft else None
         off += N if soft else 0
         pose = pose_velocity_map is not None
-        self.e_cols = off + np.arange(3 * (N + 1)).reshape(N + 1, 3) if pose else None
-        off += 3 * (N + 1) if pose else 0
+        # The nodes that keep a pose error g_0 = 0 < … < g_M = N (pose_grid).
+        self.pose_nodes = pose_nodes(N, pose_stride) if pose else None
+        n_pose = len(self.pose_nodes) if pose else 0
+        self.e_cols = off + np.arange(3 * n_pose).reshape(n_pose, 3) if pose else None
+        off += 3 * n_pose
         self.n = off
 
         col_scale = np.ones(self.n)
@@ -222,7 +231,7 @@ class QPLayout:
         self.rows_rate = take((N - 1, NU)) if rate_limit else None
         self.rows_current = take((N, 2, NU)) if current_limit else None
         self.rows_pose_init = take((3,)) if pose else None
-        self.rows_pose_dyn = take((N, 3)) if pose else None
+        self.rows_pose_dyn = take((n_pose - 1, 3)) if pose else None
         self.m = row
 
         row_scale = np.ones(self.m)
@@ -312,27 +321,28 @@ class QPLayout:
 
     def _pose_entries(self, t: _Triplets, velocity_map: FloatArray) -> None:
         """A's entries of the pose rows (:mod:`~mecanum_mpc.controllers.lmpc.pose_error`):
-        e_0 = e_measured, and per stage k the blocks on e_k (``slot_pose_now``) and e_{k+1}
-        (``slot_pose_next``), their :data:`POSE_BLOCK_ROWS`/``COLS`` entries, written by the
-        pose-error model (identity until then),
-        and the constant −(dt/2)·S on x_k and x_{k+1} (``slot_pose_velocity``, scaled by dt
-        when the pose-error model writes the blocks)."""
-        N = self.horizon
-        k = np.arange(N)
+        e_0 = e_measured, and per stage j (nodes g_j, g_{j+1}, :mod:`.pose_grid`) the blocks on
+        e_{g_j} (``slot_pose_now``) and e_{g_{j+1}} (``slot_pose_next``), their
+        :data:`POSE_BLOCK_ROWS`/``COLS`` entries, and the blocks on the states x of the
+        stage's fine nodes (``slot_pose_velocity``: (stage, node) pairs of
+        ``pose_velocity_pairs``, 3 rows × the columns ν depends on), all written by the
+        pose-error model (identity and zero until then)."""
+        M = len(self.pose_nodes) - 1
+        k = np.arange(M)
         t.add(self.rows_pose_init, self.e_cols[0], 1.0)
-        rows = self.rows_pose_dyn[:, :, None]  # (N, 3, 1)
         r, c = POSE_BLOCK_ROWS, POSE_BLOCK_COLS
-        eye = np.broadcast_to(np.eye(3)[r, c], (N, r.size))
+        eye = np.broadcast_to(np.eye(3)[r, c], (M, r.size))
         block_rows = self.rows_pose_dyn[:, r]
         self.slot_pose_now = t.add(block_rows, self.e_cols[k][:, c], -eye)
         self.slot_pose_next = t.add(block_rows, self.e_cols[k + 1][:, c], eye)
         # Only the state columns ν depends on get slots (the speeds q̇).
         used = np.flatnonzero(np.any(velocity_map != 0.0, axis=0))
-        s_used = np.broadcast_to(velocity_map[:, used], (N, 3, used.size))
-        self.slot_pose_velocity = (
-            t.add(rows, self.x_cols[k][:, None, used], np.zeros_like(s_used)),
-            t.add(rows, self.x_cols[k + 1][:, None, used], np.zeros_like(s_used)),
-        )
+        index, valid = stage_nodes(self.pose_nodes)
+        stage, pos = np.nonzero(valid)  # row-major: the order of the values written
+        self.pose_velocity_pairs = (stage, pos)
+        rows = self.rows_pose_dyn[stage][:, :, None]  # (pairs, 3, 1)
+        cols = self.x_cols[index[stage, pos]][:, None, used]  # (pairs, 1, used)
+        self.slot_pose_velocity = t.add(rows, cols, np.zeros((stage.size, 3, used.size)))
         self.pose_velocity_columns = tuple(int(c) for c in used)
 
     @property
@@ -374,7 +384,8 @@ class QPLayout:
 
         Σ_{k=1}^{N−1} x_kᵀ·W·x_k + x_Nᵀ·W_N·x_N + Σ_k [r·|u_k|² + ρ·|u_k − u_{k−1}|²] + l2·Σ s_k²;
         the terms linear in z (references, u_{−1}, the L1 penalty) go into q. ``pose``
-        (3, 3), pose tracking only: + Σ_{k=1}^{N} e_kᵀ·W_p·e_k on the pose error.
+        (3, 3), pose tracking only: + Σ_{k=1}^{N} e_kᵀ·W_p·e_k on the pose error (on a coarser
+        grid, each kept node weighted by the intervals it stands for).
         """
         N = self.horizon
         rows: list[IntArray] = []
@@ -405,8 +416,9 @@ class QPLayout:
         if self.e_cols is not None:
             if pose is None:
                 raise ValueError("a layout with pose-error variables needs their weight")
-            for k in range(1, N + 1):
-                block(self.e_cols[k], self.e_cols[k], pose)
+            # Each kept node weighs as the intervals it stands for (pose_grid).
+            for j, length in enumerate(np.diff(self.pose_nodes), start=1):
+                block(self.e_cols[j], self.e_cols[j], float(length) * pose)
         return sp.csc_matrix(
             (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
             shape=(self.n, self.n),
@@ -429,7 +441,9 @@ class QPLayout:
         if self.s_cols is not None:
             idx[self.s_cols] = self.s_cols[src_u]
         if self.e_cols is not None:
-            idx[self.e_cols] = self.e_cols[src]
+            # The next node (the pose-error model interpolates on a coarser grid).
+            n_pose = self.e_cols.shape[0]
+            idx[self.e_cols] = self.e_cols[np.minimum(np.arange(n_pose) + 1, n_pose - 1)]
         return idx
 
     def _dual_shift(self) -> IntArray:

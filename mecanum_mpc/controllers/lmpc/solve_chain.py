@@ -291,9 +291,10 @@ class SolveChain:
             return
         # Shifted plan made consistent with this step's data (LMPCQPData.shifted_primal).
         z = self.data.shifted_primal(self.z_ws, x0)
+        y = self.y_ws[lay.y_shift]
         if self.pose_rows is not None:
-            self.pose_rows.warm_start(z)
-        self.solver.warm_start(z, self.y_ws[lay.y_shift])
+            self.pose_rows.warm_start(z, y, self.z_ws, self.y_ws)
+        self.solver.warm_start(z, y)
 
     def _solve(self, *, cold: bool, start: float) -> SolveOutcome:
         """Solve; without a warm start, on to the accuracy of ``cold_start_eps`` from the
