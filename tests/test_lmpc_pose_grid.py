@@ -100,24 +100,38 @@ def test_the_grid_counts_back_from_the_horizon():
     for horizon, stride in ((25, 1), (25, 2), (25, 3), (24, 4), (10, 3), (3, 7), (1, 2)):
         nodes = pose_nodes(horizon, stride)
         gaps = np.diff(nodes)
-        assert nodes[0] == 0 and nodes[-1] == horizon
-        assert np.all(gaps[1:] == stride) and 1 <= gaps[0] <= stride
+        assert nodes[0] == 0
+        assert nodes[-1] == horizon
+        assert np.all(gaps[1:] == stride)
+        assert 1 <= gaps[0] <= stride
     np.testing.assert_array_equal(pose_nodes(25, 2), [0, 1, *range(3, 26, 2)])
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ValueError, match="pose_node_stride"):
             LMPCConfig(pose_node_stride=bad)
 
 
-def test_kept_nodes_weigh_as_the_intervals_they_stand_for():
-    """The pose cost is the same sum over the horizon on a coarser rule: its weights on the
-    kept nodes add up to N·W_p, node j carrying (g_j − g_{j−1})·W_p."""
-    ctl = _controller(PlatformParams(), 2, 25)
+@pytest.mark.parametrize("stride", [1, 2, 3])
+def test_kept_nodes_carry_the_weight_of_the_nodes_around_them(stride):
+    """The pose cost on the kept nodes is the fine sum Σ_{k=1}^{N} e_kᵀ·W_p·e_k with the
+    eliminated errors interpolated, lumped on the kept nodes: the weights add up to N (a
+    constant error costs what it costs on the fine grid) and their first moment is the fine
+    grid's, Σ_j w_j·g_j = Σ_k k (the rule is exact for an error linear in time; a
+    right-endpoint rule is not). P stays block-diagonal in the errors (no fill)."""
+    ctl = _controller(PlatformParams(), stride, 25)
     lay = ctl.layout
     P = ctl._cost_matrix().toarray()
     w = ctl.config.tuning.weights
-    per_node = np.array([P[lay.e_cols[j][0], lay.e_cols[j][0]] for j in range(1, 14)]) / 2.0
-    np.testing.assert_allclose(per_node, w.position[0] * np.diff(lay.pose_nodes), rtol=1e-12)
-    assert P[lay.e_cols[0][0], lay.e_cols[0][0]] == 0.0  # e_0 is fixed by the measurement
+    cols = lay.e_cols[:, 0]
+    per_node = np.diag(P)[cols] / (2.0 * w.position[0])
+    assert per_node.sum() == pytest.approx(25.0, rel=1e-12)
+    assert per_node @ lay.pose_nodes == pytest.approx(25 * 26 / 2, rel=1e-12)
+    assert per_node[0] == 0.0  # e_0 is fixed by the measurement
+    heading = np.diag(P)[lay.e_cols[:, 2]] / (2.0 * w.heading)
+    np.testing.assert_allclose(heading, per_node, rtol=1e-12)
+    off = P[np.ix_(cols, cols)] - np.diag(np.diag(P)[cols])
+    assert not off.any()
+    if stride == 1:
+        np.testing.assert_array_equal(per_node[1:], 1.0)
 
 
 def test_the_plan_is_rebuilt_at_every_node():

@@ -70,7 +70,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from mecanum_mpc.controllers.lmpc.pose_grid import StageGrid, stage_maps, stage_nodes
+from mecanum_mpc.controllers.lmpc.pose_grid import StageGrid, interpolation, stage_maps, stage_nodes
 from mecanum_mpc.controllers.lmpc.qp_layout import POSE_BLOCK_COLS, POSE_BLOCK_ROWS, QPLayout
 
 if TYPE_CHECKING:
@@ -125,11 +125,6 @@ def error_blocks(mean_reference: FloatArray, dt: float) -> tuple[FloatArray, Flo
     a[:, 1, 2] = mean_reference[:, 0]
     eye = np.eye(3)
     return -(eye + h * a), eye - h * a
-
-
-def _interpolation(at: FloatArray, nodes: FloatArray) -> FloatArray:
-    """(len(at), len(nodes)): values at ``at`` linearly interpolated between ``nodes``."""
-    return np.column_stack([np.interp(at, nodes, np.eye(len(nodes))[i]) for i in range(len(nodes))])
 
 
 class PoseErrorRows:
@@ -200,15 +195,23 @@ class PoseErrorRows:
         stage, pos = self._pairs
         self._pair_flat = stage * (self._grid.stride + 1) + pos
         self._gain_ext = np.zeros((2, M, self._grid.stride + 2), dtype=complex)
-        self._gain_ext_d = np.zeros((M, self._grid.stride + 2))
-        self._s_top = self._s_used[0] + 1j * self._s_used[1]
-        self._s_heading = self._s_used[2].copy()
+        h = 0.5 * self.dt
+        self._s_top = -h * (self._s_used[0] + 1j * self._s_used[1])
+        self._s_heading = -h * self._s_used[2]
         self._coupling = np.zeros((stage.size, 3, self._s_used.shape[1]))
+        # The heading rows' coupling, −h·(d_{i−1} + d_i)·S_ω, d the stage's intervals: constant.
+        real = np.zeros((M, self._grid.stride + 2))
+        real[:, 1:-1] = self._grid.real
+        count = (real[:, :-1] + real[:, 1:]).ravel()[self._pair_flat]
+        self._coupling[:, 2] = count[:, None] * self._s_heading
+        self._valid_flat = np.flatnonzero(self._valid)
+        self._rhs_entries = np.empty((self._valid_flat.size, 7))
+        self._rhs_entries[:, 6] = 1.0  # d of G_i on the stage's own intervals
         # Warm start on the grid: node g_j of the next step is time g_j + 1 of this one, a stage
         # row's dual sits at its stage's end node (linear interpolation; the shift for s = 1).
         nodes = self.nodes.astype(float)
-        self._shift_e = _interpolation(np.minimum(nodes + 1, N), nodes)[1:]
-        self._shift_y = _interpolation(np.minimum(nodes[1:] + 1, N), nodes[1:])
+        self._shift_e = interpolation(np.minimum(nodes + 1, N), nodes)[1:]
+        self._shift_y = interpolation(np.minimum(nodes[1:] + 1, N), nodes[1:])
         self._mean = np.zeros((N, 3))
         self._diff = np.zeros((N, 3))
         self.write_count = 0
@@ -224,23 +227,20 @@ class PoseErrorRows:
         vals[lay.slot_pose_now] = maps.now.entries().ravel()
         vals[lay.slot_pose_next] = maps.next.entries().ravel()
         # The velocity nodes: −h·(G_{i−1} + G_i)·S at the stage's fine nodes i = 0..s.
-        gain, ext, pairs = maps.gain, self._gain_ext, self._pair_flat
-        coupling = self._coupling
-        for part, out in ((gain.z, 0), (gain.c, 1)):
-            ext[out][:, 1:-1] = part
-        ext_d = self._gain_ext_d
-        ext_d[:, 1:-1] = gain.d
-        h = 0.5 * self.dt
-        cz = (ext[0][:, :-1] + ext[0][:, 1:]).ravel()[pairs]
-        cc = (ext[1][:, :-1] + ext[1][:, 1:]).ravel()[pairs]
-        cd = (ext_d[:, :-1] + ext_d[:, 1:]).ravel()[pairs]
-        top = cz[:, None] * self._s_top + cc[:, None] * self._s_heading
+        gain, ext, coupling = maps.gain, self._gain_ext, self._coupling
+        ext[0, :, 1:-1], ext[1, :, 1:-1] = gain.z, gain.c
+        both = (ext[:, :, :-1] + ext[:, :, 1:]).reshape(2, -1)[:, self._pair_flat]
+        top = both[0][:, None] * self._s_top + both[1][:, None] * self._s_heading
         coupling[:, 0], coupling[:, 1] = top.real, top.imag
-        coupling[:, 2] = cd[:, None] * self._s_heading
-        coupling *= -h
         vals[lay.slot_pose_velocity] = coupling.ravel()
         # rhs_j = −dt·Σ_i G_i·ν̄_r at the stage's intervals, in the rows' scale.
-        self._rhs_map.flat[self._rhs_index] = gain.entries()[self._valid].ravel() * self._rhs_scale
+        gz, gc = gain.z.ravel()[self._valid_flat], gain.c.ravel()[self._valid_flat]
+        entries = self._rhs_entries
+        entries[:, 0] = entries[:, 4] = gz.real
+        entries[:, 3] = gz.imag
+        entries[:, 1] = -gz.imag
+        entries[:, 2], entries[:, 5] = gc.real, gc.imag
+        self._rhs_map.flat[self._rhs_index] = entries.ravel() * self._rhs_scale
         self._maps = maps
         self._written = mean_reference.copy()
         self.write_count += 1

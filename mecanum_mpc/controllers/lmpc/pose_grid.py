@@ -28,9 +28,12 @@ products and inverses, so the blocks on e keep the seven entries of
 velocity nodes are G·S, full in the rows of the position error.
 
 What it saves: the pose part of the QP shrinks from 3·(N+1) variables and rows to 3·(M+1)
-(N = 25, s = 2: 78 → 42), the KKT system with it (measured in BENCHMARKS.md, issue 14). What
-it changes: the cost Σ_k e_kᵀ·W_p·e_k is summed over the kept nodes, each weighted by the
-intervals it stands for (g_j − g_{j−1}), the same integral of the error on a coarser rule.
+(N = 25, s = 2: 78 → 42), and the KKT factor with it: OSQP's triangular solves, 60 % of an
+ADMM iteration, cost +34 % over the velocity QP's on the fine grid and +23 % at s = 2
+(callgrind; BENCHMARKS.md, issue 14). What it changes: the cost Σ_k e_kᵀ·W_p·e_k is summed
+over the kept nodes with the weights of :func:`cost_weights`, the same sum on a coarser rule;
+the first voltage moves by a median 0.10 V (max 0.63 V) against the fine grid's on random
+turning cases where the pose error itself moves it by 5.8 V (s = 3: 0.22 V, s = 5: 0.89 V).
 """
 
 from __future__ import annotations
@@ -41,7 +44,16 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-__all__ = ["Affine", "StageGrid", "StageMaps", "pose_nodes", "stage_maps", "stage_nodes"]
+__all__ = [
+    "Affine",
+    "StageGrid",
+    "StageMaps",
+    "cost_weights",
+    "interpolation",
+    "pose_nodes",
+    "stage_maps",
+    "stage_nodes",
+]
 
 
 def pose_nodes(horizon: int, stride: int) -> IntArray:
@@ -50,6 +62,30 @@ def pose_nodes(horizon: int, stride: int) -> IntArray:
         raise ValueError(f"pose_node_stride must be an integer >= 1, got {stride!r}")
     back = np.arange(horizon, 0, -stride)
     return np.concatenate([[0], back[::-1]]).astype(np.int64)
+
+
+def interpolation(at: FloatArray, nodes: FloatArray) -> FloatArray:
+    """(len(at), len(nodes)): the values at the times ``at`` linearly interpolated between
+    values at the (increasing) ``nodes``; constant beyond the last."""
+    eye = np.eye(len(nodes))
+    return np.column_stack([np.interp(at, nodes, eye[i]) for i in range(len(nodes))])
+
+
+def cost_weights(nodes: IntArray) -> FloatArray:
+    """(M+1,) w_j: the fine cost Σ_{k=1}^{N} e_kᵀ·W_p·e_k on the kept nodes, each fine node's
+    weight shared between the two kept nodes around it as linear interpolation shares its
+    value (the column sums of the interpolation; 0 at node 0, 1 elsewhere on the fine grid).
+
+    Lumped, i.e. without the cross terms e_aᵀ·W_p·e_b of the interpolated errors: with them,
+    P's off-diagonal blocks filled the KKT factor so much that a solve cost more than on the
+    fine grid (callgrind, N = 25, stride 2: 55.2 M instructions for 10 solves of 20
+    iterations against 54.2 M fine and 50.3 M lumped); lumped, the first voltage is as close
+    to the fine grid's (median 0.10 V against 0.23 V with the right-endpoint weights
+    g_j − g_{j−1}, over 12 random turning cases; the pose error moves it by 5.8 V).
+    """
+    fine = np.arange(1, int(nodes[-1]) + 1, dtype=float)
+    b = interpolation(fine, nodes.astype(float))
+    return b.sum(axis=0)
 
 
 def stage_nodes(nodes: IntArray) -> tuple[IntArray, np.ndarray]:

@@ -52,7 +52,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from mecanum_mpc.controllers.lmpc.pose_grid import pose_nodes, stage_nodes
+from mecanum_mpc.controllers.lmpc.pose_grid import cost_weights, pose_nodes, stage_nodes
 
 IntArray = NDArray[np.int64]
 FloatArray = NDArray[np.float64]
@@ -385,7 +385,8 @@ class QPLayout:
         Σ_{k=1}^{N−1} x_kᵀ·W·x_k + x_Nᵀ·W_N·x_N + Σ_k [r·|u_k|² + ρ·|u_k − u_{k−1}|²] + l2·Σ s_k²;
         the terms linear in z (references, u_{−1}, the L1 penalty) go into q. ``pose``
         (3, 3), pose tracking only: + Σ_{k=1}^{N} e_kᵀ·W_p·e_k on the pose error (on a coarser
-        grid, each kept node weighted by the intervals it stands for).
+        grid with the eliminated nodes' errors interpolated between the kept ones,
+        :func:`~mecanum_mpc.controllers.lmpc.pose_grid.cost_weights`).
         """
         N = self.horizon
         rows: list[IntArray] = []
@@ -416,9 +417,11 @@ class QPLayout:
         if self.e_cols is not None:
             if pose is None:
                 raise ValueError("a layout with pose-error variables needs their weight")
-            # Each kept node weighs as the intervals it stands for (pose_grid).
-            for j, length in enumerate(np.diff(self.pose_nodes), start=1):
-                block(self.e_cols[j], self.e_cols[j], float(length) * pose)
+            # The sum over every node, the eliminated ones interpolated (pose_grid).
+            weights = cost_weights(self.pose_nodes)
+            for a, w_a in enumerate(weights):
+                if w_a > 0.0:
+                    block(self.e_cols[a], self.e_cols[a], w_a * pose)
         return sp.csc_matrix(
             (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
             shape=(self.n, self.n),
