@@ -75,8 +75,10 @@ the same μ_i. ``reset()`` restores the platform's μ.
 Pose tracking (``LMPCConfig.track = TrackingMode.POSE``, issue 14). The path-frame pose error
 (along, cross, heading) of nodes 0..N joins the QP as variables, with its dynamics linearised
 along the reference preview and integrated by the trapezoidal rule on the velocity nodes
-(:mod:`~mecanum_mpc.controllers.lmpc.pose_error`, derivation and error there), and the cost
-gains Σ_{k=1}^{N} e_kᵀ·W_p·e_k (``TrackingWeights.position``, ``heading``).
+(:mod:`~mecanum_mpc.controllers.lmpc.pose_error`, derivation and error there; kept at every
+second node by default, the others eliminated exactly:
+:mod:`~mecanum_mpc.controllers.lmpc.pose_grid`), and the cost gains Σ_{k=1}^{N} e_kᵀ·W_p·e_k
+(``TrackingWeights.position``, ``heading``).
 :meth:`LinearMPC.set_pose` gives the current pose before each step; the preview must carry the
 reference's poses. The velocity mode's QP is unchanged (the pose variables and rows come after
 all others and exist only in pose mode).

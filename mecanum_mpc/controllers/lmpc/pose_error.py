@@ -40,15 +40,22 @@ accelerates while it turns (tests/test_lmpc_pose.py), the largest row defect is 
 S·x_k = ν_r,k) satisfies the rows exactly: they carry the preview's own motion, whatever
 integrator produced its poses (only the first preview pose enters, through e_0).
 
-QP. The errors e_0..e_N are extra variables after the velocity-tracking QP's (the layout of
+QP. The errors are extra variables after the velocity-tracking QP's (the layout of
 :mod:`~mecanum_mpc.controllers.lmpc.qp_layout`), with the rows e_0 = e_measured and the stage
 rows above; the cost adds Σ_{k=1}^{N} e_kᵀ·W_p·e_k, W_p = diag(position, heading) of
-:class:`~mecanum_mpc.controllers.tuning.TrackingWeights`. The blocks I ∓ h·A_e,k are values in
-a fixed pattern; they are rewritten (an OSQP refactorisation) when a stage's mean reference
-velocity has moved more than ``threshold`` since they were last written, or when A goes to
-OSQP anyway (a re-linearisation of the velocity model). A stale
-A_e multiplies the errors only: its effect is dt·|Δν̄_r|·|e| per step (0.05 m/s on 5 mm: 2.5
-µm per 10 ms step), while the reference's motion is exact in the vector −dt·ν̄_r,k every step.
+:class:`~mecanum_mpc.controllers.tuning.TrackingWeights`. By default the QP keeps e only at
+every second node (``LMPCConfig.pose_node_stride``): the rows of the nodes in between are
+eliminated exactly, so a stage row gives e_{k+2} from e_k and ν_k, ν_{k+1}, ν_{k+2} by the same
+trapezoidal kinematics (:mod:`~mecanum_mpc.controllers.lmpc.pose_grid`, which also weighs the
+cost on the kept nodes); the plan's errors at every node are rebuilt from those rows
+(:meth:`PoseErrorRows.unpack`). The blocks are values in a fixed pattern; they are rewritten
+(an OSQP refactorisation) when a stage's mean reference velocity has moved more than
+``threshold`` since they were last written, or when A goes to OSQP anyway (a re-linearisation
+of the velocity model: measured on issue 14's figure-eight, dropping that shared rewrite
+raised the refactorisations from 224 to 306 of 1004 steps). A stale A_e multiplies the errors
+only: its effect is dt·|Δν̄_r|·|e| per step (0.05 m/s on 5 mm: 2.5 µm per 10 ms step), while
+the reference's motion is exact in the right-hand side every step (a robot on the reference
+satisfies the rows with any blocks, :mod:`~mecanum_mpc.controllers.lmpc.pose_grid`).
 
 Large errors. The e_0 handed to the QP is limited (``LMPCConfig.pose_error_limit``, default
 50 mm and 0.1 rad: the position error shortened along its direction, the heading clipped).

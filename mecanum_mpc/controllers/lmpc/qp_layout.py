@@ -5,8 +5,9 @@ Decision vector (physical units; OSQP sees it scaled, see below)::
     z = (x_0, …, x_N, u_0, …, u_{N−1}, s_0, …, s_{N−1}[, e_0, …, e_N])
                                               x_k (nx,), u_k (n,), s_k scalar (soft), e_k (3,)
 
-(e_k the path-frame pose error of pose tracking, last so that the velocity-tracking QP is the
-same with or without the pose mode.)
+(e_k the path-frame pose error of pose tracking, at the kept nodes of
+:mod:`~mecanum_mpc.controllers.lmpc.pose_grid` only, last so that the velocity-tracking QP is
+the same with or without the pose mode.)
 
 (nx = 3 + n states of the model, n wheels: 6 and 3 for the paper's robot.)
 
