@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -270,7 +269,7 @@ class SolveChain:
             res = self._solve(cold=self.z_ws is None, start=start)
             status = STATUS_MAP.get(res.status, SolverStatus.NUMERICAL_ERROR)
             solve_time, iterations = res.solve_time_s, res.iterations
-            if not math.isfinite(res.x.sum()):
+            if not math.isfinite(np.add.reduce(res.x)):  # ndarray.sum without its wrapper
                 status, res = SolverStatus.NUMERICAL_ERROR, None
         else:
             status, solve_time, iterations = SolverStatus.NUMERICAL_ERROR, 0.0, 0
@@ -352,7 +351,7 @@ class SolveChain:
         solve time: it is the same deterministic computation, done before)."""
         if self._reuse is not None:
             res, self._reuse = self._reuse, None
-            return replace(res, iterations=0, solve_time_s=0.0)
+            return res._replace(iterations=0, solve_time_s=0.0)
         cfg = self.settings
         if not cold or cfg.cold_start_eps is None:
             res = self.solver.solve()
