@@ -45,7 +45,8 @@ class TractionTuning:
         so such a flag is noise
     margin : the bound handed on after a slip is (1 − margin)·measured μ [-]
     regrip_margin : while a wheel is found slipping, the bound handed on is (1 −
-        regrip_margin)·measured μ instead [-]. A spinning wheel regrips only when the floor's
+        regrip_margin)·measured μ instead [-] (only while its estimated slip speed exceeds
+        ``regrip_speed_m_s``). A spinning wheel regrips only when the floor's
         μN exceeds what its torque asks: its slip velocity falls by (μN − F)/m_eff per second.
         Riding (1 − margin)·μ that is margin·μN/m_eff, 0.2 m/s per s on the paper robot at
         μ = 0.3 (a slip of 0.2 m/s lasts 1 s: 10 % of an aggressive run); at
@@ -54,6 +55,9 @@ class TractionTuning:
         low floor (14 → 6 slipping steps at μ = 0.3) but the sudden cut can make the
         attribution accuse rolling wheels: on ``aggressive`` at μ = 0.35 on the wet strip two
         wheels were handed μ ≈ 0.1 for seconds and the robot ended 2 m off (0.2 m without).
+    regrip_speed_m_s : the regrip bound applies only while the wheel's estimated slip speed ŝ
+        exceeds this [m/s] (0: under every slipping wheel): a fast slip is unambiguous, while a
+        small one is where the attribution can be wrong
     probe_hold_s : no probing for this long after a wheel's slip, at first [s]
     probe_hold_max_s : the longest hold, reached by doubling on the same floor [s]
     same_floor_tolerance : relative difference of two slips' μ within which the floor counts
@@ -77,7 +81,37 @@ class TractionTuning:
     rigid_threshold_rad_s : norm of the rigid-motion residual that corroborates a slip (n >= 4)
         [rad/s]; 2 rad/s is 6 mm/s of slip at the paper robot's wheel
     imu_threshold_m_s2 : wheels-vs-IMU acceleration mismatch that corroborates a slip [m/s²]
-    imu_bias_gain : per-sample gain of the accelerometer-bias tracker while no slip [-]
+    imu_bias_gain : per-sample gain of the IMU's bias trackers while the robot moves and no
+        wheel slips [-] (:mod:`mecanum_mpc.traction_imu`)
+    gyro_threshold_rad_s : wheels-vs-gyroscope yaw-rate mismatch that corroborates a slip
+        [rad/s]; 0.012 rad/s is 8 mm/s of slip on one of the paper robot's wheels, 7 times
+        the residual's noise from 0.3 rad/s of encoder noise (:mod:`mecanum_mpc.traction_imu`)
+    imu_rest_bias_gain : per-sample gain of the bias trackers while the robot stands still [-]
+    rest_speed_rad_s : every motor slower than this at both ends of an interval: at rest [rad/s]
+        (3 mm/s at the paper robot's wheel, over 3 σ of 0.3 rad/s encoder noise)
+    launch_slip_m_s : the cautious launch's design slip [m/s] (0, the default: no cautious
+        launch, so that on the nominal floor adaptation changes no voltage; 0.1 is the value
+        measured in BENCHMARKS.md, issue 13's section). The first
+        interval on an unknown floor slips before any sample can show it: a wheel asked ΔF
+        beyond μN from rest spins up with its own time constant τ_m = J_u/c (c = k_m/(k_n·R_A)
+        + b) to a slip of a²·ΔF/c·(1 − exp(−dt/τ_m)) by the first sample (6.9 mm/s per newton
+        on the paper robot, 1.9 on mecanum4). Each wheel therefore starts from the bound
+        μ_0,i = ``launch_floor_friction`` + launch_slip/(that slip per newton·N_i at rest)
+        (at 0.1 m/s: 0.52 on the paper robot; above the platform's μ, so no cautious launch,
+        on mecanum4),
+        and probes it up quickly (``launch_step``) while no slip is seen
+    launch_floor_friction : the least floor μ the cautious launch is designed for [-]
+    launch_step : while a wheel is still on its launch bound, each sample in which it carries
+        at least ``probe_usage`` of it without slipping raises it by this share at once [-],
+        until the platform's μ (0.52 → 0.63 → 0.75 → 0.8: three samples of a launch at the
+        limit); a slip ends the launch (the measured μ and the usual probing take over)
+    creep_speed_threshold_m_s : the creep test's threshold [m/s] (0: off): the slip velocity
+        integrated from the deficits WITHOUT the dead band (so that a slip creeping up by less
+        than ``slip_deadband_m_s2`` adds up), counted only for a wheel that rides its bound
+        (uses at least ``probe_usage`` of the bound handed on: a creep happens at the friction
+        limit under a bound that is too high). Measured on issue 13's grid at μ = 0.8 (noise
+        on, no slip): at most 7 mm/s on a riding wheel (bench_floor.py --grid); a creep of
+        0.28 m/s² (the RTI at μ 0.45 with the raised CG) reaches 12 mm/s within 70 ms
     """
 
     slip_acceleration_threshold_m_s2: float = 1.34
@@ -87,6 +121,7 @@ class TractionTuning:
     min_slip_friction: float = 0.1
     margin: float = 0.05
     regrip_margin: float = 0.0
+    regrip_speed_m_s: float = 0.0
     probe_hold_s: float = 0.5
     probe_hold_max_s: float = 8.0
     same_floor_tolerance: float = 0.1
@@ -97,6 +132,13 @@ class TractionTuning:
     rigid_threshold_rad_s: float = 2.0
     imu_threshold_m_s2: float = 1.5
     imu_bias_gain: float = 0.01
+    gyro_threshold_rad_s: float = 0.012
+    imu_rest_bias_gain: float = 0.1
+    rest_speed_rad_s: float = 1.0
+    creep_speed_threshold_m_s: float = 0.012
+    launch_slip_m_s: float = 0.0
+    launch_floor_friction: float = 0.3
+    launch_step: float = 0.2
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -109,6 +151,7 @@ class TractionTuning:
             "slip_acceleration_threshold_m_s2",
             "rigid_threshold_rad_s",
             "imu_threshold_m_s2",
+            "gyro_threshold_rad_s",
         )
         for name in positive:
             if getattr(self, name) == 0.0:
@@ -118,6 +161,7 @@ class TractionTuning:
             "regrip_margin",
             "probe_usage",
             "imu_bias_gain",
+            "imu_rest_bias_gain",
             "min_slip_friction",
         ):
             if getattr(self, name) >= 1.0:
@@ -138,22 +182,35 @@ class FrictionBounds:
         last sample (``regrip_margin``) until it regrips."""
         t = self.tuning
         regrip = self.friction * (1.0 - max(t.regrip_margin, t.margin)) / (1.0 - t.margin)
-        return np.where(self._slipped, regrip, self._released)
+        return np.where(self._regripping, regrip, self._released)
 
-    def __init__(self, n: int, nominal: float, tuning: TractionTuning) -> None:
+    def __init__(
+        self, n: int, nominal: float, tuning: TractionTuning, launch: FloatArray | None = None
+    ) -> None:
         self.nominal = float(nominal)
         self.tuning = tuning
-        self.friction = np.full(n, self.nominal)
+        # The cautious launch bound per wheel (TractionTuning.launch_slip_m_s), or none.
+        start = np.full(n, self.nominal) if launch is None else np.asarray(launch, dtype=float)
+        self.friction = np.minimum(start, self.nominal)
+        self._launch = self.friction < self.nominal  # still on the cautious launch bound
         self._tested = np.zeros(n)  # traction proven since the last slip [-]
         self._since_slip = np.full(n, math.inf)
         self._hold = np.full(n, tuning.probe_hold_s)
         self._slip_friction = np.full(n, np.nan)  # μ measured at each wheel's last slip
         self._slipped = np.zeros(n, dtype=bool)
-        self._released = np.full(n, self.nominal)  # μ̂ as last handed on in a probing step
+        self._regripping = np.zeros(n, dtype=bool)
+        self._released = self.friction.copy()  # μ̂ as last handed on in a probing step
 
-    def update(self, slipping: NDArray[np.bool_], used: FloatArray, dt: float) -> None:
+    def update(
+        self,
+        slipping: NDArray[np.bool_],
+        used: FloatArray,
+        dt: float,
+        slip_speed: FloatArray | None = None,
+    ) -> None:
         """One sample: ``slipping`` wheels measured μ = ``used`` (|F̂|/N); the others carried
-        ``used`` without slipping, over ``dt`` [s]."""
+        ``used`` without slipping, over ``dt`` [s]. ``slip_speed``: ŝ along each wheel's force
+        [m/s], for the regrip bound's gate (None: every slipping wheel is fast)."""
         t = self.tuning
         measured = np.minimum((1.0 - t.margin) * used, self.nominal)
         # Within one slip (consecutive slip steps) the least measured value holds: a step in
@@ -167,6 +224,8 @@ class FrictionBounds:
         self._tested = np.where(slipping, np.minimum(used, self.nominal), self._tested)
         self._tested = np.where(slipping, self._tested, np.maximum(self._tested, used))
         self._slipped = slipping.copy()
+        fast = True if slip_speed is None else slip_speed > t.regrip_speed_m_s
+        self._regripping = slipping & fast
         self._update_hold(slipping & ~continuing, used)
         self._since_slip = np.where(slipping, 0.0, self._since_slip + dt)
         probing = (~slipping) & (self._since_slip >= self._hold)
@@ -183,6 +242,21 @@ class FrictionBounds:
         step = self.friction >= self._released * (1.0 + t.probe_step)
         release = (self.friction < self._released) | step | (self.friction == self.nominal)
         self._released = np.where(release, self.friction, self._released)
+        self._update_launch(slipping, tested)
+
+    def _update_launch(self, slipping: NDArray[np.bool_], tested: NDArray[np.bool_]) -> None:
+        """The cautious launch (``TractionTuning.launch_slip_m_s``): a wheel that carried its
+        launch bound without slipping gets ``launch_step`` more at once; a slip ends it."""
+        t = self.tuning
+        self._launch &= ~slipping
+        # The probing above grew μ̂ a little; the launch bound is its own (last released).
+        base = np.where(self._launch, self._released, self.friction)
+        raised = np.minimum(base * (1.0 + t.launch_step), self.nominal)
+        launch_raise = self._launch & tested
+        grown = np.where(launch_raise, raised, base)
+        self.friction = np.where(self._launch, grown, self.friction)
+        self._released = np.where(self._launch, grown, self._released)
+        self._launch &= self.friction < self.nominal
 
     def _update_hold(self, onset: NDArray[np.bool_], used: FloatArray) -> None:
         """At a slip's first step: double the hold on the same floor, reset it on a new one."""
