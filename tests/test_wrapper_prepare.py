@@ -1,17 +1,19 @@
 """Step 0 prepared through the composition wrappers (issue 11, item 4).
 
 What must hold: a wrapper's ``prepare`` hands the inner controller what step 0 will hand it
-(the filter's estimate and load, the traction bound) before the inner controller prepares, so
-that step 0 meets the prepared problem. The independent path is the unprepared controller:
-step 0 after ``prepare`` gives its voltages to the bit (offline budget: the prepared solve is
-the same deterministic computation) in 0 iterations, where the unprepared one needs a cold
-solve. Each case also shows that a naive forward (the inner ``prepare`` with the raw sample, or
-without the bound) does *not* meet step 0's problem, so these tests can fail.
-``prepare_next`` is not forwarded (docstrings of the wrappers): with ``advance=True`` the steps
-are plain ones.
+(the filter's estimate and load, the traction bound, the estimated pose) before the inner
+controller prepares, so that step 0 meets the prepared problem. The independent path is the
+unprepared controller: step 0 after ``prepare`` gives its voltages to the bit (offline budget:
+the prepared solve is the same deterministic computation) in 0 iterations, where the
+unprepared one needs a cold solve. Each case also shows that a naive forward (the inner
+``prepare`` with the raw sample, without the bound, without the pose) does *not* meet step 0's
+problem, so these tests can fail. ``prepare_next`` is not forwarded (docstrings of the
+wrappers): with ``advance=True`` the steps are plain ones.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -21,14 +23,14 @@ from mecanum_mpc.controllers.adaptive_traction import AdaptiveTractionController
 from mecanum_mpc.controllers.base import SolverStatus
 from mecanum_mpc.controllers.offset_free import OffsetFreeController
 from mecanum_mpc.controllers.registry import ControllerOptions, make_controller
-from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S
+from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S, TrackingMode
 from mecanum_mpc.estimator import LoadTorqueEstimator
 from mecanum_mpc.model import PlatformModel
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform_file import resolve_platform
 from mecanum_mpc.reference import EnvelopePolicy, generate_reference
 from mecanum_mpc.scenario import load_scenario
-from mecanum_mpc.signals import Measurement, ReferencePreview
+from mecanum_mpc.signals import Measurement, PoseMeasurement, ReferencePreview
 from mecanum_mpc.simulator import PlantConfig, Simulator
 from mecanum_mpc.traction import TractionEstimator
 from mecanum_mpc.traction_bounds import TractionTuning
@@ -198,3 +200,63 @@ def test_wrappers_do_not_prepare_the_next_step():
         for advance in (False, True)
     ]
     np.testing.assert_array_equal(logs[0].applied_voltages, logs[1].applied_voltages)
+
+
+def _pose_preview() -> ReferencePreview:
+    """A straight path at (0.3, 0.1) m/s from the origin, with its poses."""
+    t = np.arange(HORIZON + 1) * DT
+    return ReferencePreview(
+        time_s=t,
+        body_velocity=np.tile((0.3, 0.1, 0.0), (HORIZON + 1, 1)),
+        body_acceleration=np.zeros((HORIZON + 1, 3)),
+        pose=np.c_[0.3 * t, 0.1 * t, np.zeros_like(t)],
+    )
+
+
+def _pose_tracking(kind: str, offset_free: bool):
+    options = ControllerOptions(
+        horizon=HORIZON,
+        track=TrackingMode.POSE,
+        offset_free=offset_free,
+        step_budget_s=OFFLINE_STEP_BUDGET_S,
+    )
+    return make_controller(kind, PAPER, options)
+
+
+def _with_fix(x: Measurement) -> Measurement:
+    """``x`` with a localisation fix at t = 0 near the path's start."""
+    fix = PoseMeasurement(
+        pose=np.array([0.02, -0.015, 0.03]), time_s=0.0, position_std_m=0.005, heading_std_rad=0.005
+    )
+    return dataclasses.replace(x, pose=fix)
+
+
+@pytest.mark.parametrize(
+    ("kind", "offset_free"), [("lmpc", False), ("lmpc", True), ("nmpc-rti", False)]
+)
+def test_pose_tracking_prepared_step0_is_the_unprepared_step0(kind, offset_free):
+    """The pose estimated at step 0 (restart at the path's start, the sample's fix) is handed
+    on before the inner prepare: step 0 meets the prepared problem."""
+    preview, x = _pose_preview(), _with_fix(_noisy(3))
+    plain = _pose_tracking(kind, offset_free).step(0.0, x, preview)
+    ctl = _pose_tracking(kind, offset_free)
+    prepared = ctl.prepare(preview, x)
+    assert ctl.last_estimate is None  # step 0 restarts the estimator itself
+    first = ctl.step(0.0, x, preview)
+    assert prepared.status is first.status is plain.status
+    np.testing.assert_array_equal(first.voltages, plain.voltages)
+    assert first.iterations == 0 < plain.iterations
+
+
+def test_pose_tracking_naive_forward_has_no_pose():
+    """The LMPC's prepare without the wrapper's set_pose has no pose to track: refused."""
+    ctl = _pose_tracking("lmpc", offset_free=False)
+    with pytest.raises(ValueError, match="set_pose"):
+        ctl.controller.prepare(_pose_preview(), _noisy(3))
+
+
+def test_pose_tracking_prepare_needs_poses():
+    ctl = _pose_tracking("lmpc", offset_free=False)
+    with pytest.raises(ValueError, match="poses"):
+        ctl.prepare(_preview(), None)
+    assert not hasattr(ctl, "prepare_next")

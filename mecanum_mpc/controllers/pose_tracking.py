@@ -14,11 +14,24 @@ wrapped chain (each wrapper's ``controller`` attribute): the first with ``set_po
 Start. ``reset`` resets the wrapped controller, and the estimator on the next step at the
 reference's initial pose (``preview.pose[0]`` of the first step, at that step's time): the
 robot is taken to start where its task starts.
+
+Preparation (issue 11). :meth:`PoseTrackingController.prepare`, called after ``reset`` before
+the clock starts (``run_closed_loop``), does step 0's pose estimate as step 0 will (the
+estimator restarted at ``preview.pose[0]`` at the preview's first time, updated with the
+expected sample and its fix), hands that pose on with ``set_pose``, then forwards the inner
+``prepare``; step 0 restarts the estimator and repeats the same update, so it meets the
+prepared problem. ``prepare_next`` is *not* forwarded: both MPCs' advance refuses pose
+tracking (the pose of the next sample is not predicted there; ``LinearMPC.prepare_next``,
+``NonlinearMPC.prepare_next`` return None), so the wrapper has no ``prepare_next`` and with
+``advance=True`` its steps are plain ones.
 """
 
 from __future__ import annotations
 
 import time
+
+import numpy as np
+from numpy.typing import NDArray
 
 from mecanum_mpc.controllers.base import Controller, ControlResult
 from mecanum_mpc.pose_estimator import PoseEstimate, PoseEstimator
@@ -103,11 +116,7 @@ class PoseTrackingController:
                 f"measurement must be a Measurement (odometry and fixes), got {measurement!r}"
             )
         if not self._started:
-            if preview.pose is None:
-                raise ValueError(
-                    "pose tracking needs a reference with poses (ReferencePreview.pose)"
-                )
-            self.pose_estimator.reset(preview.pose[0], time_s=time_s)
+            self._restart(time_s, preview)
             self._started = True
         estimate = self.pose_estimator.update(time_s, measurement)
         self.last_estimate = estimate
@@ -115,6 +124,57 @@ class PoseTrackingController:
         result = self.controller.step(time_s, measurement, preview)
         # The step time includes the estimator's update.
         return _with_step_time(result, max(result.step_time_s, time.perf_counter() - start))
+
+    def prepare(
+        self, preview: ReferencePreview, measurement: Measurement | NDArray | None = None
+    ) -> ControlResult | None:
+        """Prepare the wrapped controller's step 0 at the pose step 0 will estimate.
+
+        For the step right after ``reset`` (module docstring): the estimator is restarted at
+        the preview's first pose and time and updated with ``measurement`` (its fix included),
+        that pose set on the pose-tracking controller, then the wrapped ``prepare`` runs.
+        Step 0 restarts the estimator as without preparation (``last_estimate`` stays None).
+
+        Parameters
+        ----------
+        preview : the reference rows 0..N of step 0, with its poses
+        measurement : the expected step-0 sample, a :class:`Measurement` or its channels
+            (φ, i), shape (2n,)  [rad/s, A]; None: at rest
+
+        Returns
+        -------
+        The wrapped ``prepare``'s result, or None when the wrapped controller has none
+
+        Raises
+        ------
+        ValueError : a preview without poses, a measurement of the wrong type or shape
+        """
+        inner = getattr(self.controller, "prepare", None)
+        if inner is None:
+            return None
+        sample = self._expected_sample(measurement)
+        t0 = float(preview.time_s[0])
+        self._restart(t0, preview)
+        self._target.set_pose(self.pose_estimator.update(t0, sample).pose)
+        return inner(preview, measurement)
+
+    def _restart(self, time_s: float, preview: ReferencePreview) -> None:
+        """The estimator restarted at the reference's first pose (module docstring)."""
+        if preview.pose is None:
+            raise ValueError("pose tracking needs a reference with poses (ReferencePreview.pose)")
+        self.pose_estimator.reset(preview.pose[0], time_s=time_s)
+
+    def _expected_sample(self, measurement: Measurement | NDArray | None) -> Measurement:
+        """``measurement`` as a Measurement of the estimator's platform (None: at rest)."""
+        if isinstance(measurement, Measurement):
+            return measurement
+        n = self.pose_estimator.n_wheels
+        x = np.zeros(2 * n) if measurement is None else np.asarray(measurement, dtype=float)
+        if x.shape != (2 * n,):
+            raise ValueError(
+                f"measurement must be a Measurement or {2 * n} channels (φ, i), got shape {x.shape}"
+            )
+        return Measurement(motor_speeds=x[:n], currents=x[n:])
 
 
 def _with_step_time(result: ControlResult, step_time_s: float) -> ControlResult:
