@@ -8,6 +8,7 @@ import dataclasses
 import pickle
 
 import numpy as np
+from effort_recorder import EffortRecorder
 
 from mecanum_mpc.closed_loop import run_closed_loop
 from mecanum_mpc.controllers.base import ControlResult, DeferredEffortResult
@@ -35,33 +36,10 @@ def _inputs(k: int) -> tuple[float, Measurement, ReferencePreview]:
     return k * DT, Measurement(np.zeros(3), np.zeros(3)), ReferencePreview(t, v, a)
 
 
-class _Recorder:
-    """Passes the closed loop's steps to the LMPC, keeps its results, and changes the
-    traction (part of the effort's snapshot) halfway; reads each effort at once if asked."""
-
-    def __init__(self, ctrl: LinearMPC, read_at_once: bool) -> None:
-        self.inner, self.read_at_once = ctrl, read_at_once
-        self.sample_time_s, self.horizon = ctrl.sample_time_s, ctrl.horizon
-        self.results: list[ControlResult] = []
-        self.efforts: list[np.ndarray] = []
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-    def step(self, time_s, measurement, preview):
-        if len(self.results) == 15:
-            self.inner.set_traction(np.array([0.3, 0.25, 0.35]))
-        r = self.inner.step(time_s, measurement, preview)
-        self.results.append(r)
-        if self.read_at_once:
-            self.efforts.append(r.predicted_friction_effort)
-        return r
-
-
 def _run(read_at_once: bool) -> list[np.ndarray]:
     # LTV: every step rewrites the rows (stage by stage) that the effort is evaluated on.
     ctrl = _controller(LinearizationMode.LTV)
-    rec = _Recorder(ctrl, read_at_once)
+    rec = EffortRecorder(ctrl, read_at_once, change_at=15)
     ref = generate_reference(load_scenario("aggressive"), DT, PlatformParams(), EnvelopePolicy.PASS)
     run_closed_loop(Simulator(PlantConfig()), rec, ref, duration_s=0.3)
     assert ctrl.linearization_count >= 25  # the rows were rewritten in between

@@ -12,9 +12,10 @@
 from __future__ import annotations
 
 import numpy as np
+from effort_recorder import EffortRecorder
 
 from mecanum_mpc.closed_loop import run_closed_loop
-from mecanum_mpc.controllers.base import ControlResult, MeasurementStatus
+from mecanum_mpc.controllers.base import MeasurementStatus
 from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
 from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
 from mecanum_mpc.controllers.tuning import MPCTuning
@@ -56,29 +57,6 @@ def test_an_implausible_channel_reaches_the_qp_as_the_supervisors_estimate() -> 
     np.testing.assert_array_equal(got.voltages, same.voltages)
 
 
-class _Recorder:
-    """Steps the RTI in a closed loop, changes the traction halfway (part of the parameters
-    the effort is evaluated at), and reads each effort at once if asked."""
-
-    def __init__(self, ctrl: NonlinearMPC, read_at_once: bool) -> None:
-        self.inner, self.read_at_once = ctrl, read_at_once
-        self.sample_time_s, self.horizon = ctrl.sample_time_s, ctrl.horizon
-        self.results: list[ControlResult] = []
-        self.efforts: list[np.ndarray] = []
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-    def step(self, time_s, measurement, preview):
-        if len(self.results) == 8:
-            self.inner.set_traction(np.array([0.3, 0.25, 0.35]))
-        r = self.inner.step(time_s, measurement, preview)
-        self.results.append(r)
-        if self.read_at_once:
-            self.efforts.append(r.predicted_friction_effort)
-        return r
-
-
 def test_rti_effort_read_late_equals_read_at_once() -> None:
     params = PlatformParams()
     ref = generate_reference(load_scenario("aggressive"), DT, params, EnvelopePolicy.PASS)
@@ -86,7 +64,7 @@ def test_rti_effort_read_late_equals_read_at_once() -> None:
     runs = []
     for read_at_once in (True, False):
         ctrl = NonlinearMPC(NMPCConfig(params=params, tuning=tuning, solver=NMPCSolver.RTI))
-        rec = _Recorder(ctrl, read_at_once)
+        rec = EffortRecorder(ctrl, read_at_once, change_at=8)
         run_closed_loop(Simulator(PlantConfig(params=params)), rec, ref, duration_s=0.15)
         runs.append(rec)
     at_once, late = runs
