@@ -478,6 +478,14 @@ class PlatformModel:
         k_m = np.broadcast_to(self.motor_constants.torque_constant_nm_per_a, (self.n_wheels,))
         return self.internal_torques / k_m[:, None]
 
+    def measured_channels(self, state: NDArray) -> NDArray[np.float64]:
+        """The sensor channels (φ, i) that a model state shows, shape (2n,) [rad/s; A]: the
+        state itself for n = 3 (its coordinates are φ), (K·ν, i) for n >= 4 (eq. (3))."""
+        x = np.asarray(state, dtype=float)
+        if self.coordinates is Coordinates.MOTOR_SPEEDS:
+            return x
+        return np.concatenate([self.speed_matrix @ x[:3], x[3:]])
+
     @property
     def normal_loads(self) -> NDArray[np.float64]:
         """N_i at rest at the nominal parameters, shape (n,) [N]."""

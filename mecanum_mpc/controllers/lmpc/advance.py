@@ -40,8 +40,6 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from mecanum_mpc.controllers.base import ControlResult, FallbackKind
 from mecanum_mpc.signals import ReferencePreview
 
@@ -80,11 +78,8 @@ def prepare_next(
         return None
     if not isinstance(preview, ReferencePreview):
         raise ValueError(f"preview must be a ReferencePreview, got {type(preview).__name__}")
-    x1 = x_pred[1]
-    # The measurement channels (φ, i) of the predicted state: φ = K·ν for n >= 4 (K⁺·K = I).
-    channels = (
-        x1 if ctrl._to_state is None else np.concatenate([ctrl.model.speed_matrix @ x1[:3], x1[3:]])
-    )
+    # The channels of the predicted state: read back by the step as a measurement (K⁺·K = I).
+    channels = ctrl.model.measured_channels(x_pred[1])
     kept = chain.begin_advance()
     try:
         with ctrl.budget.offline(limited=True, spent_s=result.step_time_s):

@@ -122,12 +122,8 @@ def prepare_next(
         return None
     if not isinstance(preview, ReferencePreview):
         raise ValueError(f"preview must be a ReferencePreview, got {type(preview).__name__}")
-    x1 = result.predicted_states[1]
-    # The channels (φ, i) of the predicted state: φ = K·ν for n >= 4 (K⁺·K = I).
-    to_state = ctrl._speeds_to_state
-    channels = (
-        x1 if to_state is None else np.concatenate([ctrl.model.speed_matrix @ x1[:3], x1[3:]])
-    )
+    # The channels of the predicted state: read back as a measurement (K⁺·K = I).
+    channels = ctrl.model.measured_channels(result.predicted_states[1])
     _, p, guess = ctrl._problem(channels, preview)
     res = rti.prepare(
         guess,
