@@ -73,6 +73,9 @@ __all__ = ["SolveChain"]
 # Statuses whose iterate is used after a model check: low accuracy, or stopped by a cap.
 _CHECKED = (SolverStatus.SOLVED_INACCURATE, SolverStatus.MAX_ITER, SolverStatus.TIME_LIMIT)
 _CAPPED = (SolverStatus.MAX_ITER, SolverStatus.TIME_LIMIT)
+# What an advance (prepare_next) replaces and a dropped one restores; u_prev and the fallback
+# count (first) come back in any case: the advance applies no voltage and is no step.
+_ADVANCE_KEPT = ("u_prev", "fallback_count", "z_ws", "y_ws", "_plan", "_plan_age", "x_pred")
 
 
 def _same_data(a: tuple[FloatArray, ...], b: tuple[FloatArray, ...]) -> bool:
@@ -189,15 +192,7 @@ class SolveChain:
         """Start solving the next step's QP at the predicted state, warm-started as a step
         would be; returns what must be restored if the advance is dropped (:meth:`end_advance`).
         """
-        kept = (
-            self.u_prev,
-            self.fallback_count,
-            self.z_ws,
-            self.y_ws,
-            self._plan,
-            self._plan_age,
-            self.x_pred,
-        )
+        kept = tuple(getattr(self, name) for name in _ADVANCE_KEPT)
         self._prepared, self._preparing = None, True
         return kept
 
@@ -216,15 +211,8 @@ class SolveChain:
     def abort_advance(self, kept: tuple) -> None:
         """Drop an advance: the warm start, plan and stored trajectory it replaced come back."""
         self._preparing, self._prepared, self._ws_current = False, None, False
-        (
-            self.u_prev,
-            self.fallback_count,
-            self.z_ws,
-            self.y_ws,
-            self._plan,
-            self._plan_age,
-            self.x_pred,
-        ) = kept
+        for name, value in zip(_ADVANCE_KEPT, kept, strict=True):
+            setattr(self, name, value)
 
     def cancel_advance(self) -> None:
         """A prepared plan that no step used (the supervisor braked instead): it is now the
