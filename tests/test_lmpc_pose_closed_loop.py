@@ -8,13 +8,13 @@ import math
 
 import numpy as np
 import pytest
+from pose_cases import loaded_case, moved_reference
 
 from mecanum_mpc.benchmark import PlantOptions
 from mecanum_mpc.closed_loop import run_closed_loop
 from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
 from mecanum_mpc.controllers.pose_tracking import PoseTrackingController
 from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S, MPCTuning, TrackingMode
-from mecanum_mpc.kinematics import body_to_world
 from mecanum_mpc.metrics import compute_metrics
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.plant_state import PlantState
@@ -36,15 +36,6 @@ def _controller(params, track):
     return ctl
 
 
-def _loaded_paper_step():
-    params = PlatformParams()
-    ref = generate_reference(load_scenario("paper_step"), 0.01, params)
-    plant = PlantOptions(payload_kg=5.0, load_torque_nm=(0.3, 0.3, 0.3)).plant_config(
-        params, ref.duration_s
-    )
-    return params, ref, plant
-
-
 def _check_pose_run(m) -> None:
     assert m.final_position_drift_m < 5e-3
     assert abs(m.final_heading_drift_rad) < 0.01
@@ -59,14 +50,14 @@ def test_pose_lmpc_ends_on_the_loaded_paper_step():
     ends within 5 mm and 0.01 rad of the reference pose (measured: 0.25 mm, 2.6 mrad; the
     heading offset is the unknown load's yaw torque over the heading weight, no integral
     action) and keeps the voltage and friction limits."""
-    params, ref, plant = _loaded_paper_step()
+    params, ref, plant = loaded_case("paper_step")
     log = run_closed_loop(Simulator(plant), _controller(params, TrackingMode.POSE), ref)
     _check_pose_run(compute_metrics(log, plant.params))
 
 
 def test_velocity_lmpc_drifts_where_the_pose_lmpc_does_not():
     """The same run with velocity tracking drifts by ~0.8 m (issue 14: 0.81 m)."""
-    params, ref, plant = _loaded_paper_step()
+    params, ref, plant = loaded_case("paper_step")
     log = run_closed_loop(Simulator(plant), _controller(params, TrackingMode.VELOCITY), ref)
     assert compute_metrics(log, plant.params).final_position_drift_m > 0.5
 
@@ -114,29 +105,15 @@ def test_aggressive_is_recovered_after_the_stop():
     assert m.peak_voltage_ratio <= 1.0 + 1e-9
 
 
-def _moved(ref, start: np.ndarray) -> SampledReference:
-    """The same body-frame reference with its world poses turned and moved to start at
-    ``start`` (the rigid motion of the plane that maps the origin's pose onto it)."""
-    pose = np.asarray(ref.pose, dtype=float)
-    moved = np.empty_like(pose)
-    moved[:, :2] = start[:2] + body_to_world(np.full(len(pose), start[2]), pose)[:, :2]
-    moved[:, 2] = pose[:, 2] + start[2]
-    return SampledReference(ref.dt, ref.body_velocity, ref.body_acceleration, moved)
-
-
 def test_rotated_world_gives_the_same_voltages():
     """Planar motion is invariant under rigid motions of the world: started at a turned and
     shifted pose on the same turned and shifted task (spin_translate through θ = π, 5 kg,
     0.3 N·m per wheel, 1 s), the pose LMPC applies the same voltages."""
-    params = PlatformParams()
-    ref = generate_reference(load_scenario("spin_translate"), 0.01, params)
-    plant = PlantOptions(payload_kg=5.0, load_torque_nm=(0.3, 0.3, 0.3)).plant_config(
-        params, ref.duration_s
-    )
+    params, ref, plant = loaded_case("spin_translate")
     base = SampledReference(ref.dt, ref.body_velocity, ref.body_acceleration, ref.pose)
     start = np.array([3.0, -2.0, 2.9])
     runs = []
-    for reference, pose in ((base, np.zeros(3)), (_moved(base, start), start)):
+    for reference, pose in ((base, np.zeros(3)), (moved_reference(base, start), start)):
         log = run_closed_loop(
             Simulator(plant),
             _controller(params, TrackingMode.POSE),

@@ -7,15 +7,14 @@ import math
 
 import numpy as np
 import pytest
+from pose_cases import loaded_case, moved_reference
 
 from mecanum_mpc.benchmark import PlantOptions
 from mecanum_mpc.closed_loop import run_closed_loop
 from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
 from mecanum_mpc.controllers.pose_tracking import PoseTrackingController
 from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S, MPCTuning, TrackingMode
-from mecanum_mpc.kinematics import body_to_world
 from mecanum_mpc.metrics import compute_metrics
-from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.plant_state import PlantState
 from mecanum_mpc.platform_file import resolve_platform
 from mecanum_mpc.pose_estimator import PoseEstimator
@@ -35,15 +34,6 @@ def _controller(params, solver, track):
     return ctl
 
 
-def _loaded_paper_step():
-    params = PlatformParams()
-    ref = generate_reference(load_scenario("paper_step"), 0.01, params)
-    plant = PlantOptions(payload_kg=5.0, load_torque_nm=(0.3, 0.3, 0.3)).plant_config(
-        params, ref.duration_s
-    )
-    return params, ref, plant
-
-
 @pytest.mark.parametrize(
     "solver", [NMPCSolver.RTI, pytest.param(NMPCSolver.IPOPT, marks=pytest.mark.slow)]
 )
@@ -54,7 +44,7 @@ def test_pose_tracking_removes_the_drift_of_velocity_tracking(solver):
     and 0.01 rad of the reference pose (measured: 0.3 mm, 2.7 mrad), and keeps the voltage
     and friction limits.
     """
-    params, ref, plant = _loaded_paper_step()
+    params, ref, plant = loaded_case("paper_step")
     metrics = {}
     for track in (TrackingMode.VELOCITY, TrackingMode.POSE):
         log = run_closed_loop(Simulator(plant), _controller(params, solver, track), ref)
@@ -86,16 +76,6 @@ def test_pose_tracking_on_four_wheels():
     assert m.fallback_count == 0
 
 
-def _rotated(ref, start: np.ndarray) -> SampledReference:
-    """The same body-frame reference with its world pose turned and moved to start at
-    ``start`` (the rigid motion of the plane that maps the origin's pose onto it)."""
-    pose = np.asarray(ref.pose, dtype=float)
-    moved = np.empty_like(pose)
-    moved[:, :2] = start[:2] + body_to_world(np.full(len(pose), start[2]), pose)[:, :2]
-    moved[:, 2] = pose[:, 2] + start[2]
-    return SampledReference(ref.dt, ref.body_velocity, ref.body_acceleration, moved)
-
-
 @pytest.mark.parametrize(
     "solver", [NMPCSolver.RTI, pytest.param(NMPCSolver.IPOPT, marks=pytest.mark.slow)]
 )
@@ -103,17 +83,13 @@ def test_rotated_world_gives_the_same_voltages(solver):
     """Planar motion is invariant under rigid motions of the world: the robot started at a
     turned and shifted pose on the same turned and shifted task applies the same voltages
     (spin_translate, 5 kg, 0.3 N·m per wheel)."""
-    params = PlatformParams()
-    ref = generate_reference(load_scenario("spin_translate"), 0.01, params)
-    plant = PlantOptions(payload_kg=5.0, load_torque_nm=(0.3, 0.3, 0.3)).plant_config(
-        params, ref.duration_s
-    )
+    params, ref, plant = loaded_case("spin_translate")
     base = SampledReference(ref.dt, ref.body_velocity, ref.body_acceleration, ref.pose)
     # The reference turns by 0.79 rad in the first second: from θ = 2.9 it passes π, so the
     # estimator's wrapped heading and the reference's unwrapped one part by 2π.
     start = np.array([3.0, -2.0, 2.9])
     runs = []
-    for reference, pose in ((base, np.zeros(3)), (_rotated(base, start), start)):
+    for reference, pose in ((base, np.zeros(3)), (moved_reference(base, start), start)):
         ctl = _controller(params, solver, TrackingMode.POSE)
         log = run_closed_loop(
             Simulator(plant),
