@@ -1,0 +1,336 @@
+"""The linearised MPC's QP condensed: the states eliminated, for a dense active-set solver.
+
+The sparse QP of :mod:`~mecanum_mpc.controllers.lmpc.qp_layout`, in the scaled variables OSQP
+sees (z̃ = D_c⁻¹·z, rows scaled by D_r, P̃ = D_c·P·D_c; the same q̃, l̃, ũ and the same values
+of Ã the OSQP path builds: this module reads them, it derives nothing from the model)::
+
+    min ½·z̃ᵀP̃z̃ + q̃ᵀz̃   s.t.  l̃ <= Ã·z̃ <= ũ,      z̃ = (x̃_0..x̃_N, ũ_0..ũ_{N−1}, s̃_0..s̃_{N−1})
+
+Formulation (task CD's C condensing follows it to the letter):
+
+- **Variables** w = (ũ_0, …, ũ_{N−1}, s̃_0, …, s̃_{N−1}): the layout's columns after the states, in
+  the layout's order (n·N voltages, then N slacks when soft; 75 + 25 = 100 for the paper's
+  robot at N = 25). The states are eliminated.
+- **Equality rows** (init and dynamics, the first nx·(N+1) rows, right-hand side e = l̃ of those
+  rows): row block 0 is d_0 ⊙ x̃_0 = e_0, row block k+1 is Ã_k·x̃_k + B̃_k·ũ_k + d_{k+1} ⊙ x̃_{k+1}
+  = e_{k+1} (d the scaled diagonal of the ±I blocks, ±1 up to the scaling's rounding). The block
+  forward recursion x̃_{k+1} = (e_{k+1} − Ã_k·x̃_k − B̃_k·ũ_k) / d_{k+1} gives
+
+      x̃ = T·ũ + Φ·x̃_0 + t_b,   T (nx·(N+1), n·N) block lower triangular, Φ (nx·(N+1), nx)
+
+  (Φ the free response to the measured state, e_0 = d_0 ⊙ x̃_0; t_b the response to the dynamics
+  rows' e_1..e_N, the linearisation's affine terms and the load torque), T and Φ computed at a
+  re-linearisation in O(N²) small blocks (:meth:`CondensedQP.relinearize`), t_b when e_1..e_N
+  change (a refresh: re-linearisation, load torque), one block recursion.
+- **Cost** ½·wᵀHw + fᵀw with H = P̃_ww + Tᵀ·Q̃·T (Q̃ the block-diagonal state part of P̃; P̃ has
+  no state–input cross terms, checked) and f = q̃_w + [Tᵀ·q̃_x + Tᵀ·Q̃·(Φ·x̃_0 + t_b) ; 0].
+- **Simple bounds** (DAQP's first n_w constraints, one per variable of w): the rows with a single
+  entry a on a w column, the voltage rows (ũ_k, row 0 also carrying the rate limit to u_{−1})
+  and the slack rows (s̃_k >= 0): l̃_r/a <= w_j <= ũ_r/a (a > 0, checked). A variable without
+  such a row is unbounded (±1e30).
+- **General rows** G·w within [l̃ − g, ũ − g], every other inequality row in the layout's order
+  (friction, rate, current): G = Ã_ix·T + Ã_iw and g = Ã_ix·(Φ·x̃_0 + t_b), Ã_ix and Ã_iw the
+  rows' state and w columns.
+- Bounds beyond ±1e30 (OSQP's and DAQP's infinity) are clipped to it.
+
+Per step only x̃_0, q̃ and the bounds change (and at a refresh e_1..e_N):
+:meth:`CondensedQP.vectors` is four small dense products (f, g) and some slicing. The
+solution maps back to the sparse QP's z̃ by :meth:`CondensedQP.primal`, and DAQP's
+multipliers to the sparse QP's inequality rows by :meth:`CondensedQP.inequality_duals` (the
+sign convention of OSQP's y: > 0 at an upper, < 0 at a lower bound).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from mecanum_mpc.controllers.lmpc.qp_layout import QPLayout
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+__all__ = ["INFINITY", "CondensedQP"]
+
+INFINITY = 1e30
+"""Bounds at or beyond this magnitude are absent (OSQP_INFTY, DAQP_INF)."""
+
+
+def _positions(layout: QPLayout) -> IntArray:
+    """(m, n) index of each structural entry of Ã in ``layout.a_data()``'s order, −1 where
+    the pattern has none."""
+    pos = np.full((layout.m, layout.n), -1, dtype=np.int64)
+    cols = np.repeat(np.arange(layout.n), np.diff(layout.a_indptr))
+    pos[layout.a_indices, cols] = np.arange(layout.a_indices.size)
+    return pos
+
+
+class CondensedQP:
+    """The condensing of a layout's scaled QP (module docstring), with persistent buffers.
+
+    Parameters
+    ----------
+    layout : the QP's fixed layout (velocity tracking: a pose layout raises ``ValueError``)
+    p_scaled : P̃, the scaled cost matrix as OSQP gets it (its upper triangle, or all of it)
+
+    Attributes
+    ----------
+    n_w : number of condensed variables (n·N + N soft, n·N hard)
+    n_general : number of general rows
+    simple_rows : shape (n_w,)  the layout row of each variable's simple bound (−1: none)
+    general_rows : shape (n_general,)  the layout rows of G, in order
+    H : shape (n_w, n_w)  the condensed Hessian of the last re-linearisation
+    G : shape (n_general, n_w)  the general rows of the last re-linearisation
+    f, upper, lower : shape (n_w,), (n_w + n_general,) ×2  the last step's vectors (DAQP's
+        f, bupper, blower: simple bounds first)
+    """
+
+    def __init__(self, layout: QPLayout, p_scaled: sp.spmatrix) -> None:
+        if layout.e_cols is not None:
+            raise ValueError("the condensed QP supports velocity tracking only (no pose rows)")
+        N, nx, nu = layout.horizon, layout.nx, layout.nu
+        self.layout = layout
+        self.horizon, self.nx, self.nu = N, nx, nu
+        self.n_x = nx * (N + 1)
+        self.n_u = nu * N
+        self.n_w = layout.n - self.n_x
+        n_x, n_w = self.n_x, self.n_w
+        eq = layout.equality_rows
+        if not np.array_equal(eq, np.arange(n_x)) or not np.array_equal(
+            layout.x_cols.ravel(), np.arange(n_x)
+        ):
+            raise ValueError("the layout's states and equality rows must come first")
+        if not np.array_equal(layout.u_cols.ravel(), n_x + np.arange(self.n_u)):
+            raise ValueError("the layout's voltages must follow its states")
+        pos = _positions(layout)
+        self._pos_ad = np.stack(
+            [pos[layout.rows_dyn[k][:, None], layout.x_cols[k][None, :]] for k in range(N)]
+        )
+        self._pos_bd = np.stack(
+            [pos[layout.rows_dyn[k][:, None], layout.u_cols[k][None, :]] for k in range(N)]
+        )
+        diag_rows = np.concatenate([layout.rows_init[None], layout.rows_dyn])
+        self._pos_d = pos[diag_rows, layout.x_cols]  # (N+1, nx)
+        used = np.concatenate([self._pos_ad.ravel(), self._pos_bd.ravel(), self._pos_d.ravel()])
+        if np.any(used < 0) or np.count_nonzero(pos[:n_x] >= 0) != used.size:
+            raise ValueError("the equality rows must be the init and dynamics blocks alone")
+        self._classify_rows(pos)
+        self._cost_blocks(p_scaled)
+        m_g = self.general_rows.size
+        self.n_general = m_g
+        self.H = np.zeros((n_w, n_w))
+        self.G = np.zeros((m_g, n_w))
+        self.f = np.zeros(n_w)
+        self.upper = np.zeros(n_w + m_g)
+        self.lower = np.zeros(n_w + m_g)
+        self._T = np.zeros((N + 1, nx, self.n_u))
+        self._phi = np.zeros((N + 1, nx, nx))
+        self._tb = np.zeros((N + 1, nx))  # t_0 = 0: x̃_0 is Φ_0·x̃_0
+        self._powers = np.zeros((N + 1, nx, nx + nu))
+        self._gamma = np.zeros((N + 1, nx, nu))
+        k, j = np.meshgrid(np.arange(N + 1), np.arange(N), indexing="ij")
+        self._toeplitz = np.where(j < k, k - 1 - j, N)  # (N+1, N) index into Γ, N: zero
+        self.upper[:n_w] = INFINITY  # variables without a simple bound
+        self.lower[:n_w] = -INFINITY
+        self._relinearized = False
+
+    def _classify_rows(self, pos: IntArray) -> None:
+        """Simple-bound rows (one entry, on a w column not yet bounded) and general rows."""
+        n_x, n_w, m = self.n_x, self.n_w, self.layout.m
+        simple = np.full(n_w, -1, dtype=np.int64)
+        general = []
+        for r in range(n_x, m):
+            cols = np.flatnonzero(pos[r] >= 0)
+            if cols.size == 1 and cols[0] >= n_x and simple[cols[0] - n_x] < 0:
+                simple[cols[0] - n_x] = r
+            else:
+                general.append(r)
+        self.simple_rows = simple
+        self.general_rows = np.asarray(general, dtype=np.int64)
+        bounded = simple >= 0
+        self._bounded = np.flatnonzero(bounded)
+        self._simple_bounded_rows = simple[bounded]
+        self._pos_simple = pos[simple[bounded], n_x + self._bounded]
+        gen = pos[self.general_rows]
+        ix = gen[:, :n_x]
+        r_ix, c_ix = np.nonzero(ix >= 0)
+        # Ã_ix in CSR with a fixed pattern; its data gathered from a_data at a re-linearisation.
+        self._pos_ix = ix[r_ix, c_ix]
+        # np.nonzero lists (row, column) in row-major order: CSR's data order.
+        indptr = np.searchsorted(r_ix, np.arange(self.general_rows.size + 1))
+        self._a_ix = sp.csr_matrix(
+            (np.zeros(r_ix.size), c_ix, indptr), shape=(self.general_rows.size, n_x)
+        )
+        iw = gen[:, n_x:]
+        r_iw, c_iw = np.nonzero(iw >= 0)
+        self._flat_iw = r_iw * self.n_w + c_iw  # into G's data (C order)
+        self._pos_iw = iw[r_iw, c_iw]
+
+    def _cost_blocks(self, p_scaled: sp.spmatrix) -> None:
+        """Q̃_k (N+1, nx, nx) and P̃_ww from P̃; no state–w or cross-node state terms."""
+        P = sp.csc_matrix(p_scaled).toarray()
+        # OSQP's form is the upper triangle; a full matrix is taken as it is.
+        P_full = P + P.T - np.diag(np.diag(P)) if not np.any(np.tril(P, -1)) else P
+        n_x, lay = self.n_x, self.layout
+        if not np.allclose(P_full, P_full.T, rtol=0.0, atol=0.0):
+            raise ValueError("P must be symmetric (or its upper triangle)")
+        Q = np.stack([P_full[np.ix_(c, c)] for c in lay.x_cols])
+        xx = P_full[:n_x, :n_x].copy()
+        for c in lay.x_cols:
+            xx[np.ix_(c, c)] = 0.0
+        if np.any(xx) or np.any(P_full[:n_x, n_x:]):
+            raise ValueError("the condensing needs P̃ block-diagonal in the states, no x–w terms")
+        self._Q = Q
+        self._p_ww = P_full[n_x:, n_x:].copy()
+
+    # At a re-linearisation -------------------------------------------------------------------
+    def relinearize(self, a_data: FloatArray) -> None:
+        """T, Φ, H, G and the simple bounds' coefficients from Ã's values (``layout.a_data()``).
+
+        The block forward recursion over the N stages (module docstring; Φ the free response
+        to x̃_0); H's state part is one product Tᵀ·(Q̃·T).
+        Raises ``ValueError`` when a simple bound's coefficient is not > 0 or a state's
+        diagonal entry is zero.
+        """
+        nx = self.nx
+        Ad = a_data[self._pos_ad]  # (N, nx, nx)
+        Bd = a_data[self._pos_bd]  # (N, nx, nu)
+        d = a_data[self._pos_d]  # (N+1, nx)
+        if not np.all(d != 0.0):
+            raise ValueError("a state's coefficient in its equality row is zero")
+        inv = 1.0 / d
+        # −Ã_k/d_{k+1} and −B̃_k/d_{k+1}: x̃_{k+1} = A'_k·x̃_k + B'_k·ũ_k + e_{k+1}/d_{k+1}.
+        a_step = -Ad * inv[1:, :, None]
+        b_step = -Bd * inv[1:, :, None]
+        if np.all(a_step == a_step[0]) and np.all(b_step == b_step[0]):
+            self._recursion_uniform(a_step[0], b_step[0], inv[0])
+        else:
+            self._recursion(a_step, b_step, inv[0])
+        self._a_step, self._inv_d = a_step, inv
+        n_x, n_u = self.n_x, self.n_u
+        T, phi = self._T, self._phi
+        Tf = T.reshape(n_x, n_u)
+        QT = np.matmul(self._Q, T).reshape(n_x, n_u)
+        H = self.H
+        H[:] = self._p_ww
+        H[:n_u, :n_u] += Tf.T @ QT
+        # Symmetric to the last bit (DAQP factorises one triangle).
+        H[:] = 0.5 * (H + H.T)
+        self._a_ix.data[:] = a_data[self._pos_ix]
+        G = self.G
+        G[:, :n_u] = self._a_ix @ Tf
+        G[:, n_u:] = 0.0
+        G.reshape(-1)[self._flat_iw] += a_data[self._pos_iw]
+        coef = a_data[self._pos_simple]
+        if not np.all(coef > 0.0):
+            raise ValueError("a simple bound's coefficient must be > 0")
+        self._inv_coef = 1.0 / coef
+        # Per step: x̃ = Tf·ũ + Φ·x̃_0 + t_b, f_u = Tfᵀ·q̃_x + (Q̃T)ᵀ·(Φ·x̃_0 + t_b),
+        # g = Ã_ix·(Φ·x̃_0 + t_b); t_b the response to the dynamics rows' e (refresh).
+        phi_f = phi.reshape(n_x, nx)
+        self._Tf, self._phi_f = Tf, phi_f
+        self._QTT = np.ascontiguousarray(QT.T)
+        self._TfT = np.ascontiguousarray(Tf.T)
+        self._f_x0 = self._QTT @ phi_f
+        self._g_x0 = self._a_ix @ phi_f
+        self._e_dyn = None  # t_b of the new model is computed at the next vectors()
+        self._relinearized = True
+
+    def _recursion(self, a_step: FloatArray, b_step: FloatArray, inv0: FloatArray) -> None:
+        """T and Φ stage by stage: T_{k+1} = A'_k·T_k + B'_k in block column k, Φ_{k+1} =
+        A'_k·Φ_k (full-width products of contiguous blocks: fewer, faster numpy calls than
+        the non-zero part alone)."""
+        T, phi, nu = self._T, self._phi, self.nu
+        phi[0] = np.diag(inv0)
+        for k in range(self.horizon):
+            np.matmul(a_step[k], T[k], out=T[k + 1])
+            T[k + 1, :, k * nu : (k + 1) * nu] = b_step[k]
+            np.matmul(a_step[k], phi[k], out=phi[k + 1])
+
+    def _recursion_uniform(self, a_step: FloatArray, b_step: FloatArray, inv0: FloatArray) -> None:
+        """The same for one model at every stage (a linearisation at the operating point): T
+        is block Toeplitz, T_{k,j} = A'^{k−1−j}·B' for j < k, so one recursion of the N powers
+        X_m = A'^m·[diag(1/d_0) | B'] and one gather fill T and Φ."""
+        N, nx, nu = self.horizon, self.nx, self.nu
+        X = self._powers
+        X[0, :, :nx] = np.diag(inv0)
+        X[0, :, nx:] = b_step
+        for m in range(N):
+            np.matmul(a_step, X[m], out=X[m + 1])
+        self._phi[:] = X[:, :, :nx]
+        gamma = self._gamma  # (N+1, nx, nu), the last block zero (T's upper blocks)
+        gamma[:N] = X[:N, :, nx:]
+        # T (N+1, nx, N, nu) = Γ[k−1−j] (zero for j >= k).
+        self._T.reshape(N + 1, nx, N, nu)[:] = gamma[self._toeplitz].transpose(0, 2, 1, 3)
+
+    def _refresh(self, e_dyn: FloatArray) -> None:
+        """t_b, the states' response to the dynamics rows' right-hand side e_1..e_N (the
+        affine terms: linearisation offset, load torque), and its shares of f and g."""
+        N, nx = self.horizon, self.nx
+        tb = self._tb
+        e = e_dyn.reshape(N, nx) * self._inv_d[1:]
+        for k in range(N):
+            np.matmul(self._a_step[k], tb[k], out=tb[k + 1])
+            tb[k + 1] += e[k]
+        flat = tb.ravel()
+        self._f_b = self._QTT @ flat
+        self._g_b = self._a_ix @ flat
+        self._e_dyn = e_dyn.copy()
+
+    # Per step --------------------------------------------------------------------------------
+    def vectors(
+        self, q: FloatArray, lo: FloatArray, hi: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """DAQP's f (n_w,), bupper and blower (n_w + n_general,) for the sparse QP's scaled q̃,
+        l̃, ũ (written into the persistent ``f``, ``upper``, ``lower``)."""
+        if not self._relinearized:
+            raise RuntimeError("relinearize must be called before vectors")
+        nx, n_x, n_u, n_w = self.nx, self.n_x, self.n_u, self.n_w
+        e_dyn = lo[nx:n_x]
+        if self._e_dyn is None or not np.array_equal(e_dyn, self._e_dyn):
+            self._refresh(e_dyn)
+        x0 = lo[:nx]
+        f = self.f
+        f[:] = q[n_x:]
+        f[:n_u] += self._TfT @ q[:n_x] + self._f_x0 @ x0 + self._f_b
+        g = self._g_x0 @ x0 + self._g_b
+        rows = self.general_rows
+        up, low = self.upper, self.lower
+        up[n_w:] = hi[rows] - g
+        low[n_w:] = lo[rows] - g
+        b = self._bounded
+        srows = self._simple_bounded_rows
+        up[b] = hi[srows] * self._inv_coef
+        low[b] = lo[srows] * self._inv_coef
+        np.minimum(up, INFINITY, out=up)
+        np.maximum(low, -INFINITY, out=low)
+        return f, up, low
+
+    def primal(self, w: FloatArray, lo: FloatArray) -> FloatArray:
+        """The sparse QP's scaled z̃ (n,) of a condensed solution w (n_w,) for the bounds ``lo``
+        that :meth:`vectors` last saw: x̃ = T·ũ + Φ·x̃_0 + t_b, then w."""
+        x = self._Tf @ w[: self.n_u] + self._phi_f @ lo[: self.nx] + self._tb.ravel()
+        return np.concatenate([x, w])
+
+    def inequality_duals(self, lam: FloatArray) -> FloatArray:
+        """DAQP's multipliers (n_w + n_general,) as the sparse QP's y (m,) on its inequality
+        rows (a simple bound's divided by its coefficient); the equality rows' entries, which
+        the condensing eliminates, are 0."""
+        y = np.zeros(self.layout.m)
+        b = self._bounded
+        y[self.simple_rows[b]] = lam[b] * self._inv_coef
+        y[self.general_rows] = lam[self.n_w :]
+        return y
+
+    def active_set(self, y: FloatArray) -> NDArray[np.int32]:
+        """DAQP's ``sense`` (n_w + n_general,) of the sparse QP's inequality duals y (m,):
+        1 active at the lower bound (y < 0), 3 at the upper (y > 0), 0 inactive."""
+        lam = np.zeros(self.n_w + self.n_general)
+        b = self._bounded
+        lam[b] = y[self.simple_rows[b]]
+        lam[self.n_w :] = y[self.general_rows]
+        sense = np.zeros(lam.size, dtype=np.int32)
+        sense[lam < 0.0] = 1
+        sense[lam > 0.0] = 3
+        return sense
