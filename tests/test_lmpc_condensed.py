@@ -228,6 +228,23 @@ def test_refresh_follows_the_load_torque():
     np.testing.assert_allclose(cqp.primal(w, lo2), _solve_sparse(P, q2, A, lo2, hi2), atol=1e-6)
 
 
+def test_the_optimal_active_set_as_a_warm_start_needs_no_change():
+    """DAQP started from the optimum's own active set (``active_set`` of the sparse QP's duals)
+    has nothing to add or remove: at most one iteration, against many from a cold start."""
+    ctrl = _controller("soft")
+    x0 = np.r_[20.0, -35.0, 10.0, 0.5, -0.8, 0.2]
+    P, q, A, lo, hi = _problem(ctrl, x0, [0.9, 0.5, 2.5])
+    cqp, _, y = _solve_condensed(ctrl, P, q, A, lo, hi)
+    f, bu, bl = cqp.vectors(q, lo, hi)
+    sense = cqp.active_set(y)
+    assert np.count_nonzero(sense) > 10
+    w_cold, _, _, cold = daqp.solve(cqp.H, f, cqp.G, bu, bl)
+    w_warm, _, flag, warm = daqp.solve(cqp.H, f, cqp.G, bu, bl, sense)
+    assert flag == 1
+    assert warm["iterations"] <= 1 < cold["iterations"]
+    np.testing.assert_allclose(w_warm, w_cold, rtol=0, atol=1e-9)
+
+
 def test_pose_layout_is_refused():
     ctrl = LinearMPC(LMPCConfig(tuning=MPCTuning(horizon=4), track=TrackingMode.POSE))
     P = ctrl.layout.scale_p(ctrl._cost_matrix())

@@ -319,18 +319,19 @@ class CondensedQP:
         the condensing eliminates, are 0."""
         y = np.zeros(self.layout.m)
         b = self._bounded
-        y[self.simple_rows[b]] = lam[b] * self._inv_coef
+        y[self._simple_bounded_rows] = lam[b] * self._inv_coef
         y[self.general_rows] = lam[self.n_w :]
         return y
 
     def active_set(self, y: FloatArray) -> NDArray[np.int32]:
-        """DAQP's ``sense`` (n_w + n_general,) of the sparse QP's inequality duals y (m,):
-        1 active at the lower bound (y < 0), 3 at the upper (y > 0), 0 inactive."""
+        """DAQP's ``sense`` (n_w + n_general,) of the sparse QP's inequality duals y (m,): the
+        rows with y < 0 active at their lower bound (DAQP's flags ACTIVE | LOWER = 3), y > 0 at
+        the upper (ACTIVE = 1), the others inactive (0)."""
         lam = np.zeros(self.n_w + self.n_general)
         b = self._bounded
-        lam[b] = y[self.simple_rows[b]]
+        lam[b] = y[self._simple_bounded_rows]
         lam[self.n_w :] = y[self.general_rows]
         sense = np.zeros(lam.size, dtype=np.int32)
-        sense[lam < 0.0] = 1
-        sense[lam > 0.0] = 3
+        sense[lam < 0.0] = 3
+        sense[lam > 0.0] = 1
         return sense
