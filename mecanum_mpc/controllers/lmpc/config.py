@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mecanum_mpc.controllers.daqp_workspace import DAQPSettings
 from mecanum_mpc.controllers.lmpc.pose_grid import pose_nodes
 from mecanum_mpc.controllers.lmpc.qp_layout import VariableScaling
 from mecanum_mpc.controllers.osqp_workspace import OSQPSettings
@@ -22,6 +23,13 @@ class LinearizationMode(enum.Enum):
     LTV = "ltv"  # per stage, along the previous predicted trajectory (shifted)
 
 
+class QPSolver(enum.Enum):
+    """The solver of the linearised MPC's QP."""
+
+    OSQP = "osqp"  # the sparse QP, ADMM (every published number)
+    DAQP = "daqp"  # the condensed QP, dual active set (lmpc.condensed, daqp_workspace)
+
+
 class LMPCSolveError(RuntimeError):
     """Raised by a ``strict`` controller when OSQP returns no acceptable plan."""
 
@@ -35,7 +43,13 @@ class LMPCConfig:
     params : the controller's model: the paper's :class:`PlatformParams` (default) or any
         :class:`~mecanum_mpc.platform.Platform` of n >= 3 Mecanum or omni wheels
     tuning : horizon, sample time, weights, constraints (shared with the NMPC)
-    solver : OSQP settings
+    solver : OSQP settings (with ``QPSolver.DAQP`` only its slack scaling rule applies:
+        ``scaling`` > 0 scales the slack column by 1/l1, as the OSQP path's QP)
+    qp_solver : ``OSQP`` (default: the sparse QP) or ``DAQP``: the same QP condensed (the
+        states eliminated, :mod:`~mecanum_mpc.controllers.lmpc.condensed`) and solved exactly
+        by DAQP's active-set method (:mod:`~mecanum_mpc.controllers.daqp_workspace`); velocity
+        tracking only (``TrackingMode.POSE`` raises ``ValueError``)
+    daqp : DAQP settings (``QPSolver.DAQP``)
     linearization : where the model is linearised
     gyroscopic : include the body-frame gyroscopic terms in the prediction model
     relinearize_threshold : OPERATING_POINT only: re-linearise when any body-velocity component
@@ -78,10 +92,21 @@ class LMPCConfig:
     pose_relinearize_threshold: float = 0.05
     pose_error_limit: tuple[float, float] | None = (0.05, 0.1)
     pose_node_stride: int = 2
+    qp_solver: QPSolver = QPSolver.OSQP
+    daqp: DAQPSettings = field(default_factory=DAQPSettings)
 
     def __post_init__(self) -> None:
         if not isinstance(self.track, TrackingMode):
             raise ValueError(f"track must be a TrackingMode, got {self.track!r}")
+        if not isinstance(self.qp_solver, QPSolver):
+            raise ValueError(f"qp_solver must be a QPSolver, got {self.qp_solver!r}")
+        if not isinstance(self.daqp, DAQPSettings):
+            raise ValueError(f"daqp must be DAQPSettings, got {type(self.daqp).__name__}")
+        if self.qp_solver is QPSolver.DAQP and self.track is not TrackingMode.VELOCITY:
+            raise ValueError(
+                "qp_solver=QPSolver.DAQP supports velocity tracking only (track=VELOCITY): "
+                "the condensed QP has no pose rows"
+            )
         threshold = self.pose_relinearize_threshold
         if isinstance(threshold, bool) or not (np.isfinite(threshold) and threshold >= 0.0):
             raise ValueError(

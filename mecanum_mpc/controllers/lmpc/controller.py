@@ -118,7 +118,12 @@ from mecanum_mpc.controllers.budget import StepBudget
 from mecanum_mpc.controllers.disturbance import validate_load_torque, validate_traction
 from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck, SafeBrake
 from mecanum_mpc.controllers.lmpc.advance import prepare_next
-from mecanum_mpc.controllers.lmpc.config import LinearizationMode, LMPCConfig, LMPCSolveError
+from mecanum_mpc.controllers.lmpc.config import (
+    LinearizationMode,
+    LMPCConfig,
+    LMPCSolveError,
+    QPSolver,
+)
 from mecanum_mpc.controllers.lmpc.eqp_start import EqualityStart
 from mecanum_mpc.controllers.lmpc.linearization import Linearizer
 from mecanum_mpc.controllers.lmpc.prediction import PredictionModel
@@ -141,6 +146,7 @@ __all__ = [
     "LinearMPC",
     "LinearizationMode",
     "OSQPSettings",
+    "QPSolver",
     "VariableScaling",
 ]
 
@@ -232,7 +238,7 @@ class LinearMPC:
             qp.pose_rows,
             self.fallback,
             self.budget,
-            config.solver,
+            config.daqp if config.qp_solver is QPSolver.DAQP else config.solver,
             strict=config.strict,
             u_max=self._u_max,
         )

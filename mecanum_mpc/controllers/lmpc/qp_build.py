@@ -20,7 +20,9 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from mecanum_mpc.controllers.lmpc.config import LMPCConfig
+from mecanum_mpc.controllers.daqp_workspace import DAQPWorkspace
+from mecanum_mpc.controllers.lmpc.condensed import CondensedQP
+from mecanum_mpc.controllers.lmpc.config import LMPCConfig, QPSolver
 from mecanum_mpc.controllers.lmpc.eqp_start import EqualityStart
 from mecanum_mpc.controllers.lmpc.pose_error import PoseErrorRows
 from mecanum_mpc.controllers.lmpc.prediction import PredictionModel
@@ -46,7 +48,8 @@ class QPPieces:
     pose_rows : the pose-error rows (``TrackingMode.POSE``) or None
     terminal : shape (nx, nx)  the terminal weight P_f on the SI state deviation
     data : the per-step data buffers, linearised at rest
-    solver : the OSQP workspace, set up with the QP at rest
+    solver : the OSQP workspace (or, ``QPSolver.DAQP``, the DAQP workspace of the condensed
+        QP), set up with the QP at rest
     eqp : the equality-constrained cold start (``ColdStart.EQUALITY_QP``) or None
     """
 
@@ -54,7 +57,7 @@ class QPPieces:
     pose_rows: PoseErrorRows | None
     terminal: FloatArray
     data: LMPCQPData
-    solver: OSQPWorkspace
+    solver: OSQPWorkspace | DAQPWorkspace
     eqp: EqualityStart | None
 
 
@@ -173,6 +176,11 @@ def build_qp(
         pose_rows.rest(data.lo, data.hi)
     data.linearize(np.zeros((tuning.horizon + 1, model.n_states)), exact=True, uniform=None)
     P = layout.scale_p(cost_matrix(layout, config, velocity_map, terminal))
+    if config.qp_solver is QPSolver.DAQP:
+        # The same scaled QP, condensed (lmpc.condensed); DAQP needs no equality start.
+        condensed = CondensedQP(layout, P)
+        daqp_ws = DAQPWorkspace(condensed, data.q, data.lo, data.hi, layout.a_data(), config.daqp)
+        return QPPieces(layout, pose_rows, terminal, data, daqp_ws, None)
     solver = OSQPWorkspace(
         P, data.q, layout.a_matrix(), data.lo, data.hi, config.solver.osqp_kwargs()
     )

@@ -49,6 +49,7 @@ from mecanum_mpc.controllers.base import (
     SolverStatus,
 )
 from mecanum_mpc.controllers.budget import StepBudget
+from mecanum_mpc.controllers.daqp_workspace import DAQP_STATUS, DAQPSettings, DAQPWorkspace
 from mecanum_mpc.controllers.fallback import CheckedFallback
 from mecanum_mpc.controllers.lmpc.config import LMPCSolveError
 from mecanum_mpc.controllers.lmpc.eqp_start import (
@@ -88,7 +89,8 @@ class SolveChain:
 
     Parameters
     ----------
-    solver : the OSQP workspace, set up once with the QP at rest
+    solver : the OSQP workspace, set up once with the QP at rest (or the DAQP workspace of
+        the condensed QP, ``LMPCConfig.qp_solver``: the same calls)
     eqp : the equality-constrained start (``ColdStart.EQUALITY_QP``) or None
     data : the QP's per-step numbers (unpacking, shifted warm start, predicted effort)
     pose_rows : the pose-error rows (pose tracking) or None
@@ -109,13 +111,13 @@ class SolveChain:
 
     def __init__(
         self,
-        solver: OSQPWorkspace,
+        solver: OSQPWorkspace | DAQPWorkspace,
         eqp: EqualityStart | None,
         data: LMPCQPData,
         pose_rows: PoseErrorRows | None,
         fallback: CheckedFallback,
         budget: StepBudget,
-        settings: OSQPSettings,
+        settings: OSQPSettings | DAQPSettings,
         *,
         strict: bool,
         u_max: float,
@@ -128,6 +130,8 @@ class SolveChain:
         self._u_max = u_max
         self.a_sent = self.layout.a_data()
         self._time_cap = settings.time_limit_s  # [s] or None: only the step budget
+        # The condensed QP on DAQP (LMPCConfig.qp_solver) reports DAQP's exit flags.
+        self._status_map = DAQP_STATUS if isinstance(solver, DAQPWorkspace) else STATUS_MAP
         self.reset()
 
     def reset(self) -> None:
@@ -255,7 +259,7 @@ class SolveChain:
                 self.a_sent = a_data
             self._warm_start(x0, q, lo, hi)
             res = self._solve(cold=self.z_ws is None, start=start)
-            status = STATUS_MAP.get(res.status, SolverStatus.NUMERICAL_ERROR)
+            status = self._status_map.get(res.status, SolverStatus.NUMERICAL_ERROR)
             solve_time, iterations = res.solve_time_s, res.iterations
             if not math.isfinite(np.add.reduce(res.x)):  # ndarray.sum without its wrapper
                 status, res = SolverStatus.NUMERICAL_ERROR, None
@@ -288,9 +292,9 @@ class SolveChain:
             if isinstance(value, bool) or not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be > 0, got {value!r}")
             changes[name] = int(value) if name == "max_iter" else float(value)
-        if "time_limit" in changes:
-            self._time_cap = changes.pop("time_limit")
-        self.solver.update_settings(**changes)
+        cap = changes.pop("time_limit", self._time_cap)
+        self.solver.update_settings(**changes)  # DAQP: ValueError for OSQP's tolerances
+        self._time_cap = cap
 
     def _time_limit(self, budget_left: float) -> float:
         """OSQP's time limit: what the budget has left, or the configured one if tighter."""
@@ -382,7 +386,8 @@ class SolveChain:
             res = None
         strict_fail = res is None or kind is not FallbackKind.NONE
         if strict_fail and self._strict:
-            raise LMPCSolveError(f"OSQP returned {status.value} at t = {time_s} s")
+            name = "DAQP" if self._status_map is DAQP_STATUS else "OSQP"
+            raise LMPCSolveError(f"{name} returned {status.value} at t = {time_s} s")
         if res is None:
             return self._fall_back(x0, w, status, solve_time, iterations, start)
         return self._accept(res, status, kind, solve_time, iterations, start)
