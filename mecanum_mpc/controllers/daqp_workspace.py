@@ -211,7 +211,7 @@ class DAQPWorkspace:
             self._time_cap = float(settings["time_limit"])
         self._model.settings = self._settings
 
-    def warm_start(self, x: FloatArray, y: FloatArray) -> None:
+    def warm_start(self, x: FloatArray | None, y: FloatArray) -> None:
         """Start from the active set of the sparse QP's duals y (``SHIFTED``), or keep DAQP's
         own working set (``KEPT``); zero duals (no plan) start cold in both modes."""
         del x  # an active-set method starts from a working set, not a point

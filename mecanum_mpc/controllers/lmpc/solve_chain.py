@@ -328,9 +328,13 @@ class SolveChain:
             else:
                 self.solver.warm_start(start.z, start.y)
             return
-        # Shifted plan made consistent with this step's data (LMPCQPData.shifted_primal).
-        z = self.data.shifted_primal(self.z_ws, x0)
+        # Shifted plan made consistent with this step's data (LMPCQPData.shifted_primal); an
+        # active-set solver (DAQP) starts from the duals' active set alone.
         y = self.y_ws[lay.y_shift]
+        if isinstance(self.solver, DAQPWorkspace):
+            self.solver.warm_start(None, y)
+            return
+        z = self.data.shifted_primal(self.z_ws, x0)
         if self.pose_rows is not None:
             self.pose_rows.warm_start(z, y, self.z_ws, self.y_ws)
         self.solver.warm_start(z, y)
