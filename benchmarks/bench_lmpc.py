@@ -1,4 +1,4 @@
-"""Per-step time and closed-loop metrics of the linearised MPC (OSQP) against the full simulator.
+"""Per-step time and closed-loop metrics of the linearised MPC (OSQP, DAQP) against the simulator.
 
 Problem: the 6-state model, 3 voltages, horizons N = 10, 25, 50 at dt = 10 ms; hard |u| <= 24 V
 on every stage, the soft friction-effort bound |u_m| <= 1 at both ends of every interval
@@ -20,12 +20,22 @@ the predicted state; its "step" rows are the feedback phase, and the script prin
 preparation phase and the sum of both per period beside them,
 :mod:`mecanum_mpc.controllers.lmpc.advance`), LMPC along the previous trajectory (LTV, OSQP
 scaling off: it updates A every step), the same LMPC with the effort bounded only at the sample
-instants (the "straightforward" formulation), and the PI baseline for the closed-loop metrics.
+instants (the "straightforward" formulation), the operating-point LMPC with its QP condensed and
+solved by DAQP (``lmpc-op-daqp``, ``QPSolver.DAQP``: DAQP's kept working set as the warm start;
+``lmpc-op-daqp-shifted``: the last active set shifted one stage; ``lmpc-op-daqp+advance``: with
+the feedback/preparation split, which moves the re-linearisations, DAQP's refactorisation
+included, into the preparation phase), and the PI baseline for the
+closed-loop metrics. For each DAQP variant, the commanded voltages' difference to ``lmpc-op``
+(OSQP) on the same closed loops and both metrics side by side ("QP" rows: the solver's own
+time, OSQP's or DAQP's).
 Per variant, issue 11's goal (max over every step including step 0 <= 1 ms) in wall and thread
 CPU time.
 
 Run: ``python benchmarks/bench_lmpc.py [--horizons 10 25 50]
-[--scenarios figure_eight aggressive]``.
+[--scenarios figure_eight aggressive | all] [--variants lmpc-op lmpc-op-daqp …]``. Issue 15's
+DAQP comparison (N = 25, the six scenarios): ``python benchmarks/bench_lmpc.py --horizons 25
+--scenarios all --variants lmpc-op lmpc-op+advance lmpc-op-daqp lmpc-op-daqp+advance
+lmpc-op-daqp-shifted``.
 """
 
 from __future__ import annotations
@@ -41,13 +51,21 @@ from threadpoolctl import threadpool_limits
 
 from mecanum_mpc.closed_loop import ClosedLoopLog, run_closed_loop
 from mecanum_mpc.controllers.base import Controller
-from mecanum_mpc.controllers.lmpc import LinearizationMode, LinearMPC, LMPCConfig, OSQPSettings
+from mecanum_mpc.controllers.lmpc import (
+    DAQPSettings,
+    DAQPWarmStart,
+    LinearizationMode,
+    LinearMPC,
+    LMPCConfig,
+    OSQPSettings,
+    QPSolver,
+)
 from mecanum_mpc.controllers.pi import PIController
 from mecanum_mpc.controllers.tuning import ConstraintSettings, MPCTuning
 from mecanum_mpc.metrics import compute_metrics
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.reference import EnvelopePolicy, generate_reference
-from mecanum_mpc.scenario import load_scenario
+from mecanum_mpc.scenario import list_scenarios, load_scenario
 from mecanum_mpc.simulator import PlantConfig, Simulator
 
 DT = 0.01
@@ -64,8 +82,13 @@ def lmpc_variants(horizon: int) -> dict[str, tuple[Callable[[], Controller], boo
     # One Ruiz pass per matrix update costs ~15 µs more than none, and the L1-scaled slack
     # column needs OSQP's equilibration to keep the tolerance meaningful.
     ltv = replace(base, linearization=LinearizationMode.LTV, solver=OSQPSettings())
+    daqp = replace(base, qp_solver=QPSolver.DAQP)
+    daqp_shifted = replace(daqp, daqp=DAQPSettings(warm_start_mode=DAQPWarmStart.SHIFTED))
     return {
         "lmpc-op": (lambda: LinearMPC(base), False),
+        "lmpc-op-daqp": (lambda: LinearMPC(daqp), False),
+        "lmpc-op-daqp+advance": (lambda: LinearMPC(daqp), True),
+        "lmpc-op-daqp-shifted": (lambda: LinearMPC(daqp_shifted), False),
         "lmpc-op+advance": (lambda: LinearMPC(base), True),
         "lmpc-ltv": (lambda: LinearMPC(ltv), False),
         "lmpc-samples-only": (lambda: LinearMPC(samples), False),
@@ -137,12 +160,41 @@ def report_phases(label: str, phases: list[PhaseTimes], warmup: int) -> None:
     )
 
 
+def compare_solvers(by_label: dict[str, list[ClosedLoopLog]]) -> None:
+    """Each DAQP variant's commanded voltages against the OSQP LMPC's on the same closed loops
+    (max and median |Δu| over the wheels and steps) and the metrics that differ between
+    them side by side."""
+    if "lmpc-op" not in by_label:
+        return
+    for label, logs in by_label.items():
+        if "daqp" not in label or "advance" in label:
+            continue
+        print(f"  {label} against lmpc-op (same closed loops):")
+        for osqp_log, log in zip(by_label["lmpc-op"], logs, strict=True):
+            du = np.abs(log.commanded_voltages - osqp_log.commanded_voltages)
+            a, b = compute_metrics(osqp_log, PARAMS), compute_metrics(log, PARAMS)
+            rms = [float(np.hypot(*m.rms_velocity_error[:2])) for m in (a, b)]
+            print(
+                f"    {log.scenario:16s} |Δu| max {du.max():.2e} median {np.median(du):.1e} V;"
+                f" rms |e_v| {rms[0]:.4f} / {rms[1]:.4f} m/s, peak u_m "
+                f"{a.peak_friction_effort:.3f} / {b.peak_friction_effort:.3f}, fallbacks "
+                f"{a.fallback_count} / {b.fallback_count} (OSQP / DAQP)"
+            )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--horizons", type=int, nargs="+", default=[10, 25, 50])
-    parser.add_argument("--scenarios", nargs="+", default=["figure_eight", "aggressive"])
+    parser.add_argument(
+        "--scenarios", nargs="+", default=["figure_eight", "aggressive"], help="or: all"
+    )
     parser.add_argument("--warmup", type=int, default=10, help="steps dropped per run")
+    parser.add_argument(
+        "--variants", nargs="+", default=None, help="LMPC variants to run (default: all)"
+    )
     args = parser.parse_args()
+    if args.scenarios == ["all"]:
+        args.scenarios = list(list_scenarios())
 
     references = {
         name: generate_reference(load_scenario(name), DT, PARAMS, EnvelopePolicy.PASS)
@@ -152,8 +204,16 @@ def main() -> None:
     rows = []
     for horizon in args.horizons:
         print("\n" + describe(LinearMPC(LMPCConfig(tuning=MPCTuning(horizon=horizon)))))
-        for label, (make, advance) in lmpc_variants(horizon).items():
+        variants = lmpc_variants(horizon)
+        unknown = set(args.variants or ()) - set(variants)
+        if unknown:
+            parser.error(f"unknown variants {sorted(unknown)}; known: {sorted(variants)}")
+        by_label: dict[str, list[ClosedLoopLog]] = {}
+        for label, (make, advance) in variants.items():
+            if args.variants is not None and label not in args.variants:
+                continue
             logs, phases, timed = run(make, references, args.warmup, advance=advance)
+            by_label[label] = logs
             cpu = np.concatenate([p.feedback_cpu[args.warmup :] for p in phases])
             cpu_every = np.concatenate([p.feedback_cpu for p in phases])
             step = np.concatenate([log.step_time_s[args.warmup :] for log in logs])
@@ -172,7 +232,7 @@ def main() -> None:
                 f"  {'':18s} cpu   {distribution(cpu)}; max incl. step 0 "
                 f"{1e3 * cpu_every.max():.3f} ms"
             )
-            print(f"  {'':18s} OSQP  {distribution(solve)}")
+            print(f"  {'':18s} QP    {distribution(solve)}")
             print(
                 f"  {'':18s} iter  median {np.median(iters):5.0f}  p99 "
                 f"{np.percentile(iters, 99):5.0f}  max {iters.max():5d}"
@@ -184,6 +244,7 @@ def main() -> None:
             probe = probe_step0(timed.inner, references.values())
             print(f"  {'':18s} {probe.summary(float(np.median(step)))}")
             rows += [(f"{label} N={horizon}", log) for log in logs]
+        compare_solvers(by_label)
     rows += [("pi", log) for log in run(lambda: PIController(PARAMS), references, args.warmup)[0]]
 
     print("\nclosed-loop metrics (plant = controller parameters, no noise)")

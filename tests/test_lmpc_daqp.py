@@ -218,3 +218,17 @@ def test_configuration_errors_name_the_field():
         DAQPSettings(warm_start_mode="kept")
     with pytest.raises(ValueError, match="time_limit_s"):
         DAQPSettings(time_limit_s=0.0)
+
+
+def test_the_command_line_builds_the_daqp_lmpc():
+    from mecanum_mpc.cli import build_parser
+    from mecanum_mpc.commands.run import controller_options
+    from mecanum_mpc.controllers.registry import make_controller
+
+    args = build_parser().parse_args(["run", "--qp-solver", "daqp", "--horizon", "5"])
+    ctrl = make_controller("lmpc", PARAMS, controller_options(args))
+    assert ctrl.config.qp_solver is QPSolver.DAQP
+    default = build_parser().parse_args(["run", "--horizon", "5"])
+    assert controller_options(default).qp_solver is QPSolver.OSQP
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["run", "--qp-solver", "qpoases"])

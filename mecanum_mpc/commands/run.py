@@ -24,6 +24,7 @@ from mecanum_mpc.commands.arguments import (
     track_mode,
     writable_file,
 )
+from mecanum_mpc.controllers.qp_solver import QPSolver
 from mecanum_mpc.controllers.registry import ControllerKind
 from mecanum_mpc.controllers.tuning import TrackingMode
 from mecanum_mpc.faults import SOLVER_STALL_BUDGET_S, FaultKind
@@ -98,6 +99,22 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
         "world pose in the MPC's cost, fed by odometry and --localisation fixes; lmpc, nmpc "
         "and nmpc-rti only)",
     )
+    parser.add_argument(
+        "--qp-solver",
+        type=qp_solver,
+        default="osqp",
+        help="the lmpc's QP solver: osqp (default, the sparse QP) or daqp (the QP condensed, "
+        "solved exactly by DAQP's active-set method; velocity tracking only)",
+    )
+
+
+def qp_solver(text: str) -> QPSolver:
+    """argparse type for ``--qp-solver``: osqp or daqp."""
+    try:
+        return QPSolver(text)
+    except ValueError:
+        choices = ", ".join(s.value for s in QPSolver)
+        raise argparse.ArgumentTypeError(f"{text!r}: choose one of {choices}") from None
 
 
 def floor_map(text: str) -> FloorMap:
@@ -241,6 +258,7 @@ def controller_options(args: argparse.Namespace) -> ControllerOptions:
         adaptive_traction=getattr(args, "adaptive_traction", False),
         step_budget_s=step_budget(args),
         track=getattr(args, "track", TrackingMode.VELOCITY),
+        qp_solver=getattr(args, "qp_solver", QPSolver.OSQP),
     )
 
 

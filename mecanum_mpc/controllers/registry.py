@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass, field
 
 from mecanum_mpc.controllers.base import Controller
+from mecanum_mpc.controllers.qp_solver import QPSolver
 from mecanum_mpc.controllers.supervision_settings import SupervisionSettings
 from mecanum_mpc.controllers.tuning import (
     ConstraintSettings,
@@ -64,6 +65,9 @@ class ControllerOptions:
         (lmpc, nmpc, nmpc-rti) behind a :class:`~mecanum_mpc.controllers.pose_tracking.
         PoseTrackingController` (outermost, odometry and the plant's localisation fixes);
         the PI baseline has none: ValueError for it
+    qp_solver : the LMPC's QP solver (``--qp-solver``): OSQP (default) or DAQP on the
+        condensed QP (:class:`~mecanum_mpc.controllers.qp_solver.QPSolver`); the other kinds
+        ignore it
     """
 
     sample_time_s: float = 0.01
@@ -75,8 +79,11 @@ class ControllerOptions:
     step_budget_s: float | None = None
     supervision: SupervisionSettings = field(default_factory=SupervisionSettings)
     track: TrackingMode = TrackingMode.VELOCITY
+    qp_solver: QPSolver = QPSolver.OSQP
 
     def __post_init__(self) -> None:
+        if not isinstance(self.qp_solver, QPSolver):
+            raise ValueError(f"qp_solver must be a QPSolver, got {self.qp_solver!r}")
         if not isinstance(self.track, TrackingMode):
             raise ValueError(f"track must be a TrackingMode, got {self.track!r}")
         if not (math.isfinite(self.sample_time_s) and self.sample_time_s > 0.0):
@@ -163,7 +170,9 @@ def _plain_controller(
     if kind is ControllerKind.LMPC:
         from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
 
-        config = LMPCConfig(params=params, tuning=opts.tuning, track=opts.track)
+        config = LMPCConfig(
+            params=params, tuning=opts.tuning, track=opts.track, qp_solver=opts.qp_solver
+        )
         controller: Controller = LinearMPC(config)
     else:
         from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC

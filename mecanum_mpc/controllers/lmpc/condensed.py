@@ -127,6 +127,8 @@ class CondensedQP:
         self._T = np.zeros((N + 1, nx, self.n_u))
         self._phi = np.zeros((N + 1, nx, nx))
         self._tb = np.zeros((N + 1, nx))  # t_0 = 0: x̃_0 is Φ_0·x̃_0
+        self._tb_flat = self._tb.reshape(-1)
+        self._f_u = np.zeros(self.n_u)
         self._powers = np.zeros((N + 1, nx, nx + nu))
         self._gamma = np.zeros((N + 1, nx, nu))
         k, j = np.meshgrid(np.arange(N + 1), np.arange(N), indexing="ij")
@@ -276,7 +278,7 @@ class CondensedQP:
         flat = tb.ravel()
         self._f_b = self._QTT @ flat
         self._g_b = self._a_ix @ flat
-        self._e_dyn = e_dyn.copy()
+        self._e_dyn = e_dyn.tobytes()
 
     # Per step --------------------------------------------------------------------------------
     def vectors(
@@ -288,30 +290,39 @@ class CondensedQP:
             raise RuntimeError("relinearize must be called before vectors")
         nx, n_x, n_u, n_w = self.nx, self.n_x, self.n_u, self.n_w
         e_dyn = lo[nx:n_x]
-        if self._e_dyn is None or not np.array_equal(e_dyn, self._e_dyn):
+        # Bytes compare: ~0.5 µs against ~4 µs for np.array_equal on this path.
+        if self._e_dyn is None or e_dyn.tobytes() != self._e_dyn:
             self._refresh(e_dyn)
         x0 = lo[:nx]
         f = self.f
-        f[:] = q[n_x:]
-        f[:n_u] += self._TfT @ q[:n_x] + self._f_x0 @ x0 + self._f_b
-        g = self._g_x0 @ x0 + self._g_b
-        rows = self.general_rows
+        f_u = self._f_u
+        np.matmul(self._TfT, q[:n_x], out=f_u)
+        f_u += self._f_b
+        f_u += self._f_x0 @ x0
+        np.add(q[n_x : n_x + n_u], f_u, out=f[:n_u])
+        f[n_u:] = q[n_x + n_u :]
+        g = self._g_x0 @ x0
+        g += self._g_b
         up, low = self.upper, self.lower
-        up[n_w:] = hi[rows] - g
-        low[n_w:] = lo[rows] - g
-        b = self._bounded
-        srows = self._simple_bounded_rows
-        up[b] = hi[srows] * self._inv_coef
-        low[b] = lo[srows] * self._inv_coef
-        np.minimum(up, INFINITY, out=up)
-        np.maximum(low, -INFINITY, out=low)
+        np.subtract(hi.take(self.general_rows), g, out=up[n_w:])
+        np.subtract(lo.take(self.general_rows), g, out=low[n_w:])
+        b, srows = self._bounded, self._simple_bounded_rows
+        # The simple bounds (the slacks' infinite upper bound divided by its coefficient
+        # clipped back to DAQP's infinity); a general row's infinite bound less g stays 1e30.
+        up[b] = np.minimum(hi.take(srows) * self._inv_coef, INFINITY)
+        low[b] = np.maximum(lo.take(srows) * self._inv_coef, -INFINITY)
         return f, up, low
 
     def primal(self, w: FloatArray, lo: FloatArray) -> FloatArray:
         """The sparse QP's scaled z̃ (n,) of a condensed solution w (n_w,) for the bounds ``lo``
         that :meth:`vectors` last saw: x̃ = T·ũ + Φ·x̃_0 + t_b, then w."""
-        x = self._Tf @ w[: self.n_u] + self._phi_f @ lo[: self.nx] + self._tb.ravel()
-        return np.concatenate([x, w])
+        z = np.empty(self.layout.n)
+        x = z[: self.n_x]
+        np.matmul(self._Tf, w[: self.n_u], out=x)
+        x += self._phi_f @ lo[: self.nx]
+        x += self._tb_flat
+        z[self.n_x :] = w
+        return z
 
     def inequality_duals(self, lam: FloatArray) -> FloatArray:
         """DAQP's multipliers (n_w + n_general,) as the sparse QP's y (m,) on its inequality

@@ -11,6 +11,7 @@ from mecanum_mpc.controllers.daqp_workspace import DAQPSettings
 from mecanum_mpc.controllers.lmpc.pose_grid import pose_nodes
 from mecanum_mpc.controllers.lmpc.qp_layout import VariableScaling
 from mecanum_mpc.controllers.osqp_workspace import OSQPSettings
+from mecanum_mpc.controllers.qp_solver import QPSolver
 from mecanum_mpc.controllers.tuning import MPCTuning, TrackingMode
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform import Platform
@@ -21,13 +22,6 @@ class LinearizationMode(enum.Enum):
 
     OPERATING_POINT = "operating_point"  # at the measured state, re-used while it stays close
     LTV = "ltv"  # per stage, along the previous predicted trajectory (shifted)
-
-
-class QPSolver(enum.Enum):
-    """The solver of the linearised MPC's QP."""
-
-    OSQP = "osqp"  # the sparse QP, ADMM (every published number)
-    DAQP = "daqp"  # the condensed QP, dual active set (lmpc.condensed, daqp_workspace)
 
 
 class LMPCSolveError(RuntimeError):
