@@ -129,13 +129,31 @@ class CondensedQP:
         self._tb = np.zeros((N + 1, nx))  # t_0 = 0: x̃_0 is Φ_0·x̃_0
         self._tb_flat = self._tb.reshape(-1)
         self._f_u = np.zeros(self.n_u)
-        self._powers = np.zeros((N + 1, nx, nx + nu))
-        self._gamma = np.zeros((N + 1, nx, nu))
-        k, j = np.meshgrid(np.arange(N + 1), np.arange(N), indexing="ij")
-        self._toeplitz = np.where(j < k, k - 1 - j, N)  # (N+1, N) index into Γ, N: zero
+        self._psi_b = np.zeros((N + 1, nx, N * nx))  # t_b = Ψ_b·e_1..N (uniform model)
+        self._uniform = False
+        self._toeplitz_maps()
         self.upper[:n_w] = INFINITY  # variables without a simple bound
         self.lower[:n_w] = -INFINITY
         self._relinearized = False
+
+    def _toeplitz_maps(self) -> None:
+        """Gather indices that fill T and Ψ_b of a uniform model from the powers X_m
+        (``_recursion_uniform``): T[k, r, j, c] = X[k−1−j, r, nx + c] and Ψ_b[k, r, j, c] =
+        X[k−1−j, r, nx + nu + c] for j < k, else the zero slot at the end of X's buffer."""
+        N, nx, nu = self.horizon, self.nx, self.nu
+        width = 2 * nx + nu
+        self._powers_flat = np.zeros((N + 1) * nx * width + 1)  # the last entry stays 0
+        self._powers = self._powers_flat[:-1].reshape(N + 1, nx, width)
+        k, r, j = np.meshgrid(np.arange(N + 1), np.arange(nx), np.arange(N), indexing="ij")
+        m = k - 1 - j
+        base = np.where(m >= 0, (np.maximum(m, 0) * nx + r) * width, -1)  # (N+1, nx, N)
+
+        def index(offset: int, cols: int) -> IntArray:
+            idx = base[..., None] + offset + np.arange(cols)
+            return np.where(base[..., None] >= 0, idx, self._powers_flat.size - 1).ravel()
+
+        self._idx_T = index(nx, nu)
+        self._idx_psi = index(nx + nu, nx)
 
     def _classify_rows(self, pos: IntArray) -> None:
         """Simple-bound rows (one entry, on a w column not yet bounded) and general rows."""
@@ -205,8 +223,13 @@ class CondensedQP:
         # −Ã_k/d_{k+1} and −B̃_k/d_{k+1}: x̃_{k+1} = A'_k·x̃_k + B'_k·ũ_k + e_{k+1}/d_{k+1}.
         a_step = -Ad * inv[1:, :, None]
         b_step = -Bd * inv[1:, :, None]
-        if np.all(a_step == a_step[0]) and np.all(b_step == b_step[0]):
-            self._recursion_uniform(a_step[0], b_step[0], inv[0])
+        self._uniform = bool(
+            np.all(a_step == a_step[0])
+            and np.all(b_step == b_step[0])
+            and np.all(inv[1:] == inv[1])
+        )
+        if self._uniform:
+            self._recursion_uniform(a_step[0], b_step[0], inv)
         else:
             self._recursion(a_step, b_step, inv[0])
         self._a_step, self._inv_d = a_step, inv
@@ -216,9 +239,11 @@ class CondensedQP:
         QT = np.matmul(self._Q, T).reshape(n_x, n_u)
         H = self.H
         H[:] = self._p_ww
-        H[:n_u, :n_u] += Tf.T @ QT
-        # Symmetric to the last bit (DAQP factorises one triangle).
-        H[:] = 0.5 * (H + H.T)
+        H[:n_u, :n_u] += Tf.T @ QT  # the state cost's share, T'·Q̃·T
+        # Symmetric to the last bit (DAQP factorises one triangle); P̃_ww's part is.
+        Hu = H[:n_u, :n_u]
+        Hu += Hu.T.copy()
+        Hu *= 0.5
         self._a_ix.data[:] = a_data[self._pos_ix]
         G = self.G
         G[:, :n_u] = self._a_ix @ Tf
@@ -232,8 +257,7 @@ class CondensedQP:
         # g = Ã_ix·(Φ·x̃_0 + t_b); t_b the response to the dynamics rows' e (refresh).
         phi_f = phi.reshape(n_x, nx)
         self._Tf, self._phi_f = Tf, phi_f
-        self._QTT = np.ascontiguousarray(QT.T)
-        self._TfT = np.ascontiguousarray(Tf.T)
+        self._QTT, self._TfT = QT.T, Tf.T  # views: BLAS multiplies them transposed
         self._f_x0 = self._QTT @ phi_f
         self._g_x0 = self._a_ix @ phi_f
         self._e_dyn = None  # t_b of the new model is computed at the next vectors()
@@ -250,32 +274,43 @@ class CondensedQP:
             T[k + 1, :, k * nu : (k + 1) * nu] = b_step[k]
             np.matmul(a_step[k], phi[k], out=phi[k + 1])
 
-    def _recursion_uniform(self, a_step: FloatArray, b_step: FloatArray, inv0: FloatArray) -> None:
+    def _recursion_uniform(self, a_step: FloatArray, b_step: FloatArray, inv: FloatArray) -> None:
         """The same for one model at every stage (a linearisation at the operating point): T
-        is block Toeplitz, T_{k,j} = A'^{k−1−j}·B' for j < k, so one recursion of the N powers
-        X_m = A'^m·[diag(1/d_0) | B'] and one gather fill T and Φ."""
+        is block Toeplitz, T_{k,j} = A'^{k−1−j}·B' for j < k, so the N+1 powers
+        X_m = A'^m·[diag(1/d_0) | B' | diag(1/d_1)] (by doubling: X_{n..2n−1} = A'^n·X_{0..n−1},
+        5 products for N = 25) and two gathers (``_toeplitz_maps``) fill T, Φ and the map Ψ_b of
+        e_1..e_N
+        (``_refresh``: one product instead of a recursion)."""
         N, nx, nu = self.horizon, self.nx, self.nu
         X = self._powers
-        X[0, :, :nx] = np.diag(inv0)
-        X[0, :, nx:] = b_step
-        for m in range(N):
-            np.matmul(a_step, X[m], out=X[m + 1])
+        X[0] = 0.0
+        X[0, :, :nx] = np.diag(inv[0])
+        X[0, :, nx : nx + nu] = b_step
+        X[0, :, nx + nu :] = np.diag(inv[1])
+        power, n = a_step, 1
+        while n <= N:
+            m = min(n, N + 1 - n)
+            np.matmul(power, X[:m], out=X[n : n + m])
+            n += m
+            if n <= N:
+                power = power @ power
         self._phi[:] = X[:, :, :nx]
-        gamma = self._gamma  # (N+1, nx, nu), the last block zero (T's upper blocks)
-        gamma[:N] = X[:N, :, nx:]
-        # T (N+1, nx, N, nu) = Γ[k−1−j] (zero for j >= k).
-        self._T.reshape(N + 1, nx, N, nu)[:] = gamma[self._toeplitz].transpose(0, 2, 1, 3)
+        np.take(self._powers_flat, self._idx_T, out=self._T.reshape(-1))
+        np.take(self._powers_flat, self._idx_psi, out=self._psi_b.reshape(-1))
 
     def _refresh(self, e_dyn: FloatArray) -> None:
         """t_b, the states' response to the dynamics rows' right-hand side e_1..e_N (the
         affine terms: linearisation offset, load torque), and its shares of f and g."""
         N, nx = self.horizon, self.nx
         tb = self._tb
-        e = e_dyn.reshape(N, nx) * self._inv_d[1:]
-        for k in range(N):
-            np.matmul(self._a_step[k], tb[k], out=tb[k + 1])
-            tb[k + 1] += e[k]
-        flat = tb.ravel()
+        if self._uniform:
+            np.matmul(self._psi_b.reshape(-1, N * nx), e_dyn, out=self._tb_flat)
+        else:
+            e = e_dyn.reshape(N, nx) * self._inv_d[1:]
+            for k in range(N):
+                np.matmul(self._a_step[k], tb[k], out=tb[k + 1])
+                tb[k + 1] += e[k]
+        flat = self._tb_flat
         self._f_b = self._QTT @ flat
         self._g_b = self._a_ix @ flat
         self._e_dyn = e_dyn.tobytes()
