@@ -86,7 +86,7 @@ def _solve_sparse(P, q, A, lo, hi):
         P, q, A, lo, hi, eps_abs=1e-10, eps_rel=1e-10, polishing=True, max_iter=200000,
         verbose=False,
     )  # fmt: skip
-    res = solver.solve()
+    res = solver.solve(raise_error=False)
     assert res.info.status_val == osqp.SolverStatus.OSQP_SOLVED
     return res.x
 
