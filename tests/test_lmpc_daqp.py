@@ -232,3 +232,21 @@ def test_the_command_line_builds_the_daqp_lmpc():
     assert controller_options(default).qp_solver is QPSolver.OSQP
     with pytest.raises(SystemExit):
         build_parser().parse_args(["run", "--qp-solver", "qpoases"])
+
+
+def test_daqp_on_four_mecanum_wheels_with_load_transfer_matches_osqp():
+    """mecanum4 (n = 4, state (ν, i) of 7, load transfer: two friction rows per wheel and end):
+    the same voltages as the OSQP controller to OSQP's tolerance on a reference that fits."""
+    from mecanum_mpc.platform_file import resolve_platform
+
+    platform = resolve_platform("mecanum4")
+    ref = generate_reference(load_scenario("paper_step"), DT, platform, EnvelopePolicy.PASS)
+    logs = []
+    for solver in (QPSolver.OSQP, QPSolver.DAQP):
+        tuning = MPCTuning(horizon=15, sample_time_s=DT, step_budget_s=OFFLINE_STEP_BUDGET_S)
+        ctrl = LinearMPC(LMPCConfig(params=platform, tuning=tuning, qp_solver=solver))
+        plant = Simulator(PlantConfig(params=platform))
+        logs.append(run_closed_loop(plant, ctrl, ref, duration_s=1.0))
+    du = np.abs(logs[0].commanded_voltages - logs[1].commanded_voltages)
+    assert du.max() < 0.01  # [V] (measured 1.3e-3)
+    assert np.all(logs[1].status == "solved")
