@@ -248,5 +248,5 @@ def test_daqp_on_four_mecanum_wheels_with_load_transfer_matches_osqp():
         plant = Simulator(PlantConfig(params=platform))
         logs.append(run_closed_loop(plant, ctrl, ref, duration_s=1.0))
     du = np.abs(logs[0].commanded_voltages - logs[1].commanded_voltages)
-    assert du.max() < 0.01  # [V] (measured 1.3e-3)
+    assert du.max() < 0.01  # [V]: OSQP's eps_rel 1e-3 of voltages ~10 V
     assert np.all(logs[1].status == "solved")
