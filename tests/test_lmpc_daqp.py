@@ -250,3 +250,40 @@ def test_daqp_on_four_mecanum_wheels_with_load_transfer_matches_osqp():
     du = np.abs(logs[0].commanded_voltages - logs[1].commanded_voltages)
     assert du.max() < 0.01  # [V]: OSQP's eps_rel 1e-3 of voltages ~10 V
     assert np.all(logs[1].status == "solved")
+
+
+def test_every_daqp_step_is_the_sparse_qps_optimum():
+    """A second method on every step of a closed loop with the friction bound active: the
+    sparse QP the OSQP path would get (the same q̃, l̃, ũ, Ã), solved by OSQP to eps 1e-9 with
+    polishing, has the first input DAQP applied."""
+    import osqp
+
+    ctrl = daqp_lmpc()
+    ws, lay = ctrl._solver, ctrl.layout
+    exact = osqp.OSQP()
+    exact.setup(
+        lay.scale_p(ctrl._cost_matrix()), ctrl._data.q, lay.a_matrix(), ctrl._data.lo,
+        ctrl._data.hi, eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=100000,
+        verbose=False,
+    )  # fmt: skip
+    update, solve = ws.update, ws.solve
+    errors, active = [], []
+    u0 = lay.u_cols[0]
+
+    def recording_update(q, lo, hi, ax):
+        exact.update(q=q, l=lo, u=hi, Ax=lay.a_data())
+        update(q, lo, hi, ax)
+
+    def checked_solve():
+        out = solve()
+        ref = exact.solve(raise_error=False)
+        assert ref.info.status_val == osqp.SolverStatus.OSQP_SOLVED
+        errors.append(np.abs((out.x[u0] - ref.x[u0]) * lay.col_scale[u0]).max())
+        active.append(np.abs(ref.y[lay.rows_friction.ravel()]).max() > 1e-6)
+        return out
+
+    ws.update, ws.solve = recording_update, checked_solve
+    plant = Simulator(PlantConfig(params=PARAMS))
+    run_closed_loop(plant, ctrl, reference("aggressive"), duration_s=1.0)
+    assert sum(active) > 10  # steps with a friction row active at the optimum
+    assert max(errors) < 1e-7  # [V]
