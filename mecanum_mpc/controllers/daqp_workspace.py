@@ -21,7 +21,9 @@ What differs from OSQP:
   shifted one stage (the chain's shifted duals), :attr:`DAQPWarmStart.COLD` from none. A
   start without a plan (the first after ``reset``, or the chain's zero duals) is cold.
 - A re-linearisation costs DAQP its own factorisation of the new H and G (its LDP transform:
-  the Cholesky factor R of H and G·R⁻¹, ~1 ms at N = 25), besides the condensing (~0.3 ms).
+  the Cholesky factor R of H, R⁻¹ and G·R⁻¹, ~0.9 ms at N = 25 here, where OSQP refactorises
+  in ~0.1 ms), besides the condensing (~0.3 ms): DAQP's tail is longer than OSQP's unless
+  ``prepare_next`` moves the re-linearisations out of the feedback step (BENCHMARKS.md).
 - ``time_limit`` is DAQP's own (checked every few iterations); the chain's limit counts the
   update (done here when ``solve`` is called), so DAQP gets what is left of it after that.
 """

@@ -279,8 +279,7 @@ class CondensedQP:
         is block Toeplitz, T_{k,j} = A'^{k−1−j}·B' for j < k, so the N+1 powers
         X_m = A'^m·[diag(1/d_0) | B' | diag(1/d_1)] (by doubling: X_{n..2n−1} = A'^n·X_{0..n−1},
         5 products for N = 25) and two gathers (``_toeplitz_maps``) fill T, Φ and the map Ψ_b of
-        e_1..e_N
-        (``_refresh``: one product instead of a recursion)."""
+        e_1..e_N (``_refresh``: one product instead of a recursion)."""
         N, nx, nu = self.horizon, self.nx, self.nu
         X = self._powers
         X[0] = 0.0

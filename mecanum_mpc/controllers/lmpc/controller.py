@@ -89,6 +89,11 @@ With OPERATING_POINT the whole horizon uses the model linearised at the current 
 gyroscopic term of the later stages is extrapolated (m·Δω_R·Δv over the horizon, not over one
 interval); the first interval, the one applied, is bounded as above. LTV removes that error.
 
+QP solver (``LMPCConfig.qp_solver``): OSQP on the sparse QP (default), or DAQP on the same QP
+condensed (the states eliminated, :mod:`~mecanum_mpc.controllers.lmpc.condensed`, solved exactly
+by a dual active-set method, :mod:`~mecanum_mpc.controllers.daqp_workspace`), behind the same
+solve chain; velocity tracking only.
+
 Solving (:mod:`~mecanum_mpc.controllers.lmpc.solve_chain`, :class:`SolveChain`): the accuracy
 of the cold start, the accept / check / fallback chain on a failed or capped solve, the step
 budget and step 0 prepared before the clock (:meth:`LinearMPC.prepare`). The QP pieces are
