@@ -32,6 +32,7 @@ from mecanum_mpc.controllers.lmpc import (
 )
 from mecanum_mpc.controllers.tuning import (
     OFFLINE_STEP_BUDGET_S,
+    ConstraintMode,
     ConstraintSettings,
     MPCTuning,
     TrackingMode,
@@ -287,3 +288,36 @@ def test_every_daqp_step_is_the_sparse_qps_optimum():
     run_closed_loop(plant, ctrl, reference("aggressive"), duration_s=1.0)
     assert sum(active) > 10  # steps with a friction row active at the optimum
     assert max(errors) < 1e-7  # [V]
+
+
+@pytest.mark.parametrize(
+    "constraints",
+    [
+        ConstraintSettings(friction_mode=ConstraintMode.HARD),
+        ConstraintSettings(voltage_rate_limit_v_per_s=500.0, current_limit_a=2.5),
+    ],
+    ids=["hard", "rate_current"],
+)
+def test_hard_rows_and_the_rate_and_current_limits_on_daqp(constraints):
+    """The hard friction rows (one two-sided row per wheel and end) and the rate and current
+    rows as general rows of the condensed QP: the bounds hold on the plant."""
+    log = _aggressive(daqp_lmpc(constraints=constraints))
+    assert np.all(log.status == "solved")
+    assert np.max(np.abs(log.demanded_friction_effort_peak)) <= 1.0 + EFFORT_TOL
+    if constraints.voltage_rate_limit_v_per_s is not None:
+        step = constraints.voltage_rate_limit_v_per_s * DT
+        assert np.max(np.abs(np.diff(log.commanded_voltages, axis=0))) <= step * (1 + 1e-6)
+        # The current bound binds on this reference; the plant's current within it up to the
+        # lag behind the quasi-steady value (0.02 A, as tests/test_lmpc.py allows).
+        peak = np.max(np.abs(log.measured_currents))
+        assert constraints.current_limit_a - 0.1 <= peak <= constraints.current_limit_a + 0.02
+
+
+def test_the_workspace_module_imports_first():
+    """daqp_workspace is imported by the LMPC package's config: importing it first must not
+    run into the package's own import of it."""
+    import subprocess
+    import sys
+
+    code = "import mecanum_mpc.controllers.daqp_workspace"
+    subprocess.run([sys.executable, "-c", code], check=True)

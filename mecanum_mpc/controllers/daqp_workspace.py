@@ -33,6 +33,7 @@ from __future__ import annotations
 import enum
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import daqp
 import numpy as np
@@ -40,8 +41,10 @@ from numpy.typing import NDArray
 
 from mecanum_mpc.controllers.base import SolverStatus
 from mecanum_mpc.controllers.budget import MIN_SOLVER_TIME_S
-from mecanum_mpc.controllers.lmpc.condensed import CondensedQP
 from mecanum_mpc.controllers.osqp_workspace import SolveOutcome
+
+if TYPE_CHECKING:  # the LMPC package imports this module (its config): no import cycle
+    from mecanum_mpc.controllers.lmpc.condensed import CondensedQP
 
 FloatArray = NDArray[np.float64]
 

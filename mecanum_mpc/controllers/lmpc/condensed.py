@@ -319,7 +319,8 @@ class CondensedQP:
         self, q: FloatArray, lo: FloatArray, hi: FloatArray
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """DAQP's f (n_w,), bupper and blower (n_w + n_general,) for the sparse QP's scaled q̃,
-        l̃, ũ (written into the persistent ``f``, ``upper``, ``lower``)."""
+        l̃, ũ (written into the persistent ``f``, ``upper``, ``lower``); the equality rows'
+        right-hand side is read from l̃ (their l̃ = ũ: the measured state must be set)."""
         if not self._relinearized:
             raise RuntimeError("relinearize must be called before vectors")
         nx, n_x, n_u, n_w = self.nx, self.n_x, self.n_u, self.n_w

@@ -177,9 +177,11 @@ def build_qp(
     data.linearize(np.zeros((tuning.horizon + 1, model.n_states)), exact=True, uniform=None)
     P = layout.scale_p(cost_matrix(layout, config, velocity_map, terminal))
     if config.qp_solver is QPSolver.DAQP:
-        # The same scaled QP, condensed (lmpc.condensed); DAQP needs no equality start.
+        # The same scaled QP, condensed (lmpc.condensed); DAQP needs no equality start. The
+        # states are eliminated through the init rows, so those need a value: at rest.
+        lo, hi = data.bounds(np.zeros(model.n_states), np.zeros(model.n_inputs))
         condensed = CondensedQP(layout, P)
-        daqp_ws = DAQPWorkspace(condensed, data.q, data.lo, data.hi, layout.a_data(), config.daqp)
+        daqp_ws = DAQPWorkspace(condensed, data.q, lo, hi, layout.a_data(), config.daqp)
         return QPPieces(layout, pose_rows, terminal, data, daqp_ws, None)
     solver = OSQPWorkspace(
         P, data.q, layout.a_matrix(), data.lo, data.hi, config.solver.osqp_kwargs()
