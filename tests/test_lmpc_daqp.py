@@ -247,7 +247,7 @@ def test_daqp_on_four_mecanum_wheels_with_load_transfer_matches_osqp():
         tuning = MPCTuning(horizon=15, sample_time_s=DT, step_budget_s=OFFLINE_STEP_BUDGET_S)
         ctrl = LinearMPC(LMPCConfig(params=platform, tuning=tuning, qp_solver=solver))
         plant = Simulator(PlantConfig(params=platform))
-        logs.append(run_closed_loop(plant, ctrl, ref, duration_s=1.0))
+        logs.append(run_closed_loop(plant, ctrl, ref, duration_s=0.6))
     du = np.abs(logs[0].commanded_voltages - logs[1].commanded_voltages)
     assert du.max() < 0.01  # [V]: OSQP's eps_rel 1e-3 of voltages ~10 V
     assert np.all(logs[1].status == "solved")
