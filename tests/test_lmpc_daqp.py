@@ -235,6 +235,7 @@ def test_the_command_line_builds_the_daqp_lmpc():
         build_parser().parse_args(["run", "--qp-solver", "qpoases"])
 
 
+@pytest.mark.slow  # two mecanum4 controllers built (~2 s); its QPs: test_lmpc_condensed.py
 def test_daqp_on_four_mecanum_wheels_with_load_transfer_matches_osqp():
     """mecanum4 (n = 4, state (ν, i) of 7, load transfer: two friction rows per wheel and end):
     the same voltages as the OSQP controller to OSQP's tolerance on a reference that fits."""
