@@ -31,6 +31,7 @@ import numpy as np
 
 from mecanum_mpc.benchmark import PlantOptions, RunSpec, run_one, wheel_count
 from mecanum_mpc.casadi_lock import casadi_construction
+from mecanum_mpc.controllers.qp_solver import QPSolver
 from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions
 from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S, ConstraintSettings, TrackingMode
 from mecanum_mpc.faults import FaultKind
@@ -84,6 +85,7 @@ class SweepGrid:
         nmpc-rti only: ValueError for a grid with other controllers)
     advance : every run's closed loop prepares each next step after its voltage is applied
         (``--advance``, :attr:`~mecanum_mpc.benchmark.RunSpec.advance`); off by default
+    qp_solver : the LMPC's QP solver (``--qp-solver``): OSQP (default) or DAQP
     """
 
     scenarios: tuple[str, ...] = ("paper_step",)
@@ -107,6 +109,7 @@ class SweepGrid:
     params: PlatformParams | Platform = field(default_factory=PlatformParams)
     track: TrackingMode = TrackingMode.VELOCITY
     advance: bool = False
+    qp_solver: QPSolver = QPSolver.OSQP
 
     def __post_init__(self) -> None:
         pose_capable = (ControllerKind.LMPC, ControllerKind.NMPC, ControllerKind.NMPC_RTI)
@@ -160,6 +163,7 @@ class SweepGrid:
                         OFFLINE_STEP_BUDGET_S if self.step_budget_s is None else self.step_budget_s
                     ),
                     track=self.track,
+                    qp_solver=self.qp_solver,
                 ),
                 plant=PlantOptions(
                     payload_kg=payload,
@@ -277,10 +281,13 @@ class CaseResult:
 
 
 def controller_label(spec: RunSpec) -> str:
-    """``kind`` or ``kind+offset-free`` for a run (what summaries and plots group by)."""
+    """``kind`` or ``kind+offset-free`` (``+traction``, ``+pose``, ``+daqp``) for a run (what
+    summaries and plots group by)."""
     suffix = "+offset-free" if spec.options.offset_free else ""
     suffix += "+traction" if spec.options.adaptive_traction else ""
     suffix += "+pose" if spec.options.track is TrackingMode.POSE else ""
+    lmpc = spec.controller is ControllerKind.LMPC
+    suffix += "+daqp" if lmpc and spec.options.qp_solver is QPSolver.DAQP else ""
     return spec.controller.value + suffix
 
 

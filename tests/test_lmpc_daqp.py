@@ -322,3 +322,15 @@ def test_the_workspace_module_imports_first():
 
     code = "import mecanum_mpc.controllers.daqp_workspace"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_a_sweep_grid_carries_the_qp_solver_to_its_lmpc_runs():
+    from mecanum_mpc.cli import build_parser
+    from mecanum_mpc.controllers.registry import ControllerKind
+    from mecanum_mpc.sweep import SweepGrid, controller_label
+
+    assert build_parser().parse_args(["sweep", "--qp-solver", "daqp"]).qp_solver is QPSolver.DAQP
+    kinds = (ControllerKind.PI, ControllerKind.LMPC)
+    cases = SweepGrid(controllers=kinds, qp_solver=QPSolver.DAQP).cases()
+    assert {case.options.qp_solver for case in cases} == {QPSolver.DAQP}
+    assert sorted(controller_label(case) for case in cases) == ["lmpc+daqp", "pi"]

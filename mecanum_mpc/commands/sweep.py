@@ -29,6 +29,7 @@ from mecanum_mpc.commands.run import (
     comma_names,
     floor_map,
     plant_faults,
+    qp_solver,
     step_budget,
 )
 from mecanum_mpc.controllers.registry import ControllerKind
@@ -97,6 +98,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=track_mode,
         default="velocity",
         help="what the MPCs track: velocity (default) or pose (lmpc, nmpc and nmpc-rti only)",
+    )
+    parser.add_argument(
+        "--qp-solver",
+        type=qp_solver,
+        default="osqp",
+        help="the lmpc's QP solver: osqp (default) or daqp (the QP condensed, solved exactly)",
     )
     parser.add_argument(
         "--floor",
@@ -192,6 +199,7 @@ def run(args: argparse.Namespace) -> int:
         params=robot,
         track=args.track,
         advance=args.advance,
+        qp_solver=args.qp_solver,
     )
     cases = grid.cases() if args.random is None else random_cases(grid, args.random)
     from mecanum_mpc.progress import Progress
