@@ -265,6 +265,20 @@ class OSQPWorkspace:
         else:
             self._osqp.update_settings(rho=self._rho)
 
+    def set_rho(self, rho: float) -> None:
+        """Set the ADMM penalty ρ (> 0) for the next solves (one refactorisation, ~0.1 ms)."""
+        if self._raw is not None:
+            self._raw.update_rho(rho)
+        else:
+            self._osqp.update_settings(rho=rho)
+
+    @property
+    def rho(self) -> float:
+        """The ADMM penalty ρ the next solve starts from (as adapted by the last solves)."""
+        if self._raw is not None and hasattr(self._raw, "get_settings"):
+            return float(self._raw.get_settings().rho)
+        return float(self._osqp.settings.rho)
+
     def update(self, q: FloatArray, l: FloatArray, u: FloatArray, ax: FloatArray | None) -> None:  # noqa: E741
         if self._raw is None:
             if ax is None:

@@ -81,6 +81,22 @@ FloatArray = NDArray[np.float64]
 PREPARE_ITERATION_FACTOR = 4
 """The preparation phase's QP may take this many times the per-QP iteration cap [-]."""
 
+PREPARE_RHO = 0.03
+"""The ADMM penalty ρ each preparation-phase QP starts from [-] (scaled QP; OSQP's own
+default, and the plain RTI's, is 0.1, adapted by OSQP every 50 iterations).
+
+Why. Started from the ρ the solves before it left, the preparation's QPs on ``aggressive``
+took up to 390 ADMM iterations: OSQP's estimate after 50 iterations of one QP jumped between
+≈ 0.1 and ≈ 1.2 (the primal residual dominates early), and the next QP started there. Replayed
+from their recorded data and warm starts, the 474 prepared QPs of that run needed (mean / max
+iterations, ρ fixed): 0.01: 31 / 250, 0.02: 24 / 130, 0.03: 22 / 90, 0.05: 22 / 120, 0.1:
+27 / 230, 0.2: 38 / 400; started at 0.03 with the adaptation on: 21 / 80. In the closed loop
+(paper robot, 7 scenarios, offline budget) the preparation's max fell 390 → 80 and the
+feedback's 50 → 20 on ``aggressive`` (raw step: 200 → 80 and 30 → 50), and the voltages came
+closer to those of the RTI with every QP solved to 1e-8 (max |Δu| 0.46 → 0.12 V on
+``aggressive``, 0.041 → 0.027 V on the raw step, ≤ 1 mV elsewhere as before). Setting it costs
+one refactorisation, in the preparation phase, and only when ρ differs."""
+
 
 @dataclass(frozen=True)
 class RTIResult:
@@ -233,6 +249,7 @@ class RealTimeIteration:
         *,
         time_limit_s: float | None = None,
         iteration_factor: int = PREPARE_ITERATION_FACTOR,
+        rho: float | None = PREPARE_RHO,
     ) -> RTIResult:
         """The preparation phase: the next step's QP at ``w_lin`` with the predicted state in
         ``p`` (linearisation, matrix update, refactorisation, and its solve), kept for
@@ -246,11 +263,19 @@ class RealTimeIteration:
         avoid). Its iterate is only a warm start (the feedback QP is solved to tolerance), so
         a capped one is kept too; a failed or non-finite one is not. Raises ``ValueError``
         when :attr:`can_advance` is False.
+
+        The QP starts from ADMM penalty ``rho`` (:data:`PREPARE_RHO`; None: the ρ the last
+        solve left), which the feedback solve after it then keeps: the plain :meth:`iterate`
+        (no preparation) never changes ρ but by OSQP's own adaptation.
         """
         if not self.can_advance:
             raise ValueError("this OCP's QP data depend on x0 beyond the initial rows")
+        if rho is not None and not (math.isfinite(rho) and rho > 0.0):
+            raise ValueError(f"rho must be None or finite and > 0, got {rho!r}")
         self._advanced = None
         solver = self._solver
+        if rho is not None and solver.rho != rho:
+            solver.set_rho(rho)  # before the matrix update, which refactorises anyway
         solver.update_settings(max_iter=self._max_iter * iteration_factor)
         try:
             res = self.iterate(w_lin, p, lam_g_warm, time_limit_s=time_limit_s)
