@@ -44,7 +44,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from phase_timing import GOAL_S, PhaseTimed, collect, verdict
+from phase_timing import GOAL_S, PhaseTimed, collect, slowest, verdict
 from step0_probe import probe_step0
 from threadpoolctl import threadpool_limits
 
@@ -211,15 +211,22 @@ def main() -> None:
     )
 
 
-def _summary(label: str, entry: Entry, phases: list) -> None:
-    """Issue 11's goal over every scenario (max incl. step 0, wall and thread CPU) and, for a
-    split, the preparation phase and the sum of both per period."""
+def _summary(label: str, entry: Entry, phases: list, scenarios: list[str]) -> None:
+    """Issue 11's goal per scenario and over every scenario (max incl. step 0, wall and thread
+    CPU) and, for a split, the preparation phase and the sum of both per period."""
     wall = max(float(p.feedback_wall.max()) for p in phases)
     cpu = max(float(p.feedback_cpu.max()) for p in phases)
     goal = next((g for key, g in GOAL_S.items() if entry.name.startswith(key)), None)
     if goal is not None:
         phase = "feedback phase " if entry.advance else ""
-        print(f"{label}: {phase}{verdict(entry.name, goal, wall, cpu)}")
+        for scen, p in zip(scenarios, phases, strict=True):
+            line = verdict(
+                entry.name, goal, float(p.feedback_wall.max()), float(p.feedback_cpu.max())
+            )
+            print(f"{label} [{scen}]: {phase}{line}")
+        print(f"{label} [every scenario]: {phase}{verdict(entry.name, goal, wall, cpu)}")
+        for line in slowest(phases, scenarios):
+            print(f"{label}: slowest {phase.strip() or 'step'}: {line}")
     if entry.advance:
         prep_cpu = max(float(p.prepare_cpu.max(initial=0.0)) for p in phases)
         prep_wall = max(float(p.prepare_wall.max(initial=0.0)) for p in phases)
@@ -259,7 +266,7 @@ def _rows(
         log = run_closed_loop(
             Simulator(plant), controller, reference, scenario=scen, advance=entry.advance
         )
-        phases.append(collect(controller, log.step_time_s))
+        phases.append(collect(controller, log.step_time_s, log.iterations))
         cpu = np.asarray(controller.cpu_s) * 1e3
         met = compute_metrics(log, params)
         steps = log.step_time_s[warmup:] * 1e3
@@ -277,7 +284,7 @@ def _rows(
             f"{met.peak_friction_effort:7.4f} "
             f"{met.steps_friction_effort_above_1:3d}"
         )
-    _summary(f"{platform_name} {entry.name}", entry, phases)
+    _summary(f"{platform_name} {entry.name}", entry, phases, list(references))
     if callable(getattr(inner, "prepare", None)):
         probe = probe_step0(inner, [ref for ref, _ in references.values()])
         print(f"{platform_name} {entry.name}: {probe.summary(float(np.median(warm)))}")

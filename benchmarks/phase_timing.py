@@ -68,6 +68,7 @@ class PhaseTimes:
     prepare_wall: np.ndarray
     prepare_cpu: np.ndarray
     prepare_iterations: np.ndarray
+    feedback_iterations: np.ndarray | None = None
 
     @property
     def period_wall(self) -> np.ndarray:
@@ -83,15 +84,51 @@ class PhaseTimes:
         return out
 
 
-def collect(timed: PhaseTimed, step_time_s: np.ndarray) -> PhaseTimes:
-    """The phases of the run just made with ``timed`` (its log's ``step_time_s``)."""
+def collect(
+    timed: PhaseTimed, step_time_s: np.ndarray, iterations: np.ndarray | None = None
+) -> PhaseTimes:
+    """The phases of the run just made with ``timed`` (its log's ``step_time_s`` and, for
+    :func:`slowest`, its ``iterations``)."""
     return PhaseTimes(
         np.asarray(step_time_s, dtype=float),
         np.asarray(timed.cpu_s, dtype=float),
         np.asarray(timed.prep_wall_s, dtype=float),
         np.asarray(timed.prep_cpu_s, dtype=float),
         np.asarray(timed.prep_iterations, dtype=int),
+        None if iterations is None else np.asarray(iterations, dtype=int),
     )
+
+
+def slowest(phases: list[PhaseTimes], names: list[str], count: int = 3) -> list[str]:
+    """The ``count`` slowest feedback steps by thread CPU over the runs, one line each: where,
+    CPU and wall time, solver iterations, and whether the preparation after the step before
+    prepared it (its iterations and wall time; "not prepared": the step was a plain one,
+    after a preparation that returned nothing, e.g. stopped by the budget or not accurate)."""
+    rows = [
+        (float(p.feedback_cpu[k]), name, k, p)
+        for name, p in zip(names, phases, strict=True)
+        for k in range(p.feedback_cpu.size)
+    ]
+    rows.sort(key=lambda row: -row[0])
+    out = []
+    for cpu, name, k, p in rows[:count]:
+        its = "?" if p.feedback_iterations is None else str(int(p.feedback_iterations[k]))
+        if k == 0:
+            before = "step 0 (prepared before the clock)"
+        elif p.prepare_iterations.size >= k:
+            pit = int(p.prepare_iterations[k - 1])
+            before = (
+                "not prepared"
+                if pit < 0
+                else f"prepared ({pit} it., {1e3 * p.prepare_wall[k - 1]:.3f} ms wall)"
+            )
+        else:
+            before = "no split"
+        out.append(
+            f"{name} k={k}: cpu {1e3 * cpu:.3f} ms, wall {1e3 * p.feedback_wall[k]:.3f} ms, "
+            f"{its} it., {before}"
+        )
+    return out
 
 
 def verdict(label: str, goal_s: float, wall_max_s: float, cpu_max_s: float) -> str:

@@ -34,13 +34,24 @@ Not prepared (the function returns None and the next step is a plain one): a ste
 back or was braked by the supervisor (no accepted plan to predict from), pose tracking (the
 pose of the next sample is not predicted here), and an advance whose solve is not accurate
 (it is dropped and the warm start it replaced restored).
+
+An advance the step budget stopped (no time left when it returned: the feedback step before
+it was late, e.g. preempted, so the preparation got ≈ nothing) is kept as a warm start only
+(:meth:`~mecanum_mpc.controllers.lmpc.solve_chain.SolveChain.end_advance` with
+``keep_iterate``): the next step keeps the rows it wrote and solves anew from its iterate.
+Dropping it made that next step a plain one, re-linearised and started from the shifted plan:
+on ``aggressive`` 50–60 ADMM iterations, 1.3–2.2 ms of thread CPU, the feedback phase's worst
+steps (issue 11, measured at load 2–4). A starved advance costs its re-linearisation and
+matrix update in the preparation phase, which the feedback after it then does not pay.
 """
 
 from __future__ import annotations
 
+import time
 from typing import TYPE_CHECKING
 
 from mecanum_mpc.controllers.base import ControlResult, FallbackKind
+from mecanum_mpc.controllers.budget import MIN_SOLVER_TIME_S
 from mecanum_mpc.signals import ReferencePreview
 
 if TYPE_CHECKING:
@@ -81,14 +92,17 @@ def prepare_next(
     # The channels of the predicted state: read back by the step as a measurement (K⁺·K = I).
     channels = ctrl.model.measured_channels(x_pred[1])
     kept = chain.begin_advance()
+    budget, began = ctrl.budget, time.perf_counter()
     try:
-        with ctrl.budget.offline(limited=True, spent_s=result.step_time_s):
+        with budget.offline(limited=True, spent_s=result.step_time_s):
             step = type(ctrl).step.__wrapped__  # the QP step, without the supervisor
             advance = step(ctrl, float(preview.time_s[0]), channels, preview)
+            # No time left now: the budget, not the solver, ended this advance.
+            stopped = budget.solver_limit(began) <= MIN_SOLVER_TIME_S
     except BaseException:
         chain.abort_advance(kept)
         raise
-    if chain.end_advance(advance, kept):
+    if chain.end_advance(advance, kept, keep_iterate=stopped):
         ctrl._linearizer.hold()
         return advance
     return None

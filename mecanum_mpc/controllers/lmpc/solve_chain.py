@@ -196,16 +196,28 @@ class SolveChain:
         self._prepared, self._preparing = None, True
         return kept
 
-    def end_advance(self, result: ControlResult, kept: tuple) -> bool:
+    def end_advance(
+        self, result: ControlResult, kept: tuple, *, keep_iterate: bool = False
+    ) -> bool:
         """Keep an accurate advance as the next step's own warm start (as a prepared step 0:
         unshifted, its x_0 the measurement); otherwise restore what it replaced. True if kept.
+
+        ``keep_iterate`` (an advance the step budget stopped, ``LinearMPC.prepare_next``): a
+        finite iterate of an inaccurate or capped advance is kept as the warm start only; the
+        last step's plan, its age and trajectory come back (a fallback takes that plan's next
+        input), and the next step solves anew from the iterate, on the rows the advance wrote.
         """
         self._preparing = False
         self.u_prev, self.fallback_count = kept[0], kept[1]
         if result.status is SolverStatus.SOLVED and result.fallback is FallbackKind.NONE:
             self._ws_current, self._plan_age, self.x_pred = True, -1, None
             return True
+        solve = None if self._prepared is None else self._prepared[1]
         self.abort_advance(kept)
+        usable = keep_iterate and solve is not None and result.status in _CHECKED
+        if usable and math.isfinite(np.add.reduce(solve.x)):
+            self.z_ws, self.y_ws, self._ws_current = solve.x, solve.y, True
+            return True
         return False
 
     def abort_advance(self, kept: tuple) -> None:
