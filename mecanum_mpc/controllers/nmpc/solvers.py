@@ -52,13 +52,24 @@ class _Solution:
     solve_time_s: float
 
 
+# MUMPS's symbolic analysis of the KKT matrix runs at the first factorisation of every IPOPT
+# call (CasADi's IPOPT builds a new algorithm and linear solver per call), before IPOPT's first
+# wall-time check: perf over a closed loop on ``aggressive`` put MUMPS at 45 % of the calls'
+# CPU, its AMF ordering alone (``mumps_cst_amf_``) at 15 %. AMD ordering and no permuting
+# scaling give the same iterates on this problem (voltages within 1e-13 V, the same iteration
+# counts, 230 recorded calls) at 0.74× the CPU per call (interleaved in one process; AMD
+# alone 0.79×, no scaling alone 0.76×). Set unless the configuration names them.
+_MUMPS_FAST_ANALYSIS = {"ipopt.mumps_pivot_order": 0, "ipopt.mumps_permuting_scaling": 0}
+
+
 def build_ipopt(
     ocp: TrackingOCP, config: NMPCConfig, wall_time_s: float, jit_directory: str | None
 ) -> ca.Function:
     """IPOPT on the NLP of ``ocp``, options from ``config``; its wall time capped at
-    ``wall_time_s`` [s] (or the configured cap, if tighter)."""
+    ``wall_time_s`` [s] (or the configured cap, if tighter). MUMPS orders the KKT matrix by
+    AMD and skips its permuting scaling (:data:`_MUMPS_FAST_ANALYSIS`)."""
     cfg = config
-    opts = cfg.ipopt.options()
+    opts = {**_MUMPS_FAST_ANALYSIS, **cfg.ipopt.options()}
     wall = wall_time_s
     if cfg.ipopt.max_wall_time_s is not None:
         wall = min(wall, cfg.ipopt.max_wall_time_s)
