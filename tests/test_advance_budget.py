@@ -151,3 +151,40 @@ def test_lmpc_advance_stopped_with_time_left_is_still_dropped():
     np.testing.assert_array_equal(
         split.step(DT, m, _preview(1)).voltages, plain.step(DT, m, _preview(1)).voltages
     )
+
+
+# IPOPT ---------------------------------------------------------------------------------------
+def test_ipopt_deadline_stops_before_an_iteration_that_would_not_fit():
+    """Armed with a deadline already past, IPOPT stops at its first iteration check (0
+    iterations, TIME_LIMIT); armed with none, the solve is the one without the callback, bit
+    for bit (the callback only reads the clock)."""
+    from mecanum_mpc.controllers.nmpc.solvers import build_ipopt, solve_ipopt
+
+    ctrl = NonlinearMPC(NMPCConfig(solver=NMPCSolver.IPOPT, tuning=OFFLINE))
+    ocp, deadline = ctrl.ocp, ctrl._chain.ipopt_deadline
+    assert deadline is not None
+    plain = build_ipopt(ocp, ctrl.config, 60.0, None)
+    x0 = np.array([30.0, -20.0, 10.0, 0.5, -0.5, 0.2])  # away from the plan at rest
+    _, p, guess = ctrl._problem(x0, _preview(0))
+    free = solve_ipopt(ctrl._ipopt, ocp, guess, p, None, None, deadline, float("inf"))
+    reference = solve_ipopt(plain, ocp, guess, p, None, None)
+    assert free.iterations == reference.iterations > 0
+    np.testing.assert_array_equal(free.w, reference.w)
+    past = solve_ipopt(ctrl._ipopt, ocp, guess, p, None, None, deadline, 0.0)
+    assert past.status is SolverStatus.TIME_LIMIT
+    assert past.iterations == 0
+    assert deadline.stopped
+
+
+def test_ipopt_deadline_estimate_decays_and_takes_the_longest_iteration():
+    from mecanum_mpc.controllers.nmpc.solvers import ITERATION_DECAY, IterationDeadline
+
+    d = IterationDeadline(2, 1, 1)
+    d.arm(float("inf"))
+    d.longest_s = 1.0
+    assert d.eval([]) == [0]  # the first call of a solve times no iteration
+    assert d.longest_s == 1.0
+    assert d.eval([]) == [0]
+    assert d.longest_s == pytest.approx(ITERATION_DECAY)  # a short iteration: decayed
+    d.arm(0.0)
+    assert d.eval([]) == [1]  # any deadline in the past stops

@@ -96,6 +96,7 @@ from mecanum_mpc.controllers.nmpc.solve_chain import (  # re-exported: export/rt
     NMPCSolveError,
 )
 from mecanum_mpc.controllers.nmpc.solvers import (
+    IterationDeadline,
     _Solution,
     build_ipopt,
     terminal_riccati_weight,
@@ -224,6 +225,7 @@ class NonlinearMPC:
             u_max=self._u_max,
             jit_dir=self._jit_dir,
         )
+        self._chain.ipopt_deadline = getattr(self, "_ipopt_deadline", None)
         self._pose_input = PoseInput(self.horizon, self.name)
         # Lost samples and sensor faults are handled before the NLP sees them (supervision).
         tuning = config.tuning
@@ -250,7 +252,9 @@ class NonlinearMPC:
         # The step budget caps IPOPT's wall time (a fixed option: the work before the solve
         # is a parameter vector, ≈ 20 µs); a configured cap, if tighter, wins.
         wall = self.budget.budget_s - self.budget.reserve_s
-        return build_ipopt(self.ocp, self.config, wall, self._jit_dir)
+        lay = self.ocp.layout
+        self._ipopt_deadline = IterationDeadline(lay.n_w, lay.n_g, self.ocp.p.shape[0])
+        return build_ipopt(self.ocp, self.config, wall, self._jit_dir, self._ipopt_deadline)
 
     @property
     def name(self) -> str:

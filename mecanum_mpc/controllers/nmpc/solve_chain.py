@@ -53,7 +53,12 @@ from mecanum_mpc.controllers.budget import PREPARE_LIMIT_S, StepBudget
 from mecanum_mpc.controllers.fallback import CheckedFallback
 from mecanum_mpc.controllers.nmpc.config import NMPCConfig
 from mecanum_mpc.controllers.nmpc.rti import RealTimeIteration
-from mecanum_mpc.controllers.nmpc.solvers import _Solution, build_ipopt, solve_ipopt
+from mecanum_mpc.controllers.nmpc.solvers import (
+    IterationDeadline,
+    _Solution,
+    build_ipopt,
+    solve_ipopt,
+)
 from mecanum_mpc.controllers.nmpc.transcription import TrackingOCP
 
 FloatArray = NDArray[np.float64]
@@ -68,6 +73,10 @@ _CAPPED = (SolverStatus.MAX_ITER, SolverStatus.TIME_LIMIT)
 # are inexact ADMM solves warm-started at Δ = 0), so this is reached after ≈ 4 instead of 10,
 # and every later RTI step refines the plan further anyway.
 _SQP_CONVERGED_STEP = 1e-3
+# Share of IPOPT's reserve (30 % of the budget) kept after its last iteration for the return and
+# the rest of the step: the last check to the return took 0.6 ms median under load 5 (≈ 0.25 of
+# the 2.4 ms reserve), the model check and the result record ≈ 0.1 ms.
+_IPOPT_RETURN_SHARE = 0.5
 
 
 class NMPCSolveError(RuntimeError):
@@ -113,6 +122,8 @@ class NMPCSolveChain:
         self.ocp, self.config, self.ipopt, self.rti = ocp, config, ipopt, rti
         self.fallback, self.budget = fallback, budget
         self._ipopt_prepare: ca.Function | None = None  # prepare's, without the step's cap
+        # IPOPT's iteration callback (NonlinearMPC sets it with the solver it built) or None.
+        self.ipopt_deadline: IterationDeadline | None = None
         self.horizon = config.tuning.horizon
         self.n_wheels = ocp.model.n_wheels
         self.n_states = ocp.model.n_states
@@ -159,12 +170,23 @@ class NMPCSolveChain:
         if prepared is not None and np.array_equal(prepared[0], p):
             return replace(prepared[1], iterations=0, solve_time_s=0.0)
         if self.ipopt is not None:
-            return self.solve_ipopt(guess, p)
+            return self.solve_ipopt(guess, p, start)
         return self._solve_rti(guess, p, start)
 
-    def solve_ipopt(self, guess: FloatArray, p: FloatArray) -> _Solution:
-        """One IPOPT solve from ``guess``, warm-started with the stored duals."""
-        return solve_ipopt(self.ipopt, self.ocp, guess, p, self.lam_w, self.lam_g)
+    def solve_ipopt(
+        self, guess: FloatArray, p: FloatArray, start: float | None = None
+    ) -> _Solution:
+        """One IPOPT solve from ``guess``, warm-started with the stored duals; for a step that
+        began at ``start`` (``time.perf_counter()``; None: no deadline) it stops before an
+        iteration that would end past the budget less :data:`_IPOPT_RETURN_SHARE` of the
+        reserve (:class:`~mecanum_mpc.controllers.nmpc.solvers.IterationDeadline`)."""
+        until = math.inf
+        if start is not None:
+            budget = self.budget
+            until = start + budget.budget_s - _IPOPT_RETURN_SHARE * budget.reserve_s
+        return solve_ipopt(
+            self.ipopt, self.ocp, guess, p, self.lam_w, self.lam_g, self.ipopt_deadline, until
+        )
 
     def _solve_rti(self, guess: FloatArray, p: FloatArray, start: float) -> _Solution:
         """One SQP sweep, or after ``reset`` up to ``initial_iterations`` of them while the
@@ -219,7 +241,9 @@ class NMPCSolveChain:
             and math.isfinite(sol.w.sum())
             and time.perf_counter() - start < PREPARE_LIMIT_S
         ):
-            sol = solve_ipopt(self.ipopt, self.ocp, sol.w, p, sol.lam_w, sol.lam_g)
+            sol = solve_ipopt(
+                self.ipopt, self.ocp, sol.w, p, sol.lam_w, sol.lam_g, self.ipopt_deadline
+            )
             iterations += sol.iterations
             solve_time += sol.solve_time_s
             if sol.iterations == 0:

@@ -8,6 +8,7 @@ terminal weight (the discrete Riccati matrix of the model at rest).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -27,7 +28,7 @@ from mecanum_mpc.model import Coordinates, PlatformModel
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["build_ipopt", "solve_ipopt", "terminal_riccati_weight"]
+__all__ = ["IterationDeadline", "build_ipopt", "solve_ipopt", "terminal_riccati_weight"]
 
 _IPOPT_STATUS = {
     "Solve_Succeeded": SolverStatus.SOLVED,
@@ -36,7 +37,70 @@ _IPOPT_STATUS = {
     "Infeasible_Problem_Detected": SolverStatus.INFEASIBLE,
     "Maximum_CpuTime_Exceeded": SolverStatus.TIME_LIMIT,
     "Maximum_WallTime_Exceeded": SolverStatus.TIME_LIMIT,
+    # The only user stop is IterationDeadline's: an iteration would not fit the budget.
+    "User_Requested_Stop": SolverStatus.TIME_LIMIT,
 }
+
+ITERATION_DECAY = 0.9
+"""Per iteration, the longest-iteration estimate of :class:`IterationDeadline` shrinks by this
+factor before the new iteration's time is taken into it [-]."""
+
+
+class IterationDeadline(ca.Callback):
+    """IPOPT's iteration callback: stop *before* an iteration that would end past a deadline.
+
+    IPOPT's ``max_wall_time`` is checked once per iteration, after it: a call that passes the
+    check just before the cap runs one more iteration (3–8 ms here) past it. Called by IPOPT
+    at every iteration, this callback stops the solve (``User_Requested_Stop``, reported
+    ``TIME_LIMIT``) when the time now plus the longest iteration seen lately would pass the
+    deadline set by :meth:`arm`. Iterations are timed in thread CPU time, so a preempted one
+    does not inflate the estimate; the estimate decays by :data:`ITERATION_DECAY` per
+    iteration. What it cannot stop: the part of a call before IPOPT's first iteration
+    (CasADi's call, IPOPT's set-up, the first evaluations and factorisation).
+
+    Parameters
+    ----------
+    n_w, n_g, n_p : sizes of the NLP's variables, constraints and parameters
+    """
+
+    def __init__(self, n_w: int, n_g: int, n_p: int) -> None:
+        ca.Callback.__init__(self)
+        self._sizes = {"x": n_w, "lam_x": n_w, "g": n_g, "lam_g": n_g, "lam_p": n_p, "f": 1}
+        self.deadline = math.inf
+        self.longest_s = 0.0
+        self.stopped = False
+        self._last: float | None = None
+        self.construct("ipopt_deadline", {})
+
+    def arm(self, deadline: float) -> None:
+        """The next call stops before an iteration that would end after ``deadline``
+        (``time.perf_counter()`` [s]; ``math.inf``: never)."""
+        self.deadline, self.stopped, self._last = deadline, False, None
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "stop"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self._sizes[ca.nlpsol_out(i)], 1)
+
+    def eval(self, arg: list) -> list[int]:
+        cpu = time.thread_time()
+        if self._last is not None:
+            self.longest_s = max(self.longest_s * ITERATION_DECAY, cpu - self._last)
+        self._last = cpu
+        if time.perf_counter() + self.longest_s > self.deadline:
+            self.stopped = True
+            return [1]
+        return [0]
 
 
 @dataclass(frozen=True)
@@ -63,13 +127,20 @@ _MUMPS_FAST_ANALYSIS = {"ipopt.mumps_pivot_order": 0, "ipopt.mumps_permuting_sca
 
 
 def build_ipopt(
-    ocp: TrackingOCP, config: NMPCConfig, wall_time_s: float, jit_directory: str | None
+    ocp: TrackingOCP,
+    config: NMPCConfig,
+    wall_time_s: float,
+    jit_directory: str | None,
+    deadline: IterationDeadline | None = None,
 ) -> ca.Function:
     """IPOPT on the NLP of ``ocp``, options from ``config``; its wall time capped at
-    ``wall_time_s`` [s] (or the configured cap, if tighter). MUMPS orders the KKT matrix by
-    AMD and skips its permuting scaling (:data:`_MUMPS_FAST_ANALYSIS`)."""
+    ``wall_time_s`` [s] (or the configured cap, if tighter); ``deadline``: its iteration
+    callback (armed per call by :func:`solve_ipopt`). MUMPS orders the KKT matrix by AMD and
+    skips its permuting scaling (:data:`_MUMPS_FAST_ANALYSIS`)."""
     cfg = config
     opts = {**_MUMPS_FAST_ANALYSIS, **cfg.ipopt.options()}
+    if deadline is not None:
+        opts["iteration_callback"] = deadline
     wall = wall_time_s
     if cfg.ipopt.max_wall_time_s is not None:
         wall = min(wall, cfg.ipopt.max_wall_time_s)
@@ -89,10 +160,16 @@ def solve_ipopt(
     p: FloatArray,
     lam_w: FloatArray | None,
     lam_g: FloatArray | None,
+    deadline: IterationDeadline | None = None,
+    until: float = math.inf,
 ) -> _Solution:
-    """One warm-started IPOPT solve from the primal ``guess`` and the duals (zero if None)."""
+    """One warm-started IPOPT solve from the primal ``guess`` and the duals (zero if None);
+    ``deadline``: the solver's iteration callback, armed to stop before an iteration that
+    would end after ``until`` (``time.perf_counter()`` [s])."""
     lam_w = np.zeros(ocp.layout.n_w) if lam_w is None else lam_w
     lam_g = np.zeros(ocp.layout.n_g) if lam_g is None else lam_g
+    if deadline is not None:
+        deadline.arm(until)
     start = time.perf_counter()
     sol = solver(
         x0=guess,
