@@ -180,11 +180,17 @@ def test_ipopt_deadline_estimate_decays_and_takes_the_longest_iteration():
     from mecanum_mpc.controllers.nmpc.solvers import ITERATION_DECAY, IterationDeadline
 
     d = IterationDeadline(2, 1, 1)
-    d.arm(float("inf"))
     d.longest_s = 1.0
+    d.arm(float("inf"))
+    assert d.longest_s == pytest.approx(ITERATION_DECAY)  # decays per call
     assert d.eval([]) == [0]  # the first call of a solve times no iteration
-    assert d.longest_s == 1.0
+    assert d.longest_s == pytest.approx(ITERATION_DECAY)
     assert d.eval([]) == [0]
-    assert d.longest_s == pytest.approx(ITERATION_DECAY)  # a short iteration: decayed
+    assert d.longest_s == pytest.approx(ITERATION_DECAY**2)  # a short iteration: decayed
     d.arm(0.0)
     assert d.eval([]) == [1]  # any deadline in the past stops
+    # Calls stopped before their first iteration time none, yet the estimate comes down.
+    d.longest_s = 1.0
+    for _ in range(100):
+        d.arm(0.0)
+    assert d.longest_s < 1e-3

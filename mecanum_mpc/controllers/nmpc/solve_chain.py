@@ -22,14 +22,17 @@ step after it). The RTI's initial sweeps after ``reset`` stop when another would
 budget. Step 0 is prepared before the clock starts (``NonlinearMPC.prepare``, called by
 the closed loop after ``reset``): IPOPT's cold solve and the RTI's initial sweeps are done
 there, and step 0 reuses them (the same parameters) or warm-starts from them. IPOPT checks its
-wall time only between iterations, and the part of a call before its first iteration check
-(CasADi's call, IPOPT's initialisation, the first evaluations and factorisation) cannot be
-stopped at all: its budget is not a hard bound; a stopped solve is a counted fallback
-(``TIME_LIMIT``). ``reset`` also sets the RTI's OSQP ρ back, so a run does not depend on the
-one before. The voltages are clipped to ±U_max as the last guard; ``planned_voltages`` is the
-output before it. Fallbacks and statuses are counted; with ``strict=True`` a failure raises
-:class:`NMPCSolveError` instead. A setting whose warm-up steps overrun the budget warns
-(:class:`~mecanum_mpc.controllers.budget.RealTimeWarning`).
+wall time only between iterations, after each; its iteration callback
+(:class:`~mecanum_mpc.controllers.nmpc.solvers.IterationDeadline`) stops it *before* an
+iteration that would end past the budget less half the reserve (the longest recent iteration
+predicts the next). The part of a call before its first iteration check (CasADi's call,
+IPOPT's initialisation, the first evaluations and factorisation with MUMPS's analysis) cannot
+be stopped at all, nor can a preempted iteration: the budget is not a hard bound; a stopped
+solve is a counted fallback (``TIME_LIMIT``). ``reset`` also sets the RTI's OSQP ρ back, so
+a run does not depend on the one before. The voltages are clipped to ±U_max as the last
+guard; ``planned_voltages`` is the output before it. Fallbacks and statuses are counted;
+with ``strict=True`` a failure raises :class:`NMPCSolveError` instead. A setting whose warm-up
+steps overrun the budget warns (:class:`~mecanum_mpc.controllers.budget.RealTimeWarning`).
 """
 
 from __future__ import annotations

@@ -55,7 +55,7 @@ class IterationDeadline(ca.Callback):
     ``TIME_LIMIT``) when the time now plus the longest iteration seen lately would pass the
     deadline set by :meth:`arm`. Iterations are timed in thread CPU time, so a preempted one
     does not inflate the estimate; the estimate decays by :data:`ITERATION_DECAY` per
-    iteration. What it cannot stop: the part of a call before IPOPT's first iteration
+    iteration and per call. What it cannot stop: the part of a call before IPOPT's first iteration
     (CasADi's call, IPOPT's set-up, the first evaluations and factorisation).
 
     Parameters
@@ -74,8 +74,11 @@ class IterationDeadline(ca.Callback):
 
     def arm(self, deadline: float) -> None:
         """The next call stops before an iteration that would end after ``deadline``
-        (``time.perf_counter()`` [s]; ``math.inf``: never)."""
+        (``time.perf_counter()`` [s]; ``math.inf``: never). The estimate decays here too:
+        a call stopped before its first iteration times none, and without this one long
+        iteration would stop every later call there."""
         self.deadline, self.stopped, self._last = deadline, False, None
+        self.longest_s *= ITERATION_DECAY
 
     def get_n_in(self) -> int:
         return ca.nlpsol_n_out()
