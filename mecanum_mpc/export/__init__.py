@@ -24,7 +24,23 @@ __all__ = [
     "StaticMemory",
     "export_controller",
     "find_c_compiler",
+    "lmpc_qp_solver",
 ]
+
+QP_SOLVERS = ("osqp", "daqp")
+
+
+def lmpc_qp_solver(controller: object, qp_solver: object | None) -> str:
+    """The QP solver of an LMPC export: ``qp_solver`` (a name or an enum whose value is one)
+    if given, else the controller's ``config.qp_solver`` where it has one, else ``"osqp"``.
+    Raises ``ValueError`` naming an unknown solver."""
+    choice = qp_solver
+    if choice is None:
+        choice = getattr(getattr(controller, "config", None), "qp_solver", "osqp")
+    value = str(getattr(choice, "value", choice)).lower()
+    if value not in QP_SOLVERS:
+        raise ValueError(f"qp_solver must be one of {', '.join(QP_SOLVERS)}, got {choice!r}")
+    return value
 
 
 def export_controller(
@@ -33,6 +49,7 @@ def export_controller(
     *,
     name: str | None = None,
     force: bool = False,
+    qp_solver: str | None = None,
 ) -> ExportedProject:
     """Write ``controller`` as a C project in ``out_dir`` (see the package docstring).
 
@@ -44,6 +61,9 @@ def export_controller(
     out_dir : the project folder; an existing non-empty folder is refused unless ``force``
     name : the API prefix and library name (default ``mm_lmpc`` / ``mm_rti``)
     force : write over the files of an existing folder
+    qp_solver : the LMPC's QP solver in C: ``"osqp"`` (OSQP's generated solver, the default)
+        or ``"daqp"`` (the condensed QP on the vendored DAQP, :mod:`.lmpc_daqp`); None: the
+        controller's own ``config.qp_solver`` where it has one, else OSQP
 
     Returns
     -------
@@ -56,9 +76,15 @@ def export_controller(
     from mecanum_mpc.controllers.lmpc import LinearMPC
 
     if isinstance(controller, LinearMPC):
+        if lmpc_qp_solver(controller, qp_solver) == "daqp":
+            from mecanum_mpc.export.lmpc_daqp import export_lmpc_daqp
+
+            return export_lmpc_daqp(controller, out_dir, name=name or "mm_lmpc", force=force)
         from mecanum_mpc.export.lmpc import export_lmpc
 
         return export_lmpc(controller, out_dir, name=name or "mm_lmpc", force=force)
+    if qp_solver is not None:
+        raise ValueError("qp_solver (--qp-solver) applies to the lmpc export only")
     from mecanum_mpc.controllers.nmpc import NMPCSolver, NonlinearMPC
 
     if isinstance(controller, NonlinearMPC):

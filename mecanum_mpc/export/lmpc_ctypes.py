@@ -19,7 +19,7 @@ from mecanum_mpc.controllers.base import FallbackKind, SolverStatus
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["GeneratedLMPC", "GeneratedResult"]
+__all__ = ["GeneratedDAQPLMPC", "GeneratedLMPC", "GeneratedResult"]
 
 STATUSES = (
     SolverStatus.SOLVED,
@@ -144,3 +144,57 @@ class GeneratedLMPC:
             linearized=bool(r.linearized),
             code=int(code),
         )
+
+
+class GeneratedDAQPLMPC(GeneratedLMPC):
+    """:class:`GeneratedLMPC` of a ``--qp-solver daqp`` export, with its test accessors.
+
+    Parameters
+    ----------
+    library, name, horizon, n_wheels : as :class:`GeneratedLMPC`
+    n_vars, n_rows, n_nonzeros : the sparse QP's sizes (z̃, rows, A's CSC values)
+    n_condensed, n_general, n_states : the condensed QP's variables w̃, general rows and the
+        eliminated states x̃
+    """
+
+    def __init__(
+        self,
+        library: str | Path,
+        name: str,
+        horizon: int,
+        n_wheels: int,
+        *,
+        sizes: dict[str, int],
+    ) -> None:
+        super().__init__(library, name, horizon, n_wheels)
+        self.sizes = dict(sizes)
+        dbl = ctypes.POINTER(ctypes.c_double)
+        for k in ("condensed", "sparse"):
+            fn = getattr(self._lib, f"{name}_{k}")
+            fn.restype = None
+            self._fn[k] = fn
+        self._fn["condensed"].argtypes = [dbl] * 6
+        self._fn["sparse"].argtypes = [dbl] * 4
+
+    def condensed(self) -> dict[str, FloatArray]:
+        """The condensed QP DAQP was last given: H (nw, nw), f (nw,), G (ng, nw), bu and bl
+        (nw + ng,), t (nxs,)."""
+        nw, ng, nxs = (self.sizes[k] for k in ("nw", "ng", "nxs"))
+        out = {
+            "H": np.zeros((nw, nw)),
+            "f": np.zeros(nw),
+            "G": np.zeros((max(ng, 1), nw)),
+            "bu": np.zeros(nw + ng),
+            "bl": np.zeros(nw + ng),
+            "t": np.zeros(nxs),
+        }
+        self._fn["condensed"](*(self._ptr(out[k]) for k in ("H", "f", "G", "bu", "bl", "t")))
+        out["G"] = out["G"][:ng]
+        return out
+
+    def sparse(self) -> dict[str, FloatArray]:
+        """The sparse QP of the last step: q (n,), l and u (m,), A's CSC values (nnz,)."""
+        n, m, nnz = (self.sizes[k] for k in ("nv", "nc", "nnz"))
+        out = {"q": np.zeros(n), "l": np.zeros(m), "u": np.zeros(m), "a": np.zeros(nnz)}
+        self._fn["sparse"](*(self._ptr(out[k]) for k in ("q", "l", "u", "a")))
+        return out

@@ -1,0 +1,202 @@
+"""Export of the linearised MPC on DAQP, a condensed QP (``mecanum-mpc export --controller
+lmpc --qp-solver daqp``; ``docs/export.md``).
+
+What is generated, and from what:
+
+- the sparse QP's per-step numbers (A's values at a re-linearisation, q, l, u every step) by
+  the *same* CasADi functions as the OSQP export (:mod:`.lmpc_numerics`), and the model
+  check's and the braking law's model evaluations;
+- the condensing of that QP in hand-written C (``c/lmpc_daqp.c.in``) over index tables fixed
+  at export from the layout's sparsity (:mod:`.lmpc_condense`): the states eliminated through
+  the init and dynamics rows by forward substitution, T, H and G at a new A, t, f and the
+  bound shifts every step. Hand-written rather than CasADi-generated: as SX expressions,
+  H = Tᵀ·P·T alone is ~10⁵–10⁶ nodes (minutes of compilation, megabytes of C), while the
+  loops over the known extents do the same products with no code growth in N;
+- DAQP (``c/daqp``, vendored: daqp 0.11.0, the Python wheel's release, MIT), its workspace set
+  up once in init on the QP at rest, updated with only what changed each step (f and the
+  bounds; H and G at a new A), warm-started by its own active set of the previous solve;
+- the glue of ``LinearMPC.step`` (as the OSQP export: the measured state, the
+  re-linearisation rule, the model check of inexact and capped solves, the fallback chain
+  (shifted plan, then :class:`~mecanum_mpc.controllers.fallback.SafeBrake`), the voltage
+  clip); ``reset`` drops DAQP's active set (the next solve is cold).
+
+The configurations refused are the OSQP export's (:func:`.lmpc.check_exportable`), except that
+OSQP's own settings (warm start, polishing, cold-start tolerances) do not apply.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mecanum_mpc.controllers.discretization import NEWTON_RESIDUAL_TOLERANCE
+from mecanum_mpc.controllers.lmpc import LinearizationMode, LinearMPC
+from mecanum_mpc.controllers.tuning import TrackingMode
+from mecanum_mpc.export.lmpc_condense import CondensedTables, condensed_tables
+from mecanum_mpc.export.lmpc_numerics import lmpc_functions
+from mecanum_mpc.export.project import (
+    DAQP_CFLAGS,
+    ExportedProject,
+    c_array,
+    prepare_directory,
+    write_casadi_functions,
+    write_daqp_solver,
+    write_makefile,
+)
+
+__all__ = ["DAQP_SETTINGS", "check_exportable_daqp", "export_lmpc_daqp"]
+
+# The DAQP settings of the generated controller: daqp.Model's defaults (0.11.0).
+DAQP_SETTINGS = {"iter_limit": 10000, "primal_tol": 1e-6, "dual_tol": 1e-12, "eps_prox": -1e-6}
+
+# The generated functions the DAQP glue calls (the OSQP warm starts are not needed).
+_FUNCTIONS = ("qp_matrix", "qp_vectors", "check_step", "brake_ends", "brake_efforts")
+
+
+def check_exportable_daqp(controller: LinearMPC) -> list[str]:
+    """Raise ``ValueError`` for a configuration the DAQP export does not support; return the
+    notes on how the exported controller differs from the Python one."""
+    cfg = controller.config
+    refused = []
+    if cfg.linearization is not LinearizationMode.OPERATING_POINT:
+        refused.append("linearization LTV (only OPERATING_POINT is exported)")
+    if cfg.exact_discretization:
+        refused.append("exact_discretization=True (the series ZOH is exported)")
+    if not controller._varying:
+        refused.append("a model without the gyroscopic terms (gyroscopic=False)")
+    if cfg.strict:
+        refused.append("strict=True (the C step never raises)")
+    if cfg.track is not TrackingMode.VELOCITY:
+        refused.append("track POSE (the pose-error rows are not exported)")
+    if refused:
+        raise ValueError("the LMPC export (DAQP) does not support " + "; ".join(refused))
+    return [
+        "no wall-clock limit in the C step (DAQP is built without its timer); the measurement "
+        "supervision of Python's step is not in the C code",
+        "DAQP's workspace is allocated once, in init (setup_daqp_main); no allocation in a step",
+    ]
+
+
+def _template(name: str) -> str:
+    from importlib import resources
+
+    return (resources.files("mecanum_mpc.export") / "c" / name).read_text()
+
+
+def _fill(text: str, subs: dict[str, str]) -> str:
+    for key, value in subs.items():
+        text = text.replace(f"@{key}@", value)
+    return text
+
+
+def export_lmpc_daqp(
+    controller: LinearMPC, out_dir: str | Path, *, name: str = "mm_lmpc", force: bool = False
+) -> ExportedProject:
+    """Write ``controller`` (its configuration) as a C project on DAQP; see the module
+    docstring. The generated controller starts where a newly constructed
+    ``LinearMPC(controller.config)`` starts."""
+    if not name.isidentifier():
+        raise ValueError(f"name must be a C identifier, got {name!r}")
+    notes = check_exportable_daqp(controller)
+    fresh = LinearMPC(controller.config)
+    tables = condensed_tables(fresh.layout, fresh.layout.scale_p(fresh._cost_matrix()))
+    directory = prepare_directory(out_dir, force=force)
+    daqp_sources, includes = write_daqp_solver(directory)
+    wanted = {f"{name}_{k}" for k in _FUNCTIONS}
+    functions = [f for f in lmpc_functions(fresh, name) if f.name() in wanted]
+    casadi_c, _ = write_casadi_functions(functions, directory, name=f"{name}_casadi")
+    (directory / f"{name}_config.h").write_text(_config_header(fresh, name, functions, tables))
+    platform = getattr(controller.config.params, "name", "kubela2008 (PlatformParams)")
+    subs = {
+        "PFX": name,
+        "PFXU": name.upper(),
+        "N": str(fresh.horizon),
+        "NX": str(fresh.nx),
+        "NU": str(fresh.nu),
+        "DT": f"{fresh.sample_time_s:g}",
+        "PLATFORM": str(platform),
+    }
+    header = directory / f"{name}.h"
+    header.write_text(_fill(_template("lmpc_daqp.h.in"), subs))
+    (directory / f"{name}.c").write_text(_fill(_template("lmpc_daqp.c.in"), subs))
+    (directory / "example.c").write_text(_fill(_template("lmpc_example.c.in"), subs))
+    rules = (
+        f"DAQP_CFLAGS ?= {DAQP_CFLAGS}\n"
+        "daqp/src/%.o: daqp/src/%.c\n"
+        "\t$(CC) $(DAQP_CFLAGS) -Idaqp/include -c $< -o $@\n"
+    )
+    write_makefile(
+        directory,
+        name=name,
+        sources=[f"{name}.c", casadi_c, *daqp_sources],
+        includes=includes,
+        example="example.c",
+        rules=rules,
+    )
+    return ExportedProject(
+        directory=directory,
+        name=name,
+        controller="lmpc",
+        header=header,
+        library=directory / f"lib{name}.a",
+        example=directory / "example",
+        notes=tuple(notes),
+    )
+
+
+def _config_header(ctrl: LinearMPC, name: str, functions: list, tables: CondensedTables) -> str:
+    """The glue's constants and the condensing's tables (``<name>_config.h``)."""
+    lay, cfg = ctrl.layout, ctrl.config
+    cons = cfg.tuning.constraints
+    nu = ctrl.nu
+    sizes = {
+        what: max(getattr(f, f"sz_{what}")() for f in functions)
+        for what in ("arg", "res", "iw", "w")
+    }
+    w_of = {int(c): k for k, c in enumerate(tables.w_col)}
+    u_w = np.array([[w_of[int(c)] for c in row] for row in lay.u_cols])
+    if not np.array_equal(u_w.ravel(), u_w[0, 0] + np.arange(u_w.size)):
+        raise RuntimeError("the condensed inputs are not contiguous in stage order")
+    u_scale = lay.col_scale[lay.u_cols[0]]
+    if not np.allclose(lay.col_scale[lay.u_cols], u_scale, rtol=0, atol=0):
+        raise RuntimeError("the input columns' scaling differs between stages")
+    to_state = ctrl._to_state
+    check = ctrl.fallback.check
+    brake = ctrl.brake
+    iter_limit = int(DAQP_SETTINGS["iter_limit"])
+    lines = [
+        f"/* Constants of the generated LMPC {name} on DAQP (mecanum-mpc export). */",
+        f"#ifndef {name.upper()}_CONFIG_H",
+        f"#define {name.upper()}_CONFIG_H",
+        f"#define C_NV {lay.n}",
+        f"#define C_NC {lay.m}",
+        f"#define C_NNZA {lay.perm.size}",
+        f"#define C_WU0 {int(u_w[0, 0])}",
+        *(f"#define C_SZ_{k.upper()} {v}" for k, v in sizes.items()),
+        f"#define C_HAS_TO_STATE {0 if to_state is None else 1}",
+        f"#define C_LOAD_TRANSFER {1 if ctrl._rows.load_transfer else 0}",
+        f"#define C_CHECK_FRICTION {1 if cons.friction_limit else 0}",
+        f"#define C_BRAKE_GRID {brake._grid.size}",
+        f"#define C_U_MAX {float(ctrl._u_max)!r}",
+        f"#define C_MU_MODEL {float(ctrl._mu_model)!r}",
+        f"#define C_RELIN_THRESHOLD {float(cfg.relinearize_threshold)!r}",
+        f"#define C_NEWTON_TOL {float(NEWTON_RESIDUAL_TOLERANCE)!r}",
+        f"#define C_CHECK_LIMIT {float(check.limit)!r}",
+        f"#define C_BRAKE_BOUND {float(brake.effort_bound)!r}",
+        f"#define C_DAQP_ITER_LIMIT {iter_limit}",
+        f"#define C_DAQP_PRIMAL_TOL {DAQP_SETTINGS['primal_tol']!r}",
+        f"#define C_DAQP_DUAL_TOL {DAQP_SETTINGS['dual_tol']!r}",
+        f"#define C_DAQP_EPS_PROX {DAQP_SETTINGS['eps_prox']!r}",
+        f"static const double C_U_SCALE[{nu}] = {{{c_array(u_scale)}}};",
+        f"static const double C_SPEED_MAP[9] = {{{c_array(ctrl._speed_map.ravel())}}};",
+        "static const double C_TO_STATE[] = {"
+        + (c_array(to_state.ravel()) if to_state is not None else "0.0")
+        + "};",
+        f"static const double C_BRAKE_GRID_VALUES[] = {{{c_array(brake._grid)}}};",
+        f"static const double C_A_INIT[{lay.perm.size}] = {{{c_array(ctrl._a_sent)}}};",
+        *tables.c_lines(),
+        "#endif",
+        "",
+    ]
+    return "\n".join(lines)
