@@ -45,10 +45,10 @@ from mecanum_mpc.export.project import (
     write_makefile,
 )
 
-__all__ = ["DAQP_SETTINGS", "check_exportable_daqp", "export_lmpc_daqp"]
+__all__ = ["check_exportable_daqp", "export_lmpc_daqp"]
 
-# The DAQP settings of the generated controller: daqp.Model's defaults (0.11.0).
-DAQP_SETTINGS = {"iter_limit": 10000, "primal_tol": 1e-6, "dual_tol": 1e-12, "eps_prox": -1e-6}
+# DAQPWarmStart's code in the C glue (C_DAQP_WARM).
+_WARM_CODES = {"kept": 0, "shifted": 1, "cold": 2}
 
 # The generated functions the DAQP glue calls (the OSQP warm starts are not needed).
 _FUNCTIONS = ("qp_matrix", "qp_vectors", "check_step", "brake_ends", "brake_efforts")
@@ -69,6 +69,8 @@ def check_exportable_daqp(controller: LinearMPC) -> list[str]:
         refused.append("strict=True (the C step never raises)")
     if cfg.track is not TrackingMode.VELOCITY:
         refused.append("track POSE (the pose-error rows are not exported)")
+    if cfg.daqp.time_limit_s is not None:
+        refused.append("daqp.time_limit_s (the generated DAQP has no timer)")
     if refused:
         raise ValueError("the LMPC export (DAQP) does not support " + "; ".join(refused))
     return [
@@ -164,7 +166,7 @@ def _config_header(ctrl: LinearMPC, name: str, functions: list, tables: Condense
     to_state = ctrl._to_state
     check = ctrl.fallback.check
     brake = ctrl.brake
-    iter_limit = int(DAQP_SETTINGS["iter_limit"])
+    daqp = cfg.daqp
     lines = [
         f"/* Constants of the generated LMPC {name} on DAQP (mecanum-mpc export). */",
         f"#ifndef {name.upper()}_CONFIG_H",
@@ -184,10 +186,11 @@ def _config_header(ctrl: LinearMPC, name: str, functions: list, tables: Condense
         f"#define C_NEWTON_TOL {float(NEWTON_RESIDUAL_TOLERANCE)!r}",
         f"#define C_CHECK_LIMIT {float(check.limit)!r}",
         f"#define C_BRAKE_BOUND {float(brake.effort_bound)!r}",
-        f"#define C_DAQP_ITER_LIMIT {iter_limit}",
-        f"#define C_DAQP_PRIMAL_TOL {DAQP_SETTINGS['primal_tol']!r}",
-        f"#define C_DAQP_DUAL_TOL {DAQP_SETTINGS['dual_tol']!r}",
-        f"#define C_DAQP_EPS_PROX {DAQP_SETTINGS['eps_prox']!r}",
+        f"#define C_DAQP_ITER_LIMIT {int(daqp.iter_limit)}",
+        f"#define C_DAQP_PRIMAL_TOL {float(daqp.primal_tol)!r}",
+        f"#define C_DAQP_DUAL_TOL {float(daqp.dual_tol)!r}",
+        f"#define C_DAQP_EPS_PROX {float(daqp.eps_prox)!r}",
+        f"#define C_DAQP_WARM {_WARM_CODES[daqp.warm_start_mode.value]}",
         f"static const double C_U_SCALE[{nu}] = {{{c_array(u_scale)}}};",
         f"static const double C_SPEED_MAP[9] = {{{c_array(ctrl._speed_map.ravel())}}};",
         "static const double C_TO_STATE[] = {"
@@ -195,6 +198,8 @@ def _config_header(ctrl: LinearMPC, name: str, functions: list, tables: Condense
         + "};",
         f"static const double C_BRAKE_GRID_VALUES[] = {{{c_array(brake._grid)}}};",
         f"static const double C_A_INIT[{lay.perm.size}] = {{{c_array(ctrl._a_sent)}}};",
+        f"static const int C_Y_SHIFT[{lay.m}] = "
+        f"{{{c_array(lay.y_shift, integer=True, per_line=16)}}};",
         *tables.c_lines(),
         "#endif",
         "",

@@ -1,0 +1,262 @@
+"""The generated C LMPC on DAQP (``mecanum-mpc export --controller lmpc --qp-solver daqp``).
+
+Truth here is twofold:
+
+- a second implementation of the controller: the Python LMPC with ``QPSolver.DAQP``
+  (:mod:`~mecanum_mpc.controllers.lmpc.condensed`, numpy, the daqp wheel) fed the same
+  measurements and previews (the plant driven by the Python voltages): the same voltages to
+  1e-6 V, statuses, fallbacks and iteration counts. DAQP is an exact active-set method and
+  both sides run DAQP 0.11.0's C code on the same condensed QP (the C condensing's own
+  rounding only), so they agree to rounding (measured ~1e-13 V);
+- a second method for the condensing: the C step's sparse QP (q, l, u, A's values) condensed
+  by dense linear algebra here (x̃ = −E_x⁻¹E_w·w̃ + E_x⁻¹e, then MᵀPM), which the C condensed QP
+  (H, f, G, bounds) must equal to rounding; and the sparse QP's optimum, computed by OSQP at
+  eps 1e-9 with polishing on that QP, which the C voltages must equal.
+
+Builds take ~10–20 s (the generated numerics at -O0), so the project is built once per module
+and each test loads its own copy of the shared library (its controller state is static).
+"""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import osqp
+import pytest
+import scipy.sparse as sp
+
+from mecanum_mpc.controllers.base import FallbackKind, SolverStatus
+from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig, QPSolver
+from mecanum_mpc.controllers.tuning import MPCTuning
+from mecanum_mpc.export import ExportedProject, export_controller
+from mecanum_mpc.export.lmpc_ctypes import GeneratedDAQPLMPC
+from mecanum_mpc.export.project import find_c_compiler
+from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.reference import EnvelopePolicy, generate_reference
+from mecanum_mpc.scenario import load_scenario
+from mecanum_mpc.simulator import PlantConfig, Simulator
+
+DT = 0.01
+N = 25
+VOLTAGE_TOL = 1e-6  # [V]: rounding only (module docstring)
+TEST_CFLAGS = "-std=c99 -O0 -fPIC -w"
+
+
+def config(params=None, **kwargs) -> LMPCConfig:
+    return LMPCConfig(
+        params=PlatformParams() if params is None else params,
+        tuning=MPCTuning(horizon=N, sample_time_s=DT, step_budget_s=60.0),
+        qp_solver=QPSolver.DAQP,
+        **kwargs,
+    )
+
+
+def needs_compiler() -> None:
+    if find_c_compiler() is None or shutil.which("make") is None:
+        pytest.skip("no C compiler or make on this machine: the generated C cannot be built")
+
+
+def build(cfg: LMPCConfig, folder) -> ExportedProject:
+    project = export_controller(LinearMPC(cfg), folder)
+    return project.build(shared=True, cflags=TEST_CFLAGS, jobs=2)
+
+
+@pytest.fixture(scope="module")
+def paper_project(tmp_path_factory) -> ExportedProject:
+    needs_compiler()
+    return build(config(), tmp_path_factory.mktemp("lmpc_daqp") / "project")
+
+
+def instance(project: ExportedProject, tmp_path, ctrl: LinearMPC) -> GeneratedDAQPLMPC:
+    copy = tmp_path / f"lib{project.name}_{tmp_path.name}.so"
+    shutil.copy(project.shared_library, copy)
+    lay = ctrl.layout
+    nxs = lay.x_cols.size
+    n_general = lay.m - nxs - (lay.n - nxs)  # every w̃ has its bound row here (voltage, slack)
+    sizes = {"nv": lay.n, "nc": lay.m, "nnz": lay.perm.size, "nw": lay.n - nxs, "nxs": nxs}
+    sizes["ng"] = n_general
+    return GeneratedDAQPLMPC(copy, project.name, N, ctrl.nu, sizes=sizes)
+
+
+def twin_loop(py: LinearMPC, c, scenario: str, steps: int, events=None, inspect=None):
+    """Drive the plant with the Python voltages; step both controllers on the same data."""
+    params = py.config.params
+    ref = generate_reference(load_scenario(scenario), DT, params, EnvelopePolicy.PASS)
+    plant = Simulator(PlantConfig(params=params))
+    meas = plant.reset()
+    py.reset()
+    c.reset()
+    pairs = []
+    for k in range(steps):
+        if events and k in events:
+            events[k](py, c)
+        preview = ref.preview(k, N)
+        r = py.step(k * DT, meas, preview)
+        g = c.step(meas.state, preview.body_velocity, preview.body_acceleration)
+        assert g.code == 0
+        if inspect is not None:
+            inspect(k, c, g)
+        pairs.append((r, g))
+        meas = plant.step(r.voltages, DT)
+    return pairs
+
+
+def assert_same(pairs, u_max: float) -> None:
+    for k, (r, g) in enumerate(pairs):
+        assert g.status is r.status, f"step {k}"
+        assert g.fallback is r.fallback, f"step {k}"
+        assert g.iterations == r.iterations, f"step {k}"
+        assert g.fallback_count == r.fallback_count, f"step {k}"
+        np.testing.assert_allclose(g.voltages, r.voltages, rtol=0, atol=VOLTAGE_TOL)
+        assert np.all(np.abs(g.voltages) <= u_max)
+
+
+def _dense_condensing(ctrl: LinearMPC, a, q, lo, hi):
+    """The sparse QP condensed by dense linear algebra (independent of both condensings)."""
+    lay = ctrl.layout
+    A = sp.csc_matrix((a, lay.a_indices, lay.a_indptr), shape=(lay.m, lay.n)).toarray()
+    P = lay.scale_p(ctrl._cost_matrix())
+    P = (P + P.T - sp.diags(P.diagonal())).toarray()
+    eq = np.r_[lay.rows_init.ravel(), lay.rows_dyn.ravel()]
+    xs = lay.x_cols.ravel()
+    ws = np.setdiff1d(np.arange(lay.n), xs)
+    M = np.zeros((lay.n, ws.size))
+    M[xs] = -np.linalg.solve(A[eq][:, xs], A[eq][:, ws])
+    M[ws] = np.eye(ws.size)
+    m0 = np.zeros(lay.n)
+    m0[xs] = np.linalg.solve(A[eq][:, xs], lo[eq])
+    general = np.setdiff1d(np.arange(lay.m), eq)
+    general = general[(A[general][:, xs] != 0).any(1) | ((A[general][:, ws] != 0).sum(1) > 1)]
+    g0 = A[general] @ m0
+    return {
+        "H": M.T @ P @ M,
+        "f": M.T @ (P @ m0 + q),
+        "G": A[general] @ M,
+        "bu": np.minimum(hi[general] - g0, 1e30),
+        "bl": np.maximum(lo[general] - g0, -1e30),
+        "sparse": (sp.csc_matrix(np.triu(P)), A, lo, hi),
+    }
+
+
+def _events(n: int) -> dict:
+    def load(p, g):
+        w = np.full(n, 0.05)
+        p.set_load_torque(w)
+        g.set_load_torque(w)
+
+    def traction(p, g):
+        mu = np.linspace(0.3, 0.5, n)
+        p.set_traction(mu)
+        g.set_traction(mu)
+
+    def reset(p, g):
+        p.reset()
+        g.reset()
+
+    return {"load": load, "traction": traction, "reset": reset}
+
+
+def test_closed_loop_voltages_equal_python_daqp(paper_project, tmp_path):
+    """figure_eight with a load torque, a traction change and a reset while moving on the way:
+    the C controller equals the Python DAQP LMPC step by step."""
+    py = LinearMPC(config())
+    c = instance(paper_project, tmp_path, py)
+    ev = _events(3)
+    pairs = twin_loop(
+        py, c, "figure_eight", 150, {40: ev["load"], 70: ev["traction"], 110: ev["reset"]}
+    )
+    assert_same(pairs, py.model.supply_voltage_v)
+    assert sum(g.linearized for _, g in pairs) >= 5  # the re-linearisation path ran
+
+
+def test_condensed_qp_and_optimum_by_a_second_method(paper_project, tmp_path):
+    """At C steps of the aggressive reference (bounds active): C's condensed QP equals the
+    dense condensing of C's own sparse QP, and C's first input equals the sparse QP's
+    optimum computed by OSQP at eps 1e-9 (polished)."""
+    py = LinearMPC(config())
+    c = instance(paper_project, tmp_path, py)
+    u_scale = py.layout.col_scale[py.layout.u_cols[0]]
+    checked = []
+
+    def inspect(k, c, g):
+        if k % 9 != 4:
+            return
+        sq, cd = c.sparse(), c.condensed()
+        ref = _dense_condensing(py, sq["a"], sq["q"], sq["l"], sq["u"])
+        for key in ("H", "f", "G"):
+            scale = max(1.0, np.abs(ref[key]).max())
+            np.testing.assert_allclose(cd[key], ref[key], rtol=0, atol=1e-10 * scale)
+        nw = ref["H"].shape[0]
+        np.testing.assert_allclose(cd["bu"][nw:], ref["bu"], rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(cd["bl"][nw:], ref["bl"], rtol=1e-12, atol=1e-9)
+        P, A, lo, hi = ref["sparse"]
+        solver = osqp.OSQP()
+        solver.setup(
+            P, sq["q"], sp.csc_matrix(A), lo, hi, eps_abs=1e-9, eps_rel=1e-9, polishing=True,
+            max_iter=200000, verbose=False,
+        )  # fmt: skip
+        z = solver.solve().x
+        u0 = z[py.layout.u_cols[0]] * u_scale
+        if g.status is SolverStatus.SOLVED:
+            np.testing.assert_allclose(g.planned, u0, rtol=0, atol=1e-5)
+            eq = py.layout.rows_init.size + py.layout.rows_dyn.size
+            az = A @ z
+            active = np.minimum(np.abs(az - lo), np.abs(az - hi))[eq:] < 1e-7
+            checked.append(int(active.sum()))
+
+    twin_loop(py, c, "aggressive", 60, inspect=inspect)
+    assert len(checked) >= 5
+    assert max(checked) > 0  # some inequality row is active at the optimum
+
+
+def test_forced_failures_take_the_same_fallbacks(paper_project, tmp_path):
+    """An iteration cap of 1 on the aggressive reference: capped solves, checked, the shifted
+    plan and the brake; C equals Python."""
+    py = LinearMPC(config())
+    c = instance(paper_project, tmp_path, py)
+
+    def starve(p, g):
+        p.update_solver_budget(max_iter=1)
+        g.update_solver_budget(max_iter=1)
+
+    pairs = twin_loop(py, c, "aggressive", 60, {1: starve})
+    assert_same(pairs, py.model.supply_voltage_v)
+    kinds = {r.fallback for r, _ in pairs}
+    assert FallbackKind.NONE not in {r.fallback for r, _ in pairs[2:]} or len(kinds) > 1
+    assert any(r.status is SolverStatus.MAX_ITER for r, _ in pairs[2:])
+
+
+@pytest.mark.slow
+def test_mecanum4_closed_loop_equals_python_daqp(tmp_path):
+    """Four wheels (K⁺ measurement, load-transfer rows, traction in A) on DAQP: same steps."""
+    needs_compiler()
+    from mecanum_mpc.platform_file import resolve_platform
+
+    cfg = config(resolve_platform("mecanum4"))
+    project = build(cfg, tmp_path / "m4")
+    py = LinearMPC(cfg)
+    c = instance(project, tmp_path, py)
+    ev = _events(4)
+    pairs = twin_loop(py, c, "aggressive", 160, {50: ev["load"], 90: ev["traction"]})
+    assert_same(pairs, py.model.supply_voltage_v)
+
+
+def test_daqp_export_refuses_what_it_does_not_generate(tmp_path):
+    from mecanum_mpc.controllers.daqp_workspace import DAQPSettings
+
+    cfg = config(daqp=DAQPSettings(time_limit_s=1e-3))
+    with pytest.raises(ValueError, match="time_limit_s"):
+        export_controller(LinearMPC(cfg), tmp_path / "p")
+    with pytest.raises(ValueError, match="qp_solver must be one of"):
+        export_controller(LinearMPC(config()), tmp_path / "q", qp_solver="qpoases")
+
+
+def test_osqp_controller_exports_daqp_on_request(tmp_path):
+    """--qp-solver daqp on the default (OSQP) LMPC writes the DAQP project (the vendored
+    solver and its licence), without building it."""
+    ctrl = LinearMPC(config().__class__(params=PlatformParams()))
+    project = export_controller(ctrl, tmp_path / "p", qp_solver="daqp")
+    assert (project.directory / "daqp" / "LICENSE").read_text().startswith("MIT")
+    assert "daqp/src/daqp.c" in (project.directory / "Makefile").read_text()
+    assert "osqp" not in (project.directory / "Makefile").read_text()
