@@ -17,7 +17,13 @@ must agree to 1e-6 V, else the timing would be of other steps). Statistics drop 
 first ``--warmup`` steps (step 0 is the cold solve after reset, reported apart). Static memory:
 ``size`` on the static library (data + bss; code and constants apart).
 
-Run: ``python benchmarks/bench_export.py [--scenarios figure_eight aggressive] [--keep DIR]``.
+``--qp-solver daqp`` measures the export on DAQP (``mecanum-mpc export --qp-solver daqp``: the
+condensed QP, 100 variables and 300 general rows) against the Python LMPC with
+``QPSolver.DAQP`` on that controller's own closed loops; ``both`` runs OSQP's rows, then
+DAQP's, in one process run.
+
+Run: ``python benchmarks/bench_export.py [--qp-solver osqp|daqp|both] [--scenarios
+figure_eight aggressive] [--keep DIR]``.
 """
 
 from __future__ import annotations
@@ -31,7 +37,7 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from mecanum_mpc.controllers.lmpc import ColdStart, LinearMPC, LMPCConfig, OSQPSettings
+from mecanum_mpc.controllers.lmpc import ColdStart, LinearMPC, LMPCConfig, OSQPSettings, QPSolver
 from mecanum_mpc.controllers.tuning import MPCTuning
 from mecanum_mpc.export import export_controller
 from mecanum_mpc.params import PlatformParams
@@ -44,11 +50,12 @@ N = 25
 PARAMS = PlatformParams()
 
 
-def config() -> LMPCConfig:
+def config(qp_solver: QPSolver = QPSolver.OSQP) -> LMPCConfig:
     return LMPCConfig(
         params=PARAMS,
         tuning=MPCTuning(horizon=N, sample_time_s=DT, step_budget_s=60.0),
         solver=OSQPSettings(cold_start=ColdStart.PLAIN),
+        qp_solver=qp_solver,
     )
 
 
@@ -102,74 +109,100 @@ def distribution(samples: np.ndarray) -> str:
     return f"median {np.median(s):7.4f}  p99 {np.percentile(s, 99):7.4f}  max {s.max():7.4f} ms"
 
 
+def measure(solver: QPSolver, args: argparse.Namespace, folder: Path) -> dict:
+    """Export and build the LMPC on ``solver``, run its Python twin's closed loops and replay
+    them in C; the per-step samples after the warm-up steps of each run."""
+    ctrl = LinearMPC(config(solver))
+    label = solver.value.upper()
+    t0 = time.perf_counter()
+    project = export_controller(ctrl, folder, force=True)
+    t1 = time.perf_counter()
+    project = project.build()
+    t2 = time.perf_counter()
+    print(f"[{label}] export {t1 - t0:.1f} s, build (make) {t2 - t1:.1f} s")
+    mem = project.static_memory
+    if mem is not None:
+        what = "OSQP's workspace" if solver is QPSolver.OSQP else "constants"
+        heap = "" if solver is QPSolver.OSQP else "; DAQP's workspace on the heap from init"
+        print(
+            f"[{label}] static memory of lib{project.name}.a: {mem.ram} B read-write (data "
+            f"{mem.data} B: {what}; bss {mem.bss} B: the controller's buffers{heap}), "
+            f"{mem.text} B code and constants"
+        )
+    runs = [python_run(ctrl, args.scenarios[0], 30)]  # warm-up run
+    runs += [python_run(ctrl, name, args.steps) for name in args.scenarios]
+    replayed = c_replay(project.example, runs, folder)
+    out = {k: [] for k in ("py_wall", "py_cpu", "c_time", "c_cpu", "iters", "first")}
+    for name, rec, (u_c, t_c, cpu_c) in zip(args.scenarios, runs[1:], replayed[1:], strict=True):
+        gap = float(np.max(np.abs(u_c - rec["u"])))
+        print(f"[{label}]   {name}: {len(t_c)} steps, max |u_C − u_Python| = {gap:.2e} V")
+        if gap > 1e-6:
+            raise RuntimeError(f"{name}: the C steps are not the Python steps ({gap} V)")
+        w = args.warmup
+        out["py_wall"].append(rec["wall"][w:])
+        out["py_cpu"].append(rec["cpu"][w:])
+        out["c_time"].append(t_c[w:])
+        out["c_cpu"].append(cpu_c[w:])
+        out["iters"].append(rec["iter"][w:])
+        out["first"].append((rec["wall"][0], t_c[0]))
+    first = out.pop("first")
+    stats = {k: np.concatenate(v) for k, v in out.items()}
+    stats["first"] = first
+    return stats
+
+
+def report(label: str, st: dict, warmup: int) -> None:
+    c_time, c_cpu, py_wall, py_cpu = st["c_time"], st["c_cpu"], st["py_wall"], st["py_cpu"]
+    it = st["iters"]
+    print(f"\n[{label}] per step after {warmup} warm-up steps per run ({c_time.size} steps):")
+    print(f"  C (generated)    {distribution(c_time)}")
+    print(f"  C cpu            {distribution(c_cpu)}")
+    print(f"  Python LMPC wall {distribution(py_wall)}")
+    print(f"  Python LMPC cpu  {distribution(py_cpu)}")
+    print(
+        f"  ratio of medians Python/C: wall {np.median(py_wall) / np.median(c_time):.2f}, "
+        f"cpu {np.median(py_cpu) / np.median(c_cpu):.2f}"
+    )
+    print(
+        f"  {label} iterations: median {np.median(it):.0f}, p99 {np.percentile(it, 99):.0f}, "
+        f"max {it.max()}"
+    )
+    print(
+        "  step 0 (cold solve after reset), Python / C: "
+        + ", ".join(f"{1e3 * p:.3f} / {1e3 * c:.3f} ms" for p, c in st["first"])
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", nargs="+", default=["figure_eight", "aggressive"])
     parser.add_argument("--warmup", type=int, default=5, help="steps dropped per run")
     parser.add_argument("--steps", type=int, default=None, help="steps per run (default all)")
-    parser.add_argument("--keep", type=Path, default=None, help="keep the project here")
+    parser.add_argument("--keep", type=Path, default=None, help="keep the project(s) here")
+    parser.add_argument(
+        "--qp-solver",
+        choices=("osqp", "daqp", "both"),
+        default="osqp",
+        help="the LMPC's QP solver (both: OSQP's rows, then DAQP's, in one run)",
+    )
     args = parser.parse_args()
-
-    ctrl = LinearMPC(config())
-    lay = ctrl.layout
+    solvers = [QPSolver.OSQP, QPSolver.DAQP] if args.qp_solver == "both" else [
+        QPSolver(args.qp_solver)
+    ]  # fmt: skip
+    lay = LinearMPC(config()).layout
     print(
         f"paper robot, N = {N}, dt = {DT * 1e3:g} ms: {lay.n} variables, {lay.m} rows, "
-        f"nnz(A) = {lay.a_indices.size}"
+        f"nnz(A) = {lay.a_indices.size} (DAQP: the states eliminated, "
+        f"{lay.n - lay.x_cols.size} variables)"
     )
+    results = {}
     with tempfile.TemporaryDirectory() as tmp:
-        folder = args.keep or Path(tmp) / "lmpc"
-        t0 = time.perf_counter()
-        project = export_controller(ctrl, folder, force=True)
-        t1 = time.perf_counter()
-        project = project.build()
-        t2 = time.perf_counter()
-        print(f"export {t1 - t0:.1f} s, build (make, -O2) {t2 - t1:.1f} s")
-        mem = project.static_memory
-        if mem is not None:
-            print(
-                f"static memory of lib{project.name}.a: {mem.ram} B read-write (data {mem.data}"
-                f" B: OSQP's workspace; bss {mem.bss} B: the controller's buffers), "
-                f"{mem.text} B code and constants"
-            )
-        runs = [python_run(ctrl, args.scenarios[0], 30)]  # warm-up run
-        runs += [python_run(ctrl, name, args.steps) for name in args.scenarios]
-        replayed = c_replay(project.example, runs, Path(folder))
-        py_wall, py_cpu, c_time, c_cpu, first, iters = [], [], [], [], [], []
-        for name, rec, (u_c, t_c, cpu_c) in zip(
-            args.scenarios, runs[1:], replayed[1:], strict=True
-        ):
-            gap = float(np.max(np.abs(u_c - rec["u"])))
-            print(f"  {name}: {len(t_c)} steps, max |u_C − u_Python| = {gap:.2e} V")
-            if gap > 1e-6:
-                raise RuntimeError(f"{name}: the C steps are not the Python steps ({gap} V)")
-            w = args.warmup
-            py_wall.append(rec["wall"][w:])
-            py_cpu.append(rec["cpu"][w:])
-            c_time.append(t_c[w:])
-            c_cpu.append(cpu_c[w:])
-            iters.append(rec["iter"][w:])
-            first.append((rec["wall"][0], t_c[0]))
-        py_wall, py_cpu, c_time, c_cpu = (
-            np.concatenate(x) for x in (py_wall, py_cpu, c_time, c_cpu)
-        )
-        it = np.concatenate(iters)
-        print(f"\nper step after {args.warmup} warm-up steps per run ({c_time.size} steps):")
-        print(f"  C (generated)    {distribution(c_time)}")
-        print(f"  C cpu            {distribution(c_cpu)}")
-        print(f"  Python LMPC wall {distribution(py_wall)}")
-        print(f"  Python LMPC cpu  {distribution(py_cpu)}")
-        print(
-            f"  ratio of medians Python/C: wall {np.median(py_wall) / np.median(c_time):.2f}, "
-            f"cpu {np.median(py_cpu) / np.median(c_cpu):.2f}"
-        )
-        print(
-            f"  OSQP iterations: median {np.median(it):.0f}, p99 {np.percentile(it, 99):.0f}, "
-            f"max {it.max()}"
-        )
-        print(
-            "  step 0 (cold solve after reset), Python / C: "
-            + ", ".join(f"{1e3 * p:.3f} / {1e3 * c:.3f} ms" for p, c in first)
-        )
+        for solver in solvers:
+            base = args.keep or Path(tmp)
+            folder = base / f"lmpc_{solver.value}"
+            results[solver] = measure(solver, args, folder)
+    for solver, st in results.items():
+        report(solver.value.upper(), st, args.warmup)
 
 
 if __name__ == "__main__":

@@ -211,20 +211,22 @@ def test_condensed_qp_and_optimum_by_a_second_method(paper_project, tmp_path):
 
 
 def test_forced_failures_take_the_same_fallbacks(paper_project, tmp_path):
-    """An iteration cap of 1 on the aggressive reference: capped solves, checked, the shifted
-    plan and the brake; C equals Python."""
+    """An iteration cap of 2 on the aggressive reference: capped solves whose first input
+    passes the model check (applied), and ones that fail it (the shifted plan, the brake);
+    C equals Python through all of them."""
     py = LinearMPC(config())
     c = instance(paper_project, tmp_path, py)
 
     def starve(p, g):
-        p.update_solver_budget(max_iter=1)
-        g.update_solver_budget(max_iter=1)
+        p.update_solver_budget(max_iter=2)
+        g.update_solver_budget(max_iter=2)
 
     pairs = twin_loop(py, c, "aggressive", 60, {1: starve})
     assert_same(pairs, py.model.supply_voltage_v)
     kinds = {r.fallback for r, _ in pairs}
-    assert FallbackKind.NONE not in {r.fallback for r, _ in pairs[2:]} or len(kinds) > 1
-    assert any(r.status is SolverStatus.MAX_ITER for r, _ in pairs[2:])
+    expected = {FallbackKind.CAPPED_SOLVE, FallbackKind.SHIFTED_PLAN, FallbackKind.SAFE_BRAKE}
+    assert expected <= kinds
+    assert all(r.status is SolverStatus.MAX_ITER for r, _ in pairs[1:])
 
 
 @pytest.mark.slow
