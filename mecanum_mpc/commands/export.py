@@ -10,6 +10,8 @@ from mecanum_mpc.commands.arguments import (
     add_platform_argument,
     platform_from_args,
 )
+from mecanum_mpc.commands.run import qp_solver
+from mecanum_mpc.controllers.qp_solver import QPSolver
 
 HELP = "write a controller as a self-contained C99 project (static library, example program)"
 
@@ -38,16 +40,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="API prefix and library name (default mm_lmpc / mm_rti); a C identifier",
     )
-    # Task DQ may give run/bench/sweep a --qp-solver through the shared design arguments:
-    # then the export takes that one (same choices) instead of declaring its own.
-    if not any("--qp-solver" in a.option_strings for a in parser._actions):
-        parser.add_argument(
-            "--qp-solver",
-            default=None,
-            choices=("osqp", "daqp"),
-            help="lmpc only: the QP solver of the generated C, osqp (OSQP's generated solver, "
-            "default) or daqp (the condensed QP on the vendored DAQP active-set solver)",
-        )
+    parser.add_argument(
+        "--qp-solver",
+        type=qp_solver,
+        default=None,
+        help="lmpc only: the QP solver of the generated C, osqp (OSQP's generated solver, "
+        "default) or daqp (the condensed QP on the vendored DAQP active-set solver)",
+    )
     parser.add_argument(
         "--build",
         action="store_true",
@@ -71,14 +70,13 @@ def run(args: argparse.Namespace) -> int:
         )
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is a file, expected a folder for the C project")
+    if args.qp_solver is not None and args.controller != "lmpc":
+        raise ValueError("--qp-solver applies to --controller lmpc only")
+    # The LMPC is built with that solver (LMPCConfig.qp_solver); its export follows it.
+    args.qp_solver = args.qp_solver or QPSolver.OSQP
     params = platform_from_args(args)
     controller = make_controller(args.controller, params, controller_options(args))
-    qp_solver = getattr(args, "qp_solver", None)
-    if qp_solver is not None and args.controller != "lmpc":
-        raise ValueError("--qp-solver applies to --controller lmpc only")
-    project = export_controller(
-        controller, out, name=args.name, force=args.force, qp_solver=qp_solver
-    )
+    project = export_controller(controller, out, name=args.name, force=args.force)
     print(f"wrote {args.controller} as C to {project.directory}: {project.header.name}, Makefile")
     for note in project.notes:
         print(f"  note: {note}")
