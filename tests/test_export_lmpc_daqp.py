@@ -244,6 +244,63 @@ def test_mecanum4_closed_loop_equals_python_daqp(tmp_path):
     assert_same(pairs, py.model.supply_voltage_v)
 
 
+ALLOC_PROBE = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include <math.h>
+#include "mm_lmpc.h"
+static long n_alloc;
+void *__real_malloc(size_t n);
+void *__real_calloc(size_t n, size_t m);
+void *__real_realloc(void *p, size_t n);
+void *__wrap_malloc(size_t n) { ++n_alloc; return __real_malloc(n); }
+void *__wrap_calloc(size_t n, size_t m) { ++n_alloc; return __real_calloc(n, m); }
+void *__wrap_realloc(void *p, size_t n) { ++n_alloc; return __real_realloc(p, n); }
+int main(void) {
+    static double meas[2 * MM_LMPC_NU], v[3 * (MM_LMPC_N + 1)], a[3 * (MM_LMPC_N + 1)];
+    mm_lmpc_result res;
+    long in_init, k, i, relin = 0;
+    mm_lmpc_init();
+    in_init = n_alloc;
+    for (k = 0; k < 200; ++k) {
+        for (i = 0; i <= MM_LMPC_N; ++i) {
+            v[3 * i] = 0.8 * sin(0.05 * (k + i));
+            v[3 * i + 2] = 1.5 * cos(0.03 * (k + i));
+        }
+        if (k == 120) mm_lmpc_reset();
+        mm_lmpc_set_reference(v, a);
+        mm_lmpc_step(meas, &res);
+        relin += res.linearized;
+        for (i = 0; i < MM_LMPC_NU; ++i) meas[i] = 0.9 * meas[i] + 2.0 * res.voltages[i];
+    }
+    printf("%ld %ld %ld\n", in_init, n_alloc - in_init, relin);
+    return 0;
+}
+"""
+
+
+def test_no_allocation_in_a_step(paper_project, tmp_path):
+    """malloc, calloc and realloc wrapped at link time (GNU ld --wrap): DAQP allocates in
+    init only; 200 steps with re-linearisations and a reset allocate nothing."""
+    import subprocess
+
+    source = tmp_path / "probe.c"
+    source.write_text(ALLOC_PROBE)
+    exe = tmp_path / "probe"
+    d = paper_project.directory
+    flags = "-Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc"
+    cmd = [find_c_compiler(), "-std=c99", "-O0", f"-I{d}", str(source), str(d / "libmm_lmpc.a")]
+    proc = subprocess.run(
+        [*cmd, flags, "-lm", "-o", str(exe)], capture_output=True, text=True, check=False
+    )
+    if proc.returncode != 0:
+        pytest.skip(f"the linker does not wrap symbols here: {proc.stderr[-300:]}")
+    in_init, in_steps, relin = map(int, subprocess.check_output([str(exe)], text=True).split())
+    assert in_init > 0  # the wrapper sees DAQP's setup
+    assert in_steps == 0
+    assert relin >= 5
+
+
 def test_daqp_export_refuses_what_it_does_not_generate(tmp_path):
     from mecanum_mpc.controllers.daqp_workspace import DAQPSettings
 
