@@ -82,10 +82,10 @@ def python_run(ctrl: LinearMPC, scenario: str, steps: int | None) -> dict:
     return {k: np.asarray(v) for k, v in rec.items()}
 
 
-def c_replay(example: Path, runs: list[dict], folder: Path) -> list[tuple[np.ndarray, np.ndarray]]:
+def c_replay(example: Path, runs: list[dict], folder: Path) -> list[tuple[np.ndarray, ...]]:
     """Replay the recorded runs, in order and each after a reset, in the C example (whose
     solver then goes through the same states as Python's): per run (voltages (K, n), wall and
-    CPU times of the steps (K,) each [s])."""
+    CPU times of the steps (K,) each [s], whether the step re-linearised (K,))."""
     path = folder / "replay.txt"
     with path.open("w") as f:
         f.write(f"{sum(len(rec['meas']) for rec in runs)}\n")
@@ -100,7 +100,7 @@ def c_replay(example: Path, runs: list[dict], folder: Path) -> list[tuple[np.nda
     for rec in runs:
         part = rows[start : start + len(rec["meas"])]
         start += len(rec["meas"])
-        result.append((part[:, :n], part[:, -2] * 1e-9, part[:, -1] * 1e-9))
+        result.append((part[:, :n], part[:, -2] * 1e-9, part[:, -1] * 1e-9, part[:, -3] > 0))
     return result
 
 
@@ -132,8 +132,11 @@ def measure(solver: QPSolver, args: argparse.Namespace, folder: Path) -> dict:
     runs = [python_run(ctrl, args.scenarios[0], 30)]  # warm-up run
     runs += [python_run(ctrl, name, args.steps) for name in args.scenarios]
     replayed = c_replay(project.example, runs, folder)
-    out = {k: [] for k in ("py_wall", "py_cpu", "c_time", "c_cpu", "iters", "first")}
-    for name, rec, (u_c, t_c, cpu_c) in zip(args.scenarios, runs[1:], replayed[1:], strict=True):
+    keys = ("py_wall", "py_cpu", "c_time", "c_cpu", "iters", "relin", "first")
+    out = {k: [] for k in keys}
+    for name, rec, (u_c, t_c, cpu_c, relin) in zip(
+        args.scenarios, runs[1:], replayed[1:], strict=True
+    ):
         gap = float(np.max(np.abs(u_c - rec["u"])))
         print(f"[{label}]   {name}: {len(t_c)} steps, max |u_C − u_Python| = {gap:.2e} V")
         if gap > 1e-6:
@@ -144,6 +147,7 @@ def measure(solver: QPSolver, args: argparse.Namespace, folder: Path) -> dict:
         out["c_time"].append(t_c[w:])
         out["c_cpu"].append(cpu_c[w:])
         out["iters"].append(rec["iter"][w:])
+        out["relin"].append(relin[w:])
         out["first"].append((rec["wall"][0], t_c[0]))
     first = out.pop("first")
     stats = {k: np.concatenate(v) for k, v in out.items()}
@@ -159,6 +163,12 @@ def report(label: str, st: dict, warmup: int) -> None:
     print(f"  C cpu            {distribution(c_cpu)}")
     print(f"  Python LMPC wall {distribution(py_wall)}")
     print(f"  Python LMPC cpu  {distribution(py_cpu)}")
+    relin = st["relin"]
+    if relin.any() and not relin.all():
+        print(
+            f"  C cpu, the {relin.sum()} re-linearising steps: {distribution(c_cpu[relin])}; "
+            f"the others: {distribution(c_cpu[~relin])}"
+        )
     print(
         f"  ratio of medians Python/C: wall {np.median(py_wall) / np.median(c_time):.2f}, "
         f"cpu {np.median(py_cpu) / np.median(c_cpu):.2f}"
