@@ -71,12 +71,7 @@ def paper_project(tmp_path_factory) -> ExportedProject:
 def instance(project: ExportedProject, tmp_path, ctrl: LinearMPC) -> GeneratedDAQPLMPC:
     copy = tmp_path / f"lib{project.name}_{tmp_path.name}.so"
     shutil.copy(project.shared_library, copy)
-    lay = ctrl.layout
-    nxs = lay.x_cols.size
-    n_general = lay.m - nxs - (lay.n - nxs)  # every w̃ has its bound row here (voltage, slack)
-    sizes = {"nv": lay.n, "nc": lay.m, "nnz": lay.perm.size, "nw": lay.n - nxs, "nxs": nxs}
-    sizes["ng"] = n_general
-    return GeneratedDAQPLMPC(copy, project.name, N, ctrl.nu, sizes=sizes)
+    return GeneratedDAQPLMPC(copy, project.name, ctrl)
 
 
 def twin_loop(py: LinearMPC, c, scenario: str, steps: int, events=None, inspect=None):
@@ -299,6 +294,24 @@ def test_no_allocation_in_a_step(paper_project, tmp_path):
     assert in_init > 0  # the wrapper sees DAQP's setup
     assert in_steps == 0
     assert relin >= 5
+
+
+@pytest.mark.slow
+def test_rate_limit_equals_python_daqp(tmp_path):
+    """A voltage-rate limit: general rows of two inputs, and the first stage's on the voltage
+    row (a simple bound that moves with u_prev); same steps through a reset."""
+    needs_compiler()
+    from mecanum_mpc.controllers.tuning import ConstraintSettings
+
+    cons = ConstraintSettings(voltage_rate_limit_v_per_s=600.0)
+    tuning = MPCTuning(horizon=N, sample_time_s=DT, step_budget_s=60.0, constraints=cons)
+    cfg = LMPCConfig(params=PlatformParams(), tuning=tuning, qp_solver=QPSolver.DAQP)
+    project = build(cfg, tmp_path / "rate")
+    py = LinearMPC(cfg)
+    c = instance(project, tmp_path, py)
+    pairs = twin_loop(py, c, "aggressive", 120, {60: _events(3)["reset"]})
+    assert_same(pairs, py.model.supply_voltage_v)
+    assert c.sizes["ng"] == 300 + 3 * (N - 1)  # the rate rows are general rows
 
 
 def test_daqp_export_refuses_what_it_does_not_generate(tmp_path):

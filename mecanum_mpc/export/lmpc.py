@@ -57,7 +57,7 @@ from mecanum_mpc.export.project import (
     write_osqp_solver,
 )
 
-__all__ = ["check_exportable", "export_lmpc"]
+__all__ = ["check_exportable", "export_lmpc", "glue_template"]
 
 
 def check_exportable(controller: LinearMPC) -> list[str]:
@@ -98,6 +98,16 @@ def check_exportable(controller: LinearMPC) -> list[str]:
 
 def _template(name: str) -> str:
     return (resources.files("mecanum_mpc.export") / "c" / name).read_text()
+
+
+def glue_template(name: str) -> str:
+    """A glue template (``lmpc.c.in``, ``lmpc_daqp.c.in``) with the parts both glues share
+    filled in: the model check and the brake (``lmpc_shared_fallback.c.in``) and the input
+    setters (``lmpc_shared_inputs.c.in``)."""
+    text = _template(name)
+    for key, part in (("SHARED_FALLBACK", "fallback"), ("SHARED_INPUTS", "inputs")):
+        text = text.replace(f"@{key}@\n", _template(f"lmpc_shared_{part}.c.in"))
+    return text
 
 
 def _fill(text: str, subs: dict[str, str]) -> str:
@@ -141,7 +151,7 @@ def export_lmpc(
     }
     header = directory / f"{name}.h"
     header.write_text(_fill(_template("lmpc.h.in"), subs))
-    (directory / f"{name}.c").write_text(_fill(_template("lmpc.c.in"), subs))
+    (directory / f"{name}.c").write_text(_fill(glue_template("lmpc.c.in"), subs))
     (directory / "example.c").write_text(_fill(_template("lmpc_example.c.in"), subs))
     write_makefile(
         directory,

@@ -151,23 +151,25 @@ class GeneratedDAQPLMPC(GeneratedLMPC):
 
     Parameters
     ----------
-    library, name, horizon, n_wheels : as :class:`GeneratedLMPC`
-    n_vars, n_rows, n_nonzeros : the sparse QP's sizes (z̃, rows, A's CSC values)
-    n_condensed, n_general, n_states : the condensed QP's variables w̃, general rows and the
-        eliminated states x̃
+    library, name : as :class:`GeneratedLMPC`
+    controller : the exported :class:`~mecanum_mpc.controllers.lmpc.LinearMPC` (or one of
+        the same configuration): the sizes of its sparse and condensed QPs
     """
 
-    def __init__(
-        self,
-        library: str | Path,
-        name: str,
-        horizon: int,
-        n_wheels: int,
-        *,
-        sizes: dict[str, int],
-    ) -> None:
-        super().__init__(library, name, horizon, n_wheels)
-        self.sizes = dict(sizes)
+    def __init__(self, library: str | Path, name: str, controller: object) -> None:
+        from mecanum_mpc.export.lmpc_condense import condensed_tables
+
+        lay = controller.layout
+        super().__init__(library, name, controller.horizon, controller.nu)
+        tables = condensed_tables(lay, lay.scale_p(controller._cost_matrix()))
+        self.sizes = {
+            "nv": lay.n,
+            "nc": lay.m,
+            "nnz": lay.perm.size,
+            "nw": tables.nw,
+            "ng": tables.ng,
+            "nxs": tables.nxs,
+        }
         dbl = ctypes.POINTER(ctypes.c_double)
         for k in ("condensed", "sparse"):
             fn = getattr(self._lib, f"{name}_{k}")

@@ -33,6 +33,7 @@ import numpy as np
 from mecanum_mpc.controllers.discretization import NEWTON_RESIDUAL_TOLERANCE
 from mecanum_mpc.controllers.lmpc import LinearizationMode, LinearMPC
 from mecanum_mpc.controllers.tuning import TrackingMode
+from mecanum_mpc.export.lmpc import glue_template
 from mecanum_mpc.export.lmpc_condense import CondensedTables, condensed_tables
 from mecanum_mpc.export.lmpc_numerics import lmpc_functions
 from mecanum_mpc.export.project import (
@@ -121,7 +122,7 @@ def export_lmpc_daqp(
     }
     header = directory / f"{name}.h"
     header.write_text(_fill(_template("lmpc_daqp.h.in"), subs))
-    (directory / f"{name}.c").write_text(_fill(_template("lmpc_daqp.c.in"), subs))
+    (directory / f"{name}.c").write_text(_fill(glue_template("lmpc_daqp.c.in"), subs))
     (directory / "example.c").write_text(_fill(_template("lmpc_example.c.in"), subs))
     rules = (
         f"DAQP_CFLAGS ?= {DAQP_CFLAGS}\n"
