@@ -124,10 +124,14 @@ def export_lmpc_daqp(
     header.write_text(_fill(_template("lmpc_daqp.h.in"), subs))
     (directory / f"{name}.c").write_text(_fill(glue_template("lmpc_daqp.c.in"), subs))
     (directory / "example.c").write_text(_fill(_template("lmpc_example.c.in"), subs))
+    # The condensing's loops are multiply-add streams over known extents: -O3 vectorises
+    # them (element-wise, so the results are those of -O2); DAQP keeps its wheel's flags.
     rules = (
         f"DAQP_CFLAGS ?= {DAQP_CFLAGS}\n"
         "daqp/src/%.o: daqp/src/%.c\n"
         "\t$(CC) $(DAQP_CFLAGS) -Idaqp/include -c $< -o $@\n"
+        f"{name}.o: {name}.c {name}_config.h {name}.h\n"
+        "\t$(CC) $(CFLAGS) -O3 $(INCLUDES) -c $< -o $@\n"
     )
     write_makefile(
         directory,
