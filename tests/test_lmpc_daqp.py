@@ -32,6 +32,7 @@ from mecanum_mpc.controllers.lmpc import (
 )
 from mecanum_mpc.controllers.tuning import (
     OFFLINE_STEP_BUDGET_S,
+    ConstraintMode,
     ConstraintSettings,
     MPCTuning,
     TrackingMode,
@@ -232,3 +233,91 @@ def test_the_command_line_builds_the_daqp_lmpc():
     assert controller_options(default).qp_solver is QPSolver.OSQP
     with pytest.raises(SystemExit):
         build_parser().parse_args(["run", "--qp-solver", "qpoases"])
+
+
+def test_daqp_on_four_mecanum_wheels_with_load_transfer_matches_osqp():
+    """mecanum4 (n = 4, state (ν, i) of 7, load transfer: two friction rows per wheel and end):
+    the same voltages as the OSQP controller to OSQP's tolerance on a reference that fits."""
+    from mecanum_mpc.platform_file import resolve_platform
+
+    platform = resolve_platform("mecanum4")
+    ref = generate_reference(load_scenario("paper_step"), DT, platform, EnvelopePolicy.PASS)
+    logs = []
+    for solver in (QPSolver.OSQP, QPSolver.DAQP):
+        tuning = MPCTuning(horizon=15, sample_time_s=DT, step_budget_s=OFFLINE_STEP_BUDGET_S)
+        ctrl = LinearMPC(LMPCConfig(params=platform, tuning=tuning, qp_solver=solver))
+        plant = Simulator(PlantConfig(params=platform))
+        logs.append(run_closed_loop(plant, ctrl, ref, duration_s=1.0))
+    du = np.abs(logs[0].commanded_voltages - logs[1].commanded_voltages)
+    assert du.max() < 0.01  # [V]: OSQP's eps_rel 1e-3 of voltages ~10 V
+    assert np.all(logs[1].status == "solved")
+
+
+def test_every_daqp_step_is_the_sparse_qps_optimum():
+    """A second method on every step of a closed loop with the friction bound active: the
+    sparse QP the OSQP path would get (the same q̃, l̃, ũ, Ã), solved by OSQP to eps 1e-9 with
+    polishing, has the first input DAQP applied."""
+    import osqp
+
+    ctrl = daqp_lmpc()
+    ws, lay = ctrl._solver, ctrl.layout
+    exact = osqp.OSQP()
+    exact.setup(
+        lay.scale_p(ctrl._cost_matrix()), ctrl._data.q, lay.a_matrix(), ctrl._data.lo,
+        ctrl._data.hi, eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=100000,
+        verbose=False,
+    )  # fmt: skip
+    update, solve = ws.update, ws.solve
+    errors, active = [], []
+    u0 = lay.u_cols[0]
+
+    def recording_update(q, lo, hi, ax):
+        exact.update(q=q, l=lo, u=hi, Ax=lay.a_data())
+        update(q, lo, hi, ax)
+
+    def checked_solve():
+        out = solve()
+        ref = exact.solve(raise_error=False)
+        assert ref.info.status_val == osqp.SolverStatus.OSQP_SOLVED
+        errors.append(np.abs((out.x[u0] - ref.x[u0]) * lay.col_scale[u0]).max())
+        active.append(np.abs(ref.y[lay.rows_friction.ravel()]).max() > 1e-6)
+        return out
+
+    ws.update, ws.solve = recording_update, checked_solve
+    plant = Simulator(PlantConfig(params=PARAMS))
+    run_closed_loop(plant, ctrl, reference("aggressive"), duration_s=1.0)
+    assert sum(active) > 10  # steps with a friction row active at the optimum
+    assert max(errors) < 1e-7  # [V]
+
+
+@pytest.mark.parametrize(
+    "constraints",
+    [
+        ConstraintSettings(friction_mode=ConstraintMode.HARD),
+        ConstraintSettings(voltage_rate_limit_v_per_s=500.0, current_limit_a=2.5),
+    ],
+    ids=["hard", "rate_current"],
+)
+def test_hard_rows_and_the_rate_and_current_limits_on_daqp(constraints):
+    """The hard friction rows (one two-sided row per wheel and end) and the rate and current
+    rows as general rows of the condensed QP: the bounds hold on the plant."""
+    log = _aggressive(daqp_lmpc(constraints=constraints))
+    assert np.all(log.status == "solved")
+    assert np.max(np.abs(log.demanded_friction_effort_peak)) <= 1.0 + EFFORT_TOL
+    if constraints.voltage_rate_limit_v_per_s is not None:
+        step = constraints.voltage_rate_limit_v_per_s * DT
+        assert np.max(np.abs(np.diff(log.commanded_voltages, axis=0))) <= step * (1 + 1e-6)
+        # The current bound binds on this reference; the plant's current within it up to the
+        # lag behind the quasi-steady value (0.02 A, as tests/test_lmpc.py allows).
+        peak = np.max(np.abs(log.measured_currents))
+        assert constraints.current_limit_a - 0.1 <= peak <= constraints.current_limit_a + 0.02
+
+
+def test_the_workspace_module_imports_first():
+    """daqp_workspace is imported by the LMPC package's config: importing it first must not
+    run into the package's own import of it."""
+    import subprocess
+    import sys
+
+    code = "import mecanum_mpc.controllers.daqp_workspace"
+    subprocess.run([sys.executable, "-c", code], check=True)

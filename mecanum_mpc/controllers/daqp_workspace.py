@@ -21,7 +21,9 @@ What differs from OSQP:
   shifted one stage (the chain's shifted duals), :attr:`DAQPWarmStart.COLD` from none. A
   start without a plan (the first after ``reset``, or the chain's zero duals) is cold.
 - A re-linearisation costs DAQP its own factorisation of the new H and G (its LDP transform:
-  the Cholesky factor R of H and G·R⁻¹, ~1 ms at N = 25), besides the condensing (~0.3 ms).
+  the Cholesky factor R of H, R⁻¹ and G·R⁻¹, ~0.9 ms at N = 25 here, where OSQP refactorises
+  in ~0.1 ms), besides the condensing (~0.3 ms): DAQP's tail is longer than OSQP's unless
+  ``prepare_next`` moves the re-linearisations out of the feedback step (BENCHMARKS.md).
 - ``time_limit`` is DAQP's own (checked every few iterations); the chain's limit counts the
   update (done here when ``solve`` is called), so DAQP gets what is left of it after that.
 """
@@ -31,6 +33,7 @@ from __future__ import annotations
 import enum
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import daqp
 import numpy as np
@@ -38,8 +41,10 @@ from numpy.typing import NDArray
 
 from mecanum_mpc.controllers.base import SolverStatus
 from mecanum_mpc.controllers.budget import MIN_SOLVER_TIME_S
-from mecanum_mpc.controllers.lmpc.condensed import CondensedQP
 from mecanum_mpc.controllers.osqp_workspace import SolveOutcome
+
+if TYPE_CHECKING:  # the LMPC package imports this module (its config): no import cycle
+    from mecanum_mpc.controllers.lmpc.condensed import CondensedQP
 
 FloatArray = NDArray[np.float64]
 

@@ -279,8 +279,7 @@ class CondensedQP:
         is block Toeplitz, T_{k,j} = A'^{k−1−j}·B' for j < k, so the N+1 powers
         X_m = A'^m·[diag(1/d_0) | B' | diag(1/d_1)] (by doubling: X_{n..2n−1} = A'^n·X_{0..n−1},
         5 products for N = 25) and two gathers (``_toeplitz_maps``) fill T, Φ and the map Ψ_b of
-        e_1..e_N
-        (``_refresh``: one product instead of a recursion)."""
+        e_1..e_N (``_refresh``: one product instead of a recursion)."""
         N, nx, nu = self.horizon, self.nx, self.nu
         X = self._powers
         X[0] = 0.0
@@ -320,7 +319,8 @@ class CondensedQP:
         self, q: FloatArray, lo: FloatArray, hi: FloatArray
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """DAQP's f (n_w,), bupper and blower (n_w + n_general,) for the sparse QP's scaled q̃,
-        l̃, ũ (written into the persistent ``f``, ``upper``, ``lower``)."""
+        l̃, ũ (written into the persistent ``f``, ``upper``, ``lower``); the equality rows'
+        right-hand side is read from l̃ (their l̃ = ũ: the measured state must be set)."""
         if not self._relinearized:
             raise RuntimeError("relinearize must be called before vectors")
         nx, n_x, n_u, n_w = self.nx, self.n_x, self.n_u, self.n_w
