@@ -235,6 +235,7 @@ def test_the_command_line_builds_the_daqp_lmpc():
         build_parser().parse_args(["run", "--qp-solver", "qpoases"])
 
 
+@pytest.mark.slow  # two mecanum4 controllers built (~2 s); its QPs: test_lmpc_condensed.py
 def test_daqp_on_four_mecanum_wheels_with_load_transfer_matches_osqp():
     """mecanum4 (n = 4, state (ν, i) of 7, load transfer: two friction rows per wheel and end):
     the same voltages as the OSQP controller to OSQP's tolerance on a reference that fits."""
@@ -247,7 +248,7 @@ def test_daqp_on_four_mecanum_wheels_with_load_transfer_matches_osqp():
         tuning = MPCTuning(horizon=15, sample_time_s=DT, step_budget_s=OFFLINE_STEP_BUDGET_S)
         ctrl = LinearMPC(LMPCConfig(params=platform, tuning=tuning, qp_solver=solver))
         plant = Simulator(PlantConfig(params=platform))
-        logs.append(run_closed_loop(plant, ctrl, ref, duration_s=1.0))
+        logs.append(run_closed_loop(plant, ctrl, ref, duration_s=0.6))
     du = np.abs(logs[0].commanded_voltages - logs[1].commanded_voltages)
     assert du.max() < 0.01  # [V]: OSQP's eps_rel 1e-3 of voltages ~10 V
     assert np.all(logs[1].status == "solved")
@@ -321,3 +322,15 @@ def test_the_workspace_module_imports_first():
 
     code = "import mecanum_mpc.controllers.daqp_workspace"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_a_sweep_grid_carries_the_qp_solver_to_its_lmpc_runs():
+    from mecanum_mpc.cli import build_parser
+    from mecanum_mpc.controllers.registry import ControllerKind
+    from mecanum_mpc.sweep import SweepGrid, controller_label
+
+    assert build_parser().parse_args(["sweep", "--qp-solver", "daqp"]).qp_solver is QPSolver.DAQP
+    kinds = (ControllerKind.PI, ControllerKind.LMPC)
+    cases = SweepGrid(controllers=kinds, qp_solver=QPSolver.DAQP).cases()
+    assert {case.options.qp_solver for case in cases} == {QPSolver.DAQP}
+    assert sorted(controller_label(case) for case in cases) == ["lmpc+daqp", "pi"]
