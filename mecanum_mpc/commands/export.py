@@ -10,6 +10,8 @@ from mecanum_mpc.commands.arguments import (
     add_platform_argument,
     platform_from_args,
 )
+from mecanum_mpc.commands.run import qp_solver
+from mecanum_mpc.controllers.qp_solver import QPSolver
 
 HELP = "write a controller as a self-contained C99 project (static library, example program)"
 
@@ -39,6 +41,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="API prefix and library name (default mm_lmpc / mm_rti); a C identifier",
     )
     parser.add_argument(
+        "--qp-solver",
+        type=qp_solver,
+        default=None,
+        help="lmpc only: the QP solver of the generated C, osqp (OSQP's generated solver, "
+        "default) or daqp (the condensed QP on the vendored DAQP active-set solver)",
+    )
+    parser.add_argument(
         "--build",
         action="store_true",
         help="also build it with the system C compiler (make); an error if there is none",
@@ -61,6 +70,10 @@ def run(args: argparse.Namespace) -> int:
         )
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is a file, expected a folder for the C project")
+    if args.qp_solver is not None and args.controller != "lmpc":
+        raise ValueError("--qp-solver applies to --controller lmpc only")
+    # The LMPC is built with that solver (LMPCConfig.qp_solver); its export follows it.
+    args.qp_solver = args.qp_solver or QPSolver.OSQP
     params = platform_from_args(args)
     controller = make_controller(args.controller, params, controller_options(args))
     project = export_controller(controller, out, name=args.name, force=args.force)
