@@ -374,7 +374,7 @@ class TractionEstimator:
             spun = self._slipping_force(before, now, u, w)
             used = np.where(slipping, np.abs(spun) / np.maximum(loads, 1e-9), used)
             carried = np.where(slipping, spun, carried)
-        self._bounds.update(slipping, used, dt, slip_speed)
+        self._bounds.update(slipping, used, dt, slip_speed, self._regrip_cut(slip_speed, carried))
         if not slipping.any() and imu is not None:
             self._imu.track_biases(before, now, imu)
         return TractionEstimate(
@@ -452,6 +452,19 @@ class TractionEstimator:
         mean = settled + (phi0 - settled) * self._spin_tau * (1.0 - decay) / dt
         di_dt = (now.currents - before.currents) / dt
         return self._balance(mean, u, di_dt, (phi1 - phi0) / dt, w)[1]
+
+    def _regrip_cut(self, slip_speed: FloatArray, carried: FloatArray) -> FloatArray | None:
+        """The relative cut below μN that stops each wheel's slip ŝ within τ_r [-].
+
+        A slipping wheel asked (1 − c)·μN loses slip speed at c·μN/m_eff (its own torque
+        balance at the contact), so c = m_eff·ŝ/(τ_r·μN), with μN = |F̂| as it carried.
+        None when ``TractionTuning.regrip_time_s`` is 0 (off).
+        """
+        tau = self.tuning.regrip_time_s
+        if tau <= 0.0:
+            return None
+        force = np.maximum(np.abs(carried), 1e-9)
+        return self._mass * np.maximum(slip_speed, 0.0) / (tau * force)
 
     def _integrate(self, deficit: FloatArray, *, deadband: bool = True) -> FloatArray:
         """ŝ after this interval's deficits [m/s]; a regrip brings it back to 0, not past.

@@ -20,6 +20,8 @@ __all__ = ["FrictionBounds", "TractionTuning"]
 
 FloatArray = NDArray[np.float64]
 
+_SWITCHES = ("shared_floor_hold",)  # TractionTuning's on/off fields
+
 
 @dataclass(frozen=True)
 class TractionTuning:
@@ -120,7 +122,7 @@ class TractionTuning:
     slip_deadband_m_s2: float = 0.25
     min_slip_friction: float = 0.1
     margin: float = 0.05
-    regrip_margin: float = 0.0
+    regrip_margin: float = 0.3
     regrip_speed_m_s: float = 0.0
     probe_hold_s: float = 0.5
     probe_hold_max_s: float = 8.0
@@ -139,10 +141,16 @@ class TractionTuning:
     launch_slip_m_s: float = 0.0
     launch_floor_friction: float = 0.3
     launch_step: float = 0.2
+    shared_floor_hold: bool = True
+    regrip_time_s: float = 0.01
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
+            if f.name in _SWITCHES:
+                if not isinstance(value, bool):
+                    raise ValueError(f"TractionTuning.{f.name} must be True or False, got {value!r}")
+                continue
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ValueError(f"TractionTuning.{f.name} must be a number, got {value!r}")
             if not (math.isfinite(value) and value >= 0.0):
@@ -181,7 +189,11 @@ class FrictionBounds:
         probing step (``TractionTuning.probe_step``); less under a wheel that slipped in the
         last sample (``regrip_margin``) until it regrips."""
         t = self.tuning
-        regrip = self.friction * (1.0 - max(t.regrip_margin, t.margin)) / (1.0 - t.margin)
+        cut = max(t.regrip_margin, t.margin)
+        if t.regrip_time_s > 0.0:
+            # The cut that stops the estimated slip within regrip_time_s, at least the margin.
+            cut = np.clip(self._regrip_cut, t.margin, max(t.regrip_margin, t.margin))
+        regrip = self.friction * (1.0 - cut) / (1.0 - t.margin)
         return np.where(self._regripping, regrip, self._released)
 
     def __init__(
@@ -199,6 +211,7 @@ class FrictionBounds:
         self._slip_friction = np.full(n, np.nan)  # μ measured at each wheel's last slip
         self._slipped = np.zeros(n, dtype=bool)
         self._regripping = np.zeros(n, dtype=bool)
+        self._regrip_cut = np.zeros(n)  # the relative cut each slipping wheel needs [-]
         self._released = self.friction.copy()  # μ̂ as last handed on in a probing step
 
     def update(
@@ -207,11 +220,17 @@ class FrictionBounds:
         used: FloatArray,
         dt: float,
         slip_speed: FloatArray | None = None,
+        regrip_cut: FloatArray | None = None,
     ) -> None:
         """One sample: ``slipping`` wheels measured μ = ``used`` (|F̂|/N); the others carried
         ``used`` without slipping, over ``dt`` [s]. ``slip_speed``: ŝ along each wheel's force
-        [m/s], for the regrip bound's gate (None: every slipping wheel is fast)."""
+        [m/s], for the regrip bound's gate (None: every slipping wheel is fast).
+        ``regrip_cut``: shape (n,), the share of its measured μ by which each slipping wheel's
+        ask must fall below μN to stop its slip within ``regrip_time_s`` [-] (used only with
+        ``regrip_time_s`` > 0; None: none beyond the margin)."""
         t = self.tuning
+        if regrip_cut is not None:
+            self._regrip_cut = np.asarray(regrip_cut, dtype=float)
         measured = np.minimum((1.0 - t.margin) * used, self.nominal)
         # Within one slip (consecutive slip steps) the least measured value holds: a step in
         # which the wheel rolled part of the time under-reads μ, which is the safe side.
@@ -266,6 +285,16 @@ class FrictionBounds:
         while_probing = self._since_slip >= self._hold
         doubled = np.minimum(2.0 * self._hold, t.probe_hold_max_s)
         hold = np.where(same & while_probing, doubled, np.where(same, self._hold, t.probe_hold_s))
+        if t.shared_floor_hold:
+            # A wheel that finds the μ another wheel's last slip measured pays a slip on a
+            # floor already found: it takes the longest such wheel's hold, doubled.
+            others = np.abs(used[:, None] - previous[None, :]) <= (
+                t.same_floor_tolerance * previous[None, :]
+            )
+            np.fill_diagonal(others, False)
+            inherited = np.max(np.where(others, self._hold[None, :], 0.0), axis=1)
+            shared = np.minimum(2.0 * inherited, t.probe_hold_max_s)
+            hold = np.where(others.any(axis=1), np.maximum(hold, shared), hold)
         self._hold = np.where(onset, hold, self._hold)
         self._slip_friction = np.where(onset, used, self._slip_friction)
 

@@ -32,14 +32,15 @@ def _after_a_slip(mu: float, tuning: TractionTuning) -> FrictionBounds:
 
 
 def test_regrip_bound_while_slipping_then_the_margin_alone():
-    """A slipping wheel is handed (1 − regrip)·μ; once it rolls, (1 − margin)·μ."""
-    tuning = TractionTuning(regrip_margin=0.3)
+    """With a fixed regrip cut (regrip_time_s 0): a slipping wheel is handed (1 − regrip)·μ;
+    once it rolls, (1 − margin)·μ."""
+    tuning = TractionTuning(regrip_margin=0.3, regrip_time_s=0.0)
     bounds = _after_a_slip(0.3, tuning)
     assert bounds.bound()[0] == pytest.approx((1 - tuning.regrip_margin) * 0.3)
     assert bounds.friction[0] == pytest.approx((1 - tuning.margin) * 0.3)
     bounds.update(ROLL, np.array([0.2]), DT)
     assert bounds.bound()[0] == pytest.approx((1 - tuning.margin) * 0.3)
-    off = TractionTuning()  # default: no regrip bound, the margin applies throughout
+    off = TractionTuning(regrip_margin=0.0, regrip_time_s=0.0)  # no regrip bound: the margin
     assert _after_a_slip(0.3, off).bound()[0] == pytest.approx((1 - off.margin) * 0.3)
 
 
