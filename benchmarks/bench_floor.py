@@ -4,7 +4,7 @@ not know (issue 13's sweep grid), with and without adaptive traction.
 Run: python benchmarks/bench_floor.py [--calls N]            (lookup timing)
      python benchmarks/bench_floor.py --closed-loop [--scenarios a,b] [--mu 0.8,0.6] [--seeds N]
      python benchmarks/bench_floor.py --grid [--jobs 2] [--scenarios ..] [--mu ..]
-         [--controllers lmpc,nmpc-rti] [--cg cg0,cg10] [--imu] [--cautious-launch]
+         [--controllers lmpc,nmpc-rti] [--cg cg0,cg10] [--imu] [--no-cautious-launch]
          [--adaptive-only] [--csv FILE]
                                                     (issue 13's full grid: floor_grid.py)
 
@@ -123,8 +123,8 @@ def grid(args: argparse.Namespace) -> None:
     )
     if args.imu:
         cases = [dataclasses.replace(c, imu=True) for c in cases]
-    if args.cautious_launch:
-        cases = [dataclasses.replace(c, launch=c.adaptive) for c in cases]
+    if args.no_cautious_launch:
+        cases = [dataclasses.replace(c, launch=False) for c in cases]
     if args.adaptive_only:
         cases = [c for c in cases if c.adaptive]
     if args.jobs > 2:
@@ -164,9 +164,9 @@ def main() -> None:
         "--imu", action="store_true", help="grid: a consumer IMU on the robot (IMUConfig.typical)"
     )
     parser.add_argument(
-        "--cautious-launch",
+        "--no-cautious-launch",
         action="store_true",
-        help="grid: adaptive runs start from the cautious launch bound (launch_slip_m_s 0.1)",
+        help="grid: adaptive runs without the cautious launch (TractionTuning.launch_slip_m_s 0)",
     )
     parser.add_argument(
         "--adaptive-only",

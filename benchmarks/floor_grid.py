@@ -46,7 +46,6 @@ PLATFORMS = {"cg0": "kubela2008", "cg10": str(RAISED_CG)}
 NOISE = {"speed_noise_std_rad_s": 0.3, "speed_quantum_rad_s": 0.15, "current_noise_std_a": 0.02}
 SLIP_THRESHOLD_M_S = 0.01
 UNBACKED_FLAG_M_S = 0.005
-LAUNCH_SLIP_M_S = 0.1  # the cautious launch's design slip when a case turns it on
 
 
 @dataclass(frozen=True)
@@ -61,7 +60,7 @@ class Case:
     adaptive: bool
     seed: int = 0
     imu: bool = False
-    launch: bool = False  # the cautious launch (TractionTuning.launch_slip_m_s = LAUNCH_SLIP)
+    launch: bool = True  # the cautious launch on demand (the default TractionTuning); False: off
 
 
 @dataclass(frozen=True)
@@ -124,7 +123,7 @@ def _controller(case: Case, params):
     controller = make_controller(case.controller, params, options)
     if not case.adaptive:
         return controller
-    tuning = TractionTuning(launch_slip_m_s=LAUNCH_SLIP_M_S if case.launch else 0.0)
+    tuning = TractionTuning() if case.launch else TractionTuning(launch_slip_m_s=0.0)
     estimator = TractionEstimator(PlatformModel(params), options.sample_time_s, tuning)
     return AdaptiveTractionController(controller, estimator)
 
@@ -214,7 +213,8 @@ HEADER = (
 def row(o: Outcome) -> str:
     """One markdown row."""
     c = o.case
-    name = c.controller + ("+traction" if c.adaptive else "") + ("+launch" if c.launch else "")
+    name = c.controller + ("+traction" if c.adaptive else "")
+    name += "-launch" if c.adaptive and not c.launch else ""
     name += "+imu" if c.imu and c.adaptive else ""
     cg = "0" if c.platform == "cg0" else "0.10 m"
     flags = f"{o.flagged_steps}" if c.adaptive else "–"

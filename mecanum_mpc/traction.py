@@ -157,6 +157,9 @@ class TractionEstimate:
     rigid_motion_evidence : the rigid-motion residual exceeded its threshold (n >= 4)
     imu_evidence : the IMU disagreed with the wheels; None without an IMU sample pair
     evaluated : False when the sample (or the one before) had lost channels: estimate held
+    launch_bound : the on-demand launch's cap under each wheel [-] (inf: none; the wrapper
+        hands it on instead of ``bound`` where the plan is about to ask for more,
+        :class:`~mecanum_mpc.controllers.adaptive_traction.AdaptiveTractionController`)
     """
 
     time_s: float
@@ -172,6 +175,7 @@ class TractionEstimate:
     rigid_motion_evidence: bool
     imu_evidence: bool | None
     evaluated: bool
+    launch_bound: FloatArray
 
 
 class TractionEstimator:
@@ -391,6 +395,7 @@ class TractionEstimator:
             rigid_motion_evidence=rigid_flag,
             imu_evidence=imu_flag,
             evaluated=True,
+            launch_bound=self._bounds.launch_bound(),
         )
 
     def _attribute(
@@ -560,6 +565,7 @@ class TractionEstimator:
             rigid_motion_evidence=False,
             imu_evidence=None,
             evaluated=False,
+            launch_bound=self._bounds.launch_bound(),
         )
 
 

@@ -20,7 +20,7 @@ __all__ = ["FrictionBounds", "TractionTuning"]
 
 FloatArray = NDArray[np.float64]
 
-_SWITCHES = ("shared_floor_hold",)  # TractionTuning's on/off fields
+_SWITCHES = ("shared_floor_hold", "launch_on_demand")  # TractionTuning's on/off fields
 
 
 @dataclass(frozen=True)
@@ -138,11 +138,13 @@ class TractionTuning:
     imu_rest_bias_gain: float = 0.1
     rest_speed_rad_s: float = 1.0
     creep_speed_threshold_m_s: float = 0.012
-    launch_slip_m_s: float = 0.0
+    launch_slip_m_s: float = 0.1
     launch_floor_friction: float = 0.3
     launch_step: float = 0.2
     shared_floor_hold: bool = True
     regrip_time_s: float = 0.01
+    launch_on_demand: bool = True
+    proof_memory_s: float = 0.5
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -203,9 +205,13 @@ class FrictionBounds:
         self.tuning = tuning
         # The cautious launch bound per wheel (TractionTuning.launch_slip_m_s), or none.
         start = np.full(n, self.nominal) if launch is None else np.asarray(launch, dtype=float)
-        self.friction = np.minimum(start, self.nominal)
-        self._launch = self.friction < self.nominal  # still on the cautious launch bound
+        self._on_demand = launch is not None and tuning.launch_on_demand
+        # On demand, μ̂ starts at the platform's μ and the launch is a cap (launch_bound).
+        self._launch_start = np.minimum(start, self.nominal)
+        self.friction = np.full(n, self.nominal) if self._on_demand else self._launch_start.copy()
+        self._launch = self._launch_start < self.nominal  # still in the cautious launch
         self._tested = np.zeros(n)  # traction proven since the last slip [-]
+        self._proven = np.zeros(n)  # the same, fading with TractionTuning.proof_memory_s [-]
         self._since_slip = np.full(n, math.inf)
         self._hold = np.full(n, tuning.probe_hold_s)
         self._slip_friction = np.full(n, np.nan)  # μ measured at each wheel's last slip
@@ -242,6 +248,10 @@ class FrictionBounds:
         )
         self._tested = np.where(slipping, np.minimum(used, self.nominal), self._tested)
         self._tested = np.where(slipping, self._tested, np.maximum(self._tested, used))
+        if t.proof_memory_s > 0.0:
+            fade = math.exp(-dt / t.proof_memory_s)
+            kept = np.maximum(self._proven * fade, np.minimum(used, self.nominal))
+            self._proven = np.where(slipping, np.minimum(used, self.nominal), kept)
         self._slipped = slipping.copy()
         fast = True if slip_speed is None else slip_speed > t.regrip_speed_m_s
         self._regripping = slipping & fast
@@ -263,11 +273,36 @@ class FrictionBounds:
         self._released = np.where(release, self.friction, self._released)
         self._update_launch(slipping, tested)
 
+    def launch_bound(self) -> FloatArray:
+        """The on-demand launch's cap per wheel, shape (n,) [-]; inf for a wheel out of its
+        launch, or without the on-demand launch (``TractionTuning.launch_on_demand``).
+
+        A wheel that carried μ_t without slipping has μ >= μ_t; one not yet tested is assumed
+        on at least ``launch_floor_friction`` (μ_f). Asked up to max(μ_t, μ_f) + Δ_i, with
+        Δ_i = μ_0,i − μ_f the launch's design margin (the traction beyond μN that spins the
+        wheel up to ``launch_slip_m_s`` within one interval), it slips by at most that much
+        before a sample can show it. So the cap rises as fast as the wheel proves its grip.
+        """
+        if not self._on_demand:
+            return np.full(self.friction.shape, np.inf)
+        t = self.tuning
+        proven = self._proven if t.proof_memory_s > 0.0 else self._tested
+        cap = self._launch_start + np.maximum(proven - t.launch_floor_friction, 0.0)
+        return np.where(self._launch, np.minimum(cap, self.nominal), np.inf)
+
     def _update_launch(self, slipping: NDArray[np.bool_], tested: NDArray[np.bool_]) -> None:
         """The cautious launch (``TractionTuning.launch_slip_m_s``): a wheel that carried its
-        launch bound without slipping gets ``launch_step`` more at once; a slip ends it."""
+        launch bound without slipping gets ``launch_step`` more at once; a slip ends it.
+        On demand (:meth:`launch_bound`) the cap follows the tested traction instead, and the
+        launch ends once it reaches the platform's μ."""
         t = self.tuning
-        self._launch &= ~slipping
+        if not (self._on_demand and self.tuning.proof_memory_s > 0.0):
+            self._launch &= ~slipping
+        if self._on_demand:
+            # With a fading proof the cap stays on; without, it ends at the platform's μ.
+            if self.tuning.proof_memory_s <= 0.0:
+                self._launch &= self.launch_bound() < self.nominal
+            return
         # The probing above grew μ̂ a little; the launch bound is its own (last released).
         base = np.where(self._launch, self._released, self.friction)
         raised = np.minimum(base * (1.0 + t.launch_step), self.nominal)

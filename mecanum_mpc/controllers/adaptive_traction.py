@@ -34,6 +34,7 @@ with ``advance=True`` its steps are plain ones.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 
@@ -42,8 +43,11 @@ from numpy.typing import NDArray
 
 from mecanum_mpc.controllers.base import Controller, ControlResult
 from mecanum_mpc.controllers.offset_free import OffsetFreeController
+from mecanum_mpc.model import Coordinates
 from mecanum_mpc.signals import Measurement, ReferencePreview
 from mecanum_mpc.traction import TractionEstimate, TractionEstimator
+
+_SATURATED = 0.98  # a planned friction effort this close to the bound rides it [-]
 
 
 def traction_setter(controller: Controller) -> Callable[[np.ndarray], None]:
@@ -112,6 +116,10 @@ class AdaptiveTractionController:
         self.last_traction: TractionEstimate | None = None
         self.slip_steps = 0
         self._handed: np.ndarray | None = None  # the bound last handed on (reset restores μ)
+        # What the last plan asks of each wheel over the coming interval, |F|/N [-] (inf:
+        # unknown), for the on-demand launch.
+        self._forecast = np.full(self.estimator.n_wheels, np.inf)
+        self._estimated: np.ndarray | None = None  # the estimator's bound at the last step
 
     def step(
         self, time_s: float, measurement: Measurement, preview: ReferencePreview
@@ -124,9 +132,10 @@ class AdaptiveTractionController:
         self.slip_steps += int(estimate.slipping.any())
         if self._filter is not None:
             self._filter.set_slipping(estimate.slipping)
-        self._hand_bound(estimate)
+        estimate = self._hand_bound(estimate)
         result = self.controller.step(time_s, measurement, preview)
         self._held = np.asarray(result.voltages, dtype=float)
+        self._forecast = self._asked(result, row=1, launching=estimate.launch_bound)
         return _with_traction(result, time.perf_counter() - start, estimate)
 
     def prepare(
@@ -154,20 +163,85 @@ class AdaptiveTractionController:
         estimate = self.estimator.last_estimate
         if self._filter is not None:
             self._filter.set_slipping(estimate.slipping)
-        self._hand_bound(estimate)
-        return inner(preview, measurement)
+        self._forecast = np.zeros(self.estimator.n_wheels)  # asks nothing: hand the bound
+        estimate = self._hand_bound(estimate)
+        result = inner(preview, measurement)
+        if np.isfinite(estimate.launch_bound).any() and result is not None:
+            # Step 0's plan under the bound: where it asks more than the launch cap, step 0
+            # is to be solved under the cap, and so prepared under it.
+            self._forecast = self._asked(result, row=0, launching=estimate.launch_bound)
+            if result.predicted_friction_effort is None and result.predicted_inputs is not None:
+                self._forecast = self._quasi_steady_asked(measurement, result.predicted_inputs[0])
+            if np.any(self._forecast > estimate.launch_bound):
+                self._hand_bound(self.estimator.last_estimate)
+                result = inner(preview, measurement)
+        return result
 
-    def _hand_bound(self, estimate: TractionEstimate) -> None:
-        """Set the estimate's bound on the MPC, only on a change: it rewrites the QP's rows."""
-        if self._handed is None or not np.array_equal(estimate.bound, self._handed):
-            self._set_traction(estimate.bound)
-            self._handed = estimate.bound
+    def _hand_bound(self, estimate: TractionEstimate) -> TractionEstimate:
+        """Set the bound on the MPC, only on a change (it rewrites the QP's rows); returns
+        the estimate with the bound handed on.
+
+        The bound is the estimate's, except under a wheel in its on-demand launch whose
+        coming interval the last plan asks more of than the launch cap
+        (:meth:`~mecanum_mpc.traction_bounds.FrictionBounds.launch_bound`): the cap there.
+        A smooth demand is not touched (each sample's rise stays within the cap's margin),
+        a sudden one from rest is held to what the wheel has proven plus that margin.
+        """
+        bound = estimate.bound
+        if self._estimated is not None and not np.array_equal(bound, self._estimated):
+            # A new bound moves the plan's demand between the wheels: the last plan no longer
+            # forecasts this step's, so every wheel in its launch gets its cap.
+            self._forecast = np.full(bound.shape, np.inf)
+        self._estimated = bound
+        capped = self._forecast > estimate.launch_bound
+        if capped.any():
+            bound = np.where(capped, np.minimum(bound, estimate.launch_bound), bound)
+            estimate = dataclasses.replace(estimate, bound=bound)
+        if self._handed is None or not np.array_equal(bound, self._handed):
+            self._set_traction(bound)
+            self._handed = bound
+        return estimate
+
+    def _quasi_steady_asked(
+        self, measurement: Measurement | NDArray | None, voltages: NDArray
+    ) -> np.ndarray:
+        """|F_i|/N_i that ``voltages`` ask at the step-0 sample, shape (n,) [-]: the model's
+        quasi-steady effort (where it peaks after the voltage change) times its μ; for a plan
+        that reports no efforts (the RTI's prepared one)."""
+        model = self.estimator.model
+        n = model.n_wheels
+        if measurement is None:
+            channels = np.zeros(2 * n)
+        elif isinstance(measurement, Measurement):
+            channels = np.concatenate([measurement.motor_speeds, measurement.currents])
+        else:
+            channels = np.asarray(measurement, dtype=float)
+        speeds = channels[:n]
+        if model.coordinates is not Coordinates.MOTOR_SPEEDS:
+            speeds = np.linalg.pinv(model.speed_matrix) @ speeds
+        x = np.concatenate([speeds, channels[n:]])
+        effort = model.friction_effort_quasi_steady(x, np.asarray(voltages, float), np.zeros(n))
+        return np.abs(np.asarray(effort, dtype=float).ravel()) * self.estimator.nominal_friction
+
+    def _asked(self, result: ControlResult, row: int, launching: np.ndarray) -> np.ndarray:
+        """|F_i|/N_i of ``result``'s plan over its interval ``row``, shape (n,) [-].
+
+        inf when the plan gives none (a fallback) and where it rides the bound it was handed
+        (effort >= ``_SATURATED``): held there, it would ask for more without it. Zeros while
+        no wheel is launching (not read: the LMPC computes its efforts on first access).
+        """
+        n = self.estimator.n_wheels
+        if not np.isfinite(launching).any():
+            return np.zeros(n)
+        effort = result.predicted_friction_effort
+        if effort is None or len(effort) <= row or self._handed is None:
+            return np.full(n, np.inf)
+        share = np.abs(np.asarray(effort[row], dtype=float))
+        return np.where(share >= _SATURATED, np.inf, share * self._handed)
 
 
 def _with_traction(
     result: ControlResult, step_time_s: float, estimate: TractionEstimate
 ) -> ControlResult:
     """``result`` with the whole step's time and the estimate behind its bound (logged)."""
-    import dataclasses
-
     return dataclasses.replace(result, step_time_s=step_time_s, traction=estimate)
