@@ -62,9 +62,9 @@ Three sources of slip evidence (DESIGN.md section 5):
    bound) when the motor dynamics found none: on three wheels the only test that sees a
    slip that neither grows nor shrinks.
 
-The bound. Each wheel keeps μ̂_i (start: the platform's μ, the most it ever hands on, or
-with ``launch_slip_m_s`` > 0 a cautious launch bound derived from the first interval's slip
-physics and probed up by ``launch_step`` per sample that tests it without slipping):
+The bound. Each wheel keeps μ̂_i (start: the platform's μ, the most it ever hands on; with
+the fixed cautious launch, ``launch_on_demand`` False, a launch bound derived from the first
+interval's slip physics and probed up by ``launch_step`` per sample that tests it):
 
 - on a slip step, μ̂_i = (1 − ``margin``)·|F̂_i|/N_i, the measured μ backed off so that the
   controller, which rides its bound, stays below the true limit (N_i from the model's loads at
@@ -78,20 +78,30 @@ physics and probed up by ``launch_step`` per sample that tests it without slippi
   otherwise. The hold starts at ``probe_hold_s``; a slip found while probing that measures
   the same μ as the wheel's previous slip (within ``same_floor_tolerance``) says the floor
   has not changed and doubles it (up to ``probe_hold_max_s``), so that a uniformly slippery
-  floor is probed ever more rarely; a slip on a different μ resets it (a new floor). A
-  traction used without slipping is a proven lower bound, and μ̂_i is never below it (less
-  the same margin).
+  floor is probed ever more rarely; a slip on a different μ resets it (a new floor), and a
+  wheel that finds the μ another wheel's last slip measured takes that wheel's hold, doubled
+  (``shared_floor_hold``). A traction used without slipping is a proven lower bound, and μ̂_i
+  is never below it (less the same margin).
 
 What the controller is handed (``TractionEstimate.bound``) is μ̂ with two changes, both for
-the slips the motor dynamics cannot see or stop quickly:
+the slips the motor dynamics cannot see or stop quickly (and a third, the launch cap, that
+the controller wrapper adds):
 
 - probing is handed on in steps of ``probe_step`` (16 %): μ̂ ramps, the bound stays until μ̂
   is a step above it, then jumps to μ̂ (a cut passes at once). On three wheels a slip that
   settles is invisible, and a bound that ramps past μ lets a slip creep up past 10 mm/s
   without a change to see; a step asks its whole overshoot at once, and the onset shows;
-- optionally (``regrip_margin`` > 0; off by default, see its entry for why), while a wheel
-  is found slipping the bound under it is (1 − ``regrip_margin``)·measured μ, so that the
-  spinning wheel regrips faster than at the margin.
+- while a wheel is found slipping the bound under it is (1 − c)·measured μ, c =
+  m_eff·ŝ/(``regrip_time_s``·μN) clipped to [``margin``, ``regrip_margin``]: asked (1 − c)·μN
+  the wheel loses slip speed at c·μN/m_eff, so the estimated slip ŝ stops within
+  regrip_time_s (a fast slip is cut hard, a probe's small one by the margin);
+- the cautious launch on demand (``launch_slip_m_s`` > 0, ``launch_on_demand``): beside the
+  bound each wheel has a cap, ``TractionEstimate.launch_bound`` = max(μ proven lately,
+  ``launch_floor_friction``) + Δ_i, Δ_i the traction beyond μN that spins a wheel up by
+  ``launch_slip_m_s`` within one interval; the wrapper hands the cap on instead of the bound
+  under a wheel whose coming interval the last plan asks more of. A sudden demand (the
+  launch from rest, a wheel loaded when its neighbour is cut) then slips at most that much
+  before a sample shows it; a demand that rises smoothly is never touched.
 
 Confidence: μ_tested,i / μ̂_i in [0, 1], where μ_tested is the traction the wheel has proven
 since its last slip (the slip's measured μ, then the largest |F̂|/N it carried without
@@ -107,8 +117,8 @@ counts as rolling once its bound has been cut. A slip that creeps (a deficit ins
 band, as when the demand itself rises slowly through μ below an untested bound) is found
 late or not at all by the creep test (the gyroscope sees it at its full size). The first
 interval on an unknown floor slips before any sample can show it: on the paper robot's
-``aggressive`` launch at μ = 0.3 the slip reaches 0.25 m/s within those 10 ms (0.10 m/s from
-the cautious launch bound, ``launch_slip_m_s`` = 0.1). On mecanum4 the rolling model
+``aggressive`` launch at μ = 0.3 the slip reaches 0.25 m/s within those 10 ms without the
+cautious launch (0.10 m/s under its cap, ``launch_slip_m_s`` = 0.1). On mecanum4 the rolling model
 carries biases of about 0.2 m/s² in slip acceleration at full voltage, which sets the dead
 band.
 """
@@ -118,14 +128,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
 from mecanum_mpc import kinematics
 from mecanum_mpc.casadi_lock import builds_casadi
-from mecanum_mpc.model import Coordinates, PlatformModel
+from mecanum_mpc.model import PlatformModel
 from mecanum_mpc.signals import Measurement
+from mecanum_mpc.traction_balance import BufferedCall, interval_balance
 from mecanum_mpc.traction_bounds import FrictionBounds, TractionTuning
 from mecanum_mpc.traction_imu import ImuCheck, ImuSlipTest
 
@@ -240,7 +250,7 @@ class TractionEstimator:
         if point.shape != (2,) or not np.all(np.isfinite(point)):
             raise ValueError(f"imu_mounting_point_m must be 2 finite numbers, got {point!r}")
         self._imu = ImuSlipTest(self._pinv, self._levers, point, self.tuning)
-        self._balance = _BufferedCall(self._build_balance(model), n)
+        self._balance = BufferedCall(interval_balance(model), n)
         self._launch = self._launch_bounds()
         self.reset()
 
@@ -259,32 +269,6 @@ class TractionEstimator:
         damping = self._j_u / self._spin_tau  # c = k_m/(k_n·R_A) + b [N·m·s]
         per_newton = self._levers**2 / damping * (1.0 - self._spin_decay)
         return t.launch_floor_friction + t.launch_slip_m_s / (per_newton * loads_at_rest)
-
-    @staticmethod
-    def _build_balance(model: PlatformModel) -> ca.Function:
-        """(φ̄, u, Δi/dt, φ̇_meas, w) -> (F_rigid, F̂, N) over an interval: the mean current
-        ī = i_qs(φ̄, u) − (L_A/R_A)·Δi/dt (eq. 18, the model's quasi-steady current), then the
-        rolling model's force at the mean state (φ̄, ī), the force of each wheel's own torque
-        balance at the measured acceleration, and the loads."""
-        n = model.n_wheels
-        phi, u, di_dt = ca.SX.sym("phi", n), ca.SX.sym("u", n), ca.SX.sym("di_dt", n)
-        phi_dot, w = ca.SX.sym("phi_dot", n), ca.SX.sym("w", n)
-        c = model.motor_constants
-        tau_e = ca.DM(np.broadcast_to(c.inductance_h / np.asarray(c.resistance_ohm), (n,)).copy())
-        cur = model.quasi_steady_current(phi, u) - tau_e * di_dt
-        if model.coordinates is Coordinates.MOTOR_SPEEDS:
-            qdot = phi
-        else:
-            qdot = ca.DM(np.linalg.pinv(model.speed_matrix)) @ phi
-        x = ca.vertcat(qdot, cur)
-        torque = model.motor_torque(x, w)
-        j_u = ca.DM(np.broadcast_to(c.drive_inertia_kgm2, (n,)).copy())
-        measured = (torque - j_u * phi_dot) / ca.DM(model.contact_levers)
-        return ca.Function(
-            "traction_balance",
-            [phi, u, di_dt, phi_dot, w],
-            [model.contact_force(x, w), measured, model.normal_loads_of_state(x, w)],
-        )
 
     def reset(self) -> None:
         """Forget everything: the platform's μ under every wheel, untested."""
@@ -567,24 +551,3 @@ class TractionEstimator:
             evaluated=False,
             launch_bound=self._bounds.launch_bound(),
         )
-
-
-class _BufferedCall:
-    """A CasADi Function of n-vectors called through preallocated buffers (no DM conversion:
-    about 10 times cheaper per call than ``Function.__call__`` for these small functions)."""
-
-    def __init__(self, function: ca.Function, n: int) -> None:
-        self.function = function
-        self._args = [np.zeros(n) for _ in range(function.n_in())]
-        self._res = [np.zeros(n) for _ in range(function.n_out())]
-        self._buffer, self._eval = function.buffer()
-        for k, arr in enumerate(self._args):
-            self._buffer.set_arg(k, memoryview(arr))
-        for k, arr in enumerate(self._res):
-            self._buffer.set_res(k, memoryview(arr))
-
-    def __call__(self, *args: NDArray) -> tuple[FloatArray, ...]:
-        for buffer, value in zip(self._args, args, strict=True):
-            buffer[:] = value
-        self._eval()
-        return tuple(r.copy() for r in self._res)

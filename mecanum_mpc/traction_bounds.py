@@ -46,22 +46,34 @@ class TractionTuning:
         less cannot be at a friction limit unless the floor is ice (μ < 0.1, out of scope),
         so such a flag is noise
     margin : the bound handed on after a slip is (1 − margin)·measured μ [-]
-    regrip_margin : while a wheel is found slipping, the bound handed on is (1 −
-        regrip_margin)·measured μ instead [-] (only while its estimated slip speed exceeds
-        ``regrip_speed_m_s``). A spinning wheel regrips only when the floor's
-        μN exceeds what its torque asks: its slip velocity falls by (μN − F)/m_eff per second.
-        Riding (1 − margin)·μ that is margin·μN/m_eff, 0.2 m/s per s on the paper robot at
-        μ = 0.3 (a slip of 0.2 m/s lasts 1 s: 10 % of an aggressive run); at
-        (1 − regrip_margin)·μ it is regrip_margin/margin times faster. 0 (the default) = no
-        regrip bound. Measured (bench_floor.py): 0.2–0.3 shortens the launch slip on a uniform
-        low floor (14 → 6 slipping steps at μ = 0.3) but the sudden cut can make the
-        attribution accuse rolling wheels: on ``aggressive`` at μ = 0.35 on the wet strip two
-        wheels were handed μ ≈ 0.1 for seconds and the robot ended 2 m off (0.2 m without).
+    regrip_margin : the largest cut of the regrip bound [-]: while a wheel is found slipping,
+        the bound handed on is (1 − c)·measured μ with c in [margin, regrip_margin] (0: no
+        regrip bound). A spinning wheel regrips only when the floor's μN exceeds what its
+        torque asks: its slip velocity falls by (μN − F)/m_eff per second. Riding
+        (1 − margin)·μ that is margin·μN/m_eff, 0.2 m/s per s on the paper robot at μ = 0.3
+        (a slip of 0.2 m/s lasts 1 s: 10 % of an aggressive run). With ``regrip_time_s`` > 0
+        (the default) c = m_eff·ŝ/(regrip_time_s·μN), the cut that stops the estimated slip ŝ
+        within regrip_time_s, so a fast slip (the launch's, a floor change) is cut hard and a
+        probe's small one barely; with ``regrip_time_s`` = 0, c = regrip_margin (gated on
+        ``regrip_speed_m_s``). Measured (bench_floor.py --grid, issue 13's section of
+        BENCHMARKS.md): 0.3 with regrip_time_s 0.01 s takes the launch slip at μ 0.3 from 14
+        to 5–6 samples and the RTI's settled slip at μ 0.3 with the raised CG away; 0.5 cut
+        one more sample but raised the peak entering the wet strip (the cut moves the demand
+        onto a wheel not yet found on it: 134 → 227 mm/s); a fixed 0.3 cut once made the
+        attribution accuse rolling wheels (``aggressive`` at μ 0.35 on the wet strip, before
+        the creep test: two wheels handed μ ≈ 0.1 for seconds, 2 m off)
+    regrip_time_s : the time within which the regrip bound is to stop the estimated slip [s]
+        (0: the fixed cut ``regrip_margin``); 0.01 s = one sample of the grid's controllers
     regrip_speed_m_s : the regrip bound applies only while the wheel's estimated slip speed ŝ
         exceeds this [m/s] (0: under every slipping wheel): a fast slip is unambiguous, while a
         small one is where the attribution can be wrong
     probe_hold_s : no probing for this long after a wheel's slip, at first [s]
     probe_hold_max_s : the longest hold, reached by doubling on the same floor [s]
+    shared_floor_hold : a wheel whose slip measures the μ another wheel's last slip measured
+        (within ``same_floor_tolerance``) takes the longest such hold, doubled: the floor is
+        one already found, and probing it again from the first hold pays its slip again
+        (bench_floor.py --grid: on uniform floors at μ 0.3–0.45 every wheel otherwise pays a
+        first probe after 0.5 s, 2–4 slipping samples each)
     same_floor_tolerance : relative difference of two slips' μ within which the floor counts
         as unchanged [-]
     probe_rate_per_s : relative growth of μ̂ per second while the wheel uses >=
@@ -91,17 +103,29 @@ class TractionTuning:
     imu_rest_bias_gain : per-sample gain of the bias trackers while the robot stands still [-]
     rest_speed_rad_s : every motor slower than this at both ends of an interval: at rest [rad/s]
         (3 mm/s at the paper robot's wheel, over 3 σ of 0.3 rad/s encoder noise)
-    launch_slip_m_s : the cautious launch's design slip [m/s] (0, the default: no cautious
-        launch, so that on the nominal floor adaptation changes no voltage; 0.1 is the value
-        measured in BENCHMARKS.md, issue 13's section). The first
-        interval on an unknown floor slips before any sample can show it: a wheel asked ΔF
-        beyond μN from rest spins up with its own time constant τ_m = J_u/c (c = k_m/(k_n·R_A)
-        + b) to a slip of a²·ΔF/c·(1 − exp(−dt/τ_m)) by the first sample (6.9 mm/s per newton
-        on the paper robot, 1.9 on mecanum4). Each wheel therefore starts from the bound
-        μ_0,i = ``launch_floor_friction`` + launch_slip/(that slip per newton·N_i at rest)
-        (at 0.1 m/s: 0.52 on the paper robot; above the platform's μ, so no cautious launch,
-        on mecanum4),
-        and probes it up quickly (``launch_step``) while no slip is seen
+    launch_slip_m_s : the cautious launch's design slip [m/s] (0: no cautious launch). The
+        first interval on an unknown floor slips before any sample can show it: a wheel asked
+        ΔF beyond μN from rest spins up with its own time constant τ_m = J_u/c (c =
+        k_m/(k_n·R_A) + b) to a slip of a²·ΔF/c·(1 − exp(−dt/τ_m)) by the first sample
+        (6.9 mm/s per newton on the paper robot, 1.9 on mecanum4). The launch bound is
+        μ_0,i = ``launch_floor_friction`` + Δ_i, Δ_i = launch_slip/(that slip per newton·N_i
+        at rest) (at 0.1 m/s: 0.52 on the paper robot; above the platform's μ, so no cautious
+        launch, on mecanum4). On demand (``launch_on_demand``, the default) it is a cap that
+        rises with the traction proven, handed on only where the plan asks for more; fixed,
+        the bound starts there and probes up by ``launch_step``
+    launch_on_demand : the launch bound as a cap (:meth:`FrictionBounds.launch_bound`):
+        max(proven μ, ``launch_floor_friction``) + Δ_i, handed on by the controller wrapper
+        only under a wheel its last plan asks more of (a demand that rises by less than Δ_i
+        per sample is never touched: on the nominal floor only ``aggressive``'s launch from
+        rest, 0.79·N, is held, for 1–3 samples). False: the fixed launch bound (it cost the
+        fast reversal 17–24 % of its nominal tracking: its launch asks 0.52–0.57·N over
+        several samples)
+    proof_memory_s : time constant over which a traction proven without slipping fades from
+        the cap [s] (0: never; the cap then ends once it reaches the platform's μ). The floor
+        a wheel proved is the floor where it was: with the proof fading, a wheel whose demand
+        jumps after a lull (its neighbour's bound was cut, say) is held to what it proved
+        lately plus Δ_i. Measured: entering the wet strip at μ 0.3 with the raised CG, 196 →
+        85 mm/s
     launch_floor_friction : the least floor μ the cautious launch is designed for [-]
     launch_step : while a wheel is still on its launch bound, each sample in which it carries
         at least ``probe_usage`` of it without slipping raises it by this share at once [-],
@@ -151,7 +175,9 @@ class TractionTuning:
             value = getattr(self, f.name)
             if f.name in _SWITCHES:
                 if not isinstance(value, bool):
-                    raise ValueError(f"TractionTuning.{f.name} must be True or False, got {value!r}")
+                    raise ValueError(
+                        f"TractionTuning.{f.name} must be True or False, got {value!r}"
+                    )
                 continue
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ValueError(f"TractionTuning.{f.name} must be a number, got {value!r}")

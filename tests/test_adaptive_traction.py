@@ -58,14 +58,27 @@ class _Trace:
         return result
 
 
-@pytest.mark.parametrize("scenario", ["paper_step", "aggressive"])
-def test_nominal_floor_with_noise_changes_nothing(scenario):
-    """No false slip on the floor the controller believes: the same voltages as without."""
-    plain, _, _, _ = _run(scenario, False)
-    adaptive, _metrics, controller, _ = _run(scenario, True)
+def test_nominal_floor_with_noise_changes_nothing():
+    """No false slip on the floor the controller believes: the same voltages as without
+    (paper_step's demand rises smoothly, so the cautious launch's cap is never handed on)."""
+    plain, _, _, _ = _run("paper_step", False)
+    adaptive, _metrics, controller, _ = _run("paper_step", True)
     assert controller.slip_steps == 0
     np.testing.assert_array_equal(controller.estimator.friction, PAPER.friction_coefficient)
     np.testing.assert_array_equal(adaptive.commanded_voltages, plain.commanded_voltages)
+
+
+def test_nominal_floor_aggressive_launch_costs_under_five_percent():
+    """``aggressive`` asks 0.79·N of a wheel from rest: the launch cap (0.52) holds it for
+    the first samples (by design: on an unknown floor that ask spins a wheel up to 0.25 m/s
+    before any sample), no slip is flagged, and the tracking stays within issue 13's 5 %."""
+    _, plain, _, _ = _run("aggressive", False)
+    adaptive, metrics, controller, _ = _run("aggressive", True)
+    assert controller.slip_steps == 0
+    np.testing.assert_array_equal(controller.estimator.friction, PAPER.friction_coefficient)
+    assert adaptive.friction_bound[0].min() < PAPER.friction_coefficient  # the cap was used
+    ratio = np.hypot(*metrics.rms_velocity_error[:2]) / np.hypot(*plain.rms_velocity_error[:2])
+    assert 1.0 <= ratio <= 1.05
 
 
 @pytest.mark.parametrize(

@@ -175,11 +175,15 @@ def test_launch_bound_is_the_first_intervals_slip_physics():
     a = model.contact_levers[0]
     per_newton = a**2 / damping * (1 - math.exp(-DT / tau))
     load = PAPER.mass_kg * 9.81 / 3
-    t = TractionTuning(launch_slip_m_s=0.1)
+    t = TractionTuning(launch_slip_m_s=0.1, launch_on_demand=False)
     expected = t.launch_floor_friction + t.launch_slip_m_s / (per_newton * load)
     estimator = TractionEstimator(model, DT, t)
     np.testing.assert_allclose(estimator.last_estimate.bound, expected, rtol=1e-6)
     assert 0.45 < expected < 0.6
+    # On demand (the default) the same μ_0 is the cap, and the bound is the platform's μ.
+    on_demand = TractionEstimator(model, DT, TractionTuning(launch_slip_m_s=0.1)).last_estimate
+    np.testing.assert_allclose(on_demand.launch_bound, expected, rtol=1e-6)
+    np.testing.assert_array_equal(on_demand.bound, PAPER.friction_coefficient)
     # The physics itself, on the plant: a step of u on wheel 1 alone from rest; its stall
     # force u·k_m/(R_A·a) minus μN is the ask beyond μN.
     mu = 0.3
@@ -199,17 +203,22 @@ def test_mecanum4_needs_no_cautious_launch():
     model = PlatformModel(resolve_platform("mecanum4"))
     estimator = TractionEstimator(model, DT, TractionTuning(launch_slip_m_s=0.1))
     np.testing.assert_array_equal(estimator.last_estimate.bound, 0.8)
+    assert np.isinf(estimator.last_estimate.launch_bound).all()
 
 
-def test_no_cautious_launch_by_default():
-    """Off by default: the bound starts at the platform's μ (adaptation changes nothing on
-    the nominal floor)."""
-    estimator = TractionEstimator(PlatformModel(PAPER), DT)
-    np.testing.assert_array_equal(estimator.last_estimate.bound, PAPER.friction_coefficient)
+def test_the_default_launch_caps_on_demand_and_off_hands_the_platforms_mu():
+    """By default the bound starts at the platform's μ and the launch is a cap beside it
+    (handed on only where a plan asks for more); with launch_slip_m_s 0 there is no cap."""
+    default = TractionEstimator(PlatformModel(PAPER), DT).last_estimate
+    np.testing.assert_array_equal(default.bound, PAPER.friction_coefficient)
+    assert np.all(default.launch_bound < PAPER.friction_coefficient)
+    off = TractionEstimator(PlatformModel(PAPER), DT, TractionTuning(launch_slip_m_s=0.0))
+    np.testing.assert_array_equal(off.last_estimate.bound, PAPER.friction_coefficient)
+    assert np.isinf(off.last_estimate.launch_bound).all()
 
 
 def test_launch_bound_probes_up_while_tested_and_a_slip_ends_it():
-    tuning = TractionTuning()
+    tuning = TractionTuning(launch_on_demand=False)
     start = np.array([0.52, 0.52])
     bounds = FrictionBounds(2, 0.8, tuning, start)
     np.testing.assert_array_equal(bounds.bound(), start)

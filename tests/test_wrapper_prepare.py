@@ -38,9 +38,10 @@ from mecanum_mpc.traction_bounds import TractionTuning
 DT = 0.01
 HORIZON = 15
 PAPER = PlatformParams()
-# The cautious launch: the bound at step 0 is 0.52 on the paper robot, not its μ 0.8, so a
-# prepare that does not hand the bound on prepares another QP than step 0's.
-LAUNCH = TractionTuning(launch_slip_m_s=0.1)
+# The fixed cautious launch: the bound at step 0 is 0.52 on the paper robot, not its μ 0.8,
+# so a prepare that does not hand the bound on prepares another QP than step 0's. (The
+# default launch, on demand, reads the prepared plan: tests/test_traction_launch.py.)
+LAUNCH = TractionTuning(launch_slip_m_s=0.1, launch_on_demand=False)
 
 
 def _options(kind_offset_free: bool = False) -> ControllerOptions:

@@ -11,8 +11,21 @@ step it
    the filter stops reading slip as load (:meth:`LoadTorqueEstimator.set_slipping`), and takes
    that filter's load estimate off the wheels' measured contact forces;
 3. calls the MPC's ``set_traction(μ̂)`` (effective for this step's solve) and steps the inner
-   controller; the result carries the estimate (``ControlResult.traction``), which the closed
-   loop logs (μ̂, confidence, slip flags and the force bound μ̂·N per wheel).
+   controller; the result carries the estimate (``ControlResult.traction``, its ``bound`` the
+   one handed on), which the closed loop logs (μ̂, confidence, slip flags and the force
+   bound per wheel).
+
+The cautious launch on demand (``TractionTuning.launch_on_demand``). The estimate carries a
+cap per wheel (``TractionEstimate.launch_bound``, :mod:`mecanum_mpc.traction`). The wrapper
+forecasts what each wheel is asked over the coming interval from the last plan (row 1 of its
+``predicted_friction_effort`` times the bound it was solved under; at step 0 the prepared
+plan's row 0, or for a plan without efforts, the RTI's prepared one, the model's quasi-steady
+effort of its first voltages) and hands the cap on instead of the bound under a wheel asked
+more than its cap. No forecast (no plan, a fallback, a plan riding its bound, or a bound
+just changed, which moves the demand between the wheels) caps every wheel in its launch.
+So a demand that rises by less than the cap's margin per sample meets the plain MPC's
+problem (the same voltages, to the bit), and a sudden one is held to what the wheel has
+proven plus that margin.
 
 The inner controller is the MPC itself or an :class:`OffsetFreeController` around one (the
 wrapper reaches the MPC through it). A controller without ``set_traction`` (the PI baseline
@@ -24,7 +37,11 @@ forwards the inner ``prepare``: the estimator's first update after ``reset`` has
 to evaluate and returns its held estimate (the platform's μ, or the cautious-launch bounds,
 no wheel slipping), which is :attr:`TractionEstimator.last_estimate` already; so the bound is
 set and the offset-free filter told that no wheel slips before the inner controller prepares,
-and step 0 meets the prepared problem (the bound unchanged: no rows rewritten).
+and step 0 meets the prepared problem (the bound unchanged: no rows rewritten). Under the
+on-demand launch the prepared plan is step 0's forecast: where it asks a wheel for more than
+its cap, the cap is handed on and step 0 prepared again under it (before the clock), so that
+step 0 meets that problem. Without ``prepare`` step 0 has no forecast and caps every wheel in
+its launch (so a prepared and an unprepared closed loop differ there, by design).
 ``prepare_next`` is *not* forwarded: the next step's estimator update may change the bound
 (a slip found, a μ̂ moved), and so the QP's friction rows, after the inner controller prepared
 the next step with the old ones; and around an offset-free controller the load input changes
@@ -128,11 +145,11 @@ class AdaptiveTractionController:
         start = time.perf_counter()
         loads = None if self._filter is None else self._filter.estimate[1]
         estimate = self.estimator.update(time_s, measurement, self._held, loads)
-        self.last_traction = estimate
         self.slip_steps += int(estimate.slipping.any())
         if self._filter is not None:
             self._filter.set_slipping(estimate.slipping)
         estimate = self._hand_bound(estimate)
+        self.last_traction = estimate
         result = self.controller.step(time_s, measurement, preview)
         self._held = np.asarray(result.voltages, dtype=float)
         self._forecast = self._asked(result, row=1, launching=estimate.launch_bound)
@@ -145,7 +162,9 @@ class AdaptiveTractionController:
 
         For the step right after ``reset`` (module docstring): the estimator's held estimate
         (what its first update returns) gives the bound and the slip flags, handed on as
-        :meth:`step` does; then the inner ``prepare`` runs. The estimator is not updated.
+        :meth:`step` does; then the inner ``prepare`` runs, and under the on-demand launch a
+        second time under the caps its plan calls for (module docstring). The estimator is
+        not updated.
 
         Parameters
         ----------
