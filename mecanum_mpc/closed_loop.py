@@ -165,8 +165,9 @@ class ClosedLoopLog:
         behind step k (from the interval that ended at time_s, ``ControlResult.traction``;
         held over a lost sample); NaN without adaptive traction
     traction_confidence : (K, 3) [-]  the estimate's confidence in [0, 1] (tested share of μ̂)
-    friction_bound : (K, 3) [-]  the μ the controller applied in step k: μ̂, or the lower
-        regrip bound under a wheel found slipping (TractionTuning.regrip_margin)
+    friction_bound : (K, 3) [-]  the μ the controller applied in step k: μ̂, the lower
+        regrip bound under a wheel found slipping (TractionTuning.regrip_margin), or the
+        cautious launch's cap where the plan asked for more (TractionTuning.launch_on_demand)
     traction_bound_n : (K, 3) [N]  friction_bound_i·N_i, the force bound at the interval's
         model loads; NaN when the sample was not evaluated
     traction_slipping : (K, 3) bool  wheels the estimator found slipping over the interval
