@@ -121,7 +121,9 @@ def test_recovers_after_a_wet_patch():
     tuning = trace.inner.estimator.tuning
     growth = mu_hat[off + 1 :] / mu_hat[off:-1]
     assert growth.max() <= 1.0 + tuning.probe_rate_per_s * DT + 1e-12
-    assert mu_hat[-1].mean() >= 2.0 * mu_hat[off].mean()  # recovering
+    cut = mu_hat[off] < PAPER.friction_coefficient
+    assert cut.any()
+    assert np.all(mu_hat[-1][cut] >= 2.0 * mu_hat[off][cut])  # each cut wheel recovering
     slip_after = [np.abs(r.slip_velocity_peak).max() for r in plant.history[off + 50 :]]
     assert max(slip_after) < 0.15  # the bound on the peak slip
 
