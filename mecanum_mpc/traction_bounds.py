@@ -20,6 +20,8 @@ __all__ = ["FrictionBounds", "TractionTuning"]
 
 FloatArray = NDArray[np.float64]
 
+_SWITCHES = ("shared_floor_hold", "launch_on_demand")  # TractionTuning's on/off fields
+
 
 @dataclass(frozen=True)
 class TractionTuning:
@@ -44,22 +46,34 @@ class TractionTuning:
         less cannot be at a friction limit unless the floor is ice (μ < 0.1, out of scope),
         so such a flag is noise
     margin : the bound handed on after a slip is (1 − margin)·measured μ [-]
-    regrip_margin : while a wheel is found slipping, the bound handed on is (1 −
-        regrip_margin)·measured μ instead [-] (only while its estimated slip speed exceeds
-        ``regrip_speed_m_s``). A spinning wheel regrips only when the floor's
-        μN exceeds what its torque asks: its slip velocity falls by (μN − F)/m_eff per second.
-        Riding (1 − margin)·μ that is margin·μN/m_eff, 0.2 m/s per s on the paper robot at
-        μ = 0.3 (a slip of 0.2 m/s lasts 1 s: 10 % of an aggressive run); at
-        (1 − regrip_margin)·μ it is regrip_margin/margin times faster. 0 (the default) = no
-        regrip bound. Measured (bench_floor.py): 0.2–0.3 shortens the launch slip on a uniform
-        low floor (14 → 6 slipping steps at μ = 0.3) but the sudden cut can make the
-        attribution accuse rolling wheels: on ``aggressive`` at μ = 0.35 on the wet strip two
-        wheels were handed μ ≈ 0.1 for seconds and the robot ended 2 m off (0.2 m without).
+    regrip_margin : the largest cut of the regrip bound [-]: while a wheel is found slipping,
+        the bound handed on is (1 − c)·measured μ with c in [margin, regrip_margin] (0: no
+        regrip bound). A spinning wheel regrips only when the floor's μN exceeds what its
+        torque asks: its slip velocity falls by (μN − F)/m_eff per second. Riding
+        (1 − margin)·μ that is margin·μN/m_eff, 0.2 m/s per s on the paper robot at μ = 0.3
+        (a slip of 0.2 m/s lasts 1 s: 10 % of an aggressive run). With ``regrip_time_s`` > 0
+        (the default) c = m_eff·ŝ/(regrip_time_s·μN), the cut that stops the estimated slip ŝ
+        within regrip_time_s, so a fast slip (the launch's, a floor change) is cut hard and a
+        probe's small one barely; with ``regrip_time_s`` = 0, c = regrip_margin (gated on
+        ``regrip_speed_m_s``). Measured (bench_floor.py --grid, issue 13's section of
+        BENCHMARKS.md): 0.3 with regrip_time_s 0.01 s takes the launch slip at μ 0.3 from 14
+        to 5–6 samples and the RTI's settled slip at μ 0.3 with the raised CG away; 0.5 cut
+        one more sample but raised the peak entering the wet strip (the cut moves the demand
+        onto a wheel not yet found on it: 134 → 227 mm/s); a fixed 0.3 cut once made the
+        attribution accuse rolling wheels (``aggressive`` at μ 0.35 on the wet strip, before
+        the creep test: two wheels handed μ ≈ 0.1 for seconds, 2 m off)
+    regrip_time_s : the time within which the regrip bound is to stop the estimated slip [s]
+        (0: the fixed cut ``regrip_margin``); 0.01 s = one sample of the grid's controllers
     regrip_speed_m_s : the regrip bound applies only while the wheel's estimated slip speed ŝ
         exceeds this [m/s] (0: under every slipping wheel): a fast slip is unambiguous, while a
         small one is where the attribution can be wrong
     probe_hold_s : no probing for this long after a wheel's slip, at first [s]
     probe_hold_max_s : the longest hold, reached by doubling on the same floor [s]
+    shared_floor_hold : a wheel whose slip measures the μ another wheel's last slip measured
+        (within ``same_floor_tolerance``) takes the longest such hold, doubled: the floor is
+        one already found, and probing it again from the first hold pays its slip again
+        (bench_floor.py --grid: on uniform floors at μ 0.3–0.45 every wheel otherwise pays a
+        first probe after 0.5 s, 2–4 slipping samples each)
     same_floor_tolerance : relative difference of two slips' μ within which the floor counts
         as unchanged [-]
     probe_rate_per_s : relative growth of μ̂ per second while the wheel uses >=
@@ -89,17 +103,29 @@ class TractionTuning:
     imu_rest_bias_gain : per-sample gain of the bias trackers while the robot stands still [-]
     rest_speed_rad_s : every motor slower than this at both ends of an interval: at rest [rad/s]
         (3 mm/s at the paper robot's wheel, over 3 σ of 0.3 rad/s encoder noise)
-    launch_slip_m_s : the cautious launch's design slip [m/s] (0, the default: no cautious
-        launch, so that on the nominal floor adaptation changes no voltage; 0.1 is the value
-        measured in BENCHMARKS.md, issue 13's section). The first
-        interval on an unknown floor slips before any sample can show it: a wheel asked ΔF
-        beyond μN from rest spins up with its own time constant τ_m = J_u/c (c = k_m/(k_n·R_A)
-        + b) to a slip of a²·ΔF/c·(1 − exp(−dt/τ_m)) by the first sample (6.9 mm/s per newton
-        on the paper robot, 1.9 on mecanum4). Each wheel therefore starts from the bound
-        μ_0,i = ``launch_floor_friction`` + launch_slip/(that slip per newton·N_i at rest)
-        (at 0.1 m/s: 0.52 on the paper robot; above the platform's μ, so no cautious launch,
-        on mecanum4),
-        and probes it up quickly (``launch_step``) while no slip is seen
+    launch_slip_m_s : the cautious launch's design slip [m/s] (0: no cautious launch). The
+        first interval on an unknown floor slips before any sample can show it: a wheel asked
+        ΔF beyond μN from rest spins up with its own time constant τ_m = J_u/c (c =
+        k_m/(k_n·R_A) + b) to a slip of a²·ΔF/c·(1 − exp(−dt/τ_m)) by the first sample
+        (6.9 mm/s per newton on the paper robot, 1.9 on mecanum4). The launch bound is
+        μ_0,i = ``launch_floor_friction`` + Δ_i, Δ_i = launch_slip/(that slip per newton·N_i
+        at rest) (at 0.1 m/s: 0.52 on the paper robot; above the platform's μ, so no cautious
+        launch, on mecanum4). On demand (``launch_on_demand``, the default) it is a cap that
+        rises with the traction proven, handed on only where the plan asks for more; fixed,
+        the bound starts there and probes up by ``launch_step``
+    launch_on_demand : the launch bound as a cap (:meth:`FrictionBounds.launch_bound`):
+        max(proven μ, ``launch_floor_friction``) + Δ_i, handed on by the controller wrapper
+        only under a wheel its last plan asks more of (a demand that rises by less than Δ_i
+        per sample is never touched: on the nominal floor only ``aggressive``'s launch from
+        rest, 0.79·N, is held, for 1–3 samples). False: the fixed launch bound (it cost the
+        fast reversal 17–24 % of its nominal tracking: its launch asks 0.52–0.57·N over
+        several samples)
+    proof_memory_s : time constant over which a traction proven without slipping fades from
+        the cap [s] (0: never; the cap then ends once it reaches the platform's μ). The floor
+        a wheel proved is the floor where it was: with the proof fading, a wheel whose demand
+        jumps after a lull (its neighbour's bound was cut, say) is held to what it proved
+        lately plus Δ_i. Measured: entering the wet strip at μ 0.3 with the raised CG, 196 →
+        85 mm/s
     launch_floor_friction : the least floor μ the cautious launch is designed for [-]
     launch_step : while a wheel is still on its launch bound, each sample in which it carries
         at least ``probe_usage`` of it without slipping raises it by this share at once [-],
@@ -120,7 +146,7 @@ class TractionTuning:
     slip_deadband_m_s2: float = 0.25
     min_slip_friction: float = 0.1
     margin: float = 0.05
-    regrip_margin: float = 0.0
+    regrip_margin: float = 0.3
     regrip_speed_m_s: float = 0.0
     probe_hold_s: float = 0.5
     probe_hold_max_s: float = 8.0
@@ -136,13 +162,23 @@ class TractionTuning:
     imu_rest_bias_gain: float = 0.1
     rest_speed_rad_s: float = 1.0
     creep_speed_threshold_m_s: float = 0.012
-    launch_slip_m_s: float = 0.0
+    launch_slip_m_s: float = 0.1
     launch_floor_friction: float = 0.3
     launch_step: float = 0.2
+    shared_floor_hold: bool = True
+    regrip_time_s: float = 0.01
+    launch_on_demand: bool = True
+    proof_memory_s: float = 0.5
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
+            if f.name in _SWITCHES:
+                if not isinstance(value, bool):
+                    raise ValueError(
+                        f"TractionTuning.{f.name} must be True or False, got {value!r}"
+                    )
+                continue
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ValueError(f"TractionTuning.{f.name} must be a number, got {value!r}")
             if not (math.isfinite(value) and value >= 0.0):
@@ -181,7 +217,11 @@ class FrictionBounds:
         probing step (``TractionTuning.probe_step``); less under a wheel that slipped in the
         last sample (``regrip_margin``) until it regrips."""
         t = self.tuning
-        regrip = self.friction * (1.0 - max(t.regrip_margin, t.margin)) / (1.0 - t.margin)
+        cut = max(t.regrip_margin, t.margin)
+        if t.regrip_time_s > 0.0:
+            # The cut that stops the estimated slip within regrip_time_s, at least the margin.
+            cut = np.clip(self._regrip_cut, t.margin, max(t.regrip_margin, t.margin))
+        regrip = self.friction * (1.0 - cut) / (1.0 - t.margin)
         return np.where(self._regripping, regrip, self._released)
 
     def __init__(
@@ -191,14 +231,19 @@ class FrictionBounds:
         self.tuning = tuning
         # The cautious launch bound per wheel (TractionTuning.launch_slip_m_s), or none.
         start = np.full(n, self.nominal) if launch is None else np.asarray(launch, dtype=float)
-        self.friction = np.minimum(start, self.nominal)
-        self._launch = self.friction < self.nominal  # still on the cautious launch bound
+        self._on_demand = launch is not None and tuning.launch_on_demand
+        # On demand, μ̂ starts at the platform's μ and the launch is a cap (launch_bound).
+        self._launch_start = np.minimum(start, self.nominal)
+        self.friction = np.full(n, self.nominal) if self._on_demand else self._launch_start.copy()
+        self._launch = self._launch_start < self.nominal  # still in the cautious launch
         self._tested = np.zeros(n)  # traction proven since the last slip [-]
+        self._proven = np.zeros(n)  # the same, fading with TractionTuning.proof_memory_s [-]
         self._since_slip = np.full(n, math.inf)
         self._hold = np.full(n, tuning.probe_hold_s)
         self._slip_friction = np.full(n, np.nan)  # μ measured at each wheel's last slip
         self._slipped = np.zeros(n, dtype=bool)
         self._regripping = np.zeros(n, dtype=bool)
+        self._regrip_cut = np.zeros(n)  # the relative cut each slipping wheel needs [-]
         self._released = self.friction.copy()  # μ̂ as last handed on in a probing step
 
     def update(
@@ -207,11 +252,17 @@ class FrictionBounds:
         used: FloatArray,
         dt: float,
         slip_speed: FloatArray | None = None,
+        regrip_cut: FloatArray | None = None,
     ) -> None:
         """One sample: ``slipping`` wheels measured μ = ``used`` (|F̂|/N); the others carried
         ``used`` without slipping, over ``dt`` [s]. ``slip_speed``: ŝ along each wheel's force
-        [m/s], for the regrip bound's gate (None: every slipping wheel is fast)."""
+        [m/s], for the regrip bound's gate (None: every slipping wheel is fast).
+        ``regrip_cut``: shape (n,), the share of its measured μ by which each slipping wheel's
+        ask must fall below μN to stop its slip within ``regrip_time_s`` [-] (used only with
+        ``regrip_time_s`` > 0; None: none beyond the margin)."""
         t = self.tuning
+        if regrip_cut is not None:
+            self._regrip_cut = np.asarray(regrip_cut, dtype=float)
         measured = np.minimum((1.0 - t.margin) * used, self.nominal)
         # Within one slip (consecutive slip steps) the least measured value holds: a step in
         # which the wheel rolled part of the time under-reads μ, which is the safe side.
@@ -223,6 +274,10 @@ class FrictionBounds:
         )
         self._tested = np.where(slipping, np.minimum(used, self.nominal), self._tested)
         self._tested = np.where(slipping, self._tested, np.maximum(self._tested, used))
+        if t.proof_memory_s > 0.0:
+            fade = math.exp(-dt / t.proof_memory_s)
+            kept = np.maximum(self._proven * fade, np.minimum(used, self.nominal))
+            self._proven = np.where(slipping, np.minimum(used, self.nominal), kept)
         self._slipped = slipping.copy()
         fast = True if slip_speed is None else slip_speed > t.regrip_speed_m_s
         self._regripping = slipping & fast
@@ -244,11 +299,36 @@ class FrictionBounds:
         self._released = np.where(release, self.friction, self._released)
         self._update_launch(slipping, tested)
 
+    def launch_bound(self) -> FloatArray:
+        """The on-demand launch's cap per wheel, shape (n,) [-]; inf for a wheel out of its
+        launch, or without the on-demand launch (``TractionTuning.launch_on_demand``).
+
+        A wheel that carried μ_t without slipping has μ >= μ_t; one not yet tested is assumed
+        on at least ``launch_floor_friction`` (μ_f). Asked up to max(μ_t, μ_f) + Δ_i, with
+        Δ_i = μ_0,i − μ_f the launch's design margin (the traction beyond μN that spins the
+        wheel up to ``launch_slip_m_s`` within one interval), it slips by at most that much
+        before a sample can show it. So the cap rises as fast as the wheel proves its grip.
+        """
+        if not self._on_demand:
+            return np.full(self.friction.shape, np.inf)
+        t = self.tuning
+        proven = self._proven if t.proof_memory_s > 0.0 else self._tested
+        cap = self._launch_start + np.maximum(proven - t.launch_floor_friction, 0.0)
+        return np.where(self._launch, np.minimum(cap, self.nominal), np.inf)
+
     def _update_launch(self, slipping: NDArray[np.bool_], tested: NDArray[np.bool_]) -> None:
         """The cautious launch (``TractionTuning.launch_slip_m_s``): a wheel that carried its
-        launch bound without slipping gets ``launch_step`` more at once; a slip ends it."""
+        launch bound without slipping gets ``launch_step`` more at once; a slip ends it.
+        On demand (:meth:`launch_bound`) the cap follows the tested traction instead, and the
+        launch ends once it reaches the platform's μ."""
         t = self.tuning
-        self._launch &= ~slipping
+        if not (self._on_demand and self.tuning.proof_memory_s > 0.0):
+            self._launch &= ~slipping
+        if self._on_demand:
+            # With a fading proof the cap stays on; without, it ends at the platform's μ.
+            if self.tuning.proof_memory_s <= 0.0:
+                self._launch &= self.launch_bound() < self.nominal
+            return
         # The probing above grew μ̂ a little; the launch bound is its own (last released).
         base = np.where(self._launch, self._released, self.friction)
         raised = np.minimum(base * (1.0 + t.launch_step), self.nominal)
@@ -266,6 +346,16 @@ class FrictionBounds:
         while_probing = self._since_slip >= self._hold
         doubled = np.minimum(2.0 * self._hold, t.probe_hold_max_s)
         hold = np.where(same & while_probing, doubled, np.where(same, self._hold, t.probe_hold_s))
+        if t.shared_floor_hold:
+            # A wheel that finds the μ another wheel's last slip measured pays a slip on a
+            # floor already found: it takes the longest such wheel's hold, doubled.
+            others = np.abs(used[:, None] - previous[None, :]) <= (
+                t.same_floor_tolerance * previous[None, :]
+            )
+            np.fill_diagonal(others, False)
+            inherited = np.max(np.where(others, self._hold[None, :], 0.0), axis=1)
+            shared = np.minimum(2.0 * inherited, t.probe_hold_max_s)
+            hold = np.where(others.any(axis=1), np.maximum(hold, shared), hold)
         self._hold = np.where(onset, hold, self._hold)
         self._slip_friction = np.where(onset, used, self._slip_friction)
 
