@@ -20,6 +20,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from advance_cases import AGGRESSIVE, DT, held_preview, noisy
 
 from mecanum_mpc.closed_loop import run_closed_loop
 from mecanum_mpc.controllers.base import SolverStatus
@@ -32,28 +33,15 @@ from mecanum_mpc.metrics import compute_metrics
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.reference import EnvelopePolicy, generate_reference
 from mecanum_mpc.scenario import load_scenario
-from mecanum_mpc.signals import Measurement, ReferencePreview
+from mecanum_mpc.signals import ReferencePreview
 from mecanum_mpc.simulator import PlantConfig, Simulator
 
-DT = 0.01
 N = 10
 OFFLINE = MPCTuning(horizon=N, sample_time_s=DT, step_budget_s=OFFLINE_STEP_BUDGET_S)
-AGGRESSIVE = (1.0, 0.2, 0.3)
 
 
 def _preview(k: int, v: tuple[float, float, float] = AGGRESSIVE) -> ReferencePreview:
-    return ReferencePreview(
-        time_s=(k + np.arange(N + 1)) * DT,
-        body_velocity=np.tile(v, (N + 1, 1)),
-        body_acceleration=np.zeros((N + 1, 3)),
-    )
-
-
-def _noisy(x: np.ndarray, seed: int) -> Measurement:
-    rng = np.random.default_rng(seed)
-    return Measurement(
-        motor_speeds=x[:3] + rng.normal(0.0, 0.5, 3), currents=x[3:] + rng.normal(0.0, 0.05, 3)
-    )
+    return held_preview(k, N, v)
 
 
 # RTI ----------------------------------------------------------------------------------------
@@ -129,7 +117,7 @@ def test_lmpc_advance_starved_by_the_budget_is_kept_as_warm_start():
     assert chain._plan_age == 0
     assert split.fallback_count == 0  # the advance is no step
     count = split.linearization_count
-    m = _noisy(first.predicted_states[1], 2)
+    m = noisy(first.predicted_states[1], 2)
     second_p, second_s = plain.step(DT, m, _preview(1)), split.step(DT, m, _preview(1))
     assert split.linearization_count == count
     assert second_s.status is second_p.status is SolverStatus.SOLVED
@@ -147,7 +135,7 @@ def test_lmpc_advance_stopped_with_time_left_is_still_dropped():
     split.update_solver_budget(max_iter=1)
     assert split.prepare_next(first, _preview(1)) is None
     split.update_solver_budget(max_iter=OSQPSettings().max_iter)
-    m = _noisy(first.predicted_states[1], 3)
+    m = noisy(first.predicted_states[1], 3)
     np.testing.assert_array_equal(
         split.step(DT, m, _preview(1)).voltages, plain.step(DT, m, _preview(1)).voltages
     )

@@ -23,11 +23,11 @@ and one ``dlopen`` per file is one instance).
 
 from __future__ import annotations
 
-import shutil
 from dataclasses import replace
 
 import numpy as np
 import pytest
+from export_builds import build, library_copy, needs_compiler
 
 from mecanum_mpc.controllers.base import FallbackKind, SolverStatus
 from mecanum_mpc.controllers.lmpc import (
@@ -50,9 +50,6 @@ from mecanum_mpc.simulator import PlantConfig, Simulator
 DT = 0.01
 N = 25
 VOLTAGE_TOL = 1e-6  # [V]: rounding only (module docstring)
-# A quick build for the tests: without -ffast-math the optimisation level does not change a
-# floating-point result, and -O0 compiles the generated numerics in a third of the time.
-TEST_CFLAGS = "-std=c99 -O0 -fPIC -w"
 
 
 def config(params=None, cold_start: ColdStart = ColdStart.EQUALITY_QP) -> LMPCConfig:
@@ -63,16 +60,6 @@ def config(params=None, cold_start: ColdStart = ColdStart.EQUALITY_QP) -> LMPCCo
     )
 
 
-def needs_compiler() -> None:
-    if find_c_compiler() is None or shutil.which("make") is None:
-        pytest.skip("no C compiler or make on this machine: the generated C cannot be built")
-
-
-def build(cfg: LMPCConfig, folder) -> ExportedProject:
-    project = export_controller(LinearMPC(cfg), folder)
-    return project.build(shared=True, cflags=TEST_CFLAGS, jobs=2)
-
-
 @pytest.fixture(scope="module")
 def paper_project(tmp_path_factory) -> ExportedProject:
     needs_compiler()
@@ -80,9 +67,7 @@ def paper_project(tmp_path_factory) -> ExportedProject:
 
 
 def instance(project: ExportedProject, tmp_path, n: int) -> GeneratedLMPC:
-    copy = tmp_path / f"lib{project.name}_{tmp_path.name}.so"
-    shutil.copy(project.shared_library, copy)
-    return GeneratedLMPC(copy, project.name, N, n)
+    return GeneratedLMPC(library_copy(project, tmp_path), project.name, N, n)
 
 
 def twin_loop(py: LinearMPC, c: GeneratedLMPC, scenario: str, steps: int, events=None):

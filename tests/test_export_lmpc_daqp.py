@@ -19,12 +19,11 @@ and each test loads its own copy of the shared library (its controller state is 
 
 from __future__ import annotations
 
-import shutil
-
 import numpy as np
 import osqp
 import pytest
 import scipy.sparse as sp
+from export_builds import build, library_copy, needs_compiler
 
 from mecanum_mpc.controllers.base import FallbackKind, SolverStatus
 from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig, QPSolver
@@ -40,7 +39,6 @@ from mecanum_mpc.simulator import PlantConfig, Simulator
 DT = 0.01
 N = 25
 VOLTAGE_TOL = 1e-6  # [V]: rounding only (module docstring)
-TEST_CFLAGS = "-std=c99 -O0 -fPIC -w"
 
 
 def config(params=None, **kwargs) -> LMPCConfig:
@@ -52,16 +50,6 @@ def config(params=None, **kwargs) -> LMPCConfig:
     )
 
 
-def needs_compiler() -> None:
-    if find_c_compiler() is None or shutil.which("make") is None:
-        pytest.skip("no C compiler or make on this machine: the generated C cannot be built")
-
-
-def build(cfg: LMPCConfig, folder) -> ExportedProject:
-    project = export_controller(LinearMPC(cfg), folder)
-    return project.build(shared=True, cflags=TEST_CFLAGS, jobs=2)
-
-
 @pytest.fixture(scope="module")
 def paper_project(tmp_path_factory) -> ExportedProject:
     needs_compiler()
@@ -69,9 +57,7 @@ def paper_project(tmp_path_factory) -> ExportedProject:
 
 
 def instance(project: ExportedProject, tmp_path, ctrl: LinearMPC) -> GeneratedDAQPLMPC:
-    copy = tmp_path / f"lib{project.name}_{tmp_path.name}.so"
-    shutil.copy(project.shared_library, copy)
-    return GeneratedDAQPLMPC(copy, project.name, ctrl)
+    return GeneratedDAQPLMPC(library_copy(project, tmp_path), project.name, ctrl)
 
 
 def twin_loop(py: LinearMPC, c, scenario: str, steps: int, events=None, inspect=None):

@@ -21,6 +21,7 @@ import warnings
 
 import numpy as np
 import pytest
+from advance_cases import AGGRESSIVE, DT, held_preview, noisy
 
 from mecanum_mpc.closed_loop import run_closed_loop
 from mecanum_mpc.controllers.base import ControlResult, FallbackKind, SolverStatus
@@ -31,38 +32,21 @@ from mecanum_mpc.metrics import compute_metrics
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.reference import EnvelopePolicy, generate_reference
 from mecanum_mpc.scenario import load_scenario
-from mecanum_mpc.signals import Measurement, ReferencePreview
+from mecanum_mpc.signals import ReferencePreview
 from mecanum_mpc.simulator import PlantConfig, Simulator
 
-DT = 0.01
 N = 15
 TUNING = MPCTuning(horizon=N, sample_time_s=DT, step_budget_s=OFFLINE_STEP_BUDGET_S)
 # Tight enough that two solves of one QP from different starts agree far below 1e-4 V.
 TIGHT = OSQPSettings(eps_abs=1e-9, eps_rel=1e-9, max_iter=20000)
-# A step the friction bound limits (active from the start), held over the preview.
-AGGRESSIVE = (1.0, 0.2, 0.3)
 
 
 def _preview(k: int, v: tuple[float, float, float] = AGGRESSIVE) -> ReferencePreview:
-    """Rows k..k+N of a constant-velocity reference (the step's preview at sample k)."""
-    return ReferencePreview(
-        time_s=(k + np.arange(N + 1)) * DT,
-        body_velocity=np.tile(v, (N + 1, 1)),
-        body_acceleration=np.zeros((N + 1, 3)),
-    )
+    return held_preview(k, N, v)
 
 
 def _lmpc(*, gyroscopic: bool = True, solver: OSQPSettings = TIGHT) -> LinearMPC:
     return LinearMPC(LMPCConfig(tuning=TUNING, gyroscopic=gyroscopic, solver=solver))
-
-
-def _measured(x: np.ndarray, seed: int, speed_sigma: float = 0.5) -> Measurement:
-    """The paper robot's channels (φ, i) = x plus sensor-like noise."""
-    rng = np.random.default_rng(seed)
-    return Measurement(
-        motor_speeds=x[:3] + rng.normal(0.0, speed_sigma, 3),
-        currents=x[3:] + rng.normal(0.0, 0.05, 3),
-    )
 
 
 def test_prepared_step_solves_the_plain_steps_qp():
@@ -78,7 +62,7 @@ def test_prepared_step_solves_the_plain_steps_qp():
         advance = split.prepare_next(first_s, _preview(1))
         assert advance is not None
         assert advance.status is SolverStatus.SOLVED
-        m = _measured(first_s.predicted_states[1], seed)
+        m = noisy(first_s.predicted_states[1], seed)
         second_p = plain.step(DT, m, _preview(1))
         second_s = split.step(DT, m, _preview(1))
         np.testing.assert_array_equal(first_p.voltages, first_s.voltages)
@@ -121,7 +105,7 @@ def test_no_advance_after_a_fallback_or_for_another_plan():
     assert split.prepare_next(braked, _preview(1)) is None
     foreign = dataclasses.replace(first_s, predicted_states=first_s.predicted_states.copy())
     assert split.prepare_next(foreign, _preview(1)) is None
-    m = _measured(first_s.predicted_states[1], 0)
+    m = noisy(first_s.predicted_states[1], 0)
     np.testing.assert_array_equal(
         split.step(DT, m, _preview(1)).voltages, plain.step(DT, m, _preview(1)).voltages
     )
@@ -139,7 +123,7 @@ def test_an_inaccurate_advance_is_dropped():
     assert split.prepare_next(first, _preview(1)) is None
     split.update_solver_budget(max_iter=OSQPSettings().max_iter)
     assert split.fallback_count == 0  # the advance's capped solve was not counted
-    m = _measured(first.predicted_states[1], 1)
+    m = noisy(first.predicted_states[1], 1)
     second_p, second_s = plain.step(DT, m, _preview(1)), split.step(DT, m, _preview(1))
     np.testing.assert_array_equal(second_s.voltages, second_p.voltages)
     assert second_s.iterations == second_p.iterations

@@ -19,6 +19,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from advance_cases import AGGRESSIVE, DT, held_preview, noisy
 
 from mecanum_mpc.closed_loop import run_closed_loop
 from mecanum_mpc.controllers.base import FallbackKind, SolverStatus
@@ -29,31 +30,18 @@ from mecanum_mpc.metrics import compute_metrics
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.reference import EnvelopePolicy, generate_reference
 from mecanum_mpc.scenario import load_scenario
-from mecanum_mpc.signals import Measurement, ReferencePreview
+from mecanum_mpc.signals import ReferencePreview
 from mecanum_mpc.simulator import PlantConfig, Simulator
 
-DT = 0.01
 N = 10
 TUNING = MPCTuning(horizon=N, sample_time_s=DT, step_budget_s=OFFLINE_STEP_BUDGET_S)
 # Tight QPs (two solves of one QP agree far below 1e-5 V); the first step's sweeps are not
 # what is compared (both controllers make the same ones), so few of them.
 TIGHT = RTISettings(eps_abs=1e-9, eps_rel=1e-9, qp_max_iter=50000, initial_iterations=2)
-AGGRESSIVE = (1.0, 0.2, 0.3)
 
 
 def _preview(k: int, v: tuple[float, float, float] = AGGRESSIVE) -> ReferencePreview:
-    return ReferencePreview(
-        time_s=(k + np.arange(N + 1)) * DT,
-        body_velocity=np.tile(v, (N + 1, 1)),
-        body_acceleration=np.zeros((N + 1, 3)),
-    )
-
-
-def _measured(x: np.ndarray, seed: int) -> Measurement:
-    rng = np.random.default_rng(seed)
-    return Measurement(
-        motor_speeds=x[:3] + rng.normal(0.0, 0.5, 3), currents=x[3:] + rng.normal(0.0, 0.05, 3)
-    )
+    return held_preview(k, N, v)
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +76,7 @@ def test_prepared_step_solves_the_plain_steps_qp(tight_pair):
         advance = split.prepare_next(first_s, _preview(1))
         assert advance is not None
         assert advance.status is SolverStatus.SOLVED
-        m = _measured(first_s.predicted_states[1], seed)
+        m = noisy(first_s.predicted_states[1], seed)
         second_p, second_s = plain.step(DT, m, _preview(1)), split.step(DT, m, _preview(1))
         assert second_p.status is second_s.status is SolverStatus.SOLVED
         np.testing.assert_allclose(second_s.voltages, second_p.voltages, atol=1e-5)
@@ -119,7 +107,7 @@ def test_prepared_qp_only_for_its_own_step(tight_pair):
         _first_step(plain)
         first_s = _first_step(split)
         prepared = split.prepare_next(make_result(first_s), _preview(1))
-        m = _measured(first_s.predicted_states[1], 3)
+        m = noisy(first_s.predicted_states[1], 3)
         preview = other if prepared is not None else _preview(1)
         second_p, second_s = plain.step(DT, m, preview), split.step(DT, m, preview)
         np.testing.assert_allclose(second_s.voltages, second_p.voltages, atol=1e-5)
