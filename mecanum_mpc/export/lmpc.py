@@ -57,12 +57,18 @@ from mecanum_mpc.export.project import (
     write_osqp_solver,
 )
 
-__all__ = ["check_exportable", "export_lmpc", "glue_template"]
+__all__ = [
+    "check_exportable",
+    "export_lmpc",
+    "glue_template",
+    "lmpc_project",
+    "refused_settings",
+    "write_glue",
+]
 
 
-def check_exportable(controller: LinearMPC) -> list[str]:
-    """Raise ``ValueError`` for a configuration the C export does not support; return the
-    notes on how the exported controller differs from the Python one."""
+def refused_settings(controller: LinearMPC) -> list[str]:
+    """The settings neither LMPC export supports (OSQP's nor DAQP's), each named with why."""
     cfg = controller.config
     refused = []
     if cfg.linearization is not LinearizationMode.OPERATING_POINT:
@@ -73,14 +79,22 @@ def check_exportable(controller: LinearMPC) -> list[str]:
         refused.append("a model without the gyroscopic terms (gyroscopic=False)")
     if cfg.strict:
         refused.append("strict=True (the C step never raises)")
+    if cfg.track is not TrackingMode.VELOCITY:
+        refused.append("track POSE (the pose-error rows are not exported)")
+    return refused
+
+
+def check_exportable(controller: LinearMPC) -> list[str]:
+    """Raise ``ValueError`` for a configuration the C export does not support; return the
+    notes on how the exported controller differs from the Python one."""
+    cfg = controller.config
+    refused = refused_settings(controller)
     if not cfg.solver.warm_start:
         refused.append("solver.warm_start=False")
     if cfg.solver.time_limit_s is not None:
         refused.append("solver.time_limit_s (the generated OSQP has no timer)")
     if cfg.solver.polishing:
         refused.append("solver.polishing (not in OSQP's generated code)")
-    if cfg.track is not TrackingMode.VELOCITY:
-        refused.append("track POSE (the pose-error rows are not exported)")
     if refused:
         raise ValueError("the LMPC export does not support " + "; ".join(refused))
     notes = [
@@ -139,6 +153,23 @@ def export_lmpc(
                 raise RuntimeError(f"{f.name()} output {i} is not dense")
     casadi_c, _ = write_casadi_functions(functions, directory, name=f"{name}_casadi")
     (directory / f"{name}_config.h").write_text(_config_header(fresh, name, functions))
+    header = write_glue(directory, controller, fresh, name, "lmpc")
+    write_makefile(
+        directory,
+        name=name,
+        sources=[f"{name}.c", casadi_c, *osqp_sources],
+        includes=includes,
+        example="example.c",
+    )
+    return lmpc_project(directory, name, header, notes)
+
+
+def write_glue(
+    directory: Path, controller: LinearMPC, fresh: LinearMPC, name: str, glue: str
+) -> Path:
+    """The header ``<name>.h``, the glue ``<name>.c`` and ``example.c`` from the templates
+    ``<glue>.h.in``, ``<glue>.c.in`` (``lmpc`` or ``lmpc_daqp``) and ``lmpc_example.c.in``;
+    returns the header's path."""
     platform = getattr(controller.config.params, "name", "kubela2008 (PlatformParams)")
     subs = {
         "PFX": name,
@@ -150,16 +181,14 @@ def export_lmpc(
         "PLATFORM": str(platform),
     }
     header = directory / f"{name}.h"
-    header.write_text(_fill(_template("lmpc.h.in"), subs))
-    (directory / f"{name}.c").write_text(_fill(glue_template("lmpc.c.in"), subs))
+    header.write_text(_fill(_template(f"{glue}.h.in"), subs))
+    (directory / f"{name}.c").write_text(_fill(glue_template(f"{glue}.c.in"), subs))
     (directory / "example.c").write_text(_fill(_template("lmpc_example.c.in"), subs))
-    write_makefile(
-        directory,
-        name=name,
-        sources=[f"{name}.c", casadi_c, *osqp_sources],
-        includes=includes,
-        example="example.c",
-    )
+    return header
+
+
+def lmpc_project(directory: Path, name: str, header: Path, notes: list[str]) -> ExportedProject:
+    """The written LMPC project (either QP solver)."""
     return ExportedProject(
         directory=directory,
         name=name,

@@ -31,9 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from mecanum_mpc.controllers.discretization import NEWTON_RESIDUAL_TOLERANCE
-from mecanum_mpc.controllers.lmpc import LinearizationMode, LinearMPC
-from mecanum_mpc.controllers.tuning import TrackingMode
-from mecanum_mpc.export.lmpc import glue_template
+from mecanum_mpc.controllers.lmpc import LinearMPC
+from mecanum_mpc.export.lmpc import lmpc_project, refused_settings, write_glue
 from mecanum_mpc.export.lmpc_condense import CondensedTables, condensed_tables
 from mecanum_mpc.export.lmpc_numerics import lmpc_functions
 from mecanum_mpc.export.project import (
@@ -59,17 +58,7 @@ def check_exportable_daqp(controller: LinearMPC) -> list[str]:
     """Raise ``ValueError`` for a configuration the DAQP export does not support; return the
     notes on how the exported controller differs from the Python one."""
     cfg = controller.config
-    refused = []
-    if cfg.linearization is not LinearizationMode.OPERATING_POINT:
-        refused.append("linearization LTV (only OPERATING_POINT is exported)")
-    if cfg.exact_discretization:
-        refused.append("exact_discretization=True (the series ZOH is exported)")
-    if not controller._varying:
-        refused.append("a model without the gyroscopic terms (gyroscopic=False)")
-    if cfg.strict:
-        refused.append("strict=True (the C step never raises)")
-    if cfg.track is not TrackingMode.VELOCITY:
-        refused.append("track POSE (the pose-error rows are not exported)")
+    refused = refused_settings(controller)
     if cfg.daqp.time_limit_s is not None:
         refused.append("daqp.time_limit_s (the generated DAQP has no timer)")
     if refused:
@@ -79,18 +68,6 @@ def check_exportable_daqp(controller: LinearMPC) -> list[str]:
         "supervision of Python's step is not in the C code",
         "DAQP's workspace is allocated once, in init (setup_daqp_main); no allocation in a step",
     ]
-
-
-def _template(name: str) -> str:
-    from importlib import resources
-
-    return (resources.files("mecanum_mpc.export") / "c" / name).read_text()
-
-
-def _fill(text: str, subs: dict[str, str]) -> str:
-    for key, value in subs.items():
-        text = text.replace(f"@{key}@", value)
-    return text
 
 
 def export_lmpc_daqp(
@@ -110,20 +87,7 @@ def export_lmpc_daqp(
     functions = [f for f in lmpc_functions(fresh, name) if f.name() in wanted]
     casadi_c, _ = write_casadi_functions(functions, directory, name=f"{name}_casadi")
     (directory / f"{name}_config.h").write_text(_config_header(fresh, name, functions, tables))
-    platform = getattr(controller.config.params, "name", "kubela2008 (PlatformParams)")
-    subs = {
-        "PFX": name,
-        "PFXU": name.upper(),
-        "N": str(fresh.horizon),
-        "NX": str(fresh.nx),
-        "NU": str(fresh.nu),
-        "DT": f"{fresh.sample_time_s:g}",
-        "PLATFORM": str(platform),
-    }
-    header = directory / f"{name}.h"
-    header.write_text(_fill(_template("lmpc_daqp.h.in"), subs))
-    (directory / f"{name}.c").write_text(_fill(glue_template("lmpc_daqp.c.in"), subs))
-    (directory / "example.c").write_text(_fill(_template("lmpc_example.c.in"), subs))
+    header = write_glue(directory, controller, fresh, name, "lmpc_daqp")
     # The condensing's loops are multiply-add streams over known extents: -O3 vectorises
     # them (element-wise, so the results are those of -O2); DAQP keeps its wheel's flags.
     rules = (
@@ -141,15 +105,7 @@ def export_lmpc_daqp(
         example="example.c",
         rules=rules,
     )
-    return ExportedProject(
-        directory=directory,
-        name=name,
-        controller="lmpc",
-        header=header,
-        library=directory / f"lib{name}.a",
-        example=directory / "example",
-        notes=tuple(notes),
-    )
+    return lmpc_project(directory, name, header, notes)
 
 
 def _config_header(ctrl: LinearMPC, name: str, functions: list, tables: CondensedTables) -> str:
