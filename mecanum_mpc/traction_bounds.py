@@ -353,8 +353,15 @@ class FrictionBounds:
                 t.same_floor_tolerance * previous[None, :]
             )
             np.fill_diagonal(others, False)
-            inherited = np.max(np.where(others, self._hold[None, :], 0.0), axis=1)
-            shared = np.minimum(2.0 * inherited, t.probe_hold_max_s)
+            # Doubled only if that wheel's floor has lasted a hold (its hold has doubled, or
+            # has passed since its slip; as a wheel's own hold doubles only at a slip while
+            # probing): a slip within another's first hold is the same event (the cut moved
+            # the demand onto this wheel, as when four wheels launch), not the floor found
+            # again.
+            lasted = (self._hold > t.probe_hold_s) | (self._since_slip >= self._hold)
+            passed = np.where(lasted, 2.0 * self._hold, self._hold)
+            inherited = np.max(np.where(others, passed[None, :], 0.0), axis=1)
+            shared = np.minimum(inherited, t.probe_hold_max_s)
             hold = np.where(others.any(axis=1), np.maximum(hold, shared), hold)
         self._hold = np.where(onset, hold, self._hold)
         self._slip_friction = np.where(onset, used, self._slip_friction)
