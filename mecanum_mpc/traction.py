@@ -52,7 +52,9 @@ Three sources of slip evidence (DESIGN.md section 5):
    directions of the residual, so it rarely says which wheel: when its norm exceeds
    ``rigid_threshold_rad_s`` it halves the motor-dynamics thresholds of every wheel
    (corroboration), and if the motor dynamics then find no wheel, the residual accuses the
-   one wheel whose slip would explain it, along its force, and that uses most of its bound.
+   one wheel whose slip would explain it, along its force, and that uses most of its limit:
+   its bound, or the least μ a slip on this floor has measured if that is lower (a wheel
+   under a bound it never tested slips at the floor's μ, well below the bound).
 3. **IMU** (when the measurement carries one; :mod:`mecanum_mpc.traction_imu`): the wheels'
    claim of the sensor's acceleration against the accelerometer, and the wheels' yaw rate
    against the gyroscope, each less a bias estimate (learnt fast at rest, slowly while
@@ -505,14 +507,19 @@ class TractionEstimator:
         suspect = None
         if rigid_flag:
             speed = self._levers * self._residual / self._projector
-            suspect = self._accused(speed * direction, used, eligible)
+            suspect = self._accused(speed * direction, used, eligible, floor=True)
         if suspect is None and imu is not None and imu.gyro_evidence:
             speed = self._imu.gyro_slip_speeds(imu)
             suspect = self._accused(np.nan_to_num(speed, nan=0.0) * direction, used, eligible)
         return suspect
 
     def _accused(
-        self, speed: FloatArray, used: FloatArray, eligible: NDArray[np.bool_]
+        self,
+        speed: FloatArray,
+        used: FloatArray,
+        eligible: NDArray[np.bool_],
+        *,
+        floor: bool = False,
     ) -> int | None:
         """The one wheel whose slip alone explains a residual, or None.
 
@@ -523,13 +530,22 @@ class TractionEstimator:
         threshold. On a symmetric platform several wheels fit equally well; the one that uses
         most of its bound is taken, and only a wheel that uses at least ``probe_usage`` of it
         (a slip that creeps while probing rides the bound; a fast one the motor dynamics catch).
+        ``floor``: the limit is the lower of the bound and the least μ any wheel's last slip
+        measured (:meth:`FrictionBounds.floor_friction`). A wheel under a bound it never
+        tested (never cut, or probed up while idle) slips at the floor's μ, below its bound,
+        while a wheel riding a cut bound may roll: on mecanum4's one-dimensional residual
+        the bound alone accused the rolling wheel (bench_floor.py --closed-loop --platform
+        mecanum4, μ 0.45: a creep at 6–10 mm/s for 25 samples, the neighbour cut instead).
         """
         t = self.tuning
-        at_bound = used >= t.probe_usage * self._bounds.friction  # a slow slip rides its bound
+        limit = self._bounds.friction
+        if floor:
+            limit = np.minimum(limit, self._bounds.floor_friction())
+        at_bound = used >= t.probe_usage * limit  # a slow slip rides its bound
         fits = eligible & at_bound & (speed > t.slip_speed_threshold_m_s)
         if not fits.any():
             return None
-        share = np.where(fits, used / self._bounds.friction, -np.inf)
+        share = np.where(fits, used / limit, -np.inf)
         return int(np.argmax(share))
 
     def _held_estimate(self, time_s: float, slipping: NDArray[np.bool_]) -> TractionEstimate:

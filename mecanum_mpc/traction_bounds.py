@@ -73,7 +73,11 @@ class TractionTuning:
         (within ``same_floor_tolerance``) takes the longest such hold, doubled: the floor is
         one already found, and probing it again from the first hold pays its slip again
         (bench_floor.py --grid: on uniform floors at μ 0.3–0.45 every wheel otherwise pays a
-        first probe after 0.5 s, 2–4 slipping samples each)
+        first probe after 0.5 s, 2–4 slipping samples each). Doubled only if the other
+        wheel's floor has lasted a hold (its hold was doubled, or has passed since its slip):
+        a slip within another wheel's first hold is the same event, the demand moved onto
+        this wheel by the other's cut (mecanum4's launch: four wheels slip within 0.07 s; the
+        holds of wheels 1, 2, 3, 0 then went 0.5, 0.5, 1, 2 s and wheel 1, on the shortest, probed into a creep)
     same_floor_tolerance : relative difference of two slips' μ within which the floor counts
         as unchanged [-]
     probe_rate_per_s : relative growth of μ̂ per second while the wheel uses >=
@@ -365,6 +369,11 @@ class FrictionBounds:
             hold = np.where(others.any(axis=1), np.maximum(hold, shared), hold)
         self._hold = np.where(onset, hold, self._hold)
         self._slip_friction = np.where(onset, used, self._slip_friction)
+
+    def floor_friction(self) -> float:
+        """The least μ any wheel's last slip measured [-] (inf before any slip)."""
+        known = self._slip_friction[np.isfinite(self._slip_friction)]
+        return float(known.min()) if known.size else math.inf
 
     def confidence(self) -> FloatArray:
         """The tested share of each bound, in [0, 1] [-]."""

@@ -259,3 +259,25 @@ def test_launch_slip_on_an_unknown_floor(launch):
     log = run_closed_loop(plant, controller, ref, duration_s=0.1)
     peak = np.abs(log.slip_velocity_peak).max()
     assert bool(peak <= 0.15) == launch
+
+
+def test_the_rigid_residual_accuses_the_wheel_at_the_floors_measured_limit():
+    """mecanum4's residual has one direction, so two wheels can explain it equally (the
+    tie). Wheels 0 and 2 slipped on a floor measuring 0.30 (wheel 0's bound is cut to 0.285);
+    wheel 1 was never cut (bound 0.8). Now wheels 0 and 1 both fit the residual along their
+    forces: wheel 0 carries 0.27 (below what its own slip measured: it rolls), wheel 1 0.30,
+    the floor's measured μ, under a bound it has not tested. Only wheel 1 is at a friction
+    limit the floor is known to have; the bound alone (0.27/0.285 against 0.30/0.8) points
+    at wheel 0."""
+    model = PlatformModel(resolve_platform("mecanum4"))
+    estimator = TractionEstimator(model, DT)
+    bounds = estimator._bounds
+    assert bounds.floor_friction() == math.inf  # no slip yet: nothing known of the floor
+    bounds.update(np.array([True, False, True, False]), np.array([0.30, 0.1, 0.31, 0.1]), DT)
+    assert bounds.floor_friction() == pytest.approx(0.30)
+    assert bounds.friction[1] == 0.8
+    speed = np.array([0.01, 0.01, -0.01, -0.01])  # [m/s] along each wheel's force
+    used = np.array([0.27, 0.30, 0.1, 0.1])
+    eligible = np.ones(4, dtype=bool)
+    assert estimator._accused(speed, used, eligible, floor=True) == 1
+    assert estimator._accused(speed, used, eligible) == 0  # the bound alone: the tie lost

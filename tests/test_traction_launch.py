@@ -145,7 +145,7 @@ def _first_raise(bounds: FrictionBounds, wheel: int, samples: int) -> int:
     raise AssertionError(f"wheel {wheel} never probed within {samples} samples")
 
 
-@pytest.mark.parametrize("gap_s, factor", [(0.03, 1), (0.6, 2)])
+@pytest.mark.parametrize(("gap_s", "factor"), [(0.03, 1), (0.6, 2)])
 def test_a_slip_within_anothers_first_hold_is_the_same_event(gap_s, factor):
     """Four wheels launch: wheels 1 and 2 slip on 0.29 together (their first hold, 0.5 s);
     wheel 3 finds 0.29 ``gap_s`` later. Within their first hold (0.03 s: the cut moved the
