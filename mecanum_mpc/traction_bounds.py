@@ -76,8 +76,9 @@ class TractionTuning:
         first probe after 0.5 s, 2–4 slipping samples each). Doubled only if the other
         wheel's floor has lasted a hold (its hold was doubled, or has passed since its slip):
         a slip within another wheel's first hold is the same event, the demand moved onto
-        this wheel by the other's cut (mecanum4's launch: four wheels slip within 0.07 s; the
-        holds of wheels 1, 2, 3, 0 then went 0.5, 0.5, 1, 2 s and wheel 1, on the shortest, probed into a creep)
+        this wheel by the other's cut (mecanum4's launch: four wheels slip within 0.07 s;
+        the holds of wheels 1, 2, 3, 0 then went 0.5, 0.5, 1, 2 s, and wheel 1, on the
+        shortest, later probed into a creep)
     same_floor_tolerance : relative difference of two slips' μ within which the floor counts
         as unchanged [-]
     probe_rate_per_s : relative growth of μ̂ per second while the wheel uses >=
