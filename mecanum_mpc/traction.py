@@ -535,7 +535,9 @@ class TractionEstimator:
         tested (never cut, or probed up while idle) slips at the floor's μ, below its bound,
         while a wheel riding a cut bound may roll: on mecanum4's one-dimensional residual
         the bound alone accused the rolling wheel (bench_floor.py --closed-loop --platform
-        mecanum4, μ 0.45: a creep at 6–10 mm/s for 25 samples, the neighbour cut instead).
+        mecanum4 --scenarios aggressive: at μ 0.3 wheel 1, probed to 0.43 while idle, crept
+        for 9 samples while wheel 0, riding its cut bound of 0.29, was cut to 0.15: 19 → 8
+        slipping steps; at μ 0.45 a creep at 6–10 mm/s for 25 samples, the neighbour cut).
         """
         t = self.tuning
         limit = self._bounds.friction

@@ -73,12 +73,7 @@ class TractionTuning:
         (within ``same_floor_tolerance``) takes the longest such hold, doubled: the floor is
         one already found, and probing it again from the first hold pays its slip again
         (bench_floor.py --grid: on uniform floors at μ 0.3–0.45 every wheel otherwise pays a
-        first probe after 0.5 s, 2–4 slipping samples each). Doubled only if the other
-        wheel's floor has lasted a hold (its hold was doubled, or has passed since its slip):
-        a slip within another wheel's first hold is the same event, the demand moved onto
-        this wheel by the other's cut (mecanum4's launch: four wheels slip within 0.07 s;
-        the holds of wheels 1, 2, 3, 0 then went 0.5, 0.5, 1, 2 s, and wheel 1, on the
-        shortest, later probed into a creep)
+        first probe after 0.5 s, 2–4 slipping samples each)
     same_floor_tolerance : relative difference of two slips' μ within which the floor counts
         as unchanged [-]
     probe_rate_per_s : relative growth of μ̂ per second while the wheel uses >=
@@ -358,15 +353,8 @@ class FrictionBounds:
                 t.same_floor_tolerance * previous[None, :]
             )
             np.fill_diagonal(others, False)
-            # Doubled only if that wheel's floor has lasted a hold (its hold has doubled, or
-            # has passed since its slip; as a wheel's own hold doubles only at a slip while
-            # probing): a slip within another's first hold is the same event (the cut moved
-            # the demand onto this wheel, as when four wheels launch), not the floor found
-            # again.
-            lasted = (self._hold > t.probe_hold_s) | (self._since_slip >= self._hold)
-            passed = np.where(lasted, 2.0 * self._hold, self._hold)
-            inherited = np.max(np.where(others, passed[None, :], 0.0), axis=1)
-            shared = np.minimum(inherited, t.probe_hold_max_s)
+            inherited = np.max(np.where(others, self._hold[None, :], 0.0), axis=1)
+            shared = np.minimum(2.0 * inherited, t.probe_hold_max_s)
             hold = np.where(others.any(axis=1), np.maximum(hold, shared), hold)
         self._hold = np.where(onset, hold, self._hold)
         self._slip_friction = np.where(onset, used, self._slip_friction)

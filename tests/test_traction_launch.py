@@ -134,35 +134,6 @@ def test_a_wheel_finding_anothers_floor_takes_its_hold_doubled():
     assert off._hold[1] == tuning.probe_hold_s
 
 
-def _first_raise(bounds: FrictionBounds, wheel: int, samples: int) -> int:
-    """Samples until ``wheel``'s μ̂ first grows, every wheel riding its bound, none slipping."""
-    start = bounds.friction[wheel]
-    roll = np.zeros(bounds.friction.size, dtype=bool)
-    for k in range(samples):
-        bounds.update(roll, bounds.friction.copy(), DT)
-        if bounds.friction[wheel] > start:
-            return k
-    raise AssertionError(f"wheel {wheel} never probed within {samples} samples")
-
-
-@pytest.mark.parametrize(("gap_s", "factor"), [(0.03, 1), (0.6, 2)])
-def test_a_slip_within_anothers_first_hold_is_the_same_event(gap_s, factor):
-    """Four wheels launch: wheels 1 and 2 slip on 0.29 together (their first hold, 0.5 s);
-    wheel 3 finds 0.29 ``gap_s`` later. Within their first hold (0.03 s: the cut moved the
-    demand onto wheel 3) the floor has not lasted a hold yet, so wheel 3 takes that hold as
-    it is and probes 0.5 s after its slip; after it (0.6 s) the floor has lasted a hold and
-    wheel 3 takes it doubled, 1 s."""
-    tuning = TractionTuning()
-    bounds = FrictionBounds(4, 0.8, tuning)
-    bounds.update(np.array([False, True, True, False]), np.array([0.0, 0.29, 0.29, 0.0]), DT)
-    gap = round(gap_s / DT)
-    for _ in range(gap - 1):  # wheels 1 and 2 regrip and carry a little, wheel 3 rolls
-        bounds.update(np.zeros(4, dtype=bool), np.array([0.0, 0.1, 0.1, 0.2]), DT)
-    bounds.update(np.array([False, False, False, True]), np.array([0.0, 0.1, 0.1, 0.29]), DT)
-    held = round(tuning.probe_hold_s / DT)
-    assert abs(_first_raise(bounds, 3, 400) - factor * held) <= 1
-
-
 # The wrapper --------------------------------------------------------------------------
 class _PlannedMPC:
     """A stand-in MPC: records the bounds it is handed, returns the plans it is given."""
