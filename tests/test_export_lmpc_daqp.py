@@ -225,6 +225,124 @@ def test_mecanum4_closed_loop_equals_python_daqp(tmp_path):
     assert_same(pairs, py.model.supply_voltage_v)
 
 
+def split_loop(py: LinearMPC, c, scenario: str, steps: int, events=None):
+    """:func:`twin_loop` with the split: after each step's voltages are applied, both prepare
+    the next step (``LinearMPC.prepare_next``, ``<name>_prepare_next``) on the same preview."""
+    params = py.config.params
+    ref = generate_reference(load_scenario(scenario), DT, params, EnvelopePolicy.PASS)
+    plant = Simulator(PlantConfig(params=params))
+    meas = plant.reset()
+    py.reset()
+    c.reset()
+    pairs, preps = [], []
+    for k in range(steps):
+        if events and k in events:
+            events[k](py, c)
+        preview = ref.preview(k, N)
+        r = py.step(k * DT, meas, preview)
+        g = c.step(meas.state, preview.body_velocity, preview.body_acceleration)
+        assert g.code == 0
+        pairs.append((r, g))
+        nxt = ref.preview(k + 1, N)
+        a = py.prepare_next(r, nxt)
+        b = c.prepare_next(nxt.body_velocity, nxt.body_acceleration)
+        assert b.code in (0, 1), f"step {k}"
+        assert (a is not None) is (b.code == 1), f"step {k}: prepared in one only"
+        if a is not None:
+            assert b.iterations == a.iterations, f"step {k}"
+            np.testing.assert_allclose(b.voltages, a.voltages, rtol=0, atol=VOLTAGE_TOL)
+        preps.append((a, b))
+        meas = plant.step(r.voltages, DT)
+    return pairs, preps
+
+
+def test_split_equals_python_daqp_advance(paper_project, tmp_path):
+    """The feedback/preparation split in C against the Python DAQP LMPC's prepare_next on
+    the aggressive reference, through a load-torque change, a traction change and a reset:
+    the same feedback voltages, statuses, fallbacks and iterations, the same preparations;
+    the re-linearisations happen in the preparations, none in a prepared feedback step."""
+    py = LinearMPC(config())
+    c = instance(paper_project, tmp_path, py)
+    ev = _events(3)
+    events = {40: ev["load"], 70: ev["traction"], 100: ev["reset"]}
+    pairs, preps = split_loop(py, c, "aggressive", 130, events)
+    assert_same(pairs, py.model.supply_voltage_v)
+    prepared = [b.code == 1 for _, b in preps]
+    assert sum(prepared) >= 120  # every accepted step is prepared
+    assert sum(b.linearized for _, b in preps if b.code == 1) >= 5
+    # a feedback step on a prepared plan (the reset at 100 forgets it) keeps the rows
+    after_prep = [g for k, (_, g) in enumerate(pairs[1:]) if prepared[k] and k + 1 != 100]
+    assert len(after_prep) >= 120 and not any(g.linearized for g in after_prep)
+    # Without the split the same loop's voltages differ (the rows of x̂_1, another start):
+    # the comparison above is of the split, not of the plain step.
+    (tmp_path / "plain").mkdir()
+    plain = twin_loop(py, instance(paper_project, tmp_path / "plain", py), "aggressive", 40)
+    moved = [np.max(np.abs(g.voltages - p.voltages)) for (_, g), (p, _) in zip(pairs[:40], plain)]
+    assert max(moved) > 1e-6
+
+
+def test_split_through_capped_solves(paper_project, tmp_path):
+    """An iteration cap of 2: the feedback steps fall back (the capped solve, the shifted plan,
+    the brake) and the preparations are dropped or skipped (nothing SOLVED to keep); C
+    follows Python through all of them, prepared plans' fallbacks included."""
+    py = LinearMPC(config())
+    c = instance(paper_project, tmp_path, py)
+
+    def starve(p, g):
+        p.update_solver_budget(max_iter=2)
+        g.update_solver_budget(max_iter=2)
+
+    def relax(p, g):
+        p.update_solver_budget(max_iter=1000)
+        g.update_solver_budget(max_iter=1000)
+
+    pairs, preps = split_loop(py, c, "aggressive", 80, {20: starve, 50: relax})
+    assert_same(pairs, py.model.supply_voltage_v)
+    kinds = {r.fallback for r, _ in pairs[20:50]}
+    assert {FallbackKind.CAPPED_SOLVE, FallbackKind.SHIFTED_PLAN} <= kinds
+    fell_back = [r.fallback is not FallbackKind.NONE for r, _ in pairs]
+    # no accepted plan, nothing to predict from: skipped
+    assert not any(b.code == 1 for (_, b), f in zip(preps, fell_back, strict=True) if f)
+    # an advance capped at 2 iterations is not SOLVED: dropped, the step after it plain
+    dropped = [k for k in range(20, 49) if not fell_back[k] and preps[k][1].code == 0]
+    assert dropped
+    assert sum(b.code == 1 for _, b in preps[50:]) >= 25
+
+
+def test_prepare_next_refuses_and_skips(paper_project, tmp_path):
+    """Before any reference: the error code; right after a reset (no plan to predict from)
+    and a second time after a prepared step (no step since): nothing prepared."""
+    import ctypes
+
+    py = LinearMPC(config())
+    c = instance(paper_project, tmp_path, py)
+    res = c._result
+    assert c._fn["prepare_next"](ctypes.byref(res)) == -2
+    v = np.tile([0.5, 0.0, 0.5], (N + 1, 1))
+    a = np.zeros((N + 1, 3))
+    assert c.prepare_next(v, a).code == 0  # no plan yet
+    assert c.step(np.zeros(6), v, a).fallback is FallbackKind.NONE
+    assert c.prepare_next(v, a).code == 1
+    assert c.prepare_next(v, a).code == 0  # the plan it would predict from is spent
+    c.reset()
+    assert c.prepare_next(v, a).code == 0
+
+
+@pytest.mark.slow
+def test_mecanum4_split_equals_python_daqp(tmp_path):
+    """Four wheels (x̂_1's ν read back through K⁺·K, traction in A) with the split."""
+    needs_compiler()
+    from mecanum_mpc.platform_file import resolve_platform
+
+    cfg = config(resolve_platform("mecanum4"))
+    project = build(cfg, tmp_path / "m4")
+    py = LinearMPC(cfg)
+    c = instance(project, tmp_path, py)
+    ev = _events(4)
+    pairs, _ = split_loop(py, c, "aggressive", 160, {50: ev["load"], 90: ev["traction"]})
+    assert_same(pairs, py.model.supply_voltage_v)
+
+
 ALLOC_PROBE = r"""
 #include <stdio.h>
 #include <stdlib.h>
@@ -239,7 +357,7 @@ void *__wrap_calloc(size_t n, size_t m) { ++n_alloc; return __real_calloc(n, m);
 void *__wrap_realloc(void *p, size_t n) { ++n_alloc; return __real_realloc(p, n); }
 int main(void) {
     static double meas[2 * MM_LMPC_NU], v[3 * (MM_LMPC_N + 1)], a[3 * (MM_LMPC_N + 1)];
-    mm_lmpc_result res;
+    mm_lmpc_result res, prep;
     long in_init, k, i, relin = 0;
     mm_lmpc_init();
     in_init = n_alloc;
@@ -252,6 +370,10 @@ int main(void) {
         mm_lmpc_set_reference(v, a);
         mm_lmpc_step(meas, &res);
         relin += res.linearized;
+        if (k >= 60) { /* the split from here on: the preparations allocate nothing either */
+            mm_lmpc_prepare_next(&prep);
+            relin += prep.linearized;
+        }
         for (i = 0; i < MM_LMPC_NU; ++i) meas[i] = 0.9 * meas[i] + 2.0 * res.voltages[i];
     }
     printf("%ld %ld %ld\n", in_init, n_alloc - in_init, relin);
@@ -262,7 +384,8 @@ int main(void) {
 
 def test_no_allocation_in_a_step(paper_project, tmp_path):
     """malloc, calloc and realloc wrapped at link time (GNU ld --wrap): DAQP allocates in
-    init only; 200 steps with re-linearisations and a reset allocate nothing."""
+    init only; 200 steps with re-linearisations and a reset, 140 of them with the split
+    (prepare_next), allocate nothing."""
     import subprocess
 
     source = tmp_path / "probe.c"

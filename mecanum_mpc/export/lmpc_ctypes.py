@@ -133,6 +133,9 @@ class GeneratedLMPC:
         code = self._fn["set_reference"](self._ptr(v), self._ptr(a))
         if code == 0:
             code = self._fn["step"](self._ptr(m), ctypes.byref(self._result))
+        return self._record(code)
+
+    def _record(self, code: int) -> GeneratedResult:
         r = self._result
         return GeneratedResult(
             voltages=np.array(r.voltages[:]),
@@ -177,6 +180,20 @@ class GeneratedDAQPLMPC(GeneratedLMPC):
             self._fn[k] = fn
         self._fn["condensed"].argtypes = [dbl] * 6
         self._fn["sparse"].argtypes = [dbl] * 4
+        self._fn["prepare_next"] = self._lib[f"{name}_prepare_next"]
+        self._fn["prepare_next"].argtypes = [ctypes.c_void_p]
+
+    def prepare_next(self, velocity: FloatArray, acceleration: FloatArray) -> GeneratedResult:
+        """The preparation phase (``<name>_prepare_next``) after the last step's voltages were
+        applied, with the next step's preview rows 0..N (N+1, 3) each. ``code`` is 1 when the
+        next step is prepared, 0 when nothing was (the other fields are then this step's)."""
+        rows = self.horizon + 1
+        v = np.ascontiguousarray(velocity[:rows], dtype=float)
+        a = np.ascontiguousarray(acceleration[:rows], dtype=float)
+        code = self._fn["set_reference"](self._ptr(v), self._ptr(a))
+        if code == 0:
+            code = self._fn["prepare_next"](ctypes.byref(self._result))
+        return self._record(code)
 
     def condensed(self) -> dict[str, FloatArray]:
         """The condensed QP DAQP was last given: H (nw, nw), f (nw,), G (ng, nw), bu and bl

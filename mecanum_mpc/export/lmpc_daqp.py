@@ -124,6 +124,10 @@ def _config_header(ctrl: LinearMPC, name: str, functions: list, tables: Condense
     u_scale = lay.col_scale[lay.u_cols[0]]
     if not np.allclose(lay.col_scale[lay.u_cols], u_scale, rtol=0, atol=0):
         raise RuntimeError("the input columns' scaling differs between stages")
+    # prepare_next's x̂_1: the elimination index and scale of each stage-1 state column
+    x1_cols = np.asarray(lay.x_cols)[1]
+    p_of = {int(c): p for p, c in enumerate(tables.x_col)}
+    x1_p = np.array([p_of[int(c)] for c in x1_cols])
     to_state = ctrl._to_state
     check = ctrl.fallback.check
     brake = ctrl.brake
@@ -159,6 +163,8 @@ def _config_header(ctrl: LinearMPC, name: str, functions: list, tables: Condense
         + "};",
         f"static const double C_BRAKE_GRID_VALUES[] = {{{c_array(brake._grid)}}};",
         f"static const double C_A_INIT[{lay.perm.size}] = {{{c_array(ctrl._a_sent)}}};",
+        f"static const int C_X1_P[{ctrl.nx}] = {{{c_array(x1_p, integer=True)}}};",
+        f"static const double C_X1_SCALE[{ctrl.nx}] = {{{c_array(lay.col_scale[x1_cols])}}};",
         f"static const int C_Y_SHIFT[{lay.m}] = "
         f"{{{c_array(lay.y_shift, integer=True, per_line=16)}}};",
         *tables.c_lines(),
