@@ -272,12 +272,16 @@ def test_split_equals_python_daqp_advance(paper_project, tmp_path):
     assert sum(b.linearized for _, b in preps if b.code == 1) >= 5
     # a feedback step on a prepared plan (the reset at 100 forgets it) keeps the rows
     after_prep = [g for k, (_, g) in enumerate(pairs[1:]) if prepared[k] and k + 1 != 100]
-    assert len(after_prep) >= 120 and not any(g.linearized for g in after_prep)
+    assert len(after_prep) >= 120
+    assert not any(g.linearized for g in after_prep)
     # Without the split the same loop's voltages differ (the rows of x̂_1, another start):
     # the comparison above is of the split, not of the plain step.
     (tmp_path / "plain").mkdir()
     plain = twin_loop(py, instance(paper_project, tmp_path / "plain", py), "aggressive", 40)
-    moved = [np.max(np.abs(g.voltages - p.voltages)) for (_, g), (p, _) in zip(pairs[:40], plain)]
+    moved = [
+        np.max(np.abs(g.voltages - p.voltages))
+        for (_, g), (p, _) in zip(pairs, plain, strict=False)
+    ]
     assert max(moved) > 1e-6
 
 
