@@ -40,6 +40,7 @@ from threadpoolctl import threadpool_limits
 from mecanum_mpc.controllers.lmpc import ColdStart, LinearMPC, LMPCConfig, OSQPSettings, QPSolver
 from mecanum_mpc.controllers.tuning import MPCTuning
 from mecanum_mpc.export import export_controller
+from mecanum_mpc.export.project import find_c_compiler
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.reference import EnvelopePolicy, generate_reference
 from mecanum_mpc.scenario import load_scenario
@@ -183,6 +184,186 @@ def report(label: str, st: dict, warmup: int) -> None:
     )
 
 
+# The split (--advance) ---------------------------------------------------------------------
+SPLIT_DRIVER = r"""
+/* Replays recorded steps with the feedback/preparation split: per line a reset flag, the
+ * measurement, the preview, a prepare flag and the next preview. Times set_reference + step
+ * and set_reference(next) + prepare_next apart (CLOCK_MONOTONIC, CLOCK_PROCESS_CPUTIME_ID). */
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <time.h>
+#include "@PFX@.h"
+#define N @PFXU@_N
+#define NU @PFXU@_NU
+#define ROWS (3 * (N + 1))
+static double ns(const struct timespec *a, const struct timespec *b) {
+    return (double)(b->tv_sec - a->tv_sec) * 1e9 + (double)(b->tv_nsec - a->tv_nsec);
+}
+static int get(FILE *f, double *x, int n) {
+    int i;
+    for (i = 0; i < n; ++i)
+        if (fscanf(f, "%lf", &x[i]) != 1) return 0;
+    return 1;
+}
+int main(int argc, char **argv) {
+    static double meas[2 * NU], v[ROWS], a[ROWS], vn[ROWS], an[ROWS];
+    @PFX@_result res, prep;
+    struct timespec t0, t1, c0, c1, t2, t3, c2, c3;
+    long steps, k;
+    int i, reset, want, code;
+    FILE *f = argc > 1 ? fopen(argv[1], "r") : NULL;
+    if (f == NULL || fscanf(f, "%ld", &steps) != 1) return 2;
+    @PFX@_init();
+    for (k = 0; k < steps; ++k) {
+        if (fscanf(f, "%d", &reset) != 1 || !get(f, meas, 2 * NU) || !get(f, v, ROWS) ||
+            !get(f, a, ROWS) || fscanf(f, "%d", &want) != 1 || !get(f, vn, ROWS) ||
+            !get(f, an, ROWS))
+            return 3;
+        if (reset) @PFX@_reset();
+        clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c0);
+        clock_gettime(CLOCK_MONOTONIC, &t0);
+        @PFX@_set_reference(v, a);
+        @PFX@_step(meas, &res);
+        clock_gettime(CLOCK_MONOTONIC, &t1);
+        clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c1);
+        code = -9;
+        prep.linearized = 0;
+        clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c2);
+        clock_gettime(CLOCK_MONOTONIC, &t2);
+        if (want) {
+            @PFX@_set_reference(vn, an);
+            code = @PFX@_prepare_next(&prep);
+        }
+        clock_gettime(CLOCK_MONOTONIC, &t3);
+        clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c3);
+        for (i = 0; i < NU; ++i) printf("%.17g ", res.voltages[i]);
+        printf("%d %d %d %d %.0f %.0f %d %.0f %.0f\n", res.linearized, prep.linearized,
+               code, res.iterations, ns(&t0, &t1), ns(&c0, &c1), code == 1 ? 1 : 0,
+               ns(&t2, &t3), ns(&c2, &c3));
+    }
+    return 0;
+}
+"""
+
+
+def python_split_run(ctrl: LinearMPC, scenario: str, steps: int | None) -> dict:
+    """:func:`python_run` with ``prepare_next`` after every step but the last (as
+    ``run_closed_loop(advance=True)``): both phases' wall (``step_time_s``) and CPU times."""
+    ref = generate_reference(load_scenario(scenario), DT, PARAMS, EnvelopePolicy.PASS)
+    n = round(ref.duration_s / DT) if steps is None else steps
+    plant = Simulator(PlantConfig(params=PARAMS))
+    meas = plant.reset()
+    ctrl.reset()
+    keys = ("meas", "v", "a", "vn", "an", "want", "u", "wall", "cpu", "p_wall", "p_cpu", "kept")
+    rec = {k: [] for k in keys}
+    for k in range(n):
+        preview = ref.preview(k, N)
+        cpu0 = time.thread_time()
+        r = ctrl.step(k * DT, meas, preview)
+        cpu1 = time.thread_time()
+        nxt = ref.preview(k + 1, N)
+        want = k + 1 < n
+        adv = ctrl.prepare_next(r, nxt) if want else None
+        cpu2 = time.thread_time()
+        for key, value in (
+            ("meas", meas.state.copy()),
+            ("v", preview.body_velocity[: N + 1].copy()),
+            ("a", preview.body_acceleration[: N + 1].copy()),
+            ("vn", nxt.body_velocity[: N + 1].copy()),
+            ("an", nxt.body_acceleration[: N + 1].copy()),
+            ("want", want),
+            ("u", r.voltages.copy()),
+            ("wall", r.step_time_s),
+            ("cpu", cpu1 - cpu0),
+            ("p_wall", 0.0 if adv is None else adv.step_time_s),
+            ("p_cpu", cpu2 - cpu1 if want else 0.0),
+            ("kept", adv is not None),
+        ):
+            rec[key].append(value)
+        meas = plant.step(r.voltages, DT)
+    return {k: np.asarray(v) for k, v in rec.items()}
+
+
+def c_split_replay(project, runs: list[dict], folder: Path) -> list[np.ndarray]:
+    """Build the split driver against the project's static library and replay the runs (each
+    after a reset); per run the rows: voltages (n), feedback re-linearised, preparation
+    re-linearised, prepare code, iterations, feedback wall and CPU [ns], kept, preparation
+    wall and CPU [ns]."""
+    name = project.name
+    source = folder / "split_replay.c"
+    source.write_text(SPLIT_DRIVER.replace("@PFXU@", name.upper()).replace("@PFX@", name))
+    exe = folder / "split_replay"
+    lib = project.directory / f"lib{name}.a"
+    cmd = [find_c_compiler(), "-std=c99", "-O2", f"-I{project.directory}", str(source)]
+    subprocess.run([*cmd, str(lib), "-lm", "-o", str(exe)], check=True)
+    path = folder / "split_replay.txt"
+    with path.open("w") as f:
+        f.write(f"{sum(len(rec['meas']) for rec in runs)}\n")
+        for rec in runs:
+            for k in range(len(rec["meas"])):
+                parts = (rec["meas"][k], rec["v"][k].ravel(), rec["a"][k].ravel())
+                nxt = (rec["vn"][k].ravel(), rec["an"][k].ravel())
+                f.write(f"{int(k == 0)} {' '.join(f'{x:.17g}' for x in np.concatenate(parts))}")
+                f.write(f" {int(rec['want'][k])} ")
+                f.write(" ".join(f"{x:.17g}" for x in np.concatenate(nxt)) + "\n")
+    out = subprocess.run([str(exe), str(path)], capture_output=True, text=True, check=True)
+    rows = np.array([[float(x) for x in line.split()] for line in out.stdout.splitlines()])
+    result, start = [], 0
+    for rec in runs:
+        result.append(rows[start : start + len(rec["meas"])])
+        start += len(rec["meas"])
+    return result
+
+
+def measure_split(args: argparse.Namespace, folder: Path) -> None:
+    """The DAQP export with the split against the Python DAQP LMPC with ``prepare_next`` on
+    the same steps (the Python closed loop recorded, replayed in C; voltages to 1e-6 V)."""
+    ctrl = LinearMPC(config(QPSolver.DAQP))
+    project = export_controller(ctrl, folder, force=True).build()
+    runs = [python_split_run(ctrl, args.scenarios[0], 30)]  # warm-up run
+    runs += [python_split_run(ctrl, name, args.steps) for name in args.scenarios]
+    replayed = c_split_replay(project, runs, folder)
+    n, w = ctrl.nu, args.warmup
+    cols = {"fb_relin": n, "prep_relin": n + 1, "fb_wall": n + 4, "fb_cpu": n + 5}
+    cols |= {"kept": n + 6, "p_wall": n + 7, "p_cpu": n + 8}
+    st = {k: [] for k in (*cols, "py_wall", "py_cpu", "py_p_wall", "py_p_cpu", "py_kept")}
+    for name, rec, rows in zip(args.scenarios, runs[1:], replayed[1:], strict=True):
+        gap = float(np.max(np.abs(rows[:, :n] - rec["u"])))
+        kept_same = np.array_equal(rows[:, n + 6] > 0, rec["kept"])
+        print(f"[DAQP split] {name}: {len(rows)} steps, max |u_C − u_Python| = {gap:.2e} V")
+        if gap > 1e-6 or not kept_same:
+            raise RuntimeError(f"{name}: the C split is not the Python split ({gap} V)")
+        for k, c in cols.items():
+            st[k].append(rows[w:, c] * (1e-9 if "wall" in k or "cpu" in k else 1.0))
+        for k, src in (("py_wall", "wall"), ("py_cpu", "cpu"), ("py_p_wall", "p_wall")):
+            st[k].append(rec[src][w:])
+        st["py_p_cpu"].append(rec["p_cpu"][w:])
+        st["py_kept"].append(rec["kept"][w:])
+    s = {k: np.concatenate(v) for k, v in st.items()}
+    size = s["fb_cpu"].size
+    prepared = np.r_[False, s["kept"][:-1] > 0]  # the step after a kept preparation
+    print(f"\n[DAQP split] per step after {w} warm-up steps per run ({size} steps):")
+    print(f"  C feedback cpu       {distribution(s['fb_cpu'])}")
+    print(f"  C feedback wall      {distribution(s['fb_wall'])}")
+    print(f"  C preparation cpu    {distribution(s['p_cpu'])}")
+    print(f"  C preparation wall   {distribution(s['p_wall'])}")
+    print(f"  C sum per period cpu {distribution(s['fb_cpu'] + s['p_cpu'])}")
+    print(f"  Python feedback cpu  {distribution(s['py_cpu'])}")
+    print(f"  Python feedback wall {distribution(s['py_wall'])}")
+    print(f"  Python prep. cpu     {distribution(s['py_p_cpu'])}")
+    print(f"  Python sum cpu       {distribution(s['py_cpu'] + s['py_p_cpu'])}")
+    print(
+        f"  kept preparations {int(s['kept'].sum())} of {size}; re-linearisations: "
+        f"{int(s['prep_relin'].sum())} in the preparations, {int(s['fb_relin'].sum())} in "
+        f"feedback steps (C feedback cpu of the steps on a prepared plan: "
+        f"{distribution(s['fb_cpu'][prepared])})"
+    )
+    print(
+        f"  ratio of medians Python/C, feedback cpu: "
+        f"{np.median(s['py_cpu']) / np.median(s['fb_cpu']):.1f}"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", nargs="+", default=["figure_eight", "aggressive"])
@@ -195,7 +376,18 @@ def main() -> None:
         default="osqp",
         help="the LMPC's QP solver (both: OSQP's rows, then DAQP's, in one run)",
     )
+    parser.add_argument(
+        "--advance",
+        action="store_true",
+        help="DAQP only: the feedback/preparation split (prepare_next) in C and in Python",
+    )
     args = parser.parse_args()
+    if args.advance:
+        if args.qp_solver != "daqp":
+            parser.error("--advance needs --qp-solver daqp (the OSQP export has no split)")
+        with tempfile.TemporaryDirectory() as tmp:
+            measure_split(args, (args.keep or Path(tmp)) / "lmpc_daqp_split")
+        return
     solvers = [QPSolver.OSQP, QPSolver.DAQP] if args.qp_solver == "both" else [
         QPSolver(args.qp_solver)
     ]  # fmt: skip
