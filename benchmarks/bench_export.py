@@ -284,11 +284,13 @@ def python_split_run(ctrl: LinearMPC, scenario: str, steps: int | None) -> dict:
     return {k: np.asarray(v) for k, v in rec.items()}
 
 
-def c_split_replay(project, runs: list[dict], folder: Path) -> list[np.ndarray]:
+def c_split_replay(project, runs: list[dict], folder: Path, repeat: int) -> list[np.ndarray]:
     """Build the split driver against the project's static library and replay the runs (each
     after a reset); per run the rows: voltages (n), feedback re-linearised, preparation
     re-linearised, prepare code, iterations, feedback wall and CPU [ns], kept, preparation
-    wall and CPU [ns]."""
+    wall and CPU [ns]. With ``repeat`` > 1 the replay runs that often (each a new process, the
+    same steps) and each step's four times are the smallest of its repeats: the step's own
+    cost without the shared machine's preemptions and cache evictions."""
     name = project.name
     source = folder / "split_replay.c"
     source.write_text(SPLIT_DRIVER.replace("@PFXU@", name.upper()).replace("@PFX@", name))
@@ -306,8 +308,21 @@ def c_split_replay(project, runs: list[dict], folder: Path) -> list[np.ndarray]:
                 f.write(f"{int(k == 0)} {' '.join(f'{x:.17g}' for x in np.concatenate(parts))}")
                 f.write(f" {int(rec['want'][k])} ")
                 f.write(" ".join(f"{x:.17g}" for x in np.concatenate(nxt)) + "\n")
-    out = subprocess.run([str(exe), str(path)], capture_output=True, text=True, check=True)
-    rows = np.array([[float(x) for x in line.split()] for line in out.stdout.splitlines()])
+    reps = []
+    for _ in range(repeat):
+        out = subprocess.run([str(exe), str(path)], capture_output=True, text=True, check=True)
+        reps.append(
+            np.array([[float(x) for x in line.split()] for line in out.stdout.splitlines()])
+        )
+    rows = reps[0]
+    if repeat > 1:  # the same deterministic steps each time: their times, the smallest
+        n = runs[0]["u"].shape[1]
+        times = [n + 4, n + 5, n + 7, n + 8]
+        same = np.ones(rows.shape[1], dtype=bool)
+        same[times] = False
+        if not all(np.array_equal(r[:, same], rows[:, same]) for r in reps):
+            raise RuntimeError("the C replays differ")
+        rows[:, times] = np.min([r[:, times] for r in reps], axis=0)
     result, start = [], 0
     for rec in runs:
         result.append(rows[start : start + len(rec["meas"])])
@@ -322,10 +337,10 @@ def measure_split(args: argparse.Namespace, folder: Path) -> None:
     project = export_controller(ctrl, folder, force=True).build()
     runs = [python_split_run(ctrl, args.scenarios[0], 30)]  # warm-up run
     runs += [python_split_run(ctrl, name, args.steps) for name in args.scenarios]
-    replayed = c_split_replay(project, runs, folder)
+    replayed = c_split_replay(project, runs, folder, args.repeat)
     n, w = ctrl.nu, args.warmup
     cols = {"fb_relin": n, "prep_relin": n + 1, "fb_wall": n + 4, "fb_cpu": n + 5}
-    cols |= {"kept": n + 6, "p_wall": n + 7, "p_cpu": n + 8}
+    cols |= {"kept": n + 6, "p_wall": n + 7, "p_cpu": n + 8, "fb_iter": n + 3}
     st = {k: [] for k in (*cols, "py_wall", "py_cpu", "py_p_wall", "py_p_cpu", "py_kept")}
     for name, rec, rows in zip(args.scenarios, runs[1:], replayed[1:], strict=True):
         gap = float(np.max(np.abs(rows[:, :n] - rec["u"])))
@@ -342,7 +357,8 @@ def measure_split(args: argparse.Namespace, folder: Path) -> None:
     s = {k: np.concatenate(v) for k, v in st.items()}
     size = s["fb_cpu"].size
     prepared = np.r_[False, s["kept"][:-1] > 0]  # the step after a kept preparation
-    print(f"\n[DAQP split] per step after {w} warm-up steps per run ({size} steps):")
+    how = f", C times the per-step min of {args.repeat} replays" if args.repeat > 1 else ""
+    print(f"\n[DAQP split] per step after {w} warm-up steps per run ({size} steps{how}):")
     print(f"  C feedback cpu       {distribution(s['fb_cpu'])}")
     print(f"  C feedback wall      {distribution(s['fb_wall'])}")
     print(f"  C preparation cpu    {distribution(s['p_cpu'])}")
@@ -357,6 +373,12 @@ def measure_split(args: argparse.Namespace, folder: Path) -> None:
         f"{int(s['prep_relin'].sum())} in the preparations, {int(s['fb_relin'].sum())} in "
         f"feedback steps (C feedback cpu of the steps on a prepared plan: "
         f"{distribution(s['fb_cpu'][prepared])})"
+    )
+    it, worst = s["fb_iter"], np.argsort(s["fb_cpu"])[-5:][::-1]
+    print(
+        f"  C feedback DAQP iterations: median {np.median(it):.0f}, p99 "
+        f"{np.percentile(it, 99):.0f}, max {it.max():.0f}; the 5 slowest feedback steps: "
+        + ", ".join(f"{1e3 * s['fb_cpu'][k]:.3f} ms ({it[k]:.0f} it.)" for k in worst)
     )
     print(
         f"  ratio of medians Python/C, feedback cpu: "
@@ -380,6 +402,12 @@ def main() -> None:
         "--advance",
         action="store_true",
         help="DAQP only: the feedback/preparation split (prepare_next) in C and in Python",
+    )
+    parser.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        help="with --advance: replay the C steps this often, each step's smallest time",
     )
     args = parser.parse_args()
     if args.advance:
