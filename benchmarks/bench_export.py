@@ -22,8 +22,20 @@ condensed QP, 100 variables and 300 general rows) against the Python LMPC with
 ``QPSolver.DAQP`` on that controller's own closed loops; ``both`` runs OSQP's rows, then
 DAQP's, in one process run.
 
+``--qp-solver daqp --advance``: the feedback/preparation split (``<name>_prepare_next``, the
+Python LMPC's ``prepare_next``). The Python DAQP LMPC's closed loop with ``prepare_next`` after
+every step is recorded (each phase's wall and thread CPU time) and replayed in C by a driver
+built against the project's static library (-O2), which times ``set_reference`` + ``step``
+(the feedback phase, what the latency from a measurement to its voltage is) and
+``set_reference`` + ``prepare_next`` (the preparation, while the plant moves) apart; the voltages
+and the kept preparations must be Python's. Printed: both phases' median/p99/max and their sum
+per period, C and Python, the re-linearisations per phase, the feedback steps' DAQP
+iterations. ``--repeat R`` replays the C steps R times (each a new process, the same steps)
+and takes each step's smallest time: the steps' own cost, without the shared machine's
+preemptions.
+
 Run: ``python benchmarks/bench_export.py [--qp-solver osqp|daqp|both] [--scenarios
-figure_eight aggressive] [--keep DIR]``.
+figure_eight aggressive] [--keep DIR] [--advance [--repeat R]]``.
 """
 
 from __future__ import annotations
