@@ -13,6 +13,9 @@ Truth here is twofold:
   (H, f, G, bounds) must equal to rounding; and the sparse QP's optimum, computed by OSQP at
   eps 1e-9 with polishing on that QP, which the C voltages must equal.
 
+The feedback/preparation split (``<name>_prepare_next``) is checked the first way, against
+the Python DAQP LMPC's ``prepare_next`` in the same loop (:func:`split_loop`).
+
 Builds take ~10–20 s (the generated numerics at -O0), so the project is built once per module
 and each test loads its own copy of the shared library (its controller state is static).
 """
