@@ -359,6 +359,11 @@ class FrictionBounds:
         self._hold = np.where(onset, hold, self._hold)
         self._slip_friction = np.where(onset, used, self._slip_friction)
 
+    def floor_friction(self) -> float:
+        """The least μ any wheel's last slip measured [-] (inf before any slip)."""
+        known = self._slip_friction[np.isfinite(self._slip_friction)]
+        return float(known.min()) if known.size else math.inf
+
     def confidence(self) -> FloatArray:
         """The tested share of each bound, in [0, 1] [-]."""
         return np.clip((1.0 - self.tuning.margin) * self._tested / self.friction, 0.0, 1.0)
