@@ -27,7 +27,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from export_builds import build, library_copy, needs_compiler
+from export_builds import build, library_copy, needs_compiler, paired_events, twin_loop
 
 from mecanum_mpc.controllers.base import FallbackKind, SolverStatus
 from mecanum_mpc.controllers.lmpc import (
@@ -43,9 +43,6 @@ from mecanum_mpc.export.lmpc_ctypes import GeneratedLMPC
 from mecanum_mpc.export.lmpc_numerics import lmpc_functions
 from mecanum_mpc.export.project import find_c_compiler, prepare_directory
 from mecanum_mpc.params import PlatformParams
-from mecanum_mpc.reference import EnvelopePolicy, generate_reference
-from mecanum_mpc.scenario import load_scenario
-from mecanum_mpc.simulator import PlantConfig, Simulator
 
 DT = 0.01
 N = 25
@@ -68,27 +65,6 @@ def paper_project(tmp_path_factory) -> ExportedProject:
 
 def instance(project: ExportedProject, tmp_path, n: int) -> GeneratedLMPC:
     return GeneratedLMPC(library_copy(project, tmp_path), project.name, N, n)
-
-
-def twin_loop(py: LinearMPC, c: GeneratedLMPC, scenario: str, steps: int, events=None):
-    """Drive the plant with the Python voltages; step both controllers on the same data."""
-    params = py.config.params
-    ref = generate_reference(load_scenario(scenario), DT, params, EnvelopePolicy.PASS)
-    plant = Simulator(PlantConfig(params=params))
-    meas = plant.reset()
-    py.reset()
-    c.reset()
-    pairs = []
-    for k in range(steps):
-        if events and k in events:
-            events[k](py, c)
-        preview = ref.preview(k, N)
-        r = py.step(k * DT, meas, preview)
-        g = c.step(meas.state, preview.body_velocity, preview.body_acceleration)
-        assert g.code == 0
-        pairs.append((r, g))
-        meas = plant.step(r.voltages, DT)
-    return pairs
 
 
 def assert_same(pairs, u_max: float) -> None:
@@ -132,31 +108,13 @@ def test_generated_numerics_equal_the_python_qp_data():
     )
 
 
-def _events(n: int) -> dict:
-    def load(p, g):
-        w = np.full(n, 0.05)
-        p.set_load_torque(w)
-        g.set_load_torque(w)
-
-    def traction(p, g):
-        mu = np.linspace(0.3, 0.5, n)
-        p.set_traction(mu)
-        g.set_traction(mu)
-
-    def reset(p, g):
-        p.reset()
-        g.reset()
-
-    return {"load": load, "traction": traction, "reset": reset}
-
-
 def test_closed_loop_voltages_equal_python(paper_project, tmp_path):
     """The default configuration on figure_eight, a load torque, a traction change and a
     reset while moving (a cold start away from rest: the refined equality start) on the way:
     the same voltages, statuses and iterations."""
     py = LinearMPC(config())
     c = instance(paper_project, tmp_path, 3)
-    ev = _events(3)
+    ev = paired_events(3)
     pairs = twin_loop(
         py, c, "figure_eight", 150, {40: ev["load"], 70: ev["traction"], 110: ev["reset"]}
     )
@@ -204,7 +162,7 @@ def test_plain_cold_start_aggressive_equals_python(tmp_path):
     project = build(cfg, tmp_path / "plain")
     py = LinearMPC(cfg)
     c = instance(project, tmp_path, 3)
-    ev = _events(3)
+    ev = paired_events(3)
     pairs = twin_loop(
         py, c, "aggressive", 300, {100: ev["load"], 150: ev["traction"], 220: ev["reset"]}
     )
@@ -222,7 +180,7 @@ def test_mecanum4_closed_loop_equals_python(tmp_path):
     project = build(cfg, tmp_path / "m4")
     py = LinearMPC(cfg)
     c = instance(project, tmp_path, 4)
-    ev = _events(4)
+    ev = paired_events(4)
     pairs = twin_loop(py, c, "aggressive", 250, {80: ev["load"], 120: ev["traction"]})
     assert_same(pairs, py.model.supply_voltage_v)
 

@@ -26,7 +26,7 @@ import numpy as np
 import osqp
 import pytest
 import scipy.sparse as sp
-from export_builds import build, library_copy, needs_compiler
+from export_builds import build, library_copy, needs_compiler, paired_events, twin_loop
 
 from mecanum_mpc.controllers.base import FallbackKind, SolverStatus
 from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig, QPSolver
@@ -61,29 +61,6 @@ def paper_project(tmp_path_factory) -> ExportedProject:
 
 def instance(project: ExportedProject, tmp_path, ctrl: LinearMPC) -> GeneratedDAQPLMPC:
     return GeneratedDAQPLMPC(library_copy(project, tmp_path), project.name, ctrl)
-
-
-def twin_loop(py: LinearMPC, c, scenario: str, steps: int, events=None, inspect=None):
-    """Drive the plant with the Python voltages; step both controllers on the same data."""
-    params = py.config.params
-    ref = generate_reference(load_scenario(scenario), DT, params, EnvelopePolicy.PASS)
-    plant = Simulator(PlantConfig(params=params))
-    meas = plant.reset()
-    py.reset()
-    c.reset()
-    pairs = []
-    for k in range(steps):
-        if events and k in events:
-            events[k](py, c)
-        preview = ref.preview(k, N)
-        r = py.step(k * DT, meas, preview)
-        g = c.step(meas.state, preview.body_velocity, preview.body_acceleration)
-        assert g.code == 0
-        if inspect is not None:
-            inspect(k, c, g)
-        pairs.append((r, g))
-        meas = plant.step(r.voltages, DT)
-    return pairs
 
 
 def assert_same(pairs, u_max: float) -> None:
@@ -123,30 +100,12 @@ def _dense_condensing(ctrl: LinearMPC, a, q, lo, hi):
     }
 
 
-def _events(n: int) -> dict:
-    def load(p, g):
-        w = np.full(n, 0.05)
-        p.set_load_torque(w)
-        g.set_load_torque(w)
-
-    def traction(p, g):
-        mu = np.linspace(0.3, 0.5, n)
-        p.set_traction(mu)
-        g.set_traction(mu)
-
-    def reset(p, g):
-        p.reset()
-        g.reset()
-
-    return {"load": load, "traction": traction, "reset": reset}
-
-
 def test_closed_loop_voltages_equal_python_daqp(paper_project, tmp_path):
     """figure_eight with a load torque, a traction change and a reset while moving on the way:
     the C controller equals the Python DAQP LMPC step by step."""
     py = LinearMPC(config())
     c = instance(paper_project, tmp_path, py)
-    ev = _events(3)
+    ev = paired_events(3)
     pairs = twin_loop(
         py, c, "figure_eight", 150, {40: ev["load"], 70: ev["traction"], 110: ev["reset"]}
     )
@@ -223,7 +182,7 @@ def test_mecanum4_closed_loop_equals_python_daqp(tmp_path):
     project = build(cfg, tmp_path / "m4")
     py = LinearMPC(cfg)
     c = instance(project, tmp_path, py)
-    ev = _events(4)
+    ev = paired_events(4)
     pairs = twin_loop(py, c, "aggressive", 160, {50: ev["load"], 90: ev["traction"]})
     assert_same(pairs, py.model.supply_voltage_v)
 
@@ -266,7 +225,7 @@ def test_split_equals_python_daqp_advance(paper_project, tmp_path):
     the re-linearisations happen in the preparations, none in a prepared feedback step."""
     py = LinearMPC(config())
     c = instance(paper_project, tmp_path, py)
-    ev = _events(3)
+    ev = paired_events(3)
     events = {40: ev["load"], 70: ev["traction"], 100: ev["reset"]}
     pairs, preps = split_loop(py, c, "aggressive", 130, events)
     assert_same(pairs, py.model.supply_voltage_v)
@@ -345,7 +304,7 @@ def test_mecanum4_split_equals_python_daqp(tmp_path):
     project = build(cfg, tmp_path / "m4")
     py = LinearMPC(cfg)
     c = instance(project, tmp_path, py)
-    ev = _events(4)
+    ev = paired_events(4)
     pairs, _ = split_loop(py, c, "aggressive", 160, {50: ev["load"], 90: ev["traction"]})
     assert_same(pairs, py.model.supply_voltage_v)
 
@@ -425,7 +384,7 @@ def test_rate_limit_equals_python_daqp(tmp_path):
     project = build(cfg, tmp_path / "rate")
     py = LinearMPC(cfg)
     c = instance(project, tmp_path, py)
-    pairs = twin_loop(py, c, "aggressive", 120, {60: _events(3)["reset"]})
+    pairs = twin_loop(py, c, "aggressive", 120, {60: paired_events(3)["reset"]})
     assert_same(pairs, py.model.supply_voltage_v)
     assert c.sizes["ng"] == 300 + 3 * (N - 1)  # the rate rows are general rows
 
