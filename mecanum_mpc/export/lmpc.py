@@ -202,17 +202,7 @@ def lmpc_project(directory: Path, name: str, header: Path, notes: list[str]) -> 
 
 def _config_header(ctrl: LinearMPC, name: str, functions: list) -> str:
     """The glue's constants (``<name>_config.h``)."""
-    lay, cfg = ctrl.layout, ctrl.config
-    cons = cfg.tuning.constraints
-    solver = cfg.solver
-    nu = ctrl.nu
-    sizes = {
-        what: max(getattr(f, f"sz_{what}")() for f in functions)
-        for what in ("arg", "res", "iw", "w")
-    }
-    to_state = ctrl._to_state
-    check = ctrl.fallback.check
-    brake = ctrl.brake
+    lay, solver = ctrl.layout, ctrl.config.solver
     cold_eps = -1.0 if solver.cold_start_eps is None else float(solver.cold_start_eps)
     u_scale = lay.col_scale[lay.u_cols[0]]
     lines = [
@@ -223,30 +213,14 @@ def _config_header(ctrl: LinearMPC, name: str, functions: list) -> str:
         f"#define C_NC {lay.m}",
         f"#define C_NNZA {lay.perm.size}",
         f"#define C_U0_COL {int(lay.u_cols[0, 0])}",
-        *(f"#define C_SZ_{k.upper()} {v}" for k, v in sizes.items()),
-        f"#define C_HAS_TO_STATE {0 if to_state is None else 1}",
-        f"#define C_LOAD_TRANSFER {1 if ctrl._rows.load_transfer else 0}",
-        f"#define C_CHECK_FRICTION {1 if cons.friction_limit else 0}",
-        f"#define C_BRAKE_GRID {brake._grid.size}",
-        f"#define C_U_MAX {float(ctrl._u_max)!r}",
-        f"#define C_MU_MODEL {float(ctrl._mu_model)!r}",
-        f"#define C_RELIN_THRESHOLD {float(cfg.relinearize_threshold)!r}",
-        f"#define C_NEWTON_TOL {float(NEWTON_RESIDUAL_TOLERANCE)!r}",
-        f"#define C_CHECK_LIMIT {float(check.limit)!r}",
-        f"#define C_BRAKE_BOUND {float(brake.effort_bound)!r}",
+        *shared_defines(ctrl, functions),
         f"#define C_COLD_EPS {cold_eps!r}",
         f"#define C_COLD_MAX_ITER {int(solver.cold_start_max_iter)}",
         f"#define C_MAX_ITER {int(solver.max_iter)}",
         f"#define C_EPS_ABS {float(solver.eps_abs)!r}",
         f"#define C_EPS_REL {float(solver.eps_rel)!r}",
         f"#define C_RHO {float(ctrl._solver._rho)!r}",
-        f"static const double C_U_SCALE[{nu}] = {{{c_array(u_scale)}}};",
-        f"static const double C_SPEED_MAP[9] = {{{c_array(ctrl._speed_map.ravel())}}};",
-        "static const double C_TO_STATE[] = {"
-        + (c_array(to_state.ravel()) if to_state is not None else "0.0")
-        + "};",
-        f"static const double C_BRAKE_GRID_VALUES[] = {{{c_array(brake._grid)}}};",
-        f"static const double C_A_INIT[{lay.perm.size}] = {{{c_array(ctrl._a_sent)}}};",
+        *shared_arrays(ctrl, u_scale),
         f"static const int C_Z_SHIFT[{lay.n}] = "
         f"{{{c_array(lay.z_shift, integer=True, per_line=16)}}};",
         f"static const int C_Y_SHIFT[{lay.m}] = "
@@ -256,6 +230,44 @@ def _config_header(ctrl: LinearMPC, name: str, functions: list) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def shared_defines(ctrl: LinearMPC, functions: list) -> list[str]:
+    """The ``#define`` lines both LMPC glues read (OSQP's and DAQP's): the CasADi work sizes,
+    the model check's and the brake's constants, the re-linearisation threshold."""
+    cfg, check, brake = ctrl.config, ctrl.fallback.check, ctrl.brake
+    sizes = {
+        what: max(getattr(f, f"sz_{what}")() for f in functions)
+        for what in ("arg", "res", "iw", "w")
+    }
+    return [
+        *(f"#define C_SZ_{k.upper()} {v}" for k, v in sizes.items()),
+        f"#define C_HAS_TO_STATE {0 if ctrl._to_state is None else 1}",
+        f"#define C_LOAD_TRANSFER {1 if ctrl._rows.load_transfer else 0}",
+        f"#define C_CHECK_FRICTION {1 if cfg.tuning.constraints.friction_limit else 0}",
+        f"#define C_BRAKE_GRID {brake._grid.size}",
+        f"#define C_U_MAX {float(ctrl._u_max)!r}",
+        f"#define C_MU_MODEL {float(ctrl._mu_model)!r}",
+        f"#define C_RELIN_THRESHOLD {float(cfg.relinearize_threshold)!r}",
+        f"#define C_NEWTON_TOL {float(NEWTON_RESIDUAL_TOLERANCE)!r}",
+        f"#define C_CHECK_LIMIT {float(check.limit)!r}",
+        f"#define C_BRAKE_BOUND {float(brake.effort_bound)!r}",
+    ]
+
+
+def shared_arrays(ctrl: LinearMPC, u_scale) -> list[str]:
+    """The constant arrays both LMPC glues read: the input scaling, the speed and state
+    maps, the brake's grid and A's values at construction."""
+    to_state = ctrl._to_state
+    return [
+        f"static const double C_U_SCALE[{ctrl.nu}] = {{{c_array(u_scale)}}};",
+        f"static const double C_SPEED_MAP[9] = {{{c_array(ctrl._speed_map.ravel())}}};",
+        "static const double C_TO_STATE[] = {"
+        + (c_array(to_state.ravel()) if to_state is not None else "0.0")
+        + "};",
+        f"static const double C_BRAKE_GRID_VALUES[] = {{{c_array(ctrl.brake._grid)}}};",
+        f"static const double C_A_INIT[{ctrl.layout.perm.size}] = {{{c_array(ctrl._a_sent)}}};",
+    ]
 
 
 def _csc(name: str, m: sp.spmatrix) -> list[str]:

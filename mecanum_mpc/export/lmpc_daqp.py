@@ -30,9 +30,14 @@ from pathlib import Path
 
 import numpy as np
 
-from mecanum_mpc.controllers.discretization import NEWTON_RESIDUAL_TOLERANCE
 from mecanum_mpc.controllers.lmpc import LinearMPC
-from mecanum_mpc.export.lmpc import lmpc_project, refused_settings, write_glue
+from mecanum_mpc.export.lmpc import (
+    lmpc_project,
+    refused_settings,
+    shared_arrays,
+    shared_defines,
+    write_glue,
+)
 from mecanum_mpc.export.lmpc_condense import CondensedTables, condensed_tables
 from mecanum_mpc.export.lmpc_numerics import lmpc_functions
 from mecanum_mpc.export.project import (
@@ -110,13 +115,7 @@ def export_lmpc_daqp(
 
 def _config_header(ctrl: LinearMPC, name: str, functions: list, tables: CondensedTables) -> str:
     """The glue's constants and the condensing's tables (``<name>_config.h``)."""
-    lay, cfg = ctrl.layout, ctrl.config
-    cons = cfg.tuning.constraints
-    nu = ctrl.nu
-    sizes = {
-        what: max(getattr(f, f"sz_{what}")() for f in functions)
-        for what in ("arg", "res", "iw", "w")
-    }
+    lay, daqp = ctrl.layout, ctrl.config.daqp
     w_of = {int(c): k for k, c in enumerate(tables.w_col)}
     u_w = np.array([[w_of[int(c)] for c in row] for row in lay.u_cols])
     if not np.array_equal(u_w.ravel(), u_w[0, 0] + np.arange(u_w.size)):
@@ -128,10 +127,6 @@ def _config_header(ctrl: LinearMPC, name: str, functions: list, tables: Condense
     x1_cols = np.asarray(lay.x_cols)[1]
     p_of = {int(c): p for p, c in enumerate(tables.x_col)}
     x1_p = np.array([p_of[int(c)] for c in x1_cols])
-    to_state = ctrl._to_state
-    check = ctrl.fallback.check
-    brake = ctrl.brake
-    daqp = cfg.daqp
     lines = [
         f"/* Constants of the generated LMPC {name} on DAQP (mecanum-mpc export). */",
         f"#ifndef {name.upper()}_CONFIG_H",
@@ -140,29 +135,13 @@ def _config_header(ctrl: LinearMPC, name: str, functions: list, tables: Condense
         f"#define C_NC {lay.m}",
         f"#define C_NNZA {lay.perm.size}",
         f"#define C_WU0 {int(u_w[0, 0])}",
-        *(f"#define C_SZ_{k.upper()} {v}" for k, v in sizes.items()),
-        f"#define C_HAS_TO_STATE {0 if to_state is None else 1}",
-        f"#define C_LOAD_TRANSFER {1 if ctrl._rows.load_transfer else 0}",
-        f"#define C_CHECK_FRICTION {1 if cons.friction_limit else 0}",
-        f"#define C_BRAKE_GRID {brake._grid.size}",
-        f"#define C_U_MAX {float(ctrl._u_max)!r}",
-        f"#define C_MU_MODEL {float(ctrl._mu_model)!r}",
-        f"#define C_RELIN_THRESHOLD {float(cfg.relinearize_threshold)!r}",
-        f"#define C_NEWTON_TOL {float(NEWTON_RESIDUAL_TOLERANCE)!r}",
-        f"#define C_CHECK_LIMIT {float(check.limit)!r}",
-        f"#define C_BRAKE_BOUND {float(brake.effort_bound)!r}",
+        *shared_defines(ctrl, functions),
         f"#define C_DAQP_ITER_LIMIT {int(daqp.iter_limit)}",
         f"#define C_DAQP_PRIMAL_TOL {float(daqp.primal_tol)!r}",
         f"#define C_DAQP_DUAL_TOL {float(daqp.dual_tol)!r}",
         f"#define C_DAQP_EPS_PROX {float(daqp.eps_prox)!r}",
         f"#define C_DAQP_WARM {_WARM_CODES[daqp.warm_start_mode.value]}",
-        f"static const double C_U_SCALE[{nu}] = {{{c_array(u_scale)}}};",
-        f"static const double C_SPEED_MAP[9] = {{{c_array(ctrl._speed_map.ravel())}}};",
-        "static const double C_TO_STATE[] = {"
-        + (c_array(to_state.ravel()) if to_state is not None else "0.0")
-        + "};",
-        f"static const double C_BRAKE_GRID_VALUES[] = {{{c_array(brake._grid)}}};",
-        f"static const double C_A_INIT[{lay.perm.size}] = {{{c_array(ctrl._a_sent)}}};",
+        *shared_arrays(ctrl, u_scale),
         f"static const int C_X1_P[{ctrl.nx}] = {{{c_array(x1_p, integer=True)}}};",
         f"static const double C_X1_SCALE[{ctrl.nx}] = {{{c_array(lay.col_scale[x1_cols])}}};",
         f"static const int C_Y_SHIFT[{lay.m}] = "
