@@ -22,6 +22,7 @@ from mecanum_mpc.simulator import PlantConfig, Simulator
 
 TEST_CFLAGS = "-std=c99 -O0 -fPIC -w"
 DT = 0.01  # [s]
+VOLTAGE_TOL = 1e-6  # [V]: rounding only (the export tests' module docstrings)
 
 
 def needs_compiler() -> None:
@@ -83,3 +84,15 @@ def paired_events(n: int) -> dict:
         g.reset()
 
     return {"load": load, "traction": traction, "reset": reset}
+
+
+def assert_same(pairs, u_max: float) -> None:
+    """Python's and the generated controller's steps alike: statuses, fallbacks, iterations,
+    fallback counts, voltages to VOLTAGE_TOL, and no voltage above ``u_max``."""
+    for k, (r, g) in enumerate(pairs):
+        assert g.status is r.status, f"step {k}"
+        assert g.fallback is r.fallback, f"step {k}"
+        assert g.iterations == r.iterations, f"step {k}"
+        assert g.fallback_count == r.fallback_count, f"step {k}"
+        np.testing.assert_allclose(g.voltages, r.voltages, rtol=0, atol=VOLTAGE_TOL)
+        assert np.all(np.abs(g.voltages) <= u_max)

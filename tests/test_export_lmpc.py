@@ -27,7 +27,14 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from export_builds import build, library_copy, needs_compiler, paired_events, twin_loop
+from export_builds import (
+    assert_same,
+    build,
+    library_copy,
+    needs_compiler,
+    paired_events,
+    twin_loop,
+)
 
 from mecanum_mpc.controllers.base import FallbackKind, SolverStatus
 from mecanum_mpc.controllers.lmpc import (
@@ -46,7 +53,6 @@ from mecanum_mpc.params import PlatformParams
 
 DT = 0.01
 N = 25
-VOLTAGE_TOL = 1e-6  # [V]: rounding only (module docstring)
 
 
 def config(params=None, cold_start: ColdStart = ColdStart.EQUALITY_QP) -> LMPCConfig:
@@ -65,16 +71,6 @@ def paper_project(tmp_path_factory) -> ExportedProject:
 
 def instance(project: ExportedProject, tmp_path, n: int) -> GeneratedLMPC:
     return GeneratedLMPC(library_copy(project, tmp_path), project.name, N, n)
-
-
-def assert_same(pairs, u_max: float) -> None:
-    for k, (r, g) in enumerate(pairs):
-        assert g.status is r.status, f"step {k}"
-        assert g.fallback is r.fallback, f"step {k}"
-        assert g.iterations == r.iterations, f"step {k}"
-        assert g.fallback_count == r.fallback_count, f"step {k}"
-        np.testing.assert_allclose(g.voltages, r.voltages, rtol=0, atol=VOLTAGE_TOL)
-        assert np.all(np.abs(g.voltages) <= u_max)
 
 
 def test_generated_numerics_equal_the_python_qp_data():

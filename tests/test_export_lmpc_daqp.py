@@ -26,7 +26,15 @@ import numpy as np
 import osqp
 import pytest
 import scipy.sparse as sp
-from export_builds import build, library_copy, needs_compiler, paired_events, twin_loop
+from export_builds import (
+    VOLTAGE_TOL,
+    assert_same,
+    build,
+    library_copy,
+    needs_compiler,
+    paired_events,
+    twin_loop,
+)
 
 from mecanum_mpc.controllers.base import FallbackKind, SolverStatus
 from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig, QPSolver
@@ -35,13 +43,13 @@ from mecanum_mpc.export import ExportedProject, export_controller
 from mecanum_mpc.export.lmpc_ctypes import GeneratedDAQPLMPC
 from mecanum_mpc.export.project import find_c_compiler
 from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.platform_file import resolve_platform
 from mecanum_mpc.reference import EnvelopePolicy, generate_reference
 from mecanum_mpc.scenario import load_scenario
 from mecanum_mpc.simulator import PlantConfig, Simulator
 
 DT = 0.01
 N = 25
-VOLTAGE_TOL = 1e-6  # [V]: rounding only (module docstring)
 
 
 def config(params=None, **kwargs) -> LMPCConfig:
@@ -59,18 +67,15 @@ def paper_project(tmp_path_factory) -> ExportedProject:
     return build(config(), tmp_path_factory.mktemp("lmpc_daqp") / "project")
 
 
+@pytest.fixture(scope="module")
+def mecanum4_project(tmp_path_factory) -> ExportedProject:
+    """The mecanum4 project, built once for the slow four-wheel tests."""
+    needs_compiler()
+    return build(config(resolve_platform("mecanum4")), tmp_path_factory.mktemp("m4") / "project")
+
+
 def instance(project: ExportedProject, tmp_path, ctrl: LinearMPC) -> GeneratedDAQPLMPC:
     return GeneratedDAQPLMPC(library_copy(project, tmp_path), project.name, ctrl)
-
-
-def assert_same(pairs, u_max: float) -> None:
-    for k, (r, g) in enumerate(pairs):
-        assert g.status is r.status, f"step {k}"
-        assert g.fallback is r.fallback, f"step {k}"
-        assert g.iterations == r.iterations, f"step {k}"
-        assert g.fallback_count == r.fallback_count, f"step {k}"
-        np.testing.assert_allclose(g.voltages, r.voltages, rtol=0, atol=VOLTAGE_TOL)
-        assert np.all(np.abs(g.voltages) <= u_max)
 
 
 def _dense_condensing(ctrl: LinearMPC, a, q, lo, hi):
@@ -173,15 +178,10 @@ def test_forced_failures_take_the_same_fallbacks(paper_project, tmp_path):
 
 
 @pytest.mark.slow
-def test_mecanum4_closed_loop_equals_python_daqp(tmp_path):
+def test_mecanum4_closed_loop_equals_python_daqp(mecanum4_project, tmp_path):
     """Four wheels (K⁺ measurement, load-transfer rows, traction in A) on DAQP: same steps."""
-    needs_compiler()
-    from mecanum_mpc.platform_file import resolve_platform
-
-    cfg = config(resolve_platform("mecanum4"))
-    project = build(cfg, tmp_path / "m4")
-    py = LinearMPC(cfg)
-    c = instance(project, tmp_path, py)
+    py = LinearMPC(config(resolve_platform("mecanum4")))
+    c = instance(mecanum4_project, tmp_path, py)
     ev = paired_events(4)
     pairs = twin_loop(py, c, "aggressive", 160, {50: ev["load"], 90: ev["traction"]})
     assert_same(pairs, py.model.supply_voltage_v)
@@ -295,15 +295,10 @@ def test_prepare_next_refuses_and_skips(paper_project, tmp_path):
 
 
 @pytest.mark.slow
-def test_mecanum4_split_equals_python_daqp(tmp_path):
+def test_mecanum4_split_equals_python_daqp(mecanum4_project, tmp_path):
     """Four wheels (x̂_1's ν read back through K⁺·K, traction in A) with the split."""
-    needs_compiler()
-    from mecanum_mpc.platform_file import resolve_platform
-
-    cfg = config(resolve_platform("mecanum4"))
-    project = build(cfg, tmp_path / "m4")
-    py = LinearMPC(cfg)
-    c = instance(project, tmp_path, py)
+    py = LinearMPC(config(resolve_platform("mecanum4")))
+    c = instance(mecanum4_project, tmp_path, py)
     ev = paired_events(4)
     pairs, _ = split_loop(py, c, "aggressive", 160, {50: ev["load"], 90: ev["traction"]})
     assert_same(pairs, py.model.supply_voltage_v)
