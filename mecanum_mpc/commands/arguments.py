@@ -13,9 +13,11 @@ import argparse
 import math
 import os
 from collections.abc import Callable
+from enum import Enum
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
+from mecanum_mpc.controllers.qp_solver import QPSolver
 from mecanum_mpc.controllers.tuning import TrackingMode
 from mecanum_mpc.messages import plain
 
@@ -43,6 +45,9 @@ __all__ = [
     "share",
     "writable_file",
 ]
+
+
+E = TypeVar("E", bound=Enum)
 
 
 def _number(text: str) -> float:
@@ -95,13 +100,22 @@ def comma_floats(element: Callable[[str], float]) -> Callable[[str], tuple[float
     return parse
 
 
-def track_mode(text: str) -> TrackingMode:
-    """argparse type for ``--track``: ``velocity`` or ``pose``."""
-    try:
-        return TrackingMode(text)
-    except ValueError:
-        choices = ", ".join(m.value for m in TrackingMode)
-        raise argparse.ArgumentTypeError(f"unknown --track {text!r}; choose {choices}") from None
+def enum_choice(kind: type[E], flag: str) -> Callable[[str], E]:
+    """argparse type for ``flag`` taking one of the values of the enum ``kind``."""
+
+    def parse(text: str) -> E:
+        try:
+            return kind(text)
+        except ValueError:
+            choices = ", ".join(m.value for m in kind)
+            raise argparse.ArgumentTypeError(f"unknown {flag} {text!r}; choose {choices}") from None
+
+    parse.__name__ = kind.__name__
+    return parse
+
+
+track_mode = enum_choice(TrackingMode, "--track")  # velocity or pose
+qp_solver = enum_choice(QPSolver, "--qp-solver")  # osqp or daqp
 
 
 def writable_file(text: str) -> Path:

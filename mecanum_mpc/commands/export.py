@@ -9,8 +9,8 @@ from mecanum_mpc.commands.arguments import (
     add_design_arguments,
     add_platform_argument,
     platform_from_args,
+    qp_solver,
 )
-from mecanum_mpc.commands.run import qp_solver
 from mecanum_mpc.controllers.qp_solver import QPSolver
 
 HELP = "write a controller as a self-contained C99 project (static library, example program)"

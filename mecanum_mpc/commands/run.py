@@ -21,6 +21,7 @@ from mecanum_mpc.commands.arguments import (
     npz_path,
     platform_from_args,
     positive_float,
+    qp_solver,
     track_mode,
     writable_file,
 )
@@ -106,15 +107,6 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
         help="the lmpc's QP solver: osqp (default, the sparse QP) or daqp (the QP condensed, "
         "solved exactly by DAQP's active-set method; velocity tracking only)",
     )
-
-
-def qp_solver(text: str) -> QPSolver:
-    """argparse type for ``--qp-solver``: osqp or daqp."""
-    try:
-        return QPSolver(text)
-    except ValueError:
-        choices = ", ".join(s.value for s in QPSolver)
-        raise argparse.ArgumentTypeError(f"{text!r}: choose one of {choices}") from None
 
 
 def floor_map(text: str) -> FloorMap:

@@ -20,6 +20,7 @@ from mecanum_mpc.commands.arguments import (
     platform_from_args,
     positive_float,
     positive_int,
+    qp_solver,
     track_mode,
 )
 from mecanum_mpc.commands.run import (
@@ -29,7 +30,6 @@ from mecanum_mpc.commands.run import (
     comma_names,
     floor_map,
     plant_faults,
-    qp_solver,
     step_budget,
 )
 from mecanum_mpc.controllers.registry import ControllerKind
