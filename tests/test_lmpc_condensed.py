@@ -133,12 +133,8 @@ def test_recovered_states_satisfy_the_dynamics_rows():
     assert np.array_equal(lo[:n_eq], hi[:n_eq])  # they are equalities
 
 
-@pytest.mark.parametrize("kind", ["soft", "hard_rate_current", "mecanum4"])
-def test_kkt_conditions_of_the_sparse_qp_hold_at_the_recovered_point(kind):
-    ctrl = _controller(kind)
-    nx, nu = ctrl.nx, ctrl.nu
-    x0 = np.r_[np.full(3, 0.3 if nx > 6 else 25.0) * [1, -1, 0.5], np.linspace(-0.5, 0.5, nu)]
-    P, q, A, lo, hi = _problem(ctrl, x0, [0.8, -0.6, 2.0], u_prev=np.full(nu, 1.5))
+def _assert_kkt_of_the_condensed_solve(ctrl, P, q, A, lo, hi) -> None:
+    """The condensed QP's solution, mapped back, satisfies the sparse QP's KKT conditions."""
     _, z, y = _solve_condensed(ctrl, P, q, A, lo, hi)
     n_eq = ctrl.layout.equality_rows.size
     stat, feas, comp = _kkt_residuals(P, q, A, lo, hi, z, y, n_eq)
@@ -146,6 +142,15 @@ def test_kkt_conditions_of_the_sparse_qp_hold_at_the_recovered_point(kind):
     assert stat < 1e-7 * scale
     assert feas < 1e-8
     assert comp < 1e-7 * scale
+
+
+@pytest.mark.parametrize("kind", ["soft", "hard_rate_current", "mecanum4"])
+def test_kkt_conditions_of_the_sparse_qp_hold_at_the_recovered_point(kind):
+    ctrl = _controller(kind)
+    nx, nu = ctrl.nx, ctrl.nu
+    x0 = np.r_[np.full(3, 0.3 if nx > 6 else 25.0) * [1, -1, 0.5], np.linspace(-0.5, 0.5, nu)]
+    P, q, A, lo, hi = _problem(ctrl, x0, [0.8, -0.6, 2.0], u_prev=np.full(nu, 1.5))
+    _assert_kkt_of_the_condensed_solve(ctrl, P, q, A, lo, hi)
 
 
 @settings(max_examples=12, deadline=None)
@@ -162,13 +167,7 @@ def test_condensed_equals_sparse_over_random_states_and_references(
     ctrl = _controller("soft")
     x0 = np.r_[speeds, currents]
     P, q, A, lo, hi = _problem(ctrl, x0, [v_ref[0], v_ref[1], spin], spread=spread)
-    _, z, y = _solve_condensed(ctrl, P, q, A, lo, hi)
-    n_eq = ctrl.layout.equality_rows.size
-    stat, feas, comp = _kkt_residuals(P, q, A, lo, hi, z, y, n_eq)
-    scale = max(1.0, np.abs(q).max())
-    assert stat < 1e-7 * scale
-    assert feas < 1e-8
-    assert comp < 1e-7 * scale
+    _assert_kkt_of_the_condensed_solve(ctrl, P, q, A, lo, hi)
 
 
 @pytest.mark.parametrize("spread", [0.0, 4.0])
