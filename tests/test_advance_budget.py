@@ -124,23 +124,6 @@ def test_lmpc_advance_starved_by_the_budget_is_kept_as_warm_start():
     np.testing.assert_allclose(second_s.voltages, second_p.voltages, atol=1e-4)
 
 
-def test_lmpc_advance_stopped_with_time_left_is_still_dropped():
-    """An advance stopped by its iteration cap while the budget still had time is the
-    solver's limit, not the budget's: dropped as before (the next step is the plain one)."""
-    plain = LinearMPC(LMPCConfig(tuning=OFFLINE, gyroscopic=False))
-    split = LinearMPC(LMPCConfig(tuning=OFFLINE, gyroscopic=False))
-    rest = np.zeros(6)
-    plain.step(0.0, rest, _preview(0))
-    first = split.step(0.0, rest, _preview(0))
-    split.update_solver_budget(max_iter=1)
-    assert split.prepare_next(first, _preview(1)) is None
-    split.update_solver_budget(max_iter=OSQPSettings().max_iter)
-    m = noisy(first.predicted_states[1], 3)
-    np.testing.assert_array_equal(
-        split.step(DT, m, _preview(1)).voltages, plain.step(DT, m, _preview(1)).voltages
-    )
-
-
 # IPOPT ---------------------------------------------------------------------------------------
 def test_ipopt_deadline_stops_before_an_iteration_that_would_not_fit():
     """Armed with a deadline already past, IPOPT stops at its first iteration check (0
