@@ -172,6 +172,9 @@ class TractionEstimate:
     launch_bound : the on-demand launch's cap under each wheel [-] (inf: none; the wrapper
         hands it on instead of ``bound`` where the plan is about to ask for more,
         :class:`~mecanum_mpc.controllers.adaptive_traction.AdaptiveTractionController`)
+    floor_prior : the floor prior under each wheel [-] (inf: none): the μ another wheel's slip
+        measured, as probed up since, under a wheel that had proven less
+        (``TractionTuning.floor_prior``); the wrapper hands on the lower of it and ``bound``
     """
 
     time_s: float
@@ -188,6 +191,7 @@ class TractionEstimate:
     imu_evidence: bool | None
     evaluated: bool
     launch_bound: FloatArray
+    floor_prior: FloatArray
 
 
 class TractionEstimator:
@@ -382,6 +386,7 @@ class TractionEstimator:
             imu_evidence=imu_flag,
             evaluated=True,
             launch_bound=self._bounds.launch_bound(),
+            floor_prior=self._bounds.prior_bound(),
         )
 
     def _attribute(
@@ -568,4 +573,5 @@ class TractionEstimator:
             imu_evidence=None,
             evaluated=False,
             launch_bound=self._bounds.launch_bound(),
+            floor_prior=self._bounds.prior_bound(),
         )

@@ -20,7 +20,7 @@ __all__ = ["FrictionBounds", "TractionTuning"]
 
 FloatArray = NDArray[np.float64]
 
-_SWITCHES = ("shared_floor_hold", "launch_on_demand")  # TractionTuning's on/off fields
+_SWITCHES = ("shared_floor_hold", "launch_on_demand", "floor_prior")  # TractionTuning's on/off fields
 
 
 @dataclass(frozen=True)
@@ -74,6 +74,19 @@ class TractionTuning:
         one already found, and probing it again from the first hold pays its slip again
         (bench_floor.py --grid: on uniform floors at μ 0.3–0.45 every wheel otherwise pays a
         first probe after 0.5 s, 2–4 slipping samples each)
+    floor_prior : the floor prior (:meth:`FrictionBounds.prior_bound`): a slip's measured μ
+        becomes a ceiling on the bound of every other wheel that has not proven more, which
+        the wheel then probes up as after a slip of its own (its hold, then
+        ``probe_rate_per_s`` or ``idle_rate_per_s``, in ``probe_step`` steps). Why: until a
+        wheel slips itself its μ̂ rests on nothing but the platform's μ, while the wheels of a
+        rigid robot stand within its footprint (0.39 m apart on the paper robot, at most
+        0.56 m on mecanum4), inside the floor patches a slip is likely to have found (a
+        wet strip, a rug); a bound is a low quantile of what the floor may be, not its mean,
+        so the floor one wheel found is the bound under a wheel that knows no better. A wheel
+        that carried more without slipping has proven another floor and keeps its own
+        bound. The cost falls where only some wheels are on a patch: the dry ones are held
+        to the wet μ until their probing lifts the prior (the wet cells of bench_floor.py
+        --grid)
     same_floor_tolerance : relative difference of two slips' μ within which the floor counts
         as unchanged [-]
     probe_rate_per_s : relative growth of μ̂ per second while the wheel uses >=
@@ -169,6 +182,7 @@ class TractionTuning:
     regrip_time_s: float = 0.01
     launch_on_demand: bool = True
     proof_memory_s: float = 0.5
+    floor_prior: bool = True
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -245,6 +259,10 @@ class FrictionBounds:
         self._regripping = np.zeros(n, dtype=bool)
         self._regrip_cut = np.zeros(n)  # the relative cut each slipping wheel needs [-]
         self._released = self.friction.copy()  # μ̂ as last handed on in a probing step
+        # The floor prior (TractionTuning.floor_prior): its ramp, what it hands on, its clock.
+        self._prior = np.full(n, math.inf)
+        self._prior_released = np.full(n, math.inf)
+        self._prior_since = np.zeros(n)
 
     def update(
         self,
@@ -298,6 +316,42 @@ class FrictionBounds:
         release = (self.friction < self._released) | step | (self.friction == self.nominal)
         self._released = np.where(release, self.friction, self._released)
         self._update_launch(slipping, tested)
+        if t.floor_prior:
+            self._update_prior(slipping, used, dt)
+
+    def prior_bound(self) -> FloatArray:
+        """The floor prior per wheel, shape (n,) [-] (``TractionTuning.floor_prior``): the μ
+        another wheel's slip measured, as probed up since, under a wheel that had proven less;
+        inf where there is none. The controller wrapper hands on the lower of it and
+        :meth:`bound`."""
+        return self._prior_released.copy()
+
+    def _update_prior(self, slipping: NDArray[np.bool_], used: FloatArray, dt: float) -> None:
+        """Set the floor prior from this sample's slips, then probe it (as μ̂ is probed)."""
+        t = self.tuning
+        proven = (1.0 - t.margin) * self._tested
+        # A wheel's own slip measures its own floor: its prior ends.
+        self._prior = np.where(slipping, math.inf, self._prior)
+        if slipping.any():
+            found = float(np.min(self.friction[slipping]))
+            handed = np.minimum(self.friction, self._prior_released)
+            new = ~slipping & (handed > found) & (proven < found)
+            self._prior = np.where(new, found, self._prior)
+            self._prior_released = np.where(new, found, self._prior_released)
+            self._prior_since = np.where(new, 0.0, self._prior_since)
+        self._prior_since = self._prior_since + dt
+        probing = ~slipping & (self._prior_since >= self._hold)
+        tested = used >= t.probe_usage * self._prior_released
+        rate = np.where(tested, t.probe_rate_per_s, t.idle_rate_per_s)
+        raised = self._prior * (1.0 + np.where(probing, rate * dt, 0.0))
+        self._prior = np.maximum(raised, proven)
+        step = self._prior >= self._prior_released * (1.0 + t.probe_step)
+        release = step | (self._prior < self._prior_released)
+        self._prior_released = np.where(release, self._prior, self._prior_released)
+        # Probed up to the wheel's own μ̂ (or its own slip): the prior says nothing more.
+        done = ~np.isfinite(self._prior) | (self._prior_released >= self.friction)
+        self._prior = np.where(done, math.inf, self._prior)
+        self._prior_released = np.where(done, math.inf, self._prior_released)
 
     def launch_bound(self) -> FloatArray:
         """The on-demand launch's cap per wheel, shape (n,) [-]; inf for a wheel out of its

@@ -200,13 +200,15 @@ class AdaptiveTractionController:
         """Set the bound on the MPC, only on a change (it rewrites the QP's rows); returns
         the estimate with the bound handed on.
 
-        The bound is the estimate's, except under a wheel in its on-demand launch whose
+        The bound is the lower of the estimate's and its floor prior
+        (:meth:`~mecanum_mpc.traction_bounds.FrictionBounds.prior_bound`), except under a
+        wheel in its on-demand launch whose
         coming interval the last plan asks more of than the launch cap
         (:meth:`~mecanum_mpc.traction_bounds.FrictionBounds.launch_bound`): the cap there.
         A smooth demand is not touched (each sample's rise stays within the cap's margin),
         a sudden one from rest is held to what the wheel has proven plus that margin.
         """
-        bound = estimate.bound
+        bound = np.minimum(estimate.bound, estimate.floor_prior)
         if self._estimated is not None and not np.array_equal(bound, self._estimated):
             # A new bound moves the plan's demand between the wheels: the last plan no longer
             # forecasts this step's, so every wheel in its launch gets its cap.
@@ -215,6 +217,7 @@ class AdaptiveTractionController:
         capped = self._forecast > estimate.launch_bound
         if capped.any():
             bound = np.where(capped, np.minimum(bound, estimate.launch_bound), bound)
+        if not np.array_equal(bound, estimate.bound):
             estimate = dataclasses.replace(estimate, bound=bound)
         if self._handed is None or not np.array_equal(bound, self._handed):
             self._set_traction(bound)
