@@ -20,7 +20,8 @@ __all__ = ["FrictionBounds", "TractionTuning"]
 
 FloatArray = NDArray[np.float64]
 
-_SWITCHES = ("shared_floor_hold", "launch_on_demand", "floor_prior")  # TractionTuning's on/off fields
+# TractionTuning's on/off fields
+_SWITCHES = ("shared_floor_hold", "launch_on_demand", "floor_prior")
 
 
 @dataclass(frozen=True)
