@@ -86,8 +86,8 @@ interval's slip physics and probed up by ``launch_step`` per sample that tests i
   is never below it (less the same margin).
 
 What the controller is handed (``TractionEstimate.bound``) is μ̂ with two changes, both for
-the slips the motor dynamics cannot see or stop quickly (and a third, the launch cap, that
-the controller wrapper adds):
+the slips the motor dynamics cannot see or stop quickly (and two more, the floor prior and
+the launch cap, that the controller wrapper applies):
 
 - probing is handed on in steps of ``probe_step`` (16 %): μ̂ ramps, the bound stays until μ̂
   is a step above it, then jumps to μ̂ (a cut passes at once). On three wheels a slip that
@@ -97,6 +97,14 @@ the controller wrapper adds):
   m_eff·ŝ/(``regrip_time_s``·μN) clipped to [``margin``, ``regrip_margin``]: asked (1 − c)·μN
   the wheel loses slip speed at c·μN/m_eff, so the estimated slip ŝ stops within
   regrip_time_s (a fast slip is cut hard, a probe's small one by the margin);
+- the floor prior (``floor_prior``): beside the bound each wheel may have a ceiling,
+  ``TractionEstimate.floor_prior``, the least μ another wheel's slip measured, set under a
+  wheel that had proven less and probed up from there as after a slip of its own; the
+  wrapper hands on the lower of the two. Until a wheel slips itself its μ̂ is only the
+  platform's μ, while the wheels of a rigid robot stand on one floor patch far more often
+  than not (they are within the robot's footprint): on the paper robot's ``aggressive`` at
+  μ 0.3, wheel 0 otherwise meets the floor the two others had measured at the launch by
+  slipping twice, a second later;
 - the cautious launch on demand (``launch_slip_m_s`` > 0, ``launch_on_demand``): beside the
   bound each wheel has a cap, ``TractionEstimate.launch_bound`` = max(μ proven lately,
   ``launch_floor_friction``) + Δ_i, Δ_i the traction beyond μN that spins a wheel up by

@@ -15,6 +15,10 @@ step it
    one handed on), which the closed loop logs (μ̂, confidence, slip flags and the force
    bound per wheel).
 
+The floor prior (``TractionTuning.floor_prior``). The estimate carries a ceiling per wheel
+(``TractionEstimate.floor_prior``: what another wheel's slip measured, under a wheel that had
+proven less); the bound handed on is the lower of it and the estimate's bound.
+
 The cautious launch on demand (``TractionTuning.launch_on_demand``). The estimate carries a
 cap per wheel (``TractionEstimate.launch_bound``, :mod:`mecanum_mpc.traction`). The wrapper
 forecasts what each wheel is asked over the coming interval from the last plan (row 1 of its
