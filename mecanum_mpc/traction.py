@@ -355,7 +355,9 @@ class TractionEstimator:
         imu = self._imu.check(before, now, phi_dot)
         imu_flag = None if imu is None else imu.evidence
         scale = 0.5 if rigid_flag or imu_flag else 1.0
-        riding = used >= t.probe_usage * self._bounds.bound()
+        # Riding what is handed on (the floor prior included: the wrapper applies it).
+        handed = np.minimum(self._bounds.bound(), self._bounds.prior_bound())
+        riding = used >= t.probe_usage * handed
         slipping, signed = self._attribute(phi_dot, rigid - carried, direction, used, scale, riding)
         if not slipping.any():
             suspect = self._suspect(imu, rigid_flag, direction, used)

@@ -284,19 +284,24 @@ class FrictionBounds:
             self._regrip_cut = np.asarray(regrip_cut, dtype=float)
         measured = np.minimum((1.0 - t.margin) * used, self.nominal)
         # Within one slip (consecutive slip steps) the least measured value holds: a step in
-        # which the wheel rolled part of the time under-reads μ, which is the safe side.
+        # which the wheel rolled part of the time under-reads μ, which is the safe side. But
+        # a wheel carries μN only if it is asked for it: one that carried less than
+        # probe_usage of the bound it was handed (its regrip bound, say, after the demand
+        # moved to the other wheels) measured what it was asked, not the floor.
         continuing = slipping & self._slipped
+        asked = used >= t.probe_usage * self.bound()
+        reading = slipping & ~(continuing & ~asked)
         self.friction = np.where(
-            continuing,
+            continuing & asked,
             np.minimum(self.friction, measured),
-            np.where(slipping, measured, self.friction),
+            np.where(reading, measured, self.friction),
         )
-        self._tested = np.where(slipping, np.minimum(used, self.nominal), self._tested)
+        self._tested = np.where(reading, np.minimum(used, self.nominal), self._tested)
         self._tested = np.where(slipping, self._tested, np.maximum(self._tested, used))
         if t.proof_memory_s > 0.0:
             fade = math.exp(-dt / t.proof_memory_s)
             kept = np.maximum(self._proven * fade, np.minimum(used, self.nominal))
-            self._proven = np.where(slipping, np.minimum(used, self.nominal), kept)
+            self._proven = np.where(reading, np.minimum(used, self.nominal), kept)
         self._slipped = slipping.copy()
         fast = True if slip_speed is None else slip_speed > t.regrip_speed_m_s
         self._regripping = slipping & fast

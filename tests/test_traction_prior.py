@@ -89,11 +89,25 @@ def test_a_wheels_own_slip_ends_its_prior():
 def test_a_later_slip_on_a_lower_floor_lowers_the_prior_a_higher_one_does_not_raise_it():
     bounds = FrictionBounds(3, 0.8, TractionTuning())
     bounds.update(SLIP0, np.array([0.30, 0.0, 0.0]), DT)
-    bounds.update(np.array([True, False, False]), np.array([0.20, 0.0, 0.0]), DT)
-    assert bounds.prior_bound()[1] == pytest.approx(0.95 * 0.20)  # the least within a slip
+    # Still slipping, riding its bound (0.25 >= 0.8·0.285): the least within a slip.
+    bounds.update(np.array([True, False, False]), np.array([0.25, 0.0, 0.0]), DT)
+    assert bounds.prior_bound()[1] == pytest.approx(0.95 * 0.25)
     bounds.update(ROLL3, np.zeros(3), DT)
     bounds.update(np.array([False, False, True]), np.array([0.0, 0.0, 0.40]), DT)
-    assert bounds.prior_bound()[1] == pytest.approx(0.95 * 0.20)
+    assert bounds.prior_bound()[1] == pytest.approx(0.95 * 0.25)
+
+
+def test_a_continuing_slip_that_carried_less_than_it_was_handed_measures_nothing():
+    """A wheel flagged again while it carried 0.10 under a bound of 0.285 was asked for 0.10,
+    not for μN (it may have regripped): μ̂ keeps the slip's 0.285; a reading that rides the
+    bound (0.25 >= 0.8·0.285) still lowers it."""
+    bounds = FrictionBounds(1, 0.8, TractionTuning())
+    slip = np.array([True])
+    bounds.update(slip, np.array([0.30]), DT)
+    bounds.update(slip, np.array([0.10]), DT)
+    assert bounds.friction[0] == pytest.approx(0.95 * 0.30)
+    bounds.update(slip, np.array([0.25]), DT)
+    assert bounds.friction[0] == pytest.approx(0.95 * 0.25)
 
 
 def test_off_there_is_no_prior():
