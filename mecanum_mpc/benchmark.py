@@ -21,7 +21,9 @@ from threadpoolctl import threadpool_limits
 
 from mecanum_mpc.closed_loop import ClosedLoopLog, run_closed_loop
 from mecanum_mpc.controllers.base import Controller, ControlResult
+from mecanum_mpc.controllers.qp_solver import QPSolver
 from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions, make_controller
+from mecanum_mpc.controllers.tuning import TrackingMode
 from mecanum_mpc.faults import FaultKind, default_faults
 from mecanum_mpc.floor import FloorMap
 from mecanum_mpc.imu import IMUConfig
@@ -160,6 +162,17 @@ class RunSpec:
     advance: bool = False
 
 
+def controller_label(spec: RunSpec) -> str:
+    """``kind`` or ``kind+offset-free`` (``+traction``, ``+pose``, ``+daqp``) for a run (what
+    summaries and plots group by)."""
+    suffix = "+offset-free" if spec.options.offset_free else ""
+    suffix += "+traction" if spec.options.adaptive_traction else ""
+    suffix += "+pose" if spec.options.track is TrackingMode.POSE else ""
+    lmpc = spec.controller is ControllerKind.LMPC
+    suffix += "+daqp" if lmpc and spec.options.qp_solver is QPSolver.DAQP else ""
+    return spec.controller.value + suffix
+
+
 def wheel_count(params: PlatformParams | Platform) -> int:
     """n: the paper's ``PlatformParams`` have three wheels."""
     return params.n_wheels if isinstance(params, Platform) else 3
@@ -289,7 +302,7 @@ def _ms(seconds: float) -> float:
 
 SUMMARY_COLUMNS: tuple[Column, ...] = (
     Column("scenario", lambda o: o.metrics.scenario, "{}", ("scenario", "")),
-    Column("controller", lambda o: o.spec.controller.value, "{}", ("ctrl", "")),
+    Column("controller", lambda o: controller_label(o.spec), "{}", ("ctrl", "")),
     Column(
         "RMS e_vx [mm/s]",
         lambda o: 1e3 * o.metrics.rms_velocity_error[0],
@@ -456,7 +469,7 @@ def csv_table(outcomes: Iterable[RunOutcome]) -> str:
     column (name) for runs on any other platform than the paper's ``PlatformParams``."""
     rows = [
         o.metrics.as_row()
-        | {"controller": o.spec.controller.value}
+        | {"controller": controller_label(o.spec)}
         | ({"platform": o.spec.params.name} if isinstance(o.spec.params, Platform) else {})
         for o in outcomes
     ]

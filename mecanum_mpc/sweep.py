@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mecanum_mpc.benchmark import PlantOptions, RunSpec, run_one, wheel_count
+from mecanum_mpc.benchmark import PlantOptions, RunSpec, controller_label, run_one, wheel_count
 from mecanum_mpc.casadi_lock import casadi_construction
 from mecanum_mpc.controllers.qp_solver import QPSolver
 from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions
@@ -278,17 +278,6 @@ class CaseResult:
     def slipped(self) -> bool:
         """Some wheel slipped above the metrics' threshold."""
         return self.steps_slipping > 0
-
-
-def controller_label(spec: RunSpec) -> str:
-    """``kind`` or ``kind+offset-free`` (``+traction``, ``+pose``, ``+daqp``) for a run (what
-    summaries and plots group by)."""
-    suffix = "+offset-free" if spec.options.offset_free else ""
-    suffix += "+traction" if spec.options.adaptive_traction else ""
-    suffix += "+pose" if spec.options.track is TrackingMode.POSE else ""
-    lmpc = spec.controller is ControllerKind.LMPC
-    suffix += "+daqp" if lmpc and spec.options.qp_solver is QPSolver.DAQP else ""
-    return spec.controller.value + suffix
 
 
 def by_controller_and_margin(result: CaseResult) -> str:

@@ -334,3 +334,25 @@ def test_a_sweep_grid_carries_the_qp_solver_to_its_lmpc_runs():
     cases = SweepGrid(controllers=kinds, qp_solver=QPSolver.DAQP).cases()
     assert {case.options.qp_solver for case in cases} == {QPSolver.DAQP}
     assert sorted(controller_label(case) for case in cases) == ["lmpc+daqp", "pi"]
+
+
+def test_the_benchmark_tables_name_the_qp_solver_of_the_lmpc():
+    """A table with the OSQP and the DAQP LMPC side by side must tell their rows apart."""
+    from mecanum_mpc.benchmark import RunSpec, csv_table, markdown_table, run_one
+    from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions
+
+    specs = [
+        RunSpec(
+            "paper_step",
+            ControllerKind.LMPC,
+            options=ControllerOptions(qp_solver=solver),
+            duration_s=0.05,
+        )
+        for solver in (QPSolver.OSQP, QPSolver.DAQP)
+    ]
+    outcomes = [run_one(spec) for spec in specs]
+    md_rows = [line.split("|")[2].strip() for line in markdown_table(outcomes).splitlines()[-2:]]
+    csv_rows = [line.split(",") for line in csv_table(outcomes).splitlines()]
+    column = csv_rows[0].index("controller")
+    assert md_rows == ["lmpc", "lmpc+daqp"]
+    assert [row[column] for row in csv_rows[1:]] == ["lmpc", "lmpc+daqp"]
