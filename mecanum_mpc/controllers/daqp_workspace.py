@@ -199,6 +199,19 @@ class DAQPWorkspace:
         self.condensed.vectors(q, l, u)
         self._lo = l
 
+    def keep_vectors(self) -> None:
+        """Keep the last :meth:`update`'s vectors as the base of :meth:`update_initial_state`
+        (the QP ``LinearMPC.prepare_next`` prepared)."""
+        self.condensed.keep_base()
+
+    def update_initial_state(self, q: FloatArray, l: FloatArray, u: FloatArray) -> None:  # noqa: E741
+        """The kept vectors (:meth:`keep_vectors`) with only the initial state's rows of l
+        (= u) new, q and the other rows as kept: f and the general bounds moved affinely by
+        the initial state (``CondensedQP.shift_x0``)."""
+        del q, u  # q is the kept one; the initial rows' l = u
+        self.condensed.shift_x0(l)
+        self._lo = l
+
     def set_time_limit(self, seconds: float) -> None:
         """What the next solve may take, counted from now (the update included) [s]."""
         self._limit = (seconds, time.perf_counter())

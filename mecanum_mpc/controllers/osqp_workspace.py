@@ -290,6 +290,17 @@ class OSQPWorkspace:
         if ax is not None:
             self._raw.update_data_mat(P_x=None, P_i=None, A_x=ax, A_i=None)
 
+    def keep_vectors(self) -> None:
+        """Nothing to keep: OSQP holds the vectors of the last :meth:`update` (the QP
+        ``LinearMPC.prepare_next`` prepared), the base of :meth:`update_initial_state`."""
+
+    def update_initial_state(self, q: FloatArray, l: FloatArray, u: FloatArray) -> None:  # noqa: E741
+        """The vectors of a QP whose A OSQP holds and whose q and bounds are those of the last
+        :meth:`update` but for the initial state's rows of l, u (the sparse QP's only x_0
+        terms): q, l, u again (without q OSQP's solve moves by ~1e-10 V on the same data,
+        measured on osqp 1.1.3; with it, it is bit-identical to :meth:`update`)."""
+        self.update(q, l, u, None)
+
     def set_time_limit(self, seconds: float) -> None:
         """OSQP's ``time_limit`` for the next solves [s] (> 0).
 

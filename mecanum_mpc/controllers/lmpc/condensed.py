@@ -135,6 +135,7 @@ class CondensedQP:
         self.upper[:n_w] = INFINITY  # variables without a simple bound
         self.lower[:n_w] = -INFINITY
         self._relinearized = False
+        self._base: tuple[FloatArray, ...] | None = None  # keep_base's vectors
 
     def _toeplitz_maps(self) -> None:
         """Gather indices that fill T and Ψ_b of a uniform model from the powers X_m
@@ -261,6 +262,7 @@ class CondensedQP:
         self._f_x0 = self._QTT @ phi_f
         self._g_x0 = self._a_ix @ phi_f
         self._e_dyn = None  # t_b of the new model is computed at the next vectors()
+        self._base = None  # a base of the old model does not shift to the new one
         self._relinearized = True
 
     def _recursion(self, a_step: FloatArray, b_step: FloatArray, inv0: FloatArray) -> None:
@@ -328,7 +330,8 @@ class CondensedQP:
         # Bytes compare: ~0.5 µs against ~4 µs for np.array_equal on this path.
         if self._e_dyn is None or e_dyn.tobytes() != self._e_dyn:
             self._refresh(e_dyn)
-        x0 = lo[:nx]
+        x0 = self._x0_seen = lo[:nx]
+        self._base = None  # new vectors: an older base no longer describes the rest
         f = self.f
         f_u = self._f_u
         np.matmul(self._TfT, q[:n_x], out=f_u)
@@ -347,6 +350,35 @@ class CondensedQP:
         up[b] = np.minimum(hi.take(srows) * self._inv_coef, INFINITY)
         low[b] = np.maximum(lo.take(srows) * self._inv_coef, -INFINITY)
         return f, up, low
+
+    def keep_base(self) -> None:
+        """Keep the last :meth:`vectors` (f, the general rows' bounds and its x̃_0) as the base
+        of :meth:`shift_x0` (the QP prepared at x̂_1 by ``LinearMPC.prepare_next``)."""
+        n_w = self.n_w
+        self._base = (
+            self.f.copy(),
+            self.upper[n_w:].copy(),
+            self.lower[n_w:].copy(),
+            self._x0_seen.copy(),
+        )
+
+    def shift_x0(self, lo: FloatArray) -> None:
+        """The vectors of the kept base (:meth:`keep_base`) with the initial state of ``lo``
+        (its first nx rows, x̃_0·d_0; the rest of the sparse QP's data as at the base): f and
+        the general rows' bounds are affine in x̃_0, f = f̄ + (Q̃T)ᵀ·Φ·δ, g = ḡ + Ã_ix·Φ·δ with
+        δ = x̃_0 − x̄_0 (two products with nx columns instead of :meth:`vectors`' four with
+        n_x); the simple bounds do not depend on x̃_0. Equal to :meth:`vectors` of the same
+        data to rounding."""
+        if self._base is None:
+            raise RuntimeError("keep_base must be called before shift_x0")
+        f0, up0, low0, x0_base = self._base
+        n_w = self.n_w
+        dx = lo[: self.nx] - x0_base
+        np.add(f0[: self.n_u], self._f_x0 @ dx, out=self.f[: self.n_u])
+        self.f[self.n_u :] = f0[self.n_u :]
+        g = self._g_x0 @ dx
+        np.subtract(up0, g, out=self.upper[n_w:])
+        np.subtract(low0, g, out=self.lower[n_w:])
 
     def primal(self, w: FloatArray, lo: FloatArray) -> FloatArray:
         """The sparse QP's scaled z̃ (n,) of a condensed solution w (n_w,) for the bounds ``lo``

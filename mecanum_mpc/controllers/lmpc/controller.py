@@ -112,6 +112,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -161,6 +162,18 @@ _sum = np.add.reduce
 
 # Share of the step budget kept back from OSQP for the model check and the result [-].
 _BUDGET_RESERVE = 0.1
+
+
+class _Prepared(NamedTuple):
+    """What ``prepare_next`` prepared the next step's QP with, besides the state x̂_1: the
+    preview rows' bytes (velocity, acceleration: all q depends on), and the last voltage, load
+    torques and traction ratio objects (replaced, never written, by the steps and setters)."""
+
+    velocity: bytes
+    acceleration: bytes
+    u_prev: FloatArray
+    load_torque: FloatArray
+    traction_ratio: FloatArray
 
 
 class LinearMPC:
@@ -290,6 +303,7 @@ class LinearMPC:
     # Public API -----------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget warm starts, the stored plan, counters and the last applied voltage."""
+        self._fast: _Prepared | None = None
         self._chain.reset()
         self._linearizer.reset()
         if self._pose_rows is not None:
@@ -354,7 +368,21 @@ class LinearMPC:
         Returns the preparation's ControlResult (its time in ``step_time_s``), or None when
         nothing was prepared (after a fallback, with pose tracking, or an inaccurate solve).
         """
-        return prepare_next(self, result, preview)
+        self._fast = None
+        advance = prepare_next(self, result, preview)
+        if advance is not None and self._chain.holds_prepared:
+            # What the next step's QP was prepared with besides the measurement: that step
+            # takes the feedback path when they are all still the same (step).
+            n = self.horizon + 1
+            self._fast = _Prepared(
+                preview.body_velocity[:n].tobytes(),
+                preview.body_acceleration[:n].tobytes(),
+                self._chain.u_prev,
+                self._w,
+                self._data.traction_ratio,
+            )
+            self._chain.solver.keep_vectors()
+        return advance
 
     def set_load_torque(self, load_torque_nm: ArrayLike) -> None:
         """Set the load torques M_w the prediction uses, held constant over the horizon.
@@ -469,6 +497,9 @@ class LinearMPC:
         start = time.perf_counter()
         x0 = self._measured_state(measurement)
         v_ref, a_ref = self._reference(preview)
+        fast, self._fast = self._fast, None
+        if fast is not None and self._prepared_for(fast, v_ref, a_ref):
+            return self._feedback(time_s, x0, start)
         u_prev = self._chain.u_prev
         with np.errstate(all="ignore"):
             a_changed = self._linearize(x0)
@@ -545,6 +576,32 @@ class LinearMPC:
             )
         n = self.horizon + 1
         return preview.body_velocity[:n], preview.body_acceleration[:n]
+
+    def _prepared_for(self, fast: _Prepared, v_ref: FloatArray, a_ref: FloatArray) -> bool:
+        """Whether the QP ``prepare_next`` left in the solver is this step's but for x_0: the
+        same preview rows (bit for bit), last voltage, load torques and traction (the objects
+        the setters replace), no change of A since, and the rows it wrote held for this step
+        (no re-linearisation: :meth:`Linearizer.hold`)."""
+        data = self._data
+        return (
+            self._linearizer.held
+            and not data.a_dirty
+            and fast.u_prev is self._chain.u_prev
+            and fast.load_torque is self._w
+            and fast.traction_ratio is data.traction_ratio
+            and v_ref.tobytes() == fast.velocity
+            and a_ref.tobytes() == fast.acceleration
+            and self._chain.holds_prepared
+        )
+
+    def _feedback(self, time_s: float, x0: FloatArray, start: float) -> ControlResult:
+        """The feedback phase of a prepared step (:meth:`_prepared_for`): q, A and every bound
+        but the initial state's are the prepared QP's, which the solver holds; only x_0 is
+        written and handed over (:meth:`SolveChain.run_prepared`). The same QP as the full
+        step builds, so the same checks, fallbacks and result follow."""
+        self._linearizer.release()  # the held rows are this step's (update would keep them)
+        lo, hi = self._data.initial_state(x0)
+        return self._chain.run_prepared(time_s, x0, self._w, self._data.q, lo, hi, start)
 
     def _linearize(self, x0: FloatArray) -> bool:
         """Refresh the prediction matrices in A (:meth:`Linearizer.update`); True when A's

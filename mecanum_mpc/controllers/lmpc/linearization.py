@@ -73,6 +73,11 @@ class Linearizer:
         that step in advance, by ``LinearMPC.prepare_next`` at the state it predicted."""
         self._held = True
 
+    @property
+    def held(self) -> bool:
+        """Whether the next :meth:`update` keeps the rows (:meth:`hold`)."""
+        return self._held
+
     def release(self) -> None:
         """Undo :meth:`hold` (the advance it was for is void)."""
         self._held = False

@@ -310,6 +310,13 @@ class LMPCQPData:
             hi[self._ir_u0] = np.minimum(self._u_max, u_prev + self._rate_step) * self._rs_u0
         return lo, hi
 
+    def initial_state(self, x0: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """l, u with the initial state's rows (x_0 = x0) written and the others as they are
+        (:meth:`bounds` of the same u_prev, whose rate rows are already written)."""
+        lo, hi = self.lo, self.hi
+        lo[: self.nx] = hi[: self.nx] = x0 * self._rs_init
+        return lo, hi
+
     def initial_primal(self, x0: FloatArray, u_prev: FloatArray) -> FloatArray:
         """Scaled primal warm start without a previous plan: x0 and u_prev held, no slack."""
         lay = self.layout

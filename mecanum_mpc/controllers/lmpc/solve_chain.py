@@ -271,6 +271,58 @@ class SolveChain:
                 self.a_sent = a_data
             self._warm_start(x0, q, lo, hi)
             res = self._solve(cold=self.z_ws is None, start=start)
+        return self._outcome(time_s, x0, load_torque, res, start)
+
+    @property
+    def holds_prepared(self) -> bool:
+        """Whether the solver holds an accurate advance's QP and solve that the next step may
+        start from (``prepare_next`` kept its plan, :meth:`end_advance`)."""
+        prepared = self._prepared
+        return self._ws_current and prepared is not None and prepared[1] is not None
+
+    def run_prepared(
+        self,
+        time_s: float,
+        x0: FloatArray,
+        load_torque: FloatArray,
+        q: FloatArray,
+        lo: FloatArray,
+        hi: FloatArray,
+        start: float,
+    ) -> ControlResult:
+        """:meth:`run` for the QP of the advance the solver holds (:attr:`holds_prepared`)
+        with only the initial state's rows of ``lo``, ``hi`` new (the controller checked that
+        ``q``, A and every other bound are the advance's, ``LinearMPC.step``): the solver gets
+        the new initial state (``update_initial_state``), the solve starts from the advance's
+        plan with x_0 the measurement (as :meth:`run` starts it), and an initial state equal
+        to the advance's takes the advance's solve (as :meth:`run`, whose data are then
+        identical). Raises ``RuntimeError`` when no advance is held."""
+        if not self.holds_prepared:
+            raise RuntimeError("run_prepared needs an advance the chain holds")
+        (_, lo_prep, _, _), solve = self._prepared
+        self._prepared = None
+        solver = self.solver
+        solver.set_time_limit(self._time_limit(self.budget.solver_limit(start)))
+        solver.update_initial_state(q, lo, hi)
+        nx = self.nx
+        if lo[:nx].tobytes() == lo_prep[:nx].tobytes():
+            res = solve._replace(iterations=0, solve_time_s=0.0)
+        else:
+            self._start_prepared(x0)
+            res = solver.solve()
+        return self._outcome(time_s, x0, load_torque, res, start)
+
+    def _outcome(
+        self,
+        time_s: float,
+        x0: FloatArray,
+        load_torque: FloatArray,
+        res: SolveOutcome | None,
+        start: float,
+    ) -> ControlResult:
+        """Conclude a step from its solve (None: no solve, the data were not finite); the step
+        budget records the step."""
+        if res is not None:
             status = self._status_map.get(res.status, SolverStatus.NUMERICAL_ERROR)
             solve_time, iterations = res.solve_time_s, res.iterations
             if not math.isfinite(np.add.reduce(res.x)):  # ndarray.sum without its wrapper
@@ -327,10 +379,7 @@ class SolveChain:
                 # Step 0 with prepare's very QP: its solve, which OSQP still holds, is reused.
                 self._reuse = prepared[1]
                 return
-            # Step 0's prepared plan: this step's own, unshifted; x_0 the measurement.
-            z = self.z_ws.copy()
-            z[: self.nx] = x0 / lay.col_scale[: self.nx]
-            self.solver.warm_start(z, self.y_ws)
+            self._start_prepared(x0)
             return
         if self.z_ws is None:
             start = None if self.eqp is None else self.eqp.start(lay.a_data(), q, lo, hi)
@@ -350,6 +399,13 @@ class SolveChain:
         if self.pose_rows is not None:
             self.pose_rows.warm_start(z, y, self.z_ws, self.y_ws)
         self.solver.warm_start(z, y)
+
+    def _start_prepared(self, x0: FloatArray) -> None:
+        """Start from a prepared plan (step 0's or an advance's): this step's own, unshifted;
+        x_0 the measurement."""
+        z = self.z_ws.copy()
+        z[: self.nx] = x0 / self.layout.col_scale[: self.nx]
+        self.solver.warm_start(z, self.y_ws)
 
     def _solve(self, *, cold: bool, start: float) -> SolveOutcome:
         """Solve; without a warm start, on to the accuracy of ``cold_start_eps`` from the
