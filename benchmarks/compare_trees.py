@@ -49,6 +49,16 @@ PHASES = (
     ("mecanum_mpc.controllers.lmpc.qp_data:LMPCQPData", "bounds", "bounds l, u"),
     ("mecanum_mpc.controllers.osqp_workspace:OSQPWorkspace", "set_time_limit", "time limit"),
     ("mecanum_mpc.controllers.osqp_workspace:OSQPWorkspace", "update", "OSQP update"),
+    ("mecanum_mpc.controllers.daqp_workspace:DAQPWorkspace", "update", "DAQP vectors (full)"),
+    (
+        "mecanum_mpc.controllers.daqp_workspace:DAQPWorkspace",
+        "update_initial_state",
+        "DAQP vectors (x0 shift)",
+    ),
+    ("mecanum_mpc.controllers.daqp_workspace:DAQPWorkspace", "solve", "DAQP solve call"),
+    ("mecanum_mpc.controllers.lmpc.condensed:CondensedQP", "primal", "condensed primal"),
+    ("mecanum_mpc.controllers.lmpc.condensed:CondensedQP", "inequality_duals", "condensed duals"),
+    ("mecanum_mpc.controllers.lmpc.controller:LinearMPC", "_prepared_for", "prepared check"),
     ("mecanum_mpc.controllers.lmpc.controller:LinearMPC", "_warm_start", "warm start"),
     ("mecanum_mpc.controllers.lmpc.solve_chain:SolveChain", "_warm_start", "warm start"),
     ("mecanum_mpc.controllers.osqp_workspace:OSQPWorkspace", "solve", "OSQP solve call"),
@@ -71,7 +81,7 @@ RTI_PHASES = (
 )
 
 
-def _controller(kind: str, horizon: int):
+def _controller(kind: str, horizon: int, qp_solver: str = "osqp"):
     """The controller the comparison steps (offline budget: no solve stopped by the clock)."""
     from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S, MPCTuning
     from mecanum_mpc.params import PlatformParams
@@ -83,12 +93,15 @@ def _controller(kind: str, horizon: int):
         return NonlinearMPC(
             NMPCConfig(params=PlatformParams(), tuning=tuning, solver=NMPCSolver.RTI)
         )
-    from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig
+    from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig, QPSolver
 
-    return LinearMPC(LMPCConfig(params=PlatformParams(), tuning=tuning))
+    solver = QPSolver.DAQP if qp_solver == "daqp" else QPSolver.OSQP
+    return LinearMPC(LMPCConfig(params=PlatformParams(), tuning=tuning, qp_solver=solver))
 
 
-def record(path: Path, horizon: int, kind: str = "lmpc") -> None:
+def record(
+    path: Path, horizon: int, kind: str = "lmpc", qp_solver: str = "osqp", advance: bool = False
+) -> None:
     """Closed loops of this tree's controller; their step inputs as arrays in ``path`` (.npz)."""
     from mecanum_mpc.closed_loop import run_closed_loop
     from mecanum_mpc.params import PlatformParams
@@ -97,7 +110,7 @@ def record(path: Path, horizon: int, kind: str = "lmpc") -> None:
     from mecanum_mpc.simulator import PlantConfig, Simulator
 
     params = PlatformParams()
-    ctrl = _controller(kind, horizon)
+    ctrl = _controller(kind, horizon, qp_solver)
     arrays: dict[str, np.ndarray] = {}
     for run, name in enumerate(SCENARIOS[kind]):
         rows: list[tuple] = []
@@ -109,7 +122,8 @@ def record(path: Path, horizon: int, kind: str = "lmpc") -> None:
 
         ctrl.step = step
         ref = generate_reference(load_scenario(name), DT, params, EnvelopePolicy.PASS)
-        run_closed_loop(Simulator(PlantConfig(params=params)), ctrl, ref, scenario=name)
+        plant = Simulator(PlantConfig(params=params))
+        run_closed_loop(plant, ctrl, ref, scenario=name, advance=advance)
         ctrl.step = inner
         for j, key in enumerate(("t", "x", "pt", "pv", "pa")):
             arrays[f"{run}/{key}"] = np.array([r[j] for r in rows])
@@ -139,9 +153,18 @@ def _wrap_phases(acc: dict[str, float], phases: tuple[tuple[str, str, str], ...]
 
 
 def worker(
-    inputs: Path, out: Path, reps: int, warmup: int, phases: bool, kind: str = "lmpc"
+    inputs: Path,
+    out: Path,
+    reps: int,
+    warmup: int,
+    phases: bool,
+    kind: str = "lmpc",
+    qp_solver: str = "osqp",
+    advance: bool = False,
 ) -> None:
-    """Replay the recorded inputs into this process's tree (its PYTHONPATH)."""
+    """Replay the recorded inputs into this process's tree (its PYTHONPATH); with ``advance``
+    ``prepare_next`` after each step with the next recorded preview (untimed: the rows are
+    the feedback phase)."""
     from threadpoolctl import threadpool_limits
 
     from mecanum_mpc.signals import Measurement, ReferencePreview
@@ -161,7 +184,7 @@ def worker(
                 for k in range(t.shape[0])
             ]
         )
-    ctrl = _controller(kind, runs[0][0][2].horizon)
+    ctrl = _controller(kind, runs[0][0][2].horizon, qp_solver)
     table = RTI_PHASES if kind == "rti" else PHASES
     acc: dict[str, float] = {}
     if phases:
@@ -183,6 +206,8 @@ def worker(
                         cpu.append(c1 - c0)
                         osqp.append(res.solve_time_s)
                         per_phase.append(dict(acc))
+                    if advance and k + 1 < len(run):
+                        ctrl.prepare_next(res, run[k + 1][2])
     labels = [label for _, _, label in table if any(label in d for d in per_phase)]
     summary = {
         "wall": wall,
@@ -199,6 +224,7 @@ def _run_tree(tree: Path, args: argparse.Namespace, inputs: Path, out: Path) -> 
     cmd = [sys.executable, str(Path(__file__).resolve()), "_worker", str(inputs), str(out)]
     cmd += ["--reps", str(args.reps), "--warmup", str(args.warmup), "--controller", args.controller]
     cmd += ["--phases"] if args.phases else []
+    cmd += ["--qp-solver", args.qp_solver] + (["--advance"] if args.advance else [])
     subprocess.run(cmd, env=env, cwd=tree, check=True)
     return json.loads(out.read_text())
 
@@ -212,11 +238,15 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=25)
     parser.add_argument("--phases", action="store_true", help="median per phase")
     parser.add_argument("--controller", choices=("lmpc", "rti"), default="lmpc")
+    parser.add_argument("--qp-solver", choices=("osqp", "daqp"), default="osqp", help="LMPC")
+    parser.add_argument(
+        "--advance", action="store_true", help="LMPC: prepare_next after each step (untimed)"
+    )
     args = parser.parse_args()
     trees = [t.resolve() for t in args.trees]
     with tempfile.TemporaryDirectory() as tmp:
         inputs = Path(tmp) / "inputs.npz"
-        record(inputs, args.horizon, args.controller)
+        record(inputs, args.horizon, args.controller, args.qp_solver, args.advance)
         pooled = {tree: {"wall": [], "cpu": [], "osqp": []} for tree in trees}
         ratios, phases = [], {}
         for r in range(args.rounds):
@@ -270,7 +300,9 @@ if __name__ == "__main__":
         w.add_argument("--warmup", type=int, default=10)
         w.add_argument("--phases", action="store_true")
         w.add_argument("--controller", default="lmpc")
+        w.add_argument("--qp-solver", default="osqp")
+        w.add_argument("--advance", action="store_true")
         a = w.parse_args()
-        worker(a.inputs, a.out, a.reps, a.warmup, a.phases, a.controller)
+        worker(a.inputs, a.out, a.reps, a.warmup, a.phases, a.controller, a.qp_solver, a.advance)
     else:
         main()

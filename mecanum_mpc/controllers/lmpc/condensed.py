@@ -354,29 +354,32 @@ class CondensedQP:
     def keep_base(self) -> None:
         """Keep the last :meth:`vectors` (f, the general rows' bounds and its x̃_0) as the base
         of :meth:`shift_x0` (the QP prepared at x̂_1 by ``LinearMPC.prepare_next``)."""
-        n_w = self.n_w
+        n_u, n_w = self.n_u, self.n_w
         self._base = (
-            self.f.copy(),
+            self.f[:n_u].copy(),
             self.upper[n_w:].copy(),
             self.lower[n_w:].copy(),
             self._x0_seen.copy(),
         )
+        # f's and g's sensitivities to x̃_0 stacked: one product per shift.
+        self._fg_x0 = np.vstack([self._f_x0, self._g_x0])
+        self._fg_shift = np.zeros(n_u + self.n_general)
 
     def shift_x0(self, lo: FloatArray) -> None:
         """The vectors of the kept base (:meth:`keep_base`) with the initial state of ``lo``
         (its first nx rows, x̃_0·d_0; the rest of the sparse QP's data as at the base): f and
         the general rows' bounds are affine in x̃_0, f = f̄ + (Q̃T)ᵀ·Φ·δ, g = ḡ + Ã_ix·Φ·δ with
-        δ = x̃_0 − x̄_0 (two products with nx columns instead of :meth:`vectors`' four with
-        n_x); the simple bounds do not depend on x̃_0. Equal to :meth:`vectors` of the same
-        data to rounding."""
+        δ = x̃_0 − x̄_0 (one product with nx columns instead of :meth:`vectors`' four with
+        n_x); the slacks' f and the simple bounds do not depend on x̃_0 and stay as at the
+        base. Equal to :meth:`vectors` of the same data to rounding."""
         if self._base is None:
             raise RuntimeError("keep_base must be called before shift_x0")
         f0, up0, low0, x0_base = self._base
-        n_w = self.n_w
-        dx = lo[: self.nx] - x0_base
-        np.add(f0[: self.n_u], self._f_x0 @ dx, out=self.f[: self.n_u])
-        self.f[self.n_u :] = f0[self.n_u :]
-        g = self._g_x0 @ dx
+        n_u, n_w = self.n_u, self.n_w
+        shift = self._fg_shift
+        np.matmul(self._fg_x0, lo[: self.nx] - x0_base, out=shift)
+        np.add(f0, shift[:n_u], out=self.f[:n_u])
+        g = shift[n_u:]
         np.subtract(up0, g, out=self.upper[n_w:])
         np.subtract(low0, g, out=self.lower[n_w:])
 
