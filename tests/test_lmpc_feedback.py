@@ -1,0 +1,240 @@
+"""The LMPC's feedback phase of a prepared step (``LinearMPC.prepare_next`` then ``step``).
+
+After an accurate advance the next step finds the QP it needs in the solver but for the
+measured initial state, when the preview rows, the last voltage, the load torques, the
+traction and the held rows are the advance's; it then writes x_0 only
+(``SolveChain.run_prepared``: DAQP's f and general bounds moved affinely by δx_0, OSQP's
+vectors as before). The truths used here:
+
+- the full step (the path taken without that check) builds the same QP from scratch, so a twin
+  controller forced onto it gives the same voltages: OSQP bit for bit (the same vectors reach
+  OSQP), DAQP to rounding (1e-9 V: f and the bounds are affine in x_0, summed in another order);
+- the condensed QP's vectors are affine in x̃_0 (a property of the elimination), so the shift
+  equals a fresh condensing at any x_0, to rounding;
+- anything the advance did not see (another preview, load torque, traction, a reset, a
+  ``prepare``) sends the step down the full path, with the twin's result bit for bit;
+- the step's checks stay: the supervisor judges the sample (a lost channel is predicted and
+  reported, a time going backwards raises).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from advance_cases import DT, held_preview, noisy
+
+from mecanum_mpc.controllers.base import SolverStatus
+from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig, QPSolver
+from mecanum_mpc.controllers.tuning import OFFLINE_STEP_BUDGET_S, MPCTuning
+from mecanum_mpc.params import PlatformParams
+from mecanum_mpc.signals import Measurement
+
+HORIZON = 10
+STEPS = 25
+SOLVERS = (QPSolver.OSQP, QPSolver.DAQP)
+# DAQP: the shifted f and bounds differ from a fresh condensing by rounding only.
+DAQP_TOL_V = 1e-9
+REST = Measurement(np.zeros(3), np.zeros(3))
+
+
+def _controller(solver: QPSolver) -> LinearMPC:
+    tuning = MPCTuning(horizon=HORIZON, sample_time_s=DT, step_budget_s=OFFLINE_STEP_BUDGET_S)
+    return LinearMPC(LMPCConfig(params=PlatformParams(), tuning=tuning, qp_solver=solver))
+
+
+class _Twins:
+    """A controller with the feedback phase and a twin that always takes the full step (its
+    prepared record dropped after every ``prepare_next``), stepped on the same inputs."""
+
+    def __init__(self, solver: QPSolver) -> None:
+        self.fast, self.full = _controller(solver), _controller(solver)
+        self.solver = solver
+        self.fast_steps = 0
+        inner = self.fast._chain.run_prepared
+
+        def counted(*args):
+            self.fast_steps += 1
+            return inner(*args)
+
+        self.fast._chain.run_prepared = counted
+
+    def step(self, k: int, measurement: Measurement, preview=None):
+        preview = held_preview(k, HORIZON) if preview is None else preview
+        a = self.fast.step(k * DT, measurement, preview)
+        b = self.full.step(k * DT, measurement, preview)
+        return a, b
+
+    def prepare_next(self, k: int, a, b, preview=None) -> None:
+        preview = held_preview(k + 1, HORIZON) if preview is None else preview
+        pa = self.fast.prepare_next(a, preview)
+        pb = self.full.prepare_next(b, preview)
+        self.full._fast = None
+        assert (pa is None) == (pb is None)
+
+    def assert_same(self, a, b) -> None:
+        assert a.status is b.status
+        assert a.fallback is b.fallback
+        if self.solver is QPSolver.OSQP:
+            np.testing.assert_array_equal(a.voltages, b.voltages)
+            np.testing.assert_array_equal(a.predicted_states, b.predicted_states)
+            assert a.iterations == b.iterations
+        else:
+            np.testing.assert_allclose(a.voltages, b.voltages, rtol=0.0, atol=DAQP_TOL_V)
+
+
+@pytest.mark.parametrize("solver", SOLVERS, ids=lambda s: s.value)
+def test_feedback_phase_equals_the_full_step_on_recorded_steps(solver):
+    """A friction-limited step reference (bounds active), measurements off the prediction by
+    sensor-like noise: every step after the first takes the feedback phase, with the full
+    step's voltages (OSQP: bit for bit; DAQP: to rounding)."""
+    twins = _Twins(solver)
+    x = np.zeros(6)
+    for k in range(STEPS):
+        a, b = twins.step(k, noisy(x, seed=k, speed_sigma=0.3) if k else REST)
+        twins.assert_same(a, b)
+        assert a.status is SolverStatus.SOLVED
+        twins.prepare_next(k, a, b)
+        x = a.predicted_states[1]
+    assert twins.fast_steps == STEPS - 1
+
+
+@pytest.mark.parametrize("solver", SOLVERS, ids=lambda s: s.value)
+def test_measurement_equal_to_the_prediction_takes_the_advance_solve(solver):
+    """Measured exactly x̂_1: the QP is the advance's, so the step takes its solve (no
+    iteration), as the full step does when all its data are the prepared ones."""
+    twins = _Twins(solver)
+    a, b = twins.step(0, REST)
+    twins.prepare_next(0, a, b)
+    exact = twins.fast.model.measured_channels(a.predicted_states[1])
+    n = twins.fast.nu
+    a, b = twins.step(1, Measurement(exact[:n], exact[n:]))
+    assert twins.fast_steps == 1
+    assert a.iterations == b.iterations == 0
+    np.testing.assert_array_equal(a.voltages, b.voltages)
+
+
+def _stale_load(ctrl: LinearMPC) -> None:
+    ctrl.set_load_torque([0.01, -0.02, 0.0])
+
+
+def _stale_traction(ctrl: LinearMPC) -> None:
+    ctrl.set_traction([0.5, 0.5, 0.5])
+
+
+STALE = {
+    "load torque": _stale_load,
+    "traction": _stale_traction,
+    "same load torque set again": lambda c: c.set_load_torque(c.load_torque),
+}
+
+
+@pytest.mark.parametrize("solver", SOLVERS, ids=lambda s: s.value)
+@pytest.mark.parametrize("change", list(STALE), ids=str)
+def test_a_setter_between_advance_and_step_takes_the_full_step(solver, change):
+    twins = _Twins(solver)
+    a, b = twins.step(0, REST)
+    twins.prepare_next(0, a, b)
+    for ctrl in (twins.fast, twins.full):
+        STALE[change](ctrl)
+    m = noisy(a.predicted_states[1], seed=1)
+    a, b = twins.step(1, m)
+    assert twins.fast_steps == 0
+    np.testing.assert_array_equal(a.voltages, b.voltages)
+    # The advances go on: the next step is prepared again.
+    twins.prepare_next(1, a, b)
+    a, b = twins.step(2, noisy(a.predicted_states[1], seed=2))
+    assert twins.fast_steps == 1
+    twins.assert_same(a, b)
+
+
+@pytest.mark.parametrize("solver", SOLVERS, ids=lambda s: s.value)
+def test_another_preview_takes_the_full_step(solver):
+    """The step's preview rows differ from those the advance was prepared with (one entry, by
+    1e-12 m/s): q is not the prepared one, so the full step."""
+    twins = _Twins(solver)
+    a, b = twins.step(0, REST)
+    twins.prepare_next(0, a, b)
+    preview = held_preview(1, HORIZON)
+    preview.body_velocity[HORIZON, 0] += 1e-12
+    a, b = twins.step(1, noisy(a.predicted_states[1], seed=1), preview)
+    assert twins.fast_steps == 0
+    np.testing.assert_array_equal(a.voltages, b.voltages)
+
+
+@pytest.mark.parametrize("solver", SOLVERS, ids=lambda s: s.value)
+def test_reset_or_prepare_after_the_advance_drops_it(solver):
+    twins = _Twins(solver)
+    a, b = twins.step(0, REST)
+    twins.prepare_next(0, a, b)
+    twins.fast.reset()
+    twins.full.reset()
+    a, b = twins.step(0, REST)
+    assert twins.fast_steps == 0
+    np.testing.assert_array_equal(a.voltages, b.voltages)
+    twins.prepare_next(0, a, b)
+    for ctrl in (twins.fast, twins.full):
+        ctrl.prepare(held_preview(1, HORIZON))
+    a, b = twins.step(1, noisy(a.predicted_states[1], seed=1))
+    assert twins.fast_steps == 0
+    np.testing.assert_array_equal(a.voltages, b.voltages)
+
+
+def test_supervision_stays_on_the_feedback_phase():
+    """A lost current channel on a prepared step: predicted by the supervisor and reported,
+    the step takes the feedback phase on the predicted state, as the full step; a time going
+    backwards still raises."""
+    twins = _Twins(QPSolver.DAQP)
+    a, b = twins.step(0, REST)
+    twins.prepare_next(0, a, b)
+    m = noisy(a.predicted_states[1], seed=1)
+    lost = Measurement(m.motor_speeds, m.currents, np.array([True] * 4 + [False, True]))
+    a, b = twins.step(1, lost)
+    assert twins.fast_steps == 1
+    assert a.measurement_status is b.measurement_status
+    assert a.measurement_status.value != "valid"
+    twins.assert_same(a, b)
+    twins.prepare_next(1, a, b)
+    with pytest.raises(ValueError, match="backwards"):
+        twins.fast.step(0.0, m, held_preview(2, HORIZON))
+
+
+def test_condensed_shift_is_a_fresh_condensing_at_the_new_state():
+    """f and the bounds of the condensed QP are affine in x̃_0: the base moved by δ equals
+    ``vectors`` at x̃_0 + δ (random δ of the states' scale), to rounding."""
+    ctrl = _controller(QPSolver.DAQP)
+    result = ctrl.step(0.0, REST, held_preview(0, HORIZON))
+    ctrl.prepare_next(result, held_preview(1, HORIZON))
+    cqp = ctrl._chain.solver.condensed
+    data = ctrl._data
+    q, lo, hi = data.q.copy(), data.lo.copy(), data.hi.copy()
+    base = [v.copy() for v in cqp.vectors(q, lo, hi)]
+    cqp.keep_base()
+    rng = np.random.default_rng(3)
+    nx = ctrl.nx
+    for _ in range(3):
+        lo2, hi2 = lo.copy(), hi.copy()
+        x0 = result.predicted_states[1] + rng.normal(0.0, [5, 5, 5, 1, 1, 1])
+        lo2[:nx] = hi2[:nx] = x0 * ctrl.layout.row_scale[:nx]
+        cqp.shift_x0(lo2)
+        shifted = [cqp.f.copy(), cqp.upper.copy(), cqp.lower.copy()]
+        fresh = cqp.vectors(q, lo2, hi2)
+        for s, f, b in zip(shifted, fresh, base, strict=True):
+            scale = np.maximum(1.0, np.abs(f))
+            assert np.all(np.abs(s - f) <= 1e-12 * scale)
+            assert not np.array_equal(f, b) or f is b  # the state did move the vectors
+        cqp.keep_base()
+
+
+def test_the_prepared_paths_refuse_without_a_base():
+    ctrl = _controller(QPSolver.DAQP)
+    with pytest.raises(RuntimeError, match="advance"):
+        ctrl._chain.run_prepared(
+            0.0,
+            np.zeros(6),
+            np.zeros(3),
+            ctrl._data.q,
+            *ctrl._data.bounds(np.zeros(6), np.zeros(3)),
+            0.0,
+        )
+    with pytest.raises(RuntimeError, match="keep_base"):
+        ctrl._chain.solver.condensed.shift_x0(ctrl._data.lo)
