@@ -131,7 +131,8 @@ class SolveChain:
         self.a_sent = self.layout.a_data()
         self._time_cap = settings.time_limit_s  # [s] or None: only the step budget
         # The condensed QP on DAQP (LMPCConfig.qp_solver) reports DAQP's exit flags.
-        self._status_map = DAQP_STATUS if isinstance(solver, DAQPWorkspace) else STATUS_MAP
+        self._active_set = isinstance(solver, DAQPWorkspace)
+        self._status_map = DAQP_STATUS if self._active_set else STATUS_MAP
         self.reset()
 
     def reset(self) -> None:
@@ -403,6 +404,9 @@ class SolveChain:
     def _start_prepared(self, x0: FloatArray) -> None:
         """Start from a prepared plan (step 0's or an advance's): this step's own, unshifted;
         x_0 the measurement."""
+        if self._active_set:  # DAQP starts from a working set, not a point
+            self.solver.warm_start(None, self.y_ws)
+            return
         z = self.z_ws.copy()
         z[: self.nx] = x0 / self.layout.col_scale[: self.nx]
         self.solver.warm_start(z, self.y_ws)
