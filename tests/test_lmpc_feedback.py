@@ -121,11 +121,7 @@ def _stale_traction(ctrl: LinearMPC) -> None:
     ctrl.set_traction([0.5, 0.5, 0.5])
 
 
-STALE = {
-    "load torque": _stale_load,
-    "traction": _stale_traction,
-    "same load torque set again": lambda c: c.set_load_torque(c.load_torque),
-}
+STALE = {"load torque": _stale_load, "traction": _stale_traction}
 
 
 @pytest.mark.parametrize("solver", SOLVERS, ids=lambda s: s.value)
@@ -143,6 +139,22 @@ def test_a_setter_between_advance_and_step_takes_the_full_step(solver, change):
     # The advances go on: the next step is prepared again.
     twins.prepare_next(1, a, b)
     a, b = twins.step(2, noisy(a.predicted_states[1], seed=2))
+    assert twins.fast_steps == 1
+    twins.assert_same(a, b)
+
+
+@pytest.mark.parametrize("solver", SOLVERS, ids=lambda s: s.value)
+def test_setters_with_the_same_values_keep_the_feedback_phase(solver):
+    """A wrapper that sets the load torques and traction every step (offset-free, adaptive
+    traction) with unchanged values changes no number of the QP: the feedback phase, with the
+    full step's voltages."""
+    twins = _Twins(solver)
+    a, b = twins.step(0, REST)
+    twins.prepare_next(0, a, b)
+    for ctrl in (twins.fast, twins.full):
+        ctrl.set_load_torque(ctrl.load_torque)
+        ctrl.set_traction(ctrl.traction)
+    a, b = twins.step(1, noisy(a.predicted_states[1], seed=1))
     assert twins.fast_steps == 1
     twins.assert_same(a, b)
 

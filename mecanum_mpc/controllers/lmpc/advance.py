@@ -15,6 +15,15 @@ initial-state rows differ from the prepared QP: its solve starts from the prepar
 unshifted, with x_0 the measurement, and needs the iterations of a prediction error, not of
 a new reference and a new model.
 
+The feedback phase (issue 15). When the next ``step`` finds everything the advance used but
+the measurement unchanged (the preview rows bit for bit, the last voltage, the load torques and
+the traction, no change of A, the held rows), it writes x_0 into the initial-state rows and
+hands only that to the solver (``LinearMPC._feedback``,
+:meth:`~mecanum_mpc.controllers.lmpc.solve_chain.SolveChain.run_prepared`): no cost vector, no
+bounds and, with DAQP, no condensing of the vectors (f and the general rows' bounds are moved
+affinely by δx_0, ``CondensedQP.shift_x0``). The same QP as the full step, so the same
+voltages (OSQP bit for bit, DAQP to rounding); anything else takes the full step.
+
 The preparation's solve gets what the step budget leaves after the feedback step that came
 before it (:meth:`~mecanum_mpc.controllers.budget.StepBudget.offline` with ``limited``), so
 feedback and preparation together stay within the budget, like one plain step.

@@ -99,6 +99,10 @@ of the cold start, the accept / check / fallback chain on a failed or capped sol
 budget and step 0 prepared before the clock (:meth:`LinearMPC.prepare`). The QP pieces are
 built once by :func:`~mecanum_mpc.controllers.lmpc.qp_build.build_qp`.
 
+Feedback phase. After ``prepare_next`` the next step, if nothing but the measurement changed,
+only writes x_0 and solves (:meth:`LinearMPC._prepared_for`,
+:mod:`~mecanum_mpc.controllers.lmpc.advance`).
+
 Cost per step: BENCHMARKS.md (``python benchmarks/bench_lmpc.py``; two source trees side by
 side, per phase: ``benchmarks/compare_trees.py``). The plan's friction effort is computed when
 the result's field is read (:class:`~mecanum_mpc.controllers.base.DeferredEffortResult`). OSQP:
@@ -166,14 +170,15 @@ _BUDGET_RESERVE = 0.1
 
 class _Prepared(NamedTuple):
     """What ``prepare_next`` prepared the next step's QP with, besides the state x̂_1: the
-    preview rows' bytes (velocity, acceleration: all q depends on), and the last voltage, load
-    torques and traction ratio objects (replaced, never written, by the steps and setters)."""
+    preview rows (velocity, acceleration: all q depends on), the load torques and the traction
+    ratio, as bytes (a setter called again with the same values changes no number of the QP),
+    and the last voltage (the chain's object, replaced by every step)."""
 
     velocity: bytes
     acceleration: bytes
     u_prev: FloatArray
-    load_torque: FloatArray
-    traction_ratio: FloatArray
+    load_torque: bytes
+    traction_ratio: bytes
 
 
 class LinearMPC:
@@ -378,8 +383,8 @@ class LinearMPC:
                 preview.body_velocity[:n].tobytes(),
                 preview.body_acceleration[:n].tobytes(),
                 self._chain.u_prev,
-                self._w,
-                self._data.traction_ratio,
+                self._w.tobytes(),
+                self._data.traction_ratio.tobytes(),
             )
             self._chain.solver.keep_vectors()
         return advance
@@ -579,16 +584,16 @@ class LinearMPC:
 
     def _prepared_for(self, fast: _Prepared, v_ref: FloatArray, a_ref: FloatArray) -> bool:
         """Whether the QP ``prepare_next`` left in the solver is this step's but for x_0: the
-        same preview rows (bit for bit), last voltage, load torques and traction (the objects
-        the setters replace), no change of A since, and the rows it wrote held for this step
-        (no re-linearisation: :meth:`Linearizer.hold`)."""
+        same preview rows, load torques and traction (bit for bit), the same last voltage, no
+        change of A since, and the rows it wrote held for this step (no re-linearisation:
+        :meth:`Linearizer.hold`)."""
         data = self._data
         return (
             self._linearizer.held
             and not data.a_dirty
             and fast.u_prev is self._chain.u_prev
-            and fast.load_torque is self._w
-            and fast.traction_ratio is data.traction_ratio
+            and self._w.tobytes() == fast.load_torque
+            and data.traction_ratio.tobytes() == fast.traction_ratio
             and v_ref.tobytes() == fast.velocity
             and a_ref.tobytes() == fast.acceleration
             and self._chain.holds_prepared
