@@ -25,7 +25,9 @@ solved by DAQP (``lmpc-op-daqp``, ``QPSolver.DAQP``: DAQP's kept working set as 
 ``lmpc-op-daqp-shifted``: the last active set shifted one stage; ``lmpc-op-daqp+advance``: with
 the feedback/preparation split, which moves the re-linearisations, DAQP's refactorisation
 included, into the preparation phase), and the PI baseline for the
-closed-loop metrics. For each DAQP variant, the commanded voltages' difference to ``lmpc-op``
+closed-loop metrics; ``lmpc-op-daqp-ldp`` (``+advance``): DAQP given the condensed QP's
+least-distance problem formed with BLAS (``DAQPForm.LDP``, :mod:`mecanum_mpc.controllers.lmpc.
+daqp_ldp`). For each DAQP variant, the commanded voltages' difference to ``lmpc-op``
 (OSQP) on the same closed loops and both metrics side by side ("QP" rows: the solver's own
 time, OSQP's or DAQP's).
 Per variant, issue 11's goal (max over every step including step 0 <= 1 ms) in wall and thread
@@ -35,7 +37,8 @@ Run: ``python benchmarks/bench_lmpc.py [--horizons 10 25 50]
 [--scenarios figure_eight aggressive | all] [--variants lmpc-op lmpc-op-daqp …]``. Issue 15's
 DAQP comparison (N = 25, the six scenarios): ``python benchmarks/bench_lmpc.py --horizons 25
 --scenarios all --variants lmpc-op lmpc-op+advance lmpc-op-daqp lmpc-op-daqp+advance
-lmpc-op-daqp-shifted``.
+lmpc-op-daqp-shifted``; the Python LMPC's goal (median <= 0.10 ms, the feedback phase): add
+``lmpc-op-daqp-ldp lmpc-op-daqp-ldp+advance``.
 """
 
 from __future__ import annotations
@@ -52,6 +55,7 @@ from threadpoolctl import threadpool_limits
 from mecanum_mpc.closed_loop import ClosedLoopLog, run_closed_loop
 from mecanum_mpc.controllers.base import Controller
 from mecanum_mpc.controllers.lmpc import (
+    DAQPForm,
     DAQPSettings,
     DAQPWarmStart,
     LinearizationMode,
@@ -84,11 +88,14 @@ def lmpc_variants(horizon: int) -> dict[str, tuple[Callable[[], Controller], boo
     ltv = replace(base, linearization=LinearizationMode.LTV, solver=OSQPSettings())
     daqp = replace(base, qp_solver=QPSolver.DAQP)
     daqp_shifted = replace(daqp, daqp=DAQPSettings(warm_start_mode=DAQPWarmStart.SHIFTED))
+    ldp = replace(daqp, daqp_form=DAQPForm.LDP)
     return {
         "lmpc-op": (lambda: LinearMPC(base), False),
         "lmpc-op-daqp": (lambda: LinearMPC(daqp), False),
         "lmpc-op-daqp+advance": (lambda: LinearMPC(daqp), True),
         "lmpc-op-daqp-shifted": (lambda: LinearMPC(daqp_shifted), False),
+        "lmpc-op-daqp-ldp": (lambda: LinearMPC(ldp), False),
+        "lmpc-op-daqp-ldp+advance": (lambda: LinearMPC(ldp), True),
         "lmpc-op+advance": (lambda: LinearMPC(base), True),
         "lmpc-ltv": (lambda: LinearMPC(ltv), False),
         "lmpc-samples-only": (lambda: LinearMPC(samples), False),

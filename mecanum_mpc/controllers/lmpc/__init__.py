@@ -11,6 +11,7 @@ pose rows) and :mod:`.controller` (:class:`LinearMPC`).
 
 from mecanum_mpc.controllers.daqp_workspace import DAQPSettings, DAQPWarmStart
 from mecanum_mpc.controllers.lmpc.config import (
+    DAQPForm,
     LinearizationMode,
     LMPCConfig,
     LMPCSolveError,
@@ -22,6 +23,7 @@ from mecanum_mpc.controllers.osqp_workspace import ColdStart, OSQPSettings
 
 __all__ = [
     "ColdStart",
+    "DAQPForm",
     "DAQPSettings",
     "DAQPWarmStart",
     "LMPCConfig",

@@ -24,6 +24,13 @@ class LinearizationMode(enum.Enum):
     LTV = "ltv"  # per stage, along the previous predicted trajectory (shifted)
 
 
+class DAQPForm(enum.Enum):
+    """What DAQP is given of the condensed QP (``QPSolver.DAQP``)."""
+
+    QP = "qp"  # H and f: DAQP forms its least-distance problem itself (what the C export mirrors)
+    LDP = "ldp"  # the least-distance problem formed here with BLAS (lmpc.daqp_ldp): faster steps
+
+
 class LMPCSolveError(RuntimeError):
     """Raised by a ``strict`` controller when OSQP returns no acceptable plan."""
 
@@ -44,6 +51,11 @@ class LMPCConfig:
         by DAQP's active-set method (:mod:`~mecanum_mpc.controllers.daqp_workspace`); velocity
         tracking only (``TrackingMode.POSE`` raises ``ValueError``)
     daqp : DAQP settings (``QPSolver.DAQP``)
+    daqp_form : ``QPSolver.DAQP`` only: what DAQP is given, the QP (default) or its
+        least-distance problem formed here (:mod:`~mecanum_mpc.controllers.lmpc.daqp_ldp`:
+        the same optimum, the steps ~20 µs faster; an iterate stopped by a cap differs from
+        DAQP's own, so the C export, which mirrors the QP form, does not reproduce its capped
+        steps)
     linearization : where the model is linearised
     gyroscopic : include the body-frame gyroscopic terms in the prediction model
     relinearize_threshold : OPERATING_POINT only: re-linearise when any body-velocity component
@@ -88,6 +100,7 @@ class LMPCConfig:
     pose_node_stride: int = 2
     qp_solver: QPSolver = QPSolver.OSQP
     daqp: DAQPSettings = field(default_factory=DAQPSettings)
+    daqp_form: DAQPForm = DAQPForm.QP
 
     def __post_init__(self) -> None:
         if not isinstance(self.track, TrackingMode):
@@ -96,6 +109,8 @@ class LMPCConfig:
             raise ValueError(f"qp_solver must be a QPSolver, got {self.qp_solver!r}")
         if not isinstance(self.daqp, DAQPSettings):
             raise ValueError(f"daqp must be DAQPSettings, got {type(self.daqp).__name__}")
+        if not isinstance(self.daqp_form, DAQPForm):
+            raise ValueError(f"daqp_form must be a DAQPForm, got {self.daqp_form!r}")
         if self.qp_solver is QPSolver.DAQP and self.track is not TrackingMode.VELOCITY:
             raise ValueError(
                 "qp_solver=QPSolver.DAQP supports velocity tracking only (track=VELOCITY): "

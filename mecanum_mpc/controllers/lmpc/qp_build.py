@@ -22,7 +22,8 @@ from numpy.typing import NDArray
 
 from mecanum_mpc.controllers.daqp_workspace import DAQPWorkspace
 from mecanum_mpc.controllers.lmpc.condensed import CondensedQP
-from mecanum_mpc.controllers.lmpc.config import LMPCConfig, QPSolver
+from mecanum_mpc.controllers.lmpc.config import DAQPForm, LMPCConfig, QPSolver
+from mecanum_mpc.controllers.lmpc.daqp_ldp import DAQPLDPWorkspace
 from mecanum_mpc.controllers.lmpc.eqp_start import EqualityStart
 from mecanum_mpc.controllers.lmpc.pose_error import PoseErrorRows
 from mecanum_mpc.controllers.lmpc.prediction import PredictionModel
@@ -181,7 +182,8 @@ def build_qp(
         # states are eliminated through the init rows, so those need a value: at rest.
         lo, hi = data.bounds(np.zeros(model.n_states), np.zeros(model.n_inputs))
         condensed = CondensedQP(layout, P)
-        daqp_ws = DAQPWorkspace(condensed, data.q, lo, hi, layout.a_data(), config.daqp)
+        form = DAQPLDPWorkspace if config.daqp_form is DAQPForm.LDP else DAQPWorkspace
+        daqp_ws = form(condensed, data.q, lo, hi, layout.a_data(), config.daqp)
         return QPPieces(layout, pose_rows, terminal, data, daqp_ws, None)
     solver = OSQPWorkspace(
         P, data.q, layout.a_matrix(), data.lo, data.hi, config.solver.osqp_kwargs()
