@@ -69,6 +69,7 @@ from __future__ import annotations
 
 import tempfile
 import time
+import weakref
 
 import casadi as ca
 import numpy as np
@@ -95,6 +96,7 @@ from mecanum_mpc.controllers.nmpc.solve_chain import (  # re-exported: export/rt
     NMPCSolveChain,
     NMPCSolveError,
 )
+from mecanum_mpc.controllers.nmpc.solver_thread import IpoptThread
 from mecanum_mpc.controllers.nmpc.solvers import (
     IterationDeadline,
     _Solution,
@@ -226,6 +228,12 @@ class NonlinearMPC:
             jit_dir=self._jit_dir,
         )
         self._chain.ipopt_deadline = getattr(self, "_ipopt_deadline", None)
+        if self._ipopt is not None:
+            # IPOPT runs on a thread of its own, so that a step returns within its budget
+            # (solve_chain); stopped by close(), or when the controller is collected.
+            thread = IpoptThread(self._ipopt, self.ocp, self._ipopt_deadline, f"{self.name}")
+            self._chain.thread = thread
+            self._finalizer = weakref.finalize(self, thread.close)
         self._pose_input = PoseInput(self.horizon, self.name)
         # Lost samples and sensor faults are handled before the NLP sees them (supervision).
         tuning = config.tuning
@@ -255,6 +263,18 @@ class NonlinearMPC:
         lay = self.ocp.layout
         self._ipopt_deadline = IterationDeadline(lay.n_w, lay.n_g, self.ocp.p.shape[0])
         return build_ipopt(self.ocp, self.config, wall, self._jit_dir, self._ipopt_deadline)
+
+    def close(self) -> None:
+        """Stop IPOPT's solver thread (aborting a running call) and wait for it; idempotent.
+        Also done when the controller is collected, or by ``with NonlinearMPC(...) as c:``.
+        An IPOPT step after it raises; the RTI has no thread."""
+        self._chain.close()
+
+    def __enter__(self) -> NonlinearMPC:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     @property
     def name(self) -> str:

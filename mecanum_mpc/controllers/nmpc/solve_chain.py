@@ -25,10 +25,26 @@ there, and step 0 reuses them (the same parameters) or warm-starts from them. IP
 wall time only between iterations, after each; its iteration callback
 (:class:`~mecanum_mpc.controllers.nmpc.solvers.IterationDeadline`) stops it *before* an
 iteration that would end past the budget less half the reserve (the longest recent iteration
-predicts the next). The part of a call before its first iteration check (CasADi's call,
-IPOPT's initialisation, the first evaluations and factorisation with MUMPS's analysis) cannot
-be stopped at all, nor can a preempted iteration: the budget is not a hard bound; a stopped
-solve is a counted fallback (``TIME_LIMIT``). ``reset`` also sets the RTI's OSQP ρ back, so
+predicts the next); a stopped solve is a counted fallback (``TIME_LIMIT``). The part of a call
+before its first iteration check (CasADi's call, IPOPT's initialisation, the first evaluations
+and factorisation with MUMPS's analysis), a long iteration and preemption cannot be stopped
+that way, so IPOPT runs on the controller's solver thread
+(:class:`~mecanum_mpc.controllers.nmpc.solver_thread.IpoptThread`) and the step waits for it
+at most until the budget less :data:`_IPOPT_WAIT_SHARE` of the reserve. A call not back by
+then is *abandoned*: told to stop at its next iteration check, and the step takes the checked
+fallback (status ``TIME_LIMIT``, the time waited as its solve time, counted in
+``fallback_count`` and :attr:`NMPCSolveChain.abandoned_steps`). The steps that find the
+abandoned call still running do not wait for it either: checked fallback, ``TIME_LIMIT`` with
+0 iterations and 0 s solve time, counted in :attr:`NMPCSolveChain.busy_steps`. The first step
+that finds the thread free collects the abandoned result and uses it for one thing only, the
+warm start, and only if it is finite and not a failure (solved, acceptable, or stopped by a
+cap) and less than N samples old: shifted by the samples since its call, as a stopped iterate
+is in the synchronous chain, so that a solve that cannot finish within one budget (a cold start
+after braking) still progresses from step to step. Its inputs are never applied: they were
+planned from a measured state samples old, and that step has already been answered. Otherwise
+the step solves warm from the last accepted solution (shifted with the plan) or cold after a
+brake. With the offline budget a step waits for its call: the voltages are those of a
+synchronous call. ``reset`` also sets the RTI's OSQP ρ back, so
 a run does not depend on the one before. The voltages are clipped to ±U_max as the last
 guard; ``planned_voltages`` is the output before it. Fallbacks and statuses are counted;
 with ``strict=True`` a failure raises :class:`NMPCSolveError` instead. A setting whose warm-up
@@ -56,6 +72,7 @@ from mecanum_mpc.controllers.budget import PREPARE_LIMIT_S, StepBudget
 from mecanum_mpc.controllers.fallback import CheckedFallback
 from mecanum_mpc.controllers.nmpc.config import NMPCConfig
 from mecanum_mpc.controllers.nmpc.rti import RealTimeIteration
+from mecanum_mpc.controllers.nmpc.solver_thread import IpoptThread
 from mecanum_mpc.controllers.nmpc.solvers import (
     IterationDeadline,
     _Solution,
@@ -80,6 +97,12 @@ _SQP_CONVERGED_STEP = 1e-3
 # the rest of the step: the last check to the return took 0.6 ms median under load 5 (≈ 0.25 of
 # the 2.4 ms reserve), the model check and the result record ≈ 0.1 ms.
 _IPOPT_RETURN_SHARE = 0.5
+# Share of IPOPT's reserve left after the step stops waiting for its solver thread: the checked
+# fallback (the model check of the shifted plan, else the brake) and the result record, ≈ 0.15
+# ms; 0.2 of the 2.4 ms reserve is 0.48 ms.
+_IPOPT_WAIT_SHARE = 0.2
+# An abandoned call's statuses whose iterate may be the warm start (not a failed solve).
+_WARM_USABLE = (SolverStatus.SOLVED, *_CHECKED)
 
 
 class NMPCSolveError(RuntimeError):
@@ -108,6 +131,9 @@ class NMPCSolveChain:
     prepared : prepare's NLP parameters and solution, for step 0 if its parameters match
     fallback_count : steps since ``reset`` that fell back (or applied a capped solve)
     status_counts : solver statuses since ``reset``
+    thread : IPOPT's solver thread (NonlinearMPC sets it with the solver it built) or None
+    abandoned_steps : steps since ``reset`` that stopped waiting for IPOPT's call at the budget
+    busy_steps : steps since ``reset`` that found an abandoned call still running
     """
 
     def __init__(
@@ -127,6 +153,8 @@ class NMPCSolveChain:
         self._ipopt_prepare: ca.Function | None = None  # prepare's, without the step's cap
         # IPOPT's iteration callback (NonlinearMPC sets it with the solver it built) or None.
         self.ipopt_deadline: IterationDeadline | None = None
+        self.thread: IpoptThread | None = None
+        self._no_iterate = np.full(ocp.layout.n_w, np.nan)
         self.horizon = config.tuning.horizon
         self.n_wheels = ocp.model.n_wheels
         self.n_states = ocp.model.n_states
@@ -144,13 +172,27 @@ class NMPCSolveChain:
         self.plan_age = 0
         self.u_prev = np.zeros(self.n_wheels)
         self.fallback_count = 0
+        self.abandoned_steps = self.busy_steps = 0
         self.status_counts: dict[SolverStatus, int] = dict.fromkeys(SolverStatus, 0)
         if self.rti is not None:
             self.rti.reset()
         self.prepared: tuple[FloatArray, _Solution] | None = None
+        self._settle()
+
+    def _settle(self) -> None:
+        """Outside the clock: stop and forget an abandoned IPOPT call."""
+        self._late_age: int | None = None  # samples since the abandoned call was made
+        if self.thread is not None:
+            self.thread.settle()
+
+    def close(self) -> None:
+        """Stop IPOPT's solver thread (idempotent); a later IPOPT step raises."""
+        if self.thread is not None:
+            self.thread.close()
 
     def begin_prepare(self) -> None:
         """Step 0 is prepared from a cold start."""
+        self._settle()
         self.w_guess = self.lam_w = self.lam_g = self.plan = self.prepared = None
         self.plan_age = 0
 
@@ -172,9 +214,66 @@ class NMPCSolveChain:
         prepared, self.prepared = self.prepared, None
         if prepared is not None and np.array_equal(prepared[0], p):
             return replace(prepared[1], iterations=0, solve_time_s=0.0)
+        if self.thread is not None:
+            return self._solve_on_thread(guess, p, start)
         if self.ipopt is not None:
             return self.solve_ipopt(guess, p, start)
         return self._solve_rti(guess, p, start)
+
+    def _solve_on_thread(self, guess: FloatArray, p: FloatArray, start: float) -> _Solution:
+        """The step's IPOPT call on the solver thread, waited for until the budget less
+        :data:`_IPOPT_WAIT_SHARE` of the reserve; while an abandoned call runs, none."""
+        thread = self.thread
+        if self._late_age is not None:
+            self._late_age += 1
+            late = thread.collect()
+            if late is None:  # the abandoned call is still running: do not wait for it
+                self.busy_steps += 1
+                return self._no_solution(0.0)
+            if self._adopt_late(late, self._late_age):
+                guess = self.w_guess
+            self._late_age = None
+        budget = self.budget
+        end = start + budget.budget_s
+        began = time.perf_counter()
+        sol = thread.solve(
+            guess,
+            p,
+            self.lam_w,
+            self.lam_g,
+            stop_before=end - _IPOPT_RETURN_SHARE * budget.reserve_s,
+            wait_until=end - _IPOPT_WAIT_SHARE * budget.reserve_s,
+        )
+        if sol is None:
+            self._late_age = 0
+            self.abandoned_steps += 1
+            return self._no_solution(time.perf_counter() - began)
+        return sol
+
+    def _no_solution(self, waited_s: float) -> _Solution:
+        """A step without an iterate (abandoned or busy): the checked fallback follows."""
+        nan = self._no_iterate
+        return _Solution(nan, None, None, SolverStatus.TIME_LIMIT, 0, waited_s)
+
+    def _adopt_late(self, late: _Solution, age: int) -> bool:
+        """An abandoned call's iterate as the warm start, shifted ``age`` samples on, if it is
+        usable (module docstring); whether it was taken."""
+        lam_w, lam_g = late.lam_w, late.lam_g
+        if not (
+            late.status in _WARM_USABLE
+            and age < self.horizon
+            and lam_w is not None
+            and lam_g is not None
+            and math.isfinite(late.w.sum() + lam_w.sum() + lam_g.sum())
+        ):
+            return False
+        ocp, w = self.ocp, late.w
+        for _ in range(age):
+            w = ocp.shift_primal(w)
+            lam_w = ocp.shift_variables_dual(lam_w)
+            lam_g = ocp.shift_constraints_dual(lam_g)
+        self.w_guess, self.lam_w, self.lam_g = w, lam_w, lam_g
+        return True
 
     def solve_ipopt(
         self, guess: FloatArray, p: FloatArray, start: float | None = None
@@ -187,9 +286,22 @@ class NMPCSolveChain:
         if start is not None:
             budget = self.budget
             until = start + budget.budget_s - _IPOPT_RETURN_SHARE * budget.reserve_s
-        return solve_ipopt(
-            self.ipopt, self.ocp, guess, p, self.lam_w, self.lam_g, self.ipopt_deadline, until
-        )
+        return self._call(guess, p, self.lam_w, self.lam_g, until)
+
+    def _call(
+        self,
+        guess: FloatArray,
+        p: FloatArray,
+        lam_w: FloatArray | None,
+        lam_g: FloatArray | None,
+        until: float,
+    ) -> _Solution:
+        """The capped IPOPT, waited for to the end (on its thread if it has one)."""
+        if self.thread is not None:
+            sol = self.thread.solve(guess, p, lam_w, lam_g, stop_before=until)
+            if sol is not None:  # always: no wait deadline
+                return sol
+        return solve_ipopt(self.ipopt, self.ocp, guess, p, lam_w, lam_g, self.ipopt_deadline, until)
 
     def _solve_rti(self, guess: FloatArray, p: FloatArray, start: float) -> _Solution:
         """One SQP sweep, or after ``reset`` up to ``initial_iterations`` of them while the
@@ -244,9 +356,7 @@ class NMPCSolveChain:
             and math.isfinite(sol.w.sum())
             and time.perf_counter() - start < PREPARE_LIMIT_S
         ):
-            sol = solve_ipopt(
-                self.ipopt, self.ocp, sol.w, p, sol.lam_w, sol.lam_g, self.ipopt_deadline
-            )
+            sol = self._call(sol.w, p, sol.lam_w, sol.lam_g, math.inf)
             iterations += sol.iterations
             solve_time += sol.solve_time_s
             if sol.iterations == 0:

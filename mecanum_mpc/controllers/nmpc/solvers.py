@@ -28,7 +28,14 @@ from mecanum_mpc.model import Coordinates, PlatformModel
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["IterationDeadline", "build_ipopt", "solve_ipopt", "terminal_riccati_weight"]
+__all__ = [
+    "IterationDeadline",
+    "build_ipopt",
+    "call_ipopt",
+    "ipopt_solution",
+    "solve_ipopt",
+    "terminal_riccati_weight",
+]
 
 _IPOPT_STATUS = {
     "Solve_Succeeded": SolverStatus.SOLVED,
@@ -56,7 +63,9 @@ class IterationDeadline(ca.Callback):
     deadline set by :meth:`arm`. Iterations are timed in thread CPU time, so a preempted one
     does not inflate the estimate; the estimate decays by :data:`ITERATION_DECAY` per
     iteration and per call. What it cannot stop: the part of a call before IPOPT's first iteration
-    (CasADi's call, IPOPT's set-up, the first evaluations and factorisation).
+    (CasADi's call, IPOPT's set-up, the first evaluations and factorisation); for that the call
+    runs on a solver thread the step does not wait for past its budget
+    (:mod:`~mecanum_mpc.controllers.nmpc.solver_thread`), which then calls :meth:`abort`.
 
     Parameters
     ----------
@@ -79,6 +88,11 @@ class IterationDeadline(ca.Callback):
         iteration would stop every later call there."""
         self.deadline, self.stopped, self._last = deadline, False, None
         self.longest_s *= ITERATION_DECAY
+
+    def abort(self) -> None:
+        """Stop the running call at its next iteration check, whatever the time (a step gave
+        up waiting for it; set from another thread: one attribute write under the GIL)."""
+        self.deadline = -math.inf
 
     def get_n_in(self) -> int:
         return ca.nlpsol_n_out()
@@ -169,10 +183,24 @@ def solve_ipopt(
     """One warm-started IPOPT solve from the primal ``guess`` and the duals (zero if None);
     ``deadline``: the solver's iteration callback, armed to stop before an iteration that
     would end after ``until`` (``time.perf_counter()`` [s])."""
-    lam_w = np.zeros(ocp.layout.n_w) if lam_w is None else lam_w
-    lam_g = np.zeros(ocp.layout.n_g) if lam_g is None else lam_g
     if deadline is not None:
         deadline.arm(until)
+    return call_ipopt(solver, ocp, guess, p, lam_w, lam_g)
+
+
+def call_ipopt(
+    solver: ca.Function,
+    ocp: TrackingOCP,
+    guess: FloatArray,
+    p: FloatArray,
+    lam_w: FloatArray | None,
+    lam_g: FloatArray | None,
+) -> _Solution:
+    """The call of :func:`solve_ipopt`, its iteration callback (if any) armed by the caller
+    (:class:`~mecanum_mpc.controllers.nmpc.solver_thread.IpoptThread` arms it in the step's
+    thread before handing the call to its own)."""
+    lam_w = np.zeros(ocp.layout.n_w) if lam_w is None else lam_w
+    lam_g = np.zeros(ocp.layout.n_g) if lam_g is None else lam_g
     start = time.perf_counter()
     sol = solver(
         x0=guess,
@@ -185,15 +213,27 @@ def solve_ipopt(
         lam_g0=lam_g,
     )
     elapsed = time.perf_counter() - start
-    stats = solver.stats()
+    return ipopt_solution(
+        solver.stats(),
+        np.asarray(sol["x"]).ravel(),
+        np.asarray(sol["lam_x"]).ravel(),
+        np.asarray(sol["lam_g"]).ravel(),
+        elapsed,
+    )
+
+
+def ipopt_solution(
+    stats: dict, w: FloatArray, lam_w: FloatArray, lam_g: FloatArray, elapsed_s: float
+) -> _Solution:
+    """The solution record of an IPOPT call from its ``stats()``, outputs and wall time [s]."""
     status = _IPOPT_STATUS.get(stats.get("return_status", ""), SolverStatus.NUMERICAL_ERROR)
     return _Solution(
-        w=np.asarray(sol["x"]).ravel(),
-        lam_w=np.asarray(sol["lam_x"]).ravel(),
-        lam_g=np.asarray(sol["lam_g"]).ravel(),
+        w=w,
+        lam_w=lam_w,
+        lam_g=lam_g,
         status=status,
         iterations=int(stats.get("iter_count", 0)),
-        solve_time_s=elapsed,
+        solve_time_s=elapsed_s,
     )
 
 

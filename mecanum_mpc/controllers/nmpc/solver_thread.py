@@ -1,0 +1,224 @@
+"""IPOPT's calls on a dedicated solver thread, so that a step returns within its budget.
+
+An IPOPT call cannot be stopped before its first iteration check (CasADi's call, IPOPT's
+set-up, MUMPS's analysis, the first evaluations and factorisation), nor inside a long or
+preempted iteration: :class:`~mecanum_mpc.controllers.nmpc.solvers.IterationDeadline` acts only
+between iterations. So the step does not make the call itself: :class:`IpoptThread` runs it on
+a thread of its own and the step waits for it at most until its deadline. CasADi's Python
+bindings release the GIL inside a call, and numeric evaluation of built Functions is
+thread-safe (each concurrent call checks out its own work memory; what is not thread-safe,
+graph construction and freeing, never happens on this thread: see
+:mod:`mecanum_mpc.casadi_lock`), so the step's model check and fallback run while the call goes
+on.
+
+A call the step stopped waiting for is *abandoned*: its iteration callback is told to stop at
+the next iteration check (:meth:`IterationDeadline.abort`), and the step takes the checked
+fallback. Until the call has returned the thread is busy, and the steps in between do not wait
+for it (that would move the overrun into them): they fall back too. What the abandoned call
+returns is collected by the first step that finds the thread free (:meth:`IpoptThread.collect`)
+and used only as that step's warm start, after
+:class:`~mecanum_mpc.controllers.nmpc.solve_chain.NMPCSolveChain` has checked it (module
+docstring there).
+
+One thread per controller, started at construction (its first call, the solve at rest of
+``NonlinearMPC._prepare``, pays the thread's first-use costs), a daemon, stopped by
+:meth:`IpoptThread.close` (``NonlinearMPC.close``, its context manager, or a finaliser when the
+controller is collected).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from mecanum_mpc.controllers.nmpc.solvers import IterationDeadline, _Solution, ipopt_solution
+from mecanum_mpc.controllers.nmpc.transcription import TrackingOCP
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["IpoptThread"]
+
+_JOIN_TIMEOUT_S = 30.0
+"""How long :meth:`IpoptThread.close` waits for an aborted call to return [s]: it stops at its
+next iteration check, so this is never reached unless IPOPT hangs inside one iteration."""
+
+
+class IpoptThread:
+    """One IPOPT call at a time on a dedicated daemon thread, waited for with a deadline.
+
+    Parameters
+    ----------
+    solver : IPOPT's function (built with ``deadline`` as its iteration callback)
+    ocp : the transcribed NLP (bounds, sizes)
+    deadline : IPOPT's iteration callback; armed by :meth:`solve` before the call is handed
+        over, aborted when the step gives up on it
+    name : the thread's name
+
+    Attributes
+    ----------
+    abandoned : calls the steps stopped waiting for, since construction
+    """
+
+    def __init__(
+        self, solver: ca.Function, ocp: TrackingOCP, deadline: IterationDeadline, name: str
+    ) -> None:
+        self._ocp, self._deadline = ocp, deadline
+        # CasADi's buffer interface: the call reads and writes these arrays in place, one C
+        # call with the GIL released. A plain ``solver(x0=...)`` converts its inputs, outputs
+        # and ``stats()`` through many small binding calls, each of which gives the GIL up
+        # and waits for it again: with the step's thread busy in Python after an abandoned
+        # call, every wait was up to the 5 ms switch interval, and an aborted call took
+        # 40–90 ms to come back instead of 1–4 ms. Now only the iteration callback and the
+        # return take the GIL; the statistics are read by the step that collects the result.
+        self._buffer, self._eval = solver.buffer()
+        self._in = {name: np.zeros(solver.nnz_in(i)) for i, name in enumerate(solver.name_in())}
+        self._out = {name: np.zeros(solver.nnz_out(i)) for i, name in enumerate(solver.name_out())}
+        for i, name in enumerate(solver.name_in()):
+            self._buffer.set_arg(i, memoryview(self._in[name]))
+        for i, name in enumerate(solver.name_out()):
+            self._buffer.set_res(i, memoryview(self._out[name]))
+        self._cond = threading.Condition(threading.Lock())
+        self._job = False  # a call handed over, not yet started
+        self._elapsed = 0.0  # wall time of the last call [s]
+        self._error: BaseException | None = None
+        self._running = False  # a call handed over and not yet returned
+        self._orphan = False  # the running (or returned, uncollected) call was abandoned
+        self._closed = False
+        self.abandoned = 0
+        self._thread = threading.Thread(target=self._serve, name=name, daemon=True)
+        self._thread.start()
+
+    # The thread ----------------------------------------------------------------------------
+    def _serve(self) -> None:
+        cond, evaluate = self._cond, self._eval
+        while True:
+            with cond:
+                while not self._job and not self._closed:
+                    cond.wait()
+                if not self._job:
+                    return  # closed
+                self._job = False
+            error = None
+            start = time.perf_counter()
+            try:
+                evaluate()
+            except BaseException as exc:  # handed to the collecting step; the thread goes on
+                error = exc
+            elapsed = time.perf_counter() - start
+            with cond:
+                self._elapsed, self._error, self._running = elapsed, error, False
+                cond.notify_all()
+
+    # The step's side -----------------------------------------------------------------------
+    @property
+    def busy(self) -> bool:
+        """Whether a call is running (an abandoned one, between steps)."""
+        return self._running
+
+    @property
+    def alive(self) -> bool:
+        """Whether the thread is running (False after :meth:`close`)."""
+        return self._thread.is_alive()
+
+    def solve(
+        self,
+        guess: FloatArray,
+        p: FloatArray,
+        lam_w: FloatArray | None,
+        lam_g: FloatArray | None,
+        *,
+        stop_before: float = math.inf,
+        wait_until: float = math.inf,
+    ) -> _Solution | None:
+        """IPOPT from ``guess`` and the duals (zero if None) on the thread; None if it had not
+        returned at ``wait_until`` (``time.perf_counter()`` [s]): the call is abandoned.
+
+        ``stop_before``: the iteration callback stops the call before an iteration that
+        would end after it (``time.perf_counter()`` [s]). The thread must be free
+        (:attr:`busy` False and the last abandoned call collected).
+        """
+        if self._running or self._orphan:
+            raise RuntimeError("IpoptThread.solve: the previous call has not been collected")
+        if self._closed:
+            raise RuntimeError("IpoptThread.solve: the solver thread is closed")
+        ocp, arg = self._ocp, self._in
+        arg["x0"][:], arg["p"][:] = guess, p
+        arg["lbx"][:], arg["ubx"][:], arg["lbg"][:], arg["ubg"][:] = (
+            ocp.lbw,
+            ocp.ubw,
+            ocp.lbg,
+            ocp.ubg,
+        )
+        _set_or_zero(arg["lam_x0"], lam_w)
+        _set_or_zero(arg["lam_g0"], lam_g)
+        # Armed here, before the hand-over, so that an abort cannot come before the arming.
+        self._deadline.arm(stop_before)
+        cond = self._cond
+        with cond:
+            self._job, self._running = True, True
+            cond.notify_all()
+            timeout = None if math.isinf(wait_until) else max(wait_until - time.perf_counter(), 0.0)
+            cond.wait_for(lambda: not self._running, timeout)
+            if self._running:
+                self._orphan = True
+                self.abandoned += 1
+                self._deadline.abort()
+                return None
+        return self._take()
+
+    def collect(self) -> _Solution | None:
+        """The result of the last abandoned call once it has returned (then the thread is
+        free), else None (still running, or nothing abandoned)."""
+        with self._cond:
+            if not self._orphan or self._running:
+                return None
+            self._orphan = False
+        return self._take()
+
+    def settle(self) -> _Solution | None:
+        """Abort a running call and wait for it (outside any step: ``reset``, ``prepare``);
+        its result, if one was abandoned, else None."""
+        with self._cond:
+            if self._running:
+                self._deadline.abort()
+                self._cond.wait_for(lambda: not self._running, _JOIN_TIMEOUT_S)
+            if not self._orphan:
+                return None
+            self._orphan = False
+        return self._take()
+
+    def _take(self) -> _Solution:
+        """The returned call's solution record (outputs copied, IPOPT's statistics read)."""
+        error, self._error = self._error, None
+        if error is not None:
+            raise error
+        out = self._out
+        return ipopt_solution(
+            self._buffer.stats(),
+            out["x"].copy(),
+            out["lam_x"].copy(),
+            out["lam_g"].copy(),
+            self._elapsed,
+        )
+
+    def close(self) -> None:
+        """Abort a running call, stop the thread and wait for it to end (idempotent)."""
+        with self._cond:
+            self._closed = True
+            if self._running:
+                self._deadline.abort()
+            self._cond.notify_all()
+        if self._thread is not threading.current_thread():
+            self._thread.join(_JOIN_TIMEOUT_S)
+
+
+def _set_or_zero(target: FloatArray, value: FloatArray | None) -> None:
+    if value is None:
+        target.fill(0.0)
+    else:
+        target[:] = value
