@@ -45,7 +45,15 @@ from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
-from phase_timing import GOAL_S, PhaseTimed, PhaseTimes, collect, verdict
+from phase_timing import (
+    GOAL_S,
+    PhaseTimed,
+    PhaseTimes,
+    collect,
+    gc_summary,
+    interference,
+    verdict,
+)
 from step0_probe import probe_step0
 from threadpoolctl import threadpool_limits
 
@@ -131,13 +139,18 @@ def run(
 def slowest(logs: list[ClosedLoopLog], phases: list[PhaseTimes], count: int = 5) -> str:
     """The slowest steps by thread CPU time: scenario, step, CPU [ms] and iterations."""
     rows = [
-        (float(t), log.scenario, k, int(log.iterations[k]))
+        (float(t), log.scenario, k, int(log.iterations[k]), p)
         for log, p in zip(logs, phases, strict=True)
         for k, t in enumerate(p.feedback_cpu)
     ]
-    rows.sort(reverse=True)
-    return "slowest (cpu): " + ", ".join(
-        f"{name}[{k}] {1e3 * t:.2f} ms {it} it." for t, name, k, it in rows[:count]
+    rows.sort(key=lambda row: -row[0])
+    return (
+        "slowest (cpu): "
+        + ", ".join(
+            f"{name}[{k}] {1e3 * t:.2f} ms {it} it.{interference(p, k)}"
+            for t, name, k, it, p in rows[:count]
+        )
+        + f"; {gc_summary(phases)}"
     )
 
 

@@ -44,7 +44,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from phase_timing import GOAL_S, PhaseTimed, collect, slowest, verdict
+from phase_timing import GOAL_S, PhaseTimed, PhaseTimes, collect, gc_summary, slowest, verdict
 from step0_probe import probe_step0
 from threadpoolctl import threadpool_limits
 
@@ -154,6 +154,12 @@ def main() -> None:
     parser.add_argument("--no-jit", action="store_true", help="skip the JIT-compiled variants")
     parser.add_argument("--warmup", type=int, default=10, help="steps left out of the timing")
     parser.add_argument(
+        "--paced",
+        action="store_true",
+        help="start each step a control period after the previous one, in wall time "
+        "(phase_timing.PhaseTimed: what IPOPT's solver thread meets on a robot)",
+    )
+    parser.add_argument(
         "--scenarios",
         nargs="+",
         default=["paper_step", "spin_translate", "aggressive", RAW_STEP],
@@ -194,7 +200,7 @@ def main() -> None:
     runs.sort(key=lambda run: run[0])
     rows = []
     for _, platform_name, params, entry, references in runs:
-        rows += _rows(platform_name, params, entry, references, args.warmup)
+        rows += _rows(platform_name, params, entry, references, args.warmup, args.paced)
     print()
     print(header)
     for row in rows:
@@ -227,6 +233,7 @@ def _summary(label: str, entry: Entry, phases: list, scenarios: list[str]) -> No
         print(f"{label} [every scenario]: {phase}{verdict(entry.name, goal, wall, cpu)}")
         for line in slowest(phases, scenarios):
             print(f"{label}: slowest {phase.strip() or 'step'}: {line}")
+        print(f"{label}: {gc_summary(phases)}")
     if entry.advance:
         prep_cpu = max(float(p.prepare_cpu.max(initial=0.0)) for p in phases)
         prep_wall = max(float(p.prepare_wall.max(initial=0.0)) for p in phases)
@@ -241,6 +248,32 @@ def _summary(label: str, entry: Entry, phases: list, scenarios: list[str]) -> No
         )
 
 
+def _ipopt_overruns(label: str, ctrl: Controller, phases: PhaseTimes) -> None:
+    """IPOPT's goal (issue 11: never over its budget, an overrun a counted fallback): the
+    steps over the budget by wall time (step 0 included), those still over it without the
+    time the step's thread waited for a CPU (the machine's share), and the solver thread's
+    counts: calls the step stopped waiting for at the budget, and steps that found one still
+    running (both checked fallbacks with status TIME_LIMIT)."""
+    chain = getattr(ctrl, "_chain", None)
+    if getattr(chain, "ipopt", None) is None:
+        return
+    budget = ctrl.budget.budget_s
+    step_time_s = phases.feedback_wall
+    over = step_time_s > budget
+    own = step_time_s - np.nan_to_num(phases.feedback_runq)
+    counts = (
+        f"; abandoned at the budget {chain.abandoned_steps}, found the solver busy "
+        f"{chain.busy_steps}"
+        if getattr(chain, "thread", None) is not None
+        else "; no solver thread"
+    )
+    print(
+        f"{label}: steps over the {1e3 * budget:g} ms budget {int(over.sum())} of "
+        f"{step_time_s.size} (max {1e3 * step_time_s.max():.3f} ms); without the step thread's "
+        f"run-queue wait {int(np.sum(own > budget))} (max {1e3 * own.max():.3f} ms){counts}"
+    )
+
+
 def _platform(name: str) -> PlatformParams | Platform:
     """The paper's PlatformParams for kubela2008 (its published code path), else the preset."""
     return PlatformParams() if name == "kubela2008" else resolve_platform(name)
@@ -252,13 +285,14 @@ def _rows(
     entry: Entry,
     references: dict[str, tuple[object, bool]],
     warmup: int,
+    paced: bool = False,
 ) -> list[str]:
     rows = []
     start = time.perf_counter()
     inner = entry.build()
     build_s = time.perf_counter() - start
     print(f"{platform_name} {entry.name}: built in {build_s:.2f} s; {_size(inner)}")
-    controller = PhaseTimed(inner)
+    controller = PhaseTimed(inner, DT if paced else None)
     plant = PlantConfig(params=params)
     warm, phases = [], []
     for scen, (reference, fits) in references.items():
@@ -284,6 +318,7 @@ def _rows(
             f"{met.peak_friction_effort:7.4f} "
             f"{met.steps_friction_effort_above_1:3d}"
         )
+        _ipopt_overruns(f"{platform_name} {entry.name} [{scen}]", inner, phases[-1])
     _summary(f"{platform_name} {entry.name}", entry, phases, list(references))
     if callable(getattr(inner, "prepare", None)):
         probe = probe_step0(inner, [ref for ref, _ in references.values()])

@@ -7,7 +7,9 @@ per tree, with the offline step budget (so that no solve is stopped by the clock
 are deterministic). Prints every run whose applied voltages or predicted friction efforts
 differ by more than ``--tol`` or whose statuses differ, and the largest differences.
 
-Run: ``python benchmarks/compare_voltages.py /work/main . [--duration 2.0]``.
+``--ipopt`` adds NMPC-IPOPT (slow: a few minutes) to every platform and scenario.
+
+Run: ``python benchmarks/compare_voltages.py /work/main . [--duration 2.0] [--ipopt]``.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 
-def record(out: Path, duration_s: float) -> None:
+def record(out: Path, duration_s: float, ipopt: bool = False) -> None:
     """This process's tree: the closed loops' voltages, efforts and statuses into ``out``."""
     from threadpoolctl import threadpool_limits
 
@@ -51,6 +53,8 @@ def record(out: Path, duration_s: float) -> None:
                 "lmpc-ltv": LinearMPC(ltv),
                 "nmpc-rti": make_controller(ControllerKind.NMPC_RTI, params, opts),
             }
+            if ipopt:
+                ctrls["nmpc-ipopt"] = make_controller(ControllerKind.NMPC, params, opts)
             for sname in list_scenarios():
                 ref = generate_reference(load_scenario(sname), 0.01, params, EnvelopePolicy.PASS)
                 for cname, ctrl in ctrls.items():
@@ -92,6 +96,7 @@ def main() -> None:
     parser.add_argument("trees", nargs=2, type=Path, help="two source trees: before, after")
     parser.add_argument("--duration", type=float, default=2.0, help="seconds per closed loop")
     parser.add_argument("--tol", type=float, default=1e-9, help="report differences above [V]")
+    parser.add_argument("--ipopt", action="store_true", help="NMPC-IPOPT too (slow)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         data = []
@@ -99,14 +104,15 @@ def main() -> None:
             out = Path(tmp) / f"{i}.npz"
             env = dict(os.environ, PYTHONPATH=str(tree.resolve()), OMP_NUM_THREADS="1")
             cmd = [sys.executable, str(Path(__file__).resolve()), "_record", str(out)]
-            subprocess.run([*cmd, str(args.duration)], env=env, cwd=tree, check=True)
+            extra = ["ipopt"] if args.ipopt else []
+            subprocess.run([*cmd, str(args.duration), *extra], env=env, cwd=tree, check=True)
             with np.load(out) as f:
                 data.append({k: f[k] for k in f.files})
     compare(data[0], data[1], args.tol)
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 4 and sys.argv[1] == "_record":
-        record(Path(sys.argv[2]), float(sys.argv[3]))
+    if len(sys.argv) in (4, 5) and sys.argv[1] == "_record":
+        record(Path(sys.argv[2]), float(sys.argv[3]), ipopt=sys.argv[4:] == ["ipopt"])
     else:
         main()

@@ -5,10 +5,23 @@
 ``prepare_next`` (the preparation phase after the voltage is applied, when the closed loop
 runs with ``advance=True``). The sum of a step's feedback and the preparation that follows
 it is what one control period must hold. Used by ``bench_lmpc.py`` and ``bench_nmpc.py``.
+
+Paced runs (``pace_s``): the closed loop runs as fast as it can, so the next step follows a
+returned one after the plant's step only (≈ 1 ms of wall time), not after a control period.
+A controller with work left running after its step returns (IPOPT's solver thread finishing
+an abandoned call) then meets it far sooner than on a robot. With ``pace_s`` the wrapper
+sleeps before each step until its period starts (``pace_s`` after the previous one, counted
+from step 0), outside the timed call, as a real-time loop would.
+
+Two causes of a slow step that are not the controller's work are recorded per step too: the
+time the step's thread spent runnable but waiting for a CPU (the run-queue wait of
+``/proc/thread-self/schedstat``, Linux; NaN elsewhere), and the time Python's cyclic garbage
+collector ran inside the step (``gc.callbacks``) with the oldest generation it collected.
 """
 
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import dataclass
 
@@ -17,12 +30,38 @@ import numpy as np
 GOAL_S = {"LMPC": 1e-3, "NMPC-RTI": 2.5e-3}
 """Issue 11's goals: the max over every step including step 0, per controller [s]."""
 
+_SCHEDSTAT = "/proc/thread-self/schedstat"
+
+
+def run_queue_wait_s() -> float:
+    """The calling thread's total run-queue wait so far [s] (NaN where the kernel has none)."""
+    try:
+        with open(_SCHEDSTAT, "rb") as f:
+            return int(f.read().split()[1]) * 1e-9
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
+class _GCClock:
+    """Thread CPU time of the cyclic collector's runs and the oldest generation collected."""
+
+    def __init__(self) -> None:
+        self.total_s, self.generation, self._start = 0.0, -1, 0.0
+
+    def __call__(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._start = time.thread_time()
+        else:
+            self.total_s += time.thread_time() - self._start
+            self.generation = max(self.generation, int(info.get("generation", -1)))
+
 
 class PhaseTimed:
     """Delegating controller that times ``step`` and (if the inner has it) ``prepare_next``."""
 
-    def __init__(self, inner) -> None:
+    def __init__(self, inner, pace_s: float | None = None) -> None:
         self.inner = inner
+        self.pace_s = pace_s
         self.sample_time_s = inner.sample_time_s
         self.horizon = inner.horizon
         self.name = type(inner).__name__
@@ -31,7 +70,11 @@ class PhaseTimed:
             self.prepare_next = self._prepare_next
 
     def clear(self) -> None:
+        self._period_start: float | None = None
         self.cpu_s: list[float] = []
+        self.runq_s: list[float] = []  # run-queue wait of the step's thread in the step
+        self.gc_s: list[float] = []  # collector CPU time inside the step
+        self.gc_generation: list[int] = []  # oldest generation collected in it, -1: none
         self.prep_cpu_s: list[float] = []
         self.prep_wall_s: list[float] = []
         self.prep_iterations: list[int] = []
@@ -44,10 +87,33 @@ class PhaseTimed:
         return None if prepare is None else prepare(preview, measurement)
 
     def step(self, time_s, measurement, preview):
+        if self.pace_s is not None:
+            self._pace()
+        clock = _GCClock()
+        gc.callbacks.append(clock)
+        runq = run_queue_wait_s()
         start = time.thread_time()
-        result = self.inner.step(time_s, measurement, preview)
-        self.cpu_s.append(time.thread_time() - start)
+        try:
+            result = self.inner.step(time_s, measurement, preview)
+        finally:
+            self.cpu_s.append(time.thread_time() - start)
+            self.runq_s.append(run_queue_wait_s() - runq)
+            gc.callbacks.remove(clock)
+            self.gc_s.append(clock.total_s)
+            self.gc_generation.append(clock.generation)
         return result
+
+    def _pace(self) -> None:
+        """Sleep until this step's period starts (the first step: now)."""
+        now = time.perf_counter()
+        if self._period_start is None or not self.cpu_s:
+            self._period_start = now
+            return
+        self._period_start += self.pace_s
+        if self._period_start > now:
+            time.sleep(self._period_start - now)
+        else:
+            self._period_start = now  # late: the next period counts from here
 
     def _prepare_next(self, result, preview):
         wall, cpu = time.perf_counter(), time.thread_time()
@@ -69,6 +135,9 @@ class PhaseTimes:
     prepare_cpu: np.ndarray
     prepare_iterations: np.ndarray
     feedback_iterations: np.ndarray | None = None
+    feedback_runq: np.ndarray | None = None
+    feedback_gc: np.ndarray | None = None
+    feedback_gc_generation: np.ndarray | None = None
 
     @property
     def period_wall(self) -> np.ndarray:
@@ -96,6 +165,9 @@ def collect(
         np.asarray(timed.prep_cpu_s, dtype=float),
         np.asarray(timed.prep_iterations, dtype=int),
         None if iterations is None else np.asarray(iterations, dtype=int),
+        np.asarray(timed.runq_s, dtype=float),
+        np.asarray(timed.gc_s, dtype=float),
+        np.asarray(timed.gc_generation, dtype=int),
     )
 
 
@@ -126,9 +198,33 @@ def slowest(phases: list[PhaseTimes], names: list[str], count: int = 3) -> list[
             before = "no split"
         out.append(
             f"{name} k={k}: cpu {1e3 * cpu:.3f} ms, wall {1e3 * p.feedback_wall[k]:.3f} ms, "
-            f"{its} it., {before}"
+            f"{its} it., {before}{interference(p, k)}"
         )
     return out
+
+
+def interference(p: PhaseTimes, k: int) -> str:
+    """Step k's run-queue wait and garbage collection, as text ("" when it had neither)."""
+    text = ""
+    if p.feedback_runq is not None and p.feedback_runq[k] > 0:
+        text += f"; waited for a CPU {1e3 * p.feedback_runq[k]:.3f} ms"
+    if p.feedback_gc is not None and p.feedback_gc_generation[k] >= 0:
+        gen = p.feedback_gc_generation[k]
+        text += f"; GC (generation {gen}) {1e3 * p.feedback_gc[k]:.3f} ms"
+    return text
+
+
+def gc_summary(phases: list[PhaseTimes]) -> str:
+    """Steps with a collection inside, the generations and the collector's CPU time in them."""
+    gens = np.concatenate([p.feedback_gc_generation for p in phases])
+    gcs = np.concatenate([p.feedback_gc for p in phases])
+    hit = gens >= 0
+    if not hit.any():
+        return f"GC inside a step: none in {gens.size} steps"
+    return (
+        f"GC inside a step: {int(hit.sum())} of {gens.size} steps (generation 2 in "
+        f"{int(np.sum(gens == 2))}), collector CPU max {1e3 * gcs.max():.3f} ms"
+    )
 
 
 def verdict(label: str, goal_s: float, wall_max_s: float, cpu_max_s: float) -> str:
