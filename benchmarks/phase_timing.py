@@ -16,12 +16,16 @@ from step 0), outside the timed call, as a real-time loop would.
 Two causes of a slow step that are not the controller's work are recorded per step too: the
 time the step's thread spent runnable but waiting for a CPU (the run-queue wait of
 ``/proc/thread-self/schedstat``, Linux; NaN elsewhere), and the time Python's cyclic garbage
-collector ran inside the step (``gc.callbacks``) with the oldest generation it collected.
+collector ran inside the step (``gc.callbacks``) with the oldest generation it collected;
+beside them the step thread's involuntary context switches and minor page faults
+(``getrusage(RUSAGE_THREAD)``, Linux). On this kernel (no IRQ time accounting) interrupts
+served during a step count as its thread's CPU time; hypervisor steal does not.
 """
 
 from __future__ import annotations
 
 import gc
+import resource
 import time
 from dataclasses import dataclass
 
@@ -31,6 +35,15 @@ GOAL_S = {"LMPC": 1e-3, "NMPC-RTI": 2.5e-3}
 """Issue 11's goals: the max over every step including step 0, per controller [s]."""
 
 _SCHEDSTAT = "/proc/thread-self/schedstat"
+_RUSAGE_THREAD = getattr(resource, "RUSAGE_THREAD", None)
+
+
+def _switches_and_faults() -> tuple[int, int]:
+    """The calling thread's involuntary context switches and minor faults so far."""
+    if _RUSAGE_THREAD is None:
+        return 0, 0
+    usage = resource.getrusage(_RUSAGE_THREAD)
+    return usage.ru_nivcsw, usage.ru_minflt
 
 
 def run_queue_wait_s() -> float:
@@ -75,6 +88,8 @@ class PhaseTimed:
         self.runq_s: list[float] = []  # run-queue wait of the step's thread in the step
         self.gc_s: list[float] = []  # collector CPU time inside the step
         self.gc_generation: list[int] = []  # oldest generation collected in it, -1: none
+        self.preempted: list[int] = []  # involuntary context switches in the step
+        self.faults: list[int] = []  # minor page faults in the step
         self.prep_cpu_s: list[float] = []
         self.prep_wall_s: list[float] = []
         self.prep_iterations: list[int] = []
@@ -91,13 +106,16 @@ class PhaseTimed:
             self._pace()
         clock = _GCClock()
         gc.callbacks.append(clock)
-        runq = run_queue_wait_s()
+        runq, (switches, faults) = run_queue_wait_s(), _switches_and_faults()
         start = time.thread_time()
         try:
             result = self.inner.step(time_s, measurement, preview)
         finally:
             self.cpu_s.append(time.thread_time() - start)
             self.runq_s.append(run_queue_wait_s() - runq)
+            switches_after, faults_after = _switches_and_faults()
+            self.preempted.append(switches_after - switches)
+            self.faults.append(faults_after - faults)
             gc.callbacks.remove(clock)
             self.gc_s.append(clock.total_s)
             self.gc_generation.append(clock.generation)
@@ -138,6 +156,8 @@ class PhaseTimes:
     feedback_runq: np.ndarray | None = None
     feedback_gc: np.ndarray | None = None
     feedback_gc_generation: np.ndarray | None = None
+    feedback_preempted: np.ndarray | None = None
+    feedback_faults: np.ndarray | None = None
 
     @property
     def period_wall(self) -> np.ndarray:
@@ -168,6 +188,8 @@ def collect(
         np.asarray(timed.runq_s, dtype=float),
         np.asarray(timed.gc_s, dtype=float),
         np.asarray(timed.gc_generation, dtype=int),
+        np.asarray(timed.preempted, dtype=int),
+        np.asarray(timed.faults, dtype=int),
     )
 
 
@@ -208,6 +230,10 @@ def interference(p: PhaseTimes, k: int) -> str:
     text = ""
     if p.feedback_runq is not None and p.feedback_runq[k] > 0:
         text += f"; waited for a CPU {1e3 * p.feedback_runq[k]:.3f} ms"
+    if p.feedback_preempted is not None and p.feedback_preempted[k] > 0:
+        text += f"; preempted {p.feedback_preempted[k]}×"
+    if p.feedback_faults is not None and p.feedback_faults[k] > 0:
+        text += f"; {p.feedback_faults[k]} page faults"
     if p.feedback_gc is not None and p.feedback_gc_generation[k] >= 0:
         gen = p.feedback_gc_generation[k]
         text += f"; GC (generation {gen}) {1e3 * p.feedback_gc[k]:.3f} ms"
