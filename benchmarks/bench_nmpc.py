@@ -31,8 +31,16 @@ in one process so that the platforms' step times compare (mecanum4: 4 wheels, st
 7, N = 25; NLP and QP sizes printed per controller). JIT variants and the LMPC run on the paper
 robot only (the LMPC is skipped, with a note, where it does not take the platform).
 
+Per IPOPT run, issue 11's goal (never over its budget, an overrun a counted fallback): the
+steps over the budget by wall time from the step's call to its return, the same without the
+time the step's thread waited for a CPU, and the solver thread's counts (calls abandoned at the
+budget, steps that found one still running). ``--paced`` starts each step a control period
+after the previous one in wall time (:class:`phase_timing.PhaseTimed`), as on a robot: unpaced,
+the next step follows ≈ 1 ms after a returned one and finds an abandoned IPOPT call still
+running far more often than a real-time loop would. IPOPT's goal is judged paced.
+
 Run: ``python benchmarks/bench_nmpc.py [--no-jit] [--scenarios paper_step spin_translate]
-[--platforms kubela2008 mecanum4]``. JIT variants compile with the system C compiler at
+[--platforms kubela2008 mecanum4] [--paced]``. JIT variants compile with the system C compiler at
 construction (10–60 s each).
 """
 
