@@ -134,6 +134,23 @@ def test_a_stalled_call_does_not_hold_the_step_then_the_controller_recovers(monk
         assert any(r.iterations > 0 for r in recovered)
 
 
+def test_an_exception_inside_the_call_is_a_failed_solve_not_a_crash():
+    ctrl = _ipopt(OFFLINE_STEP_BUDGET_S)
+    ctrl.prepare(held_preview(0, N))
+    first = ctrl.step(0.0, _at_rest(), held_preview(0, N))
+
+    def broken() -> None:
+        raise RuntimeError("inside IPOPT")
+
+    ctrl._chain.thread._eval = broken
+    result = ctrl.step(DT, first.predicted_states[1], held_preview(1, N))
+    assert result.status is SolverStatus.NUMERICAL_ERROR
+    assert result.fallback in (FallbackKind.SHIFTED_PLAN, FallbackKind.SAFE_BRAKE)
+    assert np.all(np.abs(result.voltages) <= ctrl.model.supply_voltage_v)
+    assert ctrl._chain.thread.alive  # the thread goes on
+    ctrl.close()
+
+
 def test_an_abandoned_iterate_becomes_the_warm_start_shifted_by_its_age():
     """The collected call's iterate is shifted once per sample since the call (two here),
     as a stopped iterate is once in the synchronous chain; a failed one is not taken."""

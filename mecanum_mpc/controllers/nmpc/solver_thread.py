@@ -36,6 +36,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from mecanum_mpc.controllers.base import SolverStatus
 from mecanum_mpc.controllers.nmpc.solvers import IterationDeadline, _Solution, ipopt_solution
 from mecanum_mpc.controllers.nmpc.transcription import TrackingOCP
 
@@ -95,7 +96,7 @@ class IpoptThread:
 
     # The thread ----------------------------------------------------------------------------
     def _serve(self) -> None:
-        cond, evaluate = self._cond, self._eval
+        cond = self._cond
         while True:
             with cond:
                 while not self._job and not self._closed:
@@ -106,8 +107,8 @@ class IpoptThread:
             error = None
             start = time.perf_counter()
             try:
-                evaluate()
-            except BaseException as exc:  # handed to the collecting step; the thread goes on
+                self._eval()
+            except Exception as exc:  # handed to the collecting step; the thread goes on
                 error = exc
             elapsed = time.perf_counter() - start
             with cond:
@@ -193,11 +194,14 @@ class IpoptThread:
         return self._take()
 
     def _take(self) -> _Solution:
-        """The returned call's solution record (outputs copied, IPOPT's statistics read)."""
+        """The returned call's solution record (outputs copied, IPOPT's statistics read); an
+        exception inside the call is a ``NUMERICAL_ERROR`` without an iterate (the checked
+        fallback follows; ``strict`` raises there)."""
         error, self._error = self._error, None
-        if error is not None:
-            raise error
         out = self._out
+        if error is not None:  # CasADi raised inside the call: a failed solve, not a crash
+            nan = np.full_like(out["x"], np.nan)
+            return _Solution(nan, None, None, SolverStatus.NUMERICAL_ERROR, 0, self._elapsed)
         return ipopt_solution(
             self._buffer.stats(),
             out["x"].copy(),
