@@ -5,9 +5,10 @@ What must hold:
   the same chain calling IPOPT synchronously, bit for bit;
 - a stalled call (its iteration callback held for far longer than the budget) does not hold
   the step: it returns within the budget plus a small bound, with the checked fallback, the
-  ``TIME_LIMIT`` status and the count; the steps while the call still runs do not wait for it
-  (counted as busy); once the thread is free the controller solves again, warm from the
-  abandoned call's iterate shifted by the samples since it was made;
+  ``TIME_LIMIT`` status and the count; a step while the call still runs waits for it only
+  within its own budget (counted as busy if it is still running then); once the thread is free
+  the controller solves again, warm from the abandoned call's iterate shifted by the samples
+  since it was made, in the very next step if the call returns within that step's budget;
 - the model check and the brake run in the step's thread while IPOPT runs on the solver
   thread, with the results of running them alone;
 - no solver thread outlives ``close``, the context manager, ``reset`` leaves none running,
@@ -66,10 +67,11 @@ def test_offline_budget_gives_the_synchronous_voltages_bit_for_bit():
 
 
 class _Stall:
-    """Hold the first iteration callback after :meth:`arm` for ``STALL_S`` (the GIL released,
+    """Hold the first iteration callback after :meth:`arm` for ``seconds`` (the GIL released,
     as inside a long IPOPT iteration)."""
 
-    def __init__(self) -> None:
+    def __init__(self, seconds: float = STALL_S) -> None:
+        self.seconds = seconds
         self.armed = threading.Event()
         self.done = threading.Event()
 
@@ -79,7 +81,7 @@ class _Stall:
         def eval_(deadline: solvers.IterationDeadline, arg: list) -> list[int]:
             if self.armed.is_set():
                 self.armed.clear()
-                time.sleep(STALL_S)
+                time.sleep(self.seconds)
                 self.done.set()
             return original(deadline, arg)
 
@@ -113,13 +115,13 @@ def test_a_stalled_call_does_not_hold_the_step_then_the_controller_recovers(monk
         assert chain.status_counts[SolverStatus.TIME_LIMIT] == 1
         assert chain.thread.busy  # the call is still held in its callback
 
-        # The next step finds the call still running and does not wait for it.
+        # The next step finds the call still running and waits only within its own budget.
         start = time.perf_counter()
         busy = ctrl.step(2 * DT, x1, held_preview(2, N))
         assert time.perf_counter() - start < BUDGET_S + SLACK_S
         assert busy.status is SolverStatus.TIME_LIMIT
         assert busy.iterations == 0
-        assert busy.solve_time_s == 0.0
+        assert busy.solve_time_s < BUDGET_S + SLACK_S  # the time it waited
         assert busy.fallback is not FallbackKind.NONE
         assert chain.busy_steps == 1
         assert busy.fallback_count == stalled.fallback_count + 1
@@ -132,6 +134,32 @@ def test_a_stalled_call_does_not_hold_the_step_then_the_controller_recovers(monk
         recovered = [ctrl.step((3 + k) * DT, x1, held_preview(3 + k, N)) for k in range(5)]
         assert chain.busy_steps == 1
         assert any(r.iterations > 0 for r in recovered)
+
+
+@pytest.mark.filterwarnings("ignore::mecanum_mpc.controllers.budget.RealTimeWarning")
+def test_a_call_that_returns_within_the_next_budget_lets_that_step_solve(monkeypatch):
+    """Stalled for 1.1 budgets: abandoned at the first budget, back within the next step's
+    (called at once, as an unpaced closed loop does), which then solves with what is left."""
+    stall = _Stall(1.1 * BUDGET_S)
+    stall.install(monkeypatch)
+    with _ipopt() as ctrl:
+        chain = ctrl._chain
+        ctrl.prepare(held_preview(0, N))
+        first = ctrl.step(0.0, _at_rest(), held_preview(0, N))
+        x1 = first.predicted_states[1]
+        stall.armed.set()
+        stalled = ctrl.step(DT, x1, held_preview(1, N))
+        assert stalled.status is SolverStatus.TIME_LIMIT
+        assert chain.abandoned_steps == 1
+        start = time.perf_counter()
+        after = ctrl.step(2 * DT, x1, held_preview(2, N))
+        assert time.perf_counter() - start < BUDGET_S + SLACK_S
+        assert stall.done.is_set()
+        assert chain.busy_steps == 0  # it waited for the call instead of falling back at once
+        # It collected the call and made its own (finished, or abandoned in turn when the
+        # machine left it too little of its budget).
+        assert chain._late_age is None or chain.abandoned_steps == 2
+        assert np.all(np.abs(after.voltages) <= ctrl.model.supply_voltage_v)
 
 
 def test_an_exception_inside_the_call_is_a_failed_solve_not_a_crash():

@@ -29,17 +29,19 @@ predicts the next); a stopped solve is a counted fallback (``TIME_LIMIT``). The 
 before its first iteration check (CasADi's call, IPOPT's initialisation, the first evaluations
 and factorisation with MUMPS's analysis), a long iteration and preemption cannot be stopped
 that way, so IPOPT runs on the controller's solver thread
-(:class:`~mecanum_mpc.controllers.nmpc.solver_thread.IpoptThread`) and the step waits for it
-at most until the budget less :data:`_IPOPT_WAIT_SHARE` of the reserve. A call not back by
-then is *abandoned*: told to stop at its next iteration check, and the step takes the checked
-fallback (status ``TIME_LIMIT``, the time waited as its solve time, counted in
-``fallback_count`` and :attr:`NMPCSolveChain.abandoned_steps`). The steps that find the
-abandoned call still running do not wait for it either: checked fallback, ``TIME_LIMIT`` with
-0 iterations and 0 s solve time, counted in :attr:`NMPCSolveChain.busy_steps`. The first step
-that finds the thread free collects the abandoned result and uses it for one thing only, the
-warm start, and only if it is finite and not a failure (solved, acceptable, or stopped by a
-cap) and less than N samples old: shifted by the samples since its call, as a stopped iterate
-is in the synchronous chain, so that a solve that cannot finish within one budget (a cold start
+(:class:`~mecanum_mpc.controllers.nmpc.solver_thread.IpoptThread`) and the step waits for it at
+most until the budget less :data:`_IPOPT_WAIT_SHARE` of the reserve. A call not back by then is
+*abandoned*: told to stop at its next iteration check, and the step takes the checked fallback
+(status ``TIME_LIMIT``, the time waited as its solve time, counted in ``fallback_count`` and
+:attr:`NMPCSolveChain.abandoned_steps`). A step that finds the abandoned call still running
+waits for it only within its own budget (until the iteration deadline, budget less half the
+reserve), so no overrun moves into it: if the call has not returned by then, checked fallback,
+``TIME_LIMIT`` with 0 iterations and the time waited as its solve time, counted in
+:attr:`NMPCSolveChain.busy_steps`; if it has, the step solves with what its budget has left. The
+step that finds the thread free collects the abandoned result and uses it for one thing only,
+the warm start, and only if it is finite and not a failure (solved, acceptable, or stopped by a
+cap) and less than N samples old: shifted by the samples since its call, as a stopped iterate is
+in the synchronous chain, so that a solve that cannot finish within one budget (a cold start
 after braking) still progresses from step to step. Its inputs are never applied: they were
 planned from a measured state samples old, and that step has already been answered. Otherwise
 the step solves warm from the last accepted solution (shifted with the plan) or cold after a
@@ -133,7 +135,8 @@ class NMPCSolveChain:
     status_counts : solver statuses since ``reset``
     thread : IPOPT's solver thread (NonlinearMPC sets it with the solver it built) or None
     abandoned_steps : steps since ``reset`` that stopped waiting for IPOPT's call at the budget
-    busy_steps : steps since ``reset`` that found an abandoned call still running
+    busy_steps : steps since ``reset`` whose abandoned call was still running at their own
+        iteration deadline (they fell back without a solve)
     """
 
     def __init__(
@@ -222,27 +225,26 @@ class NMPCSolveChain:
 
     def _solve_on_thread(self, guess: FloatArray, p: FloatArray, start: float) -> _Solution:
         """The step's IPOPT call on the solver thread, waited for until the budget less
-        :data:`_IPOPT_WAIT_SHARE` of the reserve; while an abandoned call runs, none."""
-        thread = self.thread
+        :data:`_IPOPT_WAIT_SHARE` of the reserve; none if an abandoned call still runs at
+        the iteration deadline."""
+        thread, budget = self.thread, self.budget
+        end = start + budget.budget_s
+        stop_before = end - _IPOPT_RETURN_SHARE * budget.reserve_s
+        wait_until = end - _IPOPT_WAIT_SHARE * budget.reserve_s
+        began = time.perf_counter()
         if self._late_age is not None:
             self._late_age += 1
-            late = thread.collect()
-            if late is None:  # the abandoned call is still running: do not wait for it
+            # The abandoned call is waited for within this step's own budget only, and this
+            # step's solve gets what is left: no overrun moves into it.
+            if not thread.wait(stop_before):
                 self.busy_steps += 1
-                return self._no_solution(0.0)
-            if self._adopt_late(late, self._late_age):
+                return self._no_solution(time.perf_counter() - began)
+            late = thread.collect()
+            if late is not None and self._adopt_late(late, self._late_age):
                 guess = self.w_guess
             self._late_age = None
-        budget = self.budget
-        end = start + budget.budget_s
-        began = time.perf_counter()
         sol = thread.solve(
-            guess,
-            p,
-            self.lam_w,
-            self.lam_g,
-            stop_before=end - _IPOPT_RETURN_SHARE * budget.reserve_s,
-            wait_until=end - _IPOPT_WAIT_SHARE * budget.reserve_s,
+            guess, p, self.lam_w, self.lam_g, stop_before=stop_before, wait_until=wait_until
         )
         if sol is None:
             self._late_age = 0

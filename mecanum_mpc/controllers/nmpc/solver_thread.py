@@ -172,6 +172,13 @@ class IpoptThread:
                 return None
         return self._take()
 
+    def wait(self, until: float) -> bool:
+        """Wait for a running call at most until ``until`` (``time.perf_counter()`` [s]);
+        whether the thread is free of it."""
+        with self._cond:
+            timeout = max(until - time.perf_counter(), 0.0)
+            return self._cond.wait_for(lambda: not self._running, timeout)
+
     def collect(self) -> _Solution | None:
         """The result of the last abandoned call once it has returned (then the thread is
         free), else None (still running, or nothing abandoned)."""
