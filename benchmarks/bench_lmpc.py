@@ -29,7 +29,9 @@ closed-loop metrics. For each DAQP variant, the commanded voltages' difference t
 (OSQP) on the same closed loops and both metrics side by side ("QP" rows: the solver's own
 time, OSQP's or DAQP's).
 Per variant, issue 11's goal (max over every step including step 0 <= 1 ms) in wall and thread
-CPU time.
+CPU time, and the slowest steps with what else happened in them: the time their thread waited
+for a CPU, involuntary switches, page faults and any garbage collection
+(:mod:`phase_timing`), and how many steps had a collection inside.
 
 Run: ``python benchmarks/bench_lmpc.py [--horizons 10 25 50]
 [--scenarios figure_eight aggressive | all] [--variants lmpc-op lmpc-op-daqp …]``. Issue 15's
