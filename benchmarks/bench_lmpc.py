@@ -31,7 +31,9 @@ daqp_ldp`). For each DAQP variant, the commanded voltages' difference to ``lmpc-
 (OSQP) on the same closed loops and both metrics side by side ("QP" rows: the solver's own
 time, OSQP's or DAQP's).
 Per variant, issue 11's goal (max over every step including step 0 <= 1 ms) in wall and thread
-CPU time.
+CPU time, and the slowest steps with what else happened in them: the time their thread waited
+for a CPU, involuntary switches, page faults and any garbage collection
+(:mod:`phase_timing`), and how many steps had a collection inside.
 
 Run: ``python benchmarks/bench_lmpc.py [--horizons 10 25 50]
 [--scenarios figure_eight aggressive | all] [--variants lmpc-op lmpc-op-daqp …]``. Issue 15's
@@ -48,7 +50,15 @@ from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
-from phase_timing import GOAL_S, PhaseTimed, PhaseTimes, collect, verdict
+from phase_timing import (
+    GOAL_S,
+    PhaseTimed,
+    PhaseTimes,
+    collect,
+    gc_summary,
+    interference,
+    verdict,
+)
 from step0_probe import probe_step0
 from threadpoolctl import threadpool_limits
 
@@ -138,13 +148,18 @@ def run(
 def slowest(logs: list[ClosedLoopLog], phases: list[PhaseTimes], count: int = 5) -> str:
     """The slowest steps by thread CPU time: scenario, step, CPU [ms] and iterations."""
     rows = [
-        (float(t), log.scenario, k, int(log.iterations[k]))
+        (float(t), log.scenario, k, int(log.iterations[k]), p)
         for log, p in zip(logs, phases, strict=True)
         for k, t in enumerate(p.feedback_cpu)
     ]
-    rows.sort(reverse=True)
-    return "slowest (cpu): " + ", ".join(
-        f"{name}[{k}] {1e3 * t:.2f} ms {it} it." for t, name, k, it in rows[:count]
+    rows.sort(key=lambda row: -row[0])
+    return (
+        "slowest (cpu): "
+        + ", ".join(
+            f"{name}[{k}] {1e3 * t:.2f} ms {it} it.{interference(p, k)}"
+            for t, name, k, it, p in rows[:count]
+        )
+        + f"; {gc_summary(phases)}"
     )
 
 
