@@ -11,7 +11,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mecanum_mpc.controllers.daqp_workspace import DAQPSettings
 from mecanum_mpc.controllers.discretization import Discretization
+from mecanum_mpc.controllers.qp_solver import QPSolver
 from mecanum_mpc.controllers.tuning import MPCTuning, TrackingMode
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform import Platform
@@ -122,6 +124,11 @@ class RTISettings:
         primal and dual residuals. With it 127 of the 1292 recorded QPs hit ``qp_max_iter``
         (100), without it 59 (mean 21 instead of 29 iterations), and the solutions are no
         further from the exact ones (u_0 error median 1.3e-6 V, p95 0.025 V vs 0.041 V).
+    qp_solver : ``OSQP`` (default: the sparse QP, every published number; the settings above)
+        or ``DAQP``: the QP condensed and solved by DAQP's dual active set
+        (:mod:`~mecanum_mpc.controllers.nmpc.rti_condensed`; shooting discretisations only)
+    daqp : DAQP's settings for ``qp_solver=DAQP`` (its ``iter_limit`` is the per-QP cap;
+        ``eps_abs``, ``eps_rel`` and the ``qp_*`` OSQP settings above do not apply)
     """
 
     eps_abs: float = 1e-4
@@ -133,8 +140,14 @@ class RTISettings:
     qp_adaptive_rho_interval: int = 50
     qp_check_termination: int = 10
     qp_check_dualgap: bool = False
+    qp_solver: QPSolver = QPSolver.OSQP
+    daqp: DAQPSettings = field(default_factory=DAQPSettings)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.qp_solver, QPSolver):
+            raise ValueError(f"qp_solver must be a QPSolver, got {self.qp_solver!r}")
+        if not isinstance(self.daqp, DAQPSettings):
+            raise ValueError(f"daqp must be a DAQPSettings, got {self.daqp!r}")
         for name in ("eps_abs", "eps_rel"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0.0):
@@ -244,6 +257,12 @@ class NMPCConfig:
             )
         if self.track is TrackingMode.POSE:
             self._check_pose_mode()
+        if (
+            self.solver is NMPCSolver.RTI
+            and self.rti.qp_solver is QPSolver.DAQP
+            and self.resolved_discretization is Discretization.COLLOCATION
+        ):
+            raise ValueError("the RTI's DAQP solver (condensed QP) needs a shooting discretisation")
         degree = self.collocation_degree
         if isinstance(degree, bool) or not isinstance(degree, int) or not 1 <= degree <= 9:
             raise ValueError(f"collocation_degree must be an integer in 1..9, got {degree!r}")

@@ -90,6 +90,7 @@ from mecanum_mpc.controllers.nmpc.jit_cache import default_jit_cache_dir
 from mecanum_mpc.controllers.nmpc.pose_input import PoseInput
 from mecanum_mpc.controllers.nmpc.pose_state import validate_pose
 from mecanum_mpc.controllers.nmpc.rti import RealTimeIteration
+from mecanum_mpc.controllers.nmpc.rti_condensed import CondensedRealTimeIteration
 from mecanum_mpc.controllers.nmpc.solve_chain import (  # re-exported: export/rti.py imports it
     _SQP_CONVERGED_STEP,  # noqa: F401
     NMPCSolveChain,
@@ -102,6 +103,7 @@ from mecanum_mpc.controllers.nmpc.solvers import (
     terminal_riccati_weight,
 )
 from mecanum_mpc.controllers.nmpc.transcription import TrackingOCP
+from mecanum_mpc.controllers.qp_solver import QPSolver
 from mecanum_mpc.controllers.supervision import MeasurementSupervisor, supervised
 from mecanum_mpc.controllers.tuning import TrackingMode
 from mecanum_mpc.model import Coordinates, PlatformModel
@@ -181,6 +183,10 @@ class NonlinearMPC:
         self.budget = StepBudget(budget, reserve * budget, self.name)
         if config.solver is NMPCSolver.IPOPT:
             self._ipopt = self._build_ipopt()
+        elif config.rti.qp_solver is QPSolver.DAQP:
+            self._rti = CondensedRealTimeIteration(
+                self.ocp, settings=config.rti.daqp, **self._jit_arguments(config)
+            )
         else:
             self._rti = RealTimeIteration(
                 self.ocp,
@@ -232,6 +238,16 @@ class NonlinearMPC:
         self.supervisor = MeasurementSupervisor(self.model, self.sample_time_s, tuning.supervision)
         self.reset()
         self._prepare()
+
+    def _jit_arguments(self, config: NMPCConfig) -> dict[str, object]:
+        """The JIT keywords of the condensed RTI (those of the OSQP one, inline above)."""
+        cache = (config.jit_cache_dir or default_jit_cache_dir()) if config.jit_cache else None
+        return {
+            "jit": config.jit,
+            "jit_flags": config.jit_flags,
+            "jit_directory": self._jit_dir,
+            "jit_cache_dir": cache,
+        }
 
     def _prepare(self) -> None:
         """One solve at rest at construction, so that no step pays for first-use costs.

@@ -158,6 +158,40 @@ class RealTimeIteration:
         check_termination: int = 10,
         check_dualgap: bool = False,
     ) -> None:
+        self._build_qp_data(ocp, jit, jit_flags, jit_directory, jit_cache_dir)
+        self._solver = OSQPWorkspace(
+            self._P,
+            np.zeros(ocp.layout.n_w),
+            self._A_template,
+            -np.ones(self._l.shape[0]),
+            np.ones(self._l.shape[0]),
+            {
+                "eps_abs": eps_abs,
+                "eps_rel": eps_rel,
+                "max_iter": max_iter,
+                "polishing": False,
+                "warm_starting": True,
+                "verbose": False,
+                "check_termination": check_termination,
+                "adaptive_rho": True,
+                "adaptive_rho_interval": adaptive_rho_interval,
+                "scaling": scaling,
+                "check_dualgap": check_dualgap,
+            },
+        )
+        self._status_map = STATUS_MAP
+        self._finish_setup(self._solver.infinity, max_iter)
+
+    def _build_qp_data(
+        self,
+        ocp: TrackingOCP,
+        jit: bool,
+        jit_flags: tuple[str, ...],
+        jit_directory: str | None,
+        jit_cache_dir: str | None,
+    ) -> None:
+        """The QP-data function, the constant Hessian P, the rows' bounds and A's pattern
+        (shared by the OSQP and the condensed DAQP iteration)."""
         self.ocp = ocp
         w, p = ocp.w, ocp.p
         n_w = ocp.layout.n_w
@@ -181,28 +215,12 @@ class RealTimeIteration:
             (a_data, self._a_sparsity.row(), self._a_sparsity.colind()),
             shape=(self._a_sparsity.size1(), self._a_sparsity.size2()),
         )
-        self._solver = OSQPWorkspace(
-            self._P,
-            np.zeros(n_w),
-            self._A_template,
-            -np.ones(self._l.shape[0]),
-            np.ones(self._l.shape[0]),
-            {
-                "eps_abs": eps_abs,
-                "eps_rel": eps_rel,
-                "max_iter": max_iter,
-                "polishing": False,
-                "warm_starting": True,
-                "verbose": False,
-                "check_termination": check_termination,
-                "adaptive_rho": True,
-                "adaptive_rho_interval": adaptive_rho_interval,
-                "scaling": scaling,
-                "check_dualgap": check_dualgap,
-            },
-        )
-        # The raw OSQP calls take bounds within ±OSQP_INFTY (what the Python wrapper clips to).
-        big = self._solver.infinity
+
+    def _finish_setup(self, big: float, max_iter: int) -> None:
+        """Bounds clipped to the solver's infinity, the step's buffers, the dual shift and
+        the initial rows (after the QP solver is built)."""
+        ocp, n_w, p = self.ocp, self.ocp.layout.n_w, self.ocp.p
+        # The raw solver calls take bounds within ±infinity (what OSQP's wrapper clips to).
         self._l = np.clip(self._l, -big, big)
         self._u = np.clip(self._u, -big, big)
         self._residual = np.zeros(self._l.shape[0])
@@ -397,7 +415,7 @@ class RealTimeIteration:
 
     def _result(self, w_lin: FloatArray, out: SolveOutcome, start: float) -> RTIResult:
         """The new iterate w̄ + Δ of a QP solve (not finite: w̄, NUMERICAL_ERROR)."""
-        status = STATUS_MAP.get(out.status, SolverStatus.NUMERICAL_ERROR)
+        status = self._status_map.get(out.status, SolverStatus.NUMERICAL_ERROR)
         dw = out.x
         finite = math.isfinite(dw.sum())
         if status in (SolverStatus.SOLVED, SolverStatus.SOLVED_INACCURATE) and not finite:
