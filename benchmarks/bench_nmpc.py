@@ -19,6 +19,11 @@ planned |u|/U_max before any clip, driver clips, peak demanded friction effort b
 intervals above 1). Per controller, step 0 when the measurement differs from the prepared one
 (``step0_probe.py``: prepared at rest, measured with sensor noise, so step 0 solves).
 
+Variants ``NMPC-RTI (DAQP)`` and ``NMPC-RTI (DAQP)+advance`` (issue 15): the RTI with its QP
+condensed and solved by DAQP (``RTISettings(qp_solver=QPSolver.DAQP)``), without and with the
+split (its preparation: QP data, condensing, DAQP's factorisation; its feedback: the condensed
+vectors moved by the measured x0 and a solve from the kept working set).
+
 Variants ``LMPC+advance`` and ``NMPC-RTI+advance``: the same controllers with the
 feedback/preparation split (the closed loop calls ``prepare_next`` after each voltage); their
 step columns are the feedback phase, and a line per controller gives the preparation phase
@@ -52,6 +57,8 @@ from mecanum_mpc.closed_loop import run_closed_loop
 from mecanum_mpc.controllers.base import Controller
 from mecanum_mpc.controllers.discretization import Discretization
 from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
+from mecanum_mpc.controllers.nmpc.config import RTISettings
+from mecanum_mpc.controllers.qp_solver import QPSolver
 from mecanum_mpc.envelope import capability_envelope
 from mecanum_mpc.metrics import compute_metrics
 from mecanum_mpc.params import PlatformParams
@@ -96,6 +103,8 @@ def _controllers(jit: bool, params: PlatformParams | Platform) -> list[Entry]:
             lambda: NonlinearMPC(NMPCConfig(params=params, solver=NMPCSolver.RTI)),
             True,
         ),
+        Entry("NMPC-RTI (DAQP)", lambda: _daqp_rti(params)),
+        Entry("NMPC-RTI (DAQP)+advance", lambda: _daqp_rti(params), True),
         Entry(
             "NMPC-RTI-REDUCED",
             lambda: NonlinearMPC(
@@ -116,6 +125,12 @@ def _controllers(jit: bool, params: PlatformParams | Platform) -> list[Entry]:
             ),
         ]
     return entries
+
+
+def _daqp_rti(params: PlatformParams | Platform) -> NonlinearMPC:
+    """The RTI with its QP condensed and solved by DAQP (issue 15)."""
+    rti = RTISettings(qp_solver=QPSolver.DAQP)
+    return NonlinearMPC(NMPCConfig(params=params, solver=NMPCSolver.RTI, rti=rti))
 
 
 def _references(
@@ -173,7 +188,7 @@ def main() -> None:
     args = parser.parse_args()
     print(f"N = 25, dt = {DT * 1e3:g} ms, plant: full simulator, nominal parameters")
     header = (
-        f"{'platform':10s} {'controller':17s} {'scenario':16s} {'fits':>4s} "
+        f"{'platform':10s} {'controller':23s} {'scenario':16s} {'fits':>4s} "
         f"{'med ms':>7s} {'p99 ms':>7s} "
         f"{'max ms':>7s} {'max0 ms':>7s} {'st0 ms':>7s} {'cpu99':>7s} {'cpumax0':>7s} "
         f"{'TL':>3s} {'it med':>6s} {'fb':>3s} "
@@ -227,12 +242,23 @@ def _summary(label: str, entry: Entry, phases: list, scenarios: list[str]) -> No
         print(f"{label} [every scenario]: {phase}{verdict(entry.name, goal, wall, cpu)}")
         for line in slowest(phases, scenarios):
             print(f"{label}: slowest {phase.strip() or 'step'}: {line}")
+    feedback_cpu = np.concatenate([p.feedback_cpu for p in phases]) * 1e3
+    phase = "feedback " if entry.advance else "step "
+    print(
+        f"{label}: thread CPU [ms] {phase}median {np.median(feedback_cpu):.3f} / p99 "
+        f"{np.percentile(feedback_cpu, 99):.3f} / max {feedback_cpu.max():.3f}"
+    )
     if entry.advance:
         prep_cpu = max(float(p.prepare_cpu.max(initial=0.0)) for p in phases)
         prep_wall = max(float(p.prepare_wall.max(initial=0.0)) for p in phases)
         its = np.concatenate([p.prepare_iterations for p in phases])
         sum_wall = max(float(p.period_wall.max()) for p in phases)
         sum_cpu = max(float(p.period_cpu.max()) for p in phases)
+        prepare_cpu = np.concatenate([p.prepare_cpu for p in phases]) * 1e3
+        print(
+            f"{label}: thread CPU [ms] preparation median {np.median(prepare_cpu):.3f} / p99 "
+            f"{np.percentile(prepare_cpu, 99):.3f}"
+        )
         print(
             f"{label}: preparation max wall {1e3 * prep_wall:.3f} ms, cpu {1e3 * prep_cpu:.3f} "
             f"ms, iterations max {its.max(initial=0)}, {int(np.sum(its < 0))} steps not "
@@ -272,7 +298,7 @@ def _rows(
         steps = log.step_time_s[warmup:] * 1e3
         warm.append(np.median(steps) / 1e3)
         rows.append(
-            f"{platform_name:10s} {entry.name:17s} {scen:16s} {'yes' if fits else 'no':>4s} "
+            f"{platform_name:10s} {entry.name:23s} {scen:16s} {'yes' if fits else 'no':>4s} "
             f"{np.median(steps):7.3f} {np.percentile(steps, 99):7.3f} {steps.max():7.3f} "
             f"{1e3 * log.step_time_s.max():7.3f} {1e3 * log.step_time_s[0]:7.3f} "
             f"{np.percentile(cpu[warmup:], 99):7.3f} {cpu.max():7.3f} "
