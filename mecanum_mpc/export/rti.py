@@ -194,7 +194,7 @@ def _config_header(controller: NonlinearMPC, name: str, functions: list[ca.Funct
         "RESERVE_S": controller.budget.reserve_s,
         "MIN_SOLVER_TIME_S": MIN_SOLVER_TIME_S,
         "PREPARE_LIMIT_S": PREPARE_LIMIT_S,
-        "OSQP_RHO": rti._solver._rho,
+        "OSQP_RHO": getattr(rti._solver, "_rho", 0.0),  # 0: the DAQP export (no OSQP)
         "INITIAL_ITERATIONS": controller.config.rti.initial_iterations,
         "ACCEPT_CAPPED_QP": int(controller.config.rti.accept_capped_qp),
         "SQP_CONVERGED_STEP": _SQP_CONVERGED_STEP,

@@ -118,6 +118,15 @@ class GeneratedRTI:
             fn = getattr(self._lib, f"{name}_{what}")
             fn.argtypes, fn.restype = args, ctypes.c_int
             self._fn[what] = fn
+        # The DAQP export's split (rti_daqp.h): prepare_next, and its static storage.
+        self.has_prepare_next = hasattr(self._lib, f"{name}_prepare_next")
+        if self.has_prepare_next:
+            fn = getattr(self._lib, f"{name}_prepare_next")
+            fn.argtypes, fn.restype = [ctypes.POINTER(_Result)], ctypes.c_int
+            self._fn["prepare_next"] = fn
+            fn = getattr(self._lib, f"{name}_static_bytes")
+            fn.argtypes, fn.restype = [], ctypes.c_ulong
+            self._fn["static_bytes"] = fn
         self._call("init")
 
     def _call(self, what: str, *args: object) -> None:
@@ -164,6 +173,22 @@ class GeneratedRTI:
             m = self._array(state, 2 * self.n_wheels, "measurement")
         self._call("prepare", m, ctypes.byref(self._result))
         return self._record()
+
+    def prepare_next(self, preview: ReferencePreview) -> CStepResult | None:
+        """``<name>_prepare_next`` (the DAQP export; as ``NonlinearMPC.prepare_next``): the
+        next step's QP prepared after this step's voltages were applied, for ``preview``
+        (set as the reference). None when nothing was prepared."""
+        if not self.has_prepare_next:
+            raise ValueError("this library has no prepare_next (the OSQP RTI export)")
+        self.set_reference(preview)
+        code = self._fn["prepare_next"](ctypes.byref(self._result))
+        if code < 0:
+            raise ValueError(f"prepare_next: {_ERRORS.get(code, f'error {code}')}")
+        return self._record() if code == 1 else None
+
+    def static_bytes(self) -> int:
+        """The controller's static storage in bytes (``<name>_static_bytes``, DAQP export)."""
+        return int(self._fn["static_bytes"]())
 
     def step(self, measurement: Measurement | ArrayLike) -> CStepResult:
         """One step from the measured (φ, i), shape (2n,)."""

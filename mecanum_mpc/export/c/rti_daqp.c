@@ -1,0 +1,1160 @@
+/*
+ * mm_rti.c -- the RTI step on DAQP (see mm_rti.h), a port of the Python controller with
+ * RTISettings(qp_solver=DAQP): NonlinearMPC.step / _solve_rti / _conclude / _accept /
+ * _fall_back (controllers/nmpc/controller.py, solve_chain.py), CondensedRealTimeIteration
+ * (nmpc/rti_condensed.py: iterate, prepare, the feedback phase), RTICondensing
+ * (nmpc/rti_condensing.py), DAQPWorkspace (controllers/daqp_workspace.py), prepare_next
+ * (nmpc/advance.py), InputCheck and SafeBrake (controllers/fallback.py). The model's
+ * equations are not re-derived here: they are the CasADi functions of the controller,
+ * generated into mm_rti_casadi.c; the condensing's index tables are in mm_rti_cond.h.
+ * The control flow outside the QP is the OSQP export's (export/c/rti.c), line by line.
+ */
+#define _POSIX_C_SOURCE 199309L
+
+#include "mm_rti.h"
+
+#include <math.h>
+#include <string.h>
+#include <time.h>
+
+#include "mm_rti_casadi.h"
+#include "mm_rti_data.h"
+#include "mm_rti_cond.h"
+#include "api.h"
+#include "utils.h" /* daqp_update_ldp: DAQP declares it there, not in api.h */
+
+#define NU MM_RTI_N_WHEELS
+#define NX MM_RTI_N_STATES
+#define NW MM_RTI_N_W
+#define NP MM_RTI_N_P
+#define NG MM_RTI_N_G
+#define NM MM_RTI_N_ROWS
+#define NB MM_RTI_N_BOUNDED
+#define NNZ MM_RTI_NNZ_A
+#define HOR MM_RTI_HORIZON
+#define STAGE MM_RTI_STAGE_SIZE
+#define NSHARE (MM_RTI_BRAKE_GRID + 1)
+
+/* CasADi work arrays, shared by the generated functions (called one at a time). */
+static const casadi_real *cs_arg[MM_RTI_SZ_ARG];
+static casadi_real *cs_res[MM_RTI_SZ_RES];
+static casadi_int cs_iw[MM_RTI_SZ_IW > 0 ? MM_RTI_SZ_IW : 1];
+static casadi_real cs_w[MM_RTI_SZ_W > 0 ? MM_RTI_SZ_W : 1];
+static int mem_qp, mem_step, mem_eqs, mem_eff, mem_ends, mem_beff;
+
+/* One SQP iterate (RTIResult / _Solution). */
+typedef struct {
+    double w[NW];
+    double y[NM];
+    int has_y;
+    int status;
+    int iterations;
+    double solve_time_s;
+} iterate_t;
+
+static struct {
+    int initialised;
+    int have_reference;
+    double ref_v[(HOR + 1) * 3];
+    double ref_a[HOR * 3];
+    double load[NU];
+    double mu[NU];
+    double traction_scale[NU]; /* mu_nominal / mu, for the check and the brake */
+    double u_prev[NU];
+    double w_guess[NW];
+    int have_guess;
+    double lam[NM];
+    int have_lam;
+    double plan[HOR * NU];
+    int have_plan;
+    int plan_age;
+    long fallback_count;
+    int offline;              /* inside mm_rti_prepare: no step budget */
+    int have_prepared;        /* mm_rti_prepare's solution is step 0's (w_guess, lam) */
+    int prepared_status;
+    double prepared_p[NP];
+    int last_accepted;        /* the last step applied its own plan (prepare_next may run) */
+    double x1[NX];            /* that plan's predicted state at the next sample */
+    int have_advance;         /* a QP prepared by mm_rti_prepare_next (_Advance) */
+    double adv_w[NW];
+    double adv_p[NP];
+} S;
+
+/* Scratch of one step. */
+static double x0[NX], p[NP], grad[NW], a_nz[NNZ], residual[NM], l_qp[NM], u_qp[NM], newton;
+static double zero_y[NM];
+static iterate_t it_a, it_b;
+
+static double now_s(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+/* This thread's CPU time: the step's cost without the time the scheduler took away. */
+static double cpu_s(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+static int all_finite(const double *v, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i)
+        if (!isfinite(v[i])) return 0;
+    return 1;
+}
+
+/* Sequential sum: non-finite when any entry is NaN or +-inf (what the Python test does). */
+static double sum(const double *v, int n)
+{
+    double s = 0.0;
+    int i;
+    for (i = 0; i < n; ++i) s += v[i];
+    return s;
+}
+
+/* ---- the model check (fallback.InputCheck.__call__) ------------------------------------ */
+
+static int efforts_within(const double *e)
+{
+    int i;
+    double peak = 0.0;
+    if (!all_finite(e, NU)) return 0;
+    for (i = 0; i < NU; ++i) {
+        double a = fabs(e[i] * S.traction_scale[i]);
+        if (isnan(a)) return 0; /* np.max would be NaN: not within */
+        if (a > peak) peak = a;
+    }
+    return peak <= MM_RTI_CHECK_LIMIT;
+}
+
+static int check_input(const double *x, const double *u)
+{
+    double x1[NX], res, e[NU];
+    double peak = 0.0;
+    int i;
+    if (!all_finite(u, NU)) return 0;
+    for (i = 0; i < NU; ++i)
+        if (fabs(u[i]) > peak) peak = fabs(u[i]);
+    if (peak > MM_RTI_U_MAX * (1.0 + 1e-9)) return 0;
+    cs_arg[0] = x; cs_arg[1] = u; cs_arg[2] = S.load;
+    cs_res[0] = x1; cs_res[1] = &res;
+    if (mm_rti_check_step(cs_arg, cs_res, cs_iw, cs_w, mem_step)) return 0;
+    if (!(all_finite(x1, NX) && res <= MM_RTI_NEWTON_TOL)) return 0;
+    if (!MM_RTI_CHECK_FRICTION) return 1;
+#if MM_RTI_CHECK_BETWEEN
+    cs_arg[0] = x; cs_arg[1] = u; cs_arg[2] = S.load; cs_res[0] = e;
+    if (mm_rti_effort_qs(cs_arg, cs_res, cs_iw, cs_w, mem_eqs) || !efforts_within(e)) return 0;
+    cs_arg[0] = x1; cs_arg[1] = u; cs_arg[2] = S.load; cs_res[0] = e;
+    if (mm_rti_effort_qs(cs_arg, cs_res, cs_iw, cs_w, mem_eqs) || !efforts_within(e)) return 0;
+#else
+    cs_arg[0] = x1; cs_arg[1] = S.load; cs_res[0] = e;
+    if (mm_rti_effort(cs_arg, cs_res, cs_iw, cs_w, mem_eff) || !efforts_within(e)) return 0;
+#endif
+    return 1;
+}
+
+/* ---- the braking law (fallback.SafeBrake, braking_scale) ------------------------------- */
+
+static double braking_scale(const double *base, const double *delta, double bound)
+{
+    double low = 0.0, high = 1.0, lines[2 * NU][2], cand[2 + (2 * NU) * (2 * NU - 1) / 2];
+    double best = INFINITY, s_best = 0.0;
+    int i, j, n_cand = 2;
+    if (!all_finite(base, NU) || !all_finite(delta, NU)) return 0.0;
+    for (i = 0; i < NU; ++i) {
+        double b0 = base[i], d = delta[i], a, b;
+        if (d == 0.0) {
+            if (fabs(b0) > bound) { low = 1.0; high = 0.0; }
+            continue;
+        }
+        a = (-bound - b0) / d;
+        b = (bound - b0) / d;
+        if (b < a) { double t = a; a = b; b = t; }
+        if (a > low) low = a;
+        if (b < high) high = b;
+    }
+    if (low <= high) return high;
+    for (i = 0; i < NU; ++i) {
+        lines[i][0] = base[i]; lines[i][1] = delta[i];
+        lines[NU + i][0] = -base[i]; lines[NU + i][1] = -delta[i];
+    }
+    cand[0] = 0.0; cand[1] = 1.0;
+    for (i = 0; i < 2 * NU; ++i)
+        for (j = i + 1; j < 2 * NU; ++j) {
+            double slope = lines[i][1] - lines[j][1];
+            if (slope != 0.0) {
+                double s = (lines[j][0] - lines[i][0]) / slope;
+                if (0.0 < s && s < 1.0) cand[n_cand++] = s;
+            }
+        }
+    {
+        double peak[sizeof cand / sizeof cand[0]];
+        for (j = 0; j < n_cand; ++j) {
+            peak[j] = 0.0;
+            for (i = 0; i < NU; ++i) {
+                double e = fabs(base[i] + delta[i] * cand[j]);
+                if (e > peak[j]) peak[j] = e;
+            }
+            if (peak[j] < best) best = peak[j];
+        }
+        s_best = -INFINITY;
+        for (j = 0; j < n_cand; ++j)
+            if (peak[j] <= best * (1.0 + 1e-12) + 1e-15 && cand[j] > s_best) s_best = cand[j];
+    }
+    return s_best;
+}
+
+static void brake_plan(const double *x, double *out)
+{
+    static double hold[NU], brk[NU], e_hold[NU], e_brake[NU], delta[NU];
+    static double shares[NSHARE], cand[NSHARE * NU], eff[NSHARE * NU], peak[NSHARE];
+    double exact, lowest = INFINITY;
+    int i, j, k, pick = -1;
+    cs_arg[0] = x; cs_arg[1] = S.load;
+    cs_res[0] = hold; cs_res[1] = brk; cs_res[2] = e_hold; cs_res[3] = e_brake;
+    if (mm_rti_brake_ends(cs_arg, cs_res, cs_iw, cs_w, mem_ends)) goto zero;
+    for (i = 0; i < NU; ++i) {
+        e_hold[i] *= S.traction_scale[i];
+        e_brake[i] *= S.traction_scale[i];
+        delta[i] = e_brake[i] - e_hold[i];
+    }
+    exact = braking_scale(e_hold, delta, MM_RTI_BRAKE_BOUND);
+    /* np.sort(np.r_[grid, exact]): the grid is sorted, insert exact. */
+    for (j = 0, k = 0; j < NSHARE; ++j) {
+        if (!k && (j == MM_RTI_BRAKE_GRID || exact < mm_rti_brake_grid[j])) {
+            shares[j] = exact;
+            k = 1;
+        } else {
+            shares[j] = mm_rti_brake_grid[j - k];
+        }
+    }
+    for (j = 0; j < NSHARE; ++j)
+        for (i = 0; i < NU; ++i) {
+            double u = hold[i] + shares[j] * (brk[i] - hold[i]);
+            cand[j * NU + i] = u < -MM_RTI_U_MAX ? -MM_RTI_U_MAX : (u > MM_RTI_U_MAX ? MM_RTI_U_MAX : u);
+        }
+    cs_arg[0] = x; cs_arg[1] = cand; cs_arg[2] = S.load; cs_res[0] = eff;
+    if (mm_rti_brake_efforts(cs_arg, cs_res, cs_iw, cs_w, mem_beff)) goto zero;
+    for (j = 0; j < NSHARE; ++j) {
+        peak[j] = 0.0;
+        for (i = 0; i < NU; ++i) {
+            double e = fabs(eff[j * NU + i] * S.traction_scale[i]);
+            if (!isfinite(e)) goto zero; /* a non-physical state: 0 V */
+            if (e > peak[j]) peak[j] = e;
+        }
+        if (peak[j] <= MM_RTI_BRAKE_BOUND * (1.0 + 1e-12)) pick = j;
+        if (peak[j] < lowest) lowest = peak[j];
+    }
+    if (pick < 0)
+        for (j = 0; j < NSHARE; ++j)
+            if (peak[j] <= lowest * (1.0 + 1e-12)) pick = j;
+    memcpy(out, cand + pick * NU, sizeof(double) * NU);
+    if (all_finite(out, NU)) return;
+zero:
+    memset(out, 0, sizeof(double) * NU);
+}
+
+/* ---- the condensing (nmpc/rti_condensing.py, RTICondensing) --------------------------- */
+
+#define C_MD (C_NV + C_NGEN) /* DAQP's constraints: the simple bounds, then the general rows */
+#define C_INF 1e30           /* OSQP's and DAQP's infinity */
+#define C_NGEN1 (C_NGEN > 0 ? C_NGEN : 1)
+#define C_NBD1 (C_NBD > 0 ? C_NBD : 1)
+
+static double cd_inv_d[(HOR + 1) * NX], cd_inv_coef[C_NBD1];
+static double cd_astep[HOR * NX * NX], cd_bstep[HOR * NX * C_NUS];
+static double cd_T[C_NXS * C_NDYN], cd_PT[C_NXS * C_NDYN], cd_Hd[C_NDYN * C_NDYN];
+#if C_CROSS
+static double cd_PvT[C_NV * C_NDYN];
+#endif
+static double cd_c[C_NXS], cd_phi[C_NXS * NX], cd_fx0[C_NV * NX], cd_gx0[C_NGEN1 * NX];
+static double cd_H[C_NV * C_NV], cd_G[C_NGEN1 * C_NV], cd_f[C_NV], cd_bu[C_MD], cd_bl[C_MD];
+static double cd_f0[C_NV], cd_bu0[C_MD], cd_bl0[C_MD], cd_c0[C_NXS], cd_gc[C_NGEN1];
+static double cd_gxv[C_GX_NNZ > 0 ? C_GX_NNZ : 1];
+static double cd_x[C_NV], cd_lam[C_MD], cd_dw[NW], cd_y[NM], cd_lam_y[C_MD];
+static int cd_sense[C_MD];
+
+/* a_nz at a pattern position, the padded zero where the pattern has no entry (pos -1) */
+#define AV(a, pos) ((pos) < 0 ? 0.0 : (a)[(pos)])
+/* the node of T row i: its columns stop at node * C_NUS (T is block lower triangular) */
+#define NODE(i) ((i) / NX)
+
+static double clip_up(double v) { return v < C_INF ? v : C_INF; }
+static double clip_low(double v) { return v > -C_INF ? v : -C_INF; }
+
+/* RTICondensing.relinearize: T, H, G, the simple bounds' coefficients, Phi and the x0 maps
+ * from A's values. -1: a zero diagonal or a simple bound's coefficient <= 0. */
+static int cd_relinearize(const double *a)
+{
+    int i, j, k, r, c, e;
+    for (i = 0; i < (HOR + 1) * NX; ++i) {
+        double d = AV(a, C_POS_D[i]);
+        if (d == 0.0) return -1;
+        cd_inv_d[i] = 1.0 / d;
+    }
+    for (i = 0; i < C_NBD; ++i) {
+        double v = AV(a, C_B_POS[i]);
+        if (!(v > 0.0)) return -1;
+        cd_inv_coef[i] = 1.0 / v;
+    }
+    for (k = 0; k < HOR; ++k)
+        for (r = 0; r < NX; ++r) {
+            double s = cd_inv_d[(k + 1) * NX + r];
+            for (j = 0; j < NX; ++j)
+                cd_astep[(k * NX + r) * NX + j] = -AV(a, C_POS_A[(k * NX + r) * NX + j]) * s;
+            for (j = 0; j < C_NUS; ++j)
+                cd_bstep[(k * NX + r) * C_NUS + j] = -AV(a, C_POS_B[(k * NX + r) * C_NUS + j]) * s;
+        }
+    /* T_{k+1} = A'_k T_k + B'_k in block column k (T_0 = 0) */
+    memset(cd_T, 0, sizeof cd_T);
+    for (k = 0; k < HOR; ++k)
+        for (r = 0; r < NX; ++r) {
+            double *out = cd_T + ((k + 1) * NX + r) * C_NDYN;
+            const double *arow = cd_astep + (k * NX + r) * NX;
+            for (j = 0; j < NX; ++j) {
+                const double aj = arow[j], *in = cd_T + (k * NX + j) * C_NDYN;
+                for (c = 0; c < k * C_NUS; ++c) out[c] += aj * in[c];
+            }
+            for (c = 0; c < C_NUS; ++c) out[k * C_NUS + c] = cd_bstep[(k * NX + r) * C_NUS + c];
+        }
+    /* PT = P_xx T */
+    memset(cd_PT, 0, sizeof cd_PT);
+    for (i = 0; i < C_NXS; ++i)
+        for (e = C_PXX_PTR[i]; e < C_PXX_PTR[i + 1]; ++e) {
+            const double v = C_PXX_VAL[e], *in = cd_T + C_PXX_COL[e] * C_NDYN;
+            double *out = cd_PT + i * C_NDYN;
+            const int width = NODE(C_PXX_COL[e]) * C_NUS;
+            for (c = 0; c < width; ++c) out[c] += v * in[c];
+        }
+    /* H = P_vv + T' P_xx T (+ the cross terms), then (H + H')/2 */
+    memset(cd_Hd, 0, sizeof cd_Hd);
+    for (i = 0; i < C_NXS; ++i) {
+        const double *t = cd_T + i * C_NDYN, *pt = cd_PT + i * C_NDYN;
+        const int width = NODE(i) * C_NUS;
+        for (j = 0; j < width; ++j) {
+            const double tj = t[j];
+            double *h = cd_Hd + j * C_NDYN;
+            if (tj == 0.0) continue;
+            for (c = 0; c < C_NDYN; ++c) h[c] += tj * pt[c];
+        }
+    }
+    memset(cd_H, 0, sizeof cd_H);
+    for (i = 0; i < C_NV; ++i)
+        for (e = C_PVV_PTR[i]; e < C_PVV_PTR[i + 1]; ++e) cd_H[i * C_NV + C_PVV_COL[e]] = C_PVV_VAL[e];
+    for (j = 0; j < C_NDYN; ++j)
+        for (c = 0; c < C_NDYN; ++c) cd_H[C_V_DYN[j] * C_NV + C_V_DYN[c]] += cd_Hd[j * C_NDYN + c];
+#if C_CROSS
+    memset(cd_PvT, 0, sizeof cd_PvT);
+    for (i = 0; i < C_NV; ++i)
+        for (e = C_PVX_PTR[i]; e < C_PVX_PTR[i + 1]; ++e) {
+            const double v = C_PVX_VAL[e], *in = cd_T + C_PVX_COL[e] * C_NDYN;
+            for (c = 0; c < C_NDYN; ++c) cd_PvT[i * C_NDYN + c] += v * in[c];
+        }
+    for (i = 0; i < C_NV; ++i)
+        for (c = 0; c < C_NDYN; ++c) {
+            cd_H[i * C_NV + C_V_DYN[c]] += cd_PvT[i * C_NDYN + c];
+            cd_H[C_V_DYN[c] * C_NV + i] += cd_PvT[i * C_NDYN + c];
+        }
+#endif
+    for (i = 0; i < C_NV; ++i)
+        for (j = i + 1; j < C_NV; ++j) {
+            double s = (cd_H[i * C_NV + j] + cd_H[j * C_NV + i]) * 0.5;
+            cd_H[i * C_NV + j] = cd_H[j * C_NV + i] = s;
+        }
+    /* G = A_gx T + A_gv */
+    memset(cd_G, 0, sizeof cd_G);
+    for (r = 0; r < C_NGEN; ++r)
+        for (e = C_GX_PTR[r]; e < C_GX_PTR[r + 1]; ++e) {
+            const double v = a[C_GX_POS[e]], *in = cd_T + C_GX_COL[e] * C_NDYN;
+            const int width = C_GX_NODE[e] * C_NUS;
+            double *out = cd_G + r * C_NV;
+            for (c = 0; c < width; ++c) out[C_V_DYN[c]] += v * in[c];
+        }
+    for (e = 0; e < C_GV_NNZ; ++e) cd_G[C_GV_FLAT[e]] += a[C_GV_POS[e]];
+    /* Phi = dc/dx0 (the free response of the initial rows' x0 map), f's and G's x0 maps */
+    memset(cd_phi, 0, sizeof cd_phi);
+    for (i = 0; i < C_NX0R; ++i)
+        for (j = 0; j < NX; ++j)
+            cd_phi[C_X0_COMP[i] * NX + j] = C_X0_E[i * NX + j] * cd_inv_d[C_X0_COMP[i]];
+    for (k = 0; k < HOR; ++k)
+        for (r = 0; r < NX; ++r)
+            for (c = 0; c < NX; ++c) {
+                double s = 0.0;
+                for (j = 0; j < NX; ++j) s += cd_astep[(k * NX + r) * NX + j] * cd_phi[(k * NX + j) * NX + c];
+                cd_phi[((k + 1) * NX + r) * NX + c] = s;
+            }
+    memset(cd_fx0, 0, sizeof cd_fx0);
+    for (i = 0; i < C_NXS; ++i)
+        for (c = 0; c < C_NDYN; ++c) {
+            const double v = cd_PT[i * C_NDYN + c];
+            if (v == 0.0) continue;
+            for (j = 0; j < NX; ++j) cd_fx0[C_V_DYN[c] * NX + j] += v * cd_phi[i * NX + j];
+        }
+    for (i = 0; i < C_NV; ++i)
+        for (e = C_PVX_PTR[i]; e < C_PVX_PTR[i + 1]; ++e)
+            for (j = 0; j < NX; ++j) cd_fx0[i * NX + j] += C_PVX_VAL[e] * cd_phi[C_PVX_COL[e] * NX + j];
+    memset(cd_gx0, 0, sizeof cd_gx0);
+    for (r = 0; r < C_NGEN; ++r)
+        for (e = C_GX_PTR[r]; e < C_GX_PTR[r + 1]; ++e)
+            for (j = 0; j < NX; ++j) cd_gx0[r * NX + j] += a[C_GX_POS[e]] * cd_phi[C_GX_COL[e] * NX + j];
+    for (e = 0; e < C_GX_NNZ; ++e) cd_gxv[e] = a[C_GX_POS[e]]; /* A_gx's values, for vectors */
+    return 0;
+}
+
+/* RTICondensing.vectors: c, f and the bounds of the QP's q, l, u (kept as the feedback's base). */
+static void cd_vectors(const double *q, const double *lo, const double *hi)
+{
+    int i, j, k, r, c, e;
+    for (i = 0; i < NX; ++i) cd_c[i] = lo[C_EQ_ROWS[i]] * cd_inv_d[i];
+    for (k = 0; k < HOR; ++k)
+        for (r = 0; r < NX; ++r) {
+            double s = 0.0;
+            for (j = 0; j < NX; ++j) s += cd_astep[(k * NX + r) * NX + j] * cd_c[k * NX + j];
+            i = (k + 1) * NX + r;
+            cd_c[i] = s + lo[C_EQ_ROWS[i]] * cd_inv_d[i];
+        }
+    for (i = 0; i < C_NV; ++i) cd_f0[i] = q[C_V_COLS[i]];
+    for (c = 0; c < C_NDYN; ++c) {
+        double s = 0.0, t = 0.0;
+        for (i = 0; i < C_NXS; ++i) {
+            s += cd_T[i * C_NDYN + c] * q[C_X_FLAT[i]];
+            t += cd_PT[i * C_NDYN + c] * cd_c[i];
+        }
+        cd_f0[C_V_DYN[c]] += s;
+        cd_f0[C_V_DYN[c]] += t;
+    }
+    for (i = 0; i < C_NV; ++i)
+        for (e = C_PVX_PTR[i]; e < C_PVX_PTR[i + 1]; ++e) cd_f0[i] += C_PVX_VAL[e] * cd_c[C_PVX_COL[e]];
+    for (r = 0; r < C_NGEN; ++r) {
+        double s = 0.0;
+        for (e = C_GX_PTR[r]; e < C_GX_PTR[r + 1]; ++e) s += cd_gxv[e] * cd_c[C_GX_COL[e]];
+        cd_gc[r] = s;
+        cd_bu0[C_NV + r] = clip_up(hi[C_G_ROW[r]] - s);
+        cd_bl0[C_NV + r] = clip_low(lo[C_G_ROW[r]] - s);
+    }
+    for (i = 0; i < C_NV; ++i) { cd_bu0[i] = C_INF; cd_bl0[i] = -C_INF; }
+    for (i = 0; i < C_NBD; ++i) {
+        cd_bu0[C_B_IDX[i]] = clip_up(hi[C_B_ROW[i]] * cd_inv_coef[i]);
+        cd_bl0[C_B_IDX[i]] = clip_low(lo[C_B_ROW[i]] * cd_inv_coef[i]);
+    }
+    memcpy(cd_c0, cd_c, sizeof cd_c);
+    memcpy(cd_f, cd_f0, sizeof cd_f);
+    memcpy(cd_bu, cd_bu0, sizeof cd_bu);
+    memcpy(cd_bl, cd_bl0, sizeof cd_bl);
+}
+
+/* RTICondensing.shift_x0: the last vectors with x0 moved by dx (the feedback phase). */
+static void cd_shift_x0(const double *dx)
+{
+    int i, j, r;
+    for (i = 0; i < C_NV; ++i) {
+        double s = 0.0;
+        for (j = 0; j < NX; ++j) s += cd_fx0[i * NX + j] * dx[j];
+        cd_f[i] = cd_f0[i] + s;
+    }
+    for (r = 0; r < C_NGEN; ++r) {
+        double s = 0.0;
+        for (j = 0; j < NX; ++j) s += cd_gx0[r * NX + j] * dx[j];
+        cd_bu[C_NV + r] = clip_up(cd_bu0[C_NV + r] - s);
+        cd_bl[C_NV + r] = clip_low(cd_bl0[C_NV + r] - s);
+    }
+    for (i = 0; i < C_NXS; ++i) {
+        double s = 0.0;
+        for (j = 0; j < NX; ++j) s += cd_phi[i * NX + j] * dx[j];
+        cd_c[i] = cd_c0[i] + s;
+    }
+}
+
+/* RTICondensing.primal and .inequality_duals: the QP's step dw and duals y of DAQP's x, lam. */
+static void cd_primal_duals(void)
+{
+    int i, c;
+    for (i = 0; i < C_NXS; ++i) {
+        double s = 0.0;
+        const int width = NODE(i) * C_NUS;
+        for (c = 0; c < width; ++c) s += cd_T[i * C_NDYN + c] * cd_x[C_V_DYN[c]];
+        cd_dw[C_X_FLAT[i]] = s + cd_c[i];
+    }
+    for (i = 0; i < C_NV; ++i) cd_dw[C_V_COLS[i]] = cd_x[i];
+    memset(cd_y, 0, sizeof cd_y);
+    for (i = 0; i < C_NBD; ++i) cd_y[C_B_ROW[i]] = cd_lam[C_B_IDX[i]] * cd_inv_coef[i];
+    for (i = 0; i < C_NGEN; ++i) cd_y[C_G_ROW[i]] = cd_lam[C_NV + i];
+}
+
+/* RTICondensing.active_set: DAQP's sense of the QP's duals y. */
+static void cd_active_set(const double *y)
+{
+    int i;
+    for (i = 0; i < C_MD; ++i) cd_lam_y[i] = 0.0;
+    for (i = 0; i < C_NBD; ++i) cd_lam_y[C_B_IDX[i]] = y[C_B_ROW[i]];
+    for (i = 0; i < C_NGEN; ++i) cd_lam_y[C_NV + i] = y[C_G_ROW[i]];
+    for (i = 0; i < C_MD; ++i) cd_sense[i] = cd_lam_y[i] < 0.0 ? 3 : (cd_lam_y[i] > 0.0 ? 1 : 0);
+}
+
+/* ---- DAQP (controllers/daqp_workspace.py, DAQPWorkspace) ------------------------------- */
+
+static DAQPProblem s_qp;
+static DAQPWorkspace s_work;
+static int s_daqp_ready, ws_matrices, ws_explicit;
+
+/* DAQPWorkspace.reset_rho: the next solve starts from no active constraint. */
+static void ws_reset(void)
+{
+    memset(cd_sense, 0, sizeof cd_sense);
+    ws_explicit = 1;
+}
+
+/* DAQPWorkspace.warm_start: the active set of y (SHIFTED, or y all zero: cold) or DAQP's
+ * own working set (KEPT); COLD always cold. */
+static void ws_warm_start(const double *y)
+{
+    int i, any = 0;
+    for (i = 0; i < NM; ++i)
+        if (y[i] != 0.0) any = 1;
+    if (C_DAQP_WARM == 1 || !any) {
+        cd_active_set(y);
+        ws_explicit = 1;
+    } else if (C_DAQP_WARM == 2) {
+        ws_reset();
+    }
+}
+
+static int map_status(int flag)
+{
+    switch (flag) {
+    case DAQP_EXIT_OPTIMAL: return MM_RTI_SOLVED;
+    case DAQP_EXIT_SOFT_OPTIMAL: return MM_RTI_SOLVED_INACCURATE;
+    case DAQP_EXIT_ITERLIMIT: return MM_RTI_MAX_ITER;
+    case DAQP_EXIT_TIMELIMIT: return MM_RTI_TIME_LIMIT;
+    case DAQP_EXIT_INFEASIBLE:
+    case DAQP_EXIT_UNBOUNDED: return MM_RTI_INFEASIBLE;
+    default: return MM_RTI_NUMERICAL_ERROR;
+    }
+}
+
+static int daqp_solve_once(int *iterations)
+{
+    DAQPResult res;
+    memset(&res, 0, sizeof res);
+    res.x = cd_x;
+    res.lam = cd_lam;
+    daqp_solve(&res, &s_work);
+    *iterations += res.iter;
+    return res.exitflag;
+}
+
+/* DAQPWorkspace.solve: DAQP gets f and the bounds (H and G after a re-linearisation, the
+ * working set when one was set); a working set it cannot factor (exit -6) is dropped and the
+ * solve repeated cold. Returns DAQP's exit flag (or -100: DAQP refused the update). */
+static int ws_solve(int *iterations)
+{
+    int mask = DAQP_UPDATE_v | DAQP_UPDATE_d, explicit = ws_explicit, flag;
+    if (ws_matrices) mask |= DAQP_UPDATE_Rinv | DAQP_UPDATE_M;
+    if (C_DAQP_WARM == 2 && !explicit) {
+        memset(cd_sense, 0, sizeof cd_sense);
+        explicit = 1;
+    }
+    if (explicit) {
+        s_qp.sense = cd_sense;
+        mask |= DAQP_UPDATE_sense;
+    } else if (ws_matrices) {
+        s_qp.sense = s_work.sense; /* daqp.Model.update without sense: DAQP's state is kept */
+        mask |= DAQP_UPDATE_sense;
+    }
+    ws_matrices = ws_explicit = 0;
+    *iterations = 0;
+    if (daqp_update_ldp(mask, &s_work, &s_qp) < 0) return -100;
+    flag = daqp_solve_once(iterations);
+    if (flag == DAQP_EXIT_OVERDETERMINED_INITIAL && explicit) {
+        memset(cd_sense, 0, sizeof cd_sense);
+        s_qp.sense = cd_sense;
+        if (daqp_update_ldp(DAQP_UPDATE_sense, &s_work, &s_qp) < 0) return -100;
+        flag = daqp_solve_once(iterations);
+    }
+    return flag;
+}
+
+/* ---- the SQP iterate (CondensedRealTimeIteration.iterate) ------------------------------ */
+
+/* RealTimeIteration._result: the new iterate w + dw of a DAQP solve (exit flag). */
+static void result_of(const double *w_lin, int flag, int iterations, double start, iterate_t *out)
+{
+    int i, finite;
+    double s = 0.0;
+    out->has_y = 1;
+    out->iterations = iterations;
+    if (flag == -100) { /* DAQP refused the update: not solved */
+        out->status = MM_RTI_NUMERICAL_ERROR;
+        memcpy(out->w, w_lin, sizeof out->w);
+        memset(out->y, 0, sizeof out->y);
+        out->solve_time_s = now_s() - start;
+        return;
+    }
+    out->status = map_status(flag);
+    cd_primal_duals();
+    for (i = 0; i < NW; ++i) s += cd_dw[i];
+    finite = isfinite(s);
+    if ((out->status == MM_RTI_SOLVED || out->status == MM_RTI_SOLVED_INACCURATE) && !finite)
+        out->status = MM_RTI_NUMERICAL_ERROR;
+    for (i = 0; i < NW; ++i) out->w[i] = finite ? w_lin[i] + cd_dw[i] : w_lin[i];
+    memcpy(out->y, cd_y, sizeof out->y);
+    out->solve_time_s = now_s() - start;
+}
+
+/* RealTimeIteration._uses_advance: the prepared QP if this iterate is the one it was
+ * prepared for (the same w and parameters but x0); dropped either way. */
+static int uses_advance(const double *w_lin)
+{
+    int i, same = S.have_advance;
+    S.have_advance = 0;
+    for (i = 0; same && i < NW; ++i) same = S.adv_w[i] == w_lin[i];
+    for (i = MM_RTI_N_X0; same && i < NP; ++i) same = S.adv_p[i] == p[i];
+    return same;
+}
+
+static void iterate(const double *w_lin, const double *y_warm, iterate_t *out)
+{
+    double start = now_s();
+    int i, finite, flag, iterations = 0;
+    if (uses_advance(w_lin)) {
+        /* _feedback: f and the general bounds moved by dx0, solved from the kept working set */
+        double dx[MM_RTI_N_X0];
+        for (i = 0; i < MM_RTI_N_X0; ++i) dx[i] = p[i] - S.adv_p[i];
+        cd_shift_x0(dx);
+        flag = ws_solve(&iterations);
+        result_of(w_lin, flag, iterations, start, out);
+        return;
+    }
+    cs_arg[0] = w_lin; cs_arg[1] = p;
+    cs_res[0] = grad; cs_res[1] = a_nz; cs_res[2] = residual; cs_res[3] = &newton;
+    finite = mm_rti_qp_data(cs_arg, cs_res, cs_iw, cs_w, mem_qp) == 0;
+    finite = finite && isfinite(sum(a_nz, NNZ) + sum(residual, NG));
+    out->has_y = 1;
+    if (!(finite && newton <= MM_RTI_NEWTON_TOL) || cd_relinearize(a_nz) < 0) {
+        memcpy(out->w, w_lin, sizeof out->w);
+        memset(out->y, 0, sizeof out->y);
+        out->status = MM_RTI_NUMERICAL_ERROR;
+        out->iterations = 0;
+        out->solve_time_s = 0.0;
+        return;
+    }
+    for (i = 0; i < NB; ++i) residual[NG + i] = w_lin[mm_rti_bounded[i]];
+    for (i = 0; i < NM; ++i) {
+        l_qp[i] = mm_rti_lower[i] - residual[i];
+        u_qp[i] = mm_rti_upper[i] - residual[i];
+    }
+    cd_vectors(grad, l_qp, u_qp);
+    ws_matrices = 1;
+    ws_warm_start(y_warm ? y_warm : zero_y);
+    flag = ws_solve(&iterations);
+    result_of(w_lin, flag, iterations, start, out);
+}
+
+/* ---- shifts (ocp_layout.shift_primal, RealTimeIteration.shift_duals) -------------------- */
+
+static void shift_primal(const double *w, double *out)
+{
+    double last[STAGE];
+    memcpy(last, w + (HOR - 1) * STAGE, sizeof last);
+    memcpy(last, w + NW - NX, sizeof(double) * NX);
+    memmove(out, w + STAGE, sizeof(double) * (HOR - 1) * STAGE);
+    memcpy(out + (HOR - 1) * STAGE, last, sizeof last);
+    if (out != w) memcpy(out + NW - NX, w + NW - NX, sizeof(double) * NX);
+}
+
+static void shift_duals(const double *y, double *out)
+{
+    static double tmp[NM];
+    int i;
+    for (i = 0; i < NM; ++i) tmp[i] = mm_rti_dual_zero[i] ? 0.0 : y[mm_rti_dual_source[i]];
+    memcpy(out, tmp, sizeof tmp);
+}
+
+/* ---- the controller step (NonlinearMPC) ------------------------------------------------ */
+
+static void pack_parameters(void)
+{
+    int k = 0;
+    memcpy(p + k, x0, sizeof(double) * MM_RTI_N_X0); k += MM_RTI_N_X0;
+    memcpy(p + k, S.ref_v, sizeof S.ref_v); k += (HOR + 1) * 3;
+    memcpy(p + k, S.ref_a, sizeof S.ref_a); k += HOR * 3;
+    memcpy(p + k, S.u_prev, sizeof S.u_prev); k += NU;
+    memcpy(p + k, S.load, sizeof S.load); k += NU;
+    memcpy(p + k, S.mu, sizeof S.mu);
+}
+
+/* TrackingOCP.initial_guess(x0, u_prev): every state at x0, every input at u_prev. */
+static void initial_guess(const double *x, const double *u, double *w)
+{
+    int k, i;
+    memset(w, 0, sizeof(double) * NW);
+    for (k = 0; k <= HOR; ++k)
+        for (i = 0; i < NX; ++i) w[k * STAGE + i] = x[i] / mm_rti_x_scale[i];
+    for (k = 0; k < HOR; ++k)
+        for (i = 0; i < NU; ++i) w[k * STAGE + NX + i] = u[i] / mm_rti_u_scale[i];
+}
+
+static void measured_state(const double *m)
+{
+#if MM_RTI_BODY_COORDINATES
+    int r, c;
+    /* Two accumulators, even and odd columns, then their sum: the order in which numpy's
+     * BLAS (OpenBLAS dgemv, two-lane SIMD) sums K+ phi for n = 4 here, checked bit for bit
+     * on random vectors. Sequential sums differ in the last bit in ~80 % of the steps, and a
+     * run of capped (inexact) QPs can amplify that to millivolts. */
+    for (r = 0; r < 3; ++r) {
+        double even = 0.0, odd = 0.0;
+        for (c = 0; c + 1 < NU; c += 2) {
+            even += mm_rti_speeds_to_state[r * NU + c] * m[c];
+            odd += mm_rti_speeds_to_state[r * NU + c + 1] * m[c + 1];
+        }
+        if (c < NU) even += mm_rti_speeds_to_state[r * NU + c] * m[c];
+        x0[r] = even + odd;
+    }
+    memcpy(x0 + 3, m + NU, sizeof(double) * NU);
+#else
+    memcpy(x0, m, sizeof(double) * NX);
+#endif
+}
+
+static int usable(int status)
+{
+    return status == MM_RTI_SOLVED || status == MM_RTI_SOLVED_INACCURATE ||
+           (MM_RTI_ACCEPT_CAPPED_QP && status == MM_RTI_MAX_ITER);
+}
+
+static int capped(int status) { return status == MM_RTI_MAX_ITER || status == MM_RTI_TIME_LIMIT; }
+
+/* _solve_rti: one sweep, or after a reset up to initial_iterations of them while the
+ * budget lasts. Returns the iterate that ends the sweeps. */
+static iterate_t *solve_rti(double start, int *sweeps_done)
+{
+    iterate_t *cur = &it_a, *next = &it_b, *tmp;
+    int sweeps = S.have_guess ? 1 : MM_RTI_INITIAL_ITERATIONS, sweep, i, status = MM_RTI_SOLVED;
+    int iterations = 0;
+    double longest = 0.0, solve_time = 0.0;
+    if (S.have_guess) memcpy(cur->w, S.w_guess, sizeof cur->w);
+    else initial_guess(x0, S.u_prev, cur->w);
+    cur->has_y = S.have_lam;
+    if (S.have_lam) memcpy(cur->y, S.lam, sizeof cur->y);
+    *sweeps_done = 0;
+    for (sweep = 0; sweep < sweeps; ++sweep) {
+        double left = MM_RTI_BUDGET_S - (now_s() - start) - MM_RTI_RESERVE_S, step = 0.0;
+        int converged;
+        if (left < MM_RTI_MIN_SOLVER_TIME_S) left = MM_RTI_MIN_SOLVER_TIME_S;
+        if (S.offline) left = MM_RTI_PREPARE_LIMIT_S; /* StepBudget.offline */
+        if (sweep > 0 && left < longest) break; /* another sweep would overrun */
+        iterate(cur->w, cur->has_y ? cur->y : NULL, next);
+        ++*sweeps_done;
+        iterations += next->iterations;
+        solve_time += next->solve_time_s;
+        if (next->solve_time_s > longest) longest = next->solve_time_s;
+        if (!usable(next->status)) {
+            next->has_y = capped(next->status);
+            next->iterations = iterations;
+            next->solve_time_s = solve_time;
+            return next;
+        }
+        if (next->status != MM_RTI_SOLVED && status != MM_RTI_MAX_ITER) status = next->status;
+        for (i = 0; i < NW; ++i) {
+            double d = fabs(next->w[i] - cur->w[i]);
+            if (d > step || isnan(d)) step = isnan(d) ? NAN : d;
+        }
+        converged = sweep > 0 && step <= MM_RTI_SQP_CONVERGED_STEP;
+        tmp = cur; cur = next; next = tmp;
+        if (converged) break;
+    }
+    cur->status = status;
+    cur->iterations = iterations;
+    cur->solve_time_s = solve_time;
+    return cur;
+}
+
+/* NonlinearMPC._solve: step 0 after mm_rti_prepare with the prepared parameters takes the
+ * prepared solution (0 iterations: the same computation, done before the clock started). */
+static iterate_t *prepared_or_solve(double start, int *sweeps_done)
+{
+    int prepared = S.have_prepared;
+    S.have_prepared = 0;
+    int same = prepared, i;
+    for (i = 0; same && i < NP; ++i) same = S.prepared_p[i] == p[i]; /* np.array_equal */
+    if (same) {
+        iterate_t *sol = &it_a;
+        memcpy(sol->w, S.w_guess, sizeof sol->w);
+        sol->has_y = S.have_lam;
+        if (S.have_lam) memcpy(sol->y, S.lam, sizeof sol->y);
+        sol->status = S.prepared_status;
+        sol->iterations = 0;
+        sol->solve_time_s = 0.0;
+        *sweeps_done = 0;
+        return sol;
+    }
+    return solve_rti(start, sweeps_done);
+}
+
+static void guard(const double *u, double *out)
+{
+    int i;
+    if (!all_finite(u, NU)) { memset(out, 0, sizeof(double) * NU); return; }
+    for (i = 0; i < NU; ++i) {
+        double v = u[i] > -MM_RTI_U_MAX ? u[i] : -MM_RTI_U_MAX;
+        out[i] = v < MM_RTI_U_MAX ? v : MM_RTI_U_MAX;
+    }
+}
+
+static void keep_warm_start(const iterate_t *sol)
+{
+    shift_primal(sol->w, S.w_guess);
+    S.have_guess = 1;
+    S.have_lam = sol->has_y;
+    if (sol->has_y) shift_duals(sol->y, S.lam);
+}
+
+static void accept(const iterate_t *sol, int status, int kind, mm_rti_result *r)
+{
+    int k, i;
+    for (k = 0; k < HOR; ++k)
+        for (i = 0; i < NU; ++i)
+            S.plan[k * NU + i] = sol->w[k * STAGE + NX + i] * mm_rti_u_scale[i];
+    memcpy(r->planned_voltages, S.plan, sizeof(double) * NU);
+    guard(S.plan, r->voltages);
+    S.have_plan = 1;
+    S.plan_age = 0;
+    keep_warm_start(sol);
+    if (kind != MM_RTI_FALLBACK_NONE) S.fallback_count++;
+    memcpy(S.u_prev, r->voltages, sizeof S.u_prev);
+    r->status = status;
+    r->fallback = kind;
+    /* prepare_next's x1: ocp.states(sol.w)[1], the plan's state at the next sample */
+    S.last_accepted = kind == MM_RTI_FALLBACK_NONE;
+    for (i = 0; i < NX; ++i) S.x1[i] = sol->w[STAGE + i] * mm_rti_x_scale[i];
+}
+
+static void fall_back(const iterate_t *sol, int keep_iterate, mm_rti_result *r)
+{
+    int shifted = 0;
+    S.fallback_count++;
+    S.last_accepted = 0;
+    if (S.have_plan && S.plan_age + 1 < HOR) {
+        const double *candidate = S.plan + (S.plan_age + 1) * NU;
+        if (check_input(x0, candidate)) {
+            memcpy(r->planned_voltages, candidate, sizeof(double) * NU);
+            shifted = 1;
+        }
+    }
+    if (!shifted) brake_plan(x0, r->planned_voltages);
+    if (shifted) S.plan_age++;
+    else S.have_plan = 0;
+    if (keep_iterate) {
+        keep_warm_start(sol);
+    } else if (shifted) {
+        if (S.have_guess) shift_primal(S.w_guess, S.w_guess);
+        if (S.have_lam) shift_duals(S.lam, S.lam);
+    } else {
+        S.have_guess = S.have_lam = 0;
+    }
+    guard(r->planned_voltages, r->voltages);
+    memcpy(S.u_prev, r->voltages, sizeof S.u_prev);
+    r->status = sol->status;
+    r->fallback = shifted ? MM_RTI_FALLBACK_SHIFTED_PLAN : MM_RTI_FALLBACK_SAFE_BRAKE;
+}
+
+int mm_rti_step(const double *measurement, mm_rti_result *result)
+{
+    double start = now_s(), cpu_start = cpu_s();
+    iterate_t *sol;
+    int status, kind = MM_RTI_FALLBACK_NONE, ok = 0, finite, sweeps;
+    if (!S.initialised) return MM_RTI_ERR_NOT_INITIALISED;
+    if (!S.have_reference) return MM_RTI_ERR_NO_REFERENCE;
+    if (!measurement || !result || !all_finite(measurement, 2 * NU)) return MM_RTI_ERR_BAD_INPUT;
+    measured_state(measurement);
+    pack_parameters();
+    sol = prepared_or_solve(start, &sweeps);
+    /* _conclude */
+    finite = isfinite(sum(sol->w, NW));
+    status = sol->status;
+    if (finite && status == MM_RTI_SOLVED) {
+        ok = 1;
+    } else if (finite && (status == MM_RTI_SOLVED_INACCURATE || capped(status)) &&
+               (status != MM_RTI_MAX_ITER || MM_RTI_ACCEPT_CAPPED_QP)) {
+        double u0[NU];
+        int i;
+        for (i = 0; i < NU; ++i) u0[i] = sol->w[NX + i] * mm_rti_u_scale[i];
+        ok = check_input(x0, u0);
+        if (ok && status == MM_RTI_MAX_ITER) status = MM_RTI_SOLVED_INACCURATE;
+        else if (ok && capped(status)) kind = MM_RTI_FALLBACK_CAPPED_SOLVE;
+    }
+    if (ok) accept(sol, status, kind, result);
+    else fall_back(sol, finite && capped(status), result);
+    result->iterations = sol->iterations;
+    result->sweeps = sweeps;
+    result->solve_time_s = sol->solve_time_s;
+    result->fallback_count = S.fallback_count;
+    result->step_time_s = now_s() - start;
+    result->step_cpu_time_s = cpu_s() - cpu_start;
+    return MM_RTI_OK;
+}
+
+/* ---- setup and inputs ------------------------------------------------------------------ */
+
+int mm_rti_reset(void)
+{
+    int i;
+    if (!S.initialised) return MM_RTI_ERR_NOT_INITIALISED;
+    S.have_guess = S.have_lam = S.have_plan = S.have_prepared = 0;
+    S.last_accepted = S.have_advance = 0;
+    S.plan_age = 0;
+    S.fallback_count = 0;
+    /* CondensedRealTimeIteration.reset: DAQP's working set dropped (cold next solve). */
+    ws_reset();
+    for (i = 0; i < NU; ++i) {
+        S.u_prev[i] = 0.0;
+        S.load[i] = 0.0;
+        S.mu[i] = mm_rti_mu_nominal[i];
+        S.traction_scale[i] = mm_rti_mu_nominal[i] / S.mu[i];
+    }
+    return MM_RTI_OK;
+}
+
+/* DAQPWorkspace's construction: DAQP set up once (its workspace allocated here, never in a
+ * step) on the QP at w (the QP at rest; any finite data would do: every plain iterate gives
+ * DAQP its H and G again) with its settings, then cold. */
+static int daqp_first_setup(const double *w)
+{
+    double c_time = 0.0;
+    int i;
+    cs_arg[0] = w; cs_arg[1] = p;
+    cs_res[0] = grad; cs_res[1] = a_nz; cs_res[2] = residual; cs_res[3] = &newton;
+    if (mm_rti_qp_data(cs_arg, cs_res, cs_iw, cs_w, mem_qp) || cd_relinearize(a_nz) < 0)
+        return -1;
+    for (i = 0; i < NB; ++i) residual[NG + i] = w[mm_rti_bounded[i]];
+    for (i = 0; i < NM; ++i) {
+        l_qp[i] = mm_rti_lower[i] - residual[i];
+        u_qp[i] = mm_rti_upper[i] - residual[i];
+    }
+    cd_vectors(grad, l_qp, u_qp);
+    if (s_daqp_ready) {
+        free_daqp_workspace(&s_work);
+        free_daqp_ldp(&s_work);
+        s_daqp_ready = 0;
+    }
+    memset(&s_work, 0, sizeof s_work);
+    memset(cd_sense, 0, sizeof cd_sense);
+    s_qp.n = C_NV;
+    s_qp.m = C_MD;
+    s_qp.ms = C_NV;
+    s_qp.H = cd_H;
+    s_qp.f = cd_f;
+    s_qp.A = cd_G;
+    s_qp.bupper = cd_bu;
+    s_qp.blower = cd_bl;
+    s_qp.sense = cd_sense;
+    s_qp.break_points = NULL;
+    s_qp.nh = 0;
+    s_qp.problem_type = 0;
+    allocate_daqp_settings(&s_work);
+    if (setup_daqp_main(&s_qp, &s_work, &c_time, 0) < 0) return -1;
+    s_work.settings->iter_limit = C_DAQP_ITER_LIMIT;
+    s_work.settings->primal_tol = C_DAQP_PRIMAL_TOL;
+    s_work.settings->dual_tol = C_DAQP_DUAL_TOL;
+    s_work.settings->eps_prox = C_DAQP_EPS_PROX;
+    s_daqp_ready = 1;
+    ws_matrices = 0;
+    ws_reset();
+    return 0;
+}
+
+int mm_rti_init(void)
+{
+    iterate_t *rest = &it_a;
+    if (S.initialised) return MM_RTI_OK;
+    mm_rti_qp_data_incref(); mem_qp = mm_rti_qp_data_checkout();
+    mm_rti_check_step_incref(); mem_step = mm_rti_check_step_checkout();
+    mm_rti_effort_qs_incref(); mem_eqs = mm_rti_effort_qs_checkout();
+    mm_rti_effort_incref(); mem_eff = mm_rti_effort_checkout();
+    mm_rti_brake_ends_incref(); mem_ends = mm_rti_brake_ends_checkout();
+    mm_rti_brake_efforts_incref(); mem_beff = mm_rti_brake_efforts_checkout();
+    if (mem_qp < 0 || mem_step < 0 || mem_eqs < 0 || mem_eff < 0 || mem_ends < 0 || mem_beff < 0)
+        return MM_RTI_ERR_SOLVER;
+    S.initialised = 1;
+    mm_rti_reset();
+    memset(x0, 0, sizeof x0);
+    memset(S.ref_v, 0, sizeof S.ref_v);
+    memset(S.ref_a, 0, sizeof S.ref_a);
+    pack_parameters();
+    initial_guess(x0, S.u_prev, rest->w);
+    if (daqp_first_setup(rest->w) < 0) {
+        S.initialised = 0;
+        return MM_RTI_ERR_SOLVER;
+    }
+    /* NonlinearMPC._prepare: one QP at rest, zero state, reference and voltages. */
+    iterate(rest->w, NULL, &it_b);
+    return MM_RTI_OK;
+}
+
+int mm_rti_set_reference(const double *velocity, const double *acceleration)
+{
+    if (!S.initialised) return MM_RTI_ERR_NOT_INITIALISED;
+    if (!velocity || !acceleration || !all_finite(velocity, (HOR + 1) * 3) ||
+        !all_finite(acceleration, HOR * 3))
+        return MM_RTI_ERR_BAD_INPUT;
+    memcpy(S.ref_v, velocity, sizeof S.ref_v);
+    memcpy(S.ref_a, acceleration, sizeof S.ref_a);
+    S.have_reference = 1;
+    return MM_RTI_OK;
+}
+
+int mm_rti_set_load_torque(const double *load_torque)
+{
+    if (!S.initialised) return MM_RTI_ERR_NOT_INITIALISED;
+    if (!load_torque || !all_finite(load_torque, NU)) return MM_RTI_ERR_BAD_INPUT;
+    memcpy(S.load, load_torque, sizeof S.load);
+    return MM_RTI_OK;
+}
+
+int mm_rti_set_traction(const double *mu)
+{
+    int i;
+    if (!S.initialised) return MM_RTI_ERR_NOT_INITIALISED;
+    if (mu) {
+        for (i = 0; i < NU; ++i)
+            if (!(isfinite(mu[i]) && mu[i] > 0.0)) return MM_RTI_ERR_BAD_INPUT;
+    }
+    for (i = 0; i < NU; ++i) {
+        S.mu[i] = mu ? mu[i] : mm_rti_mu_nominal[i];
+        S.traction_scale[i] = mm_rti_mu_nominal[i] / S.mu[i];
+    }
+    return MM_RTI_OK;
+}
+
+int mm_rti_prepare(const double *measurement, mm_rti_result *result)
+{
+    static const double rest[2 * NU];
+    double start = now_s(), cpu_start = cpu_s();
+    iterate_t *sol;
+    int sweeps, i, finite;
+    if (!S.initialised) return MM_RTI_ERR_NOT_INITIALISED;
+    if (!S.have_reference) return MM_RTI_ERR_NO_REFERENCE;
+    if (!result || (measurement && !all_finite(measurement, 2 * NU))) return MM_RTI_ERR_BAD_INPUT;
+    S.have_guess = S.have_lam = S.have_plan = S.have_prepared = 0;
+    S.last_accepted = 0;
+    S.plan_age = 0;
+    measured_state(measurement ? measurement : rest);
+    pack_parameters();
+    S.offline = 1;
+    sol = solve_rti(start, &sweeps);
+    S.offline = 0;
+    for (i = 0; i < NU; ++i) result->planned_voltages[i] = sol->w[NX + i] * mm_rti_u_scale[i];
+    guard(result->planned_voltages, result->voltages);
+    finite = isfinite(sum(sol->w, NW));
+    if (finite && (sol->status == MM_RTI_SOLVED || sol->status == MM_RTI_SOLVED_INACCURATE ||
+                   capped(sol->status))) {
+        /* Step 0's own iterate, unshifted, is its warm start; a fallback there takes
+         * input 0 of this plan (plan_age -1). */
+        int k;
+        memcpy(S.w_guess, sol->w, sizeof S.w_guess);
+        S.have_guess = 1;
+        S.have_lam = sol->has_y;
+        if (sol->has_y) memcpy(S.lam, sol->y, sizeof S.lam);
+        for (k = 0; k < HOR; ++k)
+            for (i = 0; i < NU; ++i)
+                S.plan[k * NU + i] = sol->w[k * STAGE + NX + i] * mm_rti_u_scale[i];
+        S.have_plan = 1;
+        S.plan_age = -1;
+        S.have_prepared = 1;
+        S.prepared_status = sol->status;
+        memcpy(S.prepared_p, p, sizeof p);
+    }
+    result->status = sol->status;
+    result->fallback = MM_RTI_FALLBACK_NONE;
+    result->iterations = sol->iterations;
+    result->sweeps = sweeps;
+    result->fallback_count = S.fallback_count;
+    result->solve_time_s = sol->solve_time_s;
+    result->step_time_s = now_s() - start;
+    result->step_cpu_time_s = cpu_s() - cpu_start;
+    return MM_RTI_OK;
+}
+
+/* ---- the feedback/preparation split (nmpc/advance.py, prepare_next) -------------------- */
+
+/* model.measured_channels: the sensor channels (phi, i) a model state shows. */
+static void measured_channels(const double *x, double *m)
+{
+#if MM_RTI_BODY_COORDINATES
+    int r, c;
+    for (r = 0; r < NU; ++r) {
+        double s = 0.0;
+        for (c = 0; c < 3; ++c) s += mm_rti_speed_matrix[r * 3 + c] * x[c];
+        m[r] = s;
+    }
+    memcpy(m + NU, x + 3, sizeof(double) * NU);
+#else
+    memcpy(m, x, sizeof(double) * NX);
+#endif
+}
+
+int mm_rti_prepare_next(mm_rti_result *result)
+{
+    double start = now_s(), cpu_start = cpu_s(), channels[2 * NU], s;
+    iterate_t *sol = &it_a;
+    int i, usable_prep;
+    if (!S.initialised) return MM_RTI_ERR_NOT_INITIALISED;
+    if (!S.have_reference) return MM_RTI_ERR_NO_REFERENCE;
+    if (!result) return MM_RTI_ERR_BAD_INPUT;
+    S.have_advance = 0; /* drop_advance */
+    if (!S.last_accepted || !S.have_guess) {
+        memset(result, 0, sizeof *result);
+        result->status = MM_RTI_SOLVED;
+        result->fallback_count = S.fallback_count;
+        result->step_time_s = now_s() - start;
+        result->step_cpu_time_s = cpu_s() - cpu_start;
+        return MM_RTI_OK;
+    }
+    /* The predicted state read back as a measurement, then the next step's parameters. */
+    measured_channels(S.x1, channels);
+    measured_state(channels);
+    pack_parameters();
+    /* RealTimeIteration.prepare: the QP with PREPARE_ITERATION_FACTOR times the cap */
+    s_work.settings->iter_limit = C_DAQP_ITER_LIMIT * C_PREPARE_FACTOR;
+    iterate(S.w_guess, S.have_lam ? S.lam : NULL, sol);
+    s_work.settings->iter_limit = C_DAQP_ITER_LIMIT;
+    s = sum(sol->w, NW) + sum(sol->y, NM);
+    usable_prep = (sol->status == MM_RTI_SOLVED || sol->status == MM_RTI_SOLVED_INACCURATE ||
+                   capped(sol->status)) && isfinite(s);
+    if (usable_prep) {
+        memcpy(S.adv_w, S.w_guess, sizeof S.adv_w);
+        memcpy(S.adv_p, p, sizeof S.adv_p);
+        S.have_advance = 1;
+    }
+    for (i = 0; i < NU; ++i) result->planned_voltages[i] = sol->w[NX + i] * mm_rti_u_scale[i];
+    guard(result->planned_voltages, result->voltages);
+    result->status = sol->status;
+    result->fallback = MM_RTI_FALLBACK_NONE;
+    result->iterations = sol->iterations;
+    result->sweeps = 1;
+    result->fallback_count = S.fallback_count;
+    result->solve_time_s = sol->solve_time_s;
+    result->step_time_s = now_s() - start;
+    result->step_cpu_time_s = cpu_s() - cpu_start;
+    return usable_prep ? MM_RTI_PREPARED : MM_RTI_OK;
+}
+
+unsigned long mm_rti_static_bytes(void)
+{
+    return (unsigned long)(sizeof S + sizeof cs_arg + sizeof cs_res + sizeof cs_iw + sizeof cs_w +
+                           sizeof x0 + sizeof p + sizeof grad + sizeof a_nz + sizeof residual +
+                           sizeof l_qp + sizeof u_qp + sizeof zero_y + sizeof it_a + sizeof it_b +
+                           sizeof cd_inv_d + sizeof cd_inv_coef + sizeof cd_astep + sizeof cd_bstep +
+                           sizeof cd_T + sizeof cd_PT + sizeof cd_Hd + sizeof cd_c + sizeof cd_phi +
+                           sizeof cd_fx0 + sizeof cd_gx0 + sizeof cd_H + sizeof cd_G + sizeof cd_f +
+                           sizeof cd_bu + sizeof cd_bl + sizeof cd_f0 + sizeof cd_bu0 +
+                           sizeof cd_bl0 + sizeof cd_c0 + sizeof cd_gc + sizeof cd_gxv +
+                           sizeof cd_x + sizeof cd_lam + sizeof cd_dw + sizeof cd_y +
+                           sizeof cd_lam_y + sizeof cd_sense);
+}
