@@ -63,7 +63,8 @@ def export_controller(
     force : write over the files of an existing folder
     qp_solver : the LMPC's QP solver in C: ``"osqp"`` (OSQP's generated solver, the default)
         or ``"daqp"`` (the condensed QP on the vendored DAQP, :mod:`.lmpc_daqp`); None: the
-        controller's own ``config.qp_solver`` where it has one, else OSQP
+        controller's own ``config.qp_solver`` where it has one, else OSQP. For the RTI it
+        must be its own ``config.rti.qp_solver`` (DAQP: :mod:`.rti_daqp`) or None
 
     Returns
     -------
@@ -83,16 +84,26 @@ def export_controller(
         from mecanum_mpc.export.lmpc import export_lmpc
 
         return export_lmpc(controller, out_dir, name=name or "mm_lmpc", force=force)
-    if qp_solver is not None:
-        raise ValueError("qp_solver (--qp-solver) applies to the lmpc export only")
     from mecanum_mpc.controllers.nmpc import NMPCSolver, NonlinearMPC
 
+    if qp_solver is not None and not isinstance(controller, NonlinearMPC):
+        raise ValueError("qp_solver (--qp-solver) applies to the lmpc and nmpc-rti exports only")
     if isinstance(controller, NonlinearMPC):
         if controller.config.solver is not NMPCSolver.RTI:
             raise ValueError(
                 "export supports the real-time-iteration NMPC (nmpc-rti), not the IPOPT NMPC: "
                 "IPOPT is not code-generated"
             )
+        own = controller.config.rti.qp_solver.value
+        if qp_solver is not None and lmpc_qp_solver(controller, qp_solver) != own:
+            raise ValueError(
+                f"qp_solver {qp_solver!r}: this RTI solves its QPs with {own} "
+                "(RTISettings.qp_solver); build the controller with the solver to export"
+            )
+        if own == "daqp":
+            from mecanum_mpc.export.rti_daqp import export_rti_daqp
+
+            return export_rti_daqp(controller, out_dir, name=name or "mm_rti", force=force)
         try:
             from mecanum_mpc.export.rti import export_rti
         except ModuleNotFoundError as exc:
