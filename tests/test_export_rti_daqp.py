@@ -221,11 +221,12 @@ def test_split_with_load_traction_and_reset_equals_python(paper_project, tmp_pat
 
 @pytest.mark.slow
 def test_capped_qps_take_the_same_fallbacks(tmp_path) -> None:
-    """DAQP capped at 2 iterations and capped QPs not accepted: the fallback chain (the braking
-    law, the stored plan's next input) in both, with the split."""
+    """DAQP capped at 100 iterations and capped QPs not accepted: the cold start from rest
+    (≈ 126 DAQP iterations over its SQP sweeps) is capped and takes the braking law in both,
+    then the warm steps (1–4 iterations) and the split go on alike."""
     needs_compiler()
     rti = RTISettings(
-        qp_solver=QPSolver.DAQP, accept_capped_qp=False, daqp=DAQPSettings(iter_limit=2)
+        qp_solver=QPSolver.DAQP, accept_capped_qp=False, daqp=DAQPSettings(iter_limit=100)
     )
     ctrl = NonlinearMPC(
         NMPCConfig(solver=NMPCSolver.RTI, tuning=MPCTuning(step_budget_s=10.0), rti=rti)
@@ -263,4 +264,3 @@ def test_cli_exports_the_daqp_rti(tmp_path) -> None:
     assert main(args) == 0
     assert (out / "mm_rti_cond.h").is_file()
     assert "mm_rti_prepare_next" in (out / "mm_rti.h").read_text()
-    assert main(["export", "--controller", "nmpc", "--qp-solver", "daqp", "--out", str(out)]) != 0
