@@ -233,7 +233,10 @@ def run_platform(name: str, args: argparse.Namespace, folder: Path) -> None:
         f"cpu {1e3 * worst['c_cpu']:.4f} ms"
     )
     if args.advance:
-        cp, cpc, pp, ppc, pit = (np.concatenate(phases[k]) for k in phases)
+        pp, cp, ppc, cpc, pit = (
+            np.concatenate(phases[k])
+            for k in ("py_prep", "c_prep", "py_prep_cpu", "c_prep_cpu", "prep_it")
+        )
         kept = pit >= 0
         print(f"    preparation ({int(kept.sum())} of {kept.size} steps prepared):")
         print(f"      C RTI (generated) wall {distribution(cp[kept])}")
