@@ -31,6 +31,7 @@ from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC, R
 from mecanum_mpc.controllers.qp_solver import QPSolver
 from mecanum_mpc.controllers.tuning import MPCTuning
 from mecanum_mpc.export import ExportedProject, export_controller, find_c_compiler
+from mecanum_mpc.export.rti import export_rti
 from mecanum_mpc.export.rti_ctypes import GeneratedRTI
 from mecanum_mpc.export.rti_daqp import check_exportable_daqp
 from mecanum_mpc.platform_file import resolve_platform
@@ -42,11 +43,10 @@ DT = 0.01
 VOLTAGE_TOLERANCE = 1e-6  # [V]
 
 
-def daqp_rti(params=None, **daqp_changes) -> NonlinearMPC:
+def daqp_rti(params=None, horizon: int = 25, **daqp_changes) -> NonlinearMPC:
     rti = RTISettings(qp_solver=QPSolver.DAQP, daqp=DAQPSettings(**daqp_changes))
-    config = NMPCConfig(
-        solver=NMPCSolver.RTI, tuning=MPCTuning(step_budget_s=10.0), rti=rti, **params or {}
-    )
+    tuning = MPCTuning(horizon=horizon, step_budget_s=10.0)
+    config = NMPCConfig(solver=NMPCSolver.RTI, tuning=tuning, rti=rti, **params or {})
     return NonlinearMPC(config)
 
 
@@ -189,13 +189,16 @@ int main(void) {
 
 
 def test_export_refuses_what_it_does_not_generate() -> None:
-    osqp_rti = NonlinearMPC(NMPCConfig(solver=NMPCSolver.RTI))
+    # N = 5: the refusals do not depend on the horizon, and the controllers build faster.
+    osqp_rti = NonlinearMPC(NMPCConfig(solver=NMPCSolver.RTI, tuning=MPCTuning(horizon=5)))
     with pytest.raises(ValueError, match="qp_solver is not DAQP"):
         check_exportable_daqp(osqp_rti)
     with pytest.raises(ValueError, match="this RTI solves its QPs with osqp"):
         export_controller(osqp_rti, "unused", qp_solver="daqp")
     with pytest.raises(ValueError, match="time_limit_s"):
-        check_exportable_daqp(daqp_rti(time_limit_s=0.005))
+        check_exportable_daqp(daqp_rti(horizon=5, time_limit_s=0.005))
+    with pytest.raises(ValueError, match="export_rti generates the OSQP RTI"):
+        export_rti(daqp_rti(horizon=5), "unused")
 
 
 @pytest.mark.slow

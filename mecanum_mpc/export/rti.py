@@ -288,6 +288,11 @@ def export_rti(
     ValueError : an unsupported configuration (named) or a name that is not a C identifier
     """
     check_exportable(controller)
+    if controller.config.rti.qp_solver.value != "osqp":
+        raise ValueError(
+            "export_rti generates the OSQP RTI; this controller's RTI solves its QPs with "
+            f"{controller.config.rti.qp_solver.value} (use export_rti_daqp, --qp-solver daqp)"
+        )
     if not (name.isidentifier() and name.isascii()):
         raise ValueError(f"name must be a C identifier, got {name!r}")
     directory = prepare_directory(out_dir, force=force)

@@ -39,6 +39,10 @@ the next step's QP before the measurement (at the predicted state) and the next
 :meth:`RealTimeIteration.iterate` only rewrites those rows' bounds and solves from the prepared
 solution. Without a prepared QP ``iterate`` is unchanged.
 
+``RTISettings(qp_solver=QPSolver.DAQP)`` builds
+:class:`~mecanum_mpc.controllers.nmpc.rti_condensed.CondensedRealTimeIteration` instead: the
+same QP data, condensed and solved by DAQP (this class's OSQP workspace is not built).
+
 Cost per step, paper robot, N = 25, dt = 10 ms, 2 Radau stages (QP 306 variables, 606 rows,
 3756 nonzeros; mecanum4 with load transfer: 382 variables, 982 rows, 6907 nonzeros), medians
 over the spin_translate and aggressive closed loops on the 2-core test machine (noisy,
