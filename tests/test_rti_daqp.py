@@ -336,3 +336,26 @@ def test_mecanum4_condensed_daqp_equals_the_sparse_qp_and_runs_the_split() -> No
         # along the horizon, equal on all wheels: the flat internal-voltage direction).
         assert du[0].max() < 1e-7
         assert du.max() < 1e-6
+
+
+def test_reduced_model_split_equals_plain_and_osqp() -> None:
+    """REDUCED_RK4 (3 node states, x0 in p still has the currents: Φ has x0's 6 columns)."""
+    from mecanum_mpc.controllers.discretization import Discretization
+
+    ref = reference("spin_translate")
+    logs = {}
+    for qp, advance in ((QPSolver.OSQP, False), (QPSolver.DAQP, False), (QPSolver.DAQP, True)):
+        config = NMPCConfig(
+            params=PARAMS,
+            tuning=TUNING,
+            solver=NMPCSolver.RTI,
+            discretization=Discretization.REDUCED_RK4,
+            rti=RTISettings(qp_solver=qp),
+        )
+        plant = Simulator(PlantConfig(params=PARAMS))
+        logs[qp, advance] = run_closed_loop(
+            plant, NonlinearMPC(config), ref, duration_s=0.3, advance=advance
+        )
+    plain = logs[QPSolver.DAQP, False].applied_voltages
+    assert np.abs(logs[QPSolver.DAQP, True].applied_voltages - plain).max() < 1e-9
+    assert np.abs(logs[QPSolver.OSQP, False].applied_voltages - plain).max() < 1e-3

@@ -122,7 +122,10 @@ class RTICondensing:
         self._f_c_buffer = np.zeros((nv, self.n_x))
         self._f_c = self._f_c_buffer
         self._c = np.zeros((N + 1, nx))
-        self._phi = np.zeros((N + 1, nx, nx))
+        # Φ's columns: x0's size (the parameters' state, which for the reduced model also
+        # holds the currents the nodes do not), not the node state's.
+        nx0 = self._x0_e.shape[1] if self.can_shift_x0 else nx
+        self._phi = np.zeros((N + 1, nx, nx0))
         self._base = (np.zeros(nv), np.zeros(nv + mg), np.zeros(nv + mg), np.zeros(self.n_x))
         self._relinearized = False
 
@@ -287,7 +290,7 @@ class RTICondensing:
         phi[0, self._x0_comp] = self._x0_e * self._inv_d[0, self._x0_comp, None]
         for k in range(self.horizon):
             np.matmul(self._a_step[k], phi[k], out=phi[k + 1])
-        phi_f = phi.reshape(self.n_x, self.nx)
+        phi_f = phi.reshape(self.n_x, phi.shape[2])
         self._phi_f = phi_f
         self._f_x0 = self._f_c @ phi_f
         self._g_x0 = self._a_gx @ phi_f
