@@ -6,13 +6,15 @@ What is generated, and from what:
 - the QP data (gradient, constraint Jacobian values, g, the Radau Newton residual) and the
   model check's and braking law's model evaluations by the *same* CasADi functions as the OSQP
   RTI export (:func:`~mecanum_mpc.export.rti._casadi_functions`);
-- the condensing of that QP in hand-written C (``c/rti_daqp.c``), a port of
+- the condensing of that QP in hand-written C (``c/rti_daqp_qp.c``), a port of
   :class:`~mecanum_mpc.controllers.nmpc.rti_condensing.RTICondensing` over index tables fixed
   at export from the controller's own condensing (``<name>_cond.h``): the LTV forward
   recursion for T (block lower triangular, voltage columns only), H, G, the simple bounds,
   the vectors (c, f, the bounds), Φ and the x0 maps of f and of the general bounds;
-- DAQP (``c/daqp``, vendored 0.11.0), its workspace allocated once in init;
-- the control flow of ``NonlinearMPC.step`` as in the OSQP export (``c/rti.c``: parameter
+- DAQP (``c/daqp``, vendored 0.11.0), its workspace allocated once in init, called as
+  :class:`~mecanum_mpc.controllers.daqp_workspace.DAQPWorkspace` calls it (``c/rti_daqp_qp.c``);
+- the control flow of ``NonlinearMPC.step`` (``c/rti_daqp.c``) as in the OSQP export
+  (``c/rti.c``: parameter
   vector, SQP sweeps after a reset, shifts, the model check, the fallback chain, the clip),
   plus the feedback/preparation split: ``<name>_prepare_next`` is
   :func:`~mecanum_mpc.controllers.nmpc.advance.prepare_next` (the QP data, the condensing and
@@ -203,6 +205,8 @@ def export_rti_daqp(
     (directory / f"{name}_cond.h").write_text(condensing_header(controller, name))
     (directory / f"{name}.h").write_text(_template("rti_daqp.h", name))
     (directory / f"{name}.c").write_text(_template("rti_daqp.c", name))
+    (directory / f"{name}_qp.h").write_text(_template("rti_daqp_qp.h", name))
+    (directory / f"{name}_qp.c").write_text(_template("rti_daqp_qp.c", name))
     example = write_example(directory, name)
     rules = (
         f"DAQP_CFLAGS ?= {DAQP_CFLAGS}\n"
@@ -212,7 +216,7 @@ def export_rti_daqp(
     write_makefile(
         directory,
         name=name,
-        sources=[f"{name}.c", f"{name}_data.c", casadi_c, *daqp_sources],
+        sources=[f"{name}.c", f"{name}_qp.c", f"{name}_data.c", casadi_c, *daqp_sources],
         includes=includes,
         example=example,
         rules=rules,
