@@ -194,7 +194,7 @@ def _config_header(controller: NonlinearMPC, name: str, functions: list[ca.Funct
         "RESERVE_S": controller.budget.reserve_s,
         "MIN_SOLVER_TIME_S": MIN_SOLVER_TIME_S,
         "PREPARE_LIMIT_S": PREPARE_LIMIT_S,
-        "OSQP_RHO": rti._solver._rho,
+        "OSQP_RHO": getattr(rti._solver, "_rho", 0.0),  # 0: the DAQP export (no OSQP)
         "INITIAL_ITERATIONS": controller.config.rti.initial_iterations,
         "ACCEPT_CAPPED_QP": int(controller.config.rti.accept_capped_qp),
         "SQP_CONVERGED_STEP": _SQP_CONVERGED_STEP,
@@ -288,6 +288,11 @@ def export_rti(
     ValueError : an unsupported configuration (named) or a name that is not a C identifier
     """
     check_exportable(controller)
+    if controller.config.rti.qp_solver.value != "osqp":
+        raise ValueError(
+            "export_rti generates the OSQP RTI; this controller's RTI solves its QPs with "
+            f"{controller.config.rti.qp_solver.value} (use export_rti_daqp, --qp-solver daqp)"
+        )
     if not (name.isidentifier() and name.isascii()):
         raise ValueError(f"name must be a C identifier, got {name!r}")
     directory = prepare_directory(out_dir, force=force)
