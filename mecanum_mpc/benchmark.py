@@ -168,8 +168,8 @@ def controller_label(spec: RunSpec) -> str:
     suffix = "+offset-free" if spec.options.offset_free else ""
     suffix += "+traction" if spec.options.adaptive_traction else ""
     suffix += "+pose" if spec.options.track is TrackingMode.POSE else ""
-    lmpc = spec.controller is ControllerKind.LMPC
-    suffix += "+daqp" if lmpc and spec.options.qp_solver is QPSolver.DAQP else ""
+    has_qp = spec.controller in (ControllerKind.LMPC, ControllerKind.NMPC_RTI)
+    suffix += "+daqp" if has_qp and spec.options.qp_solver is QPSolver.DAQP else ""
     return spec.controller.value + suffix
 
 

@@ -85,7 +85,7 @@ class SweepGrid:
         nmpc-rti only: ValueError for a grid with other controllers)
     advance : every run's closed loop prepares each next step after its voltage is applied
         (``--advance``, :attr:`~mecanum_mpc.benchmark.RunSpec.advance`); off by default
-    qp_solver : the LMPC's QP solver (``--qp-solver``): OSQP (default) or DAQP
+    qp_solver : the LMPC's and the RTI's QP solver (``--qp-solver``): OSQP (default) or DAQP
     """
 
     scenarios: tuple[str, ...] = ("paper_step",)

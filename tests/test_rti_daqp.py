@@ -359,3 +359,27 @@ def test_reduced_model_split_equals_plain_and_osqp() -> None:
     plain = logs[QPSolver.DAQP, False].applied_voltages
     assert np.abs(logs[QPSolver.DAQP, True].applied_voltages - plain).max() < 1e-9
     assert np.abs(logs[QPSolver.OSQP, False].applied_voltages - plain).max() < 1e-3
+
+
+def test_the_qp_solver_option_reaches_the_rti_and_names_its_runs():
+    """``--qp-solver daqp`` (ControllerOptions.qp_solver) builds the RTI on the condensed QP,
+    leaves IPOPT alone, and the summaries tell the DAQP RTI's rows from the OSQP RTI's."""
+    from mecanum_mpc.benchmark import RunSpec, controller_label
+    from mecanum_mpc.cli import build_parser
+    from mecanum_mpc.controllers.registry import ControllerKind, ControllerOptions, make_controller
+
+    args = build_parser().parse_args(["run", "--controller", "nmpc-rti", "--qp-solver", "daqp"])
+    assert args.qp_solver is QPSolver.DAQP
+    daqp = ControllerOptions(qp_solver=QPSolver.DAQP)
+    rti = make_controller(ControllerKind.NMPC_RTI, PlatformParams(), daqp)
+    assert rti.config.rti.qp_solver is QPSolver.DAQP
+    assert isinstance(rti._rti, CondensedRealTimeIteration)
+    ipopt = make_controller(ControllerKind.NMPC, PlatformParams(), daqp)
+    assert ipopt.config.solver is NMPCSolver.IPOPT
+    assert ipopt.config.rti.qp_solver is QPSolver.OSQP
+    labels = [
+        controller_label(RunSpec("paper_step", kind, options=options))
+        for kind in (ControllerKind.NMPC_RTI, ControllerKind.NMPC)
+        for options in (ControllerOptions(), daqp)
+    ]
+    assert labels == ["nmpc-rti", "nmpc-rti+daqp", "nmpc", "nmpc"]

@@ -73,14 +73,11 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--out {out} is a file, expected a folder for the C project")
     if args.qp_solver is not None and args.controller not in ("lmpc", "nmpc-rti"):
         raise ValueError("--qp-solver applies to --controller lmpc and nmpc-rti only")
-    # The LMPC is built with that solver (LMPCConfig.qp_solver), the RTI with it as
-    # RTISettings.qp_solver; the export follows the controller.
-    rti_qp = args.qp_solver if args.controller == "nmpc-rti" else None
-    args.qp_solver = (args.qp_solver if rti_qp is None else None) or QPSolver.OSQP
+    # The controller is built with that solver (LMPCConfig.qp_solver, RTISettings.qp_solver);
+    # the export follows the controller.
+    args.qp_solver = args.qp_solver or QPSolver.OSQP
     params = platform_from_args(args)
     controller = make_controller(args.controller, params, controller_options(args))
-    if rti_qp is QPSolver.DAQP:
-        controller = _with_rti_qp_solver(controller, rti_qp)
     project = export_controller(controller, out, name=args.name, force=args.force)
     print(f"wrote {args.controller} as C to {project.directory}: {project.header.name}, Makefile")
     for note in project.notes:
@@ -93,15 +90,3 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"build it with: make -C {project.directory}")
     return 0
-
-
-def _with_rti_qp_solver(controller: object, solver: QPSolver) -> object:
-    """The RTI NMPC rebuilt with ``RTISettings.qp_solver = solver`` (its other settings kept)."""
-    from dataclasses import replace
-
-    from mecanum_mpc.controllers.nmpc import NonlinearMPC
-
-    if not isinstance(controller, NonlinearMPC):
-        raise ValueError("--qp-solver daqp for nmpc-rti needs the plain RTI controller")
-    config = controller.config
-    return NonlinearMPC(replace(config, rti=replace(config.rti, qp_solver=solver)))

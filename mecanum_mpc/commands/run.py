@@ -104,8 +104,9 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
         "--qp-solver",
         type=qp_solver,
         default="osqp",
-        help="the lmpc's QP solver: osqp (default, the sparse QP) or daqp (the QP condensed, "
-        "solved exactly by DAQP's active-set method; velocity tracking only)",
+        help="the QP solver of lmpc and nmpc-rti: osqp (default, the sparse QP) or daqp (the QP "
+        "condensed, solved exactly by DAQP's active-set method; lmpc: velocity tracking only; "
+        "nmpc-rti: real-time only with --advance)",
     )
 
 

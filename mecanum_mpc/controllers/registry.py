@@ -65,9 +65,11 @@ class ControllerOptions:
         (lmpc, nmpc, nmpc-rti) behind a :class:`~mecanum_mpc.controllers.pose_tracking.
         PoseTrackingController` (outermost, odometry and the plant's localisation fixes);
         the PI baseline has none: ValueError for it
-    qp_solver : the LMPC's QP solver (``--qp-solver``): OSQP (default) or DAQP on the
-        condensed QP (:class:`~mecanum_mpc.controllers.qp_solver.QPSolver`); the other kinds
-        ignore it
+    qp_solver : the QP solver of the LMPC and of the RTI (``--qp-solver``): OSQP (default,
+        the sparse QP) or DAQP on the condensed QP
+        (:class:`~mecanum_mpc.controllers.qp_solver.QPSolver`; for the RTI
+        ``RTISettings.qp_solver``, real-time only with the feedback/preparation split); the PI
+        and the IPOPT NMPC ignore it
     """
 
     sample_time_s: float = 0.01
@@ -175,9 +177,12 @@ def _plain_controller(
         )
         controller: Controller = LinearMPC(config)
     else:
-        from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC
+        from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC, RTISettings
 
         solver = NMPCSolver.IPOPT if kind is ControllerKind.NMPC else NMPCSolver.RTI
-        config = NMPCConfig(params=params, tuning=opts.tuning, solver=solver, track=opts.track)
+        rti = RTISettings(qp_solver=opts.qp_solver if solver is NMPCSolver.RTI else QPSolver.OSQP)
+        config = NMPCConfig(
+            params=params, tuning=opts.tuning, solver=solver, track=opts.track, rti=rti
+        )
         controller = NonlinearMPC(config)
     return controller
