@@ -44,8 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--qp-solver",
         type=qp_solver,
         default=None,
-        help="lmpc only: the QP solver of the generated C, osqp (OSQP's generated solver, "
-        "default) or daqp (the condensed QP on the vendored DAQP active-set solver)",
+        help="lmpc and nmpc-rti: the QP solver of the generated C, osqp (OSQP's generated "
+        "solver, default) or daqp (the condensed QP on the vendored DAQP active-set solver; "
+        "for nmpc-rti with the feedback/preparation split, mm_rti_prepare_next)",
     )
     parser.add_argument(
         "--build",
@@ -70,9 +71,10 @@ def run(args: argparse.Namespace) -> int:
         )
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is a file, expected a folder for the C project")
-    if args.qp_solver is not None and args.controller != "lmpc":
-        raise ValueError("--qp-solver applies to --controller lmpc only")
-    # The LMPC is built with that solver (LMPCConfig.qp_solver); its export follows it.
+    if args.qp_solver is not None and args.controller not in ("lmpc", "nmpc-rti"):
+        raise ValueError("--qp-solver applies to --controller lmpc and nmpc-rti only")
+    # The controller is built with that solver (LMPCConfig.qp_solver, RTISettings.qp_solver);
+    # the export follows the controller.
     args.qp_solver = args.qp_solver or QPSolver.OSQP
     params = platform_from_args(args)
     controller = make_controller(args.controller, params, controller_options(args))
