@@ -100,9 +100,11 @@ _SQP_CONVERGED_STEP = 1e-3
 # the 2.4 ms reserve), the model check and the result record ≈ 0.1 ms.
 _IPOPT_RETURN_SHARE = 0.5
 # Share of IPOPT's reserve left after the step stops waiting for its solver thread: the checked
-# fallback (the model check of the shifted plan, else the brake) and the result record, ≈ 0.15
-# ms; 0.2 of the 2.4 ms reserve is 0.48 ms.
-_IPOPT_WAIT_SHARE = 0.2
+# fallback (the model check of the shifted plan, else the brake), the result record and the wake-up
+# of the step's thread. Measured on a quiet core (paced closed loops, 7 scenarios, 4699 steps):
+# with 0.2 (0.48 ms of the 2.4 ms reserve) 23 steps ended past the 8 ms budget, at most 8.37 ms on
+# six scenarios, so that part takes up to ≈ 0.85 ms; 0.4 leaves 0.96 ms (BENCHMARKS.md, issue 11).
+_IPOPT_WAIT_SHARE = 0.4
 # An abandoned call's statuses whose iterate may be the warm start (not a failed solve).
 _WARM_USABLE = (SolverStatus.SOLVED, *_CHECKED)
 
