@@ -262,7 +262,12 @@ def _data_files(controller: NonlinearMPC, name: str) -> tuple[str, str]:
 
 
 def _template(file: str, name: str) -> str:
-    text = importlib.resources.files("mecanum_mpc.export").joinpath("c", file).read_text()
+    """The C file ``export/c/<file>`` with the API prefix ``name``; the model check and brake
+    that both RTI exports (OSQP, DAQP) share, ``c/rti_checks.c.in``, pasted in at its
+    ``@RTI_CHECKS@`` line."""
+    folder = importlib.resources.files("mecanum_mpc.export").joinpath("c")
+    text = folder.joinpath(file).read_text()
+    text = text.replace("@RTI_CHECKS@\n", folder.joinpath("rti_checks.c.in").read_text())
     return text.replace("mm_rti", name).replace("MM_RTI", name.upper())
 
 

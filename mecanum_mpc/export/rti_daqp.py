@@ -25,7 +25,6 @@ What is generated, and from what:
 
 from __future__ import annotations
 
-import importlib.resources
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +44,7 @@ from mecanum_mpc.export.project import (
     write_daqp_solver,
     write_makefile,
 )
-from mecanum_mpc.export.rti import _casadi_functions, _config_header, _data_files
+from mecanum_mpc.export.rti import _casadi_functions, _config_header, _data_files, _template
 from mecanum_mpc.export.rti import check_exportable as check_exportable_osqp
 from mecanum_mpc.export.rti_example import write_example
 
@@ -166,11 +165,6 @@ def condensing_header(controller: NonlinearMPC, name: str) -> str:
         "",
     ]
     return "\n".join(lines)
-
-
-def _template(file: str, name: str) -> str:
-    text = importlib.resources.files("mecanum_mpc.export").joinpath("c", file).read_text()
-    return text.replace("mm_rti", name).replace("MM_RTI", name.upper())
 
 
 def export_rti_daqp(
