@@ -261,13 +261,19 @@ def _data_files(controller: NonlinearMPC, name: str) -> tuple[str, str]:
     return header, source_c
 
 
+_SHARED_PARTS = ("checks", "flow", "step", "inputs")
+
+
 def _template(file: str, name: str) -> str:
-    """The C file ``export/c/<file>`` with the API prefix ``name``; the model check and brake
-    that both RTI exports (OSQP, DAQP) share, ``c/rti_checks.c.in``, pasted in at its
-    ``@RTI_CHECKS@`` line."""
+    """The C file ``export/c/<file>`` with the API prefix ``name``, and the parts both RTI
+    exports (OSQP, DAQP) share pasted in at their ``@RTI_SHARED_<PART>@`` lines
+    (``c/rti_shared_<part>.c.in``): the clocks, model check and brake; the shifts, the SQP
+    sweeps and the warm start; ``mm_rti_step``; the input setters."""
     folder = importlib.resources.files("mecanum_mpc.export").joinpath("c")
     text = folder.joinpath(file).read_text()
-    text = text.replace("@RTI_CHECKS@\n", folder.joinpath("rti_checks.c.in").read_text())
+    for part in _SHARED_PARTS:
+        shared = folder.joinpath(f"rti_shared_{part}.c.in").read_text()
+        text = text.replace(f"@RTI_SHARED_{part.upper()}@\n", shared)
     return text.replace("mm_rti", name).replace("MM_RTI", name.upper())
 
 

@@ -75,7 +75,7 @@ static double x0[NX], p[NP], grad[NW], a_nz[NNZ], residual[NM], l_qp[NM], u_qp[N
 static double zero_w[NW], zero_y[NM];
 static iterate_t it_a, it_b;
 
-@RTI_CHECKS@
+@RTI_SHARED_CHECKS@
 
 /* ---- the SQP iterate (RealTimeIteration.iterate) ---------------------------------------- */
 
@@ -160,165 +160,7 @@ static void iterate(const double *w_lin, const double *y_warm, iterate_t *out)
     out->solve_time_s = now_s() - start;
 }
 
-/* ---- shifts (ocp_layout.shift_primal, RealTimeIteration.shift_duals) -------------------- */
-
-static void shift_primal(const double *w, double *out)
-{
-    double last[STAGE];
-    memcpy(last, w + (HOR - 1) * STAGE, sizeof last);
-    memcpy(last, w + NW - NX, sizeof(double) * NX);
-    memmove(out, w + STAGE, sizeof(double) * (HOR - 1) * STAGE);
-    memcpy(out + (HOR - 1) * STAGE, last, sizeof last);
-    if (out != w) memcpy(out + NW - NX, w + NW - NX, sizeof(double) * NX);
-}
-
-static void shift_duals(const double *y, double *out)
-{
-    static double tmp[NM];
-    int i;
-    for (i = 0; i < NM; ++i) tmp[i] = mm_rti_dual_zero[i] ? 0.0 : y[mm_rti_dual_source[i]];
-    memcpy(out, tmp, sizeof tmp);
-}
-
-/* ---- the controller step (NonlinearMPC) ------------------------------------------------ */
-
-static void pack_parameters(void)
-{
-    int k = 0;
-    memcpy(p + k, x0, sizeof(double) * MM_RTI_N_X0); k += MM_RTI_N_X0;
-    memcpy(p + k, S.ref_v, sizeof S.ref_v); k += (HOR + 1) * 3;
-    memcpy(p + k, S.ref_a, sizeof S.ref_a); k += HOR * 3;
-    memcpy(p + k, S.u_prev, sizeof S.u_prev); k += NU;
-    memcpy(p + k, S.load, sizeof S.load); k += NU;
-    memcpy(p + k, S.mu, sizeof S.mu);
-}
-
-/* TrackingOCP.initial_guess(x0, u_prev): every state at x0, every input at u_prev. */
-static void initial_guess(const double *x, const double *u, double *w)
-{
-    int k, i;
-    memset(w, 0, sizeof(double) * NW);
-    for (k = 0; k <= HOR; ++k)
-        for (i = 0; i < NX; ++i) w[k * STAGE + i] = x[i] / mm_rti_x_scale[i];
-    for (k = 0; k < HOR; ++k)
-        for (i = 0; i < NU; ++i) w[k * STAGE + NX + i] = u[i] / mm_rti_u_scale[i];
-}
-
-static void measured_state(const double *m)
-{
-#if MM_RTI_BODY_COORDINATES
-    int r, c;
-    /* Two accumulators, even and odd columns, then their sum: the order in which numpy's
-     * BLAS (OpenBLAS dgemv, two-lane SIMD) sums K+ phi for n = 4 here, checked bit for bit
-     * on random vectors. Sequential sums differ in the last bit in ~80 % of the steps, and a
-     * run of capped (inexact) QPs can amplify that to millivolts. */
-    for (r = 0; r < 3; ++r) {
-        double even = 0.0, odd = 0.0;
-        for (c = 0; c + 1 < NU; c += 2) {
-            even += mm_rti_speeds_to_state[r * NU + c] * m[c];
-            odd += mm_rti_speeds_to_state[r * NU + c + 1] * m[c + 1];
-        }
-        if (c < NU) even += mm_rti_speeds_to_state[r * NU + c] * m[c];
-        x0[r] = even + odd;
-    }
-    memcpy(x0 + 3, m + NU, sizeof(double) * NU);
-#else
-    memcpy(x0, m, sizeof(double) * NX);
-#endif
-}
-
-static int usable(int status)
-{
-    return status == MM_RTI_SOLVED || status == MM_RTI_SOLVED_INACCURATE ||
-           (MM_RTI_ACCEPT_CAPPED_QP && status == MM_RTI_MAX_ITER);
-}
-
-static int capped(int status) { return status == MM_RTI_MAX_ITER || status == MM_RTI_TIME_LIMIT; }
-
-/* _solve_rti: one sweep, or after a reset up to initial_iterations of them while the
- * budget lasts. Returns the iterate that ends the sweeps. */
-static iterate_t *solve_rti(double start, int *sweeps_done)
-{
-    iterate_t *cur = &it_a, *next = &it_b, *tmp;
-    int sweeps = S.have_guess ? 1 : MM_RTI_INITIAL_ITERATIONS, sweep, i, status = MM_RTI_SOLVED;
-    int iterations = 0;
-    double longest = 0.0, solve_time = 0.0;
-    if (S.have_guess) memcpy(cur->w, S.w_guess, sizeof cur->w);
-    else initial_guess(x0, S.u_prev, cur->w);
-    cur->has_y = S.have_lam;
-    if (S.have_lam) memcpy(cur->y, S.lam, sizeof cur->y);
-    *sweeps_done = 0;
-    for (sweep = 0; sweep < sweeps; ++sweep) {
-        double left = MM_RTI_BUDGET_S - (now_s() - start) - MM_RTI_RESERVE_S, step = 0.0;
-        int converged;
-        if (left < MM_RTI_MIN_SOLVER_TIME_S) left = MM_RTI_MIN_SOLVER_TIME_S;
-        if (S.offline) left = MM_RTI_PREPARE_LIMIT_S; /* StepBudget.offline */
-        if (sweep > 0 && left < longest) break; /* another sweep would overrun */
-        iterate(cur->w, cur->has_y ? cur->y : NULL, next);
-        ++*sweeps_done;
-        iterations += next->iterations;
-        solve_time += next->solve_time_s;
-        if (next->solve_time_s > longest) longest = next->solve_time_s;
-        if (!usable(next->status)) {
-            next->has_y = capped(next->status);
-            next->iterations = iterations;
-            next->solve_time_s = solve_time;
-            return next;
-        }
-        if (next->status != MM_RTI_SOLVED && status != MM_RTI_MAX_ITER) status = next->status;
-        for (i = 0; i < NW; ++i) {
-            double d = fabs(next->w[i] - cur->w[i]);
-            if (d > step || isnan(d)) step = isnan(d) ? NAN : d;
-        }
-        converged = sweep > 0 && step <= MM_RTI_SQP_CONVERGED_STEP;
-        tmp = cur; cur = next; next = tmp;
-        if (converged) break;
-    }
-    cur->status = status;
-    cur->iterations = iterations;
-    cur->solve_time_s = solve_time;
-    return cur;
-}
-
-/* NonlinearMPC._solve: step 0 after mm_rti_prepare with the prepared parameters takes the
- * prepared solution (0 iterations: the same computation, done before the clock started). */
-static iterate_t *prepared_or_solve(double start, int *sweeps_done)
-{
-    int prepared = S.have_prepared;
-    S.have_prepared = 0;
-    int same = prepared, i;
-    for (i = 0; same && i < NP; ++i) same = S.prepared_p[i] == p[i]; /* np.array_equal */
-    if (same) {
-        iterate_t *sol = &it_a;
-        memcpy(sol->w, S.w_guess, sizeof sol->w);
-        sol->has_y = S.have_lam;
-        if (S.have_lam) memcpy(sol->y, S.lam, sizeof sol->y);
-        sol->status = S.prepared_status;
-        sol->iterations = 0;
-        sol->solve_time_s = 0.0;
-        *sweeps_done = 0;
-        return sol;
-    }
-    return solve_rti(start, sweeps_done);
-}
-
-static void guard(const double *u, double *out)
-{
-    int i;
-    if (!all_finite(u, NU)) { memset(out, 0, sizeof(double) * NU); return; }
-    for (i = 0; i < NU; ++i) {
-        double v = u[i] > -MM_RTI_U_MAX ? u[i] : -MM_RTI_U_MAX;
-        out[i] = v < MM_RTI_U_MAX ? v : MM_RTI_U_MAX;
-    }
-}
-
-static void keep_warm_start(const iterate_t *sol)
-{
-    shift_primal(sol->w, S.w_guess);
-    S.have_guess = 1;
-    S.have_lam = sol->has_y;
-    if (sol->has_y) shift_duals(sol->y, S.lam);
-}
+@RTI_SHARED_FLOW@
 
 static void accept(const iterate_t *sol, int status, int kind, mm_rti_result *r)
 {
@@ -365,41 +207,7 @@ static void fall_back(const iterate_t *sol, int keep_iterate, mm_rti_result *r)
     r->fallback = shifted ? MM_RTI_FALLBACK_SHIFTED_PLAN : MM_RTI_FALLBACK_SAFE_BRAKE;
 }
 
-int mm_rti_step(const double *measurement, mm_rti_result *result)
-{
-    double start = now_s(), cpu_start = cpu_s();
-    iterate_t *sol;
-    int status, kind = MM_RTI_FALLBACK_NONE, ok = 0, finite, sweeps;
-    if (!S.initialised) return MM_RTI_ERR_NOT_INITIALISED;
-    if (!S.have_reference) return MM_RTI_ERR_NO_REFERENCE;
-    if (!measurement || !result || !all_finite(measurement, 2 * NU)) return MM_RTI_ERR_BAD_INPUT;
-    measured_state(measurement);
-    pack_parameters();
-    sol = prepared_or_solve(start, &sweeps);
-    /* _conclude */
-    finite = isfinite(sum(sol->w, NW));
-    status = sol->status;
-    if (finite && status == MM_RTI_SOLVED) {
-        ok = 1;
-    } else if (finite && (status == MM_RTI_SOLVED_INACCURATE || capped(status)) &&
-               (status != MM_RTI_MAX_ITER || MM_RTI_ACCEPT_CAPPED_QP)) {
-        double u0[NU];
-        int i;
-        for (i = 0; i < NU; ++i) u0[i] = sol->w[NX + i] * mm_rti_u_scale[i];
-        ok = check_input(x0, u0);
-        if (ok && status == MM_RTI_MAX_ITER) status = MM_RTI_SOLVED_INACCURATE;
-        else if (ok && capped(status)) kind = MM_RTI_FALLBACK_CAPPED_SOLVE;
-    }
-    if (ok) accept(sol, status, kind, result);
-    else fall_back(sol, finite && capped(status), result);
-    result->iterations = sol->iterations;
-    result->sweeps = sweeps;
-    result->solve_time_s = sol->solve_time_s;
-    result->fallback_count = S.fallback_count;
-    result->step_time_s = now_s() - start;
-    result->step_cpu_time_s = cpu_s() - cpu_start;
-    return MM_RTI_OK;
-}
+@RTI_SHARED_STEP@
 
 /* ---- setup and inputs ------------------------------------------------------------------ */
 
@@ -445,40 +253,7 @@ int mm_rti_init(void)
     return MM_RTI_OK;
 }
 
-int mm_rti_set_reference(const double *velocity, const double *acceleration)
-{
-    if (!S.initialised) return MM_RTI_ERR_NOT_INITIALISED;
-    if (!velocity || !acceleration || !all_finite(velocity, (HOR + 1) * 3) ||
-        !all_finite(acceleration, HOR * 3))
-        return MM_RTI_ERR_BAD_INPUT;
-    memcpy(S.ref_v, velocity, sizeof S.ref_v);
-    memcpy(S.ref_a, acceleration, sizeof S.ref_a);
-    S.have_reference = 1;
-    return MM_RTI_OK;
-}
-
-int mm_rti_set_load_torque(const double *load_torque)
-{
-    if (!S.initialised) return MM_RTI_ERR_NOT_INITIALISED;
-    if (!load_torque || !all_finite(load_torque, NU)) return MM_RTI_ERR_BAD_INPUT;
-    memcpy(S.load, load_torque, sizeof S.load);
-    return MM_RTI_OK;
-}
-
-int mm_rti_set_traction(const double *mu)
-{
-    int i;
-    if (!S.initialised) return MM_RTI_ERR_NOT_INITIALISED;
-    if (mu) {
-        for (i = 0; i < NU; ++i)
-            if (!(isfinite(mu[i]) && mu[i] > 0.0)) return MM_RTI_ERR_BAD_INPUT;
-    }
-    for (i = 0; i < NU; ++i) {
-        S.mu[i] = mu ? mu[i] : mm_rti_mu_nominal[i];
-        S.traction_scale[i] = mm_rti_mu_nominal[i] / S.mu[i];
-    }
-    return MM_RTI_OK;
-}
+@RTI_SHARED_INPUTS@
 
 int mm_rti_prepare(const double *measurement, mm_rti_result *result)
 {
