@@ -176,12 +176,17 @@ class DAQPWorkspace:
         flag, _ = self._model.setup(condensed.H, f, condensed.G, bu, bl)
         if flag < 0:
             raise ValueError(f"DAQP's setup of the condensed QP failed (exit flag {flag})")
+        self._configure(lo)
+
+    def _configure(self, lo: FloatArray) -> None:
+        """After DAQP's setup: its settings from :attr:`settings`, no time limit, no pending
+        matrices or working set; ``lo`` the lower voltage bounds the plan is recovered with."""
         self._settings = self._model.settings
-        self._settings.update(settings.daqp_settings())
+        self._settings.update(self.settings.daqp_settings())
         self._model.settings = self._settings
         self._time_cap = self._settings["time_limit"]
         self._limit: tuple[float, float] | None = None  # (limit [s], when it was set)
-        self._matrices = False  # H, G changed since DAQP last got them
+        self._matrices = False  # the matrices changed since DAQP last got them
         self._sense: NDArray[np.int32] | None = None
         self._lo = lo
 
@@ -244,28 +249,38 @@ class DAQPWorkspace:
 
         An initial working set DAQP cannot factor (linearly dependent rows, exit −6) is
         dropped and the solve repeated cold."""
-        cqp, model = self.condensed, self._model
-        kwargs: dict[str, object] = {"f": cqp.f, "bupper": cqp.upper, "blower": cqp.lower}
+        cqp = self.condensed
+        data: dict[str, NDArray] = {"f": cqp.f, "bupper": cqp.upper, "blower": cqp.lower}
         if self._matrices:
-            kwargs["H"], kwargs["A"] = cqp.H, cqp.G
+            data["H"], data["A"] = cqp.H, cqp.G
+        x, flag, iterations, solve_time, lam = self._solve_daqp(data)
+        z = cqp.primal(x, self._lo)
+        y = cqp.inequality_duals(lam)
+        return SolveOutcome(flag, iterations, solve_time, z, y)
+
+    def _solve_daqp(
+        self, data: dict[str, NDArray]
+    ) -> tuple[FloatArray, int, int, float, FloatArray]:
+        """DAQP's ``update`` with ``data`` (and the warm start) and its solve, repeated cold
+        once if DAQP cannot factor the initial working set: (x, exit flag, iterations, solve
+        time [s], λ)."""
+        model, rows = self._model, data["bupper"].size
         if self._sense is not None:
-            kwargs["sense"] = self._sense
-        if self.settings.warm_start_mode is DAQPWarmStart.COLD and "sense" not in kwargs:
-            kwargs["sense"] = np.zeros(cqp.upper.size, dtype=np.int32)
-        model.update(**kwargs)
+            data["sense"] = self._sense
+        if self.settings.warm_start_mode is DAQPWarmStart.COLD and "sense" not in data:
+            data["sense"] = np.zeros(rows, dtype=np.int32)
+        model.update(**data)
         self._matrices, self._sense = False, None
         self._apply_time_limit()
         x, _, flag, info = model.solve()
         iterations, solve_time = int(info["iterations"]), float(info["solve_time"])
-        if flag == _OVERDETERMINED_INITIAL and "sense" in kwargs:
-            model.update(sense=np.zeros(cqp.upper.size, dtype=np.int32))
+        if flag == _OVERDETERMINED_INITIAL and "sense" in data:
+            model.update(sense=np.zeros(rows, dtype=np.int32))
             self._apply_time_limit()
             x, _, flag, info = model.solve()
             iterations += int(info["iterations"])
             solve_time += float(info["solve_time"])
-        z = cqp.primal(x, self._lo)
-        y = cqp.inequality_duals(info["lam"])
-        return SolveOutcome(int(flag), iterations, solve_time, z, y)
+        return x, int(flag), iterations, solve_time, info["lam"]
 
     def _apply_time_limit(self) -> None:
         """DAQP's time limit: what the chain's limit leaves now, or the configured cap."""

@@ -31,7 +31,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-from mecanum_mpc.controllers.daqp_workspace import DAQPSettings, DAQPWarmStart, DAQPWorkspace
+from mecanum_mpc.controllers.daqp_workspace import DAQPSettings, DAQPWorkspace
 from mecanum_mpc.controllers.lmpc.condensed import CondensedQP
 from mecanum_mpc.controllers.osqp_workspace import SolveOutcome
 
@@ -40,7 +40,6 @@ FloatArray = NDArray[np.float64]
 __all__ = ["DAQPLDPWorkspace"]
 
 _NONCONVEX = -5  # DAQP's EXIT_NONCONVEX: mapped to NUMERICAL_ERROR by the chain
-_OVERDETERMINED_INITIAL = -6
 
 
 class DAQPLDPWorkspace(DAQPWorkspace):
@@ -84,14 +83,7 @@ class DAQPLDPWorkspace(DAQPWorkspace):
         flag, _ = self._model.setup(np.eye(n_w), None, self._M, self._bu, self._bl)
         if flag < 0:
             raise ValueError(f"DAQP's setup of the condensed LDP failed (exit flag {flag})")
-        self._settings = self._model.settings
-        self._settings.update(settings.daqp_settings())
-        self._model.settings = self._settings
-        self._time_cap = self._settings["time_limit"]
-        self._limit: tuple[float, float] | None = None
-        self._matrices = False  # M changed since DAQP last got it
-        self._sense: NDArray[np.int32] | None = None
-        self._lo = lo
+        self._configure(lo)
 
     # At a re-linearisation -------------------------------------------------------------------
     def _factor(self) -> bool:
@@ -164,30 +156,16 @@ class DAQPLDPWorkspace(DAQPWorkspace):
         """Hand DAQP the LDP's bounds of the last update (M after a re-linearisation, and the
         warm start) and solve; w = R⁻¹·(u − v). An initial working set DAQP cannot factor
         (exit −6) is dropped and the solve repeated cold."""
-        cqp, model = self.condensed, self._model
+        cqp = self.condensed
         if self._rinv is None:  # no factorisation of this H: no QP to solve
             nan = np.full(cqp.layout.n, np.nan)
             return SolveOutcome(_NONCONVEX, 0, 0.0, nan, np.zeros(cqp.layout.m))
-        kwargs: dict[str, object] = {"bupper": self._bu, "blower": self._bl}
+        data: dict[str, NDArray] = {"bupper": self._bu, "blower": self._bl}
         if self._matrices:
-            kwargs["A"] = self._M
-        if self._sense is not None:
-            kwargs["sense"] = self._sense
-        if self.settings.warm_start_mode is DAQPWarmStart.COLD and "sense" not in kwargs:
-            kwargs["sense"] = np.zeros(self._bu.size, dtype=np.int32)
-        model.update(**kwargs)
-        self._matrices, self._sense = False, None
-        self._apply_time_limit()
-        x, _, flag, info = model.solve()
-        iterations, solve_time = int(info["iterations"]), float(info["solve_time"])
-        if flag == _OVERDETERMINED_INITIAL and "sense" in kwargs:
-            model.update(sense=np.zeros(self._bu.size, dtype=np.int32))
-            self._apply_time_limit()
-            x, _, flag, info = model.solve()
-            iterations += int(info["iterations"])
-            solve_time += float(info["solve_time"])
+            data["A"] = self._M
+        x, flag, iterations, solve_time, lam = self._solve_daqp(data)
         x -= self._v
         w = self._rinv @ x
         z = cqp.primal(w, self._lo)
-        y = cqp.inequality_duals(info["lam"])
-        return SolveOutcome(int(flag), iterations, solve_time, z, y)
+        y = cqp.inequality_duals(lam)
+        return SolveOutcome(flag, iterations, solve_time, z, y)
