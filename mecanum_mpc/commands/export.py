@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     from mecanum_mpc.controllers.registry import make_controller
     from mecanum_mpc.export import export_controller
 
-    if args.name is not None and not args.name.isidentifier():
+    if args.name is not None and not (args.name.isidentifier() and args.name.isascii()):
         raise ValueError(f"--name must be a C identifier, got {args.name!r}")
     out: Path = args.out
     if out.is_dir() and any(out.iterdir()) and not args.force:

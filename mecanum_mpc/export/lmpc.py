@@ -51,6 +51,7 @@ from mecanum_mpc.export.lmpc_numerics import lmpc_functions
 from mecanum_mpc.export.project import (
     ExportedProject,
     c_array,
+    check_c_name,
     prepare_directory,
     write_casadi_functions,
     write_makefile,
@@ -138,8 +139,7 @@ def export_lmpc(
     The generated controller starts where a newly constructed ``LinearMPC(controller.config)``
     starts (the export builds one for its OSQP workspace), whatever ``controller`` has done.
     """
-    if not name.isidentifier():
-        raise ValueError(f"name must be a C identifier, got {name!r}")
+    check_c_name(name)
     notes = check_exportable(controller)
     fresh = LinearMPC(controller.config)
     directory = prepare_directory(out_dir, force=force)

@@ -44,6 +44,7 @@ from mecanum_mpc.export.project import (
     DAQP_CFLAGS,
     ExportedProject,
     c_array,
+    check_c_name,
     prepare_directory,
     write_casadi_functions,
     write_daqp_solver,
@@ -81,8 +82,7 @@ def export_lmpc_daqp(
     """Write ``controller`` (its configuration) as a C project on DAQP; see the module
     docstring. The generated controller starts where a newly constructed
     ``LinearMPC(controller.config)`` starts."""
-    if not name.isidentifier():
-        raise ValueError(f"name must be a C identifier, got {name!r}")
+    check_c_name(name)
     notes = check_exportable_daqp(controller)
     fresh = LinearMPC(controller.config)
     tables = condensed_tables(fresh.layout, fresh.layout.scale_p(fresh._cost_matrix()))

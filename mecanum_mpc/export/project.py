@@ -169,6 +169,13 @@ def find_c_compiler(env: Mapping[str, str] | None = None) -> str | None:
     return None
 
 
+def check_c_name(name: str) -> None:
+    """Refuse an API prefix that is not a C identifier (ASCII letters, digits, underscores, not
+    starting with a digit): every exported symbol and file is named after it."""
+    if not (name.isidentifier() and name.isascii()):
+        raise ValueError(f"name must be a C identifier, got {name!r}")
+
+
 def prepare_directory(out_dir: str | Path, *, force: bool) -> Path:
     """Create the project folder; refuse an existing non-empty one unless ``force``.
 

@@ -41,6 +41,7 @@ from mecanum_mpc.controllers.nmpc.rti import _qp_data_function
 from mecanum_mpc.export.project import (
     ExportedProject,
     c_array,
+    check_c_name,
     prepare_directory,
     write_casadi_functions,
     write_makefile,
@@ -304,18 +305,12 @@ def export_rti(
             "export_rti generates the OSQP RTI; this controller's RTI solves its QPs with "
             f"{controller.config.rti.qp_solver.value} (use export_rti_daqp, --qp-solver daqp)"
         )
-    if not (name.isidentifier() and name.isascii()):
-        raise ValueError(f"name must be a C identifier, got {name!r}")
+    check_c_name(name)
     directory = prepare_directory(out_dir, force=force)
     osqp_sources, includes = write_osqp_solver(
         _osqp_solver(controller), directory, prefix=f"{name}_"
     )
-    functions = _casadi_functions(controller, name)
-    casadi_c, _ = write_casadi_functions(functions, directory, name=f"{name}_casadi")
-    (directory / f"{name}_config.h").write_text(_config_header(controller, name, functions))
-    data_h, data_c = _data_files(controller, name)
-    (directory / f"{name}_data.h").write_text(data_h)
-    (directory / f"{name}_data.c").write_text(data_c)
+    casadi_c = write_numerics(controller, directory, name)
     (directory / f"{name}.h").write_text(_template("rti.h", name))
     (directory / f"{name}.c").write_text(_template("rti.c", name))
     example = write_example(directory, name)
@@ -326,6 +321,24 @@ def export_rti(
         includes=includes,
         example=example,
     )
+    return rti_project(directory, name, RTI_NOTES)
+
+
+def write_numerics(controller: NonlinearMPC, directory: Path, name: str) -> str:
+    """Write what both RTI exports (OSQP, DAQP) compute the same way: the CasADi-generated QP
+    data and model functions, ``<name>_config.h`` (sizes, settings) and ``<name>_data.{h,c}``
+    (constants); the generated CasADi source's file name."""
+    functions = _casadi_functions(controller, name)
+    casadi_c, _ = write_casadi_functions(functions, directory, name=f"{name}_casadi")
+    (directory / f"{name}_config.h").write_text(_config_header(controller, name, functions))
+    data_h, data_c = _data_files(controller, name)
+    (directory / f"{name}_data.h").write_text(data_h)
+    (directory / f"{name}_data.c").write_text(data_c)
+    return casadi_c
+
+
+def rti_project(directory: Path, name: str, notes: tuple[str, ...]) -> ExportedProject:
+    """The record of an exported RTI project written in ``directory`` with prefix ``name``."""
     return ExportedProject(
         directory=directory,
         name=name,
@@ -333,5 +346,5 @@ def export_rti(
         header=directory / f"{name}.h",
         library=directory / f"lib{name}.a",
         example=directory / "example",
-        notes=RTI_NOTES,
+        notes=notes,
     )

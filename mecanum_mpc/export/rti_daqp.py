@@ -39,12 +39,12 @@ from mecanum_mpc.export.project import (
     DAQP_CFLAGS,
     ExportedProject,
     c_array,
+    check_c_name,
     prepare_directory,
-    write_casadi_functions,
     write_daqp_solver,
     write_makefile,
 )
-from mecanum_mpc.export.rti import _casadi_functions, _config_header, _data_files, _template
+from mecanum_mpc.export.rti import _template, rti_project, write_numerics
 from mecanum_mpc.export.rti import check_exportable as check_exportable_osqp
 from mecanum_mpc.export.rti_example import write_example
 
@@ -186,16 +186,10 @@ def export_rti_daqp(
     ValueError : an unsupported configuration (named) or a name that is not a C identifier
     """
     check_exportable_daqp(controller)
-    if not (name.isidentifier() and name.isascii()):
-        raise ValueError(f"name must be a C identifier, got {name!r}")
+    check_c_name(name)
     directory = prepare_directory(out_dir, force=force)
     daqp_sources, includes = write_daqp_solver(directory)
-    functions = _casadi_functions(controller, name)
-    casadi_c, _ = write_casadi_functions(functions, directory, name=f"{name}_casadi")
-    (directory / f"{name}_config.h").write_text(_config_header(controller, name, functions))
-    data_h, data_c = _data_files(controller, name)
-    (directory / f"{name}_data.h").write_text(data_h)
-    (directory / f"{name}_data.c").write_text(data_c)
+    casadi_c = write_numerics(controller, directory, name)
     (directory / f"{name}_cond.h").write_text(condensing_header(controller, name))
     (directory / f"{name}.h").write_text(_template("rti_daqp.h", name))
     (directory / f"{name}.c").write_text(_template("rti_daqp.c", name))
@@ -215,12 +209,4 @@ def export_rti_daqp(
         example=example,
         rules=rules,
     )
-    return ExportedProject(
-        directory=directory,
-        name=name,
-        controller="nmpc-rti",
-        header=directory / f"{name}.h",
-        library=directory / f"lib{name}.a",
-        example=directory / "example",
-        notes=RTI_DAQP_NOTES,
-    )
+    return rti_project(directory, name, RTI_DAQP_NOTES)
