@@ -31,7 +31,6 @@ FloatArray = NDArray[np.float64]
 __all__ = [
     "IterationDeadline",
     "build_ipopt",
-    "call_ipopt",
     "ipopt_solution",
     "solve_ipopt",
     "terminal_riccati_weight",
@@ -185,20 +184,6 @@ def solve_ipopt(
     would end after ``until`` (``time.perf_counter()`` [s])."""
     if deadline is not None:
         deadline.arm(until)
-    return call_ipopt(solver, ocp, guess, p, lam_w, lam_g)
-
-
-def call_ipopt(
-    solver: ca.Function,
-    ocp: TrackingOCP,
-    guess: FloatArray,
-    p: FloatArray,
-    lam_w: FloatArray | None,
-    lam_g: FloatArray | None,
-) -> _Solution:
-    """The call of :func:`solve_ipopt`, its iteration callback (if any) armed by the caller
-    (:class:`~mecanum_mpc.controllers.nmpc.solver_thread.IpoptThread` arms it in the step's
-    thread before handing the call to its own)."""
     lam_w = np.zeros(ocp.layout.n_w) if lam_w is None else lam_w
     lam_g = np.zeros(ocp.layout.n_g) if lam_g is None else lam_g
     start = time.perf_counter()
