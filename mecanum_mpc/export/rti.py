@@ -262,19 +262,20 @@ def _data_files(controller: NonlinearMPC, name: str) -> tuple[str, str]:
     return header, source_c
 
 
-_SHARED_PARTS = ("checks", "flow", "step", "inputs")
+_SHARED_PARTS = ("checks.c.in", "flow.c.in", "step.c.in", "inputs.c.in", "api.h.in")
 
 
 def _template(file: str, name: str) -> str:
     """The C file ``export/c/<file>`` with the API prefix ``name``, and the parts both RTI
     exports (OSQP, DAQP) share pasted in at their ``@RTI_SHARED_<PART>@`` lines
-    (``c/rti_shared_<part>.c.in``): the clocks, model check and brake; the shifts, the SQP
-    sweeps and the warm start; ``mm_rti_step``; the input setters."""
+    (``c/rti_shared_<part>.c.in``, ``.h.in``): the clocks, model check and brake; the shifts,
+    the SQP sweeps and the warm start; ``mm_rti_step``; the input setters; the API functions
+    both headers declare alike."""
     folder = importlib.resources.files("mecanum_mpc.export").joinpath("c")
     text = folder.joinpath(file).read_text()
     for part in _SHARED_PARTS:
-        shared = folder.joinpath(f"rti_shared_{part}.c.in").read_text()
-        text = text.replace(f"@RTI_SHARED_{part.upper()}@\n", shared)
+        shared = folder.joinpath(f"rti_shared_{part}").read_text()
+        text = text.replace(f"@RTI_SHARED_{part.split('.')[0].upper()}@\n", shared)
     return text.replace("mm_rti", name).replace("MM_RTI", name.upper())
 
 

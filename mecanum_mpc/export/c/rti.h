@@ -71,28 +71,7 @@ typedef struct {
  * construction, so that both solvers start from the same OSQP state). Call once. */
 int mm_rti_init(void);
 
-/* Forget the warm start, the stored plan and the previous voltages; load torques back to
- * zero, traction back to the platform's mu, fallback count to zero. The reference stays. */
-int mm_rti_reset(void);
-
-/* The reference preview, rows k = 0..N at the sample time:
- *   velocity     [(N + 1) * 3]  body velocity (vx, vy, omega) of row k at 3k..  [m/s, rad/s]
- *   acceleration [N * 3]        its derivative, rows 0..N-1  [m/s^2, rad/s^2]
- * Copied; held until the next call. */
-int mm_rti_set_reference(const double *velocity, const double *acceleration);
-
-/* Load torques M_w at the wheels [N_WHEELS], held over the horizon (eq. 21)  [N*m]. */
-int mm_rti_set_load_torque(const double *load_torque);
-
-/* Friction coefficient assumed under each wheel [N_WHEELS], > 0; NULL: the platform's. */
-int mm_rti_set_traction(const double *mu);
-
-/* Solve step 0's problem before the clock starts (NonlinearMPC.prepare): for the expected
- * measurement [2 * N_WHEELS] (NULL: at rest) and the reference set last, the initial SQP
- * sweeps without the step budget. Its solution becomes step 0's warm start, and step 0
- * reuses it outright when its parameters are the same (0 iterations). Nothing is applied:
- * the previous voltages and the counters stay. result: the prepared solve. */
-int mm_rti_prepare(const double *measurement, mm_rti_result *result);
+@RTI_SHARED_API@
 
 /* One control step from the measured motor speeds and currents
  * measurement [2 * N_WHEELS] = (phi_1..phi_n [rad/s], i_1..i_n [A]). */
