@@ -28,6 +28,7 @@ import pytest
 import scipy.sparse as sp
 from export_builds import (
     VOLTAGE_TOL,
+    allocation_counts,
     assert_same,
     build,
     library_copy,
@@ -41,7 +42,6 @@ from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig, QPSolver
 from mecanum_mpc.controllers.tuning import MPCTuning
 from mecanum_mpc.export import ExportedProject, export_controller
 from mecanum_mpc.export.lmpc_ctypes import GeneratedDAQPLMPC
-from mecanum_mpc.export.project import find_c_compiler
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform_file import resolve_platform
 from mecanum_mpc.reference import EnvelopePolicy, generate_reference
@@ -347,20 +347,9 @@ def test_no_allocation_in_a_step(paper_project, tmp_path):
     """malloc, calloc and realloc wrapped at link time (GNU ld --wrap): DAQP allocates in
     init only; 200 steps with re-linearisations and a reset, 140 of them with the split
     (prepare_next), allocate nothing."""
-    import subprocess
-
-    source = tmp_path / "probe.c"
-    source.write_text(ALLOC_PROBE)
-    exe = tmp_path / "probe"
-    d = paper_project.directory
-    flags = "-Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc"
-    cmd = [find_c_compiler(), "-std=c99", "-O0", f"-I{d}", str(source), str(d / "libmm_lmpc.a")]
-    proc = subprocess.run(
-        [*cmd, flags, "-lm", "-o", str(exe)], capture_output=True, text=True, check=False
+    in_init, in_steps, relin = allocation_counts(
+        paper_project.directory, "libmm_lmpc.a", ALLOC_PROBE, tmp_path
     )
-    if proc.returncode != 0:
-        pytest.skip(f"the linker does not wrap symbols here: {proc.stderr[-300:]}")
-    in_init, in_steps, relin = map(int, subprocess.check_output([str(exe)], text=True).split())
     assert in_init > 0  # the wrapper sees DAQP's setup
     assert in_steps == 0
     assert relin >= 5

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from export_builds import rti_lockstep
 
 from mecanum_mpc.controllers.base import FallbackKind, SolverStatus
 from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC, RTISettings
@@ -40,7 +41,6 @@ from mecanum_mpc.export.rti_ctypes import GeneratedRTI
 from mecanum_mpc.platform_file import resolve_platform
 from mecanum_mpc.reference import EnvelopePolicy, SampledReference, generate_reference
 from mecanum_mpc.scenario import load_scenario
-from mecanum_mpc.simulator import PlantConfig, Simulator
 
 DT = 0.01
 VOLTAGE_TOLERANCE = 1e-6  # [V]
@@ -71,45 +71,6 @@ def _build(controller: NonlinearMPC, directory: Path) -> GeneratedRTI:
     )
 
 
-def _lockstep(
-    controller: NonlinearMPC,
-    generated: GeneratedRTI,
-    reference: object,
-    steps: int,
-    events: dict[int, tuple[str, object]] | None = None,
-    *,
-    prepare: bool = False,
-) -> list[tuple[object, object]]:
-    """Python simulator on the Python voltages; both controllers get the same inputs.
-
-    ``prepare``: step 0 prepared before the loop, as ``run_closed_loop`` does."""
-    plant = Simulator(PlantConfig(params=controller.config.params))
-    measurement = plant.reset()
-    controller.reset()
-    generated.reset()
-    if prepare:
-        first = reference.preview(0, controller.horizon)
-        py, c = controller.prepare(first), generated.prepare(first)
-        assert np.max(np.abs(py.voltages - c.voltages)) <= VOLTAGE_TOLERANCE
-        assert (py.status, py.iterations) == (c.status, c.iterations)
-    pairs = []
-    for k in range(steps):
-        what, value = (events or {}).get(k, (None, None))
-        if what == "reset":
-            controller.reset()
-            generated.reset()
-        elif what is not None:
-            getattr(controller, what)(value)
-            getattr(generated, what)(value)
-        preview = reference.preview(k, controller.horizon)
-        py = controller.step(k * DT, measurement, preview)
-        generated.set_reference(preview)
-        c = generated.step(measurement)
-        pairs.append((py, c))
-        measurement = plant.step(py.voltages, DT)
-    return pairs
-
-
 def _assert_same(pairs: list[tuple[object, object]], u_max: float) -> None:
     for k, (py, c) in enumerate(pairs):
         assert np.max(np.abs(py.voltages - c.voltages)) <= VOLTAGE_TOLERANCE, (k, py, c)
@@ -129,7 +90,7 @@ def test_generated_rti_matches_python_on_raw_step(tmp_path: Path) -> None:
     inaccurate QPs, friction bound active)."""
     controller = _controller()
     generated = _build(controller, tmp_path / "rti")
-    pairs = _lockstep(controller, generated, _raw_step(), 40)
+    pairs = rti_lockstep(controller, generated, _raw_step(), 40)[0]
     _assert_same(pairs, controller.model.supply_voltage_v)
     statuses = {py.status for py, _ in pairs}
     # The run covers what it claims: the QPs that needed the model check happened.
@@ -169,7 +130,7 @@ def test_generated_rti_matches_python_with_load_and_traction(tmp_path: Path) -> 
         240: ("set_traction", np.array([0.4, 0.4, 0.6])),
         300: ("set_traction", None),
     }
-    pairs = _lockstep(controller, generated, reference, 400, events, prepare=True)
+    pairs = rti_lockstep(controller, generated, reference, 400, events, prepare=True)[0]
     _assert_same(pairs, controller.model.supply_voltage_v)
     assert pairs[0][1].iterations == 0  # step 0 took the prepared solution
     assert pairs[220][1].sweeps > 1  # the reset's cold start
@@ -185,7 +146,7 @@ def test_generated_rti_fallback_chain_matches_python(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="no reference"):
         generated.step(np.zeros(6))
     reference = generate_reference(load_scenario("aggressive"), DT, policy=EnvelopePolicy.PASS)
-    pairs = _lockstep(controller, generated, reference, 150)
+    pairs = rti_lockstep(controller, generated, reference, 150)[0]
     _assert_same(pairs, controller.model.supply_voltage_v)
     kinds = {py.fallback for py, _ in pairs}
     assert {FallbackKind.SHIFTED_PLAN, FallbackKind.SAFE_BRAKE} <= kinds
@@ -198,7 +159,7 @@ def test_generated_rti_matches_python_on_mecanum4(tmp_path: Path) -> None:
     controller = _controller(params=resolve_platform("mecanum4"))
     generated = _build(controller, tmp_path / "rti")
     reference = generate_reference(load_scenario("aggressive"), DT, policy=EnvelopePolicy.PASS)
-    pairs = _lockstep(controller, generated, reference, 300, prepare=True)
+    pairs = rti_lockstep(controller, generated, reference, 300, prepare=True)[0]
     _assert_same(pairs, controller.model.supply_voltage_v)
 
 

@@ -18,26 +18,30 @@ tests/test_export_rti.py.
 
 from __future__ import annotations
 
-import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
-from export_builds import TEST_CFLAGS, library_copy, needs_compiler
+from export_builds import (
+    TEST_CFLAGS,
+    allocation_counts,
+    library_copy,
+    needs_compiler,
+    rti_lockstep,
+)
 
 from mecanum_mpc.controllers.base import FallbackKind, SolverStatus
 from mecanum_mpc.controllers.daqp_workspace import DAQPSettings
 from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC, RTISettings
 from mecanum_mpc.controllers.qp_solver import QPSolver
 from mecanum_mpc.controllers.tuning import MPCTuning
-from mecanum_mpc.export import ExportedProject, export_controller, find_c_compiler
+from mecanum_mpc.export import ExportedProject, export_controller
 from mecanum_mpc.export.rti import export_rti
 from mecanum_mpc.export.rti_ctypes import GeneratedRTI
 from mecanum_mpc.export.rti_daqp import check_exportable_daqp
 from mecanum_mpc.platform_file import resolve_platform
 from mecanum_mpc.reference import EnvelopePolicy, SampledReference, generate_reference
 from mecanum_mpc.scenario import load_scenario
-from mecanum_mpc.simulator import PlantConfig, Simulator
 
 DT = 0.01
 VOLTAGE_TOLERANCE = 1e-6  # [V]
@@ -67,36 +71,6 @@ def generated(project: ExportedProject, tmp_path: Path, ctrl: NonlinearMPC) -> G
     )
 
 
-def lockstep(ctrl, gen, reference, steps, *, split, events=None, prepare=False):
-    """(Python, C) step results and (Python, C) prepared results, both on the same inputs."""
-    plant = Simulator(PlantConfig(params=ctrl.config.params))
-    measurement = plant.reset()
-    ctrl.reset()
-    gen.reset()
-    if prepare:
-        first = reference.preview(0, ctrl.horizon)
-        py, c = ctrl.prepare(first), gen.prepare(first)
-        assert np.max(np.abs(py.voltages - c.voltages)) <= VOLTAGE_TOLERANCE
-    steps_out, prepared = [], []
-    for k in range(steps):
-        what, value = (events or {}).get(k, (None, None))
-        if what == "reset":
-            ctrl.reset()
-            gen.reset()
-        elif what is not None:
-            getattr(ctrl, what)(value)
-            getattr(gen, what)(value)
-        preview = reference.preview(k, ctrl.horizon)
-        py = ctrl.step(k * DT, measurement, preview)
-        gen.set_reference(preview)
-        steps_out.append((py, gen.step(measurement)))
-        if split:
-            upcoming = reference.preview(k + 1, ctrl.horizon)
-            prepared.append((ctrl.prepare_next(py, upcoming), gen.prepare_next(upcoming)))
-        measurement = plant.step(py.voltages, DT)
-    return steps_out, prepared
-
-
 def assert_same(steps, prepared, u_max: float) -> None:
     for k, (py, c) in enumerate(steps):
         assert np.max(np.abs(py.voltages - c.voltages)) <= VOLTAGE_TOLERANCE, (k, py, c)
@@ -122,11 +96,11 @@ def test_split_equals_python_daqp_on_raw_step(paper_project, tmp_path) -> None:
     ctrl = daqp_rti()
     gen = generated(paper_project, tmp_path, ctrl)
     assert gen.has_prepare_next
-    steps, prepared = lockstep(ctrl, gen, raw_step(), 60, split=True)
+    steps, prepared = rti_lockstep(ctrl, gen, raw_step(), 60, split=True)
     assert_same(steps, prepared, ctrl.model.supply_voltage_v)
     assert sum(c is not None for _, c in prepared) >= 55
     assert any(np.any(np.abs(c.planned_voltages) > 6.0) for _, c in steps)  # not at rest
-    plain, _ = lockstep(ctrl, gen, raw_step(), 30, split=False)
+    plain, _ = rti_lockstep(ctrl, gen, raw_step(), 30, split=False)
     assert_same(plain, [], ctrl.model.supply_voltage_v)
     assert plain[0][1].sweeps > 1  # the reset's cold start
     assert gen.static_bytes() > 0
@@ -136,18 +110,9 @@ def test_split_equals_python_daqp_on_raw_step(paper_project, tmp_path) -> None:
 def test_no_allocation_in_a_step_or_a_preparation(paper_project, tmp_path) -> None:
     """malloc, calloc and realloc wrapped at link time (GNU ld --wrap): DAQP allocates in
     init only; 120 steps and 100 preparations, with a reset, allocate nothing."""
-    source = tmp_path / "probe.c"
-    source.write_text(ALLOC_PROBE)
-    exe = tmp_path / "probe"
-    d = paper_project.directory
-    flags = "-Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc"
-    cmd = [find_c_compiler(), "-std=c99", "-O0", f"-I{d}", str(source), str(d / "libmm_rti.a")]
-    proc = subprocess.run(
-        [*cmd, flags, "-lm", "-o", str(exe)], capture_output=True, text=True, check=False
+    in_init, in_steps, prepared = allocation_counts(
+        paper_project.directory, "libmm_rti.a", ALLOC_PROBE, tmp_path
     )
-    if proc.returncode != 0:
-        pytest.skip(f"the linker does not wrap symbols here: {proc.stderr[-300:]}")
-    in_init, in_steps, prepared = map(int, subprocess.check_output([str(exe)], text=True).split())
     assert in_init > 0  # the wrapper sees DAQP's setup
     assert in_steps == 0
     assert prepared >= 90
@@ -216,7 +181,9 @@ def test_split_with_load_traction_and_reset_equals_python(paper_project, tmp_pat
         240: ("set_traction", np.array([0.4, 0.4, 0.6])),
         300: ("set_traction", None),
     }
-    steps, prepared = lockstep(ctrl, gen, reference, 350, split=True, events=events, prepare=True)
+    steps, prepared = rti_lockstep(
+        ctrl, gen, reference, 350, split=True, events=events, prepare=True
+    )
     assert_same(steps, prepared, ctrl.model.supply_voltage_v)
     assert steps[0][1].iterations == 0  # step 0 took the prepared solution
     assert steps[220][1].sweeps > 1  # the reset's cold start
@@ -237,7 +204,7 @@ def test_capped_qps_take_the_same_fallbacks(tmp_path) -> None:
     project = build(ctrl, tmp_path / "project")
     gen = generated(project, tmp_path, ctrl)
     reference = generate_reference(load_scenario("aggressive"), DT, policy=EnvelopePolicy.PASS)
-    steps, prepared = lockstep(ctrl, gen, reference, 150, split=True)
+    steps, prepared = rti_lockstep(ctrl, gen, reference, 150, split=True)
     assert_same(steps, prepared, ctrl.model.supply_voltage_v)
     kinds = {py.fallback for py, _ in steps}
     assert FallbackKind.NONE in kinds
@@ -254,7 +221,7 @@ def test_mecanum4_split_equals_python(tmp_path) -> None:
     project = build(ctrl, tmp_path / "project")
     gen = generated(project, tmp_path, ctrl)
     reference = generate_reference(load_scenario("aggressive"), DT, policy=EnvelopePolicy.PASS)
-    steps, prepared = lockstep(ctrl, gen, reference, 150, split=True)
+    steps, prepared = rti_lockstep(ctrl, gen, reference, 150, split=True)
     assert_same(steps, prepared, ctrl.model.supply_voltage_v)
 
 
