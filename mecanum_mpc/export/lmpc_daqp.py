@@ -41,7 +41,7 @@ from mecanum_mpc.export.lmpc import (
 from mecanum_mpc.export.lmpc_condense import CondensedTables, condensed_tables
 from mecanum_mpc.export.lmpc_numerics import lmpc_functions
 from mecanum_mpc.export.project import (
-    DAQP_CFLAGS,
+    DAQP_RULES,
     ExportedProject,
     c_array,
     check_c_name,
@@ -95,10 +95,7 @@ def export_lmpc_daqp(
     header = write_glue(directory, controller, fresh, name, "lmpc_daqp")
     # The condensing's loops are multiply-add streams over known extents: -O3 vectorises
     # them (element-wise, so the results are those of -O2); DAQP keeps its wheel's flags.
-    rules = (
-        f"DAQP_CFLAGS ?= {DAQP_CFLAGS}\n"
-        "daqp/src/%.o: daqp/src/%.c\n"
-        "\t$(CC) $(DAQP_CFLAGS) -Idaqp/include -c $< -o $@\n"
+    rules = DAQP_RULES + (
         f"{name}.o: {name}.c {name}_config.h {name}.h\n"
         "\t$(CC) $(CFLAGS) -O3 $(INCLUDES) -c $< -o $@\n"
     )

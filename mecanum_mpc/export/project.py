@@ -252,6 +252,12 @@ def write_daqp_solver(directory: Path) -> tuple[list[str], list[str]]:
 # DAQP's sources are built with the flags of its PyPI wheel (daqp 0.11.0's setup.py, without
 # its -DPROFILING timer), so that the C solver rounds as the Python controller's does.
 DAQP_CFLAGS = "-std=c99 -O3 -fassociative-math -fno-signed-zeros -fno-trapping-math -fPIC -w"
+# The Makefile rule that builds the vendored DAQP with those flags (``write_makefile``'s rules).
+DAQP_RULES = (
+    f"DAQP_CFLAGS ?= {DAQP_CFLAGS}\n"
+    "daqp/src/%.o: daqp/src/%.c\n"
+    "\t$(CC) $(DAQP_CFLAGS) -Idaqp/include -c $< -o $@\n"
+)
 
 
 def write_casadi_functions(

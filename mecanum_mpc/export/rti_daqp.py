@@ -36,7 +36,7 @@ from mecanum_mpc.controllers.nmpc.rti_condensed import CondensedRealTimeIteratio
 from mecanum_mpc.controllers.nmpc.rti_condensing import RTICondensing
 from mecanum_mpc.controllers.qp_solver import QPSolver
 from mecanum_mpc.export.project import (
-    DAQP_CFLAGS,
+    DAQP_RULES,
     ExportedProject,
     c_array,
     check_c_name,
@@ -196,11 +196,7 @@ def export_rti_daqp(
     (directory / f"{name}_qp.h").write_text(_template("rti_daqp_qp.h", name))
     (directory / f"{name}_qp.c").write_text(_template("rti_daqp_qp.c", name))
     example = write_example(directory, name)
-    rules = (
-        f"DAQP_CFLAGS ?= {DAQP_CFLAGS}\n"
-        "daqp/src/%.o: daqp/src/%.c\n"
-        "\t$(CC) $(DAQP_CFLAGS) -Idaqp/include -c $< -o $@\n"
-    )
+    rules = DAQP_RULES
     write_makefile(
         directory,
         name=name,
