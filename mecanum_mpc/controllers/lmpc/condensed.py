@@ -51,10 +51,20 @@ from mecanum_mpc.controllers.lmpc.qp_layout import QPLayout
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-__all__ = ["INFINITY", "CondensedQP"]
+__all__ = ["INFINITY", "CondensedQP", "full_hessian"]
 
 INFINITY = 1e30
 """Bounds at or beyond this magnitude are absent (OSQP_INFTY, DAQP_INF)."""
+
+
+def full_hessian(p: sp.spmatrix) -> FloatArray:
+    """The dense symmetric Hessian of a QP's P: OSQP's form is the upper triangle, which is
+    mirrored; a full matrix is taken as it is. ValueError if the result is not symmetric."""
+    P = sp.csc_matrix(p).toarray()
+    full = P + P.T - np.diag(np.diag(P)) if not np.any(np.tril(P, -1)) else P
+    if not np.array_equal(full, full.T):
+        raise ValueError("P must be symmetric (or its upper triangle)")
+    return full
 
 
 def _positions(layout: QPLayout) -> IntArray:
@@ -190,12 +200,8 @@ class CondensedQP:
 
     def _cost_blocks(self, p_scaled: sp.spmatrix) -> None:
         """Q̃_k (N+1, nx, nx) and P̃_ww from P̃; no state–w or cross-node state terms."""
-        P = sp.csc_matrix(p_scaled).toarray()
-        # OSQP's form is the upper triangle; a full matrix is taken as it is.
-        P_full = P + P.T - np.diag(np.diag(P)) if not np.any(np.tril(P, -1)) else P
+        P_full = full_hessian(p_scaled)
         n_x, lay = self.n_x, self.layout
-        if not np.allclose(P_full, P_full.T, rtol=0.0, atol=0.0):
-            raise ValueError("P must be symmetric (or its upper triangle)")
         Q = np.stack([P_full[np.ix_(c, c)] for c in lay.x_cols])
         xx = P_full[:n_x, :n_x].copy()
         for c in lay.x_cols:

@@ -43,6 +43,8 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from mecanum_mpc.controllers.lmpc.condensed import full_hessian
+
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
@@ -211,10 +213,7 @@ class RTICondensing:
         self._pos_gv = gv[r_v, c_v]
 
     def _cost(self, p_upper: sp.spmatrix) -> None:
-        P = sp.csc_matrix(p_upper).toarray()
-        full = P + P.T - np.diag(np.diag(P)) if not np.any(np.tril(P, -1)) else P
-        if not np.array_equal(full, full.T):
-            raise ValueError("P must be symmetric (or its upper triangle)")
+        full = full_hessian(p_upper)
         x, v = self._x_flat, self.v_cols
         self._p_xx = sp.csr_matrix(full[np.ix_(x, x)])
         self._p_vv = full[np.ix_(v, v)]
