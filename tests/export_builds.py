@@ -58,8 +58,10 @@ def library_copy(project: ExportedProject, tmp_path: Path) -> Path:
     return copy
 
 
-def twin_loop(py: LinearMPC, c, scenario: str, steps: int, events=None, inspect=None):
-    """Drive the plant with the Python voltages; step both controllers on the same data."""
+def twin_loop(py: LinearMPC, c, scenario: str, steps: int, events=None, inspect=None, prepare=None):
+    """Drive the plant with the Python voltages; step both controllers on the same data.
+    ``prepare(k, result, next_preview)``: called after each step, before the plant moves (the
+    feedback/preparation split)."""
     params = py.config.params
     ref = generate_reference(load_scenario(scenario), DT, params, EnvelopePolicy.PASS)
     plant = Simulator(PlantConfig(params=params))
@@ -77,6 +79,8 @@ def twin_loop(py: LinearMPC, c, scenario: str, steps: int, events=None, inspect=
         if inspect is not None:
             inspect(k, c, g)
         pairs.append((r, g))
+        if prepare is not None:
+            prepare(k, r, ref.preview(k + 1, py.horizon))
         meas = plant.step(r.voltages, DT)
     return pairs
 

@@ -44,9 +44,6 @@ from mecanum_mpc.export import ExportedProject, export_controller
 from mecanum_mpc.export.lmpc_ctypes import GeneratedDAQPLMPC
 from mecanum_mpc.params import PlatformParams
 from mecanum_mpc.platform_file import resolve_platform
-from mecanum_mpc.reference import EnvelopePolicy, generate_reference
-from mecanum_mpc.scenario import load_scenario
-from mecanum_mpc.simulator import PlantConfig, Simulator
 
 DT = 0.01
 N = 25
@@ -190,22 +187,9 @@ def test_mecanum4_closed_loop_equals_python_daqp(mecanum4_project, tmp_path):
 def split_loop(py: LinearMPC, c, scenario: str, steps: int, events=None):
     """:func:`twin_loop` with the split: after each step's voltages are applied, both prepare
     the next step (``LinearMPC.prepare_next``, ``<name>_prepare_next``) on the same preview."""
-    params = py.config.params
-    ref = generate_reference(load_scenario(scenario), DT, params, EnvelopePolicy.PASS)
-    plant = Simulator(PlantConfig(params=params))
-    meas = plant.reset()
-    py.reset()
-    c.reset()
-    pairs, preps = [], []
-    for k in range(steps):
-        if events and k in events:
-            events[k](py, c)
-        preview = ref.preview(k, N)
-        r = py.step(k * DT, meas, preview)
-        g = c.step(meas.state, preview.body_velocity, preview.body_acceleration)
-        assert g.code == 0
-        pairs.append((r, g))
-        nxt = ref.preview(k + 1, N)
+    preps = []
+
+    def prepare(k, r, nxt):
         a = py.prepare_next(r, nxt)
         b = c.prepare_next(nxt.body_velocity, nxt.body_acceleration)
         assert b.code in (0, 1), f"step {k}"
@@ -214,8 +198,8 @@ def split_loop(py: LinearMPC, c, scenario: str, steps: int, events=None):
             assert b.iterations == a.iterations, f"step {k}"
             np.testing.assert_allclose(b.voltages, a.voltages, rtol=0, atol=VOLTAGE_TOL)
         preps.append((a, b))
-        meas = plant.step(r.voltages, DT)
-    return pairs, preps
+
+    return twin_loop(py, c, scenario, steps, events, prepare=prepare), preps
 
 
 def test_split_equals_python_daqp_advance(paper_project, tmp_path):
