@@ -93,10 +93,13 @@ def _controller(kind: str, horizon: int, qp_solver: str = "osqp"):
         return NonlinearMPC(
             NMPCConfig(params=PlatformParams(), tuning=tuning, solver=NMPCSolver.RTI)
         )
-    from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig, QPSolver
+    from mecanum_mpc.controllers.lmpc import DAQPForm, LinearMPC, LMPCConfig, QPSolver
 
-    solver = QPSolver.DAQP if qp_solver == "daqp" else QPSolver.OSQP
-    return LinearMPC(LMPCConfig(params=PlatformParams(), tuning=tuning, qp_solver=solver))
+    solver = QPSolver.OSQP if qp_solver == "osqp" else QPSolver.DAQP
+    form = DAQPForm.LDP if qp_solver == "daqp-ldp" else DAQPForm.QP
+    return LinearMPC(
+        LMPCConfig(params=PlatformParams(), tuning=tuning, qp_solver=solver, daqp_form=form)
+    )
 
 
 def record(
@@ -238,7 +241,12 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=25)
     parser.add_argument("--phases", action="store_true", help="median per phase")
     parser.add_argument("--controller", choices=("lmpc", "rti"), default="lmpc")
-    parser.add_argument("--qp-solver", choices=("osqp", "daqp"), default="osqp", help="LMPC")
+    parser.add_argument(
+        "--qp-solver",
+        choices=("osqp", "daqp", "daqp-ldp"),
+        default="osqp",
+        help="LMPC: OSQP, DAQP, or DAQP given the LDP (DAQPForm.LDP)",
+    )
     parser.add_argument(
         "--advance", action="store_true", help="LMPC: prepare_next after each step (untimed)"
     )

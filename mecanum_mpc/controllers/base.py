@@ -132,20 +132,37 @@ _UNSET = object()
 
 
 class DeferredEffortResult(ControlResult):
-    """A :class:`ControlResult` whose ``predicted_friction_effort`` is computed on first access.
+    """A :class:`ControlResult` whose ``predicted_friction_effort`` (and, if the controller
+    defers them too, ``predicted_states``) is computed on first access.
 
-    The effort of a plan is a diagnostic (~15–35 µs per step at N = 25): a caller that reads
-    it gets exactly what the eager record holds, computed then from a snapshot the controller
-    took at the step (:meth:`deferred`); a caller that does not never pays for it. Equality,
-    ``repr``, ``dataclasses.replace``/``asdict`` and pickling see the computed value.
+    The effort of a plan is a diagnostic (~15–35 µs per step at N = 25), and the condensed
+    LMPC's planned states are one product with its (nx·(N+1)) × (n·N) prediction matrix that
+    only a later step or a reader needs: a caller that reads them gets exactly what the eager
+    record holds, computed then from a snapshot the controller took at the step
+    (:meth:`deferred`); a caller that does not never pays for it. Equality, ``repr``,
+    ``dataclasses.replace``/``asdict`` and pickling see the computed values.
     """
 
     @classmethod
-    def deferred(cls, effort: Callable[[], NDArray[np.float64]], **values: Any) -> ControlResult:
-        """A result with ``values`` and the effort ``effort()`` (evaluated once, on access)."""
+    def deferred(
+        cls,
+        effort: Callable[[], NDArray[np.float64]],
+        *,
+        states: Callable[[], NDArray[np.float64]] | None = None,
+        **values: Any,
+    ) -> ControlResult:
+        """A result with ``values`` and the effort ``effort()`` (evaluated once, on access);
+        with ``states``, ``predicted_states`` is ``states()`` (on access; the callable should
+        return the same object on every call, as the controller's own copy of the plan)."""
         out = cls.assemble(**values)
-        out.__dict__.pop("predicted_friction_effort", None)
-        out.__dict__["_effort_of"] = effort
+        d = out.__dict__
+        d.pop("predicted_friction_effort", None)
+        d["_effort_of"] = effort
+        if states is None:
+            d["_states"] = d.pop("predicted_states", None)
+        else:
+            d.pop("predicted_states", None)
+            d["_states_of"] = states
         return out
 
     @property
@@ -161,10 +178,25 @@ class DeferredEffortResult(ControlResult):
         # Only the dataclass __init__ (dataclasses.replace) sets it, via object.__setattr__.
         self.__dict__["_effort"] = value
 
+    @property
+    def predicted_states(self) -> NDArray[np.float64] | None:  # type: ignore[override]
+        d = self.__dict__
+        value = d.get("_states", _UNSET)
+        if value is _UNSET:
+            value = d["_states"] = d.pop("_states_of")()
+        return value
+
+    @predicted_states.setter
+    def predicted_states(self, value: NDArray[np.float64] | None) -> None:
+        # As the effort's: the dataclass __init__ of dataclasses.replace.
+        self.__dict__["_states"] = value
+
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
         state["_effort"] = self.predicted_friction_effort
+        state["_states"] = self.predicted_states
         state.pop("_effort_of", None)
+        state.pop("_states_of", None)
         return state
 
 

@@ -239,7 +239,7 @@ class DAQPWorkspace:
         own working set (``KEPT``); zero duals (no plan) start cold in both modes."""
         del x  # an active-set method starts from a working set, not a point
         mode = self.settings.warm_start_mode
-        if mode is DAQPWarmStart.SHIFTED or not np.any(y):
+        if mode is DAQPWarmStart.SHIFTED or not y.any():  # ndarray.any: no wrapper (~2 µs)
             self._sense = self.condensed.active_set(y)
         elif mode is DAQPWarmStart.COLD:
             self.reset_rho()

@@ -37,7 +37,9 @@ Per step only x̃_0, q̃ and the bounds change (and at a refresh e_1..e_N):
 :meth:`CondensedQP.vectors` is four small dense products (f, g) and some slicing. The
 solution maps back to the sparse QP's z̃ by :meth:`CondensedQP.primal`, and DAQP's
 multipliers to the sparse QP's inequality rows by :meth:`CondensedQP.inequality_duals` (the
-sign convention of OSQP's y: > 0 at an upper, < 0 at a lower bound).
+sign convention of OSQP's y: > 0 at an upper, < 0 at a lower bound); :meth:`CondensedQP.outcome`
+does both when they are read (:mod:`~mecanum_mpc.controllers.lmpc.deferred_plan`): T, Φ and t_b
+are new arrays at every re-linearisation and refresh, never written into afterwards.
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from mecanum_mpc.controllers.lmpc.deferred_plan import DeferredOutcome, Recovery
 from mecanum_mpc.controllers.lmpc.qp_layout import QPLayout
 
 FloatArray = NDArray[np.float64]
@@ -146,6 +149,7 @@ class CondensedQP:
         self.lower[:n_w] = -INFINITY
         self._relinearized = False
         self._base: tuple[FloatArray, ...] | None = None  # keep_base's vectors
+        self._recovery: Recovery | None = None  # what a deferred plan is computed from
 
     def _toeplitz_maps(self) -> None:
         """Gather indices that fill T and Ψ_b of a uniform model from the powers X_m
@@ -226,6 +230,9 @@ class CondensedQP:
         d = a_data[self._pos_d]  # (N+1, nx)
         if not np.all(d != 0.0):
             raise ValueError("a state's coefficient in its equality row is zero")
+        # New arrays, never written into later: a deferred plan (outcome) reads the old ones.
+        self._T, self._phi = np.zeros_like(self._T), np.empty_like(self._phi)
+        self._recovery = None
         inv = 1.0 / d
         # −Ã_k/d_{k+1} and −B̃_k/d_{k+1}: x̃_{k+1} = A'_k·x̃_k + B'_k·ũ_k + e_{k+1}/d_{k+1}.
         a_step = -Ad * inv[1:, :, None]
@@ -309,7 +316,10 @@ class CondensedQP:
         """t_b, the states' response to the dynamics rows' right-hand side e_1..e_N (the
         affine terms: linearisation offset, load torque), and its shares of f and g."""
         N, nx = self.horizon, self.nx
-        tb = self._tb
+        # A new t_b (t_0 = 0), never written into later (deferred plans read the old one).
+        tb = self._tb = np.zeros_like(self._tb)
+        self._tb_flat = tb.reshape(-1)
+        self._recovery = None
         if self._uniform:
             np.matmul(self._psi_b.reshape(-1, N * nx), e_dyn, out=self._tb_flat)
         else:
@@ -392,11 +402,15 @@ class CondensedQP:
     def primal(self, w: FloatArray, lo: FloatArray) -> FloatArray:
         """The sparse QP's scaled z̃ (n,) of a condensed solution w (n_w,) for the bounds ``lo``
         that :meth:`vectors` last saw: x̃ = T·ũ + Φ·x̃_0 + t_b, then w."""
+        return self.primal_of(self.recovery, w, lo[: self.nx])
+
+    def primal_of(self, rec: Recovery, w: FloatArray, x0: FloatArray) -> FloatArray:
+        """:meth:`primal` with the condensing ``rec`` of a solve and its x̃_0 (nx,)."""
         z = np.empty(self.layout.n)
         x = z[: self.n_x]
-        np.matmul(self._Tf, w[: self.n_u], out=x)
-        x += self._phi_f @ lo[: self.nx]
-        x += self._tb_flat
+        np.matmul(rec.Tf, w[: self.n_u], out=x)
+        x += rec.phi_f @ x0
+        x += rec.tb
         z[self.n_x :] = w
         return z
 
@@ -404,11 +418,41 @@ class CondensedQP:
         """DAQP's multipliers (n_w + n_general,) as the sparse QP's y (m,) on its inequality
         rows (a simple bound's divided by its coefficient); the equality rows' entries, which
         the condensing eliminates, are 0."""
+        return self.duals_of(self.recovery, lam)
+
+    def duals_of(self, rec: Recovery, lam: FloatArray) -> FloatArray:
+        """:meth:`inequality_duals` with the simple bounds' coefficients of ``rec``."""
         y = np.zeros(self.layout.m)
         b = self._bounded
-        y[self._simple_bounded_rows] = lam[b] * self._inv_coef
+        y[self._simple_bounded_rows] = lam[b] * rec.inv_coef
         y[self.general_rows] = lam[self.n_w :]
         return y
+
+    @property
+    def recovery(self) -> Recovery:
+        """T, Φ, t_b (and their total) and the simple bounds' 1/coefficients of now: what a
+        solve's z̃ and y are computed from (:mod:`.deferred_plan`); built once per
+        re-linearisation or refresh."""
+        rec = self._recovery
+        if rec is None:
+            total = np.add.reduce(self._T.ravel()) + np.add.reduce(self._phi.ravel())
+            total += np.add.reduce(self._tb_flat)
+            rec = Recovery(self._Tf, self._phi_f, self._tb_flat, float(total), self._inv_coef)
+            self._recovery = rec
+        return rec
+
+    def outcome(
+        self,
+        status: int,
+        iterations: int,
+        solve_time_s: float,
+        w: FloatArray,
+        lo: FloatArray,
+        lam: FloatArray,
+    ) -> DeferredOutcome:
+        """A solve's outcome with its z̃ (:meth:`primal` for ``lo``) and y
+        (:meth:`inequality_duals` of ``lam``) computed when read (:mod:`.deferred_plan`)."""
+        return DeferredOutcome(self, status, iterations, solve_time_s, w, lo[: self.nx].copy(), lam)
 
     def active_set(self, y: FloatArray) -> NDArray[np.int32]:
         """DAQP's ``sense`` (n_w + n_general,) of the sparse QP's inequality duals y (m,): the

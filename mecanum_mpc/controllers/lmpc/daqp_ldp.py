@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 
 from mecanum_mpc.controllers.daqp_workspace import DAQPSettings, DAQPWorkspace
 from mecanum_mpc.controllers.lmpc.condensed import CondensedQP
+from mecanum_mpc.controllers.lmpc.deferred_plan import DeferredOutcome
 from mecanum_mpc.controllers.osqp_workspace import SolveOutcome
 
 FloatArray = NDArray[np.float64]
@@ -152,7 +153,7 @@ class DAQPLDPWorkspace(DAQPWorkspace):
         self._lo = l
 
     # Solve -------------------------------------------------------------------------------------
-    def solve(self) -> SolveOutcome:
+    def solve(self) -> SolveOutcome | DeferredOutcome:
         """Hand DAQP the LDP's bounds of the last update (M after a re-linearisation, and the
         warm start) and solve; w = R⁻¹·(u − v). An initial working set DAQP cannot factor
         (exit −6) is dropped and the solve repeated cold."""
@@ -166,6 +167,5 @@ class DAQPLDPWorkspace(DAQPWorkspace):
         x, flag, iterations, solve_time, lam = self._solve_daqp(data)
         x -= self._v
         w = self._rinv @ x
-        z = cqp.primal(w, self._lo)
-        y = cqp.inequality_duals(lam)
-        return SolveOutcome(flag, iterations, solve_time, z, y)
+        # z̃ and y computed when read (lmpc.deferred_plan): the feedback step needs w alone.
+        return cqp.outcome(flag, iterations, solve_time, w, self._lo, lam)

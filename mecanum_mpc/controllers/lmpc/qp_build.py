@@ -24,6 +24,7 @@ from mecanum_mpc.controllers.daqp_workspace import DAQPWorkspace
 from mecanum_mpc.controllers.lmpc.condensed import CondensedQP
 from mecanum_mpc.controllers.lmpc.config import DAQPForm, LMPCConfig, QPSolver
 from mecanum_mpc.controllers.lmpc.daqp_ldp import DAQPLDPWorkspace
+from mecanum_mpc.controllers.lmpc.deferred_plan import CondensedDAQPWorkspace
 from mecanum_mpc.controllers.lmpc.eqp_start import EqualityStart
 from mecanum_mpc.controllers.lmpc.pose_error import PoseErrorRows
 from mecanum_mpc.controllers.lmpc.prediction import PredictionModel
@@ -182,7 +183,7 @@ def build_qp(
         # states are eliminated through the init rows, so those need a value: at rest.
         lo, hi = data.bounds(np.zeros(model.n_states), np.zeros(model.n_inputs))
         condensed = CondensedQP(layout, P)
-        form = DAQPLDPWorkspace if config.daqp_form is DAQPForm.LDP else DAQPWorkspace
+        form = DAQPLDPWorkspace if config.daqp_form is DAQPForm.LDP else CondensedDAQPWorkspace
         daqp_ws = form(condensed, data.q, lo, hi, layout.a_data(), config.daqp)
         return QPPieces(layout, pose_rows, terminal, data, daqp_ws, None)
     solver = OSQPWorkspace(

@@ -352,16 +352,28 @@ class LMPCQPData:
         z = z_scaled * self.layout.col_scale
         return z[: nx * (N + 1)].reshape(N + 1, nx), z[self._sl_u].reshape(N, self.nu)
 
+    def condensed_inputs(self, w_scaled: FloatArray) -> FloatArray:
+        """The predicted inputs (N, n) [V] of a condensed solution w (the scaled voltages
+        first, ``lmpc.condensed``): :meth:`unpack`'s, the same products on the inputs alone."""
+        sl, n_x = self._sl_u, self.nx * (self.horizon + 1)
+        u = w_scaled[sl.start - n_x : sl.stop - n_x] * self.layout.col_scale[sl]
+        return u.reshape(self.horizon, self.nu)
+
     def predicted_effort(self, x_pred: FloatArray, u_pred: FloatArray) -> FloatArray:
         """The constrained effort of each stage, F/(μ_i·N_i) against the assumed μ_i of each
         wheel on the linearised rows: the end with the larger magnitude, (N, n)."""
         return self.deferred_effort(x_pred, u_pred)()
 
-    def deferred_effort(self, x_pred: FloatArray, u_pred: FloatArray) -> Callable[[], FloatArray]:
+    def deferred_effort(
+        self, x_pred: FloatArray | Callable[[], FloatArray], u_pred: FloatArray
+    ) -> Callable[[], FloatArray]:
         """:meth:`predicted_effort` of a plan, evaluated when called, on the rows, load and
         traction of now (later linearisations and setters replace those objects, they never
-        write into them), so that the result record can compute it only when it is read."""
+        write into them), so that the result record can compute it only when it is read;
+        ``x_pred`` may itself be deferred (a callable, ``lmpc.deferred_plan.PlanStates``)."""
         snapshot = (self._fric_parts, self._part_w, self.traction_ratio, self._scaled_traction)
+        if callable(x_pred):
+            return lambda: self._effort(snapshot, x_pred(), u_pred)
         return lambda: self._effort(snapshot, x_pred, u_pred)
 
     def _effort(self, snapshot: tuple, x_pred: FloatArray, u_pred: FloatArray) -> FloatArray:

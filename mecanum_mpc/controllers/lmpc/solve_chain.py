@@ -36,7 +36,6 @@ back, so a run does not depend on the one before.
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
@@ -52,6 +51,11 @@ from mecanum_mpc.controllers.budget import StepBudget
 from mecanum_mpc.controllers.daqp_workspace import DAQP_STATUS, DAQPSettings, DAQPWorkspace
 from mecanum_mpc.controllers.fallback import CheckedFallback
 from mecanum_mpc.controllers.lmpc.config import LMPCSolveError
+from mecanum_mpc.controllers.lmpc.deferred_plan import (
+    DeferredOutcome,
+    PlanStates,
+    finite_solution,
+)
 from mecanum_mpc.controllers.lmpc.eqp_start import (
     EqualityStart,
     StartPoint,
@@ -135,9 +139,55 @@ class SolveChain:
         self._status_map = DAQP_STATUS if self._active_set else STATUS_MAP
         self.reset()
 
+    # The last solve's warm start and planned states, of a deferred solve when first read ---
+    def _settle(self) -> None:
+        """Compute the deferred solve's z̃, y and planned states (:meth:`_accept`)."""
+        (res, states), self._lazy = self._lazy, None
+        self._z_ws, self._y_ws, self._x_pred = res.x, res.y, states()
+
+    @property
+    def z_ws(self) -> FloatArray | None:
+        """The scaled primal warm start (the last solve's z̃), or None."""
+        if self._lazy is not None:
+            self._settle()
+        return self._z_ws
+
+    @z_ws.setter
+    def z_ws(self, value: FloatArray | None) -> None:
+        if self._lazy is not None:
+            self._settle()
+        self._z_ws = value
+
+    @property
+    def y_ws(self) -> FloatArray | None:
+        """The dual warm start (the last solve's y), or None."""
+        if self._lazy is not None:
+            self._settle()
+        return self._y_ws
+
+    @y_ws.setter
+    def y_ws(self, value: FloatArray | None) -> None:
+        if self._lazy is not None:
+            self._settle()
+        self._y_ws = value
+
+    @property
+    def x_pred(self) -> FloatArray | None:
+        """The last plan's states (N+1, nx), shifted on a fallback; None before one."""
+        if self._lazy is not None:
+            self._settle()
+        return self._x_pred
+
+    @x_pred.setter
+    def x_pred(self, value: FloatArray | None) -> None:
+        if self._lazy is not None:
+            self._settle()
+        self._x_pred = value
+
     def reset(self) -> None:
         """Forget warm starts, the stored plan, the fallback count and the last voltage; set
         OSQP's adapted ρ back (a run does not depend on the one before)."""
+        self._lazy: tuple[DeferredOutcome, PlanStates] | None = None
         self.fallback_count = 0
         self.u_prev = np.zeros(self.nu)
         self._plan: FloatArray | None = None
@@ -220,7 +270,7 @@ class SolveChain:
         solve = None if self._prepared is None else self._prepared[1]
         self.abort_advance(kept)
         usable = keep_iterate and solve is not None and result.status in _CHECKED
-        if usable and math.isfinite(np.add.reduce(solve.x)):
+        if usable and finite_solution(solve):
             self.z_ws, self.y_ws, self._ws_current = solve.x, solve.y, True
             return True
         return False
@@ -326,7 +376,7 @@ class SolveChain:
         if res is not None:
             status = self._status_map.get(res.status, SolverStatus.NUMERICAL_ERROR)
             solve_time, iterations = res.solve_time_s, res.iterations
-            if not math.isfinite(np.add.reduce(res.x)):  # ndarray.sum without its wrapper
+            if not finite_solution(res):
                 status, res = SolverStatus.NUMERICAL_ERROR, None
         else:
             status, solve_time, iterations = SolverStatus.NUMERICAL_ERROR, 0.0, 0
@@ -479,9 +529,17 @@ class SolveChain:
     ) -> ControlResult:
         """Apply the first input of a solve (accurate, or checked: ``kind`` CAPPED_SOLVE for
         an iterate stopped by a cap, which counts as a fallback)."""
-        x_pred, u_pred = self.data.unpack(res.x)
-        self.z_ws, self.y_ws, self._ws_current = res.x, res.y, False
-        self.x_pred = x_pred
+        if type(res) is DeferredOutcome:
+            # The plan's states and the duals are computed when read (lmpc.deferred_plan):
+            # by the next step's warm start, a fallback, prepare_next or the result's reader.
+            u_pred = self.data.condensed_inputs(res.w)
+            x_pred = states = PlanStates(self.data, res)
+            self._lazy = (res, states)
+        else:
+            x_pred, u_pred = self.data.unpack(res.x)
+            self.z_ws, self.y_ws, self.x_pred = res.x, res.y, x_pred
+            states = None
+        self._ws_current = False
         self._plan, self._plan_age = u_pred, 0
         if kind is not FallbackKind.NONE:
             self.fallback_count += 1
@@ -491,6 +549,7 @@ class SolveChain:
         # The plan's friction effort is a diagnostic: computed when the record's field is read.
         return DeferredEffortResult.deferred(
             self.data.deferred_effort(x_pred, u_pred),
+            states=states,
             voltages=voltages,
             status=status,
             solve_time_s=solve_time,
@@ -498,7 +557,7 @@ class SolveChain:
             iterations=iterations,
             fallback=kind,
             fallback_count=self.fallback_count,
-            predicted_states=x_pred,
+            predicted_states=None if states is not None else x_pred,
             predicted_inputs=u_pred,
             planned_voltages=u_pred[0].copy(),
         )
