@@ -101,9 +101,7 @@ class DeferredOutcome:
 
     def finite(self) -> bool:
         """Whether z̃ is finite: Σw and the condensing's data (module docstring)."""
-        return math.isfinite(np.add.reduce(self.w)) and math.isfinite(
-            self._recovery.data_total
-        )
+        return math.isfinite(np.add.reduce(self.w)) and math.isfinite(self._recovery.data_total)
 
     def _replace(self, **fields: int | float) -> DeferredOutcome:
         """A copy with ``fields`` (iterations, solve_time_s) replaced; the same z̃ and y
