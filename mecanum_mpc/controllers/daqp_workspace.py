@@ -291,4 +291,4 @@ class DAQPWorkspace:
         if self._time_cap > 0.0:
             left = min(left, self._time_cap)
         self._settings["time_limit"] = left
-        self._model.settings = self._settings
+        self._model.settings = {"time_limit": left}  # DAQP sets the keys given (~2 µs less)

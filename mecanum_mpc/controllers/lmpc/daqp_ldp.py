@@ -135,7 +135,10 @@ class DAQPLDPWorkspace(DAQPWorkspace):
         kb = self._M @ kv
         kb[cqp.n_w :] -= cqp._g_x0
         x0 = self._lo[: cqp.nx].copy()
-        self._base = (self._v.copy(), self._bu.copy(), self._bl.copy(), x0, kv, kb)
+        # v's and the bounds' sensitivities stacked: one product per shift, into a buffer.
+        k = np.vstack([kv, kb])
+        self._shift = np.empty(k.shape[0])
+        self._base = (self._v.copy(), self._bu.copy(), self._bl.copy(), x0, k)
 
     def update_initial_state(self, q: FloatArray, l: FloatArray, u: FloatArray) -> None:  # noqa: E741
         """The kept vectors (:meth:`keep_vectors`) with only the initial state's rows of l
@@ -144,12 +147,13 @@ class DAQPLDPWorkspace(DAQPWorkspace):
         del q, u  # q is the kept one; the initial rows' l = u
         if self._base is None:
             raise RuntimeError("keep_vectors must be called before update_initial_state")
-        v0, bu0, bl0, x0, kv, kb = self._base
-        delta = l[: self.condensed.nx] - x0
-        shift = kb @ delta
-        np.add(bu0, shift, out=self._bu)
-        np.add(bl0, shift, out=self._bl)
-        np.add(v0, kv @ delta, out=self._v)
+        v0, bu0, bl0, x0, k = self._base
+        shift = self._shift
+        np.matmul(k, l[: self.condensed.nx] - x0, out=shift)
+        n_w = v0.size
+        np.add(v0, shift[:n_w], out=self._v)
+        np.add(bu0, shift[n_w:], out=self._bu)
+        np.add(bl0, shift[n_w:], out=self._bl)
         self._lo = l
 
     # Solve -------------------------------------------------------------------------------------
