@@ -19,8 +19,12 @@ phase listed under two classes is the same code before and after a move).
 robot, the spin_translate and aggressive closed loops), with its own phases (the RTI sweep, of
 which the QP data are the part outside OSQP's update and solve; the parameters; the conclusion).
 
+``--qp-solver daqp|daqp-ldp`` steps the LMPC on DAQP (the QP, or its LDP formed in Python:
+``DAQPForm.LDP``), ``--advance`` with ``prepare_next`` after each step (untimed: the rows are
+the feedback phase).
+
 Run: ``python benchmarks/compare_trees.py /work/main . [--rounds 4] [--horizon 25]
-[--controller lmpc|rti]``.
+[--controller lmpc|rti] [--qp-solver osqp|daqp|daqp-ldp] [--advance] [--phases]``.
 """
 
 from __future__ import annotations
@@ -59,6 +63,13 @@ PHASES = (
     ("mecanum_mpc.controllers.lmpc.condensed:CondensedQP", "primal", "condensed primal"),
     ("mecanum_mpc.controllers.lmpc.condensed:CondensedQP", "inequality_duals", "condensed duals"),
     ("mecanum_mpc.controllers.lmpc.controller:LinearMPC", "_prepared_for", "prepared check"),
+    ("mecanum_mpc.controllers.lmpc.controller:LinearMPC", "_feedback", "feedback path (all)"),
+    ("mecanum_mpc.controllers.lmpc.daqp_ldp:DAQPLDPWorkspace", "solve", "DAQP solve call"),
+    (
+        "mecanum_mpc.controllers.lmpc.daqp_ldp:DAQPLDPWorkspace",
+        "update_initial_state",
+        "DAQP vectors (x0 shift)",
+    ),
     ("mecanum_mpc.controllers.lmpc.controller:LinearMPC", "_warm_start", "warm start"),
     ("mecanum_mpc.controllers.lmpc.solve_chain:SolveChain", "_warm_start", "warm start"),
     ("mecanum_mpc.controllers.osqp_workspace:OSQPWorkspace", "solve", "OSQP solve call"),
