@@ -44,9 +44,8 @@ acceleration (of the body or of any wheel) and only shift the contact forces by 
 value over a_i: the wheels push against each other. They cost current and traction, and they
 can move traction from a wheel near its limit to one with margin (traction allocation).
 
-Inverse dynamics (:attr:`PlatformModel.inverse_dynamics`, built in :mod:`mecanum_mpc.model_motion`
-with the forces, loads and efforts a motion asks of the floor): body velocity ν, acceleration ν̇
-and load torques → state, currents, voltages. For n = 3 the torques are unique,
+Inverse dynamics (:attr:`PlatformModel.inverse_dynamics`): body velocity ν, acceleration ν̇ and
+load torques → state, currents, voltages. For n = 3 the torques are unique,
 τ = J·K·ν̇ + K⁻ᵀ·c; for n >= 4 the model picks the least-squares (minimum ‖τ‖) solution
 τ = K·(KᵀK)⁻¹·(M·ν̇ + c), to which any combination of internal torques may be added.
 """
@@ -60,7 +59,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from mecanum_mpc import kinematics, model_motion
+from mecanum_mpc import kinematics
 from mecanum_mpc.casadi_lock import builds_casadi
 from mecanum_mpc.load_transfer import bound_expressions, effort_expression, turning_acceleration
 from mecanum_mpc.motor import (
@@ -279,7 +278,7 @@ class PlatformModel:
         energy = drive_energy + 0.5 * ca.bilin(m_b, body_velocity, body_velocity)
         inertia = ca.hessian(energy, qdot)[0]
         self.inertia_matrix_param = ca.Function("inertia_matrix", [s.p], [inertia])
-        gyro = self._gyroscopic_term(mass, body_velocity)
+        gyro = gyroscopic_force(mass, body_velocity) if self.gyroscopic else ca.SX.zeros(3)
         self.gyroscopic_force_param = ca.Function("gyroscopic_force", [s.x, s.p], [gyro])
 
         torque = motor_torque(self._source, phi, i, s.w)
@@ -336,12 +335,31 @@ class PlatformModel:
             [self.load_distribution.expression(mass, a_sym)],
             ["N"],
         )
-        self.inverse_dynamics_param = model_motion.inverse_dynamics_param(self, s, inertia, Q, W, S)
+        self._build_inverse_dynamics(s, inertia, Q, W, S)
         self._build_nominal(s, x_dot, force, effort, effort_qs, body_velocity, phi, torque)
 
-    def _gyroscopic_term(self, mass: ca.SX, body_velocity: ca.SX) -> ca.SX:
-        """c(u*) when the model includes the body-frame terms, else zero [N, N, N·m]."""
-        return gyroscopic_force(mass, body_velocity) if self.gyroscopic else ca.SX.zeros(3)
+    def _build_inverse_dynamics(self, s: ModelSymbols, inertia, Q, W, S) -> None:
+        """(v, a, w, p) -> (x, i, u): minimum-norm torques for n >= 4 (module docstring)."""
+        v, a = ca.SX.sym("v", 3), ca.SX.sym("a", 3)
+        qdot, qddot = Q @ v, Q @ a
+        phi = qdot if W is None else W @ qdot
+        inertia_v = ca.substitute(inertia, s.x, ca.DM.zeros(self.n_states))
+        gyro = gyroscopic_force(s.p[0], v) if self.gyroscopic else ca.SX.zeros(3)
+        generalised = inertia_v @ qddot + (gyro if S is None else S.T @ gyro)
+        if W is None:
+            torque = generalised
+        else:  # least squares: τ = K·(KᵀK)⁻¹·Q_gen, the minimum-norm solution of Kᵀ·τ = Q_gen
+            K = self.speed_matrix
+            torque = ca.DM(K @ np.linalg.inv(K.T @ K)) @ generalised
+        current = current_for_torque(self._source, phi, torque, s.w)
+        voltage = holding_voltage(self._source, phi, current)
+        self.inverse_dynamics_param = ca.Function(
+            "inverse_dynamics",
+            [v, a, s.w, s.p],
+            [ca.vertcat(qdot, current), current, voltage],
+            ["v", "a", "w", "p"],
+            ["x", "i", "u"],
+        )
 
     def _build_nominal(self, s, x_dot, force, effort, effort_qs, body_velocity, phi, torque):
         p0 = ca.DM(self.nominal_p)
@@ -399,10 +417,33 @@ class PlatformModel:
             ["phi", "i"],
             ["u"],
         )
-        # The motion a reference asks: inverse dynamics and its forces, loads and efforts.
-        self.inverse_dynamics, specs = model_motion.motion_functions(self, s)
-        for spec in specs:
-            self._with_nominal(*spec)
+        v, a = ca.SX.sym("v", 3), ca.SX.sym("a", 3)
+        self.inverse_dynamics = ca.Function(
+            "inverse_dynamics",
+            [v, a, s.w],
+            self.inverse_dynamics_param(v, a, s.w, p0),
+            ["v", "a", "w"],
+            ["x", "i", "u"],
+        )
+        # The contact forces, loads and efforts of that motion (currents settled): what a
+        # reference asks of the floor. For n = 3 exactly F = E⁻ᵀ·(M_b·a + c(v)); for n >= 4 the
+        # least-squares torques of inverse_dynamics (no internal forces).
+        x_motion = self.inverse_dynamics_param(v, a, s.w, s.p)[0]
+        force_motion = self.contact_force_param(x_motion, s.w, s.p)
+        loads = self.load_distribution.expression(
+            s.p[0], a[0:2] + turning_acceleration(v, gyroscopic=self.gyroscopic)
+        )
+        effort = effort_expression(force_motion, s.p[1], loads, self.load_distribution, s.p[0])
+        vaw, names = (v, a, s.w), ["v", "a", "w"]
+        self._with_nominal("motion_forces", vaw, names, [force_motion, effort], ["F", "u_m"])
+        self._with_nominal("motion_normal_loads", (v, a), ["v", "a"], [loads], ["N"])
+        self._with_nominal(
+            "motion_friction_bound",
+            vaw,
+            names,
+            bound_expressions(force_motion, s.p[1], loads),
+            ["upper", "lower", "lift"],
+        )
 
     # Numeric conveniences ---------------------------------------------------------------
     @property
