@@ -100,16 +100,15 @@ budget and step 0 prepared before the clock (:meth:`LinearMPC.prepare`). The QP 
 built once by :func:`~mecanum_mpc.controllers.lmpc.qp_build.build_qp`.
 
 Feedback phase. After ``prepare_next`` the next step, if nothing but the measurement changed,
-only writes x_0 and solves (:meth:`LinearMPC._prepared_for`,
-:mod:`~mecanum_mpc.controllers.lmpc.advance`).
+only writes x_0 and solves (:mod:`~mecanum_mpc.controllers.lmpc.prepared`,
+:mod:`~mecanum_mpc.controllers.lmpc.advance`); with DAQP the plan's states and duals are
+computed when read (:mod:`~mecanum_mpc.controllers.lmpc.deferred_plan`).
 
-Cost per step: BENCHMARKS.md (``python benchmarks/bench_lmpc.py``; two source trees side by
-side, per phase: ``benchmarks/compare_trees.py``). The plan's friction effort is computed when
-the result's field is read (:class:`~mecanum_mpc.controllers.base.DeferredEffortResult`). OSQP:
-~11–13 µs per ADMM iteration plus ~25 µs per solve, median 5 iterations from the shifted warm
-start; a re-linearisation (OPERATING_POINT: ~14 % of the steps) adds ~45 µs for the series ZOH
-and ~85 µs for OSQP's matrix update; the p99 is set by runs of re-linearised steps with the
-friction bound active in the plan (55–60 iterations each).
+Cost per step: BENCHMARKS.md (``benchmarks/bench_lmpc.py``; two trees per phase:
+``benchmarks/compare_trees.py``). The plan's friction effort is computed when the result's
+field is read (:class:`~mecanum_mpc.controllers.base.DeferredEffortResult`). OSQP: ~11–13 µs
+per ADMM iteration plus ~25 µs per solve, median 5 iterations warm; a re-linearisation (~14 %
+of the steps) adds ~45 µs (series ZOH) and ~85 µs (OSQP's matrix update).
 """
 
 from __future__ import annotations

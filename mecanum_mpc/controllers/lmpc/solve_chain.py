@@ -5,7 +5,9 @@ and what one step's solve leaves for the next: the warm start, the stored plan, 
 applied voltage, the fallback count and the step budget. The controller writes the step's QP
 data (:class:`~mecanum_mpc.controllers.lmpc.qp_data.LMPCQPData`) and hands the vectors to
 :meth:`SolveChain.run`, which returns the step's
-:class:`~mecanum_mpc.controllers.base.ControlResult`.
+:class:`~mecanum_mpc.controllers.base.ControlResult`. What a solve leaves for the next and
+the prepared solves' bookkeeping (step 0, advances, the feedback phase) are its base
+:class:`~mecanum_mpc.controllers.lmpc.chain_state.ChainState`'s.
 
 Accuracy. OSQP's relative tolerance is relative to the largest entry of q, A'y and Pz; the
 slack's L1 price (1e3) used to be that entry, so eps_rel = 1e-3 allowed a dual residual ~1
