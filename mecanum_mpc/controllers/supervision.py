@@ -117,6 +117,10 @@ from mecanum_mpc.signals import Measurement, ReferencePreview
 FloatArray = NDArray[np.float64]
 _Step = TypeVar("_Step", bound=Callable[..., ControlResult])
 
+# The rigid-motion residual of three wheels (always zero), one read-only array per process.
+_NO_RESIDUAL = np.zeros(3)
+_NO_RESIDUAL.setflags(write=False)
+
 _RANK = {
     **{mode: rank for rank, mode in enumerate(OperatingMode)},
     **{status: rank for rank, status in enumerate(MeasurementStatus)},
@@ -327,7 +331,7 @@ class MeasurementSupervisor:
     def _rigid_residual(self, x: FloatArray, valid: list[bool]) -> FloatArray:
         n = self.n_wheels
         if n == 3:
-            return np.zeros(3)
+            return _NO_RESIDUAL  # three wheels: no rolling relation (read-only, shared)
         if not all(valid[:n]):
             return np.full(n, np.nan)
         return self._residual_map @ x[:n]
