@@ -39,10 +39,14 @@ robot only (the LMPC is skipped, with a note, where it does not take the platfor
 Per IPOPT run, issue 11's goal (never over its budget, an overrun a counted fallback): the
 steps over the budget by wall time from the step's call to its return, the same without the
 time the step's thread waited for a CPU, and the solver thread's counts (calls abandoned at the
-budget, steps that found one still running). ``--paced`` starts each step a control period
-after the previous one in wall time (:class:`phase_timing.PhaseTimed`), as on a robot: unpaced,
-the next step follows ≈ 1 ms after a returned one and finds an abandoned IPOPT call still
-running far more often than a real-time loop would. IPOPT's goal is judged paced.
+budget, steps that found one still running), and the "after the wait" lines: the wall and
+thread CPU time from the step's last wait for the solver thread to its return, per outcome
+(median / p99 / p99.9 / max), how late the step's thread resumed after a wait that timed out,
+and the reads of IPOPT's ``stats()`` (on which thread, CPU, page faults). ``--paced`` starts
+each step a control period after the previous one in wall time
+(:class:`phase_timing.PhaseTimed`), as on a robot: unpaced, the next step follows ≈ 1 ms after
+a returned one and finds an abandoned IPOPT call still running far more often than a real-time
+loop would. IPOPT's goal is judged paced.
 
 Run: ``python benchmarks/bench_nmpc.py [--no-jit] [--scenarios paper_step spin_translate]
 [--platforms kubela2008 mecanum4] [--paced]``. JIT variants compile with the system C compiler at
@@ -57,7 +61,17 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from phase_timing import GOAL_S, PhaseTimed, PhaseTimes, collect, gc_summary, slowest, verdict
+from phase_timing import (
+    GOAL_S,
+    PhaseTimed,
+    PhaseTimes,
+    WaitProbe,
+    after_wait_lines,
+    collect,
+    gc_summary,
+    slowest,
+    verdict,
+)
 from step0_probe import probe_step0
 from threadpoolctl import threadpool_limits
 
@@ -282,12 +296,15 @@ def _summary(label: str, entry: Entry, phases: list, scenarios: list[str]) -> No
         )
 
 
-def _ipopt_overruns(label: str, ctrl: Controller, phases: PhaseTimes) -> None:
+def _ipopt_overruns(
+    label: str, ctrl: Controller, phases: PhaseTimes, probe: WaitProbe | None = None
+) -> None:
     """IPOPT's goal (issue 11: never over its budget, an overrun a counted fallback): the
     steps over the budget by wall time (step 0 included), those still over it without the
     time the step's thread waited for a CPU (the machine's share), and the solver thread's
     counts: calls the step stopped waiting for at the budget, and steps that found one still
-    running (both checked fallbacks with status TIME_LIMIT)."""
+    running (both checked fallbacks with status TIME_LIMIT); with ``probe``, the work after the
+    step's wait, its wake-up and the statistics reads (:class:`phase_timing.WaitProbe`)."""
     chain = getattr(ctrl, "_chain", None)
     if getattr(chain, "ipopt", None) is None:
         return
@@ -306,6 +323,9 @@ def _ipopt_overruns(label: str, ctrl: Controller, phases: PhaseTimes) -> None:
         f"{step_time_s.size} (max {1e3 * step_time_s.max():.3f} ms); without the step thread's "
         f"run-queue wait {int(np.sum(own > budget))} (max {1e3 * own.max():.3f} ms){counts}"
     )
+    if probe is not None and probe.active:
+        for line in after_wait_lines(probe.record):
+            print(f"{label}: {line}")
 
 
 def _platform(name: str) -> PlatformParams | Platform:
@@ -352,7 +372,9 @@ def _rows(
             f"{met.peak_friction_effort:7.4f} "
             f"{met.steps_friction_effort_above_1:3d}"
         )
-        _ipopt_overruns(f"{platform_name} {entry.name} [{scen}]", inner, phases[-1])
+        _ipopt_overruns(
+            f"{platform_name} {entry.name} [{scen}]", inner, phases[-1], controller.probe
+        )
     _summary(f"{platform_name} {entry.name}", entry, phases, list(references))
     if callable(getattr(inner, "prepare", None)):
         probe = probe_step0(inner, [ref for ref, _ in references.values()])

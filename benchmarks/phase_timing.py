@@ -20,14 +20,23 @@ collector ran inside the step (``gc.callbacks``) with the oldest generation it c
 beside them the step thread's involuntary context switches and minor page faults
 (``getrusage(RUSAGE_THREAD)``, Linux). On this kernel (no IRQ time accounting) interrupts
 served during a step count as its thread's CPU time; hypervisor steal does not.
+
+IPOPT's solver thread (:class:`WaitProbe`, issue 11): per step, the wall and thread CPU time
+from the moment the step's thread resumed after its last wait for the solver thread to the
+step's return ("after the wait": what ``IPOPT_AFTER_WAIT_S`` in ``nmpc/solve_chain.py`` must
+cover), how late it resumed after a wait that timed out (the wake-up), and every ``stats()``
+read of the solver's buffer (thread CPU, page faults, on which thread). It wraps the thread's
+methods on the instance, so it measures main's tree (statistics read in ``_take`` on the step's
+thread) and this branch's alike.
 """
 
 from __future__ import annotations
 
 import gc
 import resource
+import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -69,6 +78,117 @@ class _GCClock:
             self.generation = max(self.generation, int(info.get("generation", -1)))
 
 
+@dataclass
+class WaitRecord:
+    """What :class:`WaitProbe` measured over a run (lists per step / per ``stats()`` read)."""
+
+    after_wall_s: list[float] = field(default_factory=list)  # resume to the step's return
+    after_cpu_s: list[float] = field(default_factory=list)
+    outcome: list[str] = field(default_factory=list)  # "returned", "abandoned", "busy", "none"
+    wake_late_s: list[float] = field(default_factory=list)  # resume − deadline, timed-out waits
+    stats_cpu_s: list[float] = field(default_factory=list)
+    stats_faults: list[int] = field(default_factory=list)
+    stats_on_step_thread: list[bool] = field(default_factory=list)
+
+
+class _StatsProbe:
+    """Stands in for the solver thread's CasADi buffer: times its ``stats()`` reads."""
+
+    def __init__(self, buffer, record: WaitRecord, step_thread: int) -> None:
+        self._buffer, self._record, self._step_thread = buffer, record, step_thread
+
+    def stats(self):
+        faults, cpu = _switches_and_faults()[1], time.thread_time()
+        out = self._buffer.stats()
+        rec = self._record
+        rec.stats_cpu_s.append(time.thread_time() - cpu)
+        rec.stats_faults.append(_switches_and_faults()[1] - faults)
+        rec.stats_on_step_thread.append(threading.get_ident() == self._step_thread)
+        return out
+
+
+class WaitProbe:
+    """Instruments an NMPC's IPOPT solver thread (module docstring); inactive without one."""
+
+    def __init__(self, controller) -> None:
+        self.record = WaitRecord()
+        thread = getattr(getattr(controller, "_chain", None), "thread", None)
+        self.active = thread is not None
+        self._mark: tuple[float, float] | None = None
+        self._outcome = "none"
+        self._depth = 0
+        self._stats: _StatsProbe | None = None
+        if not self.active:
+            return
+        self._stats = _StatsProbe(thread._buffer, self.record, threading.get_ident())
+        thread._buffer = self._stats
+        take = thread._take
+
+        def timed_take():
+            if self._depth and self._mark is None:
+                self._mark = (time.perf_counter(), time.thread_time())
+            return take()
+
+        thread._take = timed_take
+        # The deadline of a wait: solve's wait_until (main: keyword), result's wait_until (its
+        # first argument), wait's until (its first argument).
+        if hasattr(thread, "result"):
+            thread.result = self._wrap(thread.result, "wait_until", 0)
+        thread.solve = self._wrap(thread.solve, "wait_until", None)
+        thread.wait = self._wrap(thread.wait, "until", 0)
+
+    def _wrap(self, method, deadline_arg: str, position: int | None):
+        def wrapped(*args, **kwargs):
+            self._depth += 1
+            outer = self._depth == 1
+            if outer:
+                self._mark = None
+            try:
+                out = method(*args, **kwargs)
+            finally:
+                self._depth -= 1
+            if not outer:
+                return out
+            now = (time.perf_counter(), time.thread_time())
+            if self._mark is None:
+                self._mark = now
+            if out is None or out is False:  # timed out: abandoned or busy
+                self._outcome = "busy" if method.__name__ == "wait" else "abandoned"
+                deadline = kwargs.get(deadline_arg)
+                if deadline is None and position is not None and len(args) > position:
+                    deadline = args[position]
+                if deadline is not None:
+                    self.record.wake_late_s.append(self._mark[0] - deadline)
+            elif method.__name__ != "wait":
+                self._outcome = "returned"
+            return out
+
+        wrapped.__name__ = method.__name__
+        return wrapped
+
+    def begin_step(self) -> None:
+        self._mark, self._outcome = None, "none"
+
+    def end_step(self) -> None:
+        """After the step returned: its time after its last wait (NaN: it waited for none)."""
+        if not self.active:
+            return
+        rec = self.record
+        if self._mark is None:
+            rec.after_wall_s.append(float("nan"))
+            rec.after_cpu_s.append(float("nan"))
+        else:
+            rec.after_wall_s.append(time.perf_counter() - self._mark[0])
+            rec.after_cpu_s.append(time.thread_time() - self._mark[1])
+        rec.outcome.append(self._outcome)
+
+    def clear(self) -> None:
+        """A fresh record (per closed-loop run)."""
+        self.record = WaitRecord()
+        if self._stats is not None:
+            self._stats._record = self.record
+
+
 class PhaseTimed:
     """Delegating controller that times ``step`` and (if the inner has it) ``prepare_next``."""
 
@@ -78,6 +198,7 @@ class PhaseTimed:
         self.sample_time_s = inner.sample_time_s
         self.horizon = inner.horizon
         self.name = type(inner).__name__
+        self.probe = WaitProbe(inner)
         self.clear()
         if hasattr(inner, "prepare_next"):
             self.prepare_next = self._prepare_next
@@ -93,6 +214,7 @@ class PhaseTimed:
         self.prep_cpu_s: list[float] = []
         self.prep_wall_s: list[float] = []
         self.prep_iterations: list[int] = []
+        self.probe.clear()
 
     def reset(self) -> None:
         self.inner.reset()
@@ -104,6 +226,7 @@ class PhaseTimed:
     def step(self, time_s, measurement, preview):
         if self.pace_s is not None:
             self._pace()
+        self.probe.begin_step()
         clock = _GCClock()
         gc.callbacks.append(clock)
         runq, (switches, faults) = run_queue_wait_s(), _switches_and_faults()
@@ -112,6 +235,7 @@ class PhaseTimed:
             result = self.inner.step(time_s, measurement, preview)
         finally:
             self.cpu_s.append(time.thread_time() - start)
+            self.probe.end_step()
             self.runq_s.append(run_queue_wait_s() - runq)
             switches_after, faults_after = _switches_and_faults()
             self.preempted.append(switches_after - switches)
@@ -264,3 +388,47 @@ def verdict(label: str, goal_s: float, wall_max_s: float, cpu_max_s: float) -> s
         f"goal {label} max incl. step 0 <= {ms * goal_s:g} ms: wall {ms * wall_max_s:.3f} ms "
         f"({word(wall_max_s)}), thread CPU {ms * cpu_max_s:.3f} ms ({word(cpu_max_s)})"
     )
+
+
+def _spread(values_s: np.ndarray) -> str:
+    """median / p99 / p99.9 / max of times [s], in ms."""
+    if values_s.size == 0:
+        return "none"
+    q = np.percentile(values_s, [50, 99, 99.9]) * 1e3
+    return f"{q[0]:.3f} / {q[1]:.3f} / {q[2]:.3f} / {1e3 * values_s.max():.3f} ms"
+
+
+def after_wait_lines(record: WaitRecord, records: list[WaitRecord] | None = None) -> list[str]:
+    """The work after the step's wait for IPOPT's solver thread, its wake-up and the
+    statistics reads, as text (``records``: several runs pooled instead of ``record``)."""
+    runs = [record] if records is None else records
+    wall = np.concatenate([np.asarray(r.after_wall_s) for r in runs])
+    cpu = np.concatenate([np.asarray(r.after_cpu_s) for r in runs])
+    outcome = np.concatenate([np.asarray(r.outcome, dtype=object) for r in runs])
+    late = np.concatenate([np.asarray(r.wake_late_s) for r in runs])
+    lines = []
+    for kind in ("returned", "abandoned", "busy"):
+        hit = outcome == kind
+        if hit.any():
+            lines.append(
+                f"after the wait, {kind} ({int(hit.sum())} steps), med/p99/p99.9/max: CPU "
+                f"{_spread(cpu[hit])}, wall {_spread(wall[hit])}"
+            )
+    every = np.isfinite(cpu)
+    lines.append(
+        f"after the wait, every step ({int(every.sum())}): CPU {_spread(cpu[every])}, wall "
+        f"{_spread(wall[every])}; wake-up after a timed-out wait ({late.size}): "
+        f"{_spread(late)}"
+    )
+    scpu = np.concatenate([np.asarray(r.stats_cpu_s) for r in runs])
+    faults = np.concatenate([np.asarray(r.stats_faults, dtype=int) for r in runs])
+    on_step = np.concatenate([np.asarray(r.stats_on_step_thread, dtype=bool) for r in runs])
+    for where, hit in (("the step's thread", on_step), ("the solver thread", ~on_step)):
+        if hit.any():
+            lines.append(
+                f"stats() read on {where}: {int(hit.sum())} reads, CPU {_spread(scpu[hit])}, "
+                f"page faults max {int(faults[hit].max())}"
+            )
+    if not on_step.size:
+        lines.append("stats() read: never")
+    return lines

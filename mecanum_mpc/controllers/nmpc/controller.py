@@ -239,6 +239,10 @@ class NonlinearMPC:
             # (solve_chain); stopped by close(), or when the controller is collected.
             thread = IpoptThread(self._ipopt, self.ocp, self._ipopt_deadline, f"{self.name}")
             self._chain.thread = thread
+            # The thread checks a returned iterate itself, with CasADi buffers of its own.
+            self._chain.thread_check = InputCheck(
+                self.model, self.sample_time_s, cons, friction_constrained=cons.friction_limit
+            )
             self._finalizer = weakref.finalize(self, thread.close)
         self._pose_input = PoseInput(self.horizon, self.name)
         # Lost samples and sensor faults are handled before the NLP sees them (supervision).
@@ -406,7 +410,7 @@ class NonlinearMPC:
         """
         start = time.perf_counter()
         x0, p, guess = self._problem(measurement, preview)
-        sol = self._solve(guess, p, start)
+        sol = self._chain.solve(guess, p, start, (x0, self._w))
         self._chain.status_counts[sol.status] += 1
         result = self._chain.conclude(time_s, sol, x0, self._w, p, start)
         self.budget.record(result.step_time_s, stopped=sol.status is SolverStatus.TIME_LIMIT)

@@ -30,14 +30,17 @@ before its first iteration check (CasADi's call, IPOPT's initialisation, the fir
 and factorisation with MUMPS's analysis), a long iteration and preemption cannot be stopped
 that way, so IPOPT runs on the controller's solver thread
 (:class:`~mecanum_mpc.controllers.nmpc.solver_thread.IpoptThread`) and the step waits for it at
-most until the budget less :data:`_IPOPT_WAIT_SHARE` of the reserve. A call not back by then is
-*abandoned*: told to stop at its next iteration check, and the step takes the checked fallback
-(status ``TIME_LIMIT``, the time waited as its solve time, counted in ``fallback_count`` and
-:attr:`NMPCSolveChain.abandoned_steps`). A step that finds the abandoned call still running
-waits for it only within its own budget (until the iteration deadline, budget less half the
-reserve), so no overrun moves into it: if the call has not returned by then, checked fallback,
-``TIME_LIMIT`` with 0 iterations and the time waited as its solve time, counted in
-:attr:`NMPCSolveChain.busy_steps`; if it has, the step solves with what its budget has left. The
+most until the budget less :data:`IPOPT_AFTER_WAIT_S`. While the call runs the step prepares
+its checked fallback (it does not depend on IPOPT's answer), and the call's status and
+iterations are read on the solver thread, so that what follows the wait is small and known. A
+call not back by then is *abandoned*: told to stop at its next iteration check, and the step
+selects the prepared fallback (status ``TIME_LIMIT``, the time waited as its solve time,
+counted in ``fallback_count`` and :attr:`NMPCSolveChain.abandoned_steps`). A step that finds
+the abandoned call still running waits for it only within its own budget (until the iteration
+deadline, budget less half the reserve), so no overrun moves into it: if the call has not
+returned by then, checked fallback, ``TIME_LIMIT`` with 0 iterations and the time waited as its
+solve time, counted in :attr:`NMPCSolveChain.busy_steps`; if it has, the step solves with what
+its budget has left. The
 step that finds the thread free collects the abandoned result and uses it for one thing only,
 the warm start, and only if it is finite and not a failure (solved, acceptable, or stopped by a
 cap) and less than N samples old: shifted by the samples since its call, as a stopped iterate is
@@ -55,9 +58,10 @@ steps overrun the budget warns (:class:`~mecanum_mpc.controllers.budget.RealTime
 
 from __future__ import annotations
 
+import functools
 import math
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
@@ -71,7 +75,7 @@ from mecanum_mpc.controllers.base import (
     SolverStatus,
 )
 from mecanum_mpc.controllers.budget import PREPARE_LIMIT_S, StepBudget
-from mecanum_mpc.controllers.fallback import CheckedFallback
+from mecanum_mpc.controllers.fallback import CheckedFallback, FallbackChoice, InputCheck
 from mecanum_mpc.controllers.nmpc.config import NMPCConfig
 from mecanum_mpc.controllers.nmpc.rti import RealTimeIteration
 from mecanum_mpc.controllers.nmpc.solver_thread import IpoptThread
@@ -99,14 +103,42 @@ _SQP_CONVERGED_STEP = 1e-3
 # the rest of the step: the last check to the return took 0.6 ms median under load 5 (≈ 0.25 of
 # the 2.4 ms reserve), the model check and the result record ≈ 0.1 ms.
 _IPOPT_RETURN_SHARE = 0.5
-# Share of IPOPT's reserve left after the step stops waiting for its solver thread: the checked
-# fallback (the model check of the shifted plan, else the brake), the result record and the wake-up
-# of the step's thread. Measured on a quiet core (paced closed loops, 7 scenarios, 4699 steps):
-# with 0.2 (0.48 ms of the 2.4 ms reserve) 23 steps ended past the 8 ms budget, at most 8.37 ms on
-# six scenarios, so that part takes up to ≈ 0.85 ms; 0.4 leaves 0.96 ms (BENCHMARKS.md, issue 11).
-_IPOPT_WAIT_SHARE = 0.4
+IPOPT_AFTER_WAIT_S = 4e-4
+"""What an IPOPT step keeps after its wait for the solver thread ends [s] (at most half the
+reserve): the wake-up of the step's thread and the work after it. That work is bounded: the
+checked fallback is prepared during the wait and only selected, the call's status and
+iterations were read on the solver thread, so what is left is copying the iterate, at most one
+model check of a returned capped iterate, the warm-start shift and the result record.
+Derived from its measured distribution (BENCHMARKS.md, issue 11; ``bench_nmpc.py --paced``
+prints it per IPOPT run as "after the wait"): p99.9 of that work plus p99.9 of the wake-up."""
 # An abandoned call's statuses whose iterate may be the warm start (not a failed solve).
 _WARM_USABLE = (SolverStatus.SOLVED, *_CHECKED)
+
+
+@dataclass(frozen=True)
+class _ReadyFallback:
+    """A step's checked fallback prepared during its IPOPT call, and what it was made from."""
+
+    x0: FloatArray
+    w: FloatArray
+    plan: FloatArray | None
+    plan_age: int
+    guess: tuple[FloatArray | None, FloatArray | None, FloatArray | None]
+    choice: FallbackChoice
+    shifted: tuple[FloatArray | None, FloatArray | None, FloatArray | None] | None
+    """The stored warm start moved one stage on, as after the shifted plan (else None)."""
+
+    def made_for(self, x0: FloatArray, w: FloatArray, chain: NMPCSolveChain) -> bool:
+        """Whether it was made from these very arrays (the step's own), plan position and
+        warm start."""
+        guess = (chain.w_guess, chain.lam_w, chain.lam_g)
+        return (
+            self.x0 is x0
+            and self.w is w
+            and self.plan is chain.plan
+            and self.plan_age == chain.plan_age
+            and all(a is b for a, b in zip(self.guess, guess, strict=True))
+        )
 
 
 class NMPCSolveError(RuntimeError):
@@ -159,6 +191,8 @@ class NMPCSolveChain:
         # IPOPT's iteration callback (NonlinearMPC sets it with the solver it built) or None.
         self.ipopt_deadline: IterationDeadline | None = None
         self.thread: IpoptThread | None = None
+        # The solver thread's own model check (NonlinearMPC sets it with the thread).
+        self.thread_check: InputCheck | None = None
         self._no_iterate = np.full(ocp.layout.n_w, np.nan)
         self.horizon = config.tuning.horizon
         self.n_wheels = ocp.model.n_wheels
@@ -187,6 +221,7 @@ class NMPCSolveChain:
     def _settle(self) -> None:
         """Outside the clock: stop and forget an abandoned IPOPT call."""
         self._late_age: int | None = None  # samples since the abandoned call was made
+        self._ready: _ReadyFallback | None = None  # this step's prepared fallback
         if self.thread is not None:
             self.thread.settle()
 
@@ -212,27 +247,42 @@ class NMPCSolveChain:
             self.prepared = (p.copy(), sol)
 
     # Solving -----------------------------------------------------------------------------
-    def solve(self, guess: FloatArray, p: FloatArray, start: float) -> _Solution:
+    def solve(
+        self,
+        guess: FloatArray,
+        p: FloatArray,
+        start: float,
+        at: tuple[FloatArray, FloatArray] | None = None,
+    ) -> _Solution:
         """The step's solve; step 0 after ``NonlinearMPC.prepare`` with the prepared parameters
         takes the prepared solution (0 iterations, no solve time: the same computation, done
-        before the clock started)."""
+        before the clock started). ``at``: the step's measured state x0, shape (3 + n,), and
+        load torques, shape (n,) [N·m]: on IPOPT's solver thread the checked fallback from
+        them is prepared while the call runs (:meth:`conclude` then only selects it)."""
         prepared, self.prepared = self.prepared, None
+        self._ready = None
         if prepared is not None and np.array_equal(prepared[0], p):
             return replace(prepared[1], iterations=0, solve_time_s=0.0)
         if self.thread is not None:
-            return self._solve_on_thread(guess, p, start)
+            return self._solve_on_thread(guess, p, start, at)
         if self.ipopt is not None:
             return self.solve_ipopt(guess, p, start)
         return self._solve_rti(guess, p, start)
 
-    def _solve_on_thread(self, guess: FloatArray, p: FloatArray, start: float) -> _Solution:
+    def _solve_on_thread(
+        self,
+        guess: FloatArray,
+        p: FloatArray,
+        start: float,
+        at: tuple[FloatArray, FloatArray] | None,
+    ) -> _Solution:
         """The step's IPOPT call on the solver thread, waited for until the budget less
-        :data:`_IPOPT_WAIT_SHARE` of the reserve; none if an abandoned call still runs at
-        the iteration deadline."""
+        :meth:`after_wait_s`; meanwhile the checked fallback from ``at`` is prepared. None
+        if an abandoned call still runs at the iteration deadline."""
         thread, budget = self.thread, self.budget
         end = start + budget.budget_s
         stop_before = end - _IPOPT_RETURN_SHARE * budget.reserve_s
-        wait_until = end - _IPOPT_WAIT_SHARE * budget.reserve_s
+        wait_until = end - self.after_wait_s()
         began = time.perf_counter()
         if self._late_age is not None:
             self._late_age += 1
@@ -245,14 +295,62 @@ class NMPCSolveChain:
             if late is not None and self._adopt_late(late, self._late_age):
                 guess = self.w_guess
             self._late_age = None
-        sol = thread.solve(
-            guess, p, self.lam_w, self.lam_g, stop_before=stop_before, wait_until=wait_until
-        )
+        after = None
+        if at is not None and self.thread_check is not None:
+            # The thread's own check (its CasADi buffers are not shared with this thread's),
+            # against the traction this step assumes.
+            self.thread_check.traction_scale = self.fallback.check.traction_scale
+            after = functools.partial(self._digest, *at)
+        thread.submit(guess, p, self.lam_w, self.lam_g, stop_before=stop_before, after=after)
+        try:
+            # CasADi releases the GIL inside the call: this runs beside it, so that a step
+            # whose call is abandoned only has to select its fallback after the wait.
+            if at is not None:
+                self._ready = self._prepare_fallback(*at)
+        finally:
+            sol = thread.result(wait_until)
         if sol is None:
             self._late_age = 0
             self.abandoned_steps += 1
             return self._no_solution(time.perf_counter() - began)
         return sol
+
+    def after_wait_s(self) -> float:
+        """What the step keeps after its wait for the solver thread ends [s]:
+        :data:`IPOPT_AFTER_WAIT_S`, at most :data:`_IPOPT_RETURN_SHARE` of the reserve (so
+        that the wait never ends before the iteration callback's deadline)."""
+        return min(IPOPT_AFTER_WAIT_S, _IPOPT_RETURN_SHARE * self.budget.reserve_s)
+
+    def _prepare_fallback(self, x0: FloatArray, w: FloatArray) -> _ReadyFallback:
+        """The checked fallback of this step (the next input of the stored plan if it passes
+        the model check from ``x0``, else the brake) and, for the shifted plan, the warm start
+        moved on with it: computed before it is known to be needed, from nothing IPOPT
+        returns."""
+        choice = self.fallback.choose(x0, w, self._candidate())
+        guess = (self.w_guess, self.lam_w, self.lam_g)
+        shifted = None
+        if choice.kind is FallbackKind.SHIFTED_PLAN:
+            shifted = self._shifted_warm_start(*guess)
+        return _ReadyFallback(x0, w, self.plan, self.plan_age, guess, choice, shifted)
+
+    def _digest(self, x0: FloatArray, w: FloatArray, sol: _Solution) -> _Solution:
+        """On IPOPT's solver thread, after the call: what :meth:`conclude` needs of the answer,
+        made there so that the step only selects it (the model check of a checked status's
+        first input, on the thread's own :attr:`thread_check`, and the shifted iterate as the
+        next warm start). The same computations as in :meth:`conclude`, the same values."""
+        if not math.isfinite(sol.w.sum()) or sol.status not in _WARM_USABLE:
+            return sol
+        checked = None
+        check = self.thread_check
+        if check is not None and sol.status in _CHECKED and self._usable(sol.status):
+            checked = check(x0, self.ocp.inputs(sol.w)[0], w)
+        return replace(sol, checked=checked, warm=self._shifted_iterate(sol))
+
+    def _candidate(self) -> FloatArray | None:
+        """The stored plan's next input, shape (n,) [V], or None (no plan, or used up)."""
+        if self.plan is not None and self.plan_age + 1 < self.horizon:
+            return self.plan[self.plan_age + 1]
+        return None
 
     def _no_solution(self, waited_s: float) -> _Solution:
         """A step without an iterate (abandoned or busy): the checked fallback follows."""
@@ -391,7 +489,9 @@ class NMPCSolveChain:
         if finite and status is SolverStatus.SOLVED:
             accept = True
         elif finite and status in _CHECKED and self._usable(status):
-            accept = self.fallback.check(x0, self.ocp.inputs(sol.w)[0], w)
+            accept = sol.checked
+            if accept is None:  # not made on the solver thread
+                accept = self.fallback.check(x0, self.ocp.inputs(sol.w)[0], w)
             if accept and status is SolverStatus.MAX_ITER and self.rti is not None:
                 status = SolverStatus.SOLVED_INACCURATE
             elif accept and status in _CAPPED:
@@ -438,16 +538,26 @@ class NMPCSolveChain:
         )
 
     def _keep_warm_start(self, sol: _Solution) -> None:
-        """The shifted primal-dual iterate of ``sol`` is the next step's warm start."""
-        ocp = self.ocp
-        self.w_guess = ocp.shift_primal(sol.w)
+        """The shifted primal-dual iterate of ``sol`` is the next step's warm start (shifted
+        on IPOPT's solver thread already, if it was)."""
+        if sol.warm is not None:
+            self.w_guess, self.lam_w, self.lam_g = sol.warm
+            return
         if self.rti is not None:
+            self.w_guess = self.ocp.shift_primal(sol.w)
             self.lam_g = None if sol.lam_g is None else self.rti.shift_duals(sol.lam_g)
-        elif sol.lam_w is None or sol.lam_g is None:
-            self.lam_w = self.lam_g = None
-        else:
-            self.lam_w = ocp.shift_variables_dual(sol.lam_w)
-            self.lam_g = ocp.shift_constraints_dual(sol.lam_g)
+            return
+        self.w_guess, self.lam_w, self.lam_g = self._shifted_iterate(sol)
+
+    def _shifted_iterate(
+        self, sol: _Solution
+    ) -> tuple[FloatArray, FloatArray | None, FloatArray | None]:
+        """IPOPT's iterate moved one stage on (the duals None if it has none)."""
+        ocp = self.ocp
+        w = ocp.shift_primal(sol.w)
+        if sol.lam_w is None or sol.lam_g is None:
+            return w, None, None
+        return w, ocp.shift_variables_dual(sol.lam_w), ocp.shift_constraints_dual(sol.lam_g)
 
     def _fall_back(
         self, sol: _Solution, x0: FloatArray, w: FloatArray, start: float, *, keep_iterate: bool
@@ -459,16 +569,21 @@ class NMPCSolveChain:
         the measured state (the RTI then runs its initial iterations again).
         """
         self.fallback_count += 1
-        candidate = None
-        if self.plan is not None and self.plan_age + 1 < self.horizon:
-            candidate = self.plan[self.plan_age + 1]
-        choice = self.fallback.choose(x0, w, candidate)
+        ready, self._ready = self._ready, None
+        if ready is not None and not ready.made_for(x0, w, self):
+            ready = None
+        if ready is not None:  # prepared while IPOPT ran: the same inputs, choice and shift
+            choice = ready.choice
+        else:
+            choice = self.fallback.choose(x0, w, self._candidate())
         if choice.kind is FallbackKind.SHIFTED_PLAN:
             self.plan_age += 1
         else:
             self.plan = None
         if keep_iterate:
             self._keep_warm_start(sol)
+        elif choice.kind is FallbackKind.SHIFTED_PLAN and ready is not None:
+            self.w_guess, self.lam_w, self.lam_g = ready.shifted
         elif choice.kind is FallbackKind.SHIFTED_PLAN:
             self._shift_warm_start()
         else:
@@ -488,14 +603,21 @@ class NMPCSolveChain:
 
     def _shift_warm_start(self) -> None:
         """Move the stored primal-dual guess one stage on, as after an accepted solve."""
+        self.w_guess, self.lam_w, self.lam_g = self._shifted_warm_start(
+            self.w_guess, self.lam_w, self.lam_g
+        )
+
+    def _shifted_warm_start(
+        self, w: FloatArray | None, lam_w: FloatArray | None, lam_g: FloatArray | None
+    ) -> tuple[FloatArray | None, FloatArray | None, FloatArray | None]:
+        """A primal-dual guess moved one stage on (None stays None)."""
         ocp = self.ocp
-        if self.w_guess is not None:
-            self.w_guess = ocp.shift_primal(self.w_guess)
-        if self.lam_w is not None:
-            self.lam_w = ocp.shift_variables_dual(self.lam_w)
-        if self.lam_g is not None:
-            shift = self.rti.shift_duals if self.rti is not None else ocp.shift_constraints_dual
-            self.lam_g = shift(self.lam_g)
+        shift = self.rti.shift_duals if self.rti is not None else ocp.shift_constraints_dual
+        return (
+            None if w is None else ocp.shift_primal(w),
+            None if lam_w is None else ocp.shift_variables_dual(lam_w),
+            None if lam_g is None else shift(lam_g),
+        )
 
     def guard(self, voltages: FloatArray) -> FloatArray:
         """Last line of defence: finite and within ±U_max, whatever produced it."""

@@ -11,6 +11,14 @@ graph construction and freeing, never happens on this thread: see
 :mod:`mecanum_mpc.casadi_lock`), so the step's model check and fallback run while the call goes
 on.
 
+The step hands the call over (:meth:`IpoptThread.submit`), prepares its checked fallback while
+the call runs, and then waits for the result (:meth:`IpoptThread.result`). What the step needs
+of IPOPT's statistics (return status, iterations) is read here, on the solver thread, before
+the result is handed back: from the iteration callback when it stopped the call (status
+``User_Requested_Stop``, its own count of iterations), else from the call's ``stats()`` (a
+dictionary of some 30 entries, ≈ 70 µs, once per 1000 calls measured at ≈ 3 ms with ≈ 930
+page faults on the step's thread: never read there).
+
 A call the step stopped waiting for is *abandoned*: its iteration callback is told to stop at
 the next iteration check (:meth:`IterationDeadline.abort`), and the step takes the checked
 fallback. Until the call has returned the thread is busy, and the steps in between do not wait
@@ -31,13 +39,14 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
 from mecanum_mpc.controllers.base import SolverStatus
-from mecanum_mpc.controllers.nmpc.solvers import IterationDeadline, _Solution, ipopt_solution
+from mecanum_mpc.controllers.nmpc.solvers import IterationDeadline, _Solution, ipopt_status
 from mecanum_mpc.controllers.nmpc.transcription import TrackingOCP
 
 FloatArray = NDArray[np.float64]
@@ -63,6 +72,7 @@ class IpoptThread:
     Attributes
     ----------
     abandoned : calls the steps stopped waiting for, since construction
+    returned_at : ``time.perf_counter()`` [s] when the last call's result was ready
     """
 
     def __init__(
@@ -75,7 +85,7 @@ class IpoptThread:
         # and waits for it again: with the step's thread busy in Python after an abandoned
         # call, every wait was up to the 5 ms switch interval, and an aborted call took
         # 40–90 ms to come back instead of 1–4 ms. Now only the iteration callback and the
-        # return take the GIL; the statistics are read by the step that collects the result.
+        # return take the GIL; the statistics are read on this thread (_statistics).
         self._buffer, self._eval = solver.buffer()
         self._in = {name: np.zeros(solver.nnz_in(i)) for i, name in enumerate(solver.name_in())}
         self._out = {name: np.zeros(solver.nnz_out(i)) for i, name in enumerate(solver.name_out())}
@@ -85,12 +95,14 @@ class IpoptThread:
             self._buffer.set_res(i, memoryview(self._out[name]))
         self._cond = threading.Condition(threading.Lock())
         self._job = False  # a call handed over, not yet started
-        self._elapsed = 0.0  # wall time of the last call [s]
-        self._error: BaseException | None = None
+        self._solution: _Solution | None = None  # the last call's, made on this thread
+        self._after: Callable[[_Solution], _Solution] | None = None  # see submit
+        self._pending = False  # submitted, its result not yet asked for
         self._running = False  # a call handed over and not yet returned
         self._orphan = False  # the running (or returned, uncollected) call was abandoned
         self._closed = False
         self.abandoned = 0
+        self.returned_at = 0.0
         self._thread = threading.Thread(target=self._serve, name=name, daemon=True)
         self._thread.start()
 
@@ -104,16 +116,57 @@ class IpoptThread:
                 if not self._job:
                     return  # closed
                 self._job = False
-            error = None
+            failed = False
             start = time.perf_counter()
             try:
                 self._eval()
-            except Exception as exc:  # handed to the collecting step; the thread goes on
-                error = exc
-            elapsed = time.perf_counter() - start
+            except Exception:  # a failed solve for the collecting step; the thread goes on
+                failed = True
+            solution = self._solution_of(failed, time.perf_counter() - start)
             with cond:
-                self._elapsed, self._error, self._running = elapsed, error, False
+                self._solution, self._running = solution, False
+                self.returned_at = time.perf_counter()
                 cond.notify_all()
+
+    def _solution_of(self, failed: bool, elapsed_s: float) -> _Solution:
+        """The returned call's solution record, made on this thread: outputs copied, status
+        and iterations (:meth:`_statistics`), then what the step's ``after`` concludes from
+        it (not for an abandoned call: nobody waits for that). An exception inside the call
+        is a ``NUMERICAL_ERROR`` without an iterate (the checked fallback follows; ``strict``
+        raises there)."""
+        out = self._out
+        if failed:
+            nan = np.full_like(out["x"], np.nan)
+            return _Solution(nan, None, None, SolverStatus.NUMERICAL_ERROR, 0, elapsed_s)
+        status, iterations = self._statistics()
+        sol = _Solution(
+            out["x"].copy(),
+            out["lam_x"].copy(),
+            out["lam_g"].copy(),
+            status,
+            iterations,
+            elapsed_s,
+        )
+        with self._cond:
+            after = None if self._orphan else self._after
+        if after is None:
+            return sol
+        try:
+            return after(sol)
+        except Exception:  # the step concludes the plain record itself
+            return sol
+
+    def _statistics(self) -> tuple[SolverStatus, int]:
+        """The returned call's status and iterations, read on this thread: the iteration
+        callback's when it stopped the call (no ``stats()`` needed), else ``stats()``'s."""
+        deadline = self._deadline
+        if deadline.stopped:
+            return SolverStatus.TIME_LIMIT, deadline.iterations  # User_Requested_Stop
+        try:
+            stats = self._buffer.stats()
+        except Exception:  # no statistics: a failed solve, as an exception inside the call
+            return SolverStatus.NUMERICAL_ERROR, deadline.iterations
+        return ipopt_status(stats.get("return_status", "")), int(stats.get("iter_count", 0))
 
     # The step's side -----------------------------------------------------------------------
     @property
@@ -136,17 +189,34 @@ class IpoptThread:
         stop_before: float = math.inf,
         wait_until: float = math.inf,
     ) -> _Solution | None:
-        """IPOPT from ``guess`` and the duals (zero if None) on the thread; None if it had not
-        returned at ``wait_until`` (``time.perf_counter()`` [s]): the call is abandoned.
+        """:meth:`submit` then :meth:`result`: IPOPT from ``guess`` and the duals on the
+        thread, None if it had not returned at ``wait_until`` (then abandoned)."""
+        self.submit(guess, p, lam_w, lam_g, stop_before=stop_before)
+        return self.result(wait_until)
+
+    def submit(
+        self,
+        guess: FloatArray,
+        p: FloatArray,
+        lam_w: FloatArray | None,
+        lam_g: FloatArray | None,
+        *,
+        stop_before: float = math.inf,
+        after: Callable[[_Solution], _Solution] | None = None,
+    ) -> None:
+        """Hand IPOPT from ``guess`` and the duals (zero if None) to the thread, and return.
 
         ``stop_before``: the iteration callback stops the call before an iteration that
-        would end after it (``time.perf_counter()`` [s]). The thread must be free
-        (:attr:`busy` False and the last abandoned call collected).
+        would end after it (``time.perf_counter()`` [s]). ``after``: run on this thread on
+        the call's solution record before it is handed back (the step's conclusions that
+        depend on the answer: its model check, the shifted warm start), unless the call was
+        abandoned by then. The thread must be free (:attr:`busy` False and the last
+        abandoned call collected); :meth:`result` follows.
         """
-        if self._running or self._orphan:
-            raise RuntimeError("IpoptThread.solve: the previous call has not been collected")
+        if self._running or self._orphan or self._pending:
+            raise RuntimeError("IpoptThread.submit: the previous call has not been collected")
         if self._closed:
-            raise RuntimeError("IpoptThread.solve: the solver thread is closed")
+            raise RuntimeError("IpoptThread.submit: the solver thread is closed")
         ocp, arg = self._ocp, self._in
         arg["x0"][:], arg["p"][:] = guess, p
         arg["lbx"][:], arg["ubx"][:], arg["lbg"][:], arg["ubg"][:] = (
@@ -159,10 +229,20 @@ class IpoptThread:
         _set_or_zero(arg["lam_g0"], lam_g)
         # Armed here, before the hand-over, so that an abort cannot come before the arming.
         self._deadline.arm(stop_before)
+        with self._cond:
+            self._after = after
+            self._job = self._running = self._pending = True
+            self._cond.notify_all()
+
+    def result(self, wait_until: float = math.inf) -> _Solution | None:
+        """The submitted call's solution, waited for at most until ``wait_until``
+        (``time.perf_counter()`` [s]); None if it had not returned then: it is abandoned
+        (told to stop at its next iteration check, collected later by :meth:`collect`)."""
         cond = self._cond
         with cond:
-            self._job, self._running = True, True
-            cond.notify_all()
+            if not self._pending:
+                raise RuntimeError("IpoptThread.result: no call was submitted")
+            self._pending = False
             timeout = None if math.isinf(wait_until) else max(wait_until - time.perf_counter(), 0.0)
             cond.wait_for(lambda: not self._running, timeout)
             if self._running:
@@ -192,6 +272,8 @@ class IpoptThread:
         """Abort a running call and wait for it (outside any step: ``reset``, ``prepare``);
         its result, if one was abandoned, else None."""
         with self._cond:
+            if self._pending:  # submitted, its result never asked for: as abandoned
+                self._pending, self._orphan = False, True
             if self._running:
                 self._deadline.abort()
                 self._cond.wait_for(lambda: not self._running, _JOIN_TIMEOUT_S)
@@ -201,21 +283,11 @@ class IpoptThread:
         return self._take()
 
     def _take(self) -> _Solution:
-        """The returned call's solution record (outputs copied, IPOPT's statistics read); an
-        exception inside the call is a ``NUMERICAL_ERROR`` without an iterate (the checked
-        fallback follows; ``strict`` raises there)."""
-        error, self._error = self._error, None
-        out = self._out
-        if error is not None:  # CasADi raised inside the call: a failed solve, not a crash
-            nan = np.full_like(out["x"], np.nan)
-            return _Solution(nan, None, None, SolverStatus.NUMERICAL_ERROR, 0, self._elapsed)
-        return ipopt_solution(
-            self._buffer.stats(),
-            out["x"].copy(),
-            out["lam_x"].copy(),
-            out["lam_g"].copy(),
-            self._elapsed,
-        )
+        """The returned call's solution record, as the thread made it (:meth:`_solution_of`)."""
+        sol, self._solution = self._solution, None
+        if sol is None:  # pragma: no cover - every returned call leaves one
+            raise RuntimeError("IpoptThread: a returned call left no solution")
+        return sol
 
     def close(self) -> None:
         """Abort a running call, stop the thread and wait for it to end (idempotent)."""

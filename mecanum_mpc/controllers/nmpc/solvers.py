@@ -32,6 +32,7 @@ __all__ = [
     "IterationDeadline",
     "build_ipopt",
     "ipopt_solution",
+    "ipopt_status",
     "solve_ipopt",
     "terminal_riccati_weight",
 ]
@@ -66,9 +67,20 @@ class IterationDeadline(ca.Callback):
     runs on a solver thread the step does not wait for past its budget
     (:mod:`~mecanum_mpc.controllers.nmpc.solver_thread`), which then calls :meth:`abort`.
 
+    It also counts its calls: IPOPT calls it once per iterate, from iteration 0 on, so a call
+    that reached it ``calls`` times made ``calls − 1`` iterations (:attr:`iterations`, equal
+    to ``stats()['iter_count']``: issue 11, ``tests/test_ipopt_statistics.py``), and a call it
+    stopped ended ``User_Requested_Stop`` (IPOPT checks the callback before its convergence
+    test): what the step needs of a stopped call, without the call's ``stats()``.
+
     Parameters
     ----------
     n_w, n_g, n_p : sizes of the NLP's variables, constraints and parameters
+
+    Attributes
+    ----------
+    stopped : whether it stopped the current (or last) call
+    calls : its calls in the current (or last) call
     """
 
     def __init__(self, n_w: int, n_g: int, n_p: int) -> None:
@@ -77,6 +89,7 @@ class IterationDeadline(ca.Callback):
         self.deadline = math.inf
         self.longest_s = 0.0
         self.stopped = False
+        self.calls = 0
         self._last: float | None = None
         self.construct("ipopt_deadline", {})
 
@@ -85,8 +98,13 @@ class IterationDeadline(ca.Callback):
         (``time.perf_counter()`` [s]; ``math.inf``: never). The estimate decays here too:
         a call stopped before its first iteration times none, and without this one long
         iteration would stop every later call there."""
-        self.deadline, self.stopped, self._last = deadline, False, None
+        self.deadline, self.stopped, self._last, self.calls = deadline, False, None, 0
         self.longest_s *= ITERATION_DECAY
+
+    @property
+    def iterations(self) -> int:
+        """IPOPT's iterations in the current (or last) call: its iterates less the start."""
+        return max(self.calls - 1, 0)
 
     def abort(self) -> None:
         """Stop the running call at its next iteration check, whatever the time (a step gave
@@ -109,6 +127,7 @@ class IterationDeadline(ca.Callback):
         return ca.Sparsity.dense(self._sizes[ca.nlpsol_out(i)], 1)
 
     def eval(self, arg: list) -> list[int]:
+        self.calls += 1
         cpu = time.thread_time()
         if self._last is not None:
             self.longest_s = max(self.longest_s * ITERATION_DECAY, cpu - self._last)
@@ -122,7 +141,10 @@ class IterationDeadline(ca.Callback):
 @dataclass(frozen=True)
 class _Solution:
     """What a solver step returns: the iterate w (scaled), its duals (None where the solver
-    keeps none), status, iterations and solve time [s]."""
+    keeps none), status, iterations and solve time [s]; from IPOPT's solver thread also what
+    was concluded there after the call: ``checked``, the model check of its first input (None:
+    not made), and ``warm``, the iterate shifted one stage as the next warm start (w, lam_w,
+    lam_g; None: not made)."""
 
     w: FloatArray
     lam_w: FloatArray | None
@@ -130,6 +152,8 @@ class _Solution:
     status: SolverStatus
     iterations: int
     solve_time_s: float
+    checked: bool | None = None
+    warm: tuple[FloatArray, FloatArray | None, FloatArray | None] | None = None
 
 
 # MUMPS's symbolic analysis of the KKT matrix runs at the first factorisation of every IPOPT
@@ -211,15 +235,19 @@ def ipopt_solution(
     stats: dict, w: FloatArray, lam_w: FloatArray, lam_g: FloatArray, elapsed_s: float
 ) -> _Solution:
     """The solution record of an IPOPT call from its ``stats()``, outputs and wall time [s]."""
-    status = _IPOPT_STATUS.get(stats.get("return_status", ""), SolverStatus.NUMERICAL_ERROR)
     return _Solution(
         w=w,
         lam_w=lam_w,
         lam_g=lam_g,
-        status=status,
+        status=ipopt_status(stats.get("return_status", "")),
         iterations=int(stats.get("iter_count", 0)),
         solve_time_s=elapsed_s,
     )
+
+
+def ipopt_status(return_status: str) -> SolverStatus:
+    """The solver status of IPOPT's ``return_status`` (an unknown one: NUMERICAL_ERROR)."""
+    return _IPOPT_STATUS.get(return_status, SolverStatus.NUMERICAL_ERROR)
 
 
 def terminal_riccati_weight(
