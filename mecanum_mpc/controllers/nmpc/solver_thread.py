@@ -188,10 +188,11 @@ class IpoptThread:
         *,
         stop_before: float = math.inf,
         wait_until: float = math.inf,
+        after: Callable[[_Solution], _Solution] | None = None,
     ) -> _Solution | None:
         """:meth:`submit` then :meth:`result`: IPOPT from ``guess`` and the duals on the
         thread, None if it had not returned at ``wait_until`` (then abandoned)."""
-        self.submit(guess, p, lam_w, lam_g, stop_before=stop_before)
+        self.submit(guess, p, lam_w, lam_g, stop_before=stop_before, after=after)
         return self.result(wait_until)
 
     def submit(
