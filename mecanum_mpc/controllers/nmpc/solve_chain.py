@@ -103,7 +103,7 @@ _SQP_CONVERGED_STEP = 1e-3
 # the rest of the step: the last check to the return took 0.6 ms median under load 5 (≈ 0.25 of
 # the 2.4 ms reserve), the model check and the result record ≈ 0.1 ms.
 _IPOPT_RETURN_SHARE = 0.5
-IPOPT_AFTER_WAIT_S = 4e-4
+IPOPT_AFTER_WAIT_S = 6e-4
 """What an IPOPT step keeps after its wait for the solver thread ends [s] (at most half the
 reserve): the wake-up of the step's thread and the work after it. That work is bounded: the
 checked fallback is prepared during the wait and only selected, the call's status and
