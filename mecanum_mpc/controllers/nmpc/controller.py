@@ -410,7 +410,7 @@ class NonlinearMPC:
         """
         start = time.perf_counter()
         x0, p, guess = self._problem(measurement, preview)
-        sol = self._chain.solve(guess, p, start, (x0, self._w))
+        sol = self._solve(guess, p, start, (x0, self._w))
         self._chain.status_counts[sol.status] += 1
         result = self._chain.conclude(time_s, sol, x0, self._w, p, start)
         self.budget.record(result.step_time_s, stopped=sol.status is SolverStatus.TIME_LIMIT)
@@ -506,9 +506,16 @@ class NonlinearMPC:
             planned_voltages=plan[0].copy(),
         )
 
-    def _solve(self, guess: FloatArray, p: FloatArray, start: float) -> _Solution:
-        """The step's solve (:meth:`NMPCSolveChain.solve`)."""
-        return self._chain.solve(guess, p, start)
+    def _solve(
+        self,
+        guess: FloatArray,
+        p: FloatArray,
+        start: float,
+        at: tuple[FloatArray, FloatArray] | None = None,
+    ) -> _Solution:
+        """The step's solve (:meth:`NMPCSolveChain.solve`; ``at``: the measured state and
+        load torques its checked fallback is prepared from during an IPOPT call)."""
+        return self._chain.solve(guess, p, start, at)
 
     # Inputs ------------------------------------------------------------------------------
     def _measured_state(self, measurement: Measurement) -> FloatArray:

@@ -98,11 +98,13 @@ class IpoptThread:
         self._solution: _Solution | None = None  # the last call's, made on this thread
         self._after: Callable[[_Solution], _Solution] | None = None  # see submit
         self._pending = False  # submitted, its result not yet asked for
+        self._started = False  # the submitted call has been taken up by the thread
         self._running = False  # a call handed over and not yet returned
         self._orphan = False  # the running (or returned, uncollected) call was abandoned
         self._closed = False
         self.abandoned = 0
         self.returned_at = 0.0
+        deadline.on_first = self._notify
         self._thread = threading.Thread(target=self._serve, name=name, daemon=True)
         self._thread.start()
 
@@ -116,6 +118,8 @@ class IpoptThread:
                 if not self._job:
                     return  # closed
                 self._job = False
+                self._started = True  # submit waits for this before the step runs Python
+                cond.notify_all()
             failed = False
             start = time.perf_counter()
             try:
@@ -192,7 +196,9 @@ class IpoptThread:
     ) -> _Solution | None:
         """:meth:`submit` then :meth:`result`: IPOPT from ``guess`` and the duals on the
         thread, None if it had not returned at ``wait_until`` (then abandoned)."""
-        self.submit(guess, p, lam_w, lam_g, stop_before=stop_before, after=after)
+        self.submit(
+            guess, p, lam_w, lam_g, stop_before=stop_before, after=after, start_by=wait_until
+        )
         return self.result(wait_until)
 
     def submit(
@@ -204,8 +210,17 @@ class IpoptThread:
         *,
         stop_before: float = math.inf,
         after: Callable[[_Solution], _Solution] | None = None,
+        start_by: float = math.inf,
     ) -> None:
-        """Hand IPOPT from ``guess`` and the duals (zero if None) to the thread, and return.
+        """Hand IPOPT from ``guess`` and the duals (zero if None) to the thread, and return
+        once the thread has taken the call up (at the latest at ``start_by``,
+        ``time.perf_counter()`` [s]).
+
+        Why wait for that: the thread needs the GIL to leave its wait and enter the call; a
+        step that went on in Python at once (its fallback) would hold the GIL and delay the
+        call's start by its whole length (Python hands the GIL over to a waiting thread only
+        when the holder blocks, or after the 5 ms switch interval): measured +0.25 ms median
+        per step. Inside the call the GIL is free until IPOPT's first iteration callback.
 
         ``stop_before``: the iteration callback stops the call before an iteration that
         would end after it (``time.perf_counter()`` [s]). ``after``: run on this thread on
@@ -230,10 +245,13 @@ class IpoptThread:
         _set_or_zero(arg["lam_g0"], lam_g)
         # Armed here, before the hand-over, so that an abort cannot come before the arming.
         self._deadline.arm(stop_before)
-        with self._cond:
-            self._after = after
+        cond = self._cond
+        with cond:
+            self._after, self._started = after, False
             self._job = self._running = self._pending = True
-            self._cond.notify_all()
+            cond.notify_all()
+            timeout = None if math.isinf(start_by) else max(start_by - time.perf_counter(), 0.0)
+            cond.wait_for(lambda: self._started, timeout)
 
     def result(self, wait_until: float = math.inf) -> _Solution | None:
         """The submitted call's solution, waited for at most until ``wait_until``
@@ -252,6 +270,27 @@ class IpoptThread:
                 self._deadline.abort()
                 return None
         return self._take()
+
+    def _notify(self) -> None:
+        """Wake the step waiting in :meth:`wait_first_iterate` (on this thread, in IPOPT's
+        first iteration callback)."""
+        with self._cond:
+            self._cond.notify_all()
+
+    def wait_first_iterate(self, until: float) -> None:
+        """Wait until the submitted call has reached IPOPT's first iteration callback (or has
+        returned), at most until ``until`` (``time.perf_counter()`` [s]).
+
+        Why: the callback needs the GIL, and a step running Python beside the call (its
+        fallback) holds it; Python hands the GIL to a waiting thread only when the holder
+        blocks (or after the 5 ms switch interval), so the callback would wait for all of it.
+        IPOPT reaches its first callback after its set-up and first evaluations; the next one
+        comes an iteration later, the widest gap of the call.
+        """
+        deadline = self._deadline
+        with self._cond:
+            timeout = max(until - time.perf_counter(), 0.0)
+            self._cond.wait_for(lambda: deadline.calls > 0 or not self._running, timeout)
 
     def wait(self, until: float) -> bool:
         """Wait for a running call at most until ``until`` (``time.perf_counter()`` [s]);

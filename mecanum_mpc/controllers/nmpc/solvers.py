@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import casadi as ca
@@ -90,6 +91,7 @@ class IterationDeadline(ca.Callback):
         self.longest_s = 0.0
         self.stopped = False
         self.calls = 0
+        self.on_first: Callable[[], None] | None = None  # called at a call's first iterate
         self._last: float | None = None
         self.construct("ipopt_deadline", {})
 
@@ -128,6 +130,8 @@ class IterationDeadline(ca.Callback):
 
     def eval(self, arg: list) -> list[int]:
         self.calls += 1
+        if self.calls == 1 and self.on_first is not None:
+            self.on_first()
         cpu = time.thread_time()
         if self._last is not None:
             self.longest_s = max(self.longest_s * ITERATION_DECAY, cpu - self._last)

@@ -65,6 +65,12 @@ _CAPPED = (SolverStatus.MAX_ITER, SolverStatus.TIME_LIMIT)
 # the rest of the step: the last check to the return took 0.6 ms median under load 5 (≈ 0.25 of
 # the 2.4 ms reserve), the model check and the result record ≈ 0.1 ms.
 _IPOPT_RETURN_SHARE = 0.5
+# How long the step waits for its call's first iteration callback before it prepares its
+# fallback anyway [s] (from the call to IPOPT's first iteration check: median 1.8 ms, p99
+# 6.7 ms under load 5), and the room kept for that preparation before the wait ends (the
+# fallback took 0.05–0.3 ms, CPU p99 ≈ 0.3 ms under load).
+_FIRST_ITERATE_WAIT_S = 3e-3
+_FALLBACK_ROOM_S = 1e-3
 IPOPT_AFTER_WAIT_S = 6e-4
 """What an IPOPT step keeps after its wait for the solver thread ends [s] (at most half the
 reserve): the wake-up of the step's thread and the work after it. That work is bounded: the
@@ -138,11 +144,21 @@ class ThreadedIpoptSteps:
             # against the traction this step assumes.
             self.thread_check.traction_scale = self.fallback.check.traction_scale
             after = functools.partial(self._digest, *at)
-        thread.submit(guess, p, self.lam_w, self.lam_g, stop_before=stop_before, after=after)
+        thread.submit(
+            guess,
+            p,
+            self.lam_w,
+            self.lam_g,
+            stop_before=stop_before,
+            after=after,
+            start_by=wait_until,
+        )
         try:
             # CasADi releases the GIL inside the call: this runs beside it, so that a step
             # whose call is abandoned only has to select its fallback after the wait.
             if at is not None:
+                limit = time.perf_counter() + _FIRST_ITERATE_WAIT_S
+                thread.wait_first_iterate(min(limit, wait_until - _FALLBACK_ROOM_S))
                 self._ready = self._prepare_fallback(*at)
         finally:
             sol = thread.result(wait_until)
