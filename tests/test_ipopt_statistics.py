@@ -112,7 +112,8 @@ def test_what_the_solver_thread_concludes_equals_the_step_threads_computation():
             after = functools.partial(chain._digest, X0, w)
             sol = chain.thread.solve(guess, p, None, None, after=after, **kwargs)
             assert sol.status in (SolverStatus.MAX_ITER, SolverStatus.TIME_LIMIT)
-            assert sol.checked is not None and sol.warm is not None
+            assert sol.checked is not None
+            assert sol.warm is not None
             u0 = ctrl.ocp.inputs(sol.w)[0]
             assert sol.checked == ctrl._fallback.check(X0, u0, w)
             plain = solvers._Solution(
@@ -173,10 +174,12 @@ def test_an_abandoned_steps_fallback_is_computed_while_the_call_runs(monkeypatch
         stalled = ctrl.step(DT, x1, held_preview(1, N))
         elapsed = time.perf_counter() - start
         hold.release.set()
-        assert stalled.status is SolverStatus.TIME_LIMIT and chain.abandoned_steps == 1
+        assert stalled.status is SolverStatus.TIME_LIMIT
+        assert chain.abandoned_steps == 1
         assert elapsed < BUDGET_S + SLACK_S
         # Chosen once, while the call ran (the thread busy), never after the wait.
-        assert len(choices) == 1 and choices[0][1]
+        assert len(choices) == 1
+        assert choices[0][1]
         # It is the chain's choice for that state and plan, computed again here.
         monkeypatch.setattr(fallback, "choose", choose)
         expected = choose(x1, np.zeros(3), first.predicted_inputs[1])

@@ -74,11 +74,16 @@ _FALLBACK_ROOM_S = 1e-3
 IPOPT_AFTER_WAIT_S = 6e-4
 """What an IPOPT step keeps after its wait for the solver thread ends [s] (at most half the
 reserve): the wake-up of the step's thread and the work after it. That work is bounded: the
-checked fallback is prepared during the wait and only selected, the call's status and
-iterations were read on the solver thread, so what is left is copying the iterate, at most one
-model check of a returned capped iterate, the warm-start shift and the result record.
-Derived from its measured distribution (BENCHMARKS.md, issue 11; ``bench_nmpc.py --paced``
-prints it per IPOPT run as "after the wait"): p99.9 of that work plus p99.9 of the wake-up."""
+checked fallback was prepared during the call and is only selected; the status, iterations,
+model check and warm-start shift of a returned call were made on the solver thread; what is
+left is the selection, the result record and the supervisor's and budget's bookkeeping.
+Derived from their measured distributions (BENCHMARKS.md, issue 11; ``bench_nmpc.py --paced``
+prints them per IPOPT run as "after the wait"), paced closed loops on 7 scenarios, 4699 steps
+per run, load average 6–7 on 2 cores: the work after the wait 0.10–0.12 ms CPU median, p99.9
+0.18–0.67 ms per scenario (main's tree: 0.37–0.45 ms median, p99.9 0.57–1.34 ms, max 4.8 ms);
+the wake-up after a wait that timed out 0.12–0.4 ms median (its tail there, several ms, is the
+run-queue wait of a preempted thread, which no margin bounds). 0.6 ms = that p99.9 plus the
+wake-up's median, rounded up; the wait used to end at 0.4 of the reserve (0.96 ms)."""
 # An abandoned call's statuses whose iterate may be the warm start (not a failed solve).
 _WARM_USABLE = (SolverStatus.SOLVED, *_CHECKED)
 
