@@ -156,7 +156,7 @@ class ThreadedIpoptSteps:
             self.lam_g,
             stop_before=stop_before,
             after=after,
-            start_by=wait_until,
+            start_by=wait_until - _FALLBACK_ROOM_S,  # room left to prepare the fallback
         )
         try:
             # CasADi releases the GIL inside the call: this runs beside it, so that a step
