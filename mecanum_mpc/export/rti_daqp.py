@@ -11,8 +11,14 @@ What is generated, and from what:
   at export from the controller's own condensing (``<name>_cond.h``): the LTV forward
   recursion for T (block lower triangular, voltage columns only), H, G, the simple bounds,
   the vectors (c, f, the bounds), Φ and the x0 maps of f and of the general bounds;
-- DAQP (``c/daqp``, vendored 0.11.0), its workspace allocated once in init, called as
-  :class:`~mecanum_mpc.controllers.daqp_workspace.DAQPWorkspace` calls it (``c/rti_daqp_qp.c``);
+- the condensed QP's least-distance problem formed with its structure in hand-written C
+  (``c/rti_daqp_ldp.c``), a port of
+  :class:`~mecanum_mpc.controllers.nmpc.rti_ldp.RTILDPWorkspace`: the Cholesky factor of H's
+  coupled (voltage) block and its inverse, the slacks' diagonal, M = [R⁻¹; G·R⁻¹] (G's
+  voltage block is block lower triangular in time), the bounds d = b + [x; G·x] with
+  x = H⁻¹·f and their x0 maps;
+- DAQP (``c/daqp``, vendored 0.11.0), its workspace allocated once in init, handed that LDP
+  (H = I, no f, A = M) as ``RTILDPWorkspace`` hands it (``c/rti_daqp_ldp.c``);
 - the control flow of ``NonlinearMPC.step`` (``c/rti_daqp.c``) as in the OSQP export
   (``c/rti.c``: parameter
   vector, SQP sweeps after a reset, shifts, the model check, the fallback chain, the clip),
@@ -34,6 +40,7 @@ from mecanum_mpc.controllers.nmpc import NonlinearMPC
 from mecanum_mpc.controllers.nmpc.rti import PREPARE_ITERATION_FACTOR
 from mecanum_mpc.controllers.nmpc.rti_condensed import CondensedRealTimeIteration
 from mecanum_mpc.controllers.nmpc.rti_condensing import RTICondensing
+from mecanum_mpc.controllers.nmpc.rti_ldp import RTILDPWorkspace, ldp_split
 from mecanum_mpc.controllers.qp_solver import QPSolver
 from mecanum_mpc.export.project import (
     DAQP_RULES,
@@ -74,6 +81,13 @@ def check_exportable_daqp(controller: object) -> NonlinearMPC:
         problems.append("daqp.time_limit_s (the generated DAQP has no timer)")
     if not isinstance(ctrl._rti, CondensedRealTimeIteration) or not ctrl._rti.can_advance:
         problems.append("a condensing whose x0 does not enter through the initial rows only")
+    elif not isinstance(ctrl._rti._solver, RTILDPWorkspace) or not np.array_equal(
+        ldp_split(ctrl._rti.condensing)[0], ctrl._rti.condensing._v_dyn
+    ):
+        problems.append(
+            "a condensed Hessian that couples more than the inputs (the generated LDP "
+            "factorises the inputs' block densely and the rest as a diagonal)"
+        )
     if problems:
         raise ValueError("cannot export this NMPC to C on DAQP: " + "; ".join(problems))
     return ctrl
@@ -117,6 +131,11 @@ def condensing_header(controller: NonlinearMPC, name: str) -> str:
     # Per general-row entry: the node of its state column (T's columns stop at node·nu).
     gx_node = node_of_x[gx.indices]
     pxx = cq._p_xx
+    # The LDP's blocks (RTILDPWorkspace): P's entries on the inputs' block (H_DD's constant
+    # part, row-major in C_NDYN) and its diagonal on the rest (H there).
+    _, diag = ldp_split(cq)
+    p_dd = np.asarray(cq._p_vv)[np.ix_(cq._v_dyn, cq._v_dyn)]
+    p_dd_flat = np.flatnonzero(p_dd)
     daqp = controller.config.rti.daqp
     up = name.upper()
     lines = [
@@ -140,6 +159,11 @@ def condensing_header(controller: NonlinearMPC, name: str) -> str:
         _ints("C_X_FLAT", cq._x_flat),
         _ints("C_V_COLS", cq.v_cols),
         _ints("C_V_DYN", cq._v_dyn),
+        _ints("C_V_DIAG", diag),
+        _ints("C_PDD_FLAT", p_dd_flat),
+        _doubles("C_PDD_VAL", p_dd[p_dd != 0.0]),
+        f"#define C_PDD_NNZ {p_dd_flat.size}",
+        _doubles("C_PSS", np.asarray(cq._p_vv)[diag, diag]),
         _ints("C_EQ_ROWS", cq.equality_rows),
         _ints("C_POS_D", cq._pos_d),
         _ints("C_POS_A", cq._pos_a),
@@ -195,12 +219,20 @@ def export_rti_daqp(
     (directory / f"{name}.c").write_text(_template("rti_daqp.c", name))
     (directory / f"{name}_qp.h").write_text(_template("rti_daqp_qp.h", name))
     (directory / f"{name}_qp.c").write_text(_template("rti_daqp_qp.c", name))
+    (directory / f"{name}_ldp.c").write_text(_template("rti_daqp_ldp.c", name))
     example = write_example(directory, name)
     rules = DAQP_RULES
     write_makefile(
         directory,
         name=name,
-        sources=[f"{name}.c", f"{name}_qp.c", f"{name}_data.c", casadi_c, *daqp_sources],
+        sources=[
+            f"{name}.c",
+            f"{name}_qp.c",
+            f"{name}_ldp.c",
+            f"{name}_data.c",
+            casadi_c,
+            *daqp_sources,
+        ],
         includes=includes,
         example=example,
         rules=rules,

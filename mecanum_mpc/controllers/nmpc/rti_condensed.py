@@ -31,7 +31,7 @@ import numpy as np
 
 from mecanum_mpc.casadi_lock import builds_casadi
 from mecanum_mpc.controllers.base import SolverStatus
-from mecanum_mpc.controllers.daqp_workspace import DAQP_STATUS, DAQPSettings, DAQPWorkspace
+from mecanum_mpc.controllers.daqp_workspace import DAQP_STATUS, DAQPSettings
 from mecanum_mpc.controllers.nmpc.rti import (
     PREPARE_ITERATION_FACTOR,
     RealTimeIteration,
@@ -39,6 +39,7 @@ from mecanum_mpc.controllers.nmpc.rti import (
     _Advance,
 )
 from mecanum_mpc.controllers.nmpc.rti_condensing import INFINITY, RTICondensing
+from mecanum_mpc.controllers.nmpc.rti_ldp import RTILDPWorkspace
 from mecanum_mpc.controllers.nmpc.transcription import TrackingOCP
 
 __all__ = ["CondensedRealTimeIteration"]
@@ -93,7 +94,7 @@ class CondensedRealTimeIteration(RealTimeIteration):
         np.take(self._w_in, self._bounded, out=self._residual[self._n_g :])
         np.subtract(self._l, self._residual, out=self._l_qp)
         np.subtract(self._u, self._residual, out=self._u_qp)
-        self._solver = DAQPWorkspace(
+        self._solver = RTILDPWorkspace(
             self.condensing, self._grad, self._l_qp, self._u_qp, self._a_nz, settings
         )
         self._solver.reset_rho()
@@ -138,7 +139,7 @@ class CondensedRealTimeIteration(RealTimeIteration):
         prepared QP's working set (DAQP keeps H's factorisation and the working set)."""
         start = time.perf_counter()
         nx = self._nx0
-        self.condensing.shift_x0(p[:nx] - adv.p[:nx])
+        self._solver.shift_x0(p[:nx] - adv.p[:nx])
         return self._result(w_lin, self._solver.solve(), start)
 
     def iterate(

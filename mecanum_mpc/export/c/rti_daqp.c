@@ -132,6 +132,7 @@ static void iterate(const double *w_lin, const double *y_warm, iterate_t *out)
         double dx[MM_RTI_N_X0];
         for (i = 0; i < MM_RTI_N_X0; ++i) dx[i] = p[i] - S.adv_p[i];
         mm_rti_cd_shift_x0(dx);
+        mm_rti_ws_shift_x0(dx);
         flag = mm_rti_ws_solve(&iterations);
         result_of(w_lin, flag, iterations, start, out);
         return;
@@ -155,7 +156,7 @@ static void iterate(const double *w_lin, const double *y_warm, iterate_t *out)
         u_qp[i] = mm_rti_upper[i] - residual[i];
     }
     mm_rti_cd_vectors(grad, l_qp, u_qp);
-    mm_rti_ws_matrices_changed();
+    mm_rti_ws_update(1);
     mm_rti_ws_warm_start(y_warm ? y_warm : zero_y);
     flag = mm_rti_ws_solve(&iterations);
     result_of(w_lin, flag, iterations, start, out);

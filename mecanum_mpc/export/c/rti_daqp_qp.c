@@ -1,9 +1,9 @@
 /*
  * mm_rti_qp.c -- the RTI's QP condensed and solved by DAQP (see mm_rti.c, which calls it):
  * a port of RTICondensing (controllers/nmpc/rti_condensing.py: relinearize, vectors,
- * shift_x0, primal, inequality_duals, active_set) and DAQPWorkspace (controllers/
- * daqp_workspace.py: reset_rho, warm_start, solve, DAQP_STATUS), over the index tables of
- * mm_rti_cond.h. Internal to the library (mm_rti_qp.h); not part of the API.
+ * shift_x0, primal, inequality_duals, active_set), over the index tables of mm_rti_cond.h;
+ * its structured LDP and DAQP are in mm_rti_ldp.c. Internal to the library (mm_rti_qp.h);
+ * not part of the API.
  */
 #include <math.h>
 #include <string.h>
@@ -11,8 +11,6 @@
 #include "mm_rti.h"
 #include "mm_rti_cond.h"
 #include "mm_rti_qp.h"
-#include "api.h"
-#include "utils.h" /* daqp_update_ldp: DAQP declares it there, not in api.h */
 
 #define NX MM_RTI_N_STATES
 #define NW MM_RTI_N_W
@@ -30,15 +28,17 @@ static double cd_inv_d[(HOR + 1) * NX], cd_inv_coef[C_NBD1];
 static double cd_astep[HOR * NX * NX], cd_bstep[HOR * NX * C_NUS];
 static double cd_T[C_NXS * C_NDYN], cd_PT[C_NXS * C_NDYN], cd_Hd[C_NDYN * C_NDYN];
 #if C_CROSS
-static double cd_PvT[C_NV * C_NDYN];
+#error "the structured LDP needs a QP without state-input cost terms (the export checks it)"
 #endif
-static double cd_c[C_NXS], cd_phi[C_NXS * NX], cd_fx0[C_NV * NX], cd_gx0[C_NGEN1 * NX];
-static double cd_H[C_NV * C_NV], cd_G[C_NGEN1 * C_NV], cd_f[C_NV], cd_bu[C_MD], cd_bl[C_MD];
+static double cd_c[C_NXS], cd_phi[C_NXS * NX];
+/* shared with mm_rti_ldp.c (mm_rti_qp.h): H's coupled block, G, f, the bounds, x0 maps */
+double mm_rti_cd_hdd[C_NDYN * C_NDYN], mm_rti_cd_G[C_NGEN1 * C_NV], mm_rti_cd_f[C_NV];
+double mm_rti_cd_bu[C_MD], mm_rti_cd_bl[C_MD], mm_rti_cd_fx0[C_NV * NX];
+double mm_rti_cd_gx0[C_NGEN1 * NX], mm_rti_cd_x[C_NV], mm_rti_cd_lam[C_MD];
 static double cd_f0[C_NV], cd_bu0[C_MD], cd_bl0[C_MD], cd_c0[C_NXS], cd_gc[C_NGEN1];
 static double cd_gxv[C_GX_NNZ > 0 ? C_GX_NNZ : 1];
-static double cd_x[C_NV], cd_lam[C_MD], cd_lam_y[C_MD];
+static double cd_lam_y[C_MD];
 double mm_rti_cd_dw[NW], mm_rti_cd_y[NM];
-static int cd_sense[C_MD];
 
 /* a_nz at a pattern position, the padded zero where the pattern has no entry (pos -1) */
 #define AV(a, pos) ((pos) < 0 ? 0.0 : (a)[(pos)])
@@ -104,39 +104,26 @@ int mm_rti_cd_relinearize(const double *a)
             for (c = 0; c < C_NDYN; ++c) h[c] += tj * pt[c];
         }
     }
-    memset(cd_H, 0, sizeof cd_H);
-    for (i = 0; i < C_NV; ++i)
-        for (e = C_PVV_PTR[i]; e < C_PVV_PTR[i + 1]; ++e) cd_H[i * C_NV + C_PVV_COL[e]] = C_PVV_VAL[e];
-    for (j = 0; j < C_NDYN; ++j)
-        for (c = 0; c < C_NDYN; ++c) cd_H[C_V_DYN[j] * C_NV + C_V_DYN[c]] += cd_Hd[j * C_NDYN + c];
-#if C_CROSS
-    memset(cd_PvT, 0, sizeof cd_PvT);
-    for (i = 0; i < C_NV; ++i)
-        for (e = C_PVX_PTR[i]; e < C_PVX_PTR[i + 1]; ++e) {
-            const double v = C_PVX_VAL[e], *in = cd_T + C_PVX_COL[e] * C_NDYN;
-            for (c = 0; c < C_NDYN; ++c) cd_PvT[i * C_NDYN + c] += v * in[c];
-        }
-    for (i = 0; i < C_NV; ++i)
-        for (c = 0; c < C_NDYN; ++c) {
-            cd_H[i * C_NV + C_V_DYN[c]] += cd_PvT[i * C_NDYN + c];
-            cd_H[C_V_DYN[c] * C_NV + i] += cd_PvT[i * C_NDYN + c];
-        }
-#endif
-    for (i = 0; i < C_NV; ++i)
-        for (j = i + 1; j < C_NV; ++j) {
-            double s = (cd_H[i * C_NV + j] + cd_H[j * C_NV + i]) * 0.5;
-            cd_H[i * C_NV + j] = cd_H[j * C_NV + i] = s;
+    /* H's coupled block H_DD = P_DD + T' P_xx T, then (H + H')/2; H is P's diagonal on the
+     * slacks (mm_rti_ldp.c reads it from C_PSS) */
+    memset(mm_rti_cd_hdd, 0, sizeof mm_rti_cd_hdd);
+    for (e = 0; e < C_PDD_NNZ; ++e) mm_rti_cd_hdd[C_PDD_FLAT[e]] = C_PDD_VAL[e];
+    for (j = 0; j < C_NDYN * C_NDYN; ++j) mm_rti_cd_hdd[j] += cd_Hd[j];
+    for (i = 0; i < C_NDYN; ++i)
+        for (j = i + 1; j < C_NDYN; ++j) {
+            double s = (mm_rti_cd_hdd[i * C_NDYN + j] + mm_rti_cd_hdd[j * C_NDYN + i]) * 0.5;
+            mm_rti_cd_hdd[i * C_NDYN + j] = mm_rti_cd_hdd[j * C_NDYN + i] = s;
         }
     /* G = A_gx T + A_gv */
-    memset(cd_G, 0, sizeof cd_G);
+    memset(mm_rti_cd_G, 0, sizeof mm_rti_cd_G);
     for (r = 0; r < C_NGEN; ++r)
         for (e = C_GX_PTR[r]; e < C_GX_PTR[r + 1]; ++e) {
             const double v = a[C_GX_POS[e]], *in = cd_T + C_GX_COL[e] * C_NDYN;
             const int width = C_GX_NODE[e] * C_NUS;
-            double *out = cd_G + r * C_NV;
+            double *out = mm_rti_cd_G + r * C_NV;
             for (c = 0; c < width; ++c) out[C_V_DYN[c]] += v * in[c];
         }
-    for (e = 0; e < C_GV_NNZ; ++e) cd_G[C_GV_FLAT[e]] += a[C_GV_POS[e]];
+    for (e = 0; e < C_GV_NNZ; ++e) mm_rti_cd_G[C_GV_FLAT[e]] += a[C_GV_POS[e]];
     /* Phi = dc/dx0 (the free response of the initial rows' x0 map), f's and G's x0 maps */
     memset(cd_phi, 0, sizeof cd_phi);
     for (i = 0; i < C_NX0R; ++i)
@@ -149,20 +136,20 @@ int mm_rti_cd_relinearize(const double *a)
                 for (j = 0; j < NX; ++j) s += cd_astep[(k * NX + r) * NX + j] * cd_phi[(k * NX + j) * NX + c];
                 cd_phi[((k + 1) * NX + r) * NX + c] = s;
             }
-    memset(cd_fx0, 0, sizeof cd_fx0);
+    memset(mm_rti_cd_fx0, 0, sizeof mm_rti_cd_fx0);
     for (i = 0; i < C_NXS; ++i)
         for (c = 0; c < C_NDYN; ++c) {
             const double v = cd_PT[i * C_NDYN + c];
             if (v == 0.0) continue;
-            for (j = 0; j < NX; ++j) cd_fx0[C_V_DYN[c] * NX + j] += v * cd_phi[i * NX + j];
+            for (j = 0; j < NX; ++j) mm_rti_cd_fx0[C_V_DYN[c] * NX + j] += v * cd_phi[i * NX + j];
         }
     for (i = 0; i < C_NV; ++i)
         for (e = C_PVX_PTR[i]; e < C_PVX_PTR[i + 1]; ++e)
-            for (j = 0; j < NX; ++j) cd_fx0[i * NX + j] += C_PVX_VAL[e] * cd_phi[C_PVX_COL[e] * NX + j];
-    memset(cd_gx0, 0, sizeof cd_gx0);
+            for (j = 0; j < NX; ++j) mm_rti_cd_fx0[i * NX + j] += C_PVX_VAL[e] * cd_phi[C_PVX_COL[e] * NX + j];
+    memset(mm_rti_cd_gx0, 0, sizeof mm_rti_cd_gx0);
     for (r = 0; r < C_NGEN; ++r)
         for (e = C_GX_PTR[r]; e < C_GX_PTR[r + 1]; ++e)
-            for (j = 0; j < NX; ++j) cd_gx0[r * NX + j] += a[C_GX_POS[e]] * cd_phi[C_GX_COL[e] * NX + j];
+            for (j = 0; j < NX; ++j) mm_rti_cd_gx0[r * NX + j] += a[C_GX_POS[e]] * cd_phi[C_GX_COL[e] * NX + j];
     for (e = 0; e < C_GX_NNZ; ++e) cd_gxv[e] = a[C_GX_POS[e]]; /* A_gx's values, for vectors */
     return 0;
 }
@@ -205,8 +192,8 @@ void mm_rti_cd_vectors(const double *q, const double *lo, const double *hi)
     }
     memcpy(cd_c0, cd_c, sizeof cd_c);
     memcpy(cd_f, cd_f0, sizeof cd_f);
-    memcpy(cd_bu, cd_bu0, sizeof cd_bu);
-    memcpy(cd_bl, cd_bl0, sizeof cd_bl);
+    memcpy(cd_bu, cd_bu0, sizeof mm_rti_cd_bu);
+    memcpy(cd_bl, cd_bl0, sizeof mm_rti_cd_bl);
 }
 
 /* RTICondensing.shift_x0: the last vectors with x0 moved by dx (the feedback phase). */
@@ -215,14 +202,14 @@ void mm_rti_cd_shift_x0(const double *dx)
     int i, j, r;
     for (i = 0; i < C_NV; ++i) {
         double s = 0.0;
-        for (j = 0; j < NX; ++j) s += cd_fx0[i * NX + j] * dx[j];
-        cd_f[i] = cd_f0[i] + s;
+        for (j = 0; j < NX; ++j) s += mm_rti_cd_fx0[i * NX + j] * dx[j];
+        mm_rti_cd_f[i] = cd_f0[i] + s;
     }
     for (r = 0; r < C_NGEN; ++r) {
         double s = 0.0;
-        for (j = 0; j < NX; ++j) s += cd_gx0[r * NX + j] * dx[j];
-        cd_bu[C_NV + r] = clip_up(cd_bu0[C_NV + r] - s);
-        cd_bl[C_NV + r] = clip_low(cd_bl0[C_NV + r] - s);
+        for (j = 0; j < NX; ++j) s += mm_rti_cd_gx0[r * NX + j] * dx[j];
+        mm_rti_cd_bu[C_NV + r] = clip_up(cd_bu0[C_NV + r] - s);
+        mm_rti_cd_bl[C_NV + r] = clip_low(cd_bl0[C_NV + r] - s);
     }
     for (i = 0; i < C_NXS; ++i) {
         double s = 0.0;
@@ -238,164 +225,34 @@ void mm_rti_cd_primal_duals(void)
     for (i = 0; i < C_NXS; ++i) {
         double s = 0.0;
         const int width = NODE(i) * C_NUS;
-        for (c = 0; c < width; ++c) s += cd_T[i * C_NDYN + c] * cd_x[C_V_DYN[c]];
+        for (c = 0; c < width; ++c) s += cd_T[i * C_NDYN + c] * mm_rti_cd_x[C_V_DYN[c]];
         mm_rti_cd_dw[C_X_FLAT[i]] = s + cd_c[i];
     }
-    for (i = 0; i < C_NV; ++i) mm_rti_cd_dw[C_V_COLS[i]] = cd_x[i];
+    for (i = 0; i < C_NV; ++i) mm_rti_cd_dw[C_V_COLS[i]] = mm_rti_cd_x[i];
     memset(mm_rti_cd_y, 0, sizeof mm_rti_cd_y);
-    for (i = 0; i < C_NBD; ++i) mm_rti_cd_y[C_B_ROW[i]] = cd_lam[C_B_IDX[i]] * cd_inv_coef[i];
-    for (i = 0; i < C_NGEN; ++i) mm_rti_cd_y[C_G_ROW[i]] = cd_lam[C_NV + i];
+    for (i = 0; i < C_NBD; ++i) mm_rti_cd_y[C_B_ROW[i]] = mm_rti_cd_lam[C_B_IDX[i]] * cd_inv_coef[i];
+    for (i = 0; i < C_NGEN; ++i) mm_rti_cd_y[C_G_ROW[i]] = mm_rti_cd_lam[C_NV + i];
 }
 
 /* RTICondensing.active_set: DAQP's sense of the QP's duals y. */
-static void cd_active_set(const double *y)
+void mm_rti_cd_active_set(const double *y, int *sense)
 {
     int i;
     for (i = 0; i < C_MD; ++i) cd_lam_y[i] = 0.0;
     for (i = 0; i < C_NBD; ++i) cd_lam_y[C_B_IDX[i]] = y[C_B_ROW[i]];
     for (i = 0; i < C_NGEN; ++i) cd_lam_y[C_NV + i] = y[C_G_ROW[i]];
-    for (i = 0; i < C_MD; ++i) cd_sense[i] = cd_lam_y[i] < 0.0 ? 3 : (cd_lam_y[i] > 0.0 ? 1 : 0);
+    for (i = 0; i < C_MD; ++i) sense[i] = cd_lam_y[i] < 0.0 ? 3 : (cd_lam_y[i] > 0.0 ? 1 : 0);
 }
 
-/* ---- DAQP (controllers/daqp_workspace.py, DAQPWorkspace) ------------------------------- */
-
-static DAQPProblem s_qp;
-static DAQPWorkspace s_work;
-static int s_daqp_ready, ws_matrices, ws_explicit;
-
-/* DAQPWorkspace.reset_rho: the next solve starts from no active constraint. */
-void mm_rti_ws_reset(void)
-{
-    memset(cd_sense, 0, sizeof cd_sense);
-    ws_explicit = 1;
-}
-
-/* DAQPWorkspace.warm_start: the active set of y (SHIFTED, or y all zero: cold) or DAQP's
- * own working set (KEPT); COLD always cold. */
-void mm_rti_ws_warm_start(const double *y)
-{
-    int i, any = 0;
-    for (i = 0; i < NM; ++i)
-        if (y[i] != 0.0) any = 1;
-    if (C_DAQP_WARM == 1 || !any) {
-        cd_active_set(y);
-        ws_explicit = 1;
-    } else if (C_DAQP_WARM == 2) {
-        mm_rti_ws_reset();
-    }
-}
-
-int mm_rti_map_status(int flag)
-{
-    switch (flag) {
-    case DAQP_EXIT_OPTIMAL: return MM_RTI_SOLVED;
-    case DAQP_EXIT_SOFT_OPTIMAL: return MM_RTI_SOLVED_INACCURATE;
-    case DAQP_EXIT_ITERLIMIT: return MM_RTI_MAX_ITER;
-    case DAQP_EXIT_TIMELIMIT: return MM_RTI_TIME_LIMIT;
-    case DAQP_EXIT_INFEASIBLE:
-    case DAQP_EXIT_UNBOUNDED: return MM_RTI_INFEASIBLE;
-    default: return MM_RTI_NUMERICAL_ERROR;
-    }
-}
-
-static int daqp_solve_once(int *iterations)
-{
-    DAQPResult res;
-    memset(&res, 0, sizeof res);
-    res.x = cd_x;
-    res.lam = cd_lam;
-    daqp_solve(&res, &s_work);
-    *iterations += res.iter;
-    return res.exitflag;
-}
-
-/* DAQPWorkspace.solve: DAQP gets f and the bounds (H and G after a re-linearisation, the
- * working set when one was set); a working set it cannot factor (exit -6) is dropped and the
- * solve repeated cold. Returns DAQP's exit flag (or -100: DAQP refused the update). */
-int mm_rti_ws_solve(int *iterations)
-{
-    int mask = DAQP_UPDATE_v | DAQP_UPDATE_d, explicit = ws_explicit, flag;
-    if (ws_matrices) mask |= DAQP_UPDATE_Rinv | DAQP_UPDATE_M;
-    if (C_DAQP_WARM == 2 && !explicit) {
-        memset(cd_sense, 0, sizeof cd_sense);
-        explicit = 1;
-    }
-    if (explicit) {
-        s_qp.sense = cd_sense;
-        mask |= DAQP_UPDATE_sense;
-    } else if (ws_matrices) {
-        s_qp.sense = s_work.sense; /* daqp.Model.update without sense: DAQP's state is kept */
-        mask |= DAQP_UPDATE_sense;
-    }
-    ws_matrices = ws_explicit = 0;
-    *iterations = 0;
-    if (daqp_update_ldp(mask, &s_work, &s_qp) < 0) return -100;
-    flag = daqp_solve_once(iterations);
-    if (flag == DAQP_EXIT_OVERDETERMINED_INITIAL && explicit) {
-        memset(cd_sense, 0, sizeof cd_sense);
-        s_qp.sense = cd_sense;
-        if (daqp_update_ldp(DAQP_UPDATE_sense, &s_work, &s_qp) < 0) return -100;
-        flag = daqp_solve_once(iterations);
-    }
-    return flag;
-}
-
-
-/* DAQP set up once (setup_daqp_main: its workspace allocated here, never in a step) on the
- * condensed QP of the last mm_rti_cd_relinearize / mm_rti_cd_vectors, with the controller's
- * DAQPSettings, then cold (DAQPWorkspace's construction). -1: DAQP refused the setup. */
-int mm_rti_qp_setup(void)
-{
-    double c_time = 0.0;
-    if (s_daqp_ready) {
-        free_daqp_workspace(&s_work);
-        free_daqp_ldp(&s_work);
-        s_daqp_ready = 0;
-    }
-    memset(&s_work, 0, sizeof s_work);
-    memset(cd_sense, 0, sizeof cd_sense);
-    s_qp.n = C_NV;
-    s_qp.m = C_MD;
-    s_qp.ms = C_NV;
-    s_qp.H = cd_H;
-    s_qp.f = cd_f;
-    s_qp.A = cd_G;
-    s_qp.bupper = cd_bu;
-    s_qp.blower = cd_bl;
-    s_qp.sense = cd_sense;
-    s_qp.break_points = NULL;
-    s_qp.nh = 0;
-    s_qp.problem_type = 0;
-    allocate_daqp_settings(&s_work);
-    if (setup_daqp_main(&s_qp, &s_work, &c_time, 0) < 0) return -1;
-    s_work.settings->iter_limit = C_DAQP_ITER_LIMIT;
-    s_work.settings->primal_tol = C_DAQP_PRIMAL_TOL;
-    s_work.settings->dual_tol = C_DAQP_DUAL_TOL;
-    s_work.settings->eps_prox = C_DAQP_EPS_PROX;
-    s_daqp_ready = 1;
-    ws_matrices = 0;
-    mm_rti_ws_reset();
-    return 0;
-}
-
-/* A re-linearisation: DAQP gets the new H and G at the next mm_rti_ws_solve. */
-void mm_rti_ws_matrices_changed(void) { ws_matrices = 1; }
-
-/* DAQP's iteration cap (DAQPWorkspace.update_settings(max_iter=...)): the preparation's
- * C_PREPARE_FACTOR times the controller's, or the controller's. */
-void mm_rti_ws_prepare_cap(int preparing)
-{
-    s_work.settings->iter_limit = C_DAQP_ITER_LIMIT * (preparing ? C_PREPARE_FACTOR : 1);
-}
-
-unsigned long mm_rti_qp_static_bytes(void)
+unsigned long mm_rti_cd_static_bytes(void)
 {
     return (unsigned long)(sizeof cd_inv_d + sizeof cd_inv_coef + sizeof cd_astep +
                            sizeof cd_bstep + sizeof cd_T + sizeof cd_PT + sizeof cd_Hd +
-                           sizeof cd_c + sizeof cd_phi + sizeof cd_fx0 + sizeof cd_gx0 +
-                           sizeof cd_H + sizeof cd_G + sizeof cd_f + sizeof cd_bu + sizeof cd_bl +
+                           sizeof cd_c + sizeof cd_phi + sizeof mm_rti_cd_fx0 +
+                           sizeof mm_rti_cd_gx0 + sizeof mm_rti_cd_hdd + sizeof mm_rti_cd_G +
+                           sizeof mm_rti_cd_f + sizeof mm_rti_cd_bu + sizeof mm_rti_cd_bl +
                            sizeof cd_f0 + sizeof cd_bu0 + sizeof cd_bl0 + sizeof cd_c0 +
-                           sizeof cd_gc + sizeof cd_gxv + sizeof cd_x + sizeof cd_lam +
-                           sizeof mm_rti_cd_dw + sizeof mm_rti_cd_y + sizeof cd_lam_y +
-                           sizeof cd_sense + sizeof s_qp + sizeof s_work);
+                           sizeof cd_gc + sizeof cd_gxv + sizeof mm_rti_cd_x +
+                           sizeof mm_rti_cd_lam + sizeof mm_rti_cd_dw + sizeof mm_rti_cd_y +
+                           sizeof cd_lam_y);
 }

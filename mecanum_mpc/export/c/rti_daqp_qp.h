@@ -1,6 +1,7 @@
 /*
- * mm_rti_qp.h -- internal to the generated RTI on DAQP: the condensing and DAQP's workspace
- * (mm_rti_qp.c) as mm_rti.c calls them. Not part of the API (mm_rti.h).
+ * mm_rti_qp.h -- internal to the generated RTI on DAQP: the condensing (mm_rti_qp.c) and the
+ * structured LDP on DAQP's workspace (mm_rti_ldp.c) as mm_rti.c calls them. Not part of the
+ * API (mm_rti.h).
  */
 #ifndef MM_RTI_QP_H
 #define MM_RTI_QP_H
@@ -16,14 +17,23 @@ void mm_rti_cd_shift_x0(const double *dx);
 void mm_rti_cd_primal_duals(void);
 extern double mm_rti_cd_dw[MM_RTI_N_W];   /* the QP's step of the last solve */
 extern double mm_rti_cd_y[MM_RTI_N_ROWS]; /* its duals on the QP's rows (equality rows 0) */
+/* The condensing's results mm_rti_ldp.c reads: H's coupled block (C_NDYN^2), G (C_NGEN x
+ * C_NV), f, the bounds (C_NV + C_NGEN), the x0 maps of f and of G's bounds (x nx), and the
+ * condensed solution and multipliers mm_rti_ldp.c writes. */
+extern double mm_rti_cd_hdd[], mm_rti_cd_G[], mm_rti_cd_f[], mm_rti_cd_bu[], mm_rti_cd_bl[];
+extern double mm_rti_cd_fx0[], mm_rti_cd_gx0[], mm_rti_cd_x[], mm_rti_cd_lam[];
+void mm_rti_cd_active_set(const double *y, int *sense);
+unsigned long mm_rti_cd_static_bytes(void);
 
-/* DAQPWorkspace: set-up (once, in init), reset_rho, warm_start, solve (DAQP's exit flag, or
- * -100 when DAQP refused the update), the status map, the iteration cap (preparing: the
- * preparation's larger one). */
+/* RTILDPWorkspace: set-up (once, in init), the update after mm_rti_cd_vectors (relinearized:
+ * the LDP factorised anew), the feedback's shift by dx0 (after mm_rti_cd_shift_x0),
+ * reset_rho, warm_start, solve (DAQP's exit flag, or -100 when DAQP refused the update), the
+ * status map, the iteration cap (preparing: the preparation's larger one). */
 int mm_rti_qp_setup(void);
+void mm_rti_ws_update(int relinearized);
+void mm_rti_ws_shift_x0(const double *dx);
 void mm_rti_ws_reset(void);
 void mm_rti_ws_warm_start(const double *y);
-void mm_rti_ws_matrices_changed(void);
 int mm_rti_ws_solve(int *iterations);
 int mm_rti_map_status(int flag);
 void mm_rti_ws_prepare_cap(int preparing);
