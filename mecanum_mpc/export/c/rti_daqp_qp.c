@@ -191,9 +191,9 @@ void mm_rti_cd_vectors(const double *q, const double *lo, const double *hi)
         cd_bl0[C_B_IDX[i]] = clip_low(lo[C_B_ROW[i]] * cd_inv_coef[i]);
     }
     memcpy(cd_c0, cd_c, sizeof cd_c);
-    memcpy(cd_f, cd_f0, sizeof cd_f);
-    memcpy(cd_bu, cd_bu0, sizeof mm_rti_cd_bu);
-    memcpy(cd_bl, cd_bl0, sizeof mm_rti_cd_bl);
+    memcpy(mm_rti_cd_f, cd_f0, sizeof mm_rti_cd_f);
+    memcpy(mm_rti_cd_bu, cd_bu0, sizeof mm_rti_cd_bu);
+    memcpy(mm_rti_cd_bl, cd_bl0, sizeof mm_rti_cd_bl);
 }
 
 /* RTICondensing.shift_x0: the last vectors with x0 moved by dx (the feedback phase). */
