@@ -27,9 +27,12 @@
 #define NS (C_NV - C_NDYN)
 #define NS1 (NS > 0 ? NS : 1)
 #define C_MD (C_NV + C_NGEN)
+#define C_NGEN1 (C_NGEN > 0 ? C_NGEN : 1)
 
 /* the factor and the LDP of the last re-linearisation; the base of the feedback's shift */
 static double ld_L[ND * ND], ld_rinv[ND * ND], ld_rs[NS1], ld_hs[NS1];
+static double ld_gd[C_NGEN1 * ND]; /* G's voltage columns, gathered (row-major) */
+static int ld_last[C_NGEN1];       /* G_D's row r has no entry from column ld_last[r] on */
 static double ld_M[C_MD * C_NV], ld_X[C_NV * NX], ld_K[C_MD * NX], ld_t[ND];
 static double ld_x[C_NV], ld_x0[C_NV], ld_bu[C_MD], ld_bl[C_MD], ld_bu0[C_MD], ld_bl0[C_MD];
 static double ld_u[C_NV];
@@ -66,7 +69,50 @@ static int ld_cholesky(void)
             col[i] = s / li[i];
         }
     }
+    /* ld_L := L^-1 by rows (the M product's dot products run along them) */
+    for (i = 0; i < ND; ++i)
+        for (j = 0; j <= i; ++j) ld_L[i * ND + j] = ld_rinv[j * ND + i];
     return 1;
+}
+
+/* M's general rows r0..r0+3 (fewer at the end): M_D[r][j] = sum_{a <= j, a < last} G_D[r][a]
+ * L^-1[j][a], four rows and two columns a sweep (R_D^-1 = L^-T; G_D block lower triangular in
+ * time: its rows stop at ld_last). */
+static void ld_m_block(int r0, int rows)
+{
+    const double *g0 = ld_gd + r0 * ND, *g1 = g0 + (rows > 1) * ND;
+    const double *g2 = g0 + (rows > 2 ? 2 : 0) * ND, *g3 = g0 + (rows > 3 ? 3 : 0) * ND;
+    double *m0 = ld_M + (C_NV + r0) * C_NV;
+    int last = 0, i, j, a;
+    for (i = 0; i < rows; ++i) last = ld_last[r0 + i] > last ? ld_last[r0 + i] : last;
+    for (j = 0; j < ND; j += 2) {
+        const int two = j + 1 < ND;
+        const double *l0 = ld_L + j * ND, *l1 = ld_L + (j + two) * ND;
+        const int stop = j + 1 < last ? j + 1 : last; /* a <= j, a < last */
+        double s00 = 0, s10 = 0, s20 = 0, s30 = 0, s01 = 0, s11 = 0, s21 = 0, s31 = 0;
+        for (a = 0; a < stop; ++a) {
+            const double x0 = l0[a], x1 = l1[a];
+            s00 += g0[a] * x0; s01 += g0[a] * x1;
+            s10 += g1[a] * x0; s11 += g1[a] * x1;
+            s20 += g2[a] * x0; s21 += g2[a] * x1;
+            s30 += g3[a] * x0; s31 += g3[a] * x1;
+        }
+        if (two && j + 1 < last) { /* column j+1's last term, a = j+1 */
+            const double x1 = l1[j + 1];
+            s01 += g0[j + 1] * x1; s11 += g1[j + 1] * x1;
+            s21 += g2[j + 1] * x1; s31 += g3[j + 1] * x1;
+        }
+        m0[j] = s00;
+        if (rows > 1) m0[C_NV + j] = s10;
+        if (rows > 2) m0[2 * C_NV + j] = s20;
+        if (rows > 3) m0[3 * C_NV + j] = s30;
+        if (two) {
+            m0[j + 1] = s01;
+            if (rows > 1) m0[C_NV + j + 1] = s11;
+            if (rows > 2) m0[2 * C_NV + j + 1] = s21;
+            if (rows > 3) m0[3 * C_NV + j + 1] = s31;
+        }
+    }
 }
 
 /* out = H^-1 rhs, rhs and out (C_NV x cols, row-major) in the condensed variables' order. */
@@ -104,32 +150,33 @@ static int ld_factor(void)
     for (a = 0; a < ND; ++a) memcpy(ld_M + C_V_DYN[a] * C_NV + a, ld_rinv + a * ND + a,
                                     sizeof(double) * (ND - a));
     for (b = 0; b < NS; ++b) ld_M[C_V_DIAG[b] * C_NV + ND + b] = ld_rs[b];
-    /* the general rows: G_D R_D^-1 (G_D's row stops at ld_last: block lower triangular in
-     * time), G_S r_S */
+    /* the general rows: G_D R_D^-1, G_S r_S */
     for (r = 0; r < C_NGEN; ++r) {
         const double *g = mm_rti_cd_G + r * C_NV;
-        double *m = ld_M + (C_NV + r) * C_NV;
-        int last = ND; /* G_D's row has no entry from column last on */
-        while (last > 0 && g[C_V_DYN[last - 1]] == 0.0) --last;
-        memset(m, 0, sizeof(double) * ND);
-        for (a = 0; a < last; ++a) {
-            const double ga = g[C_V_DYN[a]], *row = ld_rinv + a * ND;
-            if (ga == 0.0) continue;
-            for (j = a; j < ND; ++j) m[j] += ga * row[j];
-        }
-        for (b = 0; b < NS; ++b) m[ND + b] = g[C_V_DIAG[b]] * ld_rs[b];
+        int last = ND;
+        for (a = 0; a < ND; ++a) ld_gd[r * ND + a] = g[C_V_DYN[a]];
+        while (last > 0 && ld_gd[r * ND + last - 1] == 0.0) --last;
+        ld_last[r] = last;
+        for (b = 0; b < NS; ++b) ld_M[(C_NV + r) * C_NV + ND + b] = g[C_V_DIAG[b]] * ld_rs[b];
     }
+    for (r = 0; r < C_NGEN; r += 4) ld_m_block(r, C_NGEN - r < 4 ? C_NGEN - r : 4);
     ld_solve_h(mm_rti_cd_fx0, ld_X, NX);
     memcpy(ld_K, ld_X, sizeof ld_X);
+    /* G X - g_x0 = G_D X_D - g_x0: X is zero on the slacks (f's x0 map is, H is diagonal there) */
     for (r = 0; r < C_NGEN; ++r) {
-        const double *g = mm_rti_cd_G + r * C_NV;
-        double *k = ld_K + (C_NV + r) * NX;
+        double k[NX];
+        const double *g = ld_gd + r * ND;
         for (j = 0; j < NX; ++j) k[j] = -mm_rti_cd_gx0[r * NX + j];
-        for (i = 0; i < C_NV; ++i) {
-            const double gi = g[i], *xi = ld_X + i * NX;
-            if (gi == 0.0) continue;
-            for (j = 0; j < NX; ++j) k[j] += gi * xi[j];
+        for (a = 0; a < ld_last[r]; ++a) {
+            const double ga = g[a], *xa = ld_X + C_V_DYN[a] * NX;
+            for (j = 0; j < NX; ++j) k[j] += ga * xa[j];
         }
+        for (b = 0; b < NS; ++b) {
+            const double gb = mm_rti_cd_G[r * C_NV + C_V_DIAG[b]], *xb = ld_X + C_V_DIAG[b] * NX;
+            if (gb == 0.0) continue;
+            for (j = 0; j < NX; ++j) k[j] += gb * xb[j];
+        }
+        memcpy(ld_K + (C_NV + r) * NX, k, sizeof k);
     }
     return 1;
 }
@@ -338,7 +385,8 @@ void mm_rti_ws_prepare_cap(int preparing)
 unsigned long mm_rti_qp_static_bytes(void)
 {
     return mm_rti_cd_static_bytes() +
-           (unsigned long)(sizeof ld_L + sizeof ld_rinv + sizeof ld_rs + sizeof ld_hs +
+           (unsigned long)(sizeof ld_L + sizeof ld_rinv + sizeof ld_rs + sizeof ld_hs + sizeof ld_gd +
+                           sizeof ld_last +
                            sizeof ld_M + sizeof ld_X + sizeof ld_K + sizeof ld_t + sizeof ld_x +
                            sizeof ld_x0 + sizeof ld_bu + sizeof ld_bl + sizeof ld_bu0 +
                            sizeof ld_bl0 + sizeof ld_u + sizeof s_qp +
