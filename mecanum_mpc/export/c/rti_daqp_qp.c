@@ -27,6 +27,7 @@
 static double cd_inv_d[(HOR + 1) * NX], cd_inv_coef[C_NBD1];
 static double cd_astep[HOR * NX * NX], cd_bstep[HOR * NX * C_NUS];
 static double cd_T[C_NXS * C_NDYN], cd_PT[C_NXS * C_NDYN], cd_Hd[C_NDYN * C_NDYN];
+static int cd_ptw[C_NXS];
 #if C_CROSS
 #error "the structured LDP needs a QP without state-input cost terms (the export checks it)"
 #endif
@@ -83,27 +84,32 @@ int mm_rti_cd_relinearize(const double *a)
             }
             for (c = 0; c < C_NUS; ++c) out[k * C_NUS + c] = cd_bstep[(k * NX + r) * C_NUS + c];
         }
-    /* PT = P_xx T */
+    /* PT = P_xx T; row i of PT stops at column cd_ptw[i] (T's rows do, by node) */
     memset(cd_PT, 0, sizeof cd_PT);
-    for (i = 0; i < C_NXS; ++i)
+    for (i = 0; i < C_NXS; ++i) {
+        cd_ptw[i] = 0;
         for (e = C_PXX_PTR[i]; e < C_PXX_PTR[i + 1]; ++e) {
             const double v = C_PXX_VAL[e], *in = cd_T + C_PXX_COL[e] * C_NDYN;
             double *out = cd_PT + i * C_NDYN;
             const int width = NODE(C_PXX_COL[e]) * C_NUS;
             for (c = 0; c < width; ++c) out[c] += v * in[c];
+            if (width > cd_ptw[i]) cd_ptw[i] = width;
         }
-    /* H = P_vv + T' P_xx T (+ the cross terms), then (H + H')/2 */
+    }
+    /* T' P_xx T, its upper triangle (it is symmetric), then mirrored */
     memset(cd_Hd, 0, sizeof cd_Hd);
     for (i = 0; i < C_NXS; ++i) {
         const double *t = cd_T + i * C_NDYN, *pt = cd_PT + i * C_NDYN;
-        const int width = NODE(i) * C_NUS;
+        const int width = NODE(i) * C_NUS, ptw = cd_ptw[i];
         for (j = 0; j < width; ++j) {
             const double tj = t[j];
             double *h = cd_Hd + j * C_NDYN;
             if (tj == 0.0) continue;
-            for (c = 0; c < C_NDYN; ++c) h[c] += tj * pt[c];
+            for (c = j; c < ptw; ++c) h[c] += tj * pt[c];
         }
     }
+    for (j = 0; j < C_NDYN; ++j)
+        for (c = j + 1; c < C_NDYN; ++c) cd_Hd[c * C_NDYN + j] = cd_Hd[j * C_NDYN + c];
     /* H's coupled block H_DD = P_DD + T' P_xx T, then (H + H')/2; H is P's diagonal on the
      * slacks (mm_rti_ldp.c reads it from C_PSS) */
     memset(mm_rti_cd_hdd, 0, sizeof mm_rti_cd_hdd);
@@ -247,7 +253,7 @@ void mm_rti_cd_active_set(const double *y, int *sense)
 unsigned long mm_rti_cd_static_bytes(void)
 {
     return (unsigned long)(sizeof cd_inv_d + sizeof cd_inv_coef + sizeof cd_astep +
-                           sizeof cd_bstep + sizeof cd_T + sizeof cd_PT + sizeof cd_Hd +
+                           sizeof cd_bstep + sizeof cd_T + sizeof cd_PT + sizeof cd_Hd + sizeof cd_ptw +
                            sizeof cd_c + sizeof cd_phi + sizeof mm_rti_cd_fx0 +
                            sizeof mm_rti_cd_gx0 + sizeof mm_rti_cd_hdd + sizeof mm_rti_cd_G +
                            sizeof mm_rti_cd_f + sizeof mm_rti_cd_bu + sizeof mm_rti_cd_bl +
