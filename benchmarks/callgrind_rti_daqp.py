@@ -113,19 +113,17 @@ def build(platform: str, folder: Path) -> Path:
     driver.write_text(DRIVER)
     exe = folder / "driver"
     library = next((folder / "project").glob("lib*.a"))
-    subprocess.run(
-        ["cc", "-std=c99", "-O2", f"-I{folder / 'project'}", str(driver), str(library), "-lm"]
-        + ["-o", str(exe)],
-        check=True,
-    )
+    command = ["cc", "-std=c99", "-O2", f"-I{folder / 'project'}", str(driver), str(library)]
+    subprocess.run([*command, "-lm", "-o", str(exe)], check=True)
     return exe
 
 
 def count(exe: Path, function: str, steps: int, out: Path) -> int:
     """Instructions executed inside ``function`` (inclusive) over the run."""
+    command = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}"]
+    command += ["--collect-atstart=no", f"--toggle-collect={function}", str(exe), str(steps)]
     subprocess.run(
-        ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}"]
-        + ["--collect-atstart=no", f"--toggle-collect={function}", str(exe), str(steps)],
+        command,
         check=True,
         capture_output=True,
     )
@@ -170,8 +168,9 @@ def main() -> None:
         prep_out = folder / "prepare.out"
         preparation = count(exe, "mm_rti_prepare_next", args.steps, prep_out)
         print(
-            f"{platform:10s} steps {args.steps}: per feedback step {feedback / args.steps / 1e6:.3f} M"
-            f" instructions, per preparation {preparation / args.steps / 1e6:.3f} M"
+            f"{platform:10s} steps {args.steps}: per feedback step "
+            f"{feedback / args.steps / 1e6:.3f} M instructions, per preparation "
+            f"{preparation / args.steps / 1e6:.3f} M"
         )
         for name, value in inclusive(prep_out, args.functions).items():
             print(f"    inside the preparations: {name} {value / args.steps / 1e6:.3f} M per call")

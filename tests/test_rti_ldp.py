@@ -63,7 +63,8 @@ def test_structured_ldp_is_daqps_dense_ldp(seed: int, decoupled: bool) -> None:
     dense, diag = ldp_split(cq)
     assert np.array_equal(np.sort(np.concatenate([dense, diag])), np.arange(cq.n_w))
     if decoupled:  # the slacks are the diagonal block, the rest is dense
-        assert diag.size == 4 and np.all(np.isin(cq._v_dyn, dense))
+        assert diag.size == 4
+        assert np.all(np.isin(cq._v_dyn, dense))
     else:
         assert diag.size == 0
     rinv, M, bu = dense_ldp(cq.H, cq.G, cq.f, cq.upper)
@@ -75,7 +76,8 @@ def test_structured_ldp_is_daqps_dense_ldp(seed: int, decoupled: bool) -> None:
         ws._bu[finite], bu[finite], rtol=0, atol=1e-12 * np.max(np.abs(bu[finite]))
     )
     # R⁻¹ is block diagonal: zero between the blocks, the diagonal block 1/sqrt(h)
-    assert np.all(rinv[np.ix_(dense, diag)] == 0.0) and np.all(rinv[np.ix_(diag, dense)] == 0.0)
+    assert np.all(rinv[np.ix_(dense, diag)] == 0.0)
+    assert np.all(rinv[np.ix_(diag, dense)] == 0.0)
 
 
 @settings(max_examples=15, deadline=None)
@@ -118,4 +120,6 @@ def test_a_hessian_that_cannot_be_factorised_gives_no_plan() -> None:
     cq._p_vv[0, 0] = -1.0
     ws.update(q, lo, hi, A.data)
     out = ws.solve()
-    assert out.status == -5 and np.all(np.isnan(out.x)) and not np.any(out.y)
+    assert out.status == -5
+    assert np.all(np.isnan(out.x))
+    assert not np.any(out.y)
