@@ -6,16 +6,19 @@ same ``iterate``/``prepare`` API for the solve chain and ``advance.prepare_next`
 is condensed (:mod:`~mecanum_mpc.controllers.nmpc.rti_condensing`: the node states'
 increments eliminated by the LTV forward recursion; 150 variables, 300 general rows and 150
 simple bounds for the paper's robot at N = 25) and solved by DAQP's exact dual active-set
-method through :class:`~mecanum_mpc.controllers.daqp_workspace.DAQPWorkspace` (DAQP's exit
-flags mapped by ``DAQP_STATUS``; a solve ends at the QP's optimum to DAQP's primal tolerance,
-so the voltages differ from the OSQP RTI's by OSQP's inaccuracy).
+method as its least-distance problem, formed with the QP's structure outside DAQP
+(:class:`~mecanum_mpc.controllers.nmpc.rti_ldp.RTILDPWorkspace`: H's voltage block factorised
+densely, the slacks' diagonal apart; the calls of
+:class:`~mecanum_mpc.controllers.daqp_workspace.DAQPWorkspace`, DAQP's exit flags mapped by
+``DAQP_STATUS``; a solve ends at the QP's optimum to DAQP's primal tolerance, so the voltages
+differ from the OSQP RTI's by OSQP's inaccuracy).
 
 Feedback/preparation split. :meth:`CondensedRealTimeIteration.prepare` does all the matrix
-work at the predicted x0: the QP data, the condensing (T, H, G), DAQP's factorisation of the
-new H and G (its LDP transform) and a solve, whose final working set DAQP keeps. The next
+work at the predicted x0: the QP data, the condensing (T, H, G), the LDP's factorisation of
+the new H and G and a solve, whose final working set DAQP keeps. The next
 :meth:`~CondensedRealTimeIteration.iterate` with the prepared w̄ and parameters (all but x0)
-only moves f and the general rows' bounds affinely by δx0 = x0 − x̂0
-(:meth:`RTICondensing.shift_x0`: three products with nx columns) and solves from that working
+only moves the LDP's bounds (and the condensing's c) affinely by δx0 = x0 − x̂0
+(:meth:`RTILDPWorkspace.shift_x0`: products with nx columns) and solves from that working
 set: no factorisation of H in the feedback phase. The result is the QP that ``iterate``
 would build from scratch at the measured x0, to rounding.
 
@@ -121,7 +124,7 @@ class CondensedRealTimeIteration(RealTimeIteration):
         rho: float | None = None,
     ) -> RTIResult:
         """The preparation phase (:meth:`RealTimeIteration.prepare`): QP data, condensing,
-        DAQP's factorisation and a solve at the predicted state, DAQP's working set kept.
+        the LDP's factorisation and a solve at the predicted state, DAQP's working set kept.
         ``rho`` (an OSQP setting) must be None here."""
         if rho is not None:
             raise ValueError("rho is an OSQP setting; the DAQP RTI takes None")
@@ -135,8 +138,8 @@ class CondensedRealTimeIteration(RealTimeIteration):
         )
 
     def _feedback(self, adv: _Advance, w_lin: np.ndarray, p: np.ndarray) -> RTIResult:
-        """The feedback phase: f and the general bounds moved by δx0, solved from the
-        prepared QP's working set (DAQP keeps H's factorisation and the working set)."""
+        """The feedback phase: the LDP's bounds moved by δx0, solved from the prepared QP's
+        working set (DAQP keeps the LDP's M and the working set)."""
         start = time.perf_counter()
         nx = self._nx0
         self._solver.shift_x0(p[:nx] - adv.p[:nx])

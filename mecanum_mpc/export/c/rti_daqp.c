@@ -3,7 +3,7 @@
  * RTISettings(qp_solver=DAQP): NonlinearMPC.step / _solve_rti / _conclude / _accept /
  * _fall_back (controllers/nmpc/controller.py, solve_chain.py), CondensedRealTimeIteration
  * (nmpc/rti_condensed.py: iterate, prepare, the feedback phase), RTICondensing
- * (nmpc/rti_condensing.py), DAQPWorkspace (controllers/daqp_workspace.py), prepare_next
+ * (nmpc/rti_condensing.py), RTILDPWorkspace (nmpc/rti_ldp.py: mm_rti_ldp.c), prepare_next
  * (nmpc/advance.py), InputCheck and SafeBrake (controllers/fallback.py). The model's
  * equations are not re-derived here: they are the CasADi functions of the controller,
  * generated into mm_rti_casadi.c; the condensing's index tables are in mm_rti_cond.h.
