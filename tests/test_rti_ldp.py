@@ -123,3 +123,21 @@ def test_a_hessian_that_cannot_be_factorised_gives_no_plan() -> None:
     assert out.status == -5
     assert np.all(np.isnan(out.x))
     assert not np.any(out.y)
+
+
+def test_the_rtis_ldp_on_the_paper_robot_is_daqps_dense_ldp() -> None:
+    """The RTI's own condensed QP (at its construction's probe point): H couples exactly the
+    voltages, and the structured M and bounds are the dense LDP's."""
+    from test_rti_daqp import rti_controller
+
+    rti = rti_controller()._chain.rti
+    cq, ws = rti.condensing, rti._solver
+    dense, diag = ldp_split(cq)
+    assert np.array_equal(dense, cq._v_dyn)
+    assert diag.size == cq.n_w - cq._v_dyn.size > 0
+    _, M, bu = dense_ldp(cq.H, cq.G, cq.f, cq.upper)
+    order = np.concatenate([dense, diag])
+    np.testing.assert_allclose(ws._M, M[:, order], rtol=0, atol=1e-12 * np.max(np.abs(M)))
+    finite = np.abs(cq.upper) < 1e20
+    scale = np.max(np.abs(bu[finite]))
+    np.testing.assert_allclose(ws._bu[finite], bu[finite], rtol=0, atol=1e-12 * scale)
