@@ -28,25 +28,8 @@ iteration that would end past the budget less half the reserve (the longest rece
 predicts the next); a stopped solve is a counted fallback (``TIME_LIMIT``). The part of a call
 before its first iteration check (CasADi's call, IPOPT's initialisation, the first evaluations
 and factorisation with MUMPS's analysis), a long iteration and preemption cannot be stopped
-that way, so IPOPT runs on the controller's solver thread
-(:class:`~mecanum_mpc.controllers.nmpc.solver_thread.IpoptThread`) and the step waits for it at
-most until the budget less :data:`_IPOPT_WAIT_SHARE` of the reserve. A call not back by then is
-*abandoned*: told to stop at its next iteration check, and the step takes the checked fallback
-(status ``TIME_LIMIT``, the time waited as its solve time, counted in ``fallback_count`` and
-:attr:`NMPCSolveChain.abandoned_steps`). A step that finds the abandoned call still running
-waits for it only within its own budget (until the iteration deadline, budget less half the
-reserve), so no overrun moves into it: if the call has not returned by then, checked fallback,
-``TIME_LIMIT`` with 0 iterations and the time waited as its solve time, counted in
-:attr:`NMPCSolveChain.busy_steps`; if it has, the step solves with what its budget has left. The
-step that finds the thread free collects the abandoned result and uses it for one thing only,
-the warm start, and only if it is finite and not a failure (solved, acceptable, or stopped by a
-cap) and less than N samples old: shifted by the samples since its call, as a stopped iterate is
-in the synchronous chain, so that a solve that cannot finish within one budget (a cold start
-after braking) still progresses from step to step. Its inputs are never applied: they were
-planned from a measured state samples old, and that step has already been answered. Otherwise
-the step solves warm from the last accepted solution (shifted with the plan) or cold after a
-brake. With the offline budget a step waits for its call: the voltages are those of a
-synchronous call. ``reset`` also sets the RTI's OSQP ρ back, so
+that way, so IPOPT runs on the controller's solver thread: see
+:mod:`~mecanum_mpc.controllers.nmpc.thread_steps`. ``reset`` also sets the RTI's OSQP ρ back, so
 a run does not depend on the one before. The voltages are clipped to ±U_max as the last
 guard; ``planned_voltages`` is the output before it. Fallbacks and statuses are counted;
 with ``strict=True`` a failure raises :class:`NMPCSolveError` instead. A setting whose warm-up
@@ -71,7 +54,7 @@ from mecanum_mpc.controllers.base import (
     SolverStatus,
 )
 from mecanum_mpc.controllers.budget import PREPARE_LIMIT_S, StepBudget
-from mecanum_mpc.controllers.fallback import CheckedFallback
+from mecanum_mpc.controllers.fallback import CheckedFallback, InputCheck
 from mecanum_mpc.controllers.nmpc.config import NMPCConfig
 from mecanum_mpc.controllers.nmpc.rti import RealTimeIteration
 from mecanum_mpc.controllers.nmpc.solver_thread import IpoptThread
@@ -81,39 +64,31 @@ from mecanum_mpc.controllers.nmpc.solvers import (
     build_ipopt,
     solve_ipopt,
 )
+from mecanum_mpc.controllers.nmpc.thread_steps import (
+    _CAPPED,
+    _CHECKED,
+    _IPOPT_RETURN_SHARE,
+    ThreadedIpoptSteps,
+    _ReadyFallback,
+)
 from mecanum_mpc.controllers.nmpc.transcription import TrackingOCP
 
 FloatArray = NDArray[np.float64]
 
 __all__ = ["NMPCSolveChain", "NMPCSolveError"]
 
-# Statuses whose iterate is used only after the model check: low accuracy, or stopped by a cap.
-_CHECKED = (SolverStatus.SOLVED_INACCURATE, SolverStatus.MAX_ITER, SolverStatus.TIME_LIMIT)
-_CAPPED = (SolverStatus.MAX_ITER, SolverStatus.TIME_LIMIT)
 # An SQP step this small (∞-norm in the scaled variables: voltages/U_max, states/scale) ends
 # the initial sweeps after ``reset``: ≈ 24 mV. The sweeps contract by ≈ 3.5 each (their QPs
 # are inexact ADMM solves warm-started at Δ = 0), so this is reached after ≈ 4 instead of 10,
 # and every later RTI step refines the plan further anyway.
 _SQP_CONVERGED_STEP = 1e-3
-# Share of IPOPT's reserve (30 % of the budget) kept after its last iteration for the return and
-# the rest of the step: the last check to the return took 0.6 ms median under load 5 (≈ 0.25 of
-# the 2.4 ms reserve), the model check and the result record ≈ 0.1 ms.
-_IPOPT_RETURN_SHARE = 0.5
-# Share of IPOPT's reserve left after the step stops waiting for its solver thread: the checked
-# fallback (the model check of the shifted plan, else the brake), the result record and the wake-up
-# of the step's thread. Measured on a quiet core (paced closed loops, 7 scenarios, 4699 steps):
-# with 0.2 (0.48 ms of the 2.4 ms reserve) 23 steps ended past the 8 ms budget, at most 8.37 ms on
-# six scenarios, so that part takes up to ≈ 0.85 ms; 0.4 leaves 0.96 ms (BENCHMARKS.md, issue 11).
-_IPOPT_WAIT_SHARE = 0.4
-# An abandoned call's statuses whose iterate may be the warm start (not a failed solve).
-_WARM_USABLE = (SolverStatus.SOLVED, *_CHECKED)
 
 
 class NMPCSolveError(RuntimeError):
     """Raised by a ``strict`` controller when the solver returns no acceptable plan."""
 
 
-class NMPCSolveChain:
+class NMPCSolveChain(ThreadedIpoptSteps):
     """Solve → accept / check → fallback → result, and the warm start it keeps between steps.
 
     Parameters
@@ -159,6 +134,8 @@ class NMPCSolveChain:
         # IPOPT's iteration callback (NonlinearMPC sets it with the solver it built) or None.
         self.ipopt_deadline: IterationDeadline | None = None
         self.thread: IpoptThread | None = None
+        # The solver thread's own model check (NonlinearMPC sets it with the thread).
+        self.thread_check: InputCheck | None = None
         self._no_iterate = np.full(ocp.layout.n_w, np.nan)
         self.horizon = config.tuning.horizon
         self.n_wheels = ocp.model.n_wheels
@@ -187,6 +164,7 @@ class NMPCSolveChain:
     def _settle(self) -> None:
         """Outside the clock: stop and forget an abandoned IPOPT call."""
         self._late_age: int | None = None  # samples since the abandoned call was made
+        self._ready: _ReadyFallback | None = None  # this step's prepared fallback
         if self.thread is not None:
             self.thread.settle()
 
@@ -212,72 +190,33 @@ class NMPCSolveChain:
             self.prepared = (p.copy(), sol)
 
     # Solving -----------------------------------------------------------------------------
-    def solve(self, guess: FloatArray, p: FloatArray, start: float) -> _Solution:
+    def solve(
+        self,
+        guess: FloatArray,
+        p: FloatArray,
+        start: float,
+        at: tuple[FloatArray, FloatArray] | None = None,
+    ) -> _Solution:
         """The step's solve; step 0 after ``NonlinearMPC.prepare`` with the prepared parameters
         takes the prepared solution (0 iterations, no solve time: the same computation, done
-        before the clock started)."""
+        before the clock started). ``at``: the step's measured state x0, shape (3 + n,), and
+        load torques, shape (n,) [N·m]: on IPOPT's solver thread the checked fallback from
+        them is prepared while the call runs (:meth:`conclude` then only selects it)."""
         prepared, self.prepared = self.prepared, None
+        self._ready = None
         if prepared is not None and np.array_equal(prepared[0], p):
             return replace(prepared[1], iterations=0, solve_time_s=0.0)
         if self.thread is not None:
-            return self._solve_on_thread(guess, p, start)
+            return self._solve_on_thread(guess, p, start, at)
         if self.ipopt is not None:
             return self.solve_ipopt(guess, p, start)
         return self._solve_rti(guess, p, start)
 
-    def _solve_on_thread(self, guess: FloatArray, p: FloatArray, start: float) -> _Solution:
-        """The step's IPOPT call on the solver thread, waited for until the budget less
-        :data:`_IPOPT_WAIT_SHARE` of the reserve; none if an abandoned call still runs at
-        the iteration deadline."""
-        thread, budget = self.thread, self.budget
-        end = start + budget.budget_s
-        stop_before = end - _IPOPT_RETURN_SHARE * budget.reserve_s
-        wait_until = end - _IPOPT_WAIT_SHARE * budget.reserve_s
-        began = time.perf_counter()
-        if self._late_age is not None:
-            self._late_age += 1
-            # The abandoned call is waited for within this step's own budget only, and this
-            # step's solve gets what is left: no overrun moves into it.
-            if not thread.wait(stop_before):
-                self.busy_steps += 1
-                return self._no_solution(time.perf_counter() - began)
-            late = thread.collect()
-            if late is not None and self._adopt_late(late, self._late_age):
-                guess = self.w_guess
-            self._late_age = None
-        sol = thread.solve(
-            guess, p, self.lam_w, self.lam_g, stop_before=stop_before, wait_until=wait_until
-        )
-        if sol is None:
-            self._late_age = 0
-            self.abandoned_steps += 1
-            return self._no_solution(time.perf_counter() - began)
-        return sol
-
-    def _no_solution(self, waited_s: float) -> _Solution:
-        """A step without an iterate (abandoned or busy): the checked fallback follows."""
-        nan = self._no_iterate
-        return _Solution(nan, None, None, SolverStatus.TIME_LIMIT, 0, waited_s)
-
-    def _adopt_late(self, late: _Solution, age: int) -> bool:
-        """An abandoned call's iterate as the warm start, shifted ``age`` samples on, if it is
-        usable (module docstring); whether it was taken."""
-        lam_w, lam_g = late.lam_w, late.lam_g
-        if not (
-            late.status in _WARM_USABLE
-            and age < self.horizon
-            and lam_w is not None
-            and lam_g is not None
-            and math.isfinite(late.w.sum() + lam_w.sum() + lam_g.sum())
-        ):
-            return False
-        ocp, w = self.ocp, late.w
-        for _ in range(age):
-            w = ocp.shift_primal(w)
-            lam_w = ocp.shift_variables_dual(lam_w)
-            lam_g = ocp.shift_constraints_dual(lam_g)
-        self.w_guess, self.lam_w, self.lam_g = w, lam_w, lam_g
-        return True
+    def _candidate(self) -> FloatArray | None:
+        """The stored plan's next input, shape (n,) [V], or None (no plan, or used up)."""
+        if self.plan is not None and self.plan_age + 1 < self.horizon:
+            return self.plan[self.plan_age + 1]
+        return None
 
     def solve_ipopt(
         self, guess: FloatArray, p: FloatArray, start: float | None = None
@@ -391,7 +330,9 @@ class NMPCSolveChain:
         if finite and status is SolverStatus.SOLVED:
             accept = True
         elif finite and status in _CHECKED and self._usable(status):
-            accept = self.fallback.check(x0, self.ocp.inputs(sol.w)[0], w)
+            accept = sol.checked
+            if accept is None:  # not made on the solver thread
+                accept = self.fallback.check(x0, self.ocp.inputs(sol.w)[0], w)
             if accept and status is SolverStatus.MAX_ITER and self.rti is not None:
                 status = SolverStatus.SOLVED_INACCURATE
             elif accept and status in _CAPPED:
@@ -438,16 +379,26 @@ class NMPCSolveChain:
         )
 
     def _keep_warm_start(self, sol: _Solution) -> None:
-        """The shifted primal-dual iterate of ``sol`` is the next step's warm start."""
-        ocp = self.ocp
-        self.w_guess = ocp.shift_primal(sol.w)
+        """The shifted primal-dual iterate of ``sol`` is the next step's warm start (shifted
+        on IPOPT's solver thread already, if it was)."""
+        if sol.warm is not None:
+            self.w_guess, self.lam_w, self.lam_g = sol.warm
+            return
         if self.rti is not None:
+            self.w_guess = self.ocp.shift_primal(sol.w)
             self.lam_g = None if sol.lam_g is None else self.rti.shift_duals(sol.lam_g)
-        elif sol.lam_w is None or sol.lam_g is None:
-            self.lam_w = self.lam_g = None
-        else:
-            self.lam_w = ocp.shift_variables_dual(sol.lam_w)
-            self.lam_g = ocp.shift_constraints_dual(sol.lam_g)
+            return
+        self.w_guess, self.lam_w, self.lam_g = self._shifted_iterate(sol)
+
+    def _shifted_iterate(
+        self, sol: _Solution
+    ) -> tuple[FloatArray, FloatArray | None, FloatArray | None]:
+        """IPOPT's iterate moved one stage on (the duals None if it has none)."""
+        ocp = self.ocp
+        w = ocp.shift_primal(sol.w)
+        if sol.lam_w is None or sol.lam_g is None:
+            return w, None, None
+        return w, ocp.shift_variables_dual(sol.lam_w), ocp.shift_constraints_dual(sol.lam_g)
 
     def _fall_back(
         self, sol: _Solution, x0: FloatArray, w: FloatArray, start: float, *, keep_iterate: bool
@@ -459,16 +410,21 @@ class NMPCSolveChain:
         the measured state (the RTI then runs its initial iterations again).
         """
         self.fallback_count += 1
-        candidate = None
-        if self.plan is not None and self.plan_age + 1 < self.horizon:
-            candidate = self.plan[self.plan_age + 1]
-        choice = self.fallback.choose(x0, w, candidate)
+        ready, self._ready = self._ready, None
+        if ready is not None and not ready.made_for(x0, w, self):
+            ready = None
+        if ready is not None:  # prepared while IPOPT ran: the same inputs, choice and shift
+            choice = ready.choice
+        else:
+            choice = self.fallback.choose(x0, w, self._candidate())
         if choice.kind is FallbackKind.SHIFTED_PLAN:
             self.plan_age += 1
         else:
             self.plan = None
         if keep_iterate:
             self._keep_warm_start(sol)
+        elif choice.kind is FallbackKind.SHIFTED_PLAN and ready is not None:
+            self.w_guess, self.lam_w, self.lam_g = ready.shifted
         elif choice.kind is FallbackKind.SHIFTED_PLAN:
             self._shift_warm_start()
         else:
@@ -488,14 +444,21 @@ class NMPCSolveChain:
 
     def _shift_warm_start(self) -> None:
         """Move the stored primal-dual guess one stage on, as after an accepted solve."""
+        self.w_guess, self.lam_w, self.lam_g = self._shifted_warm_start(
+            self.w_guess, self.lam_w, self.lam_g
+        )
+
+    def _shifted_warm_start(
+        self, w: FloatArray | None, lam_w: FloatArray | None, lam_g: FloatArray | None
+    ) -> tuple[FloatArray | None, FloatArray | None, FloatArray | None]:
+        """A primal-dual guess moved one stage on (None stays None)."""
         ocp = self.ocp
-        if self.w_guess is not None:
-            self.w_guess = ocp.shift_primal(self.w_guess)
-        if self.lam_w is not None:
-            self.lam_w = ocp.shift_variables_dual(self.lam_w)
-        if self.lam_g is not None:
-            shift = self.rti.shift_duals if self.rti is not None else ocp.shift_constraints_dual
-            self.lam_g = shift(self.lam_g)
+        shift = self.rti.shift_duals if self.rti is not None else ocp.shift_constraints_dual
+        return (
+            None if w is None else ocp.shift_primal(w),
+            None if lam_w is None else ocp.shift_variables_dual(lam_w),
+            None if lam_g is None else shift(lam_g),
+        )
 
     def guard(self, voltages: FloatArray) -> FloatArray:
         """Last line of defence: finite and within ±U_max, whatever produced it."""
