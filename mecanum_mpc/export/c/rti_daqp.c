@@ -3,7 +3,7 @@
  * RTISettings(qp_solver=DAQP): NonlinearMPC.step / _solve_rti / _conclude / _accept /
  * _fall_back (controllers/nmpc/controller.py, solve_chain.py), CondensedRealTimeIteration
  * (nmpc/rti_condensed.py: iterate, prepare, the feedback phase), RTICondensing
- * (nmpc/rti_condensing.py), DAQPWorkspace (controllers/daqp_workspace.py), prepare_next
+ * (nmpc/rti_condensing.py), RTILDPWorkspace (nmpc/rti_ldp.py: mm_rti_ldp.c), prepare_next
  * (nmpc/advance.py), InputCheck and SafeBrake (controllers/fallback.py). The model's
  * equations are not re-derived here: they are the CasADi functions of the controller,
  * generated into mm_rti_casadi.c; the condensing's index tables are in mm_rti_cond.h.
@@ -132,6 +132,7 @@ static void iterate(const double *w_lin, const double *y_warm, iterate_t *out)
         double dx[MM_RTI_N_X0];
         for (i = 0; i < MM_RTI_N_X0; ++i) dx[i] = p[i] - S.adv_p[i];
         mm_rti_cd_shift_x0(dx);
+        mm_rti_ws_shift_x0(dx);
         flag = mm_rti_ws_solve(&iterations);
         result_of(w_lin, flag, iterations, start, out);
         return;
@@ -155,7 +156,7 @@ static void iterate(const double *w_lin, const double *y_warm, iterate_t *out)
         u_qp[i] = mm_rti_upper[i] - residual[i];
     }
     mm_rti_cd_vectors(grad, l_qp, u_qp);
-    mm_rti_ws_matrices_changed();
+    mm_rti_ws_update(1);
     mm_rti_ws_warm_start(y_warm ? y_warm : zero_y);
     flag = mm_rti_ws_solve(&iterations);
     result_of(w_lin, flag, iterations, start, out);
