@@ -67,11 +67,12 @@ def test_offline_budget_gives_the_synchronous_voltages_bit_for_bit():
 
 
 class _Stall:
-    """Hold the first iteration callback after :meth:`arm` for ``seconds`` (the GIL released,
-    as inside a long IPOPT iteration)."""
+    """Hold the first iteration callback after :meth:`arm` for ``seconds``, or until ``release``
+    is set when one is given (the GIL released, as inside a long IPOPT iteration)."""
 
-    def __init__(self, seconds: float = STALL_S) -> None:
+    def __init__(self, seconds: float = STALL_S, release: threading.Event | None = None) -> None:
         self.seconds = seconds
+        self.release = release
         self.armed = threading.Event()
         self.done = threading.Event()
 
@@ -81,7 +82,10 @@ class _Stall:
         def eval_(deadline: solvers.IterationDeadline, arg: list) -> list[int]:
             if self.armed.is_set():
                 self.armed.clear()
-                time.sleep(self.seconds)
+                if self.release is None:
+                    time.sleep(self.seconds)
+                else:
+                    self.release.wait(self.seconds)
                 self.done.set()
             return original(deadline, arg)
 
@@ -138,9 +142,12 @@ def test_a_stalled_call_does_not_hold_the_step_then_the_controller_recovers(monk
 
 @pytest.mark.filterwarnings("ignore::mecanum_mpc.controllers.budget.RealTimeWarning")
 def test_a_call_that_returns_within_the_next_budget_lets_that_step_solve(monkeypatch):
-    """Stalled for 1.1 budgets: abandoned at the first budget, back within the next step's
-    (called at once, as an unpaced closed loop does), which then solves with what is left."""
-    stall = _Stall(1.1 * BUDGET_S)
+    """Stalled past the first budget: abandoned there, released a quarter into the next step's
+    budget (called at once, as an unpaced closed loop does), which then solves with what is left.
+    The release is timed from the next step's start, not from the stalled callback, so that the
+    machine's load cannot move it out of that step's budget."""
+    release = threading.Event()
+    stall = _Stall(STALL_S, release)
     stall.install(monkeypatch)
     with _ipopt() as ctrl:
         chain = ctrl._chain
@@ -151,8 +158,11 @@ def test_a_call_that_returns_within_the_next_budget_lets_that_step_solve(monkeyp
         stalled = ctrl.step(DT, x1, held_preview(1, N))
         assert stalled.status is SolverStatus.TIME_LIMIT
         assert chain.abandoned_steps == 1
+        timer = threading.Timer(0.25 * BUDGET_S, release.set)
         start = time.perf_counter()
+        timer.start()
         after = ctrl.step(2 * DT, x1, held_preview(2, N))
+        timer.join()
         assert time.perf_counter() - start < BUDGET_S + SLACK_S
         assert stall.done.is_set()
         assert chain.busy_steps == 0  # it waited for the call instead of falling back at once
