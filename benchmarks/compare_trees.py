@@ -19,8 +19,12 @@ phase listed under two classes is the same code before and after a move).
 robot, the spin_translate and aggressive closed loops), with its own phases (the RTI sweep, of
 which the QP data are the part outside OSQP's update and solve; the parameters; the conclusion).
 
+``--qp-solver daqp|daqp-ldp`` steps the LMPC on DAQP (the QP, or its LDP formed in Python:
+``DAQPForm.LDP``), ``--advance`` with ``prepare_next`` after each step (untimed: the rows are
+the feedback phase).
+
 Run: ``python benchmarks/compare_trees.py /work/main . [--rounds 4] [--horizon 25]
-[--controller lmpc|rti]``.
+[--controller lmpc|rti] [--qp-solver osqp|daqp|daqp-ldp] [--advance] [--phases]``.
 """
 
 from __future__ import annotations
@@ -59,6 +63,13 @@ PHASES = (
     ("mecanum_mpc.controllers.lmpc.condensed:CondensedQP", "primal", "condensed primal"),
     ("mecanum_mpc.controllers.lmpc.condensed:CondensedQP", "inequality_duals", "condensed duals"),
     ("mecanum_mpc.controllers.lmpc.controller:LinearMPC", "_prepared_for", "prepared check"),
+    ("mecanum_mpc.controllers.lmpc.controller:LinearMPC", "_feedback", "feedback path (all)"),
+    ("mecanum_mpc.controllers.lmpc.daqp_ldp:DAQPLDPWorkspace", "solve", "DAQP solve call"),
+    (
+        "mecanum_mpc.controllers.lmpc.daqp_ldp:DAQPLDPWorkspace",
+        "update_initial_state",
+        "DAQP vectors (x0 shift)",
+    ),
     ("mecanum_mpc.controllers.lmpc.controller:LinearMPC", "_warm_start", "warm start"),
     ("mecanum_mpc.controllers.lmpc.solve_chain:SolveChain", "_warm_start", "warm start"),
     ("mecanum_mpc.controllers.osqp_workspace:OSQPWorkspace", "solve", "OSQP solve call"),
@@ -93,10 +104,13 @@ def _controller(kind: str, horizon: int, qp_solver: str = "osqp"):
         return NonlinearMPC(
             NMPCConfig(params=PlatformParams(), tuning=tuning, solver=NMPCSolver.RTI)
         )
-    from mecanum_mpc.controllers.lmpc import LinearMPC, LMPCConfig, QPSolver
+    from mecanum_mpc.controllers.lmpc import DAQPForm, LinearMPC, LMPCConfig, QPSolver
 
-    solver = QPSolver.DAQP if qp_solver == "daqp" else QPSolver.OSQP
-    return LinearMPC(LMPCConfig(params=PlatformParams(), tuning=tuning, qp_solver=solver))
+    solver = QPSolver.OSQP if qp_solver == "osqp" else QPSolver.DAQP
+    form = DAQPForm.LDP if qp_solver == "daqp-ldp" else DAQPForm.QP
+    return LinearMPC(
+        LMPCConfig(params=PlatformParams(), tuning=tuning, qp_solver=solver, daqp_form=form)
+    )
 
 
 def record(
@@ -238,7 +252,12 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=25)
     parser.add_argument("--phases", action="store_true", help="median per phase")
     parser.add_argument("--controller", choices=("lmpc", "rti"), default="lmpc")
-    parser.add_argument("--qp-solver", choices=("osqp", "daqp"), default="osqp", help="LMPC")
+    parser.add_argument(
+        "--qp-solver",
+        choices=("osqp", "daqp", "daqp-ldp"),
+        default="osqp",
+        help="LMPC: OSQP, DAQP, or DAQP given the LDP (DAQPForm.LDP)",
+    )
     parser.add_argument(
         "--advance", action="store_true", help="LMPC: prepare_next after each step (untimed)"
     )

@@ -239,7 +239,7 @@ class DAQPWorkspace:
         own working set (``KEPT``); zero duals (no plan) start cold in both modes."""
         del x  # an active-set method starts from a working set, not a point
         mode = self.settings.warm_start_mode
-        if mode is DAQPWarmStart.SHIFTED or not np.any(y):
+        if mode is DAQPWarmStart.SHIFTED or not y.any():  # ndarray.any: no wrapper (~2 µs)
             self._sense = self.condensed.active_set(y)
         elif mode is DAQPWarmStart.COLD:
             self.reset_rho()
@@ -291,4 +291,4 @@ class DAQPWorkspace:
         if self._time_cap > 0.0:
             left = min(left, self._time_cap)
         self._settings["time_limit"] = left
-        self._model.settings = self._settings
+        self._model.settings = {"time_limit": left}  # DAQP sets the keys given (~2 µs less)

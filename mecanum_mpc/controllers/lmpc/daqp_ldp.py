@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 
 from mecanum_mpc.controllers.daqp_workspace import DAQPSettings, DAQPWorkspace
 from mecanum_mpc.controllers.lmpc.condensed import CondensedQP
+from mecanum_mpc.controllers.lmpc.deferred_plan import DeferredOutcome
 from mecanum_mpc.controllers.osqp_workspace import SolveOutcome
 
 FloatArray = NDArray[np.float64]
@@ -134,7 +135,10 @@ class DAQPLDPWorkspace(DAQPWorkspace):
         kb = self._M @ kv
         kb[cqp.n_w :] -= cqp._g_x0
         x0 = self._lo[: cqp.nx].copy()
-        self._base = (self._v.copy(), self._bu.copy(), self._bl.copy(), x0, kv, kb)
+        # v's and the bounds' sensitivities stacked: one product per shift, into a buffer.
+        k = np.vstack([kv, kb])
+        self._shift = np.empty(k.shape[0])
+        self._base = (self._v.copy(), self._bu.copy(), self._bl.copy(), x0, k)
 
     def update_initial_state(self, q: FloatArray, l: FloatArray, u: FloatArray) -> None:  # noqa: E741
         """The kept vectors (:meth:`keep_vectors`) with only the initial state's rows of l
@@ -143,16 +147,17 @@ class DAQPLDPWorkspace(DAQPWorkspace):
         del q, u  # q is the kept one; the initial rows' l = u
         if self._base is None:
             raise RuntimeError("keep_vectors must be called before update_initial_state")
-        v0, bu0, bl0, x0, kv, kb = self._base
-        delta = l[: self.condensed.nx] - x0
-        shift = kb @ delta
-        np.add(bu0, shift, out=self._bu)
-        np.add(bl0, shift, out=self._bl)
-        np.add(v0, kv @ delta, out=self._v)
+        v0, bu0, bl0, x0, k = self._base
+        shift = self._shift
+        np.matmul(k, l[: self.condensed.nx] - x0, out=shift)
+        n_w = v0.size
+        np.add(v0, shift[:n_w], out=self._v)
+        np.add(bu0, shift[n_w:], out=self._bu)
+        np.add(bl0, shift[n_w:], out=self._bl)
         self._lo = l
 
     # Solve -------------------------------------------------------------------------------------
-    def solve(self) -> SolveOutcome:
+    def solve(self) -> SolveOutcome | DeferredOutcome:
         """Hand DAQP the LDP's bounds of the last update (M after a re-linearisation, and the
         warm start) and solve; w = R⁻¹·(u − v). An initial working set DAQP cannot factor
         (exit −6) is dropped and the solve repeated cold."""
@@ -166,6 +171,5 @@ class DAQPLDPWorkspace(DAQPWorkspace):
         x, flag, iterations, solve_time, lam = self._solve_daqp(data)
         x -= self._v
         w = self._rinv @ x
-        z = cqp.primal(w, self._lo)
-        y = cqp.inequality_duals(lam)
-        return SolveOutcome(flag, iterations, solve_time, z, y)
+        # z̃ and y computed when read (lmpc.deferred_plan): the feedback step needs w alone.
+        return cqp.outcome(flag, iterations, solve_time, w, self._lo, lam)

@@ -5,7 +5,9 @@ and what one step's solve leaves for the next: the warm start, the stored plan, 
 applied voltage, the fallback count and the step budget. The controller writes the step's QP
 data (:class:`~mecanum_mpc.controllers.lmpc.qp_data.LMPCQPData`) and hands the vectors to
 :meth:`SolveChain.run`, which returns the step's
-:class:`~mecanum_mpc.controllers.base.ControlResult`.
+:class:`~mecanum_mpc.controllers.base.ControlResult`. What a solve leaves for the next and
+the prepared solves' bookkeeping (step 0, advances, the feedback phase) are its base
+:class:`~mecanum_mpc.controllers.lmpc.chain_state.ChainState`'s.
 
 Accuracy. OSQP's relative tolerance is relative to the largest entry of q, A'y and Pz; the
 slack's L1 price (1e3) used to be that entry, so eps_rel = 1e-3 allowed a dual residual ~1
@@ -36,7 +38,6 @@ back, so a run does not depend on the one before.
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
@@ -51,7 +52,13 @@ from mecanum_mpc.controllers.base import (
 from mecanum_mpc.controllers.budget import StepBudget
 from mecanum_mpc.controllers.daqp_workspace import DAQP_STATUS, DAQPSettings, DAQPWorkspace
 from mecanum_mpc.controllers.fallback import CheckedFallback
+from mecanum_mpc.controllers.lmpc.chain_state import _CHECKED, ChainState
 from mecanum_mpc.controllers.lmpc.config import LMPCSolveError
+from mecanum_mpc.controllers.lmpc.deferred_plan import (
+    DeferredOutcome,
+    PlanStates,
+    finite_solution,
+)
 from mecanum_mpc.controllers.lmpc.eqp_start import (
     EqualityStart,
     StartPoint,
@@ -71,12 +78,7 @@ FloatArray = NDArray[np.float64]
 
 __all__ = ["SolveChain"]
 
-# Statuses whose iterate is used after a model check: low accuracy, or stopped by a cap.
-_CHECKED = (SolverStatus.SOLVED_INACCURATE, SolverStatus.MAX_ITER, SolverStatus.TIME_LIMIT)
 _CAPPED = (SolverStatus.MAX_ITER, SolverStatus.TIME_LIMIT)
-# What an advance (prepare_next) replaces and a dropped one restores; u_prev and the fallback
-# count (first) come back in any case: the advance applies no voltage and is no step.
-_ADVANCE_KEPT = ("u_prev", "fallback_count", "z_ws", "y_ws", "_plan", "_plan_age", "x_pred")
 
 
 def _same_data(a: tuple[FloatArray, ...], b: tuple[FloatArray, ...]) -> bool:
@@ -84,7 +86,7 @@ def _same_data(a: tuple[FloatArray, ...], b: tuple[FloatArray, ...]) -> bool:
     return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
 
 
-class SolveChain:
+class SolveChain(ChainState):
     """Warm start → solve → accept / check → fallback → result, and what it keeps between steps.
 
     Parameters
@@ -138,6 +140,7 @@ class SolveChain:
     def reset(self) -> None:
         """Forget warm starts, the stored plan, the fallback count and the last voltage; set
         OSQP's adapted ρ back (a run does not depend on the one before)."""
+        self._lazy: tuple[DeferredOutcome, PlanStates] | None = None
         self.fallback_count = 0
         self.u_prev = np.zeros(self.nu)
         self._plan: FloatArray | None = None
@@ -166,76 +169,6 @@ class SolveChain:
             # Factorises the KKT matrix at rest (the A of a start at rest) and runs its path.
             self.eqp.start(self.layout.a_data(), q, lo, hi)
         self.solver.solve()
-
-    # Step 0 prepared before the clock -----------------------------------------------------------
-    def begin_prepare(self) -> tuple[FloatArray, int]:
-        """Start preparing step 0 from a cold start; returns what the preparation must not
-        change (the last voltage and the fallback count) for :meth:`end_prepare`."""
-        self.z_ws = self.y_ws = self._plan = self.x_pred = None
-        self._plan_age, self._ws_current, self._prepared = 0, False, None
-        self._preparing = True
-        return self.u_prev, self.fallback_count
-
-    def end_prepare(self, result: ControlResult, kept: tuple[FloatArray, int]) -> None:
-        """Keep the prepared solve for step 0 if it is accurate, else drop it."""
-        self._preparing = False
-        self.u_prev, self.fallback_count = kept
-        if result.status is SolverStatus.SOLVED and result.fallback is FallbackKind.NONE:
-            # The plan starts at step 0: a fallback there takes its input 0 (age −1 + 1). No
-            # stored trajectory for LTV: step 0 linearises at the measurement, as unprepared.
-            self._ws_current, self._plan_age, self.x_pred = True, -1, None
-        else:
-            self.z_ws = self.y_ws = self._plan = self.x_pred = self._prepared = None
-            self._plan_age = 0
-
-    def abort_prepare(self) -> None:
-        """The preparation raised: no longer preparing."""
-        self._preparing = False
-
-    # The next step prepared after the voltage is applied (LinearMPC.prepare_next) ------------
-    def begin_advance(self) -> tuple:
-        """Start solving the next step's QP at the predicted state, warm-started as a step
-        would be; returns what must be restored if the advance is dropped (:meth:`end_advance`).
-        """
-        kept = tuple(getattr(self, name) for name in _ADVANCE_KEPT)
-        self._prepared, self._preparing = None, True
-        return kept
-
-    def end_advance(
-        self, result: ControlResult, kept: tuple, *, keep_iterate: bool = False
-    ) -> bool:
-        """Keep an accurate advance as the next step's own warm start (as a prepared step 0:
-        unshifted, its x_0 the measurement); otherwise restore what it replaced. True if kept.
-
-        ``keep_iterate`` (an advance the step budget stopped, ``LinearMPC.prepare_next``): a
-        finite iterate of an inaccurate or capped advance is kept as the warm start only; the
-        last step's plan, its age and trajectory come back (a fallback takes that plan's next
-        input), and the next step solves anew from the iterate, on the rows the advance wrote.
-        """
-        self._preparing = False
-        self.u_prev, self.fallback_count = kept[0], kept[1]
-        if result.status is SolverStatus.SOLVED and result.fallback is FallbackKind.NONE:
-            self._ws_current, self._plan_age, self.x_pred = True, -1, None
-            return True
-        solve = None if self._prepared is None else self._prepared[1]
-        self.abort_advance(kept)
-        usable = keep_iterate and solve is not None and result.status in _CHECKED
-        if usable and math.isfinite(np.add.reduce(solve.x)):
-            self.z_ws, self.y_ws, self._ws_current = solve.x, solve.y, True
-            return True
-        return False
-
-    def abort_advance(self, kept: tuple) -> None:
-        """Drop an advance: the warm start, plan and stored trajectory it replaced come back."""
-        self._preparing, self._prepared, self._ws_current = False, None, False
-        for name, value in zip(_ADVANCE_KEPT, kept, strict=True):
-            setattr(self, name, value)
-
-    def cancel_advance(self) -> None:
-        """A prepared plan that no step used (the supervisor braked instead): it is now the
-        last step's plan, shifted like any other."""
-        if self._ws_current:
-            self._ws_current, self._plan_age, self._prepared = False, 0, None
 
     # One step -----------------------------------------------------------------------------------
     def run(
@@ -274,45 +207,6 @@ class SolveChain:
             res = self._solve(cold=self.z_ws is None, start=start)
         return self._outcome(time_s, x0, load_torque, res, start)
 
-    @property
-    def holds_prepared(self) -> bool:
-        """Whether the solver holds an accurate advance's QP and solve that the next step may
-        start from (``prepare_next`` kept its plan, :meth:`end_advance`)."""
-        prepared = self._prepared
-        return self._ws_current and prepared is not None and prepared[1] is not None
-
-    def run_prepared(
-        self,
-        time_s: float,
-        x0: FloatArray,
-        load_torque: FloatArray,
-        q: FloatArray,
-        lo: FloatArray,
-        hi: FloatArray,
-        start: float,
-    ) -> ControlResult:
-        """:meth:`run` for the QP of the advance the solver holds (:attr:`holds_prepared`)
-        with only the initial state's rows of ``lo``, ``hi`` new (the controller checked that
-        ``q``, A and every other bound are the advance's, ``LinearMPC.step``): the solver gets
-        the new initial state (``update_initial_state``), the solve starts from the advance's
-        plan with x_0 the measurement (as :meth:`run` starts it), and an initial state equal
-        to the advance's takes the advance's solve (as :meth:`run`, whose data are then
-        identical). Raises ``RuntimeError`` when no advance is held."""
-        if not self.holds_prepared:
-            raise RuntimeError("run_prepared needs an advance the chain holds")
-        (_, lo_prep, _, _), solve = self._prepared
-        self._prepared = None
-        solver = self.solver
-        solver.set_time_limit(self._time_limit(self.budget.solver_limit(start)))
-        solver.update_initial_state(q, lo, hi)
-        nx = self.nx
-        if lo[:nx].tobytes() == lo_prep[:nx].tobytes():
-            res = solve._replace(iterations=0, solve_time_s=0.0)
-        else:
-            self._start_prepared(x0)
-            res = solver.solve()
-        return self._outcome(time_s, x0, load_torque, res, start)
-
     def _outcome(
         self,
         time_s: float,
@@ -326,7 +220,7 @@ class SolveChain:
         if res is not None:
             status = self._status_map.get(res.status, SolverStatus.NUMERICAL_ERROR)
             solve_time, iterations = res.solve_time_s, res.iterations
-            if not math.isfinite(np.add.reduce(res.x)):  # ndarray.sum without its wrapper
+            if not finite_solution(res):
                 status, res = SolverStatus.NUMERICAL_ERROR, None
         else:
             status, solve_time, iterations = SolverStatus.NUMERICAL_ERROR, 0.0, 0
@@ -479,9 +373,17 @@ class SolveChain:
     ) -> ControlResult:
         """Apply the first input of a solve (accurate, or checked: ``kind`` CAPPED_SOLVE for
         an iterate stopped by a cap, which counts as a fallback)."""
-        x_pred, u_pred = self.data.unpack(res.x)
-        self.z_ws, self.y_ws, self._ws_current = res.x, res.y, False
-        self.x_pred = x_pred
+        if type(res) is DeferredOutcome:
+            # The plan's states and the duals are computed when read (lmpc.deferred_plan):
+            # by the next step's warm start, a fallback, prepare_next or the result's reader.
+            u_pred = self.data.condensed_inputs(res.w)
+            x_pred = states = PlanStates(self.data, res)
+            self._lazy = (res, states)
+        else:
+            x_pred, u_pred = self.data.unpack(res.x)
+            self.z_ws, self.y_ws, self.x_pred = res.x, res.y, x_pred
+            states = None
+        self._ws_current = False
         self._plan, self._plan_age = u_pred, 0
         if kind is not FallbackKind.NONE:
             self.fallback_count += 1
@@ -491,6 +393,7 @@ class SolveChain:
         # The plan's friction effort is a diagnostic: computed when the record's field is read.
         return DeferredEffortResult.deferred(
             self.data.deferred_effort(x_pred, u_pred),
+            states=states,
             voltages=voltages,
             status=status,
             solve_time_s=solve_time,
@@ -498,7 +401,7 @@ class SolveChain:
             iterations=iterations,
             fallback=kind,
             fallback_count=self.fallback_count,
-            predicted_states=x_pred,
+            predicted_states=None if states is not None else x_pred,
             predicted_inputs=u_pred,
             planned_voltages=u_pred[0].copy(),
         )
