@@ -171,12 +171,18 @@ class DAQPWorkspace:
         self.condensed = condensed
         self.settings = settings
         condensed.relinearize(a_data)
-        f, bu, bl = condensed.vectors(q, lo, hi)
         self._model = daqp.Model()
-        flag, _ = self._model.setup(condensed.H, f, condensed.G, bu, bl)
+        self._setup(*condensed.vectors(q, lo, hi))
+        self._configure(lo)
+
+    def _setup(self, f: FloatArray, upper: FloatArray, lower: FloatArray) -> None:
+        """DAQP's setup on the condensed QP with its first vectors (f and the general
+        bounds); an LDP workspace (:mod:`~mecanum_mpc.controllers.daqp_ldp_base`) sets up its
+        LDP instead."""
+        cqp = self.condensed
+        flag, _ = self._model.setup(cqp.H, f, cqp.G, upper, lower)
         if flag < 0:
             raise ValueError(f"DAQP's setup of the condensed QP failed (exit flag {flag})")
-        self._configure(lo)
 
     def _configure(self, lo: FloatArray) -> None:
         """After DAQP's setup: its settings from :attr:`settings`, no time limit, no pending

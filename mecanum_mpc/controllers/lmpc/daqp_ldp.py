@@ -26,25 +26,21 @@ and the solve chain falls back.
 
 from __future__ import annotations
 
-import daqp
 import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-from mecanum_mpc.controllers.daqp_workspace import DAQPSettings, DAQPWorkspace
-from mecanum_mpc.controllers.lmpc.condensed import CondensedQP
+from mecanum_mpc.controllers.daqp_ldp_base import LDPWorkspace
 from mecanum_mpc.controllers.lmpc.deferred_plan import DeferredOutcome
-from mecanum_mpc.controllers.osqp_workspace import SolveOutcome
 
 FloatArray = NDArray[np.float64]
 
 __all__ = ["DAQPLDPWorkspace"]
 
-_NONCONVEX = -5  # DAQP's EXIT_NONCONVEX: mapped to NUMERICAL_ERROR by the chain
 
-
-class DAQPLDPWorkspace(DAQPWorkspace):
-    """:class:`DAQPWorkspace` on the LDP of the condensed QP (module docstring); the same calls.
+class DAQPLDPWorkspace(LDPWorkspace):
+    """:class:`~mecanum_mpc.controllers.daqp_ldp_base.LDPWorkspace` on the LDP of the condensed
+    QP (module docstring); the calls of :class:`DAQPWorkspace`.
 
     Parameters
     ----------
@@ -58,42 +54,18 @@ class DAQPLDPWorkspace(DAQPWorkspace):
     ValueError : the condensed H is not positive definite, or DAQP's setup fails
     """
 
-    def __init__(
-        self,
-        condensed: CondensedQP,
-        q: FloatArray,
-        lo: FloatArray,
-        hi: FloatArray,
-        a_data: FloatArray,
-        settings: DAQPSettings,
-    ) -> None:
-        self.condensed = condensed
-        self.settings = settings
-        n_w, m = condensed.n_w, condensed.n_w + condensed.n_general
-        self._M = np.zeros((m, n_w))
+    def _allocate(self, n_w: int, m: int) -> None:
+        """v = R⁻ᵀ·f (n_w,) and M·v (m,)."""
         self._v = np.zeros(n_w)
         self._mv = np.zeros(m)
-        self._bu = np.zeros(m)
-        self._bl = np.zeros(m)
-        self._base: tuple[FloatArray, ...] | None = None
-        condensed.relinearize(a_data)
-        if not self._factor():
-            raise ValueError("the condensed QP's Hessian is not positive definite")
-        self._ldp_vectors(*condensed.vectors(q, lo, hi))
-        self._model = daqp.Model()
-        flag, _ = self._model.setup(np.eye(n_w), None, self._M, self._bu, self._bl)
-        if flag < 0:
-            raise ValueError(f"DAQP's setup of the condensed LDP failed (exit flag {flag})")
-        self._configure(lo)
 
     # At a re-linearisation -------------------------------------------------------------------
-    def _factor(self) -> bool:
+    def _factorise(self) -> bool:
         """R⁻¹ and M = [R⁻¹; G·R⁻¹] of the condensed H and G; False when H = RᵀR fails."""
         cqp = self.condensed
         try:
             lower = np.linalg.cholesky(cqp.H)
         except np.linalg.LinAlgError:
-            self._rinv = None
             return False
         n_w = cqp.n_w
         rinv = scipy.linalg.solve_triangular(lower.T, np.eye(n_w), lower=False)
@@ -101,19 +73,7 @@ class DAQPLDPWorkspace(DAQPWorkspace):
         M = self._M
         M[:n_w] = rinv
         np.matmul(cqp.G, rinv, out=M[n_w:])
-        self._base = None
         return True
-
-    def update(self, q: FloatArray, l: FloatArray, u: FloatArray, ax: FloatArray | None) -> None:  # noqa: E741
-        """The sparse QP's new vectors (and values of A, a re-linearisation: condensed and
-        factorised here); DAQP gets them at :meth:`solve`."""
-        cqp = self.condensed
-        if ax is not None:
-            cqp.relinearize(ax)
-            self._matrices = self._factor()
-        self._lo = l
-        if self._rinv is not None:
-            self._ldp_vectors(*cqp.vectors(q, l, u))
 
     def _ldp_vectors(self, f: FloatArray, upper: FloatArray, lower: FloatArray) -> None:
         """v = R⁻ᵀ·f and the LDP's bounds b + M·v."""
@@ -128,7 +88,7 @@ class DAQPLDPWorkspace(DAQPWorkspace):
         prepared) and their sensitivities to x̃_0 as the base of :meth:`update_initial_state`:
         δv = R⁻ᵀ·[(Q̃T)ᵀ·Φ; 0]·δ, δb = M·δv − [0; Ã_ix·Φ]·δ."""
         cqp = self.condensed
-        if self._rinv is None:
+        if not self._factored:
             self._base = None
             return
         kv = self._rinv_t[:, : cqp.n_u] @ cqp._f_x0  # (n_w, nx)
@@ -157,19 +117,16 @@ class DAQPLDPWorkspace(DAQPWorkspace):
         self._lo = l
 
     # Solve -------------------------------------------------------------------------------------
-    def solve(self) -> SolveOutcome | DeferredOutcome:
-        """Hand DAQP the LDP's bounds of the last update (M after a re-linearisation, and the
-        warm start) and solve; w = R⁻¹·(u − v). An initial working set DAQP cannot factor
-        (exit −6) is dropped and the solve repeated cold."""
-        cqp = self.condensed
-        if self._rinv is None:  # no factorisation of this H: no QP to solve
-            nan = np.full(cqp.layout.n, np.nan)
-            return SolveOutcome(_NONCONVEX, 0, 0.0, nan, np.zeros(cqp.layout.m))
-        data: dict[str, NDArray] = {"bupper": self._bu, "blower": self._bl}
-        if self._matrices:
-            data["A"] = self._M
-        x, flag, iterations, solve_time, lam = self._solve_daqp(data)
-        x -= self._v
-        w = self._rinv @ x
-        # z̃ and y computed when read (lmpc.deferred_plan): the feedback step needs w alone.
-        return cqp.outcome(flag, iterations, solve_time, w, self._lo, lam)
+    def _sparse_shape(self) -> tuple[int, int]:
+        """The layout's (variables, rows)."""
+        layout = self.condensed.layout
+        return layout.n, layout.m
+
+    def _outcome(
+        self, u: FloatArray, flag: int, iterations: int, solve_time: float, lam: FloatArray
+    ) -> DeferredOutcome:
+        """w = R⁻¹·(u − v); z̃ and y computed when read (lmpc.deferred_plan): the feedback
+        step needs w alone."""
+        u -= self._v
+        w = self._rinv @ u
+        return self.condensed.outcome(flag, iterations, solve_time, w, self._lo, lam)

@@ -40,12 +40,11 @@ model until the next re-linearisation: its solves report DAQP's non-convex flag
 
 from __future__ import annotations
 
-import daqp
 import numpy as np
 import scipy.linalg.lapack as lapack
 from numpy.typing import NDArray
 
-from mecanum_mpc.controllers.daqp_workspace import DAQPSettings, DAQPWorkspace
+from mecanum_mpc.controllers.daqp_ldp_base import LDPWorkspace
 from mecanum_mpc.controllers.nmpc.rti_condensing import RTICondensing
 from mecanum_mpc.controllers.osqp_workspace import SolveOutcome
 
@@ -53,8 +52,6 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 __all__ = ["RTILDPWorkspace", "ldp_split"]
-
-_NONCONVEX = -5  # DAQP's EXIT_NONCONVEX: mapped to NUMERICAL_ERROR by the chain
 
 
 def ldp_split(condensing: RTICondensing) -> tuple[IntArray, IntArray]:
@@ -70,9 +67,10 @@ def ldp_split(condensing: RTICondensing) -> tuple[IntArray, IntArray]:
     return np.flatnonzero(coupled), np.flatnonzero(~coupled)
 
 
-class RTILDPWorkspace(DAQPWorkspace):
-    """:class:`DAQPWorkspace` on the structured LDP of the RTI's condensed QP (module
-    docstring); the same calls, plus :meth:`shift_x0` for the feedback phase.
+class RTILDPWorkspace(LDPWorkspace):
+    """:class:`~mecanum_mpc.controllers.daqp_ldp_base.LDPWorkspace` on the structured LDP of
+    the RTI's condensed QP (module docstring); the calls of :class:`DAQPWorkspace`, plus
+    :meth:`shift_x0` for the feedback phase.
 
     Parameters
     ----------
@@ -86,47 +84,23 @@ class RTILDPWorkspace(DAQPWorkspace):
     ValueError : the condensed H is not positive definite, or DAQP's setup fails
     """
 
-    def __init__(
-        self,
-        condensing: RTICondensing,
-        q: FloatArray,
-        lo: FloatArray,
-        hi: FloatArray,
-        a_data: FloatArray,
-        settings: DAQPSettings,
-    ) -> None:
-        self.condensed = condensing
-        self.settings = settings
-        self._dense, self._diag = ldp_split(condensing)
-        n_w, m = condensing.n_w, condensing.n_w + condensing.n_general
-        self._M = np.zeros((m, n_w))
+    def _allocate(self, n_w: int, m: int) -> None:
+        """The split (D, S) of the variables, x = H⁻¹·f (n_w,) and the feedback's maps."""
+        self._dense, self._diag = ldp_split(self.condensed)
         self._x = np.zeros(n_w)  # H⁻¹·f, in the condensed variables' order
-        self._bu, self._bl = np.zeros(m), np.zeros(m)
-        self._base: tuple[FloatArray, ...] | None = None
         self._shift: tuple[FloatArray, FloatArray] | None = None
-        condensing.relinearize(a_data)
-        if not self._factor():
-            raise ValueError("the condensed QP's Hessian is not positive definite")
-        self._ldp_vectors(*condensing.vectors(q, lo, hi))
-        self._model = daqp.Model()
-        flag, _ = self._model.setup(np.eye(n_w), None, self._M, self._bu, self._bl)
-        if flag < 0:
-            raise ValueError(f"DAQP's setup of the condensed LDP failed (exit flag {flag})")
-        self._configure(lo)
 
     # At a re-linearisation -------------------------------------------------------------------
-    def _factor(self) -> bool:
+    def _factorise(self) -> bool:
         """R_D⁻¹, r_S and M of the condensed H and G (and the feedback's maps); False when a
         block of H is not positive definite."""
         cqp, dense, diag = self.condensed, self._dense, self._diag
         lower, info = lapack.dpotrf(cqp.H[np.ix_(dense, dense)], lower=1, clean=1)
         h_s = cqp.H[diag, diag]
         if info != 0 or not np.all(h_s > 0.0):
-            self._rd_inv = None
             return False
         linv, info = lapack.dtrtri(lower, lower=1)
         if info != 0:
-            self._rd_inv = None
             return False
         rd_inv = linv.T  # R_D⁻¹ (upper triangular): R_D = Lᵀ
         r_s = 1.0 / np.sqrt(h_s)
@@ -140,7 +114,6 @@ class RTILDPWorkspace(DAQPWorkspace):
         np.multiply(cqp.G[:, diag], r_s, out=M[n_w:, nd:])
         if cqp.can_shift_x0:
             self._x0_maps()
-        self._base = None
         return True
 
     def _solve_h(self, rhs: FloatArray) -> FloatArray:
@@ -162,17 +135,6 @@ class RTILDPWorkspace(DAQPWorkspace):
         k[cqp.n_w :] -= cqp._g_x0
         self._shift = (x_map, k)
 
-    def update(self, q: FloatArray, l: FloatArray, u: FloatArray, ax: FloatArray | None) -> None:  # noqa: E741
-        """The sparse QP's new vectors (and values of A, a re-linearisation: condensed and
-        factorised here); DAQP gets them at :meth:`solve`."""
-        cqp = self.condensed
-        if ax is not None:
-            cqp.relinearize(ax)
-            self._matrices = self._factor()
-        self._lo = l
-        if self._rd_inv is not None:
-            self._ldp_vectors(*cqp.vectors(q, l, u))
-
     def _ldp_vectors(self, f: FloatArray, upper: FloatArray, lower: FloatArray) -> None:
         """x = H⁻¹·f and the LDP's bounds b + [x; G·x], kept as the base of :meth:`shift_x0`."""
         n_w = self.condensed.n_w
@@ -192,7 +154,7 @@ class RTILDPWorkspace(DAQPWorkspace):
         same data to rounding (``RTICondensing.shift_x0``)."""
         cqp = self.condensed
         cqp.shift_x0(dx0)
-        if self._rd_inv is None:
+        if not self._factored:
             return
         if self._base is None or self._shift is None:
             raise RuntimeError("shift_x0 needs an update of this factorisation first")
@@ -204,18 +166,15 @@ class RTILDPWorkspace(DAQPWorkspace):
         np.add(x0, x_map @ dx0, out=self._x)
 
     # Solve -------------------------------------------------------------------------------------
-    def solve(self) -> SolveOutcome:
-        """Hand DAQP the LDP's bounds of the last update or shift (M after a
-        re-linearisation, and the warm start) and solve; w = R⁻¹·u − x. An initial working set
-        DAQP cannot factor (exit −6) is dropped and the solve repeated cold."""
-        cqp = self.condensed
-        if self._rd_inv is None:  # no factorisation of this H: no QP to solve
-            return SolveOutcome(_NONCONVEX, 0, 0.0, np.full(cqp.n, np.nan), np.zeros(cqp.m))
-        data: dict[str, NDArray] = {"bupper": self._bu, "blower": self._bl}
-        if self._matrices:
-            data["A"] = self._M
-        u, flag, iterations, solve_time, lam = self._solve_daqp(data)
-        nd = self._dense.size
+    def _sparse_shape(self) -> tuple[int, int]:
+        """The condensing's sparse QP's (variables, rows)."""
+        return self.condensed.n, self.condensed.m
+
+    def _outcome(
+        self, u: FloatArray, flag: int, iterations: int, solve_time: float, lam: FloatArray
+    ) -> SolveOutcome:
+        """w = R⁻¹·u − x (R block diagonal), its plan z̃ and the sparse QP's duals."""
+        cqp, nd = self.condensed, self._dense.size
         w = np.empty(cqp.n_w)
         w[self._dense] = self._rd_inv @ u[:nd]
         w[self._diag] = self._r_s * u[nd:]
