@@ -15,13 +15,11 @@ Run: ``python benchmarks/compare_rti_daqp_trees.py /work/main . [--duration 4]
 from __future__ import annotations
 
 import argparse
-import os
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
+from compare_voltages import record_trees  # the sibling script's: a fresh process per tree
 
 
 def record(out: Path, duration_s: float, scenarios: list[str]) -> None:
@@ -80,16 +78,7 @@ def main() -> None:
         "--scenarios", nargs="+", default=["paper_step", "aggressive", "spin_translate"]
     )
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        data = []
-        for i, tree in enumerate(args.trees):
-            out = Path(tmp) / f"{i}.npz"
-            env = dict(os.environ, PYTHONPATH=str(tree.resolve()), OMP_NUM_THREADS="1")
-            cmd = [sys.executable, str(Path(__file__).resolve()), "_record", str(out)]
-            cmd += [str(args.duration), ",".join(args.scenarios)]
-            subprocess.run(cmd, env=env, cwd=tree, check=True)
-            with np.load(out) as f:
-                data.append({k: f[k] for k in f.files})
+    data = record_trees(Path(__file__), args.trees, [str(args.duration), ",".join(args.scenarios)])
     compare(data[0], data[1])
 
 

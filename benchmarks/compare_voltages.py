@@ -91,6 +91,21 @@ def compare(a: dict, b: dict, tol: float) -> None:
     )
 
 
+def record_trees(script: Path, trees: list[Path], args: list[str]) -> list[dict[str, np.ndarray]]:
+    """Each tree's record: ``script _record OUT *args`` in a fresh process of that tree
+    (PYTHONPATH and the working directory the tree, one OpenMP thread), its arrays loaded."""
+    with tempfile.TemporaryDirectory() as tmp:
+        data = []
+        for i, tree in enumerate(trees):
+            out = Path(tmp) / f"{i}.npz"
+            env = dict(os.environ, PYTHONPATH=str(tree.resolve()), OMP_NUM_THREADS="1")
+            cmd = [sys.executable, str(script.resolve()), "_record", str(out), *args]
+            subprocess.run(cmd, env=env, cwd=tree, check=True)
+            with np.load(out) as f:
+                data.append({k: f[k] for k in f.files})
+    return data
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("trees", nargs=2, type=Path, help="two source trees: before, after")
@@ -98,16 +113,8 @@ def main() -> None:
     parser.add_argument("--tol", type=float, default=1e-9, help="report differences above [V]")
     parser.add_argument("--ipopt", action="store_true", help="NMPC-IPOPT too (slow)")
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        data = []
-        for i, tree in enumerate(args.trees):
-            out = Path(tmp) / f"{i}.npz"
-            env = dict(os.environ, PYTHONPATH=str(tree.resolve()), OMP_NUM_THREADS="1")
-            cmd = [sys.executable, str(Path(__file__).resolve()), "_record", str(out)]
-            extra = ["ipopt"] if args.ipopt else []
-            subprocess.run([*cmd, str(args.duration), *extra], env=env, cwd=tree, check=True)
-            with np.load(out) as f:
-                data.append({k: f[k] for k in f.files})
+    extra = ["ipopt"] if args.ipopt else []
+    data = record_trees(Path(__file__), args.trees, [str(args.duration), *extra])
     compare(data[0], data[1], args.tol)
 
 
