@@ -100,7 +100,6 @@ from mecanum_mpc.controllers.nmpc.solve_chain import (  # re-exported: export/rt
 from mecanum_mpc.controllers.nmpc.solver_thread import IpoptThread
 from mecanum_mpc.controllers.nmpc.solvers import (
     IterationDeadline,
-    _Solution,
     build_ipopt,
     terminal_riccati_weight,
 )
@@ -234,6 +233,9 @@ class NonlinearMPC:
             jit_dir=self._jit_dir,
         )
         self._chain.ipopt_deadline = getattr(self, "_ipopt_deadline", None)
+        # The step's solve (``at``: the measured state and load torques its checked fallback
+        # is prepared from during an IPOPT call); an attribute, so that tests can replace it.
+        self._solve = self._chain.solve
         if self._ipopt is not None:
             # IPOPT runs on a thread of its own, so that a step returns within its budget
             # (solve_chain); stopped by close(), or when the controller is collected.
@@ -505,17 +507,6 @@ class NonlinearMPC:
             predicted_inputs=plan,
             planned_voltages=plan[0].copy(),
         )
-
-    def _solve(
-        self,
-        guess: FloatArray,
-        p: FloatArray,
-        start: float,
-        at: tuple[FloatArray, FloatArray] | None = None,
-    ) -> _Solution:
-        """The step's solve (:meth:`NMPCSolveChain.solve`; ``at``: the measured state and
-        load torques its checked fallback is prepared from during an IPOPT call)."""
-        return self._chain.solve(guess, p, start, at)
 
     # Inputs ------------------------------------------------------------------------------
     def _measured_state(self, measurement: Measurement) -> FloatArray:
