@@ -31,9 +31,11 @@ from mecanum_mpc.controllers.nmpc import NMPCConfig, NMPCSolver, NonlinearMPC, R
 from mecanum_mpc.controllers.qp_solver import QPSolver
 from mecanum_mpc.controllers.tuning import MPCTuning
 from mecanum_mpc.export import export_controller
+from mecanum_mpc.export.rti_example import MEASUREMENT_C, PLANT_BUFFERS_C, PLANT_STEP_C
 from mecanum_mpc.platform_file import resolve_platform
 
-DRIVER = r"""
+DRIVER = (
+    r"""
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -61,37 +63,26 @@ static void reference(int k)
 int main(int argc, char **argv)
 {
     int steps = argc > 1 ? atoi(argv[1]) : 200, k, i, prepared = 0;
-    static const casadi_real *arg[MM_RTI_SZ_ARG];
-    static casadi_real *res[MM_RTI_SZ_RES], w[MM_RTI_SZ_W > 0 ? MM_RTI_SZ_W : 1];
-    static casadi_int iw[MM_RTI_SZ_IW > 0 ? MM_RTI_SZ_IW : 1];
-    double x[MM_RTI_N_STATES] = {0}, x_next[MM_RTI_N_STATES], load[NU] = {0}, residual;
-    double measurement[2 * NU];
+"""
+    + PLANT_BUFFERS_C
+    + r"""    double measurement[2 * NU];
     mm_rti_result r, p;
     if (mm_rti_init() != MM_RTI_OK) return 1;
     for (k = 0; k < steps; ++k) {
-#if MM_RTI_BODY_COORDINATES
-        for (i = 0; i < NU; ++i) {
-            int j;
-            measurement[i] = 0.0;
-            for (j = 0; j < 3; ++j) measurement[i] += mm_rti_speed_matrix[3 * i + j] * x[j];
-            measurement[NU + i] = x[3 + i];
-        }
-#else
-        memcpy(measurement, x, sizeof measurement);
-#endif
-        reference(k);
+"""
+    + MEASUREMENT_C
+    + r"""        reference(k);
         if (mm_rti_step(measurement, &r) != MM_RTI_OK) return 2;
-        arg[0] = x; arg[1] = r.voltages; arg[2] = load;
-        res[0] = x_next; res[1] = &residual;
-        if (mm_rti_check_step(arg, res, iw, w, 0)) return 3;
-        memcpy(x, x_next, sizeof x);
-        reference(k + 1);
+"""
+    + PLANT_STEP_C
+    + r"""        reference(k + 1);
         prepared += mm_rti_prepare_next(&p) == 1;
     }
     printf("steps %d prepared %d last u0 %.6f\n", steps, prepared, r.voltages[0]);
     return 0;
 }
 """
+)
 
 
 def controller(platform: str) -> NonlinearMPC:

@@ -9,7 +9,36 @@ from __future__ import annotations
 
 from pathlib import Path
 
-_EXAMPLE = r"""/* example.c -- the exported RTI in closed loop on its own model (mecanum-mpc).
+# The parts of a closed loop on the controller's own model that ``example.c`` and the
+# benchmarks' drivers (benchmarks/callgrind_rti_daqp.py) share, with the default prefix
+# ``mm_rti`` (write_example renames it): the model check's buffers and the plant state x
+# (declarations in main), the measurement of x (φ = K·ν for n >= 4, then i) and one Radau
+# step of the model check under the result r's voltages (statements in the step loop).
+PLANT_BUFFERS_C = r"""    static const casadi_real *arg[MM_RTI_SZ_ARG];
+    static casadi_real *res[MM_RTI_SZ_RES], w[MM_RTI_SZ_W > 0 ? MM_RTI_SZ_W : 1];
+    static casadi_int iw[MM_RTI_SZ_IW > 0 ? MM_RTI_SZ_IW : 1];
+    double x[MM_RTI_N_STATES] = {0}, x_next[MM_RTI_N_STATES], load[NU] = {0}, residual;
+"""
+MEASUREMENT_C = r"""#if MM_RTI_BODY_COORDINATES
+        /* The plant state is (nu, i); the measured motor speeds are K nu. */
+        for (i = 0; i < NU; ++i) {
+            int j;
+            measurement[i] = 0.0;
+            for (j = 0; j < 3; ++j) measurement[i] += mm_rti_speed_matrix[3 * i + j] * x[j];
+            measurement[NU + i] = x[3 + i];
+        }
+#else
+        memcpy(measurement, x, sizeof measurement);
+#endif
+"""
+PLANT_STEP_C = r"""        arg[0] = x; arg[1] = r.voltages; arg[2] = load;
+        res[0] = x_next; res[1] = &residual;
+        if (mm_rti_check_step(arg, res, iw, w, 0)) return 3;
+        memcpy(x, x_next, sizeof x);
+"""
+
+_EXAMPLE = (
+    r"""/* example.c -- the exported RTI in closed loop on its own model (mecanum-mpc).
  *
  * usage: ./example [steps] [vx m/s] [vy m/s] [omega rad/s]
  * The plant is the controller's model, one Radau IIA step per sample (the model check's
@@ -38,11 +67,9 @@ int main(int argc, char **argv)
     double target[3] = {argc > 2 ? atof(argv[2]) : 0.3, argc > 3 ? atof(argv[3]) : 0.0,
                         argc > 4 ? atof(argv[4]) : 0.0};
     static double velocity[(HOR + 1) * 3], acceleration[HOR * 3];
-    static const casadi_real *arg[MM_RTI_SZ_ARG];
-    static casadi_real *res[MM_RTI_SZ_RES], w[MM_RTI_SZ_W > 0 ? MM_RTI_SZ_W : 1];
-    static casadi_int iw[MM_RTI_SZ_IW > 0 ? MM_RTI_SZ_IW : 1];
-    double x[MM_RTI_N_STATES] = {0}, x_next[MM_RTI_N_STATES], load[NU] = {0}, residual;
-    double measurement[2 * NU], *times;
+"""
+    + PLANT_BUFFERS_C
+    + r"""    double measurement[2 * NU], *times;
     mm_rti_result r;
     if (steps < 1) steps = 1;
     times = (double *)malloc(sizeof(double) * (size_t)steps);
@@ -50,26 +77,15 @@ int main(int argc, char **argv)
     for (k = 0; k <= HOR; ++k) memcpy(velocity + 3 * k, target, sizeof target);
     mm_rti_set_reference(velocity, acceleration);
     for (k = 0; k < steps; ++k) {
-#if MM_RTI_BODY_COORDINATES
-        /* The plant state is (nu, i); the measured motor speeds are K nu. */
-        for (i = 0; i < NU; ++i) {
-            int j;
-            measurement[i] = 0.0;
-            for (j = 0; j < 3; ++j) measurement[i] += mm_rti_speed_matrix[3 * i + j] * x[j];
-            measurement[NU + i] = x[3 + i];
-        }
-#else
-        memcpy(measurement, x, sizeof measurement);
-#endif
-        if (mm_rti_step(measurement, &r) != MM_RTI_OK) return 2;
+"""
+    + MEASUREMENT_C
+    + r"""        if (mm_rti_step(measurement, &r) != MM_RTI_OK) return 2;
         times[k] = r.step_time_s;
         counts[r.status]++;
         fallbacks += r.fallback != MM_RTI_FALLBACK_NONE;
-        arg[0] = x; arg[1] = r.voltages; arg[2] = load;
-        res[0] = x_next; res[1] = &residual;
-        if (mm_rti_check_step(arg, res, iw, w, 0)) return 3;
-        memcpy(x, x_next, sizeof x);
-    }
+"""
+    + PLANT_STEP_C
+    + r"""    }
     printf("last voltages [V]:");
     for (i = 0; i < NU; ++i) printf(" %.4f", r.voltages[i]);
     printf("\nstatuses: solved %d, inaccurate %d, max_iter %d, infeasible %d, "
@@ -83,6 +99,7 @@ int main(int argc, char **argv)
     return 0;
 }
 """
+)
 
 
 def write_example(directory: Path, name: str) -> str:
