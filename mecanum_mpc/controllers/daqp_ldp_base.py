@@ -24,6 +24,7 @@ chain falls back.
 
 from __future__ import annotations
 
+import abc
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -42,7 +43,7 @@ __all__ = ["LDPWorkspace"]
 _NONCONVEX = -5  # DAQP's EXIT_NONCONVEX: mapped to NUMERICAL_ERROR by the chain
 
 
-class LDPWorkspace(DAQPWorkspace):
+class LDPWorkspace(DAQPWorkspace, abc.ABC):
     """:class:`DAQPWorkspace` on an LDP formed here (module docstring); the same calls.
 
     Subclasses implement :meth:`_allocate`, :meth:`_factorise`, :meth:`_ldp_vectors`,
@@ -68,9 +69,9 @@ class LDPWorkspace(DAQPWorkspace):
         if flag < 0:
             raise ValueError(f"DAQP's setup of the condensed LDP failed (exit flag {flag})")
 
+    @abc.abstractmethod
     def _allocate(self, n_w: int, m: int) -> None:
         """The subclass's own buffers (n_w variables, m rows), before the first factorisation."""
-        raise NotImplementedError
 
     # At a re-linearisation -------------------------------------------------------------------
     def _factor(self) -> bool:
@@ -81,9 +82,9 @@ class LDPWorkspace(DAQPWorkspace):
             self._base = None  # a base of the old model does not shift to the new one
         return self._factored
 
+    @abc.abstractmethod
     def _factorise(self) -> bool:
         """The subclass's R⁻¹ and M; False when a factorisation of H fails."""
-        raise NotImplementedError
 
     def update(self, q: FloatArray, l: FloatArray, u: FloatArray, ax: FloatArray | None) -> None:  # noqa: E741
         """The sparse QP's new vectors (and values of A, a re-linearisation: condensed and
@@ -96,9 +97,9 @@ class LDPWorkspace(DAQPWorkspace):
         if self._factored:
             self._ldp_vectors(*cqp.vectors(q, l, u))
 
+    @abc.abstractmethod
     def _ldp_vectors(self, f: FloatArray, upper: FloatArray, lower: FloatArray) -> None:
         """The LDP's bounds b + M·v (and the subclass's v) from the condensed f and bounds."""
-        raise NotImplementedError
 
     # Solve -------------------------------------------------------------------------------------
     def solve(self) -> SolveOutcome | DeferredOutcome:
@@ -115,13 +116,13 @@ class LDPWorkspace(DAQPWorkspace):
         u, flag, iterations, solve_time, lam = self._solve_daqp(data)
         return self._outcome(u, flag, iterations, solve_time, lam)
 
+    @abc.abstractmethod
     def _sparse_shape(self) -> tuple[int, int]:
         """The sparse QP's (variables, rows): the sizes of a solve's z̃ and y."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def _outcome(
         self, u: FloatArray, flag: int, iterations: int, solve_time: float, lam: FloatArray
     ) -> SolveOutcome | DeferredOutcome:
         """The solve's outcome from DAQP's u, exit flag, iterations, solve time [s] and λ:
         w = R⁻¹·(u − v), the plan z̃ and the sparse QP's duals."""
-        raise NotImplementedError
