@@ -37,24 +37,9 @@ lost direction, biased by any payload, load or slip), so tracking would drift wi
 with one driver dead, two wheel torques cannot produce an arbitrary body force, so the
 reference cannot be followed at all. What is left is to stop, with the traction still in hand.
 
-Detection. *Stuck encoder*: a reading that repeats exactly (within ``stuck_tolerance_rad_s``)
-for ``stuck_samples`` samples or more although the voltages changed since the run of repeats
-began by enough to move that wheel by more than ``stuck_motion_rad_s`` (the model's response
-e_{k+1} = A_d·e_k + B_d·(u_k − u_run) to the voltage changes, exact ZOH at rest). The response to
-the *changes* is what counts, not the model's absolute prediction: a constant unknown load or
-payload biases the latter (an unknown 0.3 N·m load shifts a steady speed by ~20 rad/s) but
-cancels in the former, and a noise-free robot at a steady state repeats its readings
-exactly under constant voltages. A wheel at rest or at a steady speed gives no evidence (nor
-does it need any: the reading is right until the controller asks for a change). *Dead driver*:
-the current answers a voltage within ~1 ms, so at each sample the measured current of wheel j
-is its quasi-steady value under the voltage really applied. When it matches the 0-V value
-−ω_j/(k_n·R_A) to within a quarter of the separation |u_j|/R_A of the two hypotheses, with
-|u_j| >= ``dead_motor_min_voltage_v``, for ``dead_motor_samples`` samples in a row, the driver
-is declared dead. (A one-sample actuation delay cannot imitate this on two samples in a row.)
-A sample equal to the previous one in all six channels, or a step at the same ``time_s`` as
-the previous one (a re-evaluation, not a new sample), is evidence of nothing (a robot at rest,
-or a test that holds its measurement while the controller's voltages change): both detectors
-skip it.
+Detection: a stuck encoder and a dead driver, from residuals against the model, and for
+n >= 4 the rigid-motion residual of the wheel speeds (:mod:`.supervision_detect`, where the
+tests are argued).
 
 Any n (n >= 4). The model's state is (ν, i), the sample's channels are (φ, i): the supervisor
 keeps its estimate in channels and maps it to the model by least squares, ν = K⁺·φ
@@ -64,20 +49,6 @@ voltages stay in range T). Prediction of lost channels is the exact zero-order-h
 the model linearised at the last estimate (the Radau step of :mod:`.discretization` is built
 for the 6-state model); over one 10 ms period the only nonlinearity, the gyroscopic term,
 changes by O(Δν²). A predicted speed is rigid by construction.
-
-Four or more wheels also measure something three cannot: their speeds must satisfy the n − 3
-rolling relations, so the rigid-motion residual r = φ − K·K⁺·φ
-(:func:`~mecanum_mpc.kinematics.rigid_motion_residual`) of the usable speeds is zero while
-every wheel rolls, and nonzero when a wheel slips or an encoder lies. It is reported with each
-sample (:attr:`SupervisedSample.rigid_motion_residual`, the slip signal of the floor issue)
-and gives a second route to a stuck encoder: a single wheel j in error by δ leaves
-r = δ·c_j, c_j = (I − K·K⁺)·e_j, so δ_j = r·c_j/‖c_j‖² is the error that wheel j alone would
-explain. A wheel whose reading repeats for ``residual_stuck_samples`` samples, while the
-others move, with |δ_j| > ``stuck_motion_rad_s`` and r explained by wheel j (‖r − δ_j·c_j‖ <=
-½‖r‖) is declared stuck. This route measures the inconsistency directly, so it needs no
-voltage change (a robot pushed, or coasting, reveals it too) and fewer repeats than the
-model-response route. The residual alone cannot name the wheel for n = 4 (one relation: every
-c_j is a multiple of the same vector); the repeat does.
 
 Braking. :class:`~mecanum_mpc.controllers.fallback.SafeBrake`, the MPCs' law, for any platform
 (a = −ν/τ through the model's inverse dynamics, scaled until the quasi-steady effort is within
@@ -108,7 +79,8 @@ from mecanum_mpc.controllers.base import (
 )
 from mecanum_mpc.controllers.discretization import BufferedFunction, radau_step
 from mecanum_mpc.controllers.fallback import SafeBrake
-from mecanum_mpc.controllers.supervision_brake import read_channels, residual_stuck_evidence
+from mecanum_mpc.controllers.supervision_brake import read_channels
+from mecanum_mpc.controllers.supervision_detect import FaultDetection
 from mecanum_mpc.controllers.supervision_settings import SupervisionSettings
 from mecanum_mpc.linear import Linearizer, discretize_zoh
 from mecanum_mpc.model import Coordinates, PlatformModel
@@ -163,7 +135,7 @@ class SupervisedSample:
         return self.mode in (OperatingMode.BRAKING, OperatingMode.STOPPING)
 
 
-class MeasurementSupervisor:
+class MeasurementSupervisor(FaultDetection):
     """Judges each sample, predicts what is missing, detects faults (module docstring).
 
     Parameters
@@ -202,7 +174,7 @@ class MeasurementSupervisor:
         u_max = model.supply_voltage_v
         self._plausible = np.r_[10.0 * u_max * self._kn, 20.0 * u_max / self._ra]
         self._plausible_list = self._plausible.tolist()
-        # Plain floats for the per-step dead-driver test (module docstring, Detection).
+        # Plain floats for the per-step dead-driver test (supervision_detect).
         self._dead_scales = (1.0 / (self._kn * self._ra)).tolist()
         self._ra_list = self._ra.tolist()
         self._dt = float(sample_time_s)
@@ -325,7 +297,8 @@ class MeasurementSupervisor:
 
     @property
     def rigid_motion_residual(self) -> FloatArray:
-        """The last sample's rigid-motion residual, shape (n,) [rad/s] (module docstring)."""
+        """The last sample's rigid-motion residual, shape (n,) [rad/s]
+        (:mod:`.supervision_detect`)."""
         return self._residual.copy()
 
     def _rigid_residual(self, x: FloatArray, valid: list[bool]) -> FloatArray:
@@ -479,68 +452,6 @@ class MeasurementSupervisor:
             return speeds
         nu = np.linalg.lstsq(K[use], speeds[use], rcond=None)[0]
         return np.where(use, speeds, K @ nu)
-
-    def _detect_stuck(self, repeated: NDArray[np.bool_], valid: NDArray[np.bool_]) -> None:
-        if self._fault is not SensorFault.NONE:
-            return
-        s = self.settings
-        # The interval that ended with the first repeat is the run's baseline: its voltages
-        # left the reading unchanged; the response to every later change is the evidence.
-        first = repeated & (self._repeats == 0)
-        going = repeated & ~first
-        if going.any():
-            step = self._ad @ self._response[going].T + self._bd @ (self._u - self._u_run[going]).T
-            self._response[going] = step.T
-        self._response[first] = 0.0
-        self._u_run[first] = self._u
-        self._repeats = np.where(repeated, self._repeats + 1, 0)
-        self._any_repeats = True
-        n = self.n_wheels
-        moved = np.abs(self._response[np.arange(n), np.arange(n)])
-        # Only while another encoder moves: all readings frozen together are what a robot at
-        # rest (or a held test measurement) gives, and a stuck sensor bus is not this test's.
-        moving = valid & ~repeated
-        others = moving.sum() - moving > 0
-        hit = repeated & others & (self._repeats >= s.stuck_samples)
-        hit &= moved > s.stuck_motion_rad_s
-        if n > 3:
-            hit |= repeated & others & self._residual_evidence()
-        if hit.any():
-            self._latch(SensorFault.STUCK_ENCODER, int(np.argmax(hit)))
-
-    def _residual_evidence(self) -> NDArray[np.bool_]:
-        """Per wheel: the rigid-motion residual names it (module docstring, second route)."""
-        s = self.settings
-        return residual_stuck_evidence(
-            self._residual_map,
-            self._residual_norms,
-            self._residual,
-            self._repeats >= s.residual_stuck_samples,
-            s.stuck_motion_rad_s,
-        )
-
-    def _detect_dead(self, x: list[float], ok: list[bool]) -> None:
-        if self._x is None:
-            return
-        s = self.settings
-        n = self.n_wheels
-        scales, resistances = self._dead_scales, self._ra_list
-        evidence = self._dead_evidence
-        for j, u in enumerate(self._u.tolist()):
-            if not ok[n + j] or abs(u) < s.dead_motor_min_voltage_v:
-                continue  # no evidence either way
-            speed = x[j] if ok[j] else float(self._x[j])
-            # |i − i(0 V)| against the separation |u|/R_A of the two hypotheses.
-            if abs(x[n + j] + speed * scales[j]) < 0.25 * abs(u) / resistances[j]:
-                evidence[j] += 1
-            else:
-                evidence[j] = 0
-            if evidence[j] >= s.dead_motor_samples:
-                self._latch(SensorFault.DEAD_MOTOR, j)
-                return
-
-    def _latch(self, fault: SensorFault, wheel: int) -> None:
-        self._fault, self._fault_wheel = fault, wheel
 
     def _mode(self) -> tuple[OperatingMode, SensorFault, int | None]:
         bound = self.settings.max_prediction_steps
