@@ -37,7 +37,7 @@ from mecanum_mpc.controllers.budget import MIN_SOLVER_TIME_S, PREPARE_LIMIT_S
 from mecanum_mpc.controllers.discretization import NEWTON_RESIDUAL_TOLERANCE, Discretization
 from mecanum_mpc.controllers.nmpc import NMPCSolver, NonlinearMPC
 from mecanum_mpc.controllers.nmpc.controller import _SQP_CONVERGED_STEP
-from mecanum_mpc.controllers.nmpc.rti import _qp_data_function
+from mecanum_mpc.controllers.nmpc.rti_qp_data import qp_data_function
 from mecanum_mpc.export.project import (
     ExportedProject,
     c_array,
@@ -160,7 +160,7 @@ def _casadi_functions(controller: NonlinearMPC, name: str) -> list[ca.Function]:
     (the QP-data function again without ``jit``, so that it is a graph CasADi can generate)."""
     rti, check, brake = controller._rti, controller._fallback.check, controller._brake
     select = ca.DM.eye(controller.ocp.layout.n_w)[rti._bounded.tolist(), :]
-    qp_data, sparsity = _qp_data_function(controller.ocp, select, {})
+    qp_data, sparsity = qp_data_function(controller.ocp, select, {})
     if sparsity.nnz() != rti.nnz_constraint_jacobian:
         raise ValueError("cannot export: the rebuilt QP-data function has another A pattern")
     return [

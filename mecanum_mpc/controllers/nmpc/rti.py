@@ -20,8 +20,9 @@ voltages, the load torques M_w of ``NonlinearMPC.set_load_torque`` and the per-w
 ``NonlinearMPC.set_traction`` — is in the parameter vector p of the QP-data function, so it is
 built once and never rebuilt.
 
-How the QP data are computed (Radau shooting, see :func:`_qp_data_function`): the N implicit
-steps and their Jacobians by the implicit-function theorem as one block-diagonal Newton system
+How the QP data are computed (Radau shooting,
+:func:`~mecanum_mpc.controllers.nmpc.rti_qp_data.qp_data_function`): the N implicit steps and
+their Jacobians by the implicit-function theorem as one block-diagonal Newton system
 (:func:`~mecanum_mpc.controllers.discretization.radau_steps_jacobian`), everything else by one
 SX function of the OCP with the end states linearised at w̄
 (:meth:`~mecanum_mpc.controllers.nmpc.transcription.TrackingOCP.shooting_linearization`). Same
@@ -58,8 +59,6 @@ duality-gap test), the rest of the controller step ≈ 80 µs. Whole step ≈ 0.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 import time
 from dataclasses import dataclass
 
@@ -70,13 +69,11 @@ from numpy.typing import NDArray
 
 from mecanum_mpc.casadi_lock import builds_casadi
 from mecanum_mpc.controllers.base import SolverStatus
-from mecanum_mpc.controllers.discretization import (
-    NEWTON_RESIDUAL_TOLERANCE,
-    Discretization,
-    radau_steps_jacobian,
-)
+from mecanum_mpc.controllers.discretization import NEWTON_RESIDUAL_TOLERANCE
 from mecanum_mpc.controllers.nmpc.advance import initial_rows
 from mecanum_mpc.controllers.nmpc.jit_cache import compiled_function
+from mecanum_mpc.controllers.nmpc.rti_qp_data import jit_options
+from mecanum_mpc.controllers.nmpc.rti_qp_data import qp_data_function as _qp_data_function
 from mecanum_mpc.controllers.nmpc.transcription import TrackingOCP
 from mecanum_mpc.controllers.osqp_workspace import STATUS_MAP, OSQPWorkspace, SolveOutcome
 
@@ -470,85 +467,9 @@ class RealTimeIteration:
         )
 
 
-def _qp_data_function(
-    ocp: TrackingOCP, select: ca.DM, opts: dict[str, object]
-) -> tuple[ca.Function, ca.Sparsity]:
-    """(w, p) -> (∇f, nonzeros of [∂g/∂w; select], g) and the pattern of that matrix.
-
-    Radau shooting: the N implicit steps and their Jacobians come from one
-    :func:`radau_steps_jacobian` call (implicit-function theorem at the Newton root), and
-    everything else from one SX function of the OCP with those end states linearised at w
-    (:meth:`TrackingOCP.shooting_linearization`), the same values as differentiating the MX
-    NLP, at ≈ 1/4 of the cost (CasADi's MX Jacobian re-derives each step per direction block
-    and walks ~5000 MX nodes). Other discretisations are SX already and are differentiated
-    directly.
-    """
-    if ocp.discretization is not Discretization.RADAU_SHOOTING:
-        a_full = ca.vertcat(ca.jacobian(ocp.g, ocp.w), select)
-        data = ca.Function(
-            "rti_qp_data",
-            [ocp.w, ocp.p],
-            # No Newton solve inside these discretisations: its residual is 0.
-            [ca.gradient(ocp.f, ocp.w), _nonzeros(a_full), ocp.g, ca.DM.zeros(1)],
-            ["w", "p"],
-            ["grad", "a_nz", "g", "newton_residual"],
-            opts,
-        )
-        return data, a_full.sparsity()
-    lin = ocp.shooting_linearization()
-    a_full = ca.vertcat(ca.jacobian(lin.g, lin.w), select)
-    core = ca.Function(
-        "rti_qp_core",
-        [lin.w, lin.w_bar, lin.p, lin.x_end, lin.jac],
-        [ca.gradient(lin.f, lin.w), _nonzeros(a_full), lin.g],
-    )
-    lay, n = ocp.layout, ocp.layout.horizon
-    w, p = ca.MX.sym("w", lay.n_w), ca.MX.sym("p", ocp.p.shape[0])
-    x_scale, u_scale = ca.DM(np.diag(ocp.x_scale)), ca.DM(np.diag(ocp.u_scale))
-    x = x_scale @ ca.reshape(w[lay.x_index[:n].ravel().tolist()], lay.n_states, n)
-    u = u_scale @ ca.reshape(w[lay.u_index.ravel().tolist()], ocp.n_inputs, n)
-    step = radau_steps_jacobian(ocp.dynamics, ocp.tuning.sample_time_s, ocp.degree, n)
-    x_end, jac_xu, newton = step(x, u, ca.repmat(p[ocp.load_slice], 1, n))
-    data = ca.Function(
-        "rti_qp_data",
-        [w, p],
-        [*core(w, w, p, x_end, jac_xu), newton],
-        ["w", "p"],
-        ["grad", "a_nz", "g", "newton_residual"],
-        opts,
-    )
-    return data, a_full.sparsity()
-
-
-def _nonzeros(matrix: ca.SX | ca.MX) -> ca.SX | ca.MX:
-    """The structural nonzeros of a sparse expression as a dense column (CCS order)."""
-    if isinstance(matrix, ca.SX):
-        return ca.vertcat(*matrix.nonzeros())
-    return matrix.nz[:]
-
-
 def _to_csc(matrix: ca.DM) -> sp.csc_matrix:
     spy = matrix.sparsity()
     return sp.csc_matrix(
         (np.asarray(matrix.nonzeros(), dtype=float), spy.row(), spy.colind()),
         shape=(spy.size1(), spy.size2()),
     )
-
-
-def jit_options(flags: tuple[str, ...], directory: str | None) -> dict[str, object]:
-    """CasADi JIT through the system C compiler, temporary files kept out of the cwd."""
-    folder = (directory or tempfile.gettempdir()) + os.sep
-    return {
-        "jit": True,
-        "compiler": "shell",
-        "jit_temp_suffix": True,
-        "jit_cleanup": False,
-        "jit_name": "mecanum_jit",
-        # The owner of ``directory`` removes it; CasADi must not race it at unload.
-        "jit_options": {
-            "flags": list(flags),
-            "verbose": False,
-            "directory": folder,
-            "cleanup": False,
-        },
-    }

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from mecanum_mpc.controllers.base import SolverStatus
 from mecanum_mpc.controllers.nmpc.config import NMPCConfig
 from mecanum_mpc.controllers.nmpc.friction import voltage_weight_root
-from mecanum_mpc.controllers.nmpc.rti import jit_options
+from mecanum_mpc.controllers.nmpc.rti_qp_data import jit_options
 from mecanum_mpc.controllers.nmpc.transcription import TrackingOCP
 from mecanum_mpc.controllers.tuning import MPCTuning
 from mecanum_mpc.linear import Linearizer, discretize_zoh
