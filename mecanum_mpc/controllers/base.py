@@ -131,6 +131,28 @@ _RESULT_DEFAULTS = {f.name: f.default for f in fields(ControlResult) if f.defaul
 _UNSET = object()
 
 
+class _OnFirstRead:
+    """A field of :class:`DeferredEffortResult` computed on first read: its value is kept in
+    the record's ``__dict__`` under ``key``, made by the callable stored under ``key + "_of"``
+    (popped once used)."""
+
+    def __init__(self, key: str) -> None:
+        self.key, self.maker = key, key + "_of"
+
+    def __get__(self, obj: Any, owner: type | None = None) -> Any:
+        if obj is None:
+            return self
+        d = obj.__dict__
+        value = d.get(self.key, _UNSET)
+        if value is _UNSET:
+            value = d[self.key] = d.pop(self.maker)()
+        return value
+
+    def __set__(self, obj: Any, value: NDArray[np.float64] | None) -> None:
+        # Only the dataclass __init__ (dataclasses.replace) sets it, via object.__setattr__.
+        obj.__dict__[self.key] = value
+
+
 class DeferredEffortResult(ControlResult):
     """A :class:`ControlResult` whose ``predicted_friction_effort`` (and, if the controller
     defers them too, ``predicted_states``) is computed on first access.
@@ -165,31 +187,8 @@ class DeferredEffortResult(ControlResult):
             d["_states_of"] = states
         return out
 
-    @property
-    def predicted_friction_effort(self) -> NDArray[np.float64] | None:  # type: ignore[override]
-        d = self.__dict__
-        value = d.get("_effort", _UNSET)
-        if value is _UNSET:
-            value = d["_effort"] = d.pop("_effort_of")()
-        return value
-
-    @predicted_friction_effort.setter
-    def predicted_friction_effort(self, value: NDArray[np.float64] | None) -> None:
-        # Only the dataclass __init__ (dataclasses.replace) sets it, via object.__setattr__.
-        self.__dict__["_effort"] = value
-
-    @property
-    def predicted_states(self) -> NDArray[np.float64] | None:  # type: ignore[override]
-        d = self.__dict__
-        value = d.get("_states", _UNSET)
-        if value is _UNSET:
-            value = d["_states"] = d.pop("_states_of")()
-        return value
-
-    @predicted_states.setter
-    def predicted_states(self, value: NDArray[np.float64] | None) -> None:
-        # As the effort's: the dataclass __init__ of dataclasses.replace.
-        self.__dict__["_states"] = value
+    predicted_friction_effort = _OnFirstRead("_effort")
+    predicted_states = _OnFirstRead("_states")
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
